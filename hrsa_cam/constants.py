@@ -1,0 +1,37 @@
+"""Physical and numerical constants, in one place, with their units.
+
+Units inside the package are millimetres and radians. Degrees appear only at the edges
+(YAML fields, CLI flags, program axis words) and are always named ``..._deg``.
+"""
+
+from __future__ import annotations
+
+import math
+
+#: Arc length of each stage-4 section in the paper's simulations, mm.
+DEFAULT_LENGTHS_MM: tuple[float, float, float] = (100.0, 100.0, 100.0)
+
+#: The paper's range for every direction and bend angle, rad (Sec. 1 and 3.4).
+JOINT_LIMIT_RAD: float = math.pi / 2
+
+#: Default joint limits, (6, 2) as ((lo, hi), ...) in the paper's joint order, rad.
+DEFAULT_JOINT_LIMITS_RAD: tuple[tuple[float, float], ...] = (
+    (-JOINT_LIMIT_RAD, JOINT_LIMIT_RAD),
+) * 6
+
+#: Default IK tolerances: tip position in mm, orientation (or tool-axis angle) in rad.
+DEFAULT_POSITION_TOL_MM: float = 1e-6
+DEFAULT_ANGLE_TOL_RAD: float = 1e-9
+
+#: Default body radius of each section, mm (a 12 mm diameter last stage).
+DEFAULT_BODY_RADIUS_MM: tuple[float, float, float] = (6.0, 6.0, 6.0)
+
+#: Default limits on the bending-vector rates of each section, per component:
+#: rad/s, rad/s^2, rad/s^3. Tendon speeds are linear in these (NOTES.md).
+DEFAULT_VEL_LIMIT: float = 1.0
+DEFAULT_ACC_LIMIT: float = 5.0
+DEFAULT_JERK_LIMIT: float = 50.0
+
+#: Joint names in the paper's order, and the RS274 axis letters that carry them.
+JOINT_NAMES: tuple[str, ...] = ("qd1", "qb1", "qd2", "qb2", "qd3", "qb3")
+AXIS_LETTERS: tuple[str, ...] = ("X", "Y", "Z", "A", "B", "C")

@@ -1,0 +1,158 @@
+"""The robot as a value: stage-4 geometry, limits, base pose and tool."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from . import kinematics as kin
+from .constants import (
+    DEFAULT_ACC_LIMIT,
+    DEFAULT_BODY_RADIUS_MM,
+    DEFAULT_JERK_LIMIT,
+    DEFAULT_JOINT_LIMITS_RAD,
+    DEFAULT_LENGTHS_MM,
+    DEFAULT_VEL_LIMIT,
+)
+from .exceptions import InputError, ShapeError
+
+ArrayLike = np.typing.ArrayLike
+
+
+def _frozen(a: ArrayLike, shape: tuple[int, ...], name: str) -> np.ndarray:
+    arr = np.array(a, dtype=float)
+    if arr.shape != shape:
+        raise ShapeError(f"expected shape {shape}, got {arr.shape}", where=name)
+    if not np.all(np.isfinite(arr)):
+        raise InputError("must be finite", where=name)
+    arr.setflags(write=False)
+    return arr
+
+
+def tool_frame(
+    offset_mm: ArrayLike = (0.0, 0.0, 0.0), axis: ArrayLike = (0.0, 0.0, 1.0)
+) -> np.ndarray:
+    """Tool frame in the end-effector frame: origin at the tool tip, z along the tool axis.
+
+    Args:
+        offset_mm: ``(3,)`` tool tip in the end-effector frame, mm.
+        axis: ``(3,)`` tool axis in the end-effector frame (normalised here).
+
+    Returns:
+        ``(4, 4)``. The x axis is the end-effector x projected off the tool axis (y if x is
+        parallel to it), so the frame is deterministic.
+    """
+    p = _frozen(offset_mm, (3,), "tool.offset_mm")
+    a = _frozen(axis, (3,), "tool.axis")
+    n = np.linalg.norm(a)
+    if n < 1e-12:
+        raise InputError("tool axis must be a non-zero vector", where="tool.axis")
+    z = a / n
+    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = ref - z * (ref @ z)
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(z, x), z, p
+    return T
+
+
+def invert_pose(T: np.ndarray) -> np.ndarray:
+    """Inverse of rigid transforms ``(..., 4, 4)``."""
+    R = np.swapaxes(T[..., :3, :3], -1, -2)
+    out = np.zeros_like(T)
+    out[..., :3, :3] = R
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", R, T[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class Robot:
+    """Stage 4 of the HRSA with its base pose and tool. All arrays are read-only.
+
+    Attributes:
+        lengths: ``(3,)`` section arc lengths, mm.
+        joint_limits: ``(6, 2)`` (lo, hi) per joint in the paper's order, rad.
+        base: ``(4, 4)`` stage-4 base (frame 18) in part coordinates, mm. Stages 1-3 are
+            rigidised, as in the paper, so this is fixed for a job.
+        tool: ``(4, 4)`` tool frame in the end-effector frame (see :func:`tool_frame`).
+        body_radius: ``(3,)`` radius of each section's body, mm.
+        vel_limit, acc_limit, jerk_limit: ``(6,)`` limits on the bending-vector components
+            ``(u1, v1, u2, v2, u3, v3)``: rad/s, rad/s^2, rad/s^3. Tendon travel is linear in
+            them, and, unlike ``qd`` rates, they stay finite through a straight section.
+    """
+
+    lengths: np.ndarray = field(default_factory=lambda: np.array(DEFAULT_LENGTHS_MM))
+    joint_limits: np.ndarray = field(default_factory=lambda: np.array(DEFAULT_JOINT_LIMITS_RAD))
+    base: np.ndarray = field(default_factory=lambda: np.eye(4))
+    tool: np.ndarray = field(default_factory=lambda: np.eye(4))
+    body_radius: np.ndarray = field(default_factory=lambda: np.array(DEFAULT_BODY_RADIUS_MM))
+    vel_limit: np.ndarray = field(default_factory=lambda: np.full(6, DEFAULT_VEL_LIMIT))
+    acc_limit: np.ndarray = field(default_factory=lambda: np.full(6, DEFAULT_ACC_LIMIT))
+    jerk_limit: np.ndarray = field(default_factory=lambda: np.full(6, DEFAULT_JERK_LIMIT))
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "lengths", _frozen(kin.check_lengths(self.lengths), (3,), "lengths"))
+        lim = _frozen(self.joint_limits, (6, 2), "joint_limits")
+        if np.any(lim[:, 0] > lim[:, 1]):
+            raise InputError(
+                "each joint's lower limit must not exceed its upper", where="joint_limits"
+            )
+        if np.any(np.abs(lim) > np.pi / 2 + 1e-12):
+            raise InputError(
+                "limits must lie within the model's [-90, 90] deg", where="joint_limits"
+            )
+        set_(self, "joint_limits", lim)
+        for name in ("base", "tool"):
+            T = _frozen(getattr(self, name), (4, 4), name)
+            R = T[:3, :3]
+            if not (np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0):
+                raise InputError("rotation part is not a proper rotation", where=name)
+            if not np.allclose(T[3], [0, 0, 0, 1]):
+                raise InputError("last row must be (0, 0, 0, 1)", where=name)
+            set_(self, name, T)
+        rad = _frozen(self.body_radius, (3,), "body_radius")
+        if np.any(rad < 0):
+            raise InputError("body radius must be >= 0 mm", where="body_radius")
+        set_(self, "body_radius", rad)
+        for name in ("vel_limit", "acc_limit", "jerk_limit"):
+            arr = _frozen(np.broadcast_to(np.asarray(getattr(self, name), float), (6,)), (6,), name)
+            if np.any(arr <= 0):
+                raise InputError("must be > 0", where=name)
+            set_(self, name, arr)
+
+    @classmethod
+    def from_lengths(cls, lengths: Sequence[float] = DEFAULT_LENGTHS_MM, **kwargs) -> Robot:
+        """A robot with the given section lengths (mm) and defaults for the rest."""
+        return cls(lengths=np.asarray(lengths, dtype=float), **kwargs)
+
+    def replace(self, **changes) -> Robot:
+        """A copy with some fields changed."""
+        return replace(self, **changes)
+
+    # -- kinematics on top of :func:`hrsa_cam.kinematics.forward`
+
+    def end_effector(self, q: ArrayLike) -> np.ndarray:
+        """End-effector (section-3 tip) in part coordinates: ``(..., 6) -> (..., 4, 4)``."""
+        return self.base @ kin.forward(q, self.lengths)
+
+    def tool_pose(self, q: ArrayLike) -> np.ndarray:
+        """Tool frame in part coordinates: ``(..., 6) -> (..., 4, 4)``, mm."""
+        return self.base @ kin.forward(q, self.lengths) @ self.tool
+
+    def to_stage_frame(self, poses: np.ndarray) -> np.ndarray:
+        """Part-coordinate poses ``(..., 4, 4)`` -> the same poses in the stage-4 base frame."""
+        return invert_pose(self.base) @ poses
+
+    def ee_targets(self, tool_poses: np.ndarray) -> np.ndarray:
+        """Tool poses in part coordinates -> end-effector targets in the stage-4 base frame."""
+        return invert_pose(self.base) @ tool_poses @ invert_pose(self.tool)
+
+    def within_limits(self, q: ArrayLike, tol: float = 0.0) -> np.ndarray:
+        """``(..., 6) -> (...)`` bool: every joint within its limits (plus ``tol`` rad)."""
+        q = kin.check_joints(q)
+        lo, hi = self.joint_limits[:, 0], self.joint_limits[:, 1]
+        return np.all((q >= lo - tol) & (q <= hi + tol), axis=-1)
