@@ -294,7 +294,7 @@ def frames(q: ArrayLike, lengths: ArrayLike = DEFAULT_LENGTHS_MM) -> np.ndarray:
     t1[..., 0, 3], t1[..., 1, 3] = r * c, r * s
     t12 = sections.copy()
     # Rz(qd) Ry(qb) = (Rz(qd) Ry(qb) Rz(-qd)) Rz(qd)
-    rz = np.zeros(sections.shape[:-2] + (3, 3))
+    rz = np.zeros((*sections.shape[:-2], 3, 3))
     rz[..., 0, 0] = rz[..., 1, 1] = c
     rz[..., 0, 1], rz[..., 1, 0] = -s, s
     rz[..., 2, 2] = 1.0
