@@ -273,8 +273,8 @@ def frames(q: ArrayLike, lengths: ArrayLike = DEFAULT_LENGTHS_MM) -> np.ndarray:
 
     - ``T_{3k-2}``: after ``T1`` (Eq. 3), at the centre of curvature ``r (cos qd, sin qd, 0)`` of
       the section's base, as the paper defines it (``r = S/qb``; the paper's ``r = 0`` at
-      ``qb = 0``). It runs off to infinity as ``qb -> 0``: that is the model's, used only by the
-      paper's Jacobian.
+      ``qb = 0``). It runs off to infinity as ``qb -> 0`` (inf or NaN once ``S/qb`` overflows,
+      below about 1e-306 rad): that is the model's, used only by the paper's Jacobian.
     - ``T_{3k-1}``: after ``T1 T2``, at the section tip, rotated by ``Rz(qd) Ry(qb)``.
     - ``T_{3k}``: the section tip frame. ``T_9`` equals :func:`forward`.
 
@@ -285,7 +285,7 @@ def frames(q: ArrayLike, lengths: ArrayLike = DEFAULT_LENGTHS_MM) -> np.ndarray:
     qd, qb = q[..., 0::2], q[..., 1::2]
     sections = section_transform(qd, qb, lengths)  # (..., 3, 4, 4)
     c, s = np.cos(qd), np.sin(qd)
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", over="ignore"):
         r = np.where(qb == 0.0, 0.0, lengths / np.where(qb == 0.0, 1.0, qb))
     t1 = np.zeros(sections.shape)
     t1[..., 0, 0] = t1[..., 1, 1] = c
@@ -302,7 +302,8 @@ def frames(q: ArrayLike, lengths: ArrayLike = DEFAULT_LENGTHS_MM) -> np.ndarray:
     out = np.empty((*q.shape[:-1], 9, 4, 4))
     base = np.broadcast_to(np.eye(4), (*q.shape[:-1], 4, 4))
     for k in range(3):
-        out[..., 3 * k, :, :] = base @ t1[..., k, :, :]
+        with np.errstate(invalid="ignore", over="ignore"):  # centre at infinity: r overflowed
+            out[..., 3 * k, :, :] = base @ t1[..., k, :, :]
         out[..., 3 * k + 1, :, :] = base @ t12[..., k, :, :]
         base = base @ sections[..., k, :, :]
         out[..., 3 * k + 2, :, :] = base
