@@ -1,0 +1,866 @@
+"""The YAML job: its schema (pydantic), validation with file/line/key messages, and :class:`Job`.
+
+A job file describes one repair or inspection: the robot (stage 4, its base pose in part
+coordinates, the tool), the part mesh, the confinement around it, tolerances, and an ordered list
+of named operations. Lengths are mm, angles are in fields named ``*_deg``. Every mapping rejects
+unknown keys, so a typo is an error and never silently ignored.
+
+Validation errors become one :class:`~hrsa_cam.exceptions.JobError` line such as
+``job.yaml:12: operations.0.stepover_mm: must be > 0, got -1``: the line comes from the YAML node
+tree (``yaml.compose``), the key path from pydantic's error location.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import pydantic
+import trimesh
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from scipy.spatial.transform import Rotation
+
+from .constants import (
+    DEFAULT_ACC_LIMIT,
+    DEFAULT_JERK_LIMIT,
+    DEFAULT_LENGTHS_MM,
+    DEFAULT_VEL_LIMIT,
+    JOINT_LIMIT_RAD,
+)
+from .exceptions import InputError, JobError, MeshError
+from .mesh import load_mesh, watertight_warning
+from .robot import Robot, tool_frame
+
+__all__ = [
+    "Job",
+    "JobSpec",
+    "Tolerances",
+    "job_json_schema",
+    "load_job",
+    "parse_job",
+]
+
+#: The job-file format version this module reads.
+JOB_VERSION = 1
+
+#: Default clearance between the arm's body and any keep-out, mm.
+DEFAULT_CLEARANCE_MM = 2.0
+#: Default length of arm at the tool, measured back along the backbone, exempt from clearance
+#: where the tool is meant to touch the part, mm.
+DEFAULT_TIP_EXEMPT_MM = 15.0
+#: Default distance of approach, retract and link points from the surface, mm.
+DEFAULT_SAFE_STANDOFF_MM = 20.0
+#: Default tolerances: tip position (mm), tool-axis angle (deg), path deviation for timing (mm).
+DEFAULT_POSITION_TOL_MM = 0.01
+DEFAULT_AXIS_TOL_DEG = 0.5
+DEFAULT_PATH_TOL_MM = 0.05
+#: Default feed along cutting passes, mm/s.
+DEFAULT_FEED_MM_S = 5.0
+
+_INCH_MM = 25.4
+
+# --------------------------------------------------------------------------- schema
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Vec3 = tuple[Finite, Finite, Finite]
+Range = tuple[Finite, Finite]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _unit(v: Sequence[float], what: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    n = float(np.linalg.norm(a))
+    if n < 1e-9:
+        raise ValueError(f"{what} must be a non-zero vector, got {list(v)}")
+    return a / n
+
+
+class PoseSpec(_Model):
+    """A rigid pose: a position and either roll-pitch-yaw or two axes."""
+
+    position_mm: Vec3 = (0.0, 0.0, 0.0)
+    rpy_deg: Vec3 | None = Field(
+        None, description="extrinsic rotations about x, then y, then z, deg"
+    )
+    z_axis: Vec3 | None = Field(None, description="the frame's z axis in the parent frame")
+    x_axis: Vec3 | None = Field(
+        None, description="a direction the frame's x axis leans toward (made orthogonal to z)"
+    )
+
+    @model_validator(mode="after")
+    def _one_rotation(self) -> PoseSpec:
+        if self.rpy_deg is not None and (self.z_axis is not None or self.x_axis is not None):
+            raise ValueError("give either rpy_deg or z_axis/x_axis, not both")
+        if self.x_axis is not None and self.z_axis is None:
+            raise ValueError("x_axis needs z_axis")
+        if self.z_axis is not None:
+            z = _unit(self.z_axis, "z_axis")
+            if self.x_axis is not None:
+                x = _unit(self.x_axis, "x_axis")
+                if abs(float(x @ z)) > 1 - 1e-9:
+                    raise ValueError("x_axis must not be parallel to z_axis")
+        return self
+
+    def matrix(self) -> np.ndarray:
+        """``(4, 4)`` rigid transform, mm."""
+        T = np.eye(4)
+        T[:3, 3] = self.position_mm
+        if self.rpy_deg is not None:
+            T[:3, :3] = Rotation.from_euler("xyz", self.rpy_deg, degrees=True).as_matrix()
+        elif self.z_axis is not None:
+            z = _unit(self.z_axis, "z_axis")
+            if self.x_axis is not None:
+                ref = _unit(self.x_axis, "x_axis")
+            else:
+                ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+            x = ref - z * (ref @ z)
+            x /= np.linalg.norm(x)
+            T[:3, 0], T[:3, 1], T[:3, 2] = x, np.cross(z, x), z
+        return T
+
+
+class JointRangeSpec(_Model):
+    """The same range for every direction angle and every bend angle."""
+
+    qd: Range = (-90.0, 90.0)
+    qb: Range = (-90.0, 90.0)
+
+
+class ToolSpec(_Model):
+    """The tool on the end effector. Its z axis points from the arm into the part."""
+
+    type: Literal["ball", "flat", "probe", "camera"] = "flat"
+    radius_mm: NonNegative = Field(
+        0.0, description="ball radius (ball end: the tip target is the ball centre)"
+    )
+    offset_mm: Vec3 = Field((0.0, 0.0, 0.0), description="tool tip in the end-effector frame")
+    axis: Vec3 = Field((0.0, 0.0, 1.0), description="tool axis in the end-effector frame")
+
+    @model_validator(mode="after")
+    def _axis(self) -> ToolSpec:
+        _unit(self.axis, "axis")
+        return self
+
+
+def _deg(x: float) -> float:
+    return math.degrees(x)
+
+
+class MotionLimitsSpec(_Model):
+    """Limits on each bending-vector component's rate (one value, or six)."""
+
+    vel_deg_s: Positive | tuple[Positive, ...] = _deg(DEFAULT_VEL_LIMIT)
+    acc_deg_s2: Positive | tuple[Positive, ...] = _deg(DEFAULT_ACC_LIMIT)
+    jerk_deg_s3: Positive | tuple[Positive, ...] = _deg(DEFAULT_JERK_LIMIT)
+
+    @model_validator(mode="after")
+    def _six(self) -> MotionLimitsSpec:
+        for name in ("vel_deg_s", "acc_deg_s2", "jerk_deg_s3"):
+            v = getattr(self, name)
+            if isinstance(v, tuple) and len(v) != 6:
+                raise ValueError(f"{name}: expected one value or 6, got {len(v)}")
+        return self
+
+
+class RobotSpec(_Model):
+    """Stage 4 of the arm, where its base sits in part coordinates, and the tool."""
+
+    lengths_mm: tuple[Positive, Positive, Positive] = DEFAULT_LENGTHS_MM
+    joint_limits_deg: JointRangeSpec | tuple[Range, Range, Range, Range, Range, Range] = Field(
+        default_factory=JointRangeSpec,
+        description="{qd: [lo, hi], qb: [lo, hi]} or six [lo, hi] in joint order",
+    )
+    base: PoseSpec = Field(default_factory=PoseSpec, description="stage-4 base in part coords")
+    tool: ToolSpec = Field(default_factory=ToolSpec)
+    body_radius_mm: NonNegative | tuple[NonNegative, NonNegative, NonNegative] = 6.0
+    limits: MotionLimitsSpec = Field(default_factory=MotionLimitsSpec)
+
+
+class PartSpec(_Model):
+    """The part: a mesh file (relative to the job file), its units and its pose."""
+
+    mesh: str
+    units: Literal["mm", "inch"] | None = None
+    scale: Positive | None = Field(None, description="factor instead of units")
+    pose: PoseSpec = Field(default_factory=PoseSpec)
+
+    @model_validator(mode="after")
+    def _scale(self) -> PartSpec:
+        if self.units is not None and self.scale is not None:
+            raise ValueError("give either units or scale, not both")
+        return self
+
+    def factor(self) -> float:
+        if self.scale is not None:
+            return float(self.scale)
+        return _INCH_MM if self.units == "inch" else 1.0
+
+
+class BoxSpec(_Model):
+    """A solid box to keep out of."""
+
+    type: Literal["box"]
+    center_mm: Vec3
+    size_mm: tuple[Positive, Positive, Positive]
+    rpy_deg: Vec3 = (0.0, 0.0, 0.0)
+
+
+class CylinderSpec(_Model):
+    """A solid cylinder to keep out of, between two end points."""
+
+    type: Literal["cylinder"]
+    p0_mm: Vec3
+    p1_mm: Vec3
+    radius_mm: Positive
+
+
+class BoreSpec(_Model):
+    """Free space inside a tube between p0 and p1 (open ends); outside the wall is keep-out."""
+
+    type: Literal["bore"]
+    p0_mm: Vec3
+    p1_mm: Vec3
+    radius_mm: Positive
+
+
+class MeshKeepOutSpec(PartSpec):
+    """A keep-out mesh (a fixture, a neighbouring part)."""
+
+    type: Literal["mesh"]
+
+
+KeepOutSpec = Annotated[
+    BoxSpec | CylinderSpec | BoreSpec | MeshKeepOutSpec, Field(discriminator="type")
+]
+
+
+class ConfinementSpec(_Model):
+    """What the arm's body must stay out of, and the cap it puts on the strategy."""
+
+    clearance_mm: NonNegative = DEFAULT_CLEARANCE_MM
+    tip_exempt_mm: NonNegative = DEFAULT_TIP_EXEMPT_MM
+    include_part: bool = Field(True, description="the part mesh is keep-out too")
+    max_dof: Literal[2, 4, 6] = 6
+    keep_out: tuple[KeepOutSpec, ...] = ()
+
+
+class TolerancesSpec(_Model):
+    """Tolerances every planned point must meet."""
+
+    position_mm: Positive = DEFAULT_POSITION_TOL_MM
+    axis_deg: Positive = Field(
+        DEFAULT_AXIS_TOL_DEG, description="tool-axis angle; the aim angle for inspect"
+    )
+    path_mm: Positive = DEFAULT_PATH_TOL_MM
+
+
+class ToleranceOverride(_Model):
+    """Per-operation tolerance overrides."""
+
+    position_mm: Positive | None = None
+    axis_deg: Positive | None = None
+
+
+class AxisSpec(_Model):
+    """How the tool axis is set: from the surface normal with lead and tilt, or fixed."""
+
+    mode: Literal["normal", "fixed"] = "normal"
+    lead_deg: Finite = Field(0.0, description="toward the feed direction, first")
+    tilt_deg: Finite = Field(0.0, description="sideways, about the feed direction, second")
+    direction: Vec3 | None = Field(None, description="fixed axis, part coords (mode: fixed)")
+
+    @model_validator(mode="after")
+    def _fixed(self) -> AxisSpec:
+        if self.mode == "fixed":
+            if self.direction is None:
+                raise ValueError("mode fixed needs a direction")
+            _unit(self.direction, "direction")
+        elif self.direction is not None:
+            raise ValueError("direction is only for mode fixed")
+        return self
+
+
+Strategy = Literal["auto", 2, 4, 6]
+Hold = tuple[Finite, Finite, Finite, Finite, Finite, Finite]
+
+
+class _Operation(_Model):
+    name: str = Field(min_length=1)
+    strategy: Strategy = "auto"
+    hold_deg: Hold = Field(
+        (0.0,) * 6, description="joints of the held sections (and the 6-DoF start), deg"
+    )
+    tolerances: ToleranceOverride = Field(default_factory=ToleranceOverride)
+    axis: AxisSpec = Field(default_factory=AxisSpec)
+    standoff_mm: Positive | None = Field(
+        None, description="approach/retract standoff; the job's safe_standoff_mm if absent"
+    )
+
+
+class RegionSpec(_Model):
+    """A rectangle in a plane: grid points are projected along ray_direction onto the part."""
+
+    center_mm: Vec3
+    size_mm: tuple[Positive, Positive] = Field(description="along the pattern direction, across it")
+    ray_direction: Vec3 = Field(
+        (0.0, 0.0, 1.0), description="from the arm into the part, part coords"
+    )
+
+    @model_validator(mode="after")
+    def _dir(self) -> RegionSpec:
+        _unit(self.ray_direction, "ray_direction")
+        return self
+
+
+class RasterSpec(_Operation):
+    """Zig-zag passes over a region of the surface."""
+
+    type: Literal["raster"]
+    region: RegionSpec
+    stepover_mm: Positive
+    sample_interval_mm: Positive
+    pattern_angle_deg: Finite = 0.0
+    zigzag: bool = True
+
+
+class ContourSpec(_Operation):
+    """Waterline loops: plane sections of the part at heights or by stepdown."""
+
+    type: Literal["contour"]
+    plane_normal: Vec3 = (0.0, 0.0, 1.0)
+    heights_mm: tuple[Finite, ...] | None = Field(
+        None, description="plane offsets along plane_normal from the part origin"
+    )
+    stepdown_mm: Positive | None = None
+    from_mm: Finite | None = None
+    to_mm: Finite | None = None
+    sample_interval_mm: Positive
+    direction: Literal["ccw", "cw"] = Field("ccw", description="about plane_normal")
+
+    @model_validator(mode="after")
+    def _levels(self) -> ContourSpec:
+        _unit(self.plane_normal, "plane_normal")
+        by_step = self.stepdown_mm is not None
+        if (self.heights_mm is not None) == by_step:
+            raise ValueError("give either heights_mm or stepdown_mm (with from_mm and to_mm)")
+        if by_step and (self.from_mm is None or self.to_mm is None):
+            raise ValueError("stepdown_mm needs from_mm and to_mm")
+        if self.heights_mm is not None and len(self.heights_mm) == 0:
+            raise ValueError("heights_mm is empty")
+        return self
+
+    def levels(self) -> np.ndarray:
+        if self.heights_mm is not None:
+            return np.asarray(self.heights_mm, dtype=float)
+        lo, hi, step = float(self.from_mm), float(self.to_mm), float(self.stepdown_mm)
+        n = math.floor(abs(hi - lo) / step + 1e-9) + 1
+        return lo + np.sign(hi - lo) * step * np.arange(n)
+
+
+class PointsSpec(_Operation):
+    """Explicit spots (a blend, a drilled hole), each with an approach and a retract."""
+
+    type: Literal["points"]
+    spots_mm: tuple[Vec3, ...] = Field(min_length=1)
+    project: bool = Field(True, description="snap each spot to the closest surface point")
+
+
+class PathSpec(_Operation):
+    """An explicit polyline, resampled (the paper's Fig. 8 straight line)."""
+
+    type: Literal["path"]
+    points_mm: tuple[Vec3, ...] = Field(min_length=2)
+    sample_interval_mm: Positive
+    project: bool = Field(False, description="snap the resampled points onto the surface")
+    approach: bool = Field(True, description="add approach and retract points")
+
+    @model_validator(mode="after")
+    def _axis_source(self) -> PathSpec:
+        if self.axis.mode == "normal" and not self.project:
+            raise ValueError("axis mode normal needs project: true (or use mode: fixed)")
+        return self
+
+
+class InspectSpec(_Operation):
+    """Aim the tool axis (camera, probe) at target points from a standoff range."""
+
+    type: Literal["inspect"]
+    targets_mm: tuple[Vec3, ...] = Field(min_length=1)
+    project: bool = Field(True, description="snap each target to the closest surface point")
+    standoff_range_mm: tuple[Positive, Positive]
+
+    @model_validator(mode="after")
+    def _range(self) -> InspectSpec:
+        lo, hi = self.standoff_range_mm
+        if lo >= hi:
+            raise ValueError(f"standoff_range_mm must be [lo, hi] with lo < hi, got [{lo}, {hi}]")
+        return self
+
+
+OperationSpec = Annotated[
+    RasterSpec | ContourSpec | PointsSpec | PathSpec | InspectSpec,
+    Field(discriminator="type"),
+]
+
+
+class JobSpec(_Model):
+    """An hrsa-cam job (version 1)."""
+
+    model_config = ConfigDict(
+        extra="forbid", frozen=True, title="hrsa-cam job", json_schema_extra={"$id": "hrsa-job-1"}
+    )
+
+    version: Literal[1]
+    name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$", description="used in output file names")
+    robot: RobotSpec = Field(default_factory=RobotSpec)
+    part: PartSpec | None = None
+    confinement: ConfinementSpec = Field(default_factory=ConfinementSpec)
+    tolerances: TolerancesSpec = Field(default_factory=TolerancesSpec)
+    feed_mm_s: Positive = DEFAULT_FEED_MM_S
+    safe_standoff_mm: Positive = DEFAULT_SAFE_STANDOFF_MM
+    operations: tuple[OperationSpec, ...] = Field(min_length=1)
+
+
+def job_json_schema() -> dict[str, Any]:
+    """The JSON Schema of a job file, for editors."""
+    schema = JobSpec.model_json_schema()
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    return schema
+
+
+# --------------------------------------------------------------------------- the loaded job
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Tolerances in internal units: ``position_mm`` mm, ``axis_rad`` rad, ``path_mm`` mm."""
+
+    position_mm: float
+    axis_rad: float
+    path_mm: float
+
+    @classmethod
+    def from_spec(cls, spec: TolerancesSpec, override: ToleranceOverride | None = None):
+        pos, ax = spec.position_mm, spec.axis_deg
+        if override is not None:
+            pos = override.position_mm if override.position_mm is not None else pos
+            ax = override.axis_deg if override.axis_deg is not None else ax
+        return cls(float(pos), math.radians(ax), float(spec.path_mm))
+
+
+@dataclass(frozen=True, eq=False)
+class Job:
+    """A validated job, in internal units and part coordinates.
+
+    Attributes:
+        name: the job's name (used in output file names).
+        path: the job file. sha256: hex digest of its bytes.
+        spec: the validated schema object (degrees, as written).
+        robot: stage 4 with base pose (part coords) and tool frame.
+        part: the part mesh in part coordinates, mm (after scale and pose), or None.
+        confinement: the ``hrsa_cam.confinement.Confinement`` built from the spec (the part
+            included if ``include_part``).
+        max_dof: the confinement's cap on the strategy (2, 4 or 6).
+        tolerances: job-wide tolerances; :meth:`tolerances_for` applies an operation's overrides.
+        operations: the operation specs, in order.
+        feed_mm_s: feed along cutting passes. safe_standoff_mm: approach/retract standoff.
+        warnings: one-line warnings found while loading (non-watertight meshes).
+    """
+
+    name: str
+    path: Path
+    sha256: str
+    spec: JobSpec
+    robot: Robot
+    part: trimesh.Trimesh | None
+    confinement: Any
+    max_dof: int
+    tolerances: Tolerances
+    operations: tuple[Any, ...]
+    feed_mm_s: float
+    safe_standoff_mm: float
+    warnings: tuple[str, ...] = ()
+
+    def tolerances_for(self, op: Any) -> Tolerances:
+        """The tolerances of one operation (job-wide values with its overrides)."""
+        return Tolerances.from_spec(self.spec.tolerances, op.tolerances)
+
+    def hold(self, op: Any) -> np.ndarray:
+        """``(6,)`` held joints of an operation, rad."""
+        return np.deg2rad(np.asarray(op.hold_deg, dtype=float))
+
+
+# --------------------------------------------------------------------------- YAML + errors
+
+
+def _node_at(root: yaml.Node | None, loc: Sequence[Any]) -> tuple[yaml.Node | None, bool]:
+    """Follow a pydantic error location through the YAML node tree.
+
+    Returns the deepest node found and whether the whole path resolved. Discriminator tags that
+    pydantic inserts into the location (``operations.0.raster.stepover_mm``) are skipped.
+    """
+    node = root
+    for part in loc:
+        if isinstance(node, yaml.MappingNode):
+            for k, v in node.value:
+                if k.value == str(part):
+                    node = v
+                    break
+            else:
+                tags = {v.value for k, v in node.value if k.value == "type"}
+                if str(part) in tags:
+                    continue
+                return node, False
+        elif isinstance(node, yaml.SequenceNode) and isinstance(part, int):
+            if part >= len(node.value):
+                return node, False
+            node = node.value[part]
+        else:
+            return node, False
+    return node, True
+
+
+def _key_node(root: yaml.Node | None, loc: Sequence[Any]) -> yaml.Node | None:
+    """The key node of the last location element (for unknown keys)."""
+    parent, ok = _node_at(root, loc[:-1])
+    if ok and isinstance(parent, yaml.MappingNode):
+        for k, _ in parent.value:
+            if k.value == str(loc[-1]):
+                return k
+    return None
+
+
+def _all_field_names() -> set[str]:
+    names: set[str] = set()
+    stack: list[type[BaseModel]] = [JobSpec]
+    seen: set[type] = set()
+    while stack:
+        model = stack.pop()
+        if model in seen:
+            continue
+        seen.add(model)
+        for name, field in model.model_fields.items():
+            names.add(name)
+            for sub in _models_in(field.annotation):
+                stack.append(sub)
+    return names
+
+
+def _models_in(annotation: Any) -> list[type[BaseModel]]:
+    out: list[type[BaseModel]] = []
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    for arg in getattr(annotation, "__args__", ()) or ():
+        out.extend(_models_in(arg))
+    meta = getattr(annotation, "__metadata__", None)
+    if meta is not None:
+        out.extend(_models_in(getattr(annotation, "__origin__", None)))
+    return out
+
+
+def _short(value: Any) -> str:
+    if isinstance(value, dict):
+        return "a mapping"
+    if isinstance(value, list | tuple):
+        return "a list" if len(value) > 4 else repr(list(value))
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _describe(error: dict[str, Any]) -> str:
+    kind, ctx, got = error["type"], error.get("ctx", {}), error.get("input")
+    if kind == "extra_forbidden":
+        key = str(error["loc"][-1])
+        close = difflib.get_close_matches(key, sorted(_all_field_names()), n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        return f"unknown key{hint}"
+    if kind == "missing":
+        return "required key is missing"
+    bounds = {
+        "greater_than": ">",
+        "greater_than_equal": ">=",
+        "less_than": "<",
+        "less_than_equal": "<=",
+    }
+    if kind in bounds:
+        bound = next(iter(ctx.values()))
+        return f"must be {bounds[kind]} {bound:g}, got {_short(got)}"
+    if kind in ("model_type", "model_attributes_type", "dict_type"):
+        return f"expected a mapping, got {_yaml_kind(got)}"
+    if kind in ("tuple_type", "list_type"):
+        return f"expected a list, got {_yaml_kind(got)}"
+    if kind in ("too_short", "too_long"):
+        return f"{error['msg'][0].lower()}{error['msg'][1:]}"
+    if kind == "union_tag_invalid":
+        return f"unknown type {ctx.get('tag')!r}, expected one of {ctx.get('expected_tags')}"
+    if kind == "union_tag_not_found":
+        return "every item needs a 'type' key"
+    if kind == "literal_error":
+        return f"expected {ctx.get('expected')}, got {_short(got)}"
+    if kind in ("float_parsing", "float_type", "int_parsing", "int_type"):
+        return f"expected a number, got {_short(got)}"
+    if kind == "finite_number":
+        return f"must be finite, got {_short(got)}"
+    if kind == "value_error":
+        return str(ctx.get("error", error["msg"]))
+    if kind == "string_pattern_mismatch":
+        return f"must match {ctx.get('pattern')}, got {_short(got)}"
+    msg = error["msg"]
+    return f"{msg[0].lower()}{msg[1:]}, got {_short(got)}"
+
+
+def _yaml_kind(value: Any) -> str:
+    if isinstance(value, list | tuple):
+        return "a list"
+    if isinstance(value, dict):
+        return "a mapping"
+    if value is None:
+        return "nothing (null)"
+    return f"{type(value).__name__} {_short(value)}"
+
+
+def _clean_loc(root: yaml.Node | None, loc: Sequence[Any]) -> list[Any]:
+    """Drop discriminator tags and union member names from a pydantic location."""
+    out: list[Any] = []
+    node = root
+    for part in loc:
+        if isinstance(node, yaml.MappingNode):
+            match = [v for k, v in node.value if k.value == str(part)]
+            if match:
+                out.append(part)
+                node = match[0]
+                continue
+            tags = {v.value for k, v in node.value if k.value == "type"}
+            if str(part) in tags:
+                continue
+            if isinstance(part, str) and (not part.isidentifier() or part[:1].isupper()):
+                continue  # union branch labels such as "tuple[...]" or "JointRangeSpec"
+            out.append(part)
+            node = None
+        elif isinstance(node, yaml.SequenceNode) and isinstance(part, int):
+            out.append(part)
+            node = node.value[part] if part < len(node.value) else None
+        else:
+            if isinstance(part, str) and (not part.isidentifier() or part[:1].isupper()):
+                continue
+            out.append(part)
+            node = None
+    return out
+
+
+def _errors_to_job_error(exc: pydantic.ValidationError, root: yaml.Node, file: str) -> JobError:
+    located = []
+    errors = exc.errors()
+    locs = [tuple(e["loc"]) for e in errors]
+    for error in errors:
+        # A container's error caused by a bad item inside it is noise (an item that failed
+        # validation also makes the list look too short).
+        own = tuple(error["loc"])
+        if any(len(o) > len(own) and o[: len(own)] == own for o in locs):
+            continue
+        loc = _clean_loc(root, error["loc"])
+        if error["type"] == "extra_forbidden":
+            node = _key_node(root, loc)
+        else:
+            node, _ = _node_at(root, loc)
+        line = node.start_mark.line + 1 if node is not None else None
+        located.append((line or 0, ".".join(str(p) for p in loc), _describe(error)))
+    # The first by position in the file is what the user meets first when reading it.
+    located.sort(key=lambda t: t[0])
+    line, key, message = located[0]
+    # Unions report one error per branch; count the distinct places that are wrong.
+    extra = len({(ln, k) for ln, k, _ in located}) - 1
+    if extra > 0:
+        message += f" (and {extra} more {'error' if extra == 1 else 'errors'})"
+    return JobError(message, file=file, key=key or None, line=line or None)
+
+
+def parse_job(text: str, file: str = "<job>") -> tuple[JobSpec, yaml.Node]:
+    """Validate job YAML text. Returns the schema object and the YAML node tree.
+
+    Raises:
+        JobError: empty, malformed YAML, not a mapping, or a schema violation.
+    """
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise JobError(
+            f"malformed YAML: {problem}",
+            file=file,
+            line=mark.line + 1 if mark is not None else None,
+        ) from None
+    if root is None or data is None:
+        raise JobError("the job file is empty", file=file)
+    if not isinstance(data, dict):
+        raise JobError(
+            f"expected a mapping of job keys at the top level, got {_yaml_kind(data)}",
+            file=file,
+            line=root.start_mark.line + 1,
+        )
+    if "version" in data and data["version"] != JOB_VERSION:
+        node, _ = _node_at(root, ["version"])
+        raise JobError(
+            f"this hrsa-cam reads job version {JOB_VERSION}, got {_short(data['version'])}",
+            file=file,
+            key="version",
+            line=node.start_mark.line + 1 if node is not None else None,
+        )
+    try:
+        spec = JobSpec.model_validate(data)
+    except pydantic.ValidationError as exc:
+        raise _errors_to_job_error(exc, root, file) from None
+    _cross_check(spec, root, file)
+    return spec, root
+
+
+def _cross_check(spec: JobSpec, root: yaml.Node, file: str) -> None:
+    """Rules that span sections, reported at the operation they concern."""
+    seen: set[str] = set()
+    for i, op in enumerate(spec.operations):
+        loc = ["operations", i, "name"]
+        if op.name in seen:
+            raise JobError(
+                f"operation names must be unique, {op.name!r} repeats",
+                file=file,
+                key=".".join(map(str, loc)),
+                line=_line(root, loc),
+            )
+        seen.add(op.name)
+        needs_part = op.type != "path" or op.project
+        if spec.part is None and needs_part:
+            raise JobError(
+                f"a {op.type} operation needs the part mesh, and the job has no part section",
+                file=file,
+                key=f"operations.{i}",
+                line=_line(root, ["operations", i]),
+            )
+
+
+def _line(root: yaml.Node, loc: Sequence[Any]) -> int | None:
+    node, _ = _node_at(root, loc)
+    return node.start_mark.line + 1 if node is not None else None
+
+
+def _robot(spec: RobotSpec) -> Robot:
+    lim = spec.joint_limits_deg
+    if isinstance(lim, JointRangeSpec):
+        limits = np.array([lim.qd, lim.qb] * 3, dtype=float)
+    else:
+        limits = np.asarray(lim, dtype=float)
+    limits = np.deg2rad(limits)
+    # Degrees written as 90 round-trip to pi/2 plus an ulp; the model's range is closed.
+    limits = np.clip(limits, -JOINT_LIMIT_RAD, JOINT_LIMIT_RAD)
+    motion = spec.limits
+    return Robot(
+        lengths=np.asarray(spec.lengths_mm, dtype=float),
+        joint_limits=limits,
+        base=spec.base.matrix(),
+        tool=tool_frame(spec.tool.offset_mm, spec.tool.axis),
+        body_radius=np.broadcast_to(np.asarray(spec.body_radius_mm, dtype=float), (3,)),
+        vel_limit=np.deg2rad(np.broadcast_to(np.asarray(motion.vel_deg_s, float), (6,))),
+        acc_limit=np.deg2rad(np.broadcast_to(np.asarray(motion.acc_deg_s2, float), (6,))),
+        jerk_limit=np.deg2rad(np.broadcast_to(np.asarray(motion.jerk_deg_s3, float), (6,))),
+    )
+
+
+def _mesh(spec: PartSpec, base_dir: Path, file: str, root: yaml.Node, loc: list) -> trimesh.Trimesh:
+    try:
+        return load_mesh(base_dir / spec.mesh, scale=spec.factor(), pose=spec.pose.matrix())
+    except MeshError as exc:
+        reason = str(exc).split(": ", 1)[-1]
+        raise JobError(
+            f"{spec.mesh}: {reason}", file=file, key=".".join(map(str, loc)), line=_line(root, loc)
+        ) from None
+
+
+def _confinement(spec: JobSpec, part, base_dir: Path, file: str, root: yaml.Node, warn: list):
+    from . import confinement as conf  # the clearance geometry lives there
+
+    keep: list[Any] = []
+    cs = spec.confinement
+    for i, ko in enumerate(cs.keep_out):
+        if isinstance(ko, BoxSpec):
+            R = Rotation.from_euler("xyz", ko.rpy_deg, degrees=True).as_matrix()
+            keep.append(conf.Box(np.array(ko.center_mm), np.array(ko.size_mm), R))
+        elif isinstance(ko, CylinderSpec):
+            keep.append(conf.Cylinder(np.array(ko.p0_mm), np.array(ko.p1_mm), ko.radius_mm))
+        elif isinstance(ko, BoreSpec):
+            keep.append(conf.Bore(np.array(ko.p0_mm), np.array(ko.p1_mm), ko.radius_mm))
+        else:
+            loc = ["confinement", "keep_out", i, "mesh"]
+            mesh = _mesh(ko, base_dir, file, root, loc)
+            w = watertight_warning(mesh, f"{file}: confinement.keep_out.{i}.mesh")
+            if w:
+                warn.append(w)
+            keep.append(conf.MeshKeepOut(mesh))
+    if part is not None and cs.include_part:
+        w = watertight_warning(part, f"{file}: part.mesh")
+        if w:
+            warn.append(w)
+        keep.append(conf.MeshKeepOut(part))
+    return conf.Confinement(
+        keep_outs=tuple(keep), clearance_mm=cs.clearance_mm, tip_exempt_mm=cs.tip_exempt_mm
+    )
+
+
+def load_job(path: str | os.PathLike) -> Job:
+    """Read, validate and build a job: robot, part mesh (mm, part coords), confinement.
+
+    Raises:
+        JobError: the file is missing, empty, malformed, violates the schema, or names a mesh
+            that cannot be loaded. The message is one line: ``file:line: key: what``.
+    """
+    path = Path(path)
+    file = str(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise JobError("no such job file", file=file) from None
+    except OSError as exc:
+        raise JobError(f"cannot read the job file ({exc.strerror})", file=file) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise JobError("the job file is not UTF-8 text", file=file) from None
+    spec, root = parse_job(text, file)
+    base_dir = path.parent
+    warn: list[str] = []
+    part = None
+    if spec.part is not None:
+        part = _mesh(spec.part, base_dir, file, root, ["part", "mesh"])
+    try:
+        robot = _robot(spec.robot)
+    except InputError as exc:
+        raise JobError(str(exc), file=file, key="robot", line=_line(root, ["robot"])) from None
+    confinement = _confinement(spec, part, base_dir, file, root, warn)
+    return Job(
+        name=spec.name,
+        path=path,
+        sha256=hashlib.sha256(raw).hexdigest(),
+        spec=spec,
+        robot=robot,
+        part=part,
+        confinement=confinement,
+        max_dof=int(spec.confinement.max_dof),
+        tolerances=Tolerances.from_spec(spec.tolerances),
+        operations=tuple(spec.operations),
+        feed_mm_s=float(spec.feed_mm_s),
+        safe_standoff_mm=float(spec.safe_standoff_mm),
+        warnings=tuple(warn),
+    )

@@ -1,0 +1,142 @@
+"""Part meshes: loading with clear errors, and surface normals at points on the surface.
+
+Meshes come in through trimesh (STL, OBJ, PLY). trimesh returns an empty mesh, without a word,
+for an empty file or a file that holds no triangles; :func:`load_mesh` turns those, and meshes
+with no area or no extent, into a :class:`~hrsa_cam.exceptions.MeshError` naming the file.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from .exceptions import MeshError
+
+__all__ = [
+    "MESH_SUFFIXES",
+    "load_mesh",
+    "surface_normals",
+    "transform_mesh",
+    "watertight_warning",
+]
+
+#: File types accepted for part and keep-out meshes.
+MESH_SUFFIXES: tuple[str, ...] = (".stl", ".obj", ".ply")
+
+#: Beyond this angle between an interpolated vertex normal and its face normal, the face sits on
+#: a crease (a machined edge) and its own normal is used: smoothing across a 90 deg edge would
+#: tilt the tool by 45 deg. rad.
+CREASE_ANGLE_RAD: float = np.deg2rad(30.0)
+
+#: Faces with less area than this fraction of the mean face area count as slivers, mm^2 / mm^2.
+_SLIVER_FRACTION = 1e-12
+
+
+def load_mesh(
+    path: str | os.PathLike, *, scale: float = 1.0, pose: np.ndarray | None = None
+) -> trimesh.Trimesh:
+    """Load a triangle mesh, scale it, then move it by ``pose``.
+
+    Args:
+        path: an STL, OBJ or PLY file.
+        scale: factor applied to the stored coordinates (25.4 for a mesh in inches), > 0.
+        pose: optional ``(4, 4)`` rigid transform applied after scaling, mm.
+
+    Returns:
+        A ``trimesh.Trimesh`` in mm, with merged vertices and without degenerate faces.
+
+    Raises:
+        MeshError: the file is missing, empty, of an unknown type, holds no triangles, or the
+            triangles have no area or no extent.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MeshError("no such mesh file", where=str(path))
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise MeshError(
+            f"expected a mesh file ({', '.join(MESH_SUFFIXES)}), got {path.suffix or 'no suffix'}",
+            where=str(path),
+        )
+    if path.stat().st_size == 0:
+        raise MeshError("the file is empty", where=str(path))
+    if not np.isfinite(scale) or scale <= 0:
+        raise MeshError(f"scale must be > 0, got {scale}", where=str(path))
+    try:
+        mesh = trimesh.load_mesh(str(path), process=True)
+    except Exception as exc:  # trimesh raises many kinds on garbage; all mean "not a mesh"
+        reason = f"cannot be read as a mesh ({type(exc).__name__})"
+        raise MeshError(reason, where=str(path)) from exc
+    if isinstance(mesh, trimesh.Scene):
+        geoms = [g for g in mesh.geometry.values() if isinstance(g, trimesh.Trimesh)]
+        mesh = trimesh.util.concatenate(geoms) if geoms else trimesh.Trimesh()
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise MeshError("holds no triangles: not a mesh file?", where=str(path))
+    return _checked(transform_mesh(mesh, scale=scale, pose=pose), str(path))
+
+
+def transform_mesh(
+    mesh: trimesh.Trimesh, *, scale: float = 1.0, pose: np.ndarray | None = None
+) -> trimesh.Trimesh:
+    """A scaled (about the origin), then posed copy of ``mesh``."""
+    out = mesh.copy()
+    if scale != 1.0:
+        out.apply_scale(float(scale))
+    if pose is not None:
+        out.apply_transform(np.asarray(pose, dtype=float))
+    return out
+
+
+def _checked(mesh: trimesh.Trimesh, where: str) -> trimesh.Trimesh:
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise MeshError("vertices hold NaN or infinity", where=where)
+    areas = mesh.area_faces
+    keep = areas > _SLIVER_FRACTION * max(float(areas.mean()), np.finfo(float).tiny)
+    if not np.any(keep) or mesh.area <= 0:
+        raise MeshError("degenerate mesh: the triangles have no area", where=where)
+    if not np.all(keep):
+        mesh.update_faces(keep)
+        mesh.remove_unreferenced_vertices()
+    extents = mesh.extents
+    if np.count_nonzero(extents > 1e-9 * max(float(extents.max()), 1e-300)) < 2:
+        raise MeshError(f"degenerate mesh: extents {extents.tolist()} mm", where=where)
+    return mesh
+
+
+def watertight_warning(mesh: trimesh.Trimesh, where: str) -> str | None:
+    """A one-line warning if ``mesh`` is not watertight (its inside is then ill-defined), else
+    None. It matters where the mesh is used as keep-out geometry."""
+    if mesh.is_watertight:
+        return None
+    return (
+        f"warning: {where}: mesh is not watertight; its inside is ill-defined, so clearance "
+        "to it is only as good as its surface"
+    )
+
+
+def surface_normals(
+    mesh: trimesh.Trimesh, points: np.ndarray, faces: np.ndarray, *, smooth: bool = True
+) -> np.ndarray:
+    """Outward unit normals at points on given faces: ``(N, 3), (N,) -> (N, 3)``.
+
+    With ``smooth``, the vertex normals of the face are interpolated with the point's
+    barycentric coordinates, so that the tool axis on a faceted curved surface turns gradually
+    instead of jumping at every edge. Where that normal leaves the face normal by more than
+    ``CREASE_ANGLE_RAD`` (the face borders a sharp edge), the face normal is kept.
+    """
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1)
+    face_n = mesh.face_normals[faces]
+    if not smooth or len(faces) == 0:
+        return face_n.copy()
+    tri = mesh.triangles[faces]
+    bary = trimesh.triangles.points_to_barycentric(tri, points)
+    vn = mesh.vertex_normals[mesh.faces[faces]]  # (N, 3 vertices, 3)
+    n = np.einsum("nv,nvi->ni", bary, vn)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.divide(n, norm, out=face_n.copy(), where=norm > 1e-12)
+    crease = np.einsum("ni,ni->n", n, face_n) < np.cos(CREASE_ANGLE_RAD)
+    n[crease] = face_n[crease]
+    return n

@@ -1,0 +1,502 @@
+"""Tool paths: operations of a job turned into tool-tip targets and tool axes on the part.
+
+Conventions (docs/design.md):
+
+- The tool axis (tool z) points from the arm INTO the part. On a surface with outward normal
+  ``n`` the nominal axis is ``-n``. ``lead_deg`` tilts it toward the feed direction ``f`` first
+  (a rotation about the side direction), then ``tilt_deg`` rotates it about ``f``, positive
+  toward the side ``s = n x f`` (left of the feed, seen from outside the part):
+  ``a = sin(lead) f + cos(lead) (cos(tilt) (-n) + sin(tilt) s)``.
+- A ball end's tip target is the ball centre, ``surface point + radius * n``. Other tools put
+  the tip on the surface point.
+- Approach and retract points stand off by the safe standoff along ``-axis`` from the first and
+  last point of each pass. The link between passes is a joint-space move from one retract point
+  to the next approach point, both at standoff, so no separate LINK points are emitted.
+- For ``inspect``, ``positions`` are the points looked at (on the surface), not tip targets:
+  the tip is wherever the solve puts it, within ``standoff_range`` along the axis.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+import trimesh
+
+from .exceptions import InputError
+from .mesh import surface_normals
+
+__all__ = [
+    "PointKind",
+    "ToolPath",
+    "build",
+    "orient",
+    "pose_frames",
+    "resample_polyline",
+]
+
+
+class PointKind(IntEnum):
+    """What a tool-path point is for."""
+
+    CUT = 0  # on the surface, in a pass, at the feed; timed without stops
+    APPROACH = 1  # from standoff to the first point of a pass
+    RETRACT = 2  # from the last point of a pass to standoff
+    LINK = 3  # between passes, at standoff (point-to-point in joint space)
+    INSPECT = 4  # an inspection station (dwell), aim + standoff
+
+
+@dataclass(frozen=True, eq=False)
+class ToolPath:
+    """Targets of one operation, in part coordinates.
+
+    Attributes:
+        positions: ``(N, 3)`` tool-tip targets, mm (for INSPECT: the points looked at).
+        axes: ``(N, 3)`` unit tool axes, pointing from the arm into the part.
+        kinds: ``(N,)`` int8 :class:`PointKind`.
+        passes: ``(N,)`` int32 index of the continuous pass a point belongs to.
+        normals: ``(N, 3)`` outward surface normal at the point, zeros off the surface.
+        touching: ``(N,)`` bool, the tool touches the part (tip exempt from clearance).
+        axis_tol: ``(N,)`` allowed tool-axis (or aim) angle error, rad.
+        standoff_range: ``(N, 2)`` mm for inspect points, else None.
+    """
+
+    positions: np.ndarray
+    axes: np.ndarray
+    kinds: np.ndarray
+    passes: np.ndarray
+    normals: np.ndarray
+    touching: np.ndarray
+    axis_tol: np.ndarray
+    standoff_range: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.positions)
+        for name in ("axes", "kinds", "passes", "normals", "touching", "axis_tol"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"ToolPath.{name} has {len(getattr(self, name))} rows, not {n}")
+        for name in ("positions", "axes", "kinds", "passes", "normals", "touching", "axis_tol"):
+            getattr(self, name).setflags(write=False)
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+    def poses(self) -> np.ndarray:
+        """``(N, 4, 4)`` tool poses with z = axis and origin = position (roll arbitrary)."""
+        return pose_frames(self.positions, self.axes)
+
+
+def pose_frames(positions: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """Frames with origin ``positions (N, 3)`` and z ``axes (N, 3)``: ``(N, 4, 4)``.
+
+    The x axis is part x made orthogonal to z (part y where z is within 25 deg of x), so the
+    roll is deterministic; tasks that ignore roll ("axis", "aim") do not depend on it.
+    """
+    z = _unit_rows(np.asarray(axes, dtype=float))
+    ref = np.where(np.abs(z[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    x = _unit_rows(ref - z * np.einsum("ni,ni->n", ref, z)[:, None])
+    T = np.zeros((len(z), 4, 4))
+    T[:, :3, 0], T[:, :3, 1], T[:, :3, 2] = x, np.cross(z, x), z
+    T[:, :3, 3] = positions
+    T[:, 3, 3] = 1.0
+    return T
+
+
+def _unit_rows(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(n > 0, n, 1.0)
+
+
+def _unit(v: Any) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    return a / np.linalg.norm(a)
+
+
+def _perp_basis(d: np.ndarray, angle: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Unit ``u, v`` spanning the plane normal to ``d``: ``u`` is part x projected (part y if
+    ``d`` is near x), rotated by ``angle`` about ``d``; ``v = d x u``."""
+    ref = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u0 = _unit(ref - d * (ref @ d))
+    v0 = np.cross(d, u0)
+    u = math.cos(angle) * u0 + math.sin(angle) * v0
+    return u, np.cross(d, u)
+
+
+def orient(
+    normals: np.ndarray, feed: np.ndarray, lead: float = 0.0, tilt: float = 0.0
+) -> np.ndarray:
+    """Tool axes from outward normals and feed directions, with lead then tilt (rad).
+
+    Args:
+        normals: ``(N, 3)`` unit outward normals. feed: ``(N, 3)`` feed directions (projected
+            onto the tangent plane here; a feed along the normal falls back to any tangent).
+
+    Returns:
+        ``(N, 3)`` unit axes ``sin(lead) f + cos(lead) (cos(tilt) (-n) + sin(tilt) (n x f))``.
+    """
+    n = _unit_rows(np.asarray(normals, dtype=float))
+    f = np.asarray(feed, dtype=float)
+    f = f - n * np.einsum("ni,ni->n", f, n)[:, None]
+    bad = np.linalg.norm(f, axis=1) < 1e-9
+    if np.any(bad):
+        ref = np.where(np.abs(n[bad, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+        f[bad] = ref - n[bad] * np.einsum("ni,ni->n", ref, n[bad])[:, None]
+    f = _unit_rows(f)
+    s = np.cross(n, f)
+    return _unit_rows(
+        math.sin(lead) * f + math.cos(lead) * (math.cos(tilt) * -n + math.sin(tilt) * s)
+    )
+
+
+def resample_polyline(points: np.ndarray, interval: float) -> tuple[np.ndarray, np.ndarray]:
+    """Resample a polyline ``(M, 3)`` evenly, spacing at most ``interval`` mm, ends kept.
+
+    Returns ``(samples (K, 3), segment (K,))``: the points and the index of the input segment
+    each lies on (for carrying per-segment data such as the face it crosses).
+    """
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    total = s[-1]
+    if total <= 0:
+        return points[:1].copy(), np.zeros(1, dtype=np.int64)
+    k = max(1, math.ceil(total / interval - 1e-9))
+    t = np.linspace(0.0, total, k + 1)
+    out = np.stack([np.interp(t, s, points[:, i]) for i in range(3)], axis=1)
+    idx = np.clip(np.searchsorted(s, t, side="right") - 1, 0, len(seg) - 1)
+    return out, idx
+
+
+def _tangents(points: np.ndarray, passes: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Feed directions along each pass: central differences, one-sided at pass ends."""
+    nxt = np.roll(points, -1, axis=0)
+    prv = np.roll(points, 1, axis=0)
+    same_next = np.roll(passes, -1) == passes
+    same_prev = np.roll(passes, 1) == passes
+    same_next[-1] = False
+    same_prev[0] = False
+    ahead = np.where(same_next[:, None], nxt, points)
+    behind = np.where(same_prev[:, None], prv, points)
+    t = ahead - behind
+    lone = np.linalg.norm(t, axis=1) < 1e-12
+    t[lone] = fallback
+    return _unit_rows(t)
+
+
+# --------------------------------------------------------------------------- assembly
+
+
+@dataclass(frozen=True)
+class _Context:
+    mesh: trimesh.Trimesh | None
+    ball_radius: float
+    standoff: float
+    axis_tol: float
+    lead: float
+    tilt: float
+    fixed_axis: np.ndarray | None
+
+
+def _context(op: Any, job: Any) -> _Context:
+    tool = job.spec.robot.tool
+    tol = job.tolerances_for(op)
+    fixed = None if op.axis.mode == "normal" else _unit(op.axis.direction)
+    return _Context(
+        mesh=job.part,
+        ball_radius=float(tool.radius_mm) if tool.type == "ball" else 0.0,
+        standoff=float(op.standoff_mm or job.safe_standoff_mm),
+        axis_tol=tol.axis_rad,
+        lead=math.radians(op.axis.lead_deg),
+        tilt=math.radians(op.axis.tilt_deg),
+        fixed_axis=fixed,
+    )
+
+
+def _cut_path(
+    ctx: _Context,
+    surface: np.ndarray,
+    normals: np.ndarray,
+    passes: np.ndarray,
+    feed_fallback: np.ndarray,
+    touching: bool,
+    approach: bool = True,
+) -> ToolPath:
+    """Cut points on the surface -> ToolPath with tip offsets, axes, approach and retract."""
+    feed = _tangents(surface, passes, feed_fallback)
+    if ctx.fixed_axis is not None:
+        axes = np.broadcast_to(ctx.fixed_axis, surface.shape).copy()
+    else:
+        axes = orient(normals, feed, ctx.lead, ctx.tilt)
+    tips = surface + ctx.ball_radius * normals
+    n = len(tips)
+    kinds = np.full(n, PointKind.CUT, dtype=np.int8)
+    touch = np.full(n, touching)
+    if approach and n:
+        first = np.flatnonzero(np.r_[True, passes[1:] != passes[:-1]])
+        last = np.r_[first[1:] - 1, n - 1]
+        # Insert approach before each pass's first point and retract after its last.
+        order = np.concatenate([np.arange(n) * 2 + 1, first * 2, last * 2 + 2])
+        kind = np.concatenate(
+            [kinds, np.full(len(first), PointKind.APPROACH), np.full(len(last), PointKind.RETRACT)]
+        ).astype(np.int8)
+        src = np.concatenate([np.arange(n), first, last])
+        up = np.concatenate([np.zeros(n), np.full(len(first) + len(last), ctx.standoff)])
+        perm = np.argsort(order, kind="stable")
+        src, kind, up = src[perm], kind[perm], up[perm]
+        on = kind == PointKind.CUT
+        tips = tips[src] - up[:, None] * axes[src]
+        axes, kinds = axes[src], kind
+        normals = np.where(on[:, None], normals[src], 0.0)
+        passes = passes[src]
+        touch = touch[src] & on
+    return ToolPath(
+        positions=np.ascontiguousarray(tips),
+        axes=np.ascontiguousarray(axes),
+        kinds=kinds,
+        passes=passes.astype(np.int32),
+        normals=np.ascontiguousarray(normals),
+        touching=touch,
+        axis_tol=np.full(len(tips), ctx.axis_tol),
+    )
+
+
+def _project(mesh: trimesh.Trimesh, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closest surface points and smoothed normals: ``(N, 3) -> (N, 3), (N, 3)``."""
+    closest, _, tri = trimesh.proximity.closest_point(mesh, points)
+    return closest, surface_normals(mesh, closest, tri)
+
+
+# --------------------------------------------------------------------------- strategies
+
+
+def raster(op: Any, job: Any) -> ToolPath:
+    """Zig-zag passes: a grid on the region's plane, cast along ``ray_direction`` onto the part.
+
+    Passes run along the pattern direction (part x projected on the region plane, rotated by
+    ``pattern_angle_deg`` about the ray direction), ``stepover_mm`` apart, sampled at most
+    ``sample_interval_mm`` apart. A line is split into separate passes where rays miss the part
+    or meet it from behind (a surface facing away from the arm).
+    """
+    ctx = _context(op, job)
+    mesh = ctx.mesh
+    reg = op.region
+    d = _unit(reg.ray_direction)
+    u, v = _perp_basis(d, math.radians(op.pattern_angle_deg))
+    length, width = reg.size_mm
+    n_along = max(1, math.ceil(length / op.sample_interval_mm - 1e-9)) + 1
+    n_lines = math.floor(width / op.stepover_mm + 1e-9) + 1
+    s = np.linspace(-length / 2, length / 2, n_along)
+    o = (np.arange(n_lines) - (n_lines - 1) / 2) * op.stepover_mm
+    S = np.broadcast_to(s, (n_lines, n_along)).copy()
+    if op.zigzag:
+        S[1::2] = S[1::2, ::-1]
+    off = np.broadcast_to(o[:, None], S.shape)
+    center = np.asarray(reg.center_mm, dtype=float)
+    grid = center + S[..., None] * u + off[..., None] * v
+    # Start every ray outside the part's bounding sphere so the first hit is the outer skin.
+    back = float(np.linalg.norm(center - mesh.bounding_sphere.primitive.center)) + float(
+        mesh.bounding_sphere.primitive.radius
+    )
+    origins = grid.reshape(-1, 3) - (back + 1.0) * d
+    dirs = np.broadcast_to(d, origins.shape)
+    loc, ray, tri = mesh.ray.intersects_location(origins, dirs, multiple_hits=False)
+    hit = np.zeros(len(origins), dtype=bool)
+    point = np.zeros_like(origins)
+    face = np.zeros(len(origins), dtype=np.int64)
+    hit[ray], point[ray], face[ray] = True, loc, tri
+    normal = np.zeros_like(origins)
+    normal[hit] = surface_normals(mesh, point[hit], face[hit])
+    hit &= np.einsum("ni,i->n", normal, d) < -1e-6
+    if not np.any(hit):
+        raise InputError(
+            "the raster region does not meet the part along ray_direction",
+            where=f"operations.{op.name}.region",
+        )
+    # Passes: runs of consecutive hits within one grid line.
+    line = np.repeat(np.arange(n_lines), n_along)
+    brk = np.r_[True, (line[1:] != line[:-1]) | ~hit[:-1]]
+    pass_id = np.cumsum(brk & hit) - 1
+    keep = hit
+    sign = np.where(np.arange(n_lines) % 2 == 1, -1.0, 1.0) if op.zigzag else np.ones(n_lines)
+    fallback = sign[line[keep]][:, None] * u
+    passes = np.unique(pass_id[keep], return_inverse=True)[1]
+    return _cut_path(ctx, point[keep], normal[keep], passes, fallback, touching=True)
+
+
+def _chain_segments(segments: np.ndarray) -> list[np.ndarray]:
+    """Order plane-section segments ``(E, 2, 3)`` into polylines of segment indices.
+
+    Endpoints are merged on a grid fine enough not to join distinct curves. The walk visits each
+    segment once; it is per segment, not per point, and the topology needs it.
+    """
+    pts = segments.reshape(-1, 3)
+    scale = max(float(np.ptp(pts, axis=0).max()), 1e-9)
+    key = np.round(pts / (scale * 1e-9)).astype(np.int64)
+    _, vid = np.unique(key, axis=0, return_inverse=True)
+    vid = vid.reshape(-1, 2)
+    ok = vid[:, 0] != vid[:, 1]
+    n_v = int(vid.max()) + 1
+    inc: list[list[int]] = [[] for _ in range(n_v)]
+    for e in np.flatnonzero(ok):
+        inc[vid[e, 0]].append(int(e))
+        inc[vid[e, 1]].append(int(e))
+    used = ~ok
+    chains: list[np.ndarray] = []
+    # Start open chains at their ends, then closed loops anywhere.
+    starts = [v for v in range(n_v) if len(inc[v]) == 1] + list(range(n_v))
+    for v0 in starts:
+        free = [e for e in inc[v0] if not used[e]]
+        if not free:
+            continue
+        chain, v, e = [], v0, free[0]
+        while e is not None:
+            used[e] = True
+            chain.append((e, vid[e, 0] == v))
+            v = vid[e, 1] if vid[e, 0] == v else vid[e, 0]
+            nxt = [x for x in inc[v] if not used[x]]
+            e = nxt[0] if nxt else None
+        chains.append(np.array([(c if fwd else ~c) for c, fwd in chain], dtype=np.int64))
+    return chains
+
+
+def contour(op: Any, job: Any) -> ToolPath:
+    """Waterline loops: sections of the part by planes normal to ``plane_normal``.
+
+    Each section curve is one pass, resampled at ``sample_interval_mm``, run ``ccw`` or ``cw``
+    about the plane normal, starting at its point farthest along the region's reference
+    direction (part x projected), so the output does not depend on trimesh's segment order.
+    """
+    ctx = _context(op, job)
+    mesh = ctx.mesh
+    nz = _unit(op.plane_normal)
+    levels = op.levels()
+    lines, _, faces = trimesh.intersections.mesh_multiplane(
+        mesh, plane_origin=np.zeros(3), plane_normal=nz, heights=levels
+    )
+    u, _ = _perp_basis(nz)
+    pts_all, faces_all, pass_all = [], [], []
+    n_pass = 0
+    for segs, fcs in zip(lines, faces, strict=True):
+        if len(segs) == 0:
+            continue
+        for chain in _chain_segments(np.asarray(segs)):
+            fwd = chain >= 0
+            idx = np.where(fwd, chain, ~chain)
+            a = np.where(fwd[:, None], segs[idx, 0], segs[idx, 1])
+            b = np.where(fwd[:, None], segs[idx, 1], segs[idx, 0])
+            poly = np.vstack([a, b[-1:]])
+            closed = np.linalg.norm(poly[0] - poly[-1]) < 1e-6 * max(1.0, mesh.scale)
+            # Signed area about nz decides the running direction.
+            rel = poly - poly.mean(axis=0)
+            area = 0.5 * np.sum(np.cross(rel[:-1], rel[1:]) @ nz)
+            want_ccw = op.direction == "ccw"
+            seg_faces = np.asarray(fcs)[idx]
+            if (area > 0) != want_ccw:
+                poly, seg_faces = poly[::-1], seg_faces[::-1]
+            if closed:
+                start = int(np.argmax(poly[:-1] @ u))
+                poly = np.vstack([np.roll(poly[:-1], -start, axis=0), poly[start : start + 1]])
+                seg_faces = np.roll(seg_faces, -start)
+            samples, seg = resample_polyline(poly, op.sample_interval_mm)
+            pts_all.append(samples)
+            faces_all.append(seg_faces[seg])
+            pass_all.append(np.full(len(samples), n_pass))
+            n_pass += 1
+    if not pts_all:
+        raise InputError(
+            f"no contour plane at {levels.tolist()} mm along {list(op.plane_normal)} "
+            "meets the part",
+            where=f"operations.{op.name}",
+        )
+    pts = np.vstack(pts_all)
+    fcs = np.concatenate(faces_all)
+    normals = surface_normals(mesh, pts, fcs)
+    passes = np.concatenate(pass_all)
+    return _cut_path(ctx, pts, normals, passes, np.broadcast_to(u, pts.shape), touching=True)
+
+
+def points(op: Any, job: Any) -> ToolPath:
+    """Explicit spots, each its own pass: approach, the spot, retract.
+
+    Spots are snapped to the closest surface point with ``project``. With no feed direction at a
+    spot, lead and tilt are taken relative to part x projected onto the tangent plane.
+    """
+    ctx = _context(op, job)
+    spots = np.asarray(op.spots_mm, dtype=float)
+    if op.project:
+        surface, normals = _project(ctx.mesh, spots)
+    else:
+        surface = spots
+        if ctx.fixed_axis is None:
+            raise InputError("axis mode normal needs project: true", where=f"operations.{op.name}")
+        normals = -np.broadcast_to(ctx.fixed_axis, spots.shape)
+    passes = np.arange(len(spots))
+    return _cut_path(ctx, surface, normals, passes, np.array([1.0, 0.0, 0.0]), touching=op.project)
+
+
+def path(op: Any, job: Any) -> ToolPath:
+    """An explicit polyline, resampled segment by segment (corners kept), one pass.
+
+    With ``project: false`` it runs in free space (the paper's Fig. 8 line) with a fixed axis:
+    normals are then zero and the tool is not touching.
+    """
+    ctx = _context(op, job)
+    poly = np.asarray(op.points_mm, dtype=float)
+    # Keep the given vertices exactly: resample each segment on its own.
+    parts = [
+        resample_polyline(poly[i : i + 2], op.sample_interval_mm)[0] for i in range(len(poly) - 1)
+    ]
+    samples = np.vstack([parts[0]] + [p[1:] for p in parts[1:]])
+    if op.project:
+        surface, normals = _project(ctx.mesh, samples)
+    else:
+        surface, normals = samples, np.zeros_like(samples)
+    passes = np.zeros(len(surface), dtype=np.int64)
+    feed0 = _unit(poly[-1] - poly[0]) if np.linalg.norm(poly[-1] - poly[0]) > 0 else [1, 0, 0]
+    # Off the surface the normals are zero, so a ball centre is not offset: tips are as given.
+    return _cut_path(ctx, surface, normals, passes, np.asarray(feed0), op.project, op.approach)
+
+
+def inspect(op: Any, job: Any) -> ToolPath:
+    """Inspection stations: the tool axis must pass through each target, from a standoff in
+    ``standoff_range_mm``. The nominal axis is ``-n`` (or the fixed direction)."""
+    ctx = _context(op, job)
+    targets = np.asarray(op.targets_mm, dtype=float)
+    if op.project:
+        surface, normals = _project(ctx.mesh, targets)
+    else:
+        surface, normals = targets, np.zeros_like(targets)
+    if ctx.fixed_axis is not None:
+        axes = np.broadcast_to(ctx.fixed_axis, surface.shape).copy()
+    else:
+        if not op.project:
+            raise InputError("axis mode normal needs project: true", where=f"operations.{op.name}")
+        axes = -normals
+    n = len(surface)
+    lo, hi = op.standoff_range_mm
+    return ToolPath(
+        positions=surface,
+        axes=_unit_rows(axes),
+        kinds=np.full(n, PointKind.INSPECT, dtype=np.int8),
+        passes=np.arange(n, dtype=np.int32),
+        normals=normals,
+        touching=np.zeros(n, dtype=bool),
+        axis_tol=np.full(n, ctx.axis_tol),
+        standoff_range=np.tile([float(lo), float(hi)], (n, 1)),
+    )
+
+
+_BUILDERS = {
+    "raster": raster,
+    "contour": contour,
+    "points": points,
+    "path": path,
+    "inspect": inspect,
+}
+
+
+def build(op: Any, job: Any) -> ToolPath:
+    """The tool path of one operation of ``job`` (a :class:`hrsa_cam.job.Job`)."""
+    return _BUILDERS[op.type](op, job)
