@@ -1,0 +1,910 @@
+"""Inverse kinematics of stage 4: exact, batched, robust solvers (and a door to the paper's).
+
+Every solver here works in the bending vector ``w = (u1, v1, u2, v2, u3, v3)`` (see
+:mod:`hrsa_cam.kinematics`), where the section transform is smooth through a straight section
+and the ``|qb| <= pi/2`` limit is a disc. The numerical core is a batched Levenberg-Marquardt
+iteration with per-target damping, steps projected back into the joint limits, deterministic
+multi-start, and iteration only on the not-yet-converged targets.
+
+The returned errors are never the solver's residual: they come from an independent
+:func:`hrsa_cam.kinematics.forward` of the returned joints, and ``success`` is decided from them.
+
+Tasks (what must match; ``F = forward(q) @ tool`` is the tool frame, ``T`` the target):
+
+- ``"pose"``: the whole frame. ``angle_error`` is the rotation angle of ``T_R^T F_R``.
+- ``"axis"``: tool-tip position and tool axis (z), roll free. ``angle_error``: angle of the axes.
+- ``"position"``: tool-tip position only. ``angle_error`` is, for information, the angle between
+  the tool axis and the target's z; success is judged on position only.
+- ``"aim"``: the tool axis line must pass through the target's position, in front of the tip
+  (inspection). ``position_error``: distance of the point from the axis line; ``angle_error``:
+  angle between the axis and the direction from the tip to the point; ``standoff``: the signed
+  distance from the tip to the point along the axis, mm.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Literal
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import kinematics as kin
+from .constants import (
+    DEFAULT_ANGLE_TOL_RAD,
+    DEFAULT_JOINT_LIMITS_RAD,
+    DEFAULT_LENGTHS_MM,
+    DEFAULT_POSITION_TOL_MM,
+)
+from .exceptions import InputError, NonFiniteError, NotRigidError, ShapeError
+
+ArrayLike = np.typing.ArrayLike
+Task = Literal["pose", "axis", "position", "aim"]
+Method = Literal["exact", "paper"]
+
+__all__ = [
+    "IKResult",
+    "IKStatus",
+    "check_targets",
+    "solve",
+]
+
+#: Orthonormality tolerance for target rotations (``|R^T R - I|`` entries), dimensionless.
+RIGID_TOL: float = 1e-6
+#: Fixed seed of the deterministic restart table.
+RESTART_RNG_SEED: int = 20240603
+#: Internal stopping point as a fraction of the user tolerance: the iteration runs on until
+#: the errors are this far inside the tolerance, so that the independent FK check has margin.
+_INNER_FRACTION = 1e-3
+#: A straight step of the arm toward the axis-task / aim seed: the fraction of the target
+#: tip distance used to place a virtual "bend point" (see :func:`_cold_seeds`).
+_LAMBDA0 = 1e-3
+_LAMBDA_DOWN = 10.0
+#: Weighted squared residual below which the Jacobian is no longer re-evaluated (mm^2).
+_CHORD_BELOW = 0.0
+#: Iterations given to each deterministic start before moving on to the next.
+_FIRST_ITER = 20
+_LAMBDA_MAX = 1e7
+
+
+class IKStatus(IntEnum):
+    """Outcome per target.
+
+    - ``OK``: the independent FK check is within both tolerances (for ``"position"``: position).
+    - ``NOT_CONVERGED``: the iteration budget ran out with the error still decreasing.
+    - ``OFF_REACHABLE_SET``: every start ended at a stationary best fit (or a joint limit) with
+      an error above tolerance: the target is, as far as the search can tell, not reachable.
+    - ``APPROXIMATE``: a paper method that only approximates ran; its error is above tolerance.
+    """
+
+    OK = 0
+    NOT_CONVERGED = 1
+    OFF_REACHABLE_SET = 2
+    APPROXIMATE = 3
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Result of :func:`solve` or :func:`solve_path`; arrays have the targets' batch shape.
+
+    Attributes:
+        q: ``(..., 6)`` joints, rad, within the joint limits; held joints as given.
+        w: ``(..., 6)`` the same configuration as bending vectors, rad (what the time law uses).
+        position_error: ``(...)`` mm, from an independent FK of ``q`` (see the module doc).
+        angle_error: ``(...)`` rad, likewise.
+        success: ``(...)`` bool, the errors within tolerance.
+        status: ``(...)`` int8 :class:`IKStatus` codes.
+        iterations: ``(...)`` int32, solver iterations spent, over all starts.
+        standoff: ``(...)`` mm for ``task="aim"``, NaN otherwise.
+        task, dof, method: what was solved.
+    """
+
+    q: np.ndarray
+    w: np.ndarray
+    position_error: np.ndarray
+    angle_error: np.ndarray
+    success: np.ndarray
+    status: np.ndarray
+    iterations: np.ndarray
+    standoff: np.ndarray
+    task: str
+    dof: int
+    method: str
+
+    @property
+    def success_rate(self) -> float:
+        """Fraction of targets solved (1.0 for an empty batch)."""
+        return float(np.mean(self.success)) if self.success.size else 1.0
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def check_targets(targets: ArrayLike, name: str = "targets") -> np.ndarray:
+    """Validate ``(..., 4, 4)`` rigid transforms (finite, orthonormal, det +1, last row 0001).
+
+    Raises:
+        ShapeError, NonFiniteError, NotRigidError (all :class:`InputError`), naming the first
+        offending index.
+    """
+    try:
+        T = np.asarray(targets, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(
+            f"expected (..., 4, 4) numbers, got {type(targets).__name__}", where=name
+        ) from exc
+    if T.ndim < 2 or T.shape[-2:] != (4, 4):
+        raise ShapeError(f"expected shape (..., 4, 4), got {T.shape}", where=name)
+    bad = ~np.all(np.isfinite(T), axis=(-1, -2))
+    if np.any(bad):
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise NonFiniteError(f"pose {idx} holds NaN or inf", where=name)
+    R = T[..., :3, :3]
+    dev = np.max(np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)), axis=(-1, -2))
+    row = np.max(np.abs(T[..., 3, :] - np.array([0.0, 0.0, 0.0, 1.0])), axis=-1)
+    det = np.linalg.det(R)
+    bad = (dev > RIGID_TOL) | (row > RIGID_TOL) | (det < 0)
+    if np.any(bad):
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise NotRigidError(
+            f"pose {idx} is not a rigid transform (|R^T R - I| = {dev[idx]:.3g}, "
+            f"det R = {det[idx]:.6g}, last row deviation {row[idx]:.3g}; tolerance {RIGID_TOL:g})",
+            where=name,
+            index=idx,
+        )
+    return T
+
+
+def _check_limits(joint_limits: ArrayLike | None) -> np.ndarray:
+    if joint_limits is None:
+        return np.array(DEFAULT_JOINT_LIMITS_RAD, dtype=float)
+    try:
+        lim = np.asarray(joint_limits, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError("expected (6, 2) numbers in rad", where="joint_limits") from exc
+    if lim.shape != (6, 2):
+        raise ShapeError(f"expected shape (6, 2), got {lim.shape}", where="joint_limits")
+    if not np.all(np.isfinite(lim)):
+        raise NonFiniteError("must be finite", where="joint_limits")
+    if np.any(lim[:, 0] > lim[:, 1]):
+        raise InputError("each lower limit must not exceed its upper", where="joint_limits")
+    if np.any(np.abs(lim) > np.pi / 2 + 1e-12):
+        raise InputError("limits must lie within the model's [-pi/2, pi/2]", where="joint_limits")
+    return lim
+
+
+def _check_tool(tool: ArrayLike | None) -> np.ndarray:
+    if tool is None:
+        return np.eye(4)
+    T = check_targets(tool, "tool")
+    if T.shape != (4, 4):
+        raise ShapeError(f"expected shape (4, 4), got {T.shape}", where="tool")
+    return T
+
+
+def _check_dof(dof: int) -> int:
+    if isinstance(dof, bool) or dof not in (2, 4, 6):
+        raise InputError(f"expected 2, 4 or 6, got {dof!r}", where="dof")
+    return int(dof)
+
+
+def _check_hold(hold: ArrayLike | None, limits: np.ndarray, dof: int) -> np.ndarray:
+    if hold is None:
+        h = np.zeros(6)
+    else:
+        try:
+            h = np.array(hold, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise InputError("expected 6 joint values in rad", where="hold") from exc
+        if h.shape != (6,):
+            raise ShapeError(f"expected shape (6,), got {h.shape}", where="hold")
+        if not np.all(np.isfinite(h)):
+            raise NonFiniteError("must be finite", where="hold")
+    held = slice(0, 6 - dof)
+    hh, lo, hi = h[held], limits[held, 0], limits[held, 1]
+    if np.any((hh < lo) | (hh > hi)):
+        raise InputError(f"held joints {hh.tolist()} lie outside the joint limits", where="hold")
+    return h
+
+
+def _check_weights(weights: Sequence[float] | None, lengths: np.ndarray) -> tuple[float, float]:
+    if weights is None:
+        # One radian of orientation counts like one mean section length of position.
+        return 1.0, float(np.mean(lengths))
+    try:
+        wp, wa = (float(x) for x in weights)
+    except (TypeError, ValueError) as exc:
+        raise InputError(
+            f"expected (w_position, w_angle), got {weights!r}", where="weights"
+        ) from exc
+    if not (np.isfinite(wp) and np.isfinite(wa) and wp > 0 and wa > 0):
+        raise InputError(f"weights must be finite and > 0, got {weights!r}", where="weights")
+    return wp, wa
+
+
+# --------------------------------------------------------------------------- small geometry
+
+
+def _vee(S: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) -> (..., 3): the axial vector of ``S - S^T``, halved."""
+    return 0.5 * np.stack(
+        [S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0], S[..., 1, 0] - S[..., 0, 1]],
+        axis=-1,
+    )
+
+
+def _rotvec(R: np.ndarray) -> np.ndarray:
+    """Rotation vectors of rotations ``(..., 3, 3)``, robust up to and at pi."""
+    s_vec = _vee(R)
+    s = np.linalg.norm(s_vec, axis=-1)
+    c = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
+    theta = np.arctan2(s, c)
+    out = s_vec / np.sinc(theta / np.pi)[..., None]
+    near_pi = c < -0.9
+    if np.any(near_pi):
+        # sin(theta) is small and loses the axis: take it from the symmetric part instead.
+        from scipy.spatial.transform import Rotation
+
+        out[near_pi] = Rotation.from_matrix(R[near_pi]).as_rotvec()
+    return out
+
+
+def _angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle between vectors ``(..., 3)``, accurate for small and large angles."""
+    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1))
+
+
+def _rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
+    """Angle of ``Ra^T Rb``, rad, accurate near 0."""
+    D = np.swapaxes(Ra, -1, -2) @ Rb
+    s = np.linalg.norm(_vee(D), axis=-1)
+    c = 0.5 * (np.trace(D, axis1=-2, axis2=-1) - 1.0)
+    return np.arctan2(s, c)
+
+
+# --------------------------------------------------------------------------- errors (honest)
+
+
+def _task_errors(
+    F: np.ndarray, T: np.ndarray, task: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """True errors of achieved tool frames ``F`` against targets ``T``: (pos mm, angle rad,
+    standoff mm)."""
+    p, z = F[..., :3, 3], F[..., :3, 2]
+    pt = T[..., :3, 3]
+    d = pt - p
+    standoff = np.full(p.shape[:-1], np.nan)
+    if task == "pose":
+        return np.linalg.norm(d, axis=-1), _rotation_angle(T[..., :3, :3], F[..., :3, :3]), standoff
+    if task in ("axis", "position"):
+        return np.linalg.norm(d, axis=-1), _angle_between(z, T[..., :3, 2]), standoff
+    # aim
+    standoff = np.sum(d * z, axis=-1)
+    perp = np.linalg.norm(d - standoff[..., None] * z, axis=-1)
+    ang = np.where(np.all(d == 0.0, axis=-1), 0.0, _angle_between(z, d))
+    return perp, ang, standoff
+
+
+def _judge(pos: np.ndarray, ang: np.ndarray, task: str, ptol: float, atol: float) -> np.ndarray:
+    if task == "position":
+        return pos <= ptol
+    return (pos <= ptol) & (ang <= atol)
+
+
+# --------------------------------------------------------------------------- the problem
+
+
+@dataclass(frozen=True)
+class _Problem:
+    """A flat batch of targets and everything the iteration needs."""
+
+    targets: np.ndarray  # (N, 4, 4) tool-frame targets
+    task: str
+    lengths: np.ndarray
+    tool: np.ndarray  # (4, 4)
+    limits: np.ndarray  # (6, 2)
+    free: np.ndarray  # indices of free bending-vector components
+    w_held: np.ndarray  # (6,) bending vector of the held configuration
+    weights: tuple[float, float]
+    position_tol: float
+    angle_tol: float
+    inner_pos: float
+    inner_ang: float
+
+    @property
+    def n(self) -> int:
+        return len(self.free)
+
+    @property
+    def m(self) -> int:
+        return {"pose": 6, "axis": 5, "position": 3, "aim": 2}[self.task]
+
+    def full(self, wf: np.ndarray) -> np.ndarray:
+        if self.n == 6:
+            return wf
+        w = np.broadcast_to(self.w_held, (*wf.shape[:-1], 6)).copy()
+        w[..., self.free] = wf
+        return w
+
+    def frame(self, wf: np.ndarray) -> np.ndarray:
+        F = kin.forward_bending(self.full(wf), self.lengths)
+        return F if self.identity_tool else F @ self.tool
+
+    @functools.cached_property
+    def identity_tool(self) -> bool:
+        return bool(np.all(self.tool == np.eye(4)))
+
+    def residual(self, F: np.ndarray, idx: np.ndarray):
+        """Weighted residual ``r (k, m)`` and unweighted (pos, angle) errors for stopping."""
+        T = self.targets[idx]
+        wp, wa = self.weights
+        p, z = F[:, :3, 3], F[:, :3, 2]
+        d = T[:, :3, 3] - p
+        if self.task == "pose":
+            er = _rotvec(T[:, :3, :3] @ np.swapaxes(F[:, :3, :3], -1, -2))
+            r = np.concatenate([wp * d, wa * er], axis=-1)
+            return r, np.linalg.norm(d, axis=-1), np.linalg.norm(er, axis=-1)
+        if self.task == "axis":
+            zt = T[:, :3, 2]
+            cr = np.cross(z, zt)
+            sn = np.linalg.norm(cr, axis=-1)
+            ang = np.arctan2(sn, np.sum(z * zt, axis=-1))
+            # Rotation vector taking z to zt; antiparallel axes: any perpendicular axis will do.
+            axis = np.where(sn[:, None] > 0, cr / np.where(sn > 0, sn, 1.0)[:, None], F[:, :3, 0])
+            er = ang[:, None] * axis
+            ex = np.sum(F[:, :3, 0] * er, axis=-1)
+            ey = np.sum(F[:, :3, 1] * er, axis=-1)
+            r = np.concatenate([wp * d, wa * ex[:, None], wa * ey[:, None]], axis=-1)
+            return r, np.linalg.norm(d, axis=-1), ang
+        if self.task == "position":
+            return wp * d, np.linalg.norm(d, axis=-1), np.zeros(len(idx))
+        # Aim: the rotation vector that takes the tool axis to the direction of the point.
+        # Its size is pi for a point straight behind the tip, so that is no solution.
+        dist = np.linalg.norm(d, axis=-1)
+        cr = np.cross(z, d)
+        sn = np.linalg.norm(cr, axis=-1)
+        ang = np.arctan2(sn, np.sum(z * d, axis=-1))
+        axis = np.where(sn[:, None] > 0, cr / np.where(sn > 0, sn, 1.0)[:, None], F[:, :3, 0])
+        er = ang[:, None] * axis
+        ex = np.sum(F[:, :3, 0] * er, axis=-1)
+        ey = np.sum(F[:, :3, 1] * er, axis=-1)
+        r = wa * np.stack([ex, ey], axis=-1)
+        return r, dist * np.sin(np.minimum(ang, np.pi / 2)) + (ang > np.pi / 2) * dist, ang
+
+    def jacobian(self, wf: np.ndarray, F: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """Weighted task Jacobian ``(k, m, n)`` of the residual's model (``r - J dw``)."""
+        J = kin.bending_jacobian(self.full(wf), self.lengths)
+        if self.n < 6:
+            J = J[:, :, self.free]
+        Jv, Jw = J[:, :3], J[:, 3:]
+        wp, wa = self.weights
+        if np.any(self.tool[:3, 3] != 0):
+            lever = F[:, :3, 3] - kin_tip(F, self.tool)  # tool tip relative to the EE origin
+            # v_tool = v_ee + omega x lever = v_ee - lever x omega
+            Jv = Jv - np.cross(lever[:, :, None], Jw, axisa=1, axisb=1, axisc=1)
+        if self.task == "pose":
+            return np.concatenate([wp * Jv, wa * Jw], axis=1)
+        if self.task == "axis":
+            x, y = F[:, :3, 0], F[:, :3, 1]
+            jx = np.einsum("ki,kin->kn", x, Jw)[:, None]
+            jy = np.einsum("ki,kin->kn", y, Jw)[:, None]
+            return np.concatenate([wp * Jv, wa * jx, wa * jy], axis=1)
+        if self.task == "position":
+            return wp * Jv
+        x, y = F[:, :3, 0], F[:, :3, 1]
+        d = self.targets[idx, :3, 3] - F[:, :3, 3]
+        inv = 1.0 / np.maximum(np.linalg.norm(d, axis=-1), 1e-9)[:, None]
+        # Turning the tool by omega turns the axis; moving the tip by v turns the direction
+        # of the point by -(z x v)/|d| (to first order near the solution).
+        jx = np.einsum("ki,kin->kn", x, Jw) - inv * np.einsum("ki,kin->kn", y, Jv)
+        jy = np.einsum("ki,kin->kn", y, Jw) + inv * np.einsum("ki,kin->kn", x, Jv)
+        return wa * np.stack([jx, jy], axis=1)
+
+    def converged(self, pos: np.ndarray, ang: np.ndarray) -> np.ndarray:
+        if self.task == "position":
+            return pos <= self.inner_pos
+        return (pos <= self.inner_pos) & (ang <= self.inner_ang)
+
+
+def kin_tip(F: np.ndarray, tool: np.ndarray) -> np.ndarray:
+    """EE origin from tool frames ``F (k, 4, 4)``: ``F @ inv(tool)`` translation."""
+    Rt, pt = tool[:3, :3], tool[:3, 3]
+    # EE origin = p_F - R_ee pt, with R_ee = R_F Rt^T.
+    return F[:, :3, 3] - F[:, :3, :3] @ (Rt.T @ pt)
+
+
+# --------------------------------------------------------------------------- limits
+
+
+def _project(wf: np.ndarray, limits: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """Bring bending vectors of the free sections back into the joint limits.
+
+    With full ``qd`` ranges and symmetric ``qb`` limits the feasible set of a section is a disc
+    and this is the exact (radial) projection; otherwise both joint representations of each
+    section are clipped to the box and the one nearer the input is taken.
+    """
+    secs = free[0::2] // 2
+    u, v = wf[..., 0::2], wf[..., 1::2]
+    lo_d, hi_d = limits[2 * secs, 0], limits[2 * secs, 1]
+    lo_b, hi_b = limits[2 * secs + 1, 0], limits[2 * secs + 1, 1]
+    disc = (lo_d <= -np.pi / 2) & (hi_d >= np.pi / 2) & (lo_b == -hi_b)
+    out = np.empty_like(wf)
+    if np.all(disc):
+        theta = np.hypot(u, v)
+        scale = np.minimum(1.0, hi_b / np.where(theta > 0, theta, 1.0))
+        out[..., 0::2], out[..., 1::2] = u * scale, v * scale
+        return out
+    theta = np.hypot(u, v)
+    qd = np.arctan2(v, u)
+    best = None
+    for qd_c, qb_c in ((qd, theta), (qd - np.copysign(np.pi, qd), -theta)):
+        qd_k = np.clip(qd_c, lo_d, hi_d)
+        qb_k = np.clip(qb_c, lo_b, hi_b)
+        uk, vk = qb_k * np.cos(qd_k), qb_k * np.sin(qd_k)
+        dist = (uk - u) ** 2 + (vk - v) ** 2
+        if best is None:
+            best = (dist, uk, vk)
+        else:
+            take = dist < best[0]
+            best = (
+                np.where(take, dist, best[0]),
+                np.where(take, uk, best[1]),
+                np.where(take, vk, best[2]),
+            )
+    out[..., 0::2], out[..., 1::2] = best[1], best[2]
+    return out
+
+
+def _to_joints(w: np.ndarray, limits: np.ndarray, reference: np.ndarray | None) -> np.ndarray:
+    """Bending vectors ``(k, 6)`` -> joints within ``limits``, nearest ``reference`` where the
+    representation is ambiguous."""
+    q = kin.from_bending_vector(w, reference=reference)
+    lo, hi = limits[:, 0], limits[:, 1]
+    qd, qb = q[:, 0::2], q[:, 1::2]
+    # The other representation of the same arc; used where the first lies outside the limits.
+    qd2 = qd - np.copysign(np.pi, qd)
+    qb2 = -qb
+    ok1 = (qd >= lo[0::2] - 1e-12) & (qd <= hi[0::2] + 1e-12)
+    ok2 = (
+        (qd2 >= lo[0::2] - 1e-12)
+        & (qd2 <= hi[0::2] + 1e-12)
+        & (qb2 >= lo[1::2])
+        & (qb2 <= hi[1::2])
+    )
+    use2 = ~ok1 & ok2
+    q[:, 0::2] = np.where(use2, qd2, qd)
+    q[:, 1::2] = np.where(use2, qb2, qb)
+    # Only rounding can leave a joint outside by now (the iterate was projected): clip it.
+    return np.clip(q, lo, hi)
+
+
+# --------------------------------------------------------------------------- seeds
+
+#: A start: given target indices ``(k,)``, bending vectors of the free sections ``(k, n)``.
+Start = Callable[[np.ndarray], np.ndarray]
+
+#: Size of the table of sampled configurations whose nearest neighbours seed a target, per
+#: number of free sections. Bigger tables seed closer (fewer iterations) but cost a query.
+_TABLE_SIZE = {1: 1024, 2: 4096, 3: 16384}
+#: How many nearest table neighbours are tried as starts before pseudo-random restarts.
+_TABLE_NEIGHBOURS = 4
+
+
+def _bend_equal(axis: np.ndarray, nsec: int) -> np.ndarray:
+    """Bending vectors ``(k, 2 nsec)``: ``nsec`` sections bent equally in one plane so that the
+    chain's tip axis is ``axis (k, 3)`` (coplanar bends add their angles)."""
+    phi = np.arctan2(np.hypot(axis[:, 0], axis[:, 1]), axis[:, 2]) / nsec
+    delta = np.arctan2(axis[:, 1], axis[:, 0])
+    one = np.stack([phi * np.cos(delta), phi * np.sin(delta)], axis=-1)
+    return np.tile(one, (1, nsec))
+
+
+def _features(T: np.ndarray, task: str, scale: float) -> np.ndarray:
+    """Pose features ``(k, d)`` whose Euclidean distance mimics the weighted task error."""
+    p = T[:, :3, 3]
+    if task == "pose":
+        return np.concatenate([p, scale * T[:, :3, 2], scale * T[:, :3, 0]], axis=1)
+    if task == "axis":
+        return np.concatenate([p, scale * T[:, :3, 2]], axis=1)
+    return p
+
+
+@functools.lru_cache(maxsize=16)
+def _table(key: tuple) -> tuple[np.ndarray, cKDTree]:
+    """Sampled free-chain configurations and a KD-tree of their tool-frame features."""
+    lengths, tool_b, limits_b, nsec, task = key
+    L = np.array(lengths)
+    tool = np.frombuffer(tool_b).reshape(4, 4)
+    limits = np.frombuffer(limits_b).reshape(6, 2)
+    free = np.arange(6 - 2 * nsec, 6)
+    rng = np.random.default_rng(RESTART_RNG_SEED + nsec)
+    q = rng.uniform(limits[free, 0], limits[free, 1], size=(_TABLE_SIZE[nsec], 2 * nsec))
+    qf = np.zeros((len(q), 6))
+    qf[:, free] = q
+    wf = kin.to_bending_vector(qf)[:, free]
+    T = _chain(wf, L[3 - nsec :]) @ tool
+    return wf, cKDTree(_features(T, task, float(np.mean(L))))
+
+
+def _chain(wf: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Product of the section transforms of bending vectors ``(k, 2 j)`` with ``j`` lengths."""
+    T = np.broadcast_to(np.eye(4), (len(wf), 4, 4))
+    for j, L in enumerate(lengths):
+        T = T @ kin.section_bending_transform(wf[:, 2 * j], wf[:, 2 * j + 1], L)
+    return T
+
+
+def _cold_starts(prob: _Problem) -> list[Start]:
+    """Deterministic starts, best first; each evaluated only for the targets still unsolved."""
+    T = prob.targets
+    nsec = prob.n // 2
+    # Targets relative to the held part's tip (NOTES.md: inverse(T_held) @ target); the free
+    # chain's map from there does not depend on the held joints.
+    Th = _chain(prob.w_held[None, : 6 - prob.n], prob.lengths[: 3 - nsec])[0]
+    Thi = np.linalg.inv(Th)
+    rel = Thi @ T
+    rel_len = prob.lengths[3 - nsec :]
+    scale = float(np.mean(prob.lengths))
+    starts: list[Start] = []
+    if prob.task != "aim":
+        key = (
+            tuple(prob.lengths.tolist()),
+            prob.tool.tobytes(),
+            prob.limits.tobytes(),
+            nsec,
+            prob.task,
+        )
+        table_w, tree = _table(key)
+        cache: dict[str, np.ndarray] = {}
+
+        def neighbour(j: int) -> Start:
+            def start(idx: np.ndarray) -> np.ndarray:
+                if j == 0:
+                    _, nn = tree.query(_features(rel[idx], prob.task, scale), k=1)
+                    return table_w[nn]
+                if "nn" not in cache:
+                    # The further neighbours are only wanted for the few the first missed.
+                    _, nn = tree.query(_features(rel, prob.task, scale), k=_TABLE_NEIGHBOURS)
+                    cache["nn"] = nn
+                return table_w[cache["nn"][idx, j]]
+
+            return start
+
+        starts.append(neighbour(0))
+    Tee = rel @ np.linalg.inv(prob.tool)
+    if prob.task in ("pose", "axis"):
+        axis = Tee[:, :3, 2] if prob.task == "pose" else rel[:, :3, 2]
+        starts.append(lambda idx: _bend_equal(axis[idx], nsec))
+    p = rel[:, :3, 3] if prob.task == "aim" else Tee[:, :3, 3]
+    rho = np.hypot(p[:, 0], p[:, 1])
+    if prob.task == "aim":
+        # Point the tip axis from about mid-chain at the target.
+        theta = np.arctan2(rho, p[:, 2] - 0.5 * rel_len.sum())
+    else:
+        # One arc through the position (exact for one free section: NOTES.md).
+        theta = 2.0 * np.arctan2(rho, p[:, 2])
+    delta = np.arctan2(p[:, 1], p[:, 0])
+    axis2 = np.stack(
+        [np.sin(theta) * np.cos(delta), np.sin(theta) * np.sin(delta), np.cos(theta)], -1
+    )
+    starts.append(lambda idx: _bend_equal(axis2[idx], nsec))
+    if prob.task != "aim":
+        starts.extend(neighbour(j) for j in range(1, _TABLE_NEIGHBOURS))
+    return starts
+
+
+def _restart_table(count: int, limits: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """``(count, n)`` deterministic pseudo-random starts, uniform in the joint box."""
+    rng = np.random.default_rng(RESTART_RNG_SEED)
+    q = rng.uniform(limits[:, 0], limits[:, 1], size=(count, 6))
+    return kin.to_bending_vector(q)[:, free]
+
+
+# --------------------------------------------------------------------------- the iteration
+
+
+def _step(J: np.ndarray, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """Damped Gauss-Newton steps ``(k, n)`` for ``J (k, m, n)``, ``r (k, m)``, ``lam (k,)``.
+
+    Square or tall: ``(J^T J + lam s I) dw = J^T r``. Wide (redundant): the minimum-norm step
+    ``J^T (J J^T + lam s I)^-1 r``, which stays near the start. ``s`` is the mean diagonal, so
+    ``lam`` is relative.
+    """
+    m, n = J.shape[-2:]
+    JT = np.swapaxes(J, -1, -2)
+    if m >= n:
+        H = JT @ J
+        scale = np.trace(H, axis1=-2, axis2=-1) / n + 1e-300
+        H = H + (lam * scale)[:, None, None] * np.eye(n)
+        return np.linalg.solve(H, JT @ r[..., None])[..., 0]
+    K = J @ JT
+    scale = np.trace(K, axis1=-2, axis2=-1) / m + 1e-300
+    K = K + (lam * scale)[:, None, None] * np.eye(m)
+    return (JT @ np.linalg.solve(K, r[..., None]))[..., 0]
+
+
+def _disc_radius(limits: np.ndarray, free: np.ndarray) -> np.ndarray | None:
+    """``(nsec,)`` limit radii when every free section's feasible set is a disc, else None."""
+    secs = free[0::2] // 2
+    lo_d, hi_d = limits[2 * secs, 0], limits[2 * secs, 1]
+    lo_b, hi_b = limits[2 * secs + 1, 0], limits[2 * secs + 1, 1]
+    if np.all((lo_d <= -np.pi / 2) & (hi_d >= np.pi / 2) & (lo_b == -hi_b)):
+        return hi_b
+    return None
+
+
+def _lm(
+    prob: _Problem,
+    w0: np.ndarray,
+    idx: np.ndarray,
+    max_iter: int,
+    progress: Callable[[int], None] | None = None,
+):
+    """Batched Levenberg-Marquardt from starts ``w0 (k, n)`` for targets ``idx (k,)``.
+
+    Returns ``(w, cost, converged, stationary, iterations)``, all ``(k, ...)``.
+    """
+    k, n = w0.shape
+    m = prob.m
+    w = _project(w0, prob.limits, prob.free)
+    F = prob.frame(w)
+    r, pos, ang = prob.residual(F, idx)
+    cost = np.sum(r * r, axis=-1)
+    conv = prob.converged(pos, ang)
+    stat = np.zeros(k, bool)
+    iters = np.zeros(k, np.int32)
+    lam = np.full(k, _LAMBDA0)
+    act = np.flatnonzero(~conv)
+    J = np.empty((k, m, n))
+    if act.size:
+        J[act] = prob.jacobian(w[act], F[act], idx[act])
+    radius = _disc_radius(prob.limits, prob.free)
+    for _ in range(max_iter):
+        if act.size == 0:
+            break
+        Ja, ra, la = J[act], r[act], lam[act]
+        dw = _step(Ja, ra, la)
+        if radius is not None:
+            # Sections on the limit circle whose step points outward: take the outward
+            # component out of their columns and solve again, so that the step slides along
+            # the limit instead of being projected back to where it started.
+            wa = w[act]
+            u, v = wa[:, 0::2], wa[:, 1::2]
+            th = np.hypot(u, v)
+            on = th >= radius * (1.0 - 1e-9)
+            nu, nv = u / np.where(on, th, 1.0), v / np.where(on, th, 1.0)
+            outward = on & (nu * dw[:, 0::2] + nv * dw[:, 1::2] > 0)
+            rows = np.flatnonzero(np.any(outward, axis=1))
+            if rows.size:
+                P = np.broadcast_to(np.eye(n), (rows.size, n, n)).copy()
+                for j in range(n // 2):
+                    o = outward[rows, j]
+                    a, b = nu[rows, j] * o, nv[rows, j] * o
+                    P[:, 2 * j, 2 * j] -= a * a
+                    P[:, 2 * j, 2 * j + 1] -= a * b
+                    P[:, 2 * j + 1, 2 * j] -= a * b
+                    P[:, 2 * j + 1, 2 * j + 1] -= b * b
+                dw[rows] = (P @ _step(Ja[rows] @ P, ra[rows], la[rows])[..., None])[..., 0]
+        wt = _project(w[act] + dw, prob.limits, prob.free)
+        Ft = prob.frame(wt)
+        rt, post, angt = prob.residual(Ft, idx[act])
+        ct = np.sum(rt * rt, axis=-1)
+        iters[act] += 1
+        better = ct < cost[act]
+        acc = act[better]
+        w[acc], F[acc], r[acc], cost[acc] = wt[better], Ft[better], rt[better], ct[better]
+        lam[acc] = np.maximum(lam[acc] / _LAMBDA_DOWN, 1e-15)
+        rej = act[~better]
+        lam[rej] *= 6.0
+        conv[acc] = prob.converged(post[better], angt[better])
+        # A rejected step with high damping, or a step that no longer moves: a stationary point.
+        stat[rej] = lam[rej] > _LAMBDA_MAX
+        tiny = np.max(np.abs(dw[better]), axis=-1) < 1e-15
+        stat[acc[tiny & ~conv[acc]]] = True
+        # Close to a solution the old Jacobian is good to the size of the last step, so the
+        # chord step converges as fast as Newton's would there: skip the costly re-evaluation.
+        need_j = acc[~conv[acc] & (ct[better] > _CHORD_BELOW)]
+        if need_j.size:
+            J[need_j] = prob.jacobian(w[need_j], F[need_j], idx[need_j])
+        act = act[~(conv[act] | stat[act])]
+        if progress is not None:
+            progress(int(act.size))
+    return w, cost, conv, stat, iters
+
+
+def _multistart(
+    prob: _Problem,
+    starts: list[Start],
+    restarts: int,
+    max_iter: int,
+    first_iter: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Run the starts in order, then the restart table, each only on the still-unsolved targets.
+
+    The deterministic starts get ``first_iter`` iterations each (a good start converges well
+    within that; a bad one is cheaper to abandon), the restarts ``max_iter``.
+
+    Returns ``(w (N, n), converged (N,), stationary (N,), iterations (N,))``; where nothing
+    converged, ``w`` is the best fit found (lowest weighted cost).
+    """
+    N = len(prob.targets)
+    table = _restart_table(restarts, prob.limits, prob.free)
+    budget = [first_iter] * len(starts) + [max_iter] * len(table)
+    starts = [*starts, *((lambda idx, t=t: np.broadcast_to(t, (len(idx), prob.n))) for t in table)]
+    best_w = np.zeros((N, prob.n))
+    best_c = np.full(N, np.inf)
+    conv = np.zeros(N, bool)
+    stat = np.zeros(N, bool)
+    iters = np.zeros(N, np.int32)
+    todo = np.arange(N)
+    for start, n_it in zip(starts, budget, strict=True):
+        if todo.size == 0:
+            break
+        w, c, cv, st, it = _lm(prob, np.array(start(todo), dtype=float), todo, n_it)
+        iters[todo] += it
+        take = cv | (c < best_c[todo])
+        tk = todo[take]
+        best_w[tk], best_c[tk] = w[take], c[take]
+        conv[tk] = cv[take]
+        stat[tk] = st[take]
+        todo = todo[~conv[todo]]
+    return best_w, conv, stat, iters
+
+
+# --------------------------------------------------------------------------- public API
+
+
+def solve(
+    targets: ArrayLike,
+    dof: int = 6,
+    *,
+    lengths: ArrayLike = DEFAULT_LENGTHS_MM,
+    hold: ArrayLike | None = None,
+    seed: ArrayLike | None = None,
+    task: Task = "pose",
+    method: Method = "exact",
+    tool: ArrayLike | None = None,
+    joint_limits: ArrayLike | None = None,
+    position_tol: float = DEFAULT_POSITION_TOL_MM,
+    angle_tol: float = DEFAULT_ANGLE_TOL_RAD,
+    max_iter: int = 60,
+    restarts: int | None = None,
+    weights: Sequence[float] | None = None,
+) -> IKResult:
+    """Inverse kinematics for a batch of targets.
+
+    Args:
+        targets: ``(..., 4, 4)`` target tool frames relative to the stage-4 base, mm.
+        dof: 2 (section 3 moves), 4 (sections 2 and 3) or 6 (all three).
+        lengths: ``(3,)`` section arc lengths, mm.
+        hold: ``(6,)`` joints, rad; the held ones (``hold[:6 - dof]``) come back bit-for-bit.
+            Zeros by default.
+        seed: ``(6,)`` or ``(..., 6)`` joints, rad: the first start (then the built-in ones).
+        task: ``"pose"``, ``"axis"``, ``"position"`` or ``"aim"`` (module docstring).
+        method: ``"exact"`` (this module) or ``"paper"`` (:mod:`hrsa_cam.ik_paper`).
+        tool: ``(4, 4)`` tool frame in the end-effector frame; the task applies to
+            ``forward(q) @ tool``. Identity by default.
+        joint_limits: ``(6, 2)`` rad, default ``+-pi/2``. Every returned ``q`` lies inside.
+        position_tol, angle_tol: success tolerances, mm and rad.
+        max_iter: iterations per start.
+        restarts: pseudo-random restarts for targets the first starts miss (default 24, or 4
+            when the task has more equations than free joints, where misses are expected).
+        weights: ``(w_position, w_angle)`` of the least-squares fit, per mm and per rad;
+            default ``(1, mean(lengths))``. Matters only where the task cannot be met.
+
+    Returns:
+        :class:`IKResult` with the targets' batch shape.
+
+    Raises:
+        InputError: bad targets (not rigid, NaN), ``hold``, ``dof``, ``task``, limits, tool.
+    """
+    if method == "paper":
+        from . import ik_paper
+
+        return ik_paper.solve(
+            targets,
+            dof,
+            lengths=lengths,
+            hold=hold,
+            seed=seed,
+            task=task,
+            tool=tool,
+            joint_limits=joint_limits,
+            position_tol=position_tol,
+            angle_tol=angle_tol,
+            max_iter=max_iter,
+        )
+    if method != "exact":
+        raise InputError(f"expected 'exact' or 'paper', got {method!r}", where="method")
+    ctx = _setup(
+        targets, dof, lengths, hold, task, tool, joint_limits, position_tol, angle_tol, weights
+    )
+    prob, batch, h = ctx
+    N = len(prob.targets)
+    starts: list[Start] = []
+    if seed is not None:
+        sq = kin.check_joints(seed, "seed")
+        sw = kin.to_bending_vector(np.broadcast_to(sq, (*batch, 6)).reshape(N, 6))[:, prob.free]
+        starts.append(lambda idx: sw[idx])
+    starts.extend(_cold_starts(prob))
+    if restarts is None:
+        restarts = 4 if prob.m > prob.n else 24
+    wf, _conv, stat, iters = _multistart(
+        prob, starts, int(restarts), int(max_iter), min(int(max_iter), _FIRST_ITER)
+    )
+    return _finish(prob, wf, stat, iters, batch, h, dof, reference=None)
+
+
+def _setup(targets, dof, lengths, hold, task, tool, joint_limits, position_tol, angle_tol, weights):
+    dof = _check_dof(dof)
+    if task not in ("pose", "axis", "position", "aim"):
+        raise InputError(
+            f"expected 'pose', 'axis', 'position' or 'aim', got {task!r}", where="task"
+        )
+    T = check_targets(targets)
+    L = kin.check_lengths(lengths)
+    lim = _check_limits(joint_limits)
+    h = _check_hold(hold, lim, dof)
+    tl = _check_tool(tool)
+    for name, v in (("position_tol", position_tol), ("angle_tol", angle_tol)):
+        if not (np.isfinite(v) and v >= 0):
+            raise InputError(f"expected a finite tolerance >= 0, got {v!r}", where=name)
+    batch = T.shape[:-2]
+    free = np.arange(6 - dof, 6)
+    w_held = kin.to_bending_vector(h)
+    prob = _Problem(
+        targets=T.reshape(-1, 4, 4),
+        task=task,
+        lengths=L,
+        tool=tl,
+        limits=lim,
+        free=free,
+        w_held=w_held,
+        weights=_check_weights(weights, L),
+        position_tol=float(position_tol),
+        angle_tol=float(angle_tol),
+        inner_pos=max(position_tol * _INNER_FRACTION, 1e-11),
+        inner_ang=max(angle_tol * _INNER_FRACTION, 1e-14),
+    )
+    return prob, batch, h
+
+
+def _finish(
+    prob: _Problem,
+    wf: np.ndarray,
+    stat: np.ndarray,
+    iters: np.ndarray,
+    batch: tuple[int, ...],
+    h: np.ndarray,
+    dof: int,
+    reference: np.ndarray | None,
+    method: str = "exact",
+    approximate: bool = False,
+) -> IKResult:
+    """Joints from the free bending vectors; honest errors from an independent FK of them."""
+    q = _to_joints(prob.full(wf), prob.limits, reference)
+    q[:, : 6 - dof] = h[: 6 - dof]  # held joints bit-for-bit, whatever the folding did
+    w = kin.to_bending_vector(q)
+    F = kin.forward(q, prob.lengths) @ prob.tool
+    pos, ang, standoff = _task_errors(F, prob.targets, prob.task)
+    success = _judge(pos, ang, prob.task, prob.position_tol, prob.angle_tol)
+    status = np.full(len(q), IKStatus.NOT_CONVERGED, np.int8)
+    status[stat] = IKStatus.APPROXIMATE if approximate else IKStatus.OFF_REACHABLE_SET
+    status[success] = IKStatus.OK
+    shape = tuple(batch)
+    return IKResult(
+        q=q.reshape(*shape, 6),
+        w=w.reshape(*shape, 6),
+        position_error=pos.reshape(shape),
+        angle_error=ang.reshape(shape),
+        success=success.reshape(shape),
+        status=status.reshape(shape),
+        iterations=np.asarray(iters, np.int32).reshape(shape),
+        standoff=standoff.reshape(shape),
+        task=prob.task,
+        dof=dof,
+        method=method,
+    )
