@@ -1,0 +1,857 @@
+"""RS274NGC joint programs: blocks from a timed trajectory, the writer and a strict parser.
+
+The format is documented in ``docs/program-format.md``. In short: ``%``; header comments
+``(hrsa key = value)``; ``G21 G90 G93``; a ``G0`` to the start pose; one ``G1`` per timed point
+with axis words ``X Y Z A B C`` = ``qd1 qb1 qd2 qb2 qd3 qb3`` in degrees and ``F`` = 1/duration
+in minutes (inverse time), each with its target in a trailing comment; ``G4`` dwells; ``M2``;
+a footer comment with the SHA-256 of everything before it; ``%``.
+
+The controller is to interpolate linearly in the bending vector ``w`` between blocks (tendon
+displacements are linear in ``w``). Blocks are placed so that under that model the tool tip
+stays within the path tolerance of the straight segment between consecutive block targets.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import os
+import re
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import kinematics as kin
+from .constants import AXIS_LETTERS, JOINT_NAMES
+from .exceptions import InputError, ProgramError
+from .io import atomic_write_text
+from .robot import Robot
+from .timing import (
+    APPROACH,
+    CUT,
+    INSPECT,
+    LINK,
+    RETRACT,
+    DwellSegment,
+    MoveSegment,
+    PassSegment,
+    Trajectory,
+    trajectory_from_plan,
+)
+
+__all__ = [
+    "CHORD_FRACTIONS",
+    "FORMAT_VERSION",
+    "Blocks",
+    "ExportResult",
+    "Issue",
+    "PointTiming",
+    "Program",
+    "chord_deviation",
+    "export_trajectory",
+    "format_program",
+    "parse_program",
+    "read_program",
+    "write_program",
+    "write_tendons",
+]
+
+FORMAT_VERSION = 1
+#: Longest time between blocks, s: keeps the timing law visible to the controller and to verify.
+MAX_BLOCK_S = 0.25
+#: Blocks closer in time than this are not split further, s (a path the spline cannot follow
+#: within tolerance is reported, not refined forever).
+MIN_BLOCK_S = 2e-3
+#: The writer splits a block until its chord deviation is under this fraction of the path
+#: tolerance, checked at ``WRITE_FRACTIONS``; verify checks at ``CHORD_FRACTIONS``.
+CHORD_SAFETY = 0.5
+WRITE_FRACTIONS = np.arange(1, 8) / 8.0
+CHORD_FRACTIONS = np.array([0.25, 0.5, 0.75])
+MAX_LINE = 255
+#: Decimals: axis words (deg), F (1/min), positions (mm), axis components, times (s).
+AXIS_DECIMALS = 6
+F_DECIMALS = 6
+POS_DECIMALS = 6
+DIR_DECIMALS = 9
+TIME_DECIMALS = 6
+
+#: Block kind letters in the target comment.
+KIND_LETTER = {CUT: "C", APPROACH: "A", RETRACT: "R", LINK: "L", INSPECT: "S"}
+INTERPOLATED_PASS, INTERPOLATED_MOVE, DWELL = "I", "M", "D"
+#: Kinds whose target is a planned tool-path point (checked at the position tolerance); the
+#: others lie on the intended path between points (checked at the path tolerance).
+POINT_KINDS = frozenset("CARLSD")
+
+ProgressFn = Callable[[int, int, str], None]
+
+
+def _num(x: float, decimals: int) -> str:
+    s = f"{x:.{decimals}f}"
+    return s[1:] if s.startswith("-") and float(s) == 0.0 else s
+
+
+def _nums(a: np.ndarray, decimals: int, sep: str = " ") -> str:
+    return sep.join(_num(float(x), decimals) for x in np.ravel(a))
+
+
+def _exact(a: np.ndarray) -> str:
+    """Floats that read back bit for bit (shortest round-trip repr is deterministic)."""
+    return " ".join(repr(float(x)) for x in np.ravel(a))
+
+
+def tool_version() -> str:
+    """``hrsa_cam.__version__``, else the installed distribution's version."""
+    try:
+        from . import __version__
+
+        return str(__version__)
+    except ImportError:
+        return importlib.metadata.version("hrsa-cam")
+
+
+# --------------------------------------------------------------------------- geometry helpers
+
+
+def _tip_axis(robot: Robot, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    T = robot.base @ kin.forward_bending(w, robot.lengths) @ robot.tool
+    return T[..., :3, 3], T[..., :3, 2]
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance of points ``p (..., 3)`` from segments ``[a, b]``."""
+    ab = b - a
+    den = np.einsum("...i,...i->...", ab, ab)
+    f = np.where(den > 0, np.einsum("...i,...i->...", p - a, ab) / np.where(den > 0, den, 1), 0)
+    return np.linalg.norm(p - (a + np.clip(f, 0, 1)[..., None] * ab), axis=-1)
+
+
+def chord_deviation(
+    robot: Robot,
+    w0: np.ndarray,
+    w1: np.ndarray,
+    p0: np.ndarray,
+    p1: np.ndarray,
+    fractions: np.ndarray = CHORD_FRACTIONS,
+) -> np.ndarray:
+    """Tip deviation between blocks under linear-in-``w`` interpolation, mm.
+
+    Args:
+        w0, w1: ``(M, 6)`` bending vectors of consecutive blocks. p0, p1: ``(M, 3)`` their
+            target tip positions. fractions: interior fractions where the chord is evaluated.
+
+    Returns:
+        ``(M,)`` the largest distance of ``FK((1-f) w0 + f w1)`` from the segment ``[p0, p1]``.
+    """
+    f = np.asarray(fractions)[None, :, None]
+    w = (1.0 - f) * w0[:, None, :] + f * w1[:, None, :]
+    tip, _ = _tip_axis(robot, w)
+    d = _segment_distance(tip, p0[:, None, :], p1[:, None, :])
+    return d.max(axis=1) if d.shape[1] else np.zeros(len(w0))
+
+
+# --------------------------------------------------------------------------- block placement
+
+
+@dataclass
+class _Rows:
+    """Blocks under construction (list of arrays, concatenated at the end)."""
+
+    t: list = field(default_factory=list)
+    w: list = field(default_factory=list)
+    op: list = field(default_factory=list)
+    point: list = field(default_factory=list)
+    kind: list = field(default_factory=list)
+    pos: list = field(default_factory=list)
+    axis: list = field(default_factory=list)
+    axis_tol: list = field(default_factory=list)
+    dev: list = field(default_factory=list)  # chord deviation of the block ending here
+
+    def add(self, **kw: Any) -> None:
+        for k, v in kw.items():
+            getattr(self, k).append(v)
+
+    def cat(self, name: str) -> np.ndarray:
+        return np.concatenate(getattr(self, name))
+
+
+def _refine(
+    robot: Robot,
+    t: np.ndarray,
+    sample: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]],
+    w: np.ndarray,
+    pos: np.ndarray,
+    axis: np.ndarray,
+    is_knot: np.ndarray,
+    tol: float,
+) -> tuple[np.ndarray, ...]:
+    """Insert blocks at interval midpoints until every chord is within ``CHORD_SAFETY * tol``
+    and no block is longer than ``MAX_BLOCK_S``. ``sample(t) -> (w, pos, axis)`` gives the
+    trajectory and the intended path. Returns the refined arrays and each block's chord
+    deviation (of the interval ending at it; 0 for the first)."""
+    while True:
+        dev = chord_deviation(robot, w[:-1], w[1:], pos[:-1], pos[1:], WRITE_FRACTIONS)
+        dt = np.diff(t)
+        bad = ((dev > CHORD_SAFETY * tol) & (dt > 2 * MIN_BLOCK_S)) | (dt > MAX_BLOCK_S)
+        if not bad.any():
+            return t, w, pos, axis, is_knot, np.concatenate([[0.0], dev])
+        at = np.flatnonzero(bad)
+        tm = 0.5 * (t[at] + t[at + 1])
+        wm, pm, am = sample(tm)
+        t = np.insert(t, at + 1, tm)
+        w = np.insert(w, at + 1, wm, axis=0)
+        pos = np.insert(pos, at + 1, pm, axis=0)
+        axis = np.insert(axis, at + 1, am, axis=0)
+        is_knot = np.insert(is_knot, at + 1, False)
+
+
+def _blocks(traj: Trajectory, path_mm: float, axis_rad: float) -> _Rows:
+    robot = traj.robot
+    rows = _Rows()
+    op0 = traj.operations[0]
+    w0 = kin.to_bending_vector(op0.q[0])
+    rows.add(
+        t=np.zeros(1),
+        w=w0[None],
+        op=np.zeros(1, int),
+        point=np.zeros(1, int),
+        kind=np.array([KIND_LETTER.get(int(op0.kinds[0]), "C")]),
+        pos=op0.positions[:1],
+        axis=op0.axes[:1],
+        axis_tol=op0.axis_tol[:1],
+        dev=np.zeros(1),
+    )
+    for seg in traj.segments:
+        w_prev, p_prev, a_prev = rows.w[-1][-1], rows.pos[-1][-1], rows.axis[-1][-1]
+        if isinstance(seg, PassSegment):
+            op = traj.operations[seg.op]
+            t = seg.knot_times.copy()
+            w = seg.spline(seg.s)
+            w[0] = w_prev
+
+            def sample(tm: np.ndarray, seg: PassSegment = seg) -> tuple[np.ndarray, ...]:
+                s = seg.s_at(tm)
+                pos, ax = seg.target_at(s)
+                return seg.spline(s), pos, ax
+
+            t, w, pos, axis, knot, dev = _refine(
+                robot, t, sample, w, seg.positions, seg.axes, np.ones(len(t), bool), path_mm
+            )
+            # Interpolated blocks get the looser of the two neighbouring knots' axis tolerances.
+            knot_idx = np.cumsum(knot) - 1
+            tol_k = op.axis_tol[seg.points]
+            nxt = np.minimum(knot_idx + 1, len(tol_k) - 1)
+            ax_tol = np.where(knot, tol_k[knot_idx], np.maximum(tol_k[knot_idx], tol_k[nxt]))
+            kinds = np.array([KIND_LETTER.get(int(op.kinds[p]), "C") for p in seg.points])
+            kind = np.where(knot, kinds[knot_idx], INTERPOLATED_PASS)
+            point = np.where(knot, seg.points[knot_idx], -1)
+            sl = slice(1, None)
+            rows.add(
+                t=t[sl],
+                w=w[sl],
+                op=np.full(len(t) - 1, seg.op),
+                point=point[sl],
+                kind=kind[sl],
+                pos=pos[sl],
+                axis=axis[sl],
+                axis_tol=ax_tol[sl],
+                dev=dev[sl],
+            )
+        elif isinstance(seg, MoveSegment):
+            op = traj.operations[seg.op]
+            t = np.array([seg.t_start, seg.t_start + seg.duration])
+            end_pos, end_axis = op.positions[seg.point], op.axes[seg.point]
+
+            def sample(tm: np.ndarray, seg: MoveSegment = seg) -> tuple[np.ndarray, ...]:
+                wm = seg.evaluate(tm)[0]
+                pm, am = _tip_axis(robot, wm)
+                return wm, pm, am
+
+            t, w, pos, axis, knot, dev = _refine(
+                robot,
+                t,
+                sample,
+                np.stack([w_prev, seg.w_end]),
+                np.stack([p_prev, end_pos]),
+                np.stack([a_prev, end_axis]),
+                np.ones(2, bool),
+                path_mm,
+            )
+            n = len(t) - 1
+            kind = np.where(knot[1:], KIND_LETTER.get(seg.kind, "L"), INTERPOLATED_MOVE)
+            ax_tol = np.where(knot[1:], op.axis_tol[seg.point], axis_rad)
+            rows.add(
+                t=t[1:],
+                w=w[1:],
+                op=np.full(n, seg.op),
+                point=np.where(knot[1:], seg.point, -1),
+                kind=kind,
+                pos=pos[1:],
+                axis=axis[1:],
+                axis_tol=ax_tol,
+                dev=dev[1:],
+            )
+        elif isinstance(seg, DwellSegment):
+            op = traj.operations[seg.op]
+            rows.add(
+                t=np.array([seg.t_start + seg.duration]),
+                w=seg.w[None],
+                op=np.array([seg.op]),
+                point=np.array([seg.point]),
+                kind=np.array([DWELL]),
+                pos=op.positions[seg.point][None],
+                axis=op.axes[seg.point][None],
+                axis_tol=op.axis_tol[seg.point : seg.point + 1],
+                dev=np.zeros(1),
+            )
+    return rows
+
+
+def _fold(w: np.ndarray) -> np.ndarray:
+    """Joints of block bending vectors, folded, with ``qd`` carried through straight sections
+    and the ``+-90`` edge from the block before (the only places where it is ambiguous)."""
+    q = kin.from_bending_vector(w)
+    qd = q[:, 0::2]
+    theta = np.hypot(w[:, 0::2], w[:, 1::2])
+    ambiguous = np.any((theta == 0.0) | np.isclose(np.abs(qd), np.pi / 2, rtol=0, atol=1e-12), 1)
+    for k in np.flatnonzero(ambiguous):
+        if k > 0:
+            q[k] = kin.from_bending_vector(w[k], reference=q[k - 1])
+    return q
+
+
+# --------------------------------------------------------------------------- the text
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", str(name)) or "_"
+
+
+def format_program(traj: Trajectory, rows: _Rows, meta: dict) -> tuple[str, np.ndarray]:
+    """The program text for placed blocks. Returns ``(text, q_blocks)``."""
+    robot = traj.robot
+    t = rows.cat("t")
+    w = rows.cat("w")
+    q = _fold(w)
+    op, point, kind = rows.cat("op"), rows.cat("point"), rows.cat("kind")
+    pos, axis, ax_tol = rows.cat("pos"), rows.cat("axis"), rows.cat("axis_tol")
+    axis = axis / np.linalg.norm(axis, axis=1, keepdims=True)
+    q_deg = np.rad2deg(q)
+    lines = ["%"]
+
+    def h(key: str, value: str) -> None:
+        lines.append(f"(hrsa {key} = {value})")
+
+    h("format", f"hrsa-program {FORMAT_VERSION}")
+    h("job.name", _safe(meta.get("job_name", "unnamed")))
+    h("job.sha256", str(meta.get("job_sha256", "none")))
+    h("tool.version", tool_version())
+    h("units", "mm rad s; axis words deg; F inverse time 1/min")
+    h("axes", " ".join(f"{a}={j}" for a, j in zip(AXIS_LETTERS, JOINT_NAMES, strict=True)))
+    h("interpolation", "linear-in-bending-vector")
+    h("robot.lengths_mm", _exact(robot.lengths))
+    for r in range(4):
+        h(f"robot.base.row{r}", _exact(robot.base[r]))
+    for r in range(4):
+        h(f"robot.tool.row{r}", _exact(robot.tool[r]))
+    h("robot.joint_lo_rad", _exact(robot.joint_limits[:, 0]))
+    h("robot.joint_hi_rad", _exact(robot.joint_limits[:, 1]))
+    h("robot.body_radius_mm", _exact(robot.body_radius))
+    h("robot.vel_limit_rad_s", _exact(robot.vel_limit))
+    h("robot.acc_limit_rad_s2", _exact(robot.acc_limit))
+    h("robot.jerk_limit_rad_s3", _exact(robot.jerk_limit))
+    h("tolerance.position_mm", repr(float(meta.get("position_mm", 0.01))))
+    h("tolerance.axis_rad", repr(float(meta.get("axis_rad", np.deg2rad(0.5)))))
+    h("tolerance.path_mm", repr(float(meta["path_mm"])))
+    for k, o in enumerate(traj.operations):
+        h(
+            f"operation.{k}",
+            f"name={_safe(o.name)} type={_safe(o.type)} strategy={_safe(o.strategy)} "
+            f"feed_mm_s={o.feed_mm_s!r} position_mm={o.position_tol_mm!r} points={len(o.q)}",
+        )
+    h("blocks", str(len(t)))
+    h("cycle_time_s", _num(traj.duration, TIME_DECIMALS))
+    h("feed_limited_time_s", _num(traj.feed_limited_time_s, TIME_DECIMALS))
+    lines.append("G21 G90 G93")
+    dur = np.diff(t, prepend=0.0)
+    for k in range(len(t)):
+        target = (
+            f"(t={_num(t[k], TIME_DECIMALS)} o={op[k]} i={point[k]} k={kind[k]} "
+            f"p={_nums(pos[k], POS_DECIMALS, ',')} a={_nums(axis[k], DIR_DECIMALS, ',')} "
+            f"ta={_num(np.rad2deg(ax_tol[k]), 6)})"
+        )
+        words = " ".join(
+            f"{a}{_num(v, AXIS_DECIMALS)}" for a, v in zip(AXIS_LETTERS, q_deg[k], strict=True)
+        )
+        if k == 0:
+            lines.append(f"N{k + 1} G0 {words} {target}")
+        elif kind[k] == DWELL:
+            lines.append(f"N{k + 1} G4 P{_num(dur[k], TIME_DECIMALS)} {target}")
+        else:
+            lines.append(f"N{k + 1} G1 {words} F{_num(60.0 / dur[k], F_DECIMALS)} {target}")
+    lines.append("M2")
+    body = "\n".join(lines) + "\n"
+    digest = hashlib.sha256(body.encode()).hexdigest()
+    text = body + f"(hrsa body.sha256 = {digest})\n%\n"
+    too_long = [i + 1 for i, ln in enumerate(lines) if len(ln) > MAX_LINE]
+    if too_long:
+        raise InputError(
+            f"line {too_long[0]} would be longer than {MAX_LINE} characters", where="program"
+        )
+    return text, q
+
+
+# --------------------------------------------------------------------------- export
+
+
+@dataclass(frozen=True)
+class PointTiming:
+    """Per tool-path point of one operation, for the report.
+
+    Attributes:
+        time_s: ``(N,)`` time the point is reached, s.
+        deviation_mm: ``(N,)`` largest tip deviation between blocks from this point to the next
+            (linear-in-``w`` model, against the intended path), mm.
+        velocity_use: ``(N, 6)`` ``|w_dot| / vel_limit`` per bending-vector component.
+    """
+
+    time_s: np.ndarray
+    deviation_mm: np.ndarray
+    velocity_use: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class ExportResult:
+    """What :func:`write_program` made: the program text, the parsed program, the trajectory,
+    per-point timing and summary figures (``cycle_time_s``, ``feed_limited_time_s``, ...)."""
+
+    text: str
+    program: Program
+    trajectory: Trajectory
+    points: tuple[PointTiming, ...]
+    summary: dict
+
+
+def export_trajectory(
+    traj: Trajectory, *, meta: dict | None = None, progress: ProgressFn | None = None
+) -> ExportResult:
+    """Place blocks on a timed trajectory and format the program (nothing is written).
+
+    ``meta`` (default ``traj.meta``): ``job_name``, ``job_sha256``, ``position_mm``,
+    ``axis_rad``, ``path_mm`` (required).
+    """
+    meta = {**traj.meta, **(meta or {})}
+    if "path_mm" not in meta or not float(meta["path_mm"]) > 0:
+        raise InputError("a path tolerance > 0 mm is needed to place blocks", where="path_mm")
+    path_mm = float(meta["path_mm"])
+    axis_rad = float(meta.get("axis_rad", np.deg2rad(0.5)))
+    if progress:
+        progress(0, 2, "placing blocks")
+    rows = _blocks(traj, path_mm, axis_rad)
+    text, _ = format_program(traj, rows, meta)
+    if progress:
+        progress(1, 2, "checking the text")
+    program = parse_program(text)
+    t, dev, op = rows.cat("t"), rows.cat("dev"), rows.cat("op")
+    use = traj.velocity_use()
+    points = []
+    for k, pt in enumerate(traj.point_times):
+        d = np.zeros(len(pt))
+        mine = np.flatnonzero(op == k)
+        if len(pt) and len(mine):
+            # The interval ending at block j starts at the block before it.
+            starts = t[np.maximum(mine - 1, 0)]
+            owner = np.clip(np.searchsorted(pt, starts, side="right") - 1, 0, len(pt) - 1)
+            np.maximum.at(d, owner, dev[mine])
+        points.append(PointTiming(pt, d, use[k]))
+    all_use = np.concatenate([p.velocity_use for p in points]) if points else np.zeros((0, 6))
+    summary = {
+        "blocks": len(t),
+        "cycle_time_s": round(traj.duration, TIME_DECIMALS),
+        "feed_limited_time_s": round(traj.feed_limited_time_s, TIME_DECIMALS),
+        "feed_ratio": round(traj.feed_limited_time_s / traj.duration, 6) if traj.duration else 1.0,
+        "max_block_deviation_mm": round(float(dev.max()) if len(dev) else 0.0, 9),
+        "max_velocity_use": round(float(all_use.max()) if all_use.size else 0.0, 6),
+    }
+    if progress:
+        progress(2, 2, "done")
+    return ExportResult(text, program, traj, tuple(points), summary)
+
+
+def write_program(
+    path: str | os.PathLike,
+    plan_or_trajectory: Any,
+    *,
+    meta: dict | None = None,
+    progress: ProgressFn | None = None,
+) -> ExportResult:
+    """Time (if given a ``Plan``), place blocks and write the program atomically.
+
+    Args:
+        path: the ``.ngc`` file.
+        plan_or_trajectory: a ``planner.Plan`` or a :class:`~hrsa_cam.timing.Trajectory`.
+        meta: header values overriding the trajectory's (see :func:`export_trajectory`).
+    """
+    traj = (
+        plan_or_trajectory
+        if isinstance(plan_or_trajectory, Trajectory)
+        else trajectory_from_plan(plan_or_trajectory, progress=progress)
+    )
+    result = export_trajectory(traj, meta=meta, progress=progress)
+    atomic_write_text(path, result.text)
+    return result
+
+
+def write_tendons(
+    path: str | os.PathLike, program: Program, layout: kin.TendonLayout | None = None
+) -> None:
+    """The program's timed trajectory in actuator space, as CSV: one row per block.
+
+    Columns ``t_s`` and ``s<k>_t<i>_mm`` (tendon ``i`` of section ``k``, length change from the
+    straight pose, mm). Written atomically, fixed 6 decimals.
+    """
+    w = kin.to_bending_vector(program.blocks.q)
+    d = kin.tendon_displacements(w, layout)  # (M, 3, m)
+    m = d.shape[-1]
+    head = ["t_s"] + [f"s{k + 1}_t{i + 1}_mm" for k in range(3) for i in range(m)]
+    t = program.blocks.times
+    flat = d.reshape(len(w), -1)
+    out = [",".join(head)]
+    out += [_num(t[j], TIME_DECIMALS) + "," + _nums(flat[j], 6, ",") for j in range(len(w))]
+    atomic_write_text(path, "\n".join(out) + "\n")
+
+
+# --------------------------------------------------------------------------- parsing
+
+_NUM = r"-?\d+\.\d+"
+_AX = r"-?\d+\.\d{6}"
+_TARGET = (
+    rf"\(t=({_NUM}) o=(\d+) i=(-?\d+) k=([A-Z]) p=({_NUM}),({_NUM}),({_NUM}) "
+    rf"a=({_NUM}),({_NUM}),({_NUM}) ta=({_NUM})\)"
+)
+_AXES = rf"X({_AX}) Y({_AX}) Z({_AX}) A({_AX}) B({_AX}) C({_AX})"
+_RE_G1 = re.compile(rf"N(\d+) G([01]) {_AXES}(?: F({_NUM}))? {_TARGET}")
+_RE_G4 = re.compile(rf"N(\d+) G4 P({_NUM}) {_TARGET}")
+_RE_HEADER = re.compile(r"\(hrsa ([a-z0-9_.]+) = ([^()]*)\)")
+_RE_FOOTER = re.compile(r"\(hrsa body\.sha256 = ([0-9a-f]{64})\)")
+_REQUIRED = (
+    "format",
+    "job.name",
+    "job.sha256",
+    "tool.version",
+    "interpolation",
+    "robot.lengths_mm",
+    "robot.joint_lo_rad",
+    "robot.joint_hi_rad",
+    "robot.body_radius_mm",
+    "robot.vel_limit_rad_s",
+    "robot.acc_limit_rad_s2",
+    "robot.jerk_limit_rad_s3",
+    "tolerance.position_mm",
+    "tolerance.axis_rad",
+    "tolerance.path_mm",
+    "blocks",
+    "cycle_time_s",
+    "feed_limited_time_s",
+)
+
+
+@dataclass(frozen=True)
+class Issue:
+    """A problem found in a program: 1-based ``line``, ``check`` name, one-line ``message``."""
+
+    line: int
+    check: str
+    message: str
+
+
+@dataclass(frozen=True, eq=False)
+class Blocks:
+    """The parsed blocks, ``M`` of them, as arrays.
+
+    Attributes:
+        line: ``(M,)`` 1-based line numbers. number: ``(M,)`` N words.
+        code: ``(M,)`` 0 (G0), 1 (G1), 4 (G4 dwell).
+        q: ``(M, 6)`` joints, rad (a dwell repeats the block before).
+        duration: ``(M,)`` s (0 for the G0). times: ``(M,)`` cumulative durations, s.
+        recorded_t: ``(M,)`` the ``t=`` of each target comment, s.
+        op, point: ``(M,)`` operation and tool-path point the block serves (-1: interpolated).
+        kind: ``(M,)`` kind letters. target_pos: ``(M, 3)`` mm. target_axis: ``(M, 3)``.
+        axis_tol: ``(M,)`` rad.
+    """
+
+    line: np.ndarray
+    number: np.ndarray
+    code: np.ndarray
+    q: np.ndarray
+    duration: np.ndarray
+    times: np.ndarray
+    recorded_t: np.ndarray
+    op: np.ndarray
+    point: np.ndarray
+    kind: np.ndarray
+    target_pos: np.ndarray
+    target_axis: np.ndarray
+    axis_tol: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.line)
+
+
+@dataclass(frozen=True, eq=False)
+class Program:
+    """A parsed program. Parsing stops only at what makes the file unusable (raised as
+    :class:`~hrsa_cam.exceptions.ProgramError`); everything else is an :class:`Issue`.
+
+    Attributes:
+        file: where it came from, or None. n_lines: lines in the file.
+        header: raw ``key -> value`` of the header comments.
+        robot: the robot rebuilt from the header. tolerances: ``position_mm``, ``axis_rad``,
+            ``path_mm``. operations: per operation, its header fields (strings; numbers parsed
+            for ``feed_mm_s``, ``position_mm``, ``points``).
+        blocks: :class:`Blocks`. checksum_recorded / checksum_computed: hex SHA-256 of the body.
+        issues: syntax and structure problems, in line order.
+    """
+
+    file: str | None
+    n_lines: int
+    header: dict[str, str]
+    robot: Robot
+    tolerances: dict[str, float]
+    operations: tuple[dict, ...]
+    blocks: Blocks
+    checksum_recorded: str | None
+    checksum_computed: str | None
+    issues: tuple[Issue, ...]
+
+    @property
+    def declared_blocks(self) -> int:
+        return int(self.header["blocks"])
+
+    @property
+    def cycle_time_s(self) -> float:
+        return float(self.header["cycle_time_s"])
+
+    @property
+    def feed_limited_time_s(self) -> float:
+        return float(self.header["feed_limited_time_s"])
+
+
+def _floats(header: dict[str, str], key: str, n: int, file: str | None, line: int) -> np.ndarray:
+    try:
+        arr = np.array([float(x) for x in header[key].split()])
+    except ValueError:
+        raise ProgramError(f"header {key}: expected {n} numbers", file=file, line=line) from None
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise ProgramError(f"header {key}: expected {n} finite numbers", file=file, line=line)
+    return arr
+
+
+def parse_program(text: str, file: str | None = None) -> Program:
+    """Parse program text strictly (see ``docs/program-format.md``).
+
+    Raises:
+        ProgramError: not a program of this format (first line not ``%``, no ``hrsa format``
+            header, a required header key missing or malformed).
+    """
+    lines = text.split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()
+    if not lines or lines[0].strip() != "%":
+        raise ProgramError("not an hrsa program: the first line is not '%'", file=file, line=1)
+    header: dict[str, str] = {}
+    header_line: dict[str, int] = {}
+    issues: list[Issue] = []
+    i = 1
+    while i < len(lines) and lines[i].startswith("(hrsa ") and not _RE_FOOTER.fullmatch(lines[i]):
+        m = _RE_HEADER.fullmatch(lines[i])
+        if not m:
+            issues.append(Issue(i + 1, "syntax", "malformed header comment"))
+        else:
+            header[m.group(1)] = m.group(2).strip()
+            header_line[m.group(1)] = i + 1
+        i += 1
+    if header.get("format") != f"hrsa-program {FORMAT_VERSION}":
+        raise ProgramError(
+            f"not an hrsa program: no '(hrsa format = hrsa-program {FORMAT_VERSION})' header",
+            file=file,
+            line=2,
+        )
+    missing = [k for k in _REQUIRED if k not in header]
+    if missing:
+        raise ProgramError(f"header key {missing[0]!r} is missing", file=file, line=i + 1)
+
+    def get(key: str, n: int) -> np.ndarray:
+        return _floats(header, key, n, file, header_line.get(key, i))
+
+    try:
+        robot = Robot(
+            lengths=get("robot.lengths_mm", 3),
+            joint_limits=np.stack([get("robot.joint_lo_rad", 6), get("robot.joint_hi_rad", 6)], 1),
+            base=np.stack([get(f"robot.base.row{r}", 4) for r in range(4)]),
+            tool=np.stack([get(f"robot.tool.row{r}", 4) for r in range(4)]),
+            body_radius=get("robot.body_radius_mm", 3),
+            vel_limit=get("robot.vel_limit_rad_s", 6),
+            acc_limit=get("robot.acc_limit_rad_s2", 6),
+            jerk_limit=get("robot.jerk_limit_rad_s3", 6),
+        )
+        tolerances = {k: float(get(f"tolerance.{k}", 1)[0]) for k in ("position_mm", "axis_rad")}
+        tolerances["path_mm"] = float(get("tolerance.path_mm", 1)[0])
+        for key in ("blocks", "cycle_time_s", "feed_limited_time_s"):
+            get(key, 1)
+    except ProgramError:
+        raise
+    except (KeyError, InputError) as exc:
+        raise ProgramError(f"header: {exc}", file=file, line=i) from None
+    operations = []
+    for k in range(len(header)):
+        raw = header.get(f"operation.{k}")
+        if raw is None:
+            break
+        fields = dict(kv.split("=", 1) for kv in raw.split() if "=" in kv)
+        try:
+            fields["feed_mm_s"] = float(fields["feed_mm_s"])
+            fields["position_mm"] = float(fields["position_mm"])
+            fields["points"] = int(fields["points"])
+        except (KeyError, ValueError):
+            raise ProgramError(
+                f"header operation.{k}: expected name, type, strategy, feed_mm_s, "
+                "position_mm, points",
+                file=file,
+                line=header_line[f"operation.{k}"],
+            ) from None
+        operations.append(fields)
+    if not operations:
+        raise ProgramError("header: no operation.0", file=file, line=i + 1)
+
+    cols: dict[str, list] = {k: [] for k in ("line", "number", "code", "q", "dur", "target")}
+    setup_seen = end_seen = False
+    footer: str | None = None
+    footer_line = None
+    closed = False
+    q_prev = np.zeros(6)
+    for j in range(i, len(lines)):
+        ln = lines[j]
+        lno = j + 1
+        if closed:
+            issues.append(Issue(lno, "structure", "text after the closing '%'"))
+            break
+        if footer is not None:
+            if ln == "%":
+                closed = True
+            else:
+                issues.append(Issue(lno, "structure", "expected the closing '%' after the footer"))
+            continue
+        if ln == "G21 G90 G93":
+            if setup_seen or cols["line"]:
+                issues.append(Issue(lno, "structure", "G21 G90 G93 again"))
+            setup_seen = True
+            continue
+        if ln == "M2":
+            end_seen = True
+            continue
+        m = _RE_FOOTER.fullmatch(ln)
+        if m:
+            footer, footer_line = m.group(1), lno
+            if not end_seen:
+                issues.append(Issue(lno, "structure", "footer before M2"))
+            continue
+        if end_seen:
+            issues.append(Issue(lno, "structure", "block after M2"))
+            continue
+        if len(ln) > MAX_LINE:
+            issues.append(Issue(lno, "syntax", f"longer than {MAX_LINE} characters"))
+        m = _RE_G1.fullmatch(ln)
+        if m:
+            g = m.groups()
+            code = int(g[1])
+            if (code == 1) != (g[8] is not None):
+                issues.append(Issue(lno, "syntax", "G1 needs an F word and G0 has none"))
+                continue
+            q = np.deg2rad(np.array([float(x) for x in g[2:8]]))
+            f = float(g[8]) if g[8] is not None else 0.0
+            if code == 1 and not f > 0:
+                issues.append(Issue(lno, "syntax", f"F must be > 0, got {g[8]}"))
+                continue
+            dur, target = (60.0 / f if code == 1 else 0.0), g[9:]
+        else:
+            m = _RE_G4.fullmatch(ln)
+            if not m:
+                shown = ln if len(ln) <= 60 else ln[:57] + "..."
+                issues.append(Issue(lno, "syntax", f"not a block of this format: {shown!r}"))
+                continue
+            g = m.groups()
+            code, q, dur, target = 4, q_prev, float(g[1]), g[2:]
+        if not setup_seen:
+            issues.append(Issue(lno, "structure", "block before G21 G90 G93"))
+            setup_seen = True
+        q_prev = q
+        cols["line"].append(lno)
+        cols["number"].append(int(g[0]))
+        cols["code"].append(code)
+        cols["q"].append(q)
+        cols["dur"].append(dur)
+        cols["target"].append(target)
+    last = len(lines)
+    if not end_seen:
+        issues.append(Issue(last, "truncated", "the file ends without M2"))
+    if footer is None:
+        issues.append(Issue(last, "truncated", "the file ends without the checksum footer"))
+    elif not closed:
+        issues.append(Issue(last, "truncated", "the file ends without the closing '%'"))
+    computed = None
+    if footer_line is not None:
+        body = "\n".join(lines[: footer_line - 1]) + "\n"
+        computed = hashlib.sha256(body.encode()).hexdigest()
+    n = len(cols["line"])
+    tg = cols["target"]
+    dur = np.array(cols["dur"], float)
+    blocks = Blocks(
+        line=np.array(cols["line"], int),
+        number=np.array(cols["number"], int),
+        code=np.array(cols["code"], np.int8),
+        q=np.array(cols["q"], float).reshape(n, 6),
+        duration=dur,
+        times=np.cumsum(dur),
+        recorded_t=np.array([float(x[0]) for x in tg]),
+        op=np.array([int(x[1]) for x in tg], int),
+        point=np.array([int(x[2]) for x in tg], int),
+        kind=np.array([x[3] for x in tg], dtype="<U1"),
+        target_pos=np.array([[float(v) for v in x[4:7]] for x in tg]).reshape(n, 3),
+        target_axis=np.array([[float(v) for v in x[7:10]] for x in tg]).reshape(n, 3),
+        axis_tol=np.deg2rad(np.array([float(x[10]) for x in tg])),
+    )
+    return Program(
+        file=file,
+        n_lines=len(lines),
+        header=header,
+        robot=robot,
+        tolerances=tolerances,
+        operations=tuple(operations),
+        blocks=blocks,
+        checksum_recorded=footer,
+        checksum_computed=computed,
+        issues=tuple(sorted(issues, key=lambda x: x.line)),
+    )
+
+
+def read_program(path: str | os.PathLike) -> Program:
+    """Read and parse a program file (see :func:`parse_program`).
+
+    Raises:
+        ProgramError: missing, unreadable, not UTF-8 text, or not a program of this format.
+    """
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise ProgramError(f"cannot read: {exc.strerror or exc}", file=str(p)) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ProgramError("not a text file (not UTF-8)", file=str(p)) from None
+    if "\r" in text:
+        text = text.replace("\r\n", "\n")
+    return parse_program(text, file=str(p))

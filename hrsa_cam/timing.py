@@ -1,0 +1,715 @@
+"""Time law: a jerk-limited timed trajectory in bending-vector coordinates.
+
+Everything is timed in ``w = (u1, v1, u2, v2, u3, v3)`` (rad), where the section transforms are
+smooth through a straight section and across the ``qd = +-pi/2`` edge, and where the robot's
+``vel_limit``, ``acc_limit``, ``jerk_limit`` apply per component (rad/s, rad/s^2, rad/s^3).
+
+- A cutting pass (a run of CUT points of one pass) is parameterised by the tip's arc length ``s``
+  (mm) along its target polyline; ``w(s)`` is a C2 cubic spline through the IK solutions. A path
+  speed ceiling ``C(s)`` (mm/s) keeps ``|w'| sdot``, ``|w''| sdot^2 + |w'| sddot`` and
+  ``|w'''| sdot^3 + 3 |w''| sdot |sddot| + |w'| |sdddot|`` within the limits, given path-space
+  acceleration and jerk budgets ``A_s``, ``J_s`` (half of what the limits allow at the worst
+  point, so that the curvature terms keep the other half). The pass starts and ends at rest,
+  cruises at the feed wherever ``C(s)`` allows it, and changes speed with jerk-limited S-curves
+  (the profile ruckig's velocity interface gives; the tests check that). It never stops inside
+  a pass.
+- Approach, retract, link and inspection moves are rest-to-rest, time-optimal ruckig moves in
+  ``w`` with phase synchronisation (a straight line in ``w``).
+- Every junction is at rest with zero acceleration, so position, velocity and acceleration are
+  continuous everywhere.
+
+Units: mm, rad, s. Nothing here writes files; :mod:`hrsa_cam.program` turns a
+:class:`Trajectory` into blocks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import ruckig
+from scipy.interpolate import CubicSpline
+
+from . import kinematics as kin
+from .exceptions import HrsaError, InputError, ShapeError
+from .robot import Robot
+
+__all__ = [
+    "DwellSegment",
+    "MoveSamples",
+    "MoveSegment",
+    "OperationPath",
+    "PassSegment",
+    "Profile",
+    "TimingError",
+    "Trajectory",
+    "scurve_distance",
+    "scurve_duration",
+    "time_operations",
+    "trajectory_from_plan",
+]
+
+#: Point kinds, as in ``hrsa_cam.toolpath.PointKind`` (kept as ints so that timing does not
+#: depend on the tool-path module).
+CUT, APPROACH, RETRACT, LINK, INSPECT = 0, 1, 2, 3, 4
+
+#: Fraction of each joint limit the path speed ceiling may use; the rest absorbs the spline's
+#: variation between the grid points where the ceiling is evaluated.
+CEILING_SAFETY = 0.9
+#: Ceiling samples per knot interval of a pass.
+CEILING_GRID = 4
+#: Speed levels below the feed are rounded down to powers of this ratio, so that a slowly
+#: varying ceiling gives a few constant-speed regions instead of one per grid point.
+LEVEL_RATIO = 0.9
+#: Floor of the path speed ceiling, mm/s (a pass whose joints would need less is absurd, not
+#: a reason to divide by zero).
+MIN_SPEED_MM_S = 1e-6
+#: Consecutive targets closer than this are one point of the pass (mm).
+DUPLICATE_MM = 1e-9
+
+ProgressFn = Callable[[int, int, str], None]
+
+
+class TimingError(HrsaError):
+    """ruckig could not time a move (should not happen with valid limits)."""
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+@dataclass(frozen=True, eq=False)
+class OperationPath:
+    """One operation's targets and joint solutions, what the time law needs.
+
+    Attributes:
+        name: operation name. type: operation type (``raster``, ``contour``, ...).
+        positions: ``(N, 3)`` tool-tip targets, part coordinates, mm.
+        axes: ``(N, 3)`` unit tool-axis targets.
+        kinds: ``(N,)`` point kinds (``toolpath.PointKind`` values).
+        passes: ``(N,)`` pass index of each point.
+        q: ``(N, 6)`` joint solutions, rad.
+        axis_tol: ``(N,)`` allowed tool-axis error per point, rad.
+        position_tol_mm: allowed tip position error at the points, mm.
+        feed_mm_s: tool-tip speed along cutting passes, mm/s.
+        strategy: the strategy that served the operation (``"6dof"``, ``"none"``, ...).
+        dwell_s: time to stay still at each INSPECT point, s.
+    """
+
+    name: str
+    type: str
+    positions: np.ndarray
+    axes: np.ndarray
+    kinds: np.ndarray
+    passes: np.ndarray
+    q: np.ndarray
+    axis_tol: np.ndarray
+    position_tol_mm: float
+    feed_mm_s: float
+    strategy: str = "none"
+    dwell_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        n = np.asarray(self.positions).shape[0] if np.ndim(self.positions) == 2 else -1
+        if n < 1:
+            raise ShapeError(
+                "expected (N, 3) positions with N >= 1", where=f"{self.name}.positions"
+            )
+        for name, shape, dtype in (
+            ("positions", (n, 3), float),
+            ("axes", (n, 3), float),
+            ("kinds", (n,), np.int8),
+            ("passes", (n,), np.int64),
+            ("q", (n, 6), float),
+            ("axis_tol", (n,), float),
+        ):
+            arr = np.array(getattr(self, name), dtype=dtype)
+            if arr.shape != shape:
+                raise ShapeError(f"expected {shape}, got {arr.shape}", where=f"{self.name}.{name}")
+            if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+                raise InputError("must be finite", where=f"{self.name}.{name}")
+            arr.setflags(write=False)
+            set_(self, name, arr)
+        if not (np.isfinite(self.feed_mm_s) and self.feed_mm_s > 0):
+            raise InputError(f"must be > 0 mm/s, got {self.feed_mm_s}", where=f"{self.name}.feed")
+        if not (np.isfinite(self.dwell_s) and self.dwell_s >= 0):
+            raise InputError(f"must be >= 0 s, got {self.dwell_s}", where=f"{self.name}.dwell_s")
+
+    @classmethod
+    def from_joint_path(
+        cls,
+        robot: Robot,
+        q: np.ndarray,
+        *,
+        name: str = "op",
+        type: str = "path",
+        kinds: np.ndarray | None = None,
+        passes: np.ndarray | None = None,
+        feed_mm_s: float = 5.0,
+        axis_tol: float = 1e-3,
+        position_tol_mm: float = 0.01,
+        strategy: str = "6dof",
+    ) -> OperationPath:
+        """An operation whose targets are the FK of the given joints (all CUT, one pass)."""
+        q = kin.check_joints(q)
+        T = robot.tool_pose(q)
+        n = len(q)
+        return cls(
+            name=name,
+            type=type,
+            positions=T[:, :3, 3],
+            axes=T[:, :3, 2],
+            kinds=np.zeros(n, np.int8) if kinds is None else kinds,
+            passes=np.zeros(n, np.int64) if passes is None else passes,
+            q=q,
+            axis_tol=np.full(n, axis_tol),
+            position_tol_mm=position_tol_mm,
+            feed_mm_s=feed_mm_s,
+            strategy=strategy,
+        )
+
+
+# --------------------------------------------------------------------------- 1-D profiles
+
+
+def scurve_duration(dv: np.ndarray | float, acc: float, jerk: float) -> np.ndarray:
+    """Time of a jerk-limited speed change by ``|dv|`` starting and ending at zero acceleration.
+
+    With ``|dv| >= acc^2/jerk`` the acceleration saturates: ``T = |dv|/acc + acc/jerk``; else
+    ``T = 2 sqrt(|dv|/jerk)``. Units follow the arguments (mm/s, mm/s^2, mm/s^3 -> s).
+    """
+    dv = np.abs(np.asarray(dv, dtype=float))
+    sat = dv >= acc * acc / jerk
+    return np.where(sat, dv / acc + acc / jerk, 2.0 * np.sqrt(dv / jerk))
+
+
+def scurve_distance(v0: np.ndarray | float, v1: np.ndarray | float, acc: float, jerk: float):
+    """Distance covered by that speed change: ``(v0 + v1)/2 * T`` (the profile is point-symmetric
+    about its midpoint)."""
+    v0, v1 = np.asarray(v0, float), np.asarray(v1, float)
+    return 0.5 * (v0 + v1) * scurve_duration(v1 - v0, acc, jerk)
+
+
+def _scurve_phases(v0: float, v1: float, acc: float, jerk: float) -> list[tuple[float, float]]:
+    """(jerk, duration) of the constant-jerk phases of a speed change v0 -> v1."""
+    dv = v1 - v0
+    if dv == 0.0:
+        return []
+    sgn = 1.0 if dv > 0 else -1.0
+    d = abs(dv)
+    if d >= acc * acc / jerk:
+        tj, ta = acc / jerk, d / acc - acc / jerk
+    else:
+        tj, ta = np.sqrt(d / jerk), 0.0
+    out = [(sgn * jerk, tj)]
+    if ta > 0:
+        out.append((0.0, ta))
+    out.append((-sgn * jerk, tj))
+    return out
+
+
+def _reach(v0: float, length: float, acc: float, jerk: float, vmax: float) -> float:
+    """The highest speed ``<= vmax`` reachable from ``v0`` (up) within ``length``."""
+    if scurve_distance(v0, vmax, acc, jerk) <= length:
+        return vmax
+    lo, hi = v0, vmax
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if scurve_distance(v0, mid, acc, jerk) <= length:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def _peak(b0: float, b1: float, length: float, cap: float, acc: float, jerk: float) -> float:
+    """Highest cruise speed ``<= cap`` with room to go ``b0 -> v -> b1`` within ``length``."""
+
+    def need(v: float) -> float:
+        return float(scurve_distance(b0, v, acc, jerk) + scurve_distance(v, b1, acc, jerk))
+
+    if need(cap) <= length:
+        return cap
+    lo, hi = max(b0, b1), cap
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if need(mid) <= length:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@dataclass(frozen=True, eq=False)
+class Profile:
+    """A 1-D piecewise-constant-jerk motion ``s(t)``, starting at ``s = 0``.
+
+    Attributes:
+        t0, s0, v0, a0, jerk: ``(P,)`` start time (s), position (mm), speed (mm/s), acceleration
+            (mm/s^2) and the constant jerk (mm/s^3) of each phase.
+        duration: total time, s. length: the ``s`` reached at the end, mm.
+    """
+
+    t0: np.ndarray
+    s0: np.ndarray
+    v0: np.ndarray
+    a0: np.ndarray
+    jerk: np.ndarray
+    duration: float
+    length: float
+
+    @classmethod
+    def from_phases(cls, phases: Sequence[tuple[float, float]]) -> Profile:
+        """Integrate ``(jerk, duration)`` phases from rest at ``s = 0``."""
+        n = len(phases)
+        t0, s0, v0, a0, jk = (np.zeros(n) for _ in range(5))
+        t = s = v = a = 0.0
+        for i, (j, d) in enumerate(phases):
+            t0[i], s0[i], v0[i], a0[i], jk[i] = t, s, v, a, j
+            s = s + v * d + a * d * d / 2 + j * d**3 / 6
+            v = v + a * d + j * d * d / 2
+            a = a + j * d
+            t = t + d
+        return cls(t0, s0, v0, a0, jk, float(t), float(s))
+
+    def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``(s, sdot, sddot, sdddot)`` at times ``t`` (clipped to the profile)."""
+        t = np.clip(np.asarray(t, dtype=float), 0.0, self.duration)
+        i = np.clip(np.searchsorted(self.t0, t, side="right") - 1, 0, len(self.t0) - 1)
+        tau = t - self.t0[i]
+        j, a, v = self.jerk[i], self.a0[i], self.v0[i]
+        s = self.s0[i] + v * tau + a * tau**2 / 2 + j * tau**3 / 6
+        return s, v + a * tau + j * tau**2 / 2, a + j * tau, j
+
+    def time_at(self, s: np.ndarray) -> np.ndarray:
+        """Times at which the motion reaches the (non-decreasing) positions ``s``, by bisection."""
+        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        t_end = np.append(self.t0[1:], self.duration)
+        i = np.clip(np.searchsorted(self.s0, s, side="right") - 1, 0, len(self.s0) - 1)
+        lo, hi = self.t0[i].copy(), t_end[i].copy()
+        for _ in range(64):
+            mid = 0.5 * (lo + hi)
+            below = self.evaluate(mid)[0] < s
+            lo = np.where(below, mid, lo)
+            hi = np.where(below, hi, mid)
+        return 0.5 * (lo + hi)
+
+
+def _pass_profile(
+    ceiling: np.ndarray, s_grid: np.ndarray, feed: float, acc: float, jerk: float
+) -> Profile:
+    """Rest-to-rest profile over ``[0, s_grid[-1]]`` under a speed ceiling sampled on a grid.
+
+    The ceiling of a grid interval is the lower of its end values, capped by the feed and rounded
+    down to a level ``feed * LEVEL_RATIO^k``; runs of equal level are regions. Boundary speeds
+    come from a forward and a backward pass (each region must fit the S-curve between its two
+    boundary speeds); each region then cruises at the highest speed that fits.
+    """
+    c = np.clip(np.minimum(ceiling[:-1], ceiling[1:]), MIN_SPEED_MM_S, feed)
+    with np.errstate(divide="ignore"):
+        k = np.where(c >= feed, 0.0, np.ceil(np.log(c / feed) / np.log(LEVEL_RATIO) - 1e-12))
+    level = feed * LEVEL_RATIO**k
+    level = np.where(c >= feed, feed, np.minimum(level, c))
+    cuts = np.flatnonzero(np.diff(level) != 0) + 1
+    starts = np.concatenate([[0], cuts])
+    ends = np.concatenate([cuts, [len(level)]])
+    lengths = s_grid[ends] - s_grid[starts]
+    caps = level[starts]
+    r = len(caps)
+    b = np.zeros(r + 1)
+    for i in range(r):  # forward: how fast can we be at each boundary
+        if i == r - 1:
+            break
+        cap = min(caps[i], caps[i + 1])
+        b[i + 1] = cap if cap <= b[i] else _reach(b[i], lengths[i], acc, jerk, cap)
+    for i in range(r - 1, -1, -1):  # backward: slow enough to stop in time
+        if b[i] > b[i + 1]:
+            b[i] = _reach(b[i + 1], lengths[i], acc, jerk, b[i])
+    phases: list[tuple[float, float]] = []
+    for i in range(r):
+        vp = _peak(b[i], b[i + 1], lengths[i], caps[i], acc, jerk)
+        up = float(scurve_distance(b[i], vp, acc, jerk))
+        down = float(scurve_distance(vp, b[i + 1], acc, jerk))
+        phases += _scurve_phases(b[i], vp, acc, jerk)
+        cruise = lengths[i] - up - down
+        if cruise > 0 and vp > 0:
+            phases.append((0.0, cruise / vp))
+        phases += _scurve_phases(vp, b[i + 1], acc, jerk)
+    if not phases:
+        phases = [(0.0, 0.0)]
+    return Profile.from_phases(phases)
+
+
+# --------------------------------------------------------------------------- segments
+
+
+@dataclass(frozen=True, eq=False)
+class PassSegment:
+    """A cutting pass: ``w(t) = spline(s(t))``.
+
+    Attributes:
+        op: operation index. points: ``(K,)`` indices of the pass's knots in the operation.
+        s: ``(K,)`` arc length of the knots along the target polyline, mm.
+        spline: ``w(s)``, a C2 cubic spline, rad per mm^k.
+        profile: ``s(t)``. t_start: start time in the program, s.
+        knot_times: ``(K,)`` time of each knot in the program, s.
+        positions, axes: ``(K, 3)`` the knots' targets.
+    """
+
+    op: int
+    points: np.ndarray
+    s: np.ndarray
+    spline: CubicSpline
+    profile: Profile
+    t_start: float
+    knot_times: np.ndarray
+    positions: np.ndarray
+    axes: np.ndarray
+
+    @property
+    def duration(self) -> float:
+        return self.profile.duration
+
+    @property
+    def length_mm(self) -> float:
+        return float(self.s[-1])
+
+    def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(w, wdot, wddot)`` at program times ``t``: ``(M, 6)`` each."""
+        s, sd, sdd, _ = self.profile.evaluate(np.asarray(t) - self.t_start)
+        s = np.clip(s, 0.0, self.s[-1])
+        d1, d2 = self.spline(s, 1), self.spline(s, 2)
+        return self.spline(s), d1 * sd[:, None], d2 * (sd**2)[:, None] + d1 * sdd[:, None]
+
+    def s_at(self, t: np.ndarray) -> np.ndarray:
+        """Arc length reached at program times ``t``, mm."""
+        return np.clip(self.profile.evaluate(np.asarray(t) - self.t_start)[0], 0.0, self.s[-1])
+
+    def target_at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Points of the target polyline at arc lengths ``s``: positions ``(M, 3)``, unit axes."""
+        pos = np.stack([np.interp(s, self.s, self.positions[:, k]) for k in range(3)], -1)
+        ax = np.stack([np.interp(s, self.s, self.axes[:, k]) for k in range(3)], -1)
+        return pos, ax / np.linalg.norm(ax, axis=-1, keepdims=True)
+
+
+@dataclass(frozen=True, eq=False)
+class MoveSegment:
+    """A rest-to-rest ruckig move in ``w`` (a straight line in ``w``).
+
+    Attributes:
+        op: operation index the move leads into. point: index of the destination point in that
+            operation. kind: the destination's point kind (or LINK between operations).
+        w_start, w_end: ``(6,)`` rad. t_start, duration: s. trajectory: the ruckig result.
+    """
+
+    op: int
+    point: int
+    kind: int
+    w_start: np.ndarray
+    w_end: np.ndarray
+    t_start: float
+    duration: float
+    trajectory: Any
+
+    def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # ruckig evaluates one time per call; moves are short, so this loop is over few samples.
+        tau = np.clip(np.asarray(t, dtype=float) - self.t_start, 0.0, self.duration)
+        out = np.array([self.trajectory.at_time(float(x)) for x in tau]).reshape(len(tau), 3, 6)
+        return out[:, 0], out[:, 1], out[:, 2]
+
+
+@dataclass(frozen=True, eq=False)
+class DwellSegment:
+    """Standing still at an inspection point for ``duration`` s."""
+
+    op: int
+    point: int
+    w: np.ndarray
+    t_start: float
+    duration: float
+
+    def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = np.asarray(t).shape[0]
+        w = np.broadcast_to(self.w, (n, 6)).copy()
+        return w, np.zeros((n, 6)), np.zeros((n, 6))
+
+
+Segment = PassSegment | MoveSegment | DwellSegment
+
+
+@dataclass(frozen=True)
+class MoveSamples:
+    """Samples of the point-to-point moves, for a clearance check of their swept path.
+
+    Attributes:
+        times: ``(M,)`` s. w: ``(M, 6)`` bending vectors. q: ``(M, 6)`` joints (folded).
+        tip: ``(M, 3)`` tool tip in part coordinates, mm. segment: ``(M,)`` index into
+        ``Trajectory.segments``.
+    """
+
+    times: np.ndarray
+    w: np.ndarray
+    q: np.ndarray
+    tip: np.ndarray
+    segment: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """The timed program before blocks: segments in time order, from rest to rest.
+
+    Attributes:
+        robot: the robot the limits come from.
+        operations: the inputs, in order.
+        segments: passes, moves and dwells, contiguous in time from ``t = 0``.
+        point_times: per operation, ``(N,)`` time at which each tool-path point is reached, s.
+        duration: cycle time, s.
+        feed_limited_time_s: the cycle time if every pass ran at its feed over its whole length
+            (no ramps, no slow-downs), plus the moves and dwells as timed (they are time-optimal
+            already). ``feed_limited_time_s / duration`` measures the time lost to the time law.
+    """
+
+    robot: Robot
+    operations: tuple[OperationPath, ...]
+    segments: tuple[Segment, ...]
+    point_times: tuple[np.ndarray, ...]
+    duration: float
+    feed_limited_time_s: float
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def cycle_time_s(self) -> float:
+        return self.duration
+
+    @property
+    def segment_starts(self) -> np.ndarray:
+        return np.array([seg.t_start for seg in self.segments])
+
+    def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(w, wdot, wddot)`` at times ``t`` ``(M,)``: ``(M, 6)`` each, rad, rad/s, rad/s^2."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        w, wd, wdd = (np.zeros((len(t), 6)) for _ in range(3))
+        if not self.segments:
+            return w, wd, wdd
+        idx = np.clip(np.searchsorted(self.segment_starts, t, side="right") - 1, 0, None)
+        for k in np.unique(idx):
+            sel = idx == k
+            w[sel], wd[sel], wdd[sel] = self.segments[k].evaluate(t[sel])
+        return w, wd, wdd
+
+    def sample(self, step_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Times ``0, step, ...`` and the end, and ``w`` there: ``(M,)``, ``(M, 6)``."""
+        t = np.append(np.arange(0.0, self.duration, step_s), self.duration)
+        return t, self.evaluate(t)[0]
+
+    def velocity_use(self) -> tuple[np.ndarray, ...]:
+        """Per operation ``(N, 6)``: ``|w_dot| / vel_limit`` at each tool-path point."""
+        return tuple(
+            np.abs(self.evaluate(t)[1]) / self.robot.vel_limit if len(t) else np.zeros((0, 6))
+            for t in self.point_times
+        )
+
+    def move_samples(self, step_s: float = 0.01) -> MoveSamples:
+        """The moves' swept path, sampled every ``step_s`` (ends included)."""
+        ts, segs = [], []
+        for k, seg in enumerate(self.segments):
+            if isinstance(seg, MoveSegment):
+                n = max(2, int(np.ceil(seg.duration / step_s)) + 1)
+                ts.append(seg.t_start + np.linspace(0.0, seg.duration, n))
+                segs.append(np.full(n, k))
+        if not ts:
+            z = np.zeros((0, 6))
+            return MoveSamples(np.zeros(0), z, z, np.zeros((0, 3)), np.zeros(0, int))
+        t, seg_idx = np.concatenate(ts), np.concatenate(segs)
+        w = np.concatenate(
+            [self.segments[k].evaluate(tt)[0] for k, tt in zip(np.unique(seg_idx), ts, strict=True)]
+        )
+        q = kin.from_bending_vector(w)
+        tip = (self.robot.base @ kin.forward_bending(w, self.robot.lengths) @ self.robot.tool)[
+            :, :3, 3
+        ]
+        return MoveSamples(t, w, q, tip, seg_idx)
+
+
+# --------------------------------------------------------------------------- the time law
+
+
+def _pass_segment(
+    robot: Robot, op_index: int, op: OperationPath, idx: np.ndarray, t_start: float
+) -> PassSegment:
+    pos = op.positions[idx]
+    step = np.linalg.norm(np.diff(pos, axis=0), axis=1)
+    keep = np.concatenate([[True], step > DUPLICATE_MM])
+    idx, pos = idx[keep], pos[keep]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos, axis=0), axis=1))])
+    w = kin.to_bending_vector(op.q[idx])
+    spline = CubicSpline(s, w, axis=0)
+    frac = np.arange(CEILING_GRID) / CEILING_GRID + 0.5 / CEILING_GRID
+    s_grid = np.concatenate([(s[:-1, None] + np.diff(s)[:, None] * frac).ravel(), s[-1:]])
+    s_grid = np.concatenate([[0.0], s_grid])
+    d1, d2, d3 = (np.abs(spline(s_grid, k)) for k in (1, 2, 3))
+    vel, acc, jerk = (
+        CEILING_SAFETY * lim for lim in (robot.vel_limit, robot.acc_limit, robot.jerk_limit)
+    )
+    tiny = 1e-300
+    d1max = np.maximum(d1.max(axis=0), tiny)
+    acc_s = 0.5 * float(np.min(acc / d1max))
+    jerk_s = 0.5 * float(np.min(jerk / d1max))
+    with np.errstate(divide="ignore"):
+        c_v = np.min(vel / np.maximum(d1, tiny), axis=1)
+        c_a = np.min(np.sqrt((acc - d1 * acc_s) / np.maximum(d2, tiny)), axis=1)
+        rem = jerk - d1 * jerk_s
+        c_j = np.min(
+            np.minimum(
+                np.cbrt(rem / (2 * np.maximum(d3, tiny))),
+                rem / (6 * np.maximum(d2, tiny) * acc_s),
+            ),
+            axis=1,
+        )
+    ceiling = np.minimum(np.minimum(c_v, c_a), c_j)
+    profile = _pass_profile(ceiling, s_grid, op.feed_mm_s, acc_s, jerk_s)
+    knot_t = t_start + profile.time_at(s)
+    knot_t[0], knot_t[-1] = t_start, t_start + profile.duration
+    return PassSegment(op_index, idx, s, spline, profile, t_start, knot_t, pos, op.axes[idx])
+
+
+def _move(
+    robot: Robot, otg: ruckig.Ruckig, w0: np.ndarray, w1: np.ndarray, t_start: float, **kw
+) -> MoveSegment:
+    inp = ruckig.InputParameter(6)
+    inp.current_position = w0.tolist()
+    inp.target_position = w1.tolist()
+    inp.max_velocity = robot.vel_limit.tolist()
+    inp.max_acceleration = robot.acc_limit.tolist()
+    inp.max_jerk = robot.jerk_limit.tolist()
+    inp.synchronization = ruckig.Synchronization.Phase
+    traj = ruckig.Trajectory(6)
+    result = otg.calculate(inp, traj)
+    if result not in (ruckig.Result.Working, ruckig.Result.Finished):
+        raise TimingError(f"ruckig could not time a move ({result}) into {kw}")
+    return MoveSegment(
+        w_start=w0, w_end=w1, t_start=t_start, duration=float(traj.duration), trajectory=traj, **kw
+    )
+
+
+def time_operations(
+    robot: Robot,
+    operations: Sequence[OperationPath],
+    *,
+    meta: dict | None = None,
+    progress: ProgressFn | None = None,
+) -> Trajectory:
+    """Time a job's operations in order, from rest at the first point to rest at the last.
+
+    Args:
+        robot: limits (``vel_limit``, ``acc_limit``, ``jerk_limit`` on ``w``) and geometry.
+        operations: the operations, each with its points, kinds, passes and joints.
+        meta: what the program header records about the job (name, sha256, tolerances).
+        progress: optional ``progress(done, total, label)``.
+
+    Returns:
+        The :class:`Trajectory`. Each run of >= 2 CUT points of one pass is a
+        :class:`PassSegment`; every other point is a waypoint reached by a rest-to-rest
+        :class:`MoveSegment`; INSPECT points get a :class:`DwellSegment` if ``dwell_s > 0``.
+    """
+    if not operations:
+        raise InputError("no operations to time", where="operations")
+    otg = ruckig.Ruckig(6)
+    segments: list[Segment] = []
+    point_times: list[np.ndarray] = []
+    t = 0.0
+    feed_time = 0.0
+    w_now: np.ndarray | None = None
+    total = sum(len(op.q) for op in operations)
+    done = 0
+    for k, op in enumerate(operations):
+        n = len(op.q)
+        times = np.zeros(n)
+        w_all = kin.to_bending_vector(op.q)
+        cut = op.kinds == CUT
+        i = 0
+        while i < n:
+            j = i + 1
+            if cut[i]:
+                while j < n and cut[j] and op.passes[j] == op.passes[i]:
+                    j += 1
+            w_first = w_all[i]
+            if w_now is not None and np.max(np.abs(w_first - w_now)) > 0.0:
+                kind = int(op.kinds[i]) if i > 0 else LINK
+                seg = _move(robot, otg, w_now, w_first, t, op=k, point=i, kind=kind)
+                segments.append(seg)
+                feed_time += seg.duration
+                t += seg.duration
+            if j - i >= 2:
+                seg = _pass_segment(robot, k, op, np.arange(i, j), t)
+                segments.append(seg)
+                # Points dropped as duplicates take the time of the knot before them.
+                times[i:j] = seg.knot_times[
+                    np.searchsorted(seg.points, np.arange(i, j), "right") - 1
+                ]
+                feed_time += seg.length_mm / op.feed_mm_s
+                t += seg.duration
+                w_now = w_all[seg.points[-1]]
+            else:
+                times[i] = t
+                w_now = w_all[i]
+                if op.kinds[i] == INSPECT and op.dwell_s > 0:
+                    segments.append(DwellSegment(k, i, w_now, t, op.dwell_s))
+                    feed_time += op.dwell_s
+                    t += op.dwell_s
+            i = j
+        point_times.append(times)
+        done += n
+        if progress is not None:
+            progress(done, total, f"timing {op.name}")
+    return Trajectory(
+        robot=robot,
+        operations=tuple(operations),
+        segments=tuple(segments),
+        point_times=tuple(point_times),
+        duration=float(t),
+        feed_limited_time_s=float(feed_time),
+        meta=dict(meta or {}),
+    )
+
+
+# --------------------------------------------------------------------------- plan adapter
+
+
+def trajectory_from_plan(plan: Any, *, progress: ProgressFn | None = None) -> Trajectory:
+    """Time a ``planner.Plan``: the one place that knows the planner's types.
+
+    Uses ``plan.job`` (robot, name, sha256, tolerances, feed) and, per operation,
+    ``toolpath`` (positions, axes, kinds, passes, axis_tol), ``q`` and ``strategy_dof``.
+    """
+    job = plan.job
+    ops = []
+    for spec, op in zip(job.operations, plan.operations, strict=True):
+        tol = job.tolerances_for(spec) if hasattr(job, "tolerances_for") else job.tolerances
+        tp = op.toolpath
+        ops.append(
+            OperationPath(
+                name=op.name,
+                type=op.type,
+                positions=tp.positions,
+                axes=tp.axes,
+                kinds=tp.kinds,
+                passes=tp.passes,
+                q=op.q,
+                axis_tol=tp.axis_tol,
+                position_tol_mm=tol.position_mm,
+                feed_mm_s=float(getattr(spec, "feed_mm_s", None) or job.feed_mm_s),
+                strategy=f"{op.strategy_dof}dof" if op.strategy_dof else "none",
+                dwell_s=float(getattr(spec, "dwell_s", 0.0) or 0.0),
+            )
+        )
+    meta = {
+        "job_name": job.name,
+        "job_sha256": job.sha256,
+        "position_mm": job.tolerances.position_mm,
+        "axis_rad": job.tolerances.axis_rad,
+        "path_mm": job.tolerances.path_mm,
+    }
+    return time_operations(job.robot, ops, meta=meta, progress=progress)

@@ -1,0 +1,432 @@
+"""Independent check of a program: everything is re-derived from the program text alone.
+
+Checks (each violation names its line):
+
+- ``syntax``, ``structure``, ``truncated``: what the strict parser found.
+- ``checksum``: SHA-256 of the body against the footer.
+- ``order``: N words ``1..M`` in order, the G0 first, the ``t=`` of each target against the
+  block durations, operations and tool-path points in non-decreasing order, the block count and
+  cycle time against the header.
+- ``limits``: folded joints in ``[-90, 90]`` deg and within the recorded joint limits.
+- ``velocity``, ``acceleration``, ``jerk``: divided differences of ``w`` over the block times.
+  For a trajectory whose jerk is bounded (C2, piecewise-smooth third derivative) the k-th
+  divided difference times ``k!`` is a weighted average of the k-th derivative (Peano kernel
+  theorem; the kernel is a non-negative B-spline), so the estimates never exceed the true
+  maxima: a reported violation is real. The tolerance added is the exact worst-case effect of
+  the axis words' rounding on each difference, plus ``1e-6`` relative.
+- ``position``, ``axis``: FK of every block against its target: tool-path points within their
+  operation's position tolerance, blocks between points within the path tolerance, the axis
+  within the block's ``ta``; plus :data:`QUANT_MM` / :data:`QUANT_AXIS_RAD` for rounding.
+- ``path``: tip deviation between consecutive blocks under linear-in-``w`` interpolation,
+  at :data:`hrsa_cam.program.CHORD_FRACTIONS`, from the segment between their targets.
+- ``clearance`` (with a job): the arm's body at every block and between blocks.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import kinematics as kin
+from .program import CHORD_FRACTIONS, POINT_KINDS, Issue, Program, chord_deviation
+
+__all__ = ["QUANT_AXIS_RAD", "QUANT_MM", "CheckSummary", "VerifyReport", "verify_program"]
+
+#: Rounding allowance on tip positions, mm: 6-decimal degrees are <= 8.7e-9 rad per joint,
+#: <= 2.3e-8 rad per bending-vector component, under 5e-5 mm at the tip of a 300 mm arm.
+QUANT_MM = 1e-4
+#: Rounding allowance on tool-axis angles, rad.
+QUANT_AXIS_RAD = 5e-7
+#: Largest rounding of a joint angle in an axis word, rad (half of the last decimal).
+QUANT_Q_RAD = math.radians(0.5e-6)
+#: Allowed difference between a block's ``t=`` and its start plus its duration, s.
+TIME_TOL_S = 2e-6
+#: Relative slack on the rate limits (floating-point evaluation of the differences).
+RATE_REL_TOL = 1e-6
+
+ProgressFn = Callable[[int, int, str], None]
+CHECKS = (
+    "syntax",
+    "structure",
+    "truncated",
+    "checksum",
+    "order",
+    "limits",
+    "velocity",
+    "acceleration",
+    "jerk",
+    "position",
+    "axis",
+    "path",
+    "clearance",
+)
+
+
+@dataclass(frozen=True)
+class CheckSummary:
+    """One row of the summary: ``violations`` found, ``worst`` value and its ``limit``."""
+
+    name: str
+    violations: int
+    worst: float | None = None
+    limit: float | None = None
+    unit: str = ""
+    note: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class VerifyReport:
+    """What :func:`verify_program` found.
+
+    Attributes:
+        file: the program file, or None. blocks: how many blocks were read.
+        violations: every violation, in line order (:class:`~hrsa_cam.program.Issue`).
+        checks: one :class:`CheckSummary` per check, in :data:`CHECKS` order.
+        cycle_time_s: sum of the block durations, s.
+        position_error: ``(M,)`` mm, FK tip against each block's target.
+        axis_error: ``(M,)`` rad.
+        deviation: ``(M,)`` mm, chord deviation of the interval ending at each block.
+        velocity_use: ``(M,)`` max over components of ``|dw/dt| / vel_limit`` of that interval.
+    """
+
+    file: str | None
+    blocks: int
+    violations: tuple[Issue, ...]
+    checks: tuple[CheckSummary, ...]
+    cycle_time_s: float
+    position_error: np.ndarray
+    axis_error: np.ndarray
+    deviation: np.ndarray
+    velocity_use: np.ndarray
+
+    @property
+    def ok(self) -> bool:
+        return not self.violations
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready, deterministic."""
+
+        def r(x: float | None) -> float | None:
+            return None if x is None or not math.isfinite(x) else round(float(x), 9)
+
+        return {
+            "file": self.file,
+            "ok": self.ok,
+            "blocks": self.blocks,
+            "cycle_time_s": r(self.cycle_time_s),
+            "checks": [
+                {
+                    "name": c.name,
+                    "violations": c.violations,
+                    "worst": r(c.worst),
+                    "limit": r(c.limit),
+                    "unit": c.unit,
+                    "note": c.note,
+                }
+                for c in self.checks
+            ],
+            "violations": [
+                {"line": v.line, "check": v.check, "message": v.message} for v in self.violations
+            ],
+        }
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.6g}"
+
+
+def _rates(
+    t: np.ndarray, w: np.ndarray, eps: np.ndarray
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Divided differences of orders 1..3 scaled by k!: ``(estimate (M-k, 6), rounding bound
+    (M-k, 6), index of the block each belongs to)``; the block is the last one of the stencil."""
+    out = []
+    dd, err = w, np.broadcast_to(eps[:, None], w.shape)
+    fact = 1.0
+    for k in (1, 2, 3):
+        span = (t[k:] - t[:-k])[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dd = (dd[1:] - dd[:-1]) / span
+            err = (err[1:] + err[:-1]) / span
+        fact *= k
+        out.append((fact * dd, fact * err, np.arange(k, len(t))))
+    return out
+
+
+def verify_program(
+    program: Program, job: Any | None = None, *, progress: ProgressFn | None = None
+) -> VerifyReport:
+    """Check a parsed program; see the module docstring for what is checked.
+
+    Args:
+        program: from :func:`hrsa_cam.program.read_program`.
+        job: optional ``hrsa_cam.job.Job``: adds the clearance check against its keep-outs.
+        progress: optional ``progress(done, total, label)``.
+    """
+    robot = program.robot
+    b = program.blocks
+    m = len(b)
+    tol = program.tolerances
+    found: list[Issue] = [i for i in program.issues]
+    worst: dict[str, tuple[float | None, float | None, str]] = {}
+
+    def flag(check: str, idx: np.ndarray, msgs: list[str]) -> None:
+        for k, msg in zip(idx, msgs, strict=True):
+            found.append(Issue(int(b.line[k]), check, msg))
+
+    def step(done: int, label: str) -> None:
+        if progress:
+            progress(done, 6, label)
+
+    # ------------------------------------------------------------------ checksum
+    last = program.n_lines
+    if program.checksum_recorded is not None and (
+        program.checksum_recorded != program.checksum_computed
+    ):
+        found.append(
+            Issue(last - 1, "checksum", "body SHA-256 differs from the footer: the file was edited")
+        )
+    step(1, "order")
+
+    # ------------------------------------------------------------------ order
+    expect = np.arange(1, m + 1)
+    bad = np.flatnonzero(b.number != expect)
+    flag("order", bad, [f"N{b.number[k]} where N{expect[k]} was expected" for k in bad])
+    if m and b.code[0] != 0:
+        flag("order", np.array([0]), ["the first block must be the G0 to the start pose"])
+    late_g0 = np.flatnonzero(b.code[1:] == 0) + 1
+    flag("order", late_g0, ["G0 after the first block"] * len(late_g0))
+    if m:
+        start = np.concatenate([[0.0], b.recorded_t[:-1]])
+        gap = b.recorded_t - (start + b.duration)
+        bad = np.flatnonzero(np.abs(gap) > TIME_TOL_S)
+        flag(
+            "order",
+            bad,
+            [
+                f"t={b.recorded_t[k]:.6f} s but the block before ends at {start[k]:.6f} s and "
+                f"this one lasts {b.duration[k]:.6f} s"
+                for k in bad
+            ],
+        )
+        back = np.flatnonzero(np.diff(b.op) < 0) + 1
+        flag("order", back, [f"operation {b.op[k]} after operation {b.op[k - 1]}" for k in back])
+        pts = np.flatnonzero(b.point >= 0)
+        same = b.op[pts][1:] == b.op[pts][:-1]
+        back = pts[1:][same & (b.point[pts][1:] < b.point[pts][:-1])]
+        flag("order", back, [f"tool-path point {b.point[k]} after a later one" for k in back])
+        n_ops = len(program.operations)
+        off = np.flatnonzero((b.op < 0) | (b.op >= n_ops))
+        flag("order", off, [f"operation {b.op[k]} is not in the header" for k in off])
+    if m != program.declared_blocks:
+        found.append(
+            Issue(
+                int(b.line[-1]) if m else last,
+                "order",
+                f"{m} blocks, the header declares {program.declared_blocks}",
+            )
+        )
+    total = float(b.times[-1]) if m else 0.0
+    if abs(total - program.cycle_time_s) > TIME_TOL_S + 1e-9 * m:
+        found.append(
+            Issue(
+                int(b.line[-1]) if m else last,
+                "order",
+                f"the blocks last {total:.6f} s, the header says {program.cycle_time_s:.6f} s",
+            )
+        )
+    step(2, "limits")
+
+    # ------------------------------------------------------------------ joint limits
+    q = b.q
+    lo, hi = robot.joint_limits[:, 0], robot.joint_limits[:, 1]
+    qt = QUANT_Q_RAD * 1.01
+    over = (q < lo - qt) | (q > hi + qt) | (np.abs(q) > np.pi / 2 + qt)
+    rows = np.flatnonzero(over.any(axis=1))
+    names = ("qd1", "qb1", "qd2", "qb2", "qd3", "qb3")
+    msgs = []
+    for k in rows:
+        j = int(np.flatnonzero(over[k])[0])
+        msgs.append(
+            f"{names[j]} = {math.degrees(q[k, j]):.6f} deg outside "
+            f"[{math.degrees(lo[j]):.6f}, {math.degrees(hi[j]):.6f}] deg"
+        )
+    flag("limits", rows, msgs)
+    excess = np.maximum(lo - q, q - hi).max() if m else -np.inf
+    worst["limits"] = (math.degrees(excess) if m else None, 0.0, "deg beyond")
+    step(3, "rates")
+
+    # ------------------------------------------------------------------ rates
+    w = kin.to_bending_vector(q) if m else np.zeros((0, 6))
+    velocity_use = np.zeros(m)
+    if m >= 2:
+        eps = QUANT_Q_RAD * (1.0 + np.max(np.abs(q[:, 1::2]), axis=1)) * 1.01
+        limits = (robot.vel_limit, robot.acc_limit, robot.jerk_limit)
+        units = ("rad/s", "rad/s^2", "rad/s^3")
+        for (est, err, at), lim, name, unit in zip(
+            _rates(b.times, w, eps),
+            limits,
+            ("velocity", "acceleration", "jerk"),
+            units,
+            strict=True,
+        ):
+            if not len(at):
+                worst[name] = (None, None, unit)
+                continue
+            ok_dt = np.all(np.isfinite(est), axis=1)
+            ratio = np.where(ok_dt[:, None], np.abs(est) / lim, 0.0)
+            bad = ok_dt[:, None] & (np.abs(est) > lim * (1 + RATE_REL_TOL) + err)
+            rows = np.flatnonzero(bad.any(axis=1))
+            msgs = []
+            for r in rows:
+                j = int(np.argmax(np.where(bad[r], ratio[r], -1)))
+                msgs.append(
+                    f"{name} of w{j + 1} ({'uv'[j % 2]}{j // 2 + 1}) is {_fmt(abs(est[r, j]))} "
+                    f"{unit}, limit {_fmt(lim[j])}"
+                )
+            flag(name, at[rows], msgs)
+            zero = np.flatnonzero(~ok_dt)
+            if name == "velocity":
+                flag("order", at[zero], ["zero duration"] * len(zero))
+                velocity_use[at] = ratio.max(axis=1)
+            k = np.unravel_index(np.argmax(ratio), ratio.shape)
+            worst[name] = (float(abs(est[k])), float(lim[k[1]]), unit)
+    step(4, "fk")
+
+    # ------------------------------------------------------------------ FK against the targets
+    if m:
+        T = robot.tool_pose(q)
+        tip, ax = T[:, :3, 3], T[:, :3, 2]
+        pos_err = np.linalg.norm(tip - b.target_pos, axis=1)
+        n_ax = np.linalg.norm(b.target_axis, axis=1)
+        unit_ax = b.target_axis / np.where(n_ax > 0, n_ax, 1.0)[:, None]
+        cosang = np.clip(np.einsum("ij,ij->i", ax, unit_ax), -1.0, 1.0)
+        ax_err = np.arctan2(np.linalg.norm(np.cross(ax, unit_ax), axis=1), cosang)
+        op_tol = np.array([o["position_mm"] for o in program.operations])
+        is_point = np.isin(b.kind, list(POINT_KINDS))
+        op_idx = np.clip(b.op, 0, len(op_tol) - 1)
+        pos_lim = np.where(is_point, op_tol[op_idx], tol["path_mm"])
+        bad = np.flatnonzero(pos_err > pos_lim + QUANT_MM)
+        flag(
+            "position",
+            bad,
+            [
+                f"tip {_fmt(pos_err[k])} mm from its target "
+                f"({'point' if is_point[k] else 'path'} tolerance {_fmt(pos_lim[k])} mm)"
+                for k in bad
+            ],
+        )
+        bad = np.flatnonzero((ax_err > b.axis_tol + QUANT_AXIS_RAD) | (n_ax < 0.5))
+        flag(
+            "axis",
+            bad,
+            [
+                f"tool axis {math.degrees(ax_err[k]):.6g} deg from its target "
+                f"(tolerance {math.degrees(b.axis_tol[k]):.6g} deg)"
+                for k in bad
+            ],
+        )
+        k = int(np.argmax(pos_err / pos_lim))
+        worst["position"] = (float(pos_err[k]), float(pos_lim[k]), "mm")
+        k = int(np.argmax(ax_err / np.maximum(b.axis_tol, 1e-300)))
+        worst["axis"] = (math.degrees(ax_err[k]), math.degrees(b.axis_tol[k]), "deg")
+    else:
+        pos_err = ax_err = np.zeros(0)
+    step(5, "path")
+
+    # ------------------------------------------------------------------ path between blocks
+    deviation = np.zeros(m)
+    if m >= 2:
+        deviation[1:] = chord_deviation(
+            robot, w[:-1], w[1:], b.target_pos[:-1], b.target_pos[1:], CHORD_FRACTIONS
+        )
+        lim = tol["path_mm"] + QUANT_MM
+        bad = np.flatnonzero(deviation > lim)
+        flag(
+            "path",
+            bad,
+            [
+                f"tip leaves the path by {_fmt(deviation[k])} mm between this block and the one "
+                f"before (tolerance {_fmt(tol['path_mm'])} mm)"
+                for k in bad
+            ],
+        )
+        worst["path"] = (float(deviation.max()), tol["path_mm"], "mm")
+
+    # ------------------------------------------------------------------ clearance
+    clearance_note = "no job given"
+    if job is not None:
+        clearance_note = _clearance(program, job, q, w, found, worst)
+    step(6, "done")
+
+    counts = {c: 0 for c in CHECKS}
+    for v in found:
+        counts[v.check] = counts.get(v.check, 0) + 1
+    checks = []
+    for c in CHECKS:
+        wv, lv, unit = worst.get(c, (None, None, ""))
+        note = clearance_note if c == "clearance" else ""
+        checks.append(CheckSummary(c, counts.get(c, 0), wv, lv, unit, note))
+    found.sort(key=lambda v: (v.line, CHECKS.index(v.check) if v.check in CHECKS else 99))
+    return VerifyReport(
+        file=program.file,
+        blocks=m,
+        violations=tuple(found),
+        checks=tuple(checks),
+        cycle_time_s=total,
+        position_error=pos_err,
+        axis_error=ax_err,
+        deviation=deviation,
+        velocity_use=velocity_use,
+    )
+
+
+def _clearance(
+    program: Program, job: Any, q: np.ndarray, w: np.ndarray, found: list, worst: dict
+) -> str:
+    """Body clearance at the blocks and at the midpoints between them (linear in ``w``)."""
+    conf = getattr(job, "confinement", None)
+    if conf is None or not hasattr(conf, "body_clearance"):
+        return "the job has no confinement with body_clearance: not checked"
+    b = program.blocks
+    last = program.n_lines
+    if getattr(job, "sha256", None) not in (None, program.header.get("job.sha256")):
+        found.append(Issue(2, "clearance", "the job file is not the one the program was made from"))
+    jr = job.robot
+    pr = program.robot
+    same = (
+        np.allclose(jr.lengths, pr.lengths)
+        and np.allclose(jr.base, pr.base)
+        and np.allclose(jr.tool, pr.tool)
+        and np.allclose(jr.body_radius, pr.body_radius)
+    )
+    if not same:
+        found.append(Issue(2, "clearance", "the job's robot differs from the program header's"))
+    if not len(q):
+        return "no blocks"
+    touching = np.isin(b.kind, ["C", "I"])
+    mid_w = 0.5 * (w[1:] + w[:-1])
+    q_all = np.concatenate([q, kin.from_bending_vector(mid_w)])
+    touch_all = np.concatenate([touching, touching[1:] & touching[:-1]])
+    res = conf.body_clearance(pr, q_all, touching=touch_all)
+    c = res.clearance
+    m = len(q)
+    bad = np.flatnonzero(c < 0)
+    for k in bad:
+        blk = k if k < m else k - m + 1
+        where = "at this block" if k < m else "between this block and the one before"
+        found.append(
+            Issue(
+                int(b.line[blk]) if len(b.line) else last,
+                "clearance",
+                f"arm body {_fmt(-c[k])} mm inside the keep-out margin {where} "
+                f"(section {int(res.section[k]) + 1})",
+            )
+        )
+    finite = c[np.isfinite(c)]
+    worst["clearance"] = (float(finite.min()) if len(finite) else None, 0.0, "mm")
+    return f"{len(q_all)} configurations checked"
