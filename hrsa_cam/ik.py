@@ -306,8 +306,10 @@ class _Problem:
     lengths: np.ndarray
     tool: np.ndarray  # (4, 4)
     limits: np.ndarray  # (6, 2)
-    free: np.ndarray  # indices of free bending-vector components
+    free: np.ndarray  # indices of the free components (of w or q)
     w_held: np.ndarray  # (6,) bending vector of the held configuration
+    q_held: np.ndarray  # (6,) joints of the held configuration
+    coords: str  # "w": iterate in bending vectors (limit discs); "q": in joints (limit box)
     weights: tuple[float, float]
     position_tol: float
     angle_tol: float
@@ -322,16 +324,34 @@ class _Problem:
     def m(self) -> int:
         return {"pose": 6, "axis": 5, "position": 3, "aim": 2}[self.task]
 
-    def full(self, wf: np.ndarray) -> np.ndarray:
+    def full(self, xf: np.ndarray) -> np.ndarray:
+        """Free coordinates ``(k, n)`` -> all six, in the iteration's coordinates."""
         if self.n == 6:
-            return wf
-        w = np.broadcast_to(self.w_held, (*wf.shape[:-1], 6)).copy()
-        w[..., self.free] = wf
-        return w
+            return xf
+        held = self.w_held if self.coords == "w" else self.q_held
+        x = np.broadcast_to(held, (*xf.shape[:-1], 6)).copy()
+        x[..., self.free] = xf
+        return x
 
-    def frame(self, wf: np.ndarray) -> np.ndarray:
-        F = kin.forward_bending(self.full(wf), self.lengths)
+    def from_w(self, wf: np.ndarray) -> np.ndarray:
+        """Starts (free bending vectors) -> the iteration's coordinates, within the limits."""
+        if self.coords == "w":
+            return _project(wf, self.limits, self.free)
+        w = np.broadcast_to(self.w_held, (len(wf), 6)).copy()
+        w[:, self.free] = wf
+        return _to_joints(w, self.limits, None)[:, self.free]
+
+    def frame(self, xf: np.ndarray) -> np.ndarray:
+        if self.coords == "w":
+            F = kin.forward_bending(self.full(xf), self.lengths)
+        else:
+            F = kin.forward(self.full(xf), self.lengths)
         return F if self.identity_tool else F @ self.tool
+
+    def project(self, xf: np.ndarray) -> np.ndarray:
+        if self.coords == "w":
+            return _project(xf, self.limits, self.free)
+        return np.clip(xf, self.limits[self.free, 0], self.limits[self.free, 1])
 
     @functools.cached_property
     def identity_tool(self) -> bool:
@@ -376,7 +396,10 @@ class _Problem:
 
     def jacobian(self, wf: np.ndarray, F: np.ndarray, idx: np.ndarray) -> np.ndarray:
         """Weighted task Jacobian ``(k, m, n)`` of the residual's model (``r - J dw``)."""
-        J = kin.bending_jacobian(self.full(wf), self.lengths)
+        if self.coords == "w":
+            J = kin.bending_jacobian(self.full(wf), self.lengths)
+        else:
+            J = kin.jacobian(self.full(wf), self.lengths, method="exact")
         if self.n < 6:
             J = J[:, :, self.free]
         Jv, Jw = J[:, :3], J[:, 3:]
@@ -491,6 +514,9 @@ Start = Callable[[np.ndarray], np.ndarray]
 _TABLE_SIZE = {1: 1024, 2: 4096, 3: 16384}
 #: How many nearest table neighbours are tried as starts before pseudo-random restarts.
 _TABLE_NEIGHBOURS = 4
+#: KD-tree query options: an approximate neighbour (within 2x the nearest distance) seeds as
+#: well and is several times faster to find.
+_QUERY = {"eps": 1.0, "workers": -1}
 
 
 def _bend_equal(axis: np.ndarray, nsec: int) -> np.ndarray:
@@ -563,11 +589,13 @@ def _cold_starts(prob: _Problem) -> list[Start]:
         def neighbour(j: int) -> Start:
             def start(idx: np.ndarray) -> np.ndarray:
                 if j == 0:
-                    _, nn = tree.query(_features(rel[idx], prob.task, scale), k=1)
+                    _, nn = tree.query(_features(rel[idx], prob.task, scale), k=1, **_QUERY)
                     return table_w[nn]
                 if "nn" not in cache:
                     # The further neighbours are only wanted for the few the first missed.
-                    _, nn = tree.query(_features(rel, prob.task, scale), k=_TABLE_NEIGHBOURS)
+                    _, nn = tree.query(
+                        _features(rel, prob.task, scale), k=_TABLE_NEIGHBOURS, **_QUERY
+                    )
                     cache["nn"] = nn
                 return table_w[cache["nn"][idx, j]]
 
@@ -649,7 +677,7 @@ def _lm(
     """
     k, n = w0.shape
     m = prob.m
-    w = _project(w0, prob.limits, prob.free)
+    w = prob.from_w(w0)
     F = prob.frame(w)
     r, pos, ang = prob.residual(F, idx)
     cost = np.sum(r * r, axis=-1)
@@ -661,7 +689,7 @@ def _lm(
     J = np.empty((k, m, n))
     if act.size:
         J[act] = prob.jacobian(w[act], F[act], idx[act])
-    radius = _disc_radius(prob.limits, prob.free)
+    radius = _disc_radius(prob.limits, prob.free) if prob.coords == "w" else None
     for _ in range(max_iter):
         if act.size == 0:
             break
@@ -688,12 +716,22 @@ def _lm(
                     P[:, 2 * j + 1, 2 * j] -= a * b
                     P[:, 2 * j + 1, 2 * j + 1] -= b * b
                 dw[rows] = (P @ _step(Ja[rows] @ P, ra[rows], la[rows])[..., None])[..., 0]
-        wt = _project(w[act] + dw, prob.limits, prob.free)
+        elif prob.coords == "q":
+            # Joints on a bound whose step points outward: drop those columns and solve again.
+            wa = w[act]
+            lo, hi = prob.limits[prob.free, 0], prob.limits[prob.free, 1]
+            blocked = ((wa <= lo) & (dw < 0)) | ((wa >= hi) & (dw > 0))
+            rows = np.flatnonzero(np.any(blocked, axis=1))
+            if rows.size:
+                keep = (~blocked[rows]).astype(float)
+                dw[rows] = keep * _step(Ja[rows] * keep[:, None, :], ra[rows], la[rows])
+        wt = prob.project(w[act] + dw)
         Ft = prob.frame(wt)
         rt, post, angt = prob.residual(Ft, idx[act])
         ct = np.sum(rt * rt, axis=-1)
         iters[act] += 1
-        better = ct < cost[act]
+        cost_before = cost[act]
+        better = ct < cost_before
         acc = act[better]
         w[acc], F[acc], r[acc], cost[acc] = wt[better], Ft[better], rt[better], ct[better]
         lam[acc] = np.maximum(lam[acc] / _LAMBDA_DOWN, 1e-15)
@@ -702,7 +740,10 @@ def _lm(
         conv[acc] = prob.converged(post[better], angt[better])
         # A rejected step with high damping, or a step that no longer moves: a stationary point.
         stat[rej] = lam[rej] > _LAMBDA_MAX
-        tiny = np.max(np.abs(dw[better]), axis=-1) < 1e-15
+        # ... or an accepted step that no longer lowers the cost: a best fit (or a limit).
+        tiny = (np.max(np.abs(dw[better]), axis=-1) < 1e-15) | (
+            cost_before[better] - ct[better] <= 1e-10 * cost_before[better]
+        )
         stat[acc[tiny & ~conv[acc]]] = True
         # Close to a solution the old Jacobian is good to the size of the last step, so the
         # chord step converges as fast as Newton's would there: skip the costly re-evaluation.
@@ -831,7 +872,9 @@ def solve(
         starts.append(lambda idx: sw[idx])
     starts.extend(_cold_starts(prob))
     if restarts is None:
-        restarts = 4 if prob.m > prob.n else 24
+        # With more equations than joints most misses are off the reachable set, where
+        # every start ends at a best fit: a few are enough to pick the best of them.
+        restarts = 2 if prob.m > prob.n else 24
     wf, _conv, stat, iters = _multistart(
         prob, starts, int(restarts), int(max_iter), min(int(max_iter), _FIRST_ITER)
     )
@@ -855,6 +898,7 @@ def _setup(targets, dof, lengths, hold, task, tool, joint_limits, position_tol, 
     batch = T.shape[:-2]
     free = np.arange(6 - dof, 6)
     w_held = kin.to_bending_vector(h)
+    coords = "w" if _disc_radius(lim, free) is not None else "q"
     prob = _Problem(
         targets=T.reshape(-1, 4, 4),
         task=task,
@@ -863,6 +907,8 @@ def _setup(targets, dof, lengths, hold, task, tool, joint_limits, position_tol, 
         limits=lim,
         free=free,
         w_held=w_held,
+        q_held=h,
+        coords=coords,
         weights=_check_weights(weights, L),
         position_tol=float(position_tol),
         angle_tol=float(angle_tol),
@@ -884,8 +930,11 @@ def _finish(
     method: str = "exact",
     approximate: bool = False,
 ) -> IKResult:
-    """Joints from the free bending vectors; honest errors from an independent FK of them."""
-    q = _to_joints(prob.full(wf), prob.limits, reference)
+    """Joints from the free coordinates; honest errors from an independent FK of them."""
+    if prob.coords == "w":
+        q = _to_joints(prob.full(wf), prob.limits, reference)
+    else:
+        q = np.clip(prob.full(wf), prob.limits[:, 0], prob.limits[:, 1])
     q[:, : 6 - dof] = h[: 6 - dof]  # held joints bit-for-bit, whatever the folding did
     w = kin.to_bending_vector(q)
     F = kin.forward(q, prob.lengths) @ prob.tool
