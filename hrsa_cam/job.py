@@ -742,6 +742,15 @@ def _cross_check(spec: JobSpec, root: yaml.Node, file: str) -> None:
                 line=_line(root, loc),
             )
         seen.add(op.name)
+        cap = spec.confinement.max_dof
+        if op.strategy != "auto" and int(op.strategy) > cap:
+            loc = ["operations", i, "strategy"]
+            raise JobError(
+                f"strategy {op.strategy} exceeds confinement.max_dof {cap}",
+                file=file,
+                key=".".join(map(str, loc)),
+                line=_line(root, loc),
+            )
         needs_part = op.type != "path" or op.project
         if spec.part is None and needs_part:
             raise JobError(

@@ -181,7 +181,7 @@ def _tangents(points: np.ndarray, passes: np.ndarray, fallback: np.ndarray) -> n
     behind = np.where(same_prev[:, None], prv, points)
     t = ahead - behind
     lone = np.linalg.norm(t, axis=1) < 1e-12
-    t[lone] = fallback
+    t[lone] = np.broadcast_to(fallback, points.shape)[lone]
     return _unit_rows(t)
 
 

@@ -1,0 +1,141 @@
+"""``hrsa plan`` (a job to planned joints, a per-point report and a summary) and ``hrsa schema``."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import typer
+
+from . import command, err
+
+_PLAN_HELP = """Plan a job: tool paths on the part, the fewest DoF (2, 4, 6) that serve each
+operation.
+
+Writes `OUTDIR/<job>.report.csv` (one row per point) and `OUTDIR/<job>.summary.json`, and prints
+a summary table on stderr. Exit 0: every point within tolerance; 1: planned, but some points are
+out of tolerance or unserved (listed on stderr); 2: unusable input.
+
+Example: `hrsa plan jobs/blade_raster.yaml -o out/`
+"""
+
+
+def _ranges(idx) -> str:
+    """Compact index list: 0-3,7,9-10."""
+    out, start, prev = [], None, None
+    for i in [*idx, None]:
+        if start is None:
+            start = prev = i
+        elif i is not None and i == prev + 1:
+            prev = i
+        else:
+            out.append(f"{start}" if start == prev else f"{start}-{prev}")
+            start = prev = i
+    return ",".join(out)
+
+
+def _table(summary: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"job {summary['job']}", title_justify="left")
+    for col in ("operation", "type", "DoF", "points", "served", "pos mm", "axis deg", "clear mm"):
+        table.add_column(col, justify="left" if col in ("operation", "type") else "right")
+    table.add_column("rejected (points by reason)")
+    short = {"unreachable": "unreach", "out_of_tolerance": "tol", "limit": "limit"}
+    for op in summary["operations"]:
+        rejected = "; ".join(
+            f"{d}: " + ", ".join(f"{short.get(k, k)} {v}" for k, v in counts.items() if v)
+            for d, counts in op["rejected"].items()
+        )
+        clear = op["min_clearance_mm"]
+        table.add_row(
+            op["name"],
+            op["type"],
+            "-" if op["strategy_dof"] is None else str(op["strategy_dof"]),
+            str(op["points"]),
+            str(op["served"]),
+            f"{op['max_position_error_mm']:.4f}",
+            f"{op['max_axis_error_deg']:.3f}",
+            "none" if clear is None else f"{clear:.2f}",
+            rejected or "-",
+        )
+    Console(stderr=True, width=160).print(table)
+
+
+@command("plan", help=_PLAN_HELP)
+def plan_cmd(
+    job_file: Path = typer.Argument(..., help="The job YAML.", show_default=False),
+    outdir: Path | None = typer.Option(
+        None, "-o", "--outdir", help="Write the report CSV and summary JSON here."
+    ),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary JSON on stdout."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No table, no progress bar."),
+) -> None:
+    from ..job import load_job
+    from ..planner import plan_job
+    from ..report import summary, summary_json, write_report
+
+    job = load_job(job_file)
+    for w in job.warnings:
+        err(w)
+    if quiet:
+        plan = plan_job(job)
+    else:
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        with Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            TextColumn("{task.completed}/{task.total}"),
+            TimeElapsedColumn(),
+            console=Console(stderr=True),
+            transient=True,
+        ) as bar:
+            task = bar.add_task("planning", total=None)
+
+            def progress(done: int, total: int, label: str) -> None:
+                bar.update(task, completed=done, total=total, description=label)
+
+            plan = plan_job(job, progress=progress)
+    summ = summary(plan)
+    if outdir is not None:
+        csv_path, json_path = write_report(plan, outdir)
+        if not quiet:
+            err(f"wrote {csv_path} and {json_path}")
+    if as_json:
+        typer.echo(summary_json(plan), nl=False)
+    elif not quiet:
+        _table(summ)
+    for op in plan.operations:
+        bad = op.unserved
+        if len(bad):
+            worst = op.position_error[bad].max()
+            err(
+                f"unserved: {op.name}: {len(bad)} of {len(op.toolpath)} points "
+                f"(index {_ranges(bad.tolist())}); worst position error {worst:.3f} mm, "
+                f"axis {math.degrees(op.axis_error[bad].max()):.3f} deg"
+            )
+    if not plan.within_tolerance:
+        raise typer.Exit(1)
+
+
+@command("schema")
+def schema_cmd(
+    out: Path | None = typer.Option(None, "-o", "--output", help="Write to this file."),
+) -> None:
+    """Print the JSON Schema of job files, for editors that check YAML as it is typed.
+
+    Example: `hrsa schema -o hrsa-job.schema.json`, then point your editor's YAML schema setting
+    (e.g. `# yaml-language-server: $schema=hrsa-job.schema.json`) at it.
+    """
+    from ..io import atomic_write_text
+    from ..job import job_json_schema
+
+    text = json.dumps(job_json_schema(), indent=2, sort_keys=True) + "\n"
+    if out is None:
+        typer.echo(text, nl=False)
+    else:
+        atomic_write_text(out, text)

@@ -1,0 +1,332 @@
+"""The strategy planner: for each operation, the fewest moving sections that do the job.
+
+For every operation the planner builds its tool path, then tries 2, then 4, then 6 DoF (up to the
+confinement's ``max_dof``; or only the forced ``strategy``), and takes the first strategy under
+which **every** point
+
+- meets the tolerances, judged from an independent forward kinematics of the solved joints
+  (``Robot.tool_pose``), never from the solver's own residual: tip position and tool axis for
+  cutting points; for inspection, the aim angle (tool axis to the target) and the standoff
+  range;
+- stays within the joint limits;
+- keeps the arm's body clear of the confinement (``Confinement.body_clearance``).
+
+Fewer moving sections is stiffer; the held sections come from the operation's ``hold_deg``.
+
+Each rejected strategy records why, as counts of points by their first failing reason, in this
+order: ``unreachable`` (the tip, or for inspection the aim, cannot be brought within tolerance),
+``out_of_tolerance`` (the tip is there but the axis, or the standoff, is not), ``limit`` and
+``collision``. When no strategy serves every point, the operation keeps the strategy that served
+the most points (the higher DoF on a tie) as its best effort, with ``strategy_dof = None``; its
+failing points are the ones :attr:`Plan.unserved` lists.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import ik
+from . import toolpath as tp_mod
+from .exceptions import InputError
+from .job import Job, Tolerances
+from .toolpath import ToolPath
+
+__all__ = [
+    "REASONS",
+    "OperationPlan",
+    "Plan",
+    "plan_job",
+    "plan_operation",
+]
+
+Progress = Callable[[int, int, str], None]
+
+#: Reasons a point rejects a strategy, in the order they are tested.
+REASONS: tuple[str, ...] = ("unreachable", "out_of_tolerance", "limit", "collision")
+
+#: Least-squares weights ``(per mm, per rad)`` for a strategy that cannot meet position and axis
+#: together: the position dominates (it is the part's geometry; the axis has a tolerance), so the
+#: fit lands on the tip and spends the remaining freedom on the axis. The position error this
+#: trade leaves is about ``(w_angle / w_position)^2 * axis_error / lever`` (1e-7 mm for a 0.2 rad
+#: error on a 100 mm lever), far below any position tolerance.
+UNDERACTUATED_WEIGHTS: tuple[float, float] = (1.0, 0.01)
+
+#: Slack on the joint-limit test, rad: the solver returns joints inside the limits, but a limit
+#: written in degrees converts to radians with a rounding error.
+LIMIT_SLACK_RAD: float = 1e-12
+
+
+@dataclass(frozen=True, eq=False)
+class OperationPlan:
+    """The planned joints of one operation and how well they do.
+
+    Attributes:
+        name, type: the operation's name and type.
+        toolpath: its :class:`~hrsa_cam.toolpath.ToolPath`.
+        strategy_dof: 2, 4 or 6; None if no strategy served every point.
+        q: ``(N, 6)`` joints, rad: the chosen strategy's (or the best effort's).
+        achieved: ``(N, 4, 4)`` tool poses from an independent FK of ``q``, part coords.
+        position_error: ``(N,)`` mm: tip to target; for inspect, the target's distance from the
+            tool-axis line.
+        axis_error: ``(N,)`` rad: tool axis to target axis; for inspect, the aim angle.
+        clearance: ``(N,)`` mm, body clearance (``>= 0`` is clear; ``inf`` with no keep-outs).
+        ok: ``(N,)`` bool: within tolerance, in limits and clear.
+        rejected: per strategy tried and rejected, counts ``{reason: points}`` (:data:`REASONS`).
+        tolerances: the operation's tolerances (job values with its overrides).
+        standoff: ``(N,)`` mm along the tool axis to the target for inspect points, NaN else.
+        reason: ``(N,)`` index into :data:`REASONS` of each point's first failure, -1 if ok.
+    """
+
+    name: str
+    type: str
+    toolpath: ToolPath
+    strategy_dof: int | None
+    q: np.ndarray
+    achieved: np.ndarray
+    position_error: np.ndarray
+    axis_error: np.ndarray
+    clearance: np.ndarray
+    ok: np.ndarray
+    rejected: dict[int, dict[str, int]]
+    tolerances: Tolerances | None = None
+    standoff: np.ndarray | None = None
+    reason: np.ndarray | None = None
+    dof_tried: tuple[int, ...] = field(default=())
+
+    @property
+    def unserved(self) -> np.ndarray:
+        """Indices of the points that are not ok."""
+        return np.flatnonzero(~self.ok)
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """A planned job: one :class:`OperationPlan` per operation, in order."""
+
+    job: Job
+    operations: list[OperationPlan]
+    within_tolerance: bool
+
+    @property
+    def unserved(self) -> list[tuple[str, int]]:
+        """``(operation, index)`` of every point no strategy served."""
+        return [(op.name, int(i)) for op in self.operations for i in op.unserved]
+
+
+@dataclass(frozen=True, eq=False)
+class _Attempt:
+    dof: int
+    q: np.ndarray
+    achieved: np.ndarray
+    position_error: np.ndarray
+    axis_error: np.ndarray
+    standoff: np.ndarray
+    clearance: np.ndarray
+    reason: np.ndarray
+
+    @property
+    def ok(self) -> np.ndarray:
+        return self.reason < 0
+
+    def counts(self) -> dict[str, int]:
+        return {r: int(np.count_nonzero(self.reason == i)) for i, r in enumerate(REASONS)}
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle between row vectors, accurate for small and large angles, rad."""
+    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.einsum("ni,ni->n", a, b))
+
+
+def _solve(targets: np.ndarray, dof: int, job: Job, hold: np.ndarray, **kw) -> np.ndarray:
+    """Joints for stage-frame tool targets, continuous along the path where possible."""
+    robot = job.robot
+    common = dict(
+        lengths=robot.lengths, hold=hold, tool=robot.tool, joint_limits=robot.joint_limits, **kw
+    )
+    if len(targets) == 0:
+        return np.zeros((0, 6))
+    solve_path = getattr(ik, "solve_path", None)
+    if solve_path is not None:
+        return solve_path(targets, dof, q_start=hold, **common).q
+    return ik.solve(targets, dof, seed=hold, **common).q
+
+
+def _judge_cut(tp: ToolPath, q: np.ndarray, job: Job, tol: Tolerances, dof: int) -> _Attempt:
+    robot = job.robot
+    F = robot.tool_pose(q)
+    pos = np.linalg.norm(F[:, :3, 3] - tp.positions, axis=1)
+    ax = _angle(F[:, :3, 2], tp.axes)
+    far = pos > tol.position_mm
+    off = ax > tp.axis_tol
+    return _finish(tp, q, F, pos, ax, np.full(len(q), np.nan), far, off, job, dof)
+
+
+def _aim_errors(F: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Miss distance (mm), aim angle (rad) and standoff (mm) of tool frames at points."""
+    z = F[:, :3, 2]
+    d = points - F[:, :3, 3]
+    standoff = np.einsum("ni,ni->n", d, z)
+    miss = np.linalg.norm(d - standoff[:, None] * z, axis=1)
+    return miss, _angle(z, d), standoff
+
+
+def _judge_inspect(tp: ToolPath, q: np.ndarray, job: Job, dof: int) -> _Attempt:
+    F = job.robot.tool_pose(q)
+    miss, aim, standoff = _aim_errors(F, tp.positions)
+    lo, hi = tp.standoff_range[:, 0], tp.standoff_range[:, 1]
+    far = aim > tp.axis_tol
+    off = (standoff < lo) | (standoff > hi)
+    return _finish(tp, q, F, miss, aim, standoff, far, off, job, dof)
+
+
+def _finish(tp, q, F, pos, ax, standoff, far, off, job: Job, dof: int) -> _Attempt:
+    robot = job.robot
+    limit = ~robot.within_limits(q, tol=LIMIT_SLACK_RAD)
+    clearance = job.confinement.body_clearance(robot, q, tp.touching).clearance
+    collide = ~(clearance >= 0.0)
+    reason = np.full(len(q), -1, dtype=np.int8)
+    for i, bad in enumerate((far, off, limit, collide)):
+        reason = np.where((reason < 0) & bad, i, reason).astype(np.int8)
+    return _Attempt(dof, q, F, pos, ax, standoff, clearance, reason)
+
+
+def _attempt(tp: ToolPath, op, job: Job, tol: Tolerances, dof: int) -> _Attempt:
+    robot = job.robot
+    hold = job.hold(op)
+    weights = UNDERACTUATED_WEIGHTS if dof < 6 else None
+    if op.type != "inspect":
+        targets = robot.to_stage_frame(tp.poses())
+        q = _solve(
+            targets,
+            dof,
+            job,
+            hold,
+            task="axis",
+            position_tol=tol.position_mm,
+            angle_tol=float(tp.axis_tol.min()) if len(tp) else tol.axis_rad,
+            weights=weights,
+        )
+        return _judge_cut(tp, q, job, tol, dof)
+    # Inspection: first aim at each target; where that leaves the standoff out of range, put
+    # the tip at mid-standoff on the nominal view axis and aim from there. Per point, keep the
+    # first that passes (or the aim solution).
+    aim_targets = robot.to_stage_frame(tp_mod.pose_frames(tp.positions, tp.axes))
+    q_aim = _solve(
+        aim_targets,
+        dof,
+        job,
+        hold,
+        task="aim",
+        position_tol=tol.position_mm,
+        angle_tol=float(tp.axis_tol.min()),
+    )
+    first = _judge_inspect(tp, q_aim, job, dof)
+    redo = ~first.ok
+    if not np.any(redo):
+        return first
+    mid = tp.standoff_range.mean(axis=1)
+    tips = tp.positions - mid[:, None] * tp.axes
+    axis_targets = robot.to_stage_frame(tp_mod.pose_frames(tips[redo], tp.axes[redo]))
+    q_axis = _solve(
+        axis_targets,
+        dof,
+        job,
+        hold,
+        task="axis",
+        position_tol=float(np.ptp(tp.standoff_range[redo], axis=1).min()) / 2,
+        angle_tol=float(tp.axis_tol.min()),
+        weights=UNDERACTUATED_WEIGHTS if dof < 6 else None,
+    )
+    q = q_aim.copy()
+    q[redo] = q_axis
+    second = _judge_inspect(tp, q, job, dof)
+    better = second.ok & ~first.ok
+    q = np.where(better[:, None], q, q_aim)
+    return _judge_inspect(tp, q, job, dof)
+
+
+def _strategies(op, job: Job) -> tuple[int, ...]:
+    cap = job.max_dof
+    if op.strategy == "auto":
+        return tuple(d for d in (2, 4, 6) if d <= cap)
+    if int(op.strategy) > cap:
+        raise InputError(
+            f"strategy {op.strategy} exceeds confinement.max_dof {cap}",
+            where=f"operations.{op.name}.strategy",
+        )
+    return (int(op.strategy),)
+
+
+def plan_operation(
+    job: Job,
+    op,
+    toolpath: ToolPath | None = None,
+    progress: Progress | None = None,
+    done: int = 0,
+    total: int = 0,
+) -> OperationPlan:
+    """Plan one operation of ``job``: try its strategies in order, take the first that serves
+    every point. ``progress(done, total, label)`` is called after each strategy tried."""
+    tp = toolpath if toolpath is not None else tp_mod.build(op, job)
+    tol = job.tolerances_for(op)
+    tried: list[_Attempt] = []
+    chosen: _Attempt | None = None
+    dofs = _strategies(op, job)
+    for k, dof in enumerate(dofs):
+        if progress is not None:
+            progress(done + k, total, f"{op.name}: {dof} DoF")
+        att = _attempt(tp, op, job, tol, dof)
+        tried.append(att)
+        if np.all(att.ok):
+            chosen = att
+            break
+    if progress is not None:
+        progress(done + len(dofs), total, f"{op.name}: done")
+    if chosen is None:
+        # Best effort: most points served, the higher DoF on a tie.
+        best = max(tried, key=lambda a: (int(np.count_nonzero(a.ok)), a.dof))
+    else:
+        best = chosen
+    rejected = {a.dof: a.counts() for a in tried if a is not chosen}
+    return OperationPlan(
+        name=op.name,
+        type=op.type,
+        toolpath=tp,
+        strategy_dof=chosen.dof if chosen is not None else None,
+        q=best.q,
+        achieved=best.achieved,
+        position_error=best.position_error,
+        axis_error=best.axis_error,
+        clearance=best.clearance,
+        ok=best.ok,
+        rejected=rejected,
+        tolerances=tol,
+        standoff=best.standoff,
+        reason=best.reason,
+        dof_tried=tuple(a.dof for a in tried),
+    )
+
+
+def plan_job(job: Job, progress: Progress | None = None) -> Plan:
+    """Plan every operation of ``job`` in order (see the module docstring).
+
+    Args:
+        job: a loaded :class:`~hrsa_cam.job.Job`.
+        progress: optional ``progress(done, total, label)``, counted in strategies tried.
+
+    Returns:
+        A :class:`Plan`; ``within_tolerance`` is True when every operation found a strategy
+        that served every point.
+    """
+    total = sum(len(_strategies(op, job)) for op in job.operations)
+    done = 0
+    ops: list[OperationPlan] = []
+    for op in job.operations:
+        n = len(_strategies(op, job))
+        ops.append(plan_operation(job, op, progress=progress, done=done, total=total))
+        done += n
+    within = all(op.strategy_dof is not None for op in ops)
+    return Plan(job=job, operations=ops, within_tolerance=within)

@@ -1,0 +1,185 @@
+"""The per-point CSV report and the summary JSON of a plan.
+
+Both are written atomically (:mod:`hrsa_cam.io`) with fixed float formats and sorted JSON keys,
+so the same plan gives byte-identical files. Degrees appear here (the edge), in columns and keys
+named ``*_deg``.
+
+The summary's keys are fixed (scripts and CI read them): ``job``, ``within_tolerance`` and
+``operations: [{name, type, strategy_dof, points, max_position_error_mm, max_axis_error_deg,
+min_clearance_mm, rejected}]``. Extra keys (``sha256``, ``unserved``, ``warnings``, per
+operation ``served`` and the tolerances) only add to those. ``min_clearance_mm`` is ``null`` when
+nothing is kept out.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .constants import JOINT_NAMES
+from .io import atomic_write_text
+from .planner import REASONS, OperationPlan, Plan
+from .toolpath import PointKind
+
+__all__ = [
+    "CSV_COLUMNS",
+    "csv_text",
+    "summary",
+    "summary_json",
+    "write_report",
+]
+
+#: Columns of the per-point CSV, in order.
+CSV_COLUMNS: tuple[str, ...] = (
+    "operation",
+    "index",
+    "kind",
+    "pass",
+    "target_x_mm",
+    "target_y_mm",
+    "target_z_mm",
+    "target_axis_x",
+    "target_axis_y",
+    "target_axis_z",
+    "achieved_x_mm",
+    "achieved_y_mm",
+    "achieved_z_mm",
+    "achieved_axis_x",
+    "achieved_axis_y",
+    "achieved_axis_z",
+    "position_error_mm",
+    "axis_error_deg",
+    "clearance_mm",
+    "standoff_mm",
+    "strategy_dof",
+    "ok",
+    "reason",
+    *(f"{n}_deg" for n in JOINT_NAMES),
+)
+
+_MM = "{:.6f}"  # 1 nm: far below any tolerance, stable across platforms
+_UNIT = "{:.9f}"
+_DEG = "{:.6f}"
+_KIND = {int(k): k.name.lower() for k in PointKind}
+
+
+def _fmt(fmt: str, x: float) -> str:
+    if math.isnan(x):
+        return ""
+    if math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    out = fmt.format(x)
+    # "-0.000000" and "0.000000" are the same number; print it one way.
+    return out[1:] if out.startswith("-") and float(out) == 0.0 else out
+
+
+def _rows(op: OperationPlan) -> list[list[str]]:
+    tp = op.toolpath
+    n = len(tp)
+    standoff = op.standoff if op.standoff is not None else np.full(n, np.nan)
+    reason = op.reason if op.reason is not None else np.where(op.ok, -1, 0)
+    q_deg = np.degrees(op.q)
+    strategy = "" if op.strategy_dof is None else str(op.strategy_dof)
+    rows = []
+    for i in range(n):
+        p, a = tp.positions[i], tp.axes[i]
+        F = op.achieved[i]
+        row = [op.name, str(i), _KIND[int(tp.kinds[i])], str(int(tp.passes[i]))]
+        row += [_fmt(_MM, v) for v in p] + [_fmt(_UNIT, v) for v in a]
+        row += [_fmt(_MM, v) for v in F[:3, 3]] + [_fmt(_UNIT, v) for v in F[:3, 2]]
+        row += [
+            _fmt(_MM, op.position_error[i]),
+            _fmt(_DEG, math.degrees(op.axis_error[i])),
+            _fmt("{:.3f}", op.clearance[i]),
+            _fmt(_MM, standoff[i]),
+            strategy,
+            "1" if op.ok[i] else "0",
+            "" if reason[i] < 0 else REASONS[int(reason[i])],
+        ]
+        row += [_fmt(_UNIT, v) for v in q_deg[i]]
+        rows.append(row)
+    return rows
+
+
+def csv_text(plan: Plan) -> str:
+    """The per-point report as CSV text (LF line ends), one row per tool-path point."""
+    buf = io.StringIO()
+    buf.write(",".join(CSV_COLUMNS) + "\n")
+    for op in plan.operations:
+        for row in _rows(op):
+            buf.write(",".join(_csv_cell(c) for c in row) + "\n")
+    return buf.getvalue()
+
+
+def _csv_cell(c: str) -> str:
+    return f'"{c.replace(chr(34), chr(34) * 2)}"' if any(ch in c for ch in ',"\n') else c
+
+
+def _num(x: float, digits: int = 6) -> float | None:
+    """A JSON-safe rounded float (None for inf/NaN, which JSON cannot hold)."""
+    if not math.isfinite(x):
+        return None
+    r = round(float(x), digits)
+    return 0.0 if r == 0 else r
+
+
+def summary(plan: Plan) -> dict[str, Any]:
+    """The summary as a JSON-ready dict (see the module docstring for its fixed keys)."""
+    ops = []
+    for op in plan.operations:
+        n = len(op.toolpath)
+        tol = op.tolerances
+        ops.append(
+            {
+                "name": op.name,
+                "type": op.type,
+                "strategy_dof": op.strategy_dof,
+                "points": n,
+                "served": int(np.count_nonzero(op.ok)),
+                "max_position_error_mm": _num(op.position_error.max()) if n else 0.0,
+                "max_axis_error_deg": _num(math.degrees(op.axis_error.max())) if n else 0.0,
+                "min_clearance_mm": _num(op.clearance.min(), 3) if n else None,
+                "rejected": {str(d): dict(c) for d, c in sorted(op.rejected.items())},
+                "tolerances": {
+                    "position_mm": _num(tol.position_mm, 9),
+                    "axis_deg": _num(math.degrees(tol.axis_rad), 9),
+                }
+                if tol is not None
+                else None,
+                "dof_tried": list(op.dof_tried),
+            }
+        )
+    job = plan.job
+    return {
+        "job": job.name,
+        "file": job.path.name,
+        "sha256": job.sha256,
+        "within_tolerance": bool(plan.within_tolerance),
+        "operations": ops,
+        "unserved": [{"operation": name, "index": i} for name, i in plan.unserved],
+        "warnings": list(job.warnings),
+    }
+
+
+def summary_json(plan: Plan) -> str:
+    """The summary as JSON text: sorted keys, indent 2, trailing newline."""
+    return json.dumps(summary(plan), sort_keys=True, indent=2, allow_nan=False) + "\n"
+
+
+def write_report(plan: Plan, outdir: str | os.PathLike) -> tuple[Path, Path]:
+    """Write ``OUTDIR/<job>.report.csv`` and ``OUTDIR/<job>.summary.json`` atomically.
+
+    Returns the two paths.
+    """
+    out = Path(outdir)
+    csv_path = out / f"{plan.job.name}.report.csv"
+    json_path = out / f"{plan.job.name}.summary.json"
+    atomic_write_text(csv_path, csv_text(plan))
+    atomic_write_text(json_path, summary_json(plan))
+    return csv_path, json_path
