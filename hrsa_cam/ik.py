@@ -23,6 +23,7 @@ Tasks (what must match; ``F = forward(q) @ tool`` is the tool frame, ``T`` the t
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -50,6 +51,7 @@ __all__ = [
     "IKStatus",
     "check_targets",
     "solve",
+    "solve_path",
 ]
 
 #: Orthonormality tolerance for target rotations (``|R^T R - I|`` entries), dimensionless.
@@ -669,15 +671,17 @@ def _lm(
     w0: np.ndarray,
     idx: np.ndarray,
     max_iter: int,
-    progress: Callable[[int], None] | None = None,
+    native: bool = False,
 ):
     """Batched Levenberg-Marquardt from starts ``w0 (k, n)`` for targets ``idx (k,)``.
+
+    ``w0`` are free bending vectors, or with ``native`` already the iteration's coordinates.
 
     Returns ``(w, cost, converged, stationary, iterations)``, all ``(k, ...)``.
     """
     k, n = w0.shape
     m = prob.m
-    w = prob.from_w(w0)
+    w = prob.project(np.array(w0, dtype=float)) if native else prob.from_w(w0)
     F = prob.frame(w)
     r, pos, ang = prob.residual(F, idx)
     cost = np.sum(r * r, axis=-1)
@@ -751,8 +755,6 @@ def _lm(
         if need_j.size:
             J[need_j] = prob.jacobian(w[need_j], F[need_j], idx[need_j])
         act = act[~(conv[act] | stat[act])]
-        if progress is not None:
-            progress(int(act.size))
     return w, cost, conv, stat, iters
 
 
@@ -881,6 +883,145 @@ def solve(
     return _finish(prob, wf, stat, iters, batch, h, dof, reference=None)
 
 
+def solve_path(
+    targets: ArrayLike,
+    dof: int = 6,
+    *,
+    lengths: ArrayLike = DEFAULT_LENGTHS_MM,
+    hold: ArrayLike | None = None,
+    seed: ArrayLike | None = None,
+    task: Task = "pose",
+    method: Method = "exact",
+    tool: ArrayLike | None = None,
+    joint_limits: ArrayLike | None = None,
+    position_tol: float = DEFAULT_POSITION_TOL_MM,
+    angle_tol: float = DEFAULT_ANGLE_TOL_RAD,
+    max_iter: int = 60,
+    restarts: int | None = None,
+    weights: Sequence[float] | None = None,
+    q_start: ArrayLike | None = None,
+    jump_tol: float = 0.1,
+) -> IKResult:
+    """IK along an ordered tool path, continuous from point to point.
+
+    Each point starts from its predecessor's solution (extrapolated along the path), so the
+    solutions follow one branch; chunks of points are solved batched and accepted up to the
+    first point that failed or jumped, which is then solved alone from its predecessor (and
+    cold, if that fails). Joints are folded with the predecessor as reference, so a straight
+    section or the ``qd = +-pi/2`` edge shows no jump of ``qd``; ``IKResult.w`` (bending
+    vectors) is continuous regardless.
+
+    Args:
+        targets: ``(N, 4, 4)`` tool frames in path order, stage-4 base frame, mm.
+        q_start: ``(6,)`` joints the arm is at before the first point (the first start).
+        seed: alias of ``q_start`` for symmetry with :func:`solve`; ``q_start`` wins.
+        jump_tol: rad; a step of the bending vector larger than this and than four times the
+            previous step counts as a jump and is re-solved from the predecessor.
+        Other arguments as in :func:`solve`.
+
+    Returns:
+        :class:`IKResult` of shape ``(N,)``.
+    """
+    if method == "paper":
+        from . import ik_paper
+
+        return ik_paper.solve_path(
+            targets,
+            dof,
+            lengths=lengths,
+            hold=hold,
+            task=task,
+            tool=tool,
+            joint_limits=joint_limits,
+            position_tol=position_tol,
+            angle_tol=angle_tol,
+            max_iter=max_iter,
+            q_start=q_start if q_start is not None else seed,
+        )
+    if method != "exact":
+        raise InputError(f"expected 'exact' or 'paper', got {method!r}", where="method")
+    prob, batch, h = _setup(
+        targets, dof, lengths, hold, task, tool, joint_limits, position_tol, angle_tol, weights
+    )
+    if len(batch) != 1:
+        raise ShapeError(f"expected (N, 4, 4) path targets, got {(*batch, 4, 4)}", where="targets")
+    N = batch[0]
+    start_q = q_start if q_start is not None else seed
+    x = np.zeros((N, prob.n))
+    stat = np.zeros(N, bool)
+    iters = np.zeros(N, np.int32)
+    if N == 0:
+        return _finish(prob, x, stat, iters, batch, h, dof, reference=None)
+    if restarts is None:
+        restarts = 2 if prob.m > prob.n else 24
+    first = min(int(max_iter), _FIRST_ITER)
+
+    def cold(j: int, warm: np.ndarray | None) -> tuple[np.ndarray, bool, int]:
+        """Point ``j`` alone: from ``warm`` (native coordinates) first, then cold."""
+        sub = dataclasses.replace(prob, targets=prob.targets[j : j + 1])
+        starts: list[Start] = []
+        if warm is not None:
+            wv = _native_to_w(prob, warm[None])
+            starts.append(lambda idx: wv[idx])
+        starts.extend(_cold_starts(sub))
+        xs, _cv, st, it = _multistart(sub, starts, int(restarts), int(max_iter), first)
+        return prob.from_w(xs)[0] if prob.coords == "q" else xs[0], bool(st[0]), int(it[0])
+
+    ref_q = None
+    if start_q is not None:
+        sq = kin.check_joints(start_q, "q_start")
+        if sq.shape != (6,):
+            raise ShapeError(f"expected shape (6,), got {sq.shape}", where="q_start")
+        ref_q = sq
+        x_prev = prob.from_w(kin.to_bending_vector(sq)[None, prob.free])[0]
+    else:
+        x_prev = None
+    vel = np.zeros(prob.n)
+    i, B = 0, 8
+    while i < N:
+        if x_prev is None:
+            x[i], stat[i], iters[i] = cold(i, None)
+            x_prev, i = x[i], i + 1
+            continue
+        idx = np.arange(i, min(i + B, N))
+        k = np.arange(1, len(idx) + 1)[:, None]
+        guess = prob.project(x_prev + k * vel)
+        xs, _c, cv, st, it = _lm(prob, guess, idx, first, native=True)
+        steps = np.diff(np.vstack([x_prev[None], xs]), axis=0)
+        size = np.max(np.abs(steps), axis=1)
+        prev_size = np.concatenate([[np.max(np.abs(vel))], size[:-1]])
+        good = cv & ((size <= jump_tol) | (size <= 4.0 * prev_size))
+        nbad = int(np.argmin(good)) if not np.all(good) else len(idx)
+        if nbad:
+            x[idx[:nbad]], stat[idx[:nbad]], iters[idx[:nbad]] = xs[:nbad], st[:nbad], it[:nbad]
+            last = x_prev if nbad < 2 else xs[nbad - 2]
+            x_prev = xs[nbad - 1]
+            vel = x_prev - last
+            i += nbad
+        if nbad == len(idx):
+            B = min(2 * B, 256)
+            continue
+        # Point i failed or jumped from the extrapolated start: solve it from its predecessor.
+        B = max(B // 2, 4)
+        j = i
+        xw, _cw, cvw, stw, itw = _lm(prob, x_prev[None], np.array([j]), int(max_iter), native=True)
+        if cvw[0]:
+            x[j], stat[j], iters[j] = xw[0], stw[0], int(it[nbad]) + int(itw[0])
+        else:
+            x[j], stat[j], extra = cold(j, x_prev)
+            iters[j] = int(it[nbad]) + int(itw[0]) + extra
+        x_prev, vel = x[j], np.zeros(prob.n)
+        i = j + 1
+    return _finish(prob, x, stat, iters, batch, h, dof, reference=ref_q, path=True)
+
+
+def _native_to_w(prob: _Problem, xf: np.ndarray) -> np.ndarray:
+    """Iteration coordinates ``(k, n)`` -> free bending vectors."""
+    if prob.coords == "w":
+        return xf
+    return kin.to_bending_vector(prob.full(xf))[:, prob.free]
+
+
 def _setup(targets, dof, lengths, hold, task, tool, joint_limits, position_tol, angle_tol, weights):
     dof = _check_dof(dof)
     if task not in ("pose", "axis", "position", "aim"):
@@ -929,10 +1070,27 @@ def _finish(
     reference: np.ndarray | None,
     method: str = "exact",
     approximate: bool = False,
+    path: bool = False,
 ) -> IKResult:
-    """Joints from the free coordinates; honest errors from an independent FK of them."""
+    """Joints from the free coordinates; honest errors from an independent FK of them.
+
+    With ``path``, each point's ambiguous joints (straight section, ``qd`` edge) are folded
+    nearest its predecessor (the first nearest ``reference``).
+    """
     if prob.coords == "w":
-        q = _to_joints(prob.full(wf), prob.limits, reference)
+        w_all = prob.full(wf)
+        q = _to_joints(w_all, prob.limits, reference if not path else None)
+        if path:
+            u, v = w_all[:, 0::2], w_all[:, 1::2]
+            th = np.hypot(u, v)
+            ambiguous = np.any(
+                (th == 0.0) | (np.abs(np.abs(q[:, 0::2]) - np.pi / 2) < 1e-12), axis=1
+            )
+            # Only these depend on their predecessor; the rest fold the same either way.
+            for i in np.flatnonzero(ambiguous):
+                ref = q[i - 1 : i] if i > 0 else (None if reference is None else reference[None])
+                if ref is not None:
+                    q[i : i + 1] = _to_joints(w_all[i : i + 1], prob.limits, ref)
     else:
         q = np.clip(prob.full(wf), prob.limits[:, 0], prob.limits[:, 1])
     q[:, : 6 - dof] = h[: 6 - dof]  # held joints bit-for-bit, whatever the folding did
