@@ -257,7 +257,7 @@ def verify_program(
         )
     flag("limits", rows, msgs)
     excess = np.maximum(lo - q, q - hi).max() if m else -np.inf
-    worst["limits"] = (math.degrees(excess) if m else None, 0.0, "deg beyond")
+    worst["limits"] = (math.degrees(excess) if m else None, 0.0, "deg past (<0: margin)")
     step(3, "rates")
 
     # ------------------------------------------------------------------ rates
@@ -293,8 +293,10 @@ def verify_program(
             if name == "velocity":
                 flag("order", at[zero], ["zero duration"] * len(zero))
                 velocity_use[at] = ratio.max(axis=1)
-            k = np.unravel_index(np.argmax(ratio), ratio.shape)
-            worst[name] = (float(abs(est[k])), float(lim[k[1]]), unit)
+            # The true maximum is at least |estimate| - rounding bound: report that.
+            floor = np.where(ok_dt[:, None], np.maximum(np.abs(est) - err, 0.0), 0.0)
+            k = np.unravel_index(np.argmax(floor / lim), floor.shape)
+            worst[name] = (float(floor[k]), float(lim[k[1]]), unit)
     step(4, "fk")
 
     # ------------------------------------------------------------------ FK against the targets
