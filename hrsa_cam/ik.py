@@ -900,7 +900,7 @@ def solve_path(
     restarts: int | None = None,
     weights: Sequence[float] | None = None,
     q_start: ArrayLike | None = None,
-    jump_tol: float = 0.1,
+    jump_tol: float = 0.01,
 ) -> IKResult:
     """IK along an ordered tool path, continuous from point to point.
 
@@ -956,16 +956,14 @@ def solve_path(
         restarts = 2 if prob.m > prob.n else 24
     first = min(int(max_iter), _FIRST_ITER)
 
-    def cold(j: int, warm: np.ndarray | None) -> tuple[np.ndarray, bool, int]:
-        """Point ``j`` alone: from ``warm`` (native coordinates) first, then cold."""
-        sub = dataclasses.replace(prob, targets=prob.targets[j : j + 1])
-        starts: list[Start] = []
-        if warm is not None:
-            wv = _native_to_w(prob, warm[None])
-            starts.append(lambda idx: wv[idx])
-        starts.extend(_cold_starts(sub))
-        xs, _cv, st, it = _multistart(sub, starts, int(restarts), int(max_iter), first)
-        return prob.from_w(xs)[0] if prob.coords == "q" else xs[0], bool(st[0]), int(it[0])
+    def cold(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Cold multistart of the points ``idx``, batched: ``(x, converged, stationary, it)``."""
+        sub = dataclasses.replace(prob, targets=prob.targets[idx])
+        return _multistart(sub, _cold_starts(sub), int(restarts), int(max_iter), first)
+
+    def cost(xs: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        r = prob.residual(prob.frame(xs), idx)[0]
+        return np.sum(r * r, axis=-1)
 
     ref_q = None
     if start_q is not None:
@@ -975,41 +973,57 @@ def solve_path(
         ref_q = sq
         x_prev = prob.from_w(kin.to_bending_vector(sq)[None, prob.free])[0]
     else:
-        x_prev = None
+        xc, cvc, stc, itc = cold(np.array([0]))
+        x[0], stat[0], iters[0] = xc[0], stc[0], itc[0]
+        x_prev = x[0]
+    i = 0 if start_q is not None else 1
     vel = np.zeros(prob.n)
-    i, B = 0, 8
+    B = 8
     while i < N:
-        if x_prev is None:
-            x[i], stat[i], iters[i] = cold(i, None)
-            x_prev, i = x[i], i + 1
-            continue
         idx = np.arange(i, min(i + B, N))
         k = np.arange(1, len(idx) + 1)[:, None]
         guess = prob.project(x_prev + k * vel)
         xs, _c, cv, st, it = _lm(prob, guess, idx, first, native=True)
+        # Points the warm start missed: is a cold start any better there? (batched)
+        cold_ok = np.zeros(len(idx), bool)
+        miss = np.flatnonzero(~cv)
+        if miss.size:
+            xc, cvc, stc, itc = cold(idx[miss])
+            it[miss] += itc
+            cold_ok[miss] = cvc
+            # Where both fail, keep the better fit (its true error is reported).
+            both = miss[~cvc]
+            better = cost(xc[~cvc], idx[both]) < cost(xs[both], idx[both])
+            xs[both[better]], st[both[better]] = xc[~cvc][better], stc[~cvc][better]
         steps = np.diff(np.vstack([x_prev[None], xs]), axis=0)
         size = np.max(np.abs(steps), axis=1)
         prev_size = np.concatenate([[np.max(np.abs(vel))], size[:-1]])
-        good = cv & ((size <= jump_tol) | (size <= 4.0 * prev_size))
-        nbad = int(np.argmin(good)) if not np.all(good) else len(idx)
-        if nbad:
-            x[idx[:nbad]], stat[idx[:nbad]], iters[idx[:nbad]] = xs[:nbad], st[:nbad], it[:nbad]
-            last = x_prev if nbad < 2 else xs[nbad - 2]
-            x_prev = xs[nbad - 1]
+        jump = cv & (size > jump_tol) & (size > 4.0 * prev_size)
+        # A point breaks the chunk if it jumped, or if only a cold start solved it.
+        brk = jump | cold_ok
+        nok = int(np.argmax(brk)) if np.any(brk) else len(idx)
+        if nok:
+            sel = idx[:nok]
+            x[sel], stat[sel], iters[sel] = xs[:nok], st[:nok], it[:nok]
+            last = x_prev if nok < 2 else xs[nok - 2]
+            x_prev = xs[nok - 1]
             vel = x_prev - last
-            i += nbad
-        if nbad == len(idx):
+            i += nok
+        if nok == len(idx):
             B = min(2 * B, 256)
             continue
-        # Point i failed or jumped from the extrapolated start: solve it from its predecessor.
+        # Point i jumped, or needs another branch: solve it from its predecessor alone; if
+        # that fails too, take the cold solution (the branch change is real).
         B = max(B // 2, 4)
         j = i
         xw, _cw, cvw, stw, itw = _lm(prob, x_prev[None], np.array([j]), int(max_iter), native=True)
         if cvw[0]:
-            x[j], stat[j], iters[j] = xw[0], stw[0], int(it[nbad]) + int(itw[0])
+            x[j], stat[j] = xw[0], stw[0]
+        elif cold_ok[nok]:
+            x[j], stat[j] = xc[np.searchsorted(miss, nok)], False
         else:
-            x[j], stat[j], extra = cold(j, x_prev)
-            iters[j] = int(it[nbad]) + int(itw[0]) + extra
+            x[j], stat[j] = xs[nok], st[nok]
+        iters[j] = it[nok] + itw[0]
         x_prev, vel = x[j], np.zeros(prob.n)
         i = j + 1
     return _finish(prob, x, stat, iters, batch, h, dof, reference=ref_q, path=True)
