@@ -1,0 +1,207 @@
+"""Program export: format, determinism, atomic write, quantisation, rs274, tendons, the
+controller's linear-in-w motion against the intended path."""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hrsa_cam import kinematics as kin
+from hrsa_cam.exceptions import InputError, ProgramError
+from hrsa_cam.program import parse_program, read_program, write_program, write_tendons
+from hrsa_cam.robot import Robot, tool_frame
+from hrsa_cam.timing import APPROACH, CUT, RETRACT, OperationPath, PassSegment, time_operations
+
+META = {"job_name": "synthetic", "job_sha256": "ab" * 32, "path_mm": 0.05, "axis_rad": 0.01}
+
+
+def synthetic_op(robot, n=300, q0=(0.2, 0.4, -0.5, 0.3, 0.1, 0.2), name="op", feed=10.0):
+    u = np.linspace(0.0, 1.0, n)[:, None]
+    q = np.asarray(q0) + np.array([0.3, 0.2, 0.4, 0.1, 0.1, 0.05]) * u
+    q = q + 0.1 * np.sin(2 * u) * np.array([0, 1, 0, 1, 0, 1])
+    kinds = np.full(n, CUT, np.int8)
+    kinds[0], kinds[-1] = APPROACH, RETRACT
+    return OperationPath.from_joint_path(robot, q, name=name, kinds=kinds, feed_mm_s=feed)
+
+
+@pytest.fixture(scope="module")
+def robot():
+    base = np.eye(4)
+    base[:3, 3] = (10.0, -20.0, 5.0)
+    return Robot(base=base, tool=tool_frame((0.0, 0.0, 15.0)))
+
+
+@pytest.fixture(scope="module")
+def traj(robot):
+    ops = [synthetic_op(robot, 300, name="a"), synthetic_op(robot, 200, q0=[0.4] * 6, name="b")]
+    return time_operations(robot, ops, meta=META)
+
+
+@pytest.fixture(scope="module")
+def written(traj, tmp_path_factory):
+    path = tmp_path_factory.mktemp("prog") / "p.ngc"
+    result = write_program(path, traj)
+    return path, result
+
+
+def test_format_shape(written):
+    path, result = written
+    text = path.read_text()
+    lines = text.split("\n")[:-1]
+    assert lines[0] == "%" and lines[-1] == "%" and lines[-3] == "M2"
+    assert "G21 G90 G93" in lines
+    assert all(len(ln) < 256 for ln in lines)
+    # Comments: one pair of parentheses at most, never nested.
+    for ln in lines:
+        assert ln.count("(") == ln.count(")") <= 1
+    blocks = [ln for ln in lines if re.match(r"N\d+ G[014] ", ln)]
+    assert len(blocks) == result.summary["blocks"] == len(result.program.blocks)
+    assert blocks[0].startswith("N1 G0 ")
+    assert all(" F" in b for b in blocks[1:] if " G1 " in b)
+    # The footer is the SHA-256 of everything before it.
+    body = text[: text.index("(hrsa body.sha256")]
+    assert f"(hrsa body.sha256 = {hashlib.sha256(body.encode()).hexdigest()})" in text
+
+
+def test_deterministic_and_atomic(traj, written, tmp_path):
+    path, _ = written
+    again = tmp_path / "again.ngc"
+    write_program(again, traj)
+    assert again.read_bytes() == path.read_bytes()
+    # A failure leaves the old file as it was and no temporary file behind.
+    keep = tmp_path / "keep.ngc"
+    keep.write_text("old")
+    with pytest.raises(InputError):
+        write_program(keep, traj, meta={"path_mm": 0.0})
+    assert keep.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["again.ngc", "keep.ngc"]
+
+
+def test_blocks_reproduce_the_trajectory(traj, written, robot):
+    """Parsed joints are the trajectory at the block times, within the axis-word rounding, and
+    the durations add up to the cycle time."""
+    prog = written[1].program
+    b = prog.blocks
+    assert b.times[-1] == pytest.approx(traj.duration, abs=1e-6)
+    w_traj = traj.evaluate(b.times)[0]
+    w_prog = kin.to_bending_vector(b.q)
+    assert np.abs(w_traj - w_prog).max() < 3 * np.deg2rad(0.5e-6)
+    # Tool-path points land on their targets (FK of the synthetic q).
+    knots = b.point >= 0
+    for k, op in enumerate(traj.operations):
+        sel = knots & (b.op == k)
+        tip = robot.tool_pose(b.q[sel])[:, :3, 3]
+        assert np.abs(tip - op.positions[b.point[sel]]).max() < 1e-4
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.floats(-np.pi / 2, np.pi / 2), min_size=6, max_size=6),
+)
+def test_axis_word_rounding_under_0_1_um(q):
+    """Six decimals of a degree move the tip of a 300 mm arm (plus 15 mm tool) < 0.1 um."""
+    robot = Robot(tool=tool_frame((0, 0, 15.0)))
+    q = np.array(q)
+    rounded = np.deg2rad(np.round(np.rad2deg(q), 6))
+    d = robot.tool_pose(q)[:3, 3] - robot.tool_pose(rounded)[:3, 3]
+    assert np.linalg.norm(d) < 1e-4
+
+
+def test_controller_motion_within_path_tolerance(written, traj, robot):
+    """Linear interpolation in w between blocks, sampled at 1 ms: the tip stays within the path
+    tolerance of the target polyline on every pass."""
+    prog = written[1].program
+    b = prog.blocks
+    w = kin.to_bending_vector(b.q)
+    for seg in traj.segments:
+        if not isinstance(seg, PassSegment):
+            continue
+        sel = np.flatnonzero((b.times >= seg.t_start - 1e-9) & (b.times <= seg.knot_times[-1]))
+        samples = []
+        for j0, j1 in itertools.pairwise(sel):
+            n = max(2, int(np.ceil((b.times[j1] - b.times[j0]) / 1e-3)))
+            f = np.linspace(0, 1, n)[:, None]
+            samples.append((1 - f) * w[j0] + f * w[j1])
+        tip = robot.tool_pose(kin.from_bending_vector(np.concatenate(samples)))[:, :3, 3]
+        poly = seg.positions
+        a, ab = poly[:-1], np.diff(poly, axis=0)
+        den = np.einsum("ij,ij->i", ab, ab)
+        worst = 0.0
+        for i in range(0, len(tip), 256):
+            p = tip[i : i + 256, None]
+            fr = np.clip(np.einsum("mki,ki->mk", p - a, ab) / den, 0, 1)
+            worst = max(worst, np.linalg.norm(p - (a + fr[..., None] * ab), axis=-1).min(1).max())
+        assert worst <= META["path_mm"]
+
+
+def test_straight_and_edge_crossing_fold_without_jump(robot, tmp_path):
+    """A pass crossing qd = 90 deg: the axis words flip qd but w (what verify sees) is smooth."""
+    n = 200
+    u = np.linspace(0, 1, n)
+    w = np.zeros((n, 6))
+    ang = np.deg2rad(80 + 20 * u)
+    w[:, 0], w[:, 1] = 0.5 * np.cos(ang), 0.5 * np.sin(ang)
+    w[:, 2], w[:, 3] = 0.3, 0.1
+    w[:, 4], w[:, 5] = 0.0, 0.0  # section 3 straight all along
+    op = OperationPath.from_joint_path(robot, kin.from_bending_vector(w))
+    result = write_program(tmp_path / "edge.ngc", time_operations(robot, [op], meta=META))
+    q = result.program.blocks.q
+    assert np.all(np.abs(q) <= np.pi / 2 + 1e-8)
+    assert np.ptp(q[:, 0]) > np.deg2rad(170)  # the qd1 flip
+    assert np.ptp(q[:, 4]) == 0.0  # straight section 3: qd3 carried, no jump
+    wq = kin.to_bending_vector(q)
+    assert np.abs(np.diff(wq, axis=0)).max() < 0.01
+
+
+def test_tendons_csv(written, tmp_path):
+    prog = written[1].program
+    out = tmp_path / "t.csv"
+    write_tendons(out, prog)
+    rows = out.read_text().strip().split("\n")
+    head = rows[0].split(",")
+    assert head[0] == "t_s" and len(head) == 1 + 9
+    assert len(rows) == 1 + len(prog.blocks)
+    # Independent: tendon i of section k shortens by r (u_j cos b + v_j sin b) over j <= k.
+    layout = kin.TendonLayout()
+    j = len(prog.blocks) // 2
+    w = kin.to_bending_vector(prog.blocks.q[j])
+    vals = np.array([float(x) for x in rows[1 + j].split(",")])
+    assert vals[0] == pytest.approx(prog.blocks.times[j], abs=1e-6)
+    for k in range(3):
+        for i, b in enumerate(layout.angles[k]):
+            expect = -layout.radius * sum(
+                w[2 * s] * np.cos(b) + w[2 * s + 1] * np.sin(b) for s in range(k + 1)
+            )
+            assert vals[1 + 3 * k + i] == pytest.approx(expect, abs=1e-6)
+
+
+def test_not_a_program(tmp_path):
+    for text in ("hello\n", "%\nG1 X1\n%\n", ""):
+        with pytest.raises(ProgramError):
+            parse_program(text)
+    binary = tmp_path / "b.ngc"
+    binary.write_bytes(bytes(range(256)))
+    with pytest.raises(ProgramError, match=r"b\.ngc"):
+        read_program(binary)
+    with pytest.raises(ProgramError, match="cannot read"):
+        read_program(tmp_path / "missing.ngc")
+
+
+@pytest.mark.skipif(shutil.which("rs274") is None, reason="LinuxCNC's rs274 is not installed")
+def test_rs274_reads_the_program(written, tmp_path):
+    path, _ = written
+    run = subprocess.run(["rs274", "-g", str(path)], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr[-500:]
+    assert "STRAIGHT_FEED" in run.stdout and "PROGRAM_END" in run.stdout
+    bad = tmp_path / "bad.ngc"
+    bad.write_text("%\nG1 X1 (a (nested) comment)\n%\n")
+    run = subprocess.run(["rs274", "-g", str(bad)], capture_output=True, text=True, timeout=60)
+    assert run.returncode != 0
