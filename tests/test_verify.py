@@ -1,0 +1,170 @@
+"""`verify` catches what the issue lists, each at the right line, and passes clean programs.
+
+Every edit here is made on the text, as a person with an editor would, and the checksum is
+recomputed (with hashlib, not with the writer) where the issue asks for it, so that only the
+physical checks can catch it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hrsa_cam.exceptions import ProgramError
+from hrsa_cam.program import parse_program, write_program
+from hrsa_cam.robot import Robot
+from hrsa_cam.timing import APPROACH, CUT, RETRACT, OperationPath, time_operations
+from hrsa_cam.verify import verify_program
+
+META = {"job_name": "synthetic", "job_sha256": "cd" * 32, "path_mm": 0.05, "axis_rad": 0.01}
+RATES = {"velocity", "acceleration", "jerk"}
+
+
+def synthetic_op(robot, n, q0, name):
+    u = np.linspace(0.0, 1.0, n)[:, None]
+    q = np.asarray(q0) + np.array([0.3, 0.2, 0.4, 0.1, 0.1, 0.05]) * u
+    kinds = np.full(n, CUT, np.int8)
+    kinds[0], kinds[-1] = APPROACH, RETRACT
+    return OperationPath.from_joint_path(robot, q, name=name, kinds=kinds, feed_mm_s=10.0)
+
+
+@pytest.fixture(scope="module")
+def program(tmp_path_factory):
+    robot = Robot()
+    ops = [
+        synthetic_op(robot, 200, [0.2, 0.4, -0.5, 0.3, 0.1, 0.2], "a"),
+        synthetic_op(robot, 150, [0.4] * 6, "b"),
+    ]
+    path = tmp_path_factory.mktemp("v") / "p.ngc"
+    write_program(path, time_operations(robot, ops, meta=META))
+    return path
+
+
+def lines_of(path):
+    return path.read_text().split("\n")[:-1]
+
+
+def reseal(lines):
+    """Recompute the footer over the edited body (what a careful forger would do)."""
+    i = next(k for k, ln in enumerate(lines) if ln.startswith("(hrsa body.sha256"))
+    body = "\n".join(lines[:i]) + "\n"
+    lines = [*lines[:i], f"(hrsa body.sha256 = {hashlib.sha256(body.encode()).hexdigest()})"]
+    return "\n".join([*lines, "%"]) + "\n"
+
+
+def cut_block_index(lines, which=0.5):
+    """Index of a CUT block line about ``which`` of the way through the first operation."""
+    idx = [k for k, ln in enumerate(lines) if " k=C " in ln and " o=0 " in ln]
+    return idx[int(len(idx) * which)]
+
+
+def checks_at(report, line):
+    return {v.check for v in report.violations if v.line == line}
+
+
+def test_clean_program_passes(program):
+    report = verify_program(parse_program(program.read_text()))
+    assert report.ok, report.violations[:5]
+    assert report.blocks > 300
+    assert report.deviation.max() <= META["path_mm"]
+
+
+def test_hand_edited_joint_with_resealed_checksum(program):
+    lines = lines_of(program)
+    k = cut_block_index(lines)
+    m = re.search(r" Y(-?\d+\.\d{6})", lines[k])
+    edited = lines[k].replace(m.group(0), f" Y{float(m.group(1)) + 0.05:.6f}")
+    report = verify_program(parse_program(reseal([*lines[:k], edited, *lines[k + 1 :]])))
+    assert "checksum" not in {v.check for v in report.violations}
+    assert "position" in checks_at(report, k + 1)
+
+
+def test_edit_without_reseal_breaks_the_checksum(program):
+    lines = lines_of(program)
+    k = cut_block_index(lines, 0.3)
+    text = "\n".join([*lines[:k], lines[k].replace(" o=0 ", " o=0  "), *lines[k + 1 :]]) + "\n"
+    report = verify_program(parse_program(text))
+    assert "checksum" in {v.check for v in report.violations}
+
+
+def test_shortened_duration_breaks_a_limit(program):
+    lines = lines_of(program)
+    k = cut_block_index(lines)
+    m = re.search(r" F(\d+\.\d{6})", lines[k])
+    edited = lines[k].replace(m.group(0), f" F{float(m.group(1)) * 4:.6f}")
+    report = verify_program(parse_program(reseal([*lines[:k], edited, *lines[k + 1 :]])))
+    # A rate stencil that holds the edited block ends at it or up to three blocks after it.
+    near = set().union(*(checks_at(report, k + 1 + d) for d in range(4)))
+    assert near & RATES, report.violations[:5]
+    assert "order" in checks_at(report, k + 1)  # its t= no longer follows from the durations
+
+
+def test_reordered_blocks(program):
+    lines = lines_of(program)
+    k = cut_block_index(lines)
+    swapped = [*lines[:k], lines[k + 1], lines[k], *lines[k + 2 :]]
+    report = verify_program(parse_program(reseal(swapped)))
+    assert "order" in checks_at(report, k + 1)
+    assert "order" in checks_at(report, k + 2)
+
+
+def test_deleted_block(program):
+    lines = lines_of(program)
+    k = cut_block_index(lines)
+    report = verify_program(parse_program(reseal([*lines[:k], *lines[k + 1 :]])))
+    assert "order" in checks_at(report, k + 1)  # the block now on that line has the wrong N
+    assert any("header declares" in v.message for v in report.violations)
+
+
+def test_truncated_file(program):
+    text = program.read_text()
+    report = verify_program(parse_program(text[: int(len(text) * 0.6)]))
+    assert not report.ok
+    assert "truncated" in {v.check for v in report.violations}
+
+
+def test_not_a_program():
+    with pytest.raises(ProgramError):
+        parse_program("G1 X1 Y2\nM2\n")
+    with pytest.raises(ProgramError):
+        parse_program("%\n(hrsa format = something else)\n%\n")
+
+
+def hrsa(*args):
+    return subprocess.run(
+        [sys.executable, "-c", "from hrsa_cam.cli import main; main()", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_cli_exit_codes_and_json(program, tmp_path):
+    ok = hrsa("verify", str(program), "--json")
+    assert ok.returncode == 0, ok.stderr
+    out = json.loads(ok.stdout)
+    assert out["ok"] and out["violations"] == []
+    assert {c["name"] for c in out["checks"]} >= {"jerk", "position", "path", "order"}
+
+    lines = lines_of(program)
+    k = cut_block_index(lines)
+    m = re.search(r" Y(-?\d+\.\d{6})", lines[k])
+    bad = tmp_path / "bad.ngc"
+    bad.write_text(
+        reseal([*lines[:k], lines[k].replace(m.group(0), " Y45.000000"), *lines[k + 1 :]])
+    )
+    r = hrsa("verify", str(bad))
+    assert r.returncode == 1
+    assert f"{bad}:{k + 1}: position:" in r.stdout
+
+    junk = tmp_path / "junk.ngc"
+    junk.write_text("this is not a program\n")
+    r = hrsa("verify", str(junk))
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "Traceback" not in r.stderr
