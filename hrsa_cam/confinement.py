@@ -1,0 +1,679 @@
+"""Keep-out geometry around the part, and the clearance of the arm's body from it.
+
+Every primitive is a solid (or, for :class:`Bore`, the solid around a free tube) in part
+coordinates, mm, with an exact ``signed_distance(points (..., 3)) -> (...)``: positive in free
+space, negative inside the keep-out, zero on its surface. Signed distances are 1-Lipschitz in
+space, and the backbone is parametrised by arc length, so along any section the clearance is a
+1-Lipschitz function of arc length. :meth:`Confinement.body_clearance` uses that to bound the
+true minimum between samples (branch and bound, see there) instead of trusting a fixed grid.
+
+Conventions (docs/design.md): the body of section ``k`` is its backbone swept with
+``robot.body_radius[k]``; clearance = distance from the backbone to the keep-out minus that radius
+minus ``clearance_mm``, so ``>= 0`` means clear. The last ``tip_exempt_mm`` of arc length, measured
+back from the tip, is exempt where the tool is meant to touch.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Union
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+from . import kinematics as kin
+from .exceptions import InputError, MeshError, ShapeError
+from .robot import Robot
+
+ArrayLike = np.typing.ArrayLike
+
+__all__ = [
+    "CLEARANCE_TOL_MM",
+    "COARSE_SPACING_MM",
+    "Bore",
+    "Box",
+    "ClearanceResult",
+    "Confinement",
+    "Cylinder",
+    "KeepOut",
+    "MeshKeepOut",
+]
+
+#: The reported body clearance is never more than this above the true minimum over the continuous
+#: backbone (and never below it), mm. Set to the planner's resolution of interest: a tenth of a
+#: typical 0.5 mm clearance margin.
+CLEARANCE_TOL_MM: float = 0.05
+
+#: Spacing of the first, uniform samples along each section, mm of arc. Coarse on purpose: the
+#: branch and bound refines only where the Lipschitz bound says the minimum may hide, so a coarse
+#: grid costs few distance queries (which are expensive for meshes), while a finer grid only helps
+#: when the clearance is nearly constant along the arm (a straight arm down a bore).
+COARSE_SPACING_MM: float = 5.0
+
+#: Longest edge of the subdivided surface copy whose vertices bound mesh distances cheaply, mm
+#: (raised for large meshes to keep the copy under ``_COVER_MAX_FACES`` faces, roughly).
+COVER_EDGE_MM: float = 4.0
+_COVER_MAX_FACES = 4e5
+# Points per r-tree query in exact mesh distances, to bound the candidate-pair memory.
+_CHUNK = 4096
+
+# Each surviving interval is split into this many; three rounds take 5 mm to 0.04 mm < 2 * tol.
+_SPLIT = 5
+_MAX_ROUNDS = 40
+
+
+# --------------------------------------------------------------------------- validation helpers
+
+
+def _vec3(a: ArrayLike, name: str) -> np.ndarray:
+    try:
+        arr = np.array(a, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"expected 3 numbers in mm, got {a!r}", where=name) from exc
+    if arr.shape != (3,):
+        raise ShapeError(f"expected shape (3,), got {arr.shape}", where=name)
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"must be finite, got {arr.tolist()}", where=name)
+    arr.setflags(write=False)
+    return arr
+
+
+def _positive(x: float, name: str, allow_zero: bool = False) -> float:
+    try:
+        v = float(x)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"expected a number in mm, got {x!r}", where=name) from exc
+    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        need = ">= 0" if allow_zero else "> 0"
+        raise InputError(f"expected a finite value {need} mm, got {x!r}", where=name)
+    return v
+
+
+def _points(points: ArrayLike) -> np.ndarray:
+    try:
+        p = np.asarray(points, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"expected numbers, got {type(points).__name__}", where="points") from exc
+    if p.ndim == 0 or p.shape[-1] != 3:
+        raise ShapeError(f"expected shape (..., 3), got {p.shape}", where="points")
+    if not np.all(np.isfinite(p)):
+        raise InputError("must be finite, found NaN or inf", where="points")
+    return p
+
+
+def _nodes(a: np.ndarray, inner: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Interval ends ``a, b`` ``(m,)`` with their interior points ``inner`` -> ``(m, j + 2)``."""
+    return np.concatenate([a[:, None], inner.reshape(len(a), -1), b[:, None]], axis=1)
+
+
+def _box2d(qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
+    """Signed distance to the 2-D region ``qx <= 0 and qy <= 0`` (exact, both signs)."""
+    outside = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0))
+    return outside + np.minimum(np.maximum(qx, qy), 0.0)
+
+
+def _axis_coords(
+    p: np.ndarray, p0: np.ndarray, p1: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Axial coordinate ``t`` from ``p0`` and radial distance ``rho`` of points; axis length."""
+    axis = p1 - p0
+    length = float(np.linalg.norm(axis))
+    a = axis / length
+    d = p - p0
+    t = d @ a
+    radial = d - t[..., None] * a
+    return t, np.linalg.norm(radial, axis=-1), length
+
+
+def _segment(p0: ArrayLike, p1: ArrayLike, where: str) -> tuple[np.ndarray, np.ndarray]:
+    a, b = _vec3(p0, f"{where}.p0"), _vec3(p1, f"{where}.p1")
+    if np.linalg.norm(b - a) < 1e-9:
+        raise InputError(f"p0 and p1 coincide at {a.tolist()}: no axis", where=where)
+    return a, b
+
+
+# --------------------------------------------------------------------------- primitives
+
+
+class _Exact:
+    """Closed-form keep-outs: their bounds are the exact value."""
+
+    def distance_bounds(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo, hi)``, both the exact signed distance, mm, ``(...)``."""
+        d = self.signed_distance(points)
+        return d, d
+
+
+@dataclass(frozen=True, eq=False)
+class Box(_Exact):
+    """A solid box keep-out.
+
+    Attributes:
+        center: ``(3,)`` centre in part coordinates, mm.
+        size: ``(3,)`` full edge lengths along the box's own x, y, z, mm (> 0).
+        rotation: ``(3, 3)`` columns are the box axes in part coordinates.
+    """
+
+    center: np.ndarray
+    size: np.ndarray
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "center", _vec3(self.center, "box.center"))
+        size = _vec3(self.size, "box.size")
+        if np.any(size <= 0):
+            raise InputError(f"every edge must be > 0 mm, got {size.tolist()}", where="box.size")
+        set_(self, "size", size)
+        R = np.array(self.rotation, dtype=float)
+        if R.shape != (3, 3):
+            raise ShapeError(f"expected shape (3, 3), got {R.shape}", where="box.rotation")
+        if not (np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0):
+            raise InputError("not a proper rotation matrix", where="box.rotation")
+        R.setflags(write=False)
+        set_(self, "rotation", R)
+
+    @classmethod
+    def from_bounds(cls, lo: ArrayLike, hi: ArrayLike) -> Box:
+        """An axis-aligned box from its corners ``lo``, ``hi`` ``(3,)``, mm."""
+        lo, hi = _vec3(lo, "box.lo"), _vec3(hi, "box.hi")
+        return cls(center=(lo + hi) / 2, size=hi - lo)
+
+    @classmethod
+    def from_pose(cls, pose: ArrayLike, size: ArrayLike) -> Box:
+        """A box centred at a ``(4, 4)`` pose (part coordinates), edges ``size`` ``(3,)`` mm."""
+        T = np.asarray(pose, dtype=float)
+        if T.shape != (4, 4):
+            raise ShapeError(f"expected shape (4, 4), got {T.shape}", where="box.pose")
+        return cls(center=T[:3, 3], size=size, rotation=T[:3, :3])
+
+    def signed_distance(self, points: ArrayLike) -> np.ndarray:
+        """Exact signed distance, mm: ``(..., 3) -> (...)``, positive outside the box."""
+        p = _points(points)
+        local = (p - self.center) @ self.rotation  # rotation^T (p - c), batched
+        q = np.abs(local) - self.size / 2
+        outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+        return outside + np.minimum(q.max(axis=-1), 0.0)
+
+
+@dataclass(frozen=True, eq=False)
+class Cylinder(_Exact):
+    """A solid, capped cylinder keep-out between the centres ``p0`` and ``p1`` of its end discs.
+
+    Attributes:
+        p0, p1: ``(3,)`` end centres, part coordinates, mm. radius: mm (> 0).
+    """
+
+    p0: np.ndarray
+    p1: np.ndarray
+    radius: float
+
+    def __post_init__(self) -> None:
+        a, b = _segment(self.p0, self.p1, "cylinder")
+        object.__setattr__(self, "p0", a)
+        object.__setattr__(self, "p1", b)
+        object.__setattr__(self, "radius", _positive(self.radius, "cylinder.radius"))
+
+    @classmethod
+    def from_axis(
+        cls, start: ArrayLike, direction: ArrayLike, length: float, radius: float
+    ) -> Cylinder:
+        """A cylinder from ``start`` ``(3,)`` along ``direction`` (normalised) for ``length`` mm."""
+        p0, d = _vec3(start, "cylinder.start"), _vec3(direction, "cylinder.direction")
+        n = np.linalg.norm(d)
+        if n < 1e-12:
+            raise InputError("must be a non-zero vector", where="cylinder.direction")
+        length = _positive(length, "cylinder.length")
+        return cls(p0=p0, p1=p0 + d / n * length, radius=radius)
+
+    def signed_distance(self, points: ArrayLike) -> np.ndarray:
+        """Exact signed distance, mm: ``(..., 3) -> (...)``, positive outside the cylinder."""
+        t, rho, length = _axis_coords(_points(points), self.p0, self.p1)
+        return _box2d(rho - self.radius, np.abs(t - length / 2) - length / 2)
+
+
+@dataclass(frozen=True, eq=False)
+class Bore(_Exact):
+    """Free space inside a tube of ``radius`` between the planes through ``p0`` and ``p1``.
+
+    The tube wall and everything radially outside it, between the two end planes, is keep-out.
+    The bore is open at both ends: beyond the end planes it imposes nothing (an arm entering the
+    bore from outside the part is constrained only by the part's other keep-outs).
+
+    Attributes:
+        p0, p1: ``(3,)`` centres of the two end planes, part coordinates, mm. radius: mm (> 0).
+    """
+
+    p0: np.ndarray
+    p1: np.ndarray
+    radius: float
+
+    def __post_init__(self) -> None:
+        a, b = _segment(self.p0, self.p1, "bore")
+        object.__setattr__(self, "p0", a)
+        object.__setattr__(self, "p1", b)
+        object.__setattr__(self, "radius", _positive(self.radius, "bore.radius"))
+
+    @classmethod
+    def from_axis(
+        cls, start: ArrayLike, direction: ArrayLike, length: float, radius: float
+    ) -> Bore:
+        """A bore from ``start`` ``(3,)`` along ``direction`` (normalised) for ``length`` mm."""
+        c = Cylinder.from_axis(start, direction, length, radius)
+        return cls(p0=c.p0, p1=c.p1, radius=radius)
+
+    def signed_distance(self, points: ArrayLike) -> np.ndarray:
+        """Exact signed distance, mm: ``(..., 3) -> (...)``, positive in the free tube and beyond
+        the end planes, negative in the wall region ``rho >= radius`` between them.
+
+        In the meridian half-plane ``(rho, t)`` the keep-out is the half-strip ``rho >= R,
+        0 <= t <= L``, and the 3-D distance equals the 2-D one there (the region is rotationally
+        symmetric), so this is a 2-D box distance.
+        """
+        t, rho, length = _axis_coords(_points(points), self.p0, self.p1)
+        return _box2d(self.radius - rho, np.abs(t - length / 2) - length / 2)
+
+
+@dataclass(frozen=True, eq=False)
+class MeshKeepOut:
+    """A keep-out given as a triangle mesh, part coordinates, mm.
+
+    A watertight mesh is a solid: the signed distance is negative inside (trimesh's own sign,
+    which is positive inside, is flipped). A mesh that is not watertight has no inside, so the
+    distance is **unsigned** there: a point that has passed through an open surface still reads
+    positive. The job loader warns about such meshes; close them if the arm could get behind them.
+
+    Attributes:
+        mesh: the mesh. signed: True if the mesh is watertight (set from the mesh).
+    """
+
+    mesh: trimesh.Trimesh
+    signed: bool = field(init=False)
+    _cover: list = field(init=False, repr=False, default_factory=list)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.mesh, trimesh.Trimesh):
+            raise MeshError(f"expected a trimesh.Trimesh, got {type(self.mesh).__name__}")
+        if len(self.mesh.faces) == 0:
+            raise MeshError("keep-out mesh has no faces")
+        object.__setattr__(self, "signed", bool(self.mesh.is_watertight))
+
+    @classmethod
+    def from_file(cls, path: str, *, scale: float = 1.0) -> MeshKeepOut:
+        """A keep-out from a mesh file (STL/OBJ/PLY), scaled to mm (see ``mesh.load_mesh``)."""
+        from .mesh import load_mesh
+
+        return cls(load_mesh(path, scale=scale))
+
+    def signed_distance(self, points: ArrayLike) -> np.ndarray:
+        """Distance to the mesh, mm: ``(..., 3) -> (...)``; negative inside if watertight.
+
+        Exact closest-point distance over the triangles (``trimesh.triangles.closest_point``),
+        with candidate triangles from the mesh's r-tree inside a box whose half-width is the
+        distance to the nearest vertex of the subdivided copy (an upper bound, much tighter than
+        trimesh's nearest original vertex on meshes with large faces). The sign comes from
+        trimesh's ray-parity ``contains``.
+        """
+        p = _points(points)
+        flat = p.reshape(-1, 3)
+        out = np.empty(len(flat))
+        tree, _ = self._covering()
+        rtree_index = self.mesh.triangles_tree
+        triangles = self.mesh.triangles.view(np.ndarray)
+        for start in range(0, len(flat), _CHUNK):
+            chunk = flat[start : start + _CHUNK]
+            reach = tree.query(chunk)[0][:, None] * (1 + 1e-9) + 1e-9
+            ids, counts = rtree_index.intersection_v(chunk - reach, chunk + reach)
+            ids, counts = ids.astype(np.intp), counts.astype(np.intp)
+            owner = np.repeat(np.arange(len(chunk)), counts)
+            near = trimesh.triangles.closest_point(triangles[ids], chunk[owner])
+            d2 = np.sum((near - chunk[owner]) ** 2, axis=-1)
+            out[start : start + len(chunk)] = np.sqrt(
+                np.minimum.reduceat(d2, np.concatenate([[0], np.cumsum(counts)[:-1]]))
+            )
+        if self.signed and len(flat):
+            out = np.where(self.mesh.contains(flat), -out, out)
+        return out.reshape(p.shape[:-1])
+
+    def _covering(self) -> tuple[cKDTree, float]:
+        """A k-d tree of surface points and a radius within which they cover the surface."""
+        if not self._cover:
+            m = self.mesh
+            edge = max(COVER_EDGE_MM, math.sqrt(float(m.area) / (0.4 * _COVER_MAX_FACES)))
+            v, f = trimesh.remesh.subdivide_to_size(m.vertices, m.faces, edge, max_iter=30)
+            tri = v[f]
+            sides = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=-1)  # (F, 3)
+            area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=-1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                circum = np.prod(sides, axis=-1) / (2.0 * area2)
+            # A triangle's points lie within its circumradius of a vertex (the farthest point
+            # of each vertex's Voronoi cell is on a bisector, short of the circumcentre), and
+            # within its longest side of every vertex; slivers need the second bound.
+            radius = float(np.max(np.fmin(sides.max(axis=-1), circum)))
+            self._cover.extend([cKDTree(v), radius])
+        return self._cover[0], self._cover[1]
+
+    def distance_bounds(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Cheap bounds ``lo <= signed_distance <= hi``, mm, each ``(...)``.
+
+        The nearest vertex of a finely subdivided copy of the surface is at a distance ``k``
+        with ``|d| in [k - eps, k]``; a ray-parity inside test gives the sign, trusted only at
+        least ``k - eps > 0`` away from the surface.
+        """
+        p = _points(points)
+        flat = p.reshape(-1, 3)
+        tree, eps = self._covering()
+        k = tree.query(flat)[0] if len(flat) else np.zeros(0)
+        near = np.maximum(k - eps, 0.0)
+        if self.signed:
+            lo, hi = -k, k.copy()
+            far = near > 0
+            if far.any():
+                inside = self.mesh.contains(flat[far])
+                lo[far] = np.where(inside, -k[far], near[far])
+                hi[far] = np.where(inside, -near[far], k[far])
+        else:
+            lo, hi = near, k
+        return lo.reshape(p.shape[:-1]), hi.reshape(p.shape[:-1])
+
+
+KeepOut = Union[Box, Cylinder, Bore, MeshKeepOut]  # noqa: UP007 (runtime isinstance on 3.10)
+_KEEP_OUT_TYPES = (Box, Cylinder, Bore, MeshKeepOut)
+
+
+# --------------------------------------------------------------------------- clearance
+
+
+@dataclass(frozen=True, eq=False)
+class ClearanceResult:
+    """Body clearance of ``N`` configurations.
+
+    Attributes:
+        clearance: ``(N,)`` mm: min over the (non-exempt) body of distance to the keep-outs minus
+            the section's body radius minus ``clearance_mm``. ``>= 0`` is clear. ``+inf`` if there
+            are no keep-outs or the whole arm is exempt. Within ``[true, true + tolerance_mm]``.
+        section: ``(N,)`` int, 0-based section of the worst spot (-1 where clearance is inf).
+        point: ``(N, 3)`` the worst backbone point, part coordinates, mm (NaN where inf).
+        tolerance_mm: the bound on ``clearance - true minimum``.
+    """
+
+    clearance: np.ndarray
+    section: np.ndarray
+    point: np.ndarray
+    tolerance_mm: float = CLEARANCE_TOL_MM
+
+    @property
+    def clear(self) -> np.ndarray:
+        """``(N,)`` bool: clearance >= 0."""
+        return self.clearance >= 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class Confinement:
+    """The keep-outs of a job with the required margin and the tip exemption.
+
+    Attributes:
+        keep_outs: tuple of :class:`Box`, :class:`Cylinder`, :class:`Bore`, :class:`MeshKeepOut`.
+        clearance_mm: extra margin required beyond the body radius, mm (>= 0).
+        tip_exempt_mm: arc length from the tip back that may touch where the tool touches, mm.
+    """
+
+    keep_outs: tuple = ()
+    clearance_mm: float = 0.0
+    tip_exempt_mm: float = 0.0
+
+    def __post_init__(self) -> None:
+        kos = tuple(self.keep_outs)
+        for i, k in enumerate(kos):
+            if not isinstance(k, _KEEP_OUT_TYPES):
+                raise InputError(
+                    f"expected Box, Cylinder, Bore or MeshKeepOut, got {type(k).__name__}",
+                    where=f"keep_outs[{i}]",
+                )
+        object.__setattr__(self, "keep_outs", kos)
+        object.__setattr__(
+            self, "clearance_mm", _positive(self.clearance_mm, "clearance_mm", allow_zero=True)
+        )
+        object.__setattr__(
+            self, "tip_exempt_mm", _positive(self.tip_exempt_mm, "tip_exempt_mm", allow_zero=True)
+        )
+
+    def signed_distance(self, points: ArrayLike) -> np.ndarray:
+        """Min over the keep-outs of their signed distances, mm: ``(..., 3) -> (...)``.
+
+        ``+inf`` everywhere if there are no keep-outs.
+        """
+        p = _points(points)
+        out = np.full(p.shape[:-1], np.inf)
+        for k in self.keep_outs:
+            out = np.minimum(out, k.signed_distance(p))
+        return out
+
+    def distance_bounds(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Cheap ``(lo, hi)`` with ``lo <= signed_distance(points) <= hi``, mm, each ``(...)``.
+
+        Exact (``lo == hi``) for the closed-form keep-outs; see :meth:`MeshKeepOut.distance_bounds`.
+        """
+        p = _points(points)
+        lo, hi = np.full(p.shape[:-1], np.inf), np.full(p.shape[:-1], np.inf)
+        for k in self.keep_outs:
+            klo, khi = k.distance_bounds(p)
+            lo, hi = np.minimum(lo, klo), np.minimum(hi, khi)
+        return lo, hi
+
+    def body_clearance(
+        self,
+        robot: Robot,
+        q: ArrayLike,
+        touching: ArrayLike | None = None,
+        samples_per_section: int | None = None,
+    ) -> ClearanceResult:
+        """Clearance of the arm's body in ``N`` configurations.
+
+        Args:
+            robot: lengths, base pose (stage-4 base in part coordinates) and body radii.
+            q: ``(N, 6)`` joints, rad.
+            touching: ``(N,)`` bool, where the tool is meant to touch the part: there the last
+                ``tip_exempt_mm`` of arc length is left out. None: nowhere.
+            samples_per_section: points of the first, uniform grid per section, ends included.
+                None: enough for a spacing of at most :data:`COARSE_SPACING_MM` in the longest
+                section. The result does not depend on it beyond the tolerance.
+
+        Returns:
+            A :class:`ClearanceResult`; its clearance lies in ``[true, true + CLEARANCE_TOL_MM]``
+            where ``true`` is the minimum over the continuous, non-exempt backbone.
+
+        Method: signed distance is 1-Lipschitz and the backbone has unit speed in arc length, so
+        on an interval of length ``h`` whose end values are at least ``la, lb`` the clearance is
+        at least ``(la + lb - h) / 2``. Samples carry cheap bounds (exact for primitives, see
+        :meth:`MeshKeepOut.distance_bounds` for meshes); a sample whose lower bound could be the
+        minimum is evaluated exactly, and an interval whose bound is not within
+        :data:`CLEARANCE_TOL_MM` of the best exact value is split in :data:`_SPLIT`, all in one
+        call per keep-out per round. The best value is attained (an upper bound of the minimum)
+        and, when nothing is left to split, at most the tolerance above it.
+        """
+        if not isinstance(robot, Robot):
+            raise InputError(f"expected a Robot, got {type(robot).__name__}", where="robot")
+        q = kin.check_joints(q)
+        if q.ndim != 2:
+            raise ShapeError(f"expected shape (N, 6), got {q.shape}", where="q")
+        n_cfg = q.shape[0]
+        if touching is None:
+            touch = np.zeros(n_cfg, dtype=bool)
+        else:
+            touch = np.asarray(touching, dtype=bool)
+            if touch.shape != (n_cfg,):
+                raise ShapeError(f"expected shape ({n_cfg},), got {touch.shape}", where="touching")
+        lengths = robot.lengths
+        if samples_per_section is None:
+            n = math.ceil(float(lengths.max()) / COARSE_SPACING_MM) + 1
+        else:
+            n = int(samples_per_section)
+            if n < 2:
+                raise InputError(
+                    f"expected >= 2, got {samples_per_section}", where="samples_per_section"
+                )
+
+        best = np.full(n_cfg, np.inf)
+        best_sec = np.full(n_cfg, -1)
+        best_pt = np.full((n_cfg, 3), np.nan)
+        if not self.keep_outs or n_cfg == 0:
+            return ClearanceResult(best, best_sec, best_pt)
+
+        offset = robot.body_radius + self.clearance_mm  # (3,) subtracted per section
+        R, t0 = robot.base[:3, :3], robot.base[:3, 3]
+        w = kin.to_bending_vector(q)
+        sec_T = kin.section_bending_transform(w[:, 0::2], w[:, 1::2], lengths)  # (N, 3, 4, 4)
+        prefix = np.empty_like(sec_T)
+        prefix[:, 0] = np.eye(4)
+        prefix[:, 1] = sec_T[:, 0]
+        prefix[:, 2] = sec_T[:, 0] @ sec_T[:, 1]
+        # Stage-4 base -> part coordinates folded into each section's base frame.
+        prefix = robot.base @ prefix
+
+        def locate(cfg: np.ndarray, sec: np.ndarray, s: np.ndarray) -> np.ndarray:
+            """Part-coordinate backbone points at arc length ``s`` of section ``sec``, (M, 3)."""
+            # The partial arc of length s has bending vector (s/S)(u, v); its tip in the
+            # section's base frame is s (h u', h v', g) in the stable forms of ``kinematics``
+            # (g = sin x / x, h = (1 - cos x) / x^2), without building the 4x4 transforms.
+            frac = s / lengths[sec]
+            u, v = w[cfg, 2 * sec] * frac, w[cfg, 2 * sec + 1] * frac
+            theta = np.hypot(u, v)
+            sh = s * 0.5 * np.sinc(theta / (2 * np.pi)) ** 2
+            A = prefix[cfg, sec]
+            return (
+                A[:, :3, 0] * (sh * u)[:, None]
+                + A[:, :3, 1] * (sh * v)[:, None]
+                + A[:, :3, 2] * (s * np.sinc(theta / np.pi))[:, None]
+                + A[:, :3, 3]
+            )
+
+        # ``best``: lowest exact value (attained, the answer); ``ub``: lowest upper bound, exact
+        # or not, which is all that pruning needs. Each with the section and point it came from.
+        ub, ub_sec, ub_pt = best.copy(), best_sec.copy(), best_pt.copy()
+
+        def absorb(target, c_cfg, c_sec, c_f, c_pt) -> None:
+            """Lower ``target`` (value, section, point arrays) per configuration to ``c_f``."""
+            if len(c_cfg) == 0:
+                return
+            if np.any(c_cfg[1:] < c_cfg[:-1]):
+                order = np.argsort(c_cfg, kind="stable")
+                c_cfg, c_sec, c_f, c_pt = c_cfg[order], c_sec[order], c_f[order], c_pt[order]
+            val, sec_, pt = target
+            starts = np.flatnonzero(np.concatenate([[True], c_cfg[1:] != c_cfg[:-1]]))
+            gmin = np.minimum.reduceat(c_f, starts)
+            gid = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, len(c_cfg))))
+            at = np.flatnonzero(c_f == gmin[gid])
+            at = at[np.concatenate([[True], gid[at[1:]] != gid[at[:-1]]])]  # first per group
+            c = c_cfg[at]
+            better = c_f[at] < val[c]
+            c, at = c[better], at[better]
+            val[c], sec_[c], pt[c] = c_f[at], c_sec[at], c_pt[at]
+
+        exact_t, upper_t = (best, best_sec, best_pt), (ub, ub_sec, ub_pt)
+
+        # Coarse grid from the kinematics module's own backbone sampler.
+        bb = kin.backbone(q, lengths, n)
+        grid_pts = bb.points @ R.T + t0  # (N, 3, n, 3)
+        shape = grid_pts.shape[:-1]
+        g_lo, g_hi = self.distance_bounds(grid_pts)
+        g_lo, g_hi = g_lo - offset[:, None], g_hi - offset[:, None]
+        cfg_g = np.broadcast_to(np.arange(n_cfg)[:, None, None], shape)
+        sec_g = np.broadcast_to(np.arange(3)[None, :, None], shape)
+        s_g = np.broadcast_to(bb.s[None], shape)
+
+        # Exemption boundary: arc length s_b in section k_b, the same for every configuration.
+        tails = np.concatenate([np.cumsum(lengths[::-1])[::-1][1:], [0.0]])  # after section k
+        E = self.tip_exempt_mm
+        exempt_all = float(lengths.sum()) <= E
+        if E > 0 and not exempt_all:
+            k_b = int(np.nonzero(tails <= E)[0][0])
+            s_b = float(lengths[k_b] - (E - tails[k_b]))
+        else:
+            k_b, s_b = 3, 0.0  # nothing exempt: the boundary lies past the tip
+        t_row = touch[:, None, None]
+        if exempt_all:
+            ok = ~np.broadcast_to(t_row, shape)
+        else:
+            ok = ~(t_row & ((sec_g > k_b) | ((sec_g == k_b) & (s_g > s_b))))
+
+        # Nodes: permitted samples with bounds. Intervals between consecutive grid samples.
+        ex = ok & (g_lo == g_hi)
+        absorb(exact_t, cfg_g[ex], sec_g[ex], g_lo[ex], grid_pts[ex])
+        absorb(upper_t, cfg_g[ok], sec_g[ok], g_hi[ok], grid_pts[ok])
+        keep = ok[..., :-1]
+        icfg, isec = cfg_g[..., :-1][keep], sec_g[..., :-1][keep]
+        isa, isb = s_g[..., :-1][keep], s_g[..., 1:][keep]
+        la, lb_ = g_lo[..., :-1][keep], g_lo[..., 1:][keep]
+        ha, hb = g_hi[..., :-1][keep], g_hi[..., 1:][keep]
+        if k_b < 3 and touch.any():
+            tc = np.nonzero(touch)[0]
+            p_b = locate(tc, np.full(len(tc), k_b), np.full(len(tc), s_b))
+            f_b = self.signed_distance(p_b) - offset[k_b]
+            for target in (exact_t, upper_t):
+                absorb(target, tc, np.full(len(tc), k_b), f_b, p_b)
+            # Intervals of touching configurations that straddle the boundary end at it.
+            cross = (isec == k_b) & (isb > s_b) & touch[icfg]
+            row = np.full(n_cfg, -1)
+            row[tc] = np.arange(len(tc))
+            j = row[icfg[cross]]
+            isb[cross], lb_[cross], hb[cross] = s_b, f_b[j], f_b[j]
+            nonempty = isb > isa
+            icfg, isec, isa, isb, la, lb_, ha, hb = (
+                x[nonempty] for x in (icfg, isec, isa, isb, la, lb_, ha, hb)
+            )
+
+        tol = CLEARANCE_TOL_MM
+        frac = np.arange(1, _SPLIT) / _SPLIT
+        for _ in range(_MAX_ROUNDS):
+            live = (la + lb_ - (isb - isa)) / 2 < ub[icfg] - tol
+            if not live.any():
+                break
+            icfg, isec, isa, isb, la, lb_, ha, hb = (
+                x[live] for x in (icfg, isec, isa, isb, la, lb_, ha, hb)
+            )
+            # Ends whose lower bound could be (nearly) the minimum: evaluate exactly.
+            for lo_, hi_, s_ in ((la, ha, isa), (lb_, hb, isb)):
+                vague = (lo_ < hi_) & (lo_ < ub[icfg] - tol / 2)
+                if vague.any():
+                    c_, k_ = icfg[vague], isec[vague]
+                    p_ = locate(c_, k_, s_[vague])
+                    f = self.signed_distance(p_) - offset[k_]
+                    lo_[vague], hi_[vague] = f, f
+                    for target in (exact_t, upper_t):
+                        absorb(target, c_, k_, f, p_)
+            live = (la + lb_ - (isb - isa)) / 2 < ub[icfg] - tol
+            icfg, isec, isa, isb, la, lb_, ha, hb = (
+                x[live] for x in (icfg, isec, isa, isb, la, lb_, ha, hb)
+            )
+            m = len(icfg)
+            if m == 0:
+                break
+            new_s = isa[:, None] + (isb - isa)[:, None] * frac  # (m, SPLIT - 1)
+            new_cfg = np.repeat(icfg, _SPLIT - 1)
+            new_sec = np.repeat(isec, _SPLIT - 1)
+            new_p = locate(new_cfg, new_sec, new_s.ravel())
+            new_lo, new_hi = self.distance_bounds(new_p)
+            new_lo, new_hi = new_lo - offset[new_sec], new_hi - offset[new_sec]
+            exact = new_lo == new_hi
+            absorb(exact_t, new_cfg[exact], new_sec[exact], new_lo[exact], new_p[exact])
+            absorb(upper_t, new_cfg, new_sec, new_hi, new_p)
+
+            s_n = _nodes(isa, new_s, isb)
+            lo_n, hi_n = _nodes(la, new_lo, lb_), _nodes(ha, new_hi, hb)
+            icfg, isec = np.repeat(icfg, _SPLIT), np.repeat(isec, _SPLIT)
+            isa, isb = s_n[:, :-1].ravel(), s_n[:, 1:].ravel()
+            la, lb_ = lo_n[:, :-1].ravel(), lo_n[:, 1:].ravel()
+            ha, hb = hi_n[:, :-1].ravel(), hi_n[:, 1:].ravel()
+        else:  # pragma: no cover - the spacing shrinks geometrically; this cannot run out
+            raise RuntimeError("clearance refinement did not converge")
+        # Every interval is now bounded below by ub - tol, so the true minimum is too. Where the
+        # lowest upper bound came from an inexact sample, its exact value (<= ub) finishes it.
+        owed = np.nonzero(ub < best)[0]
+        if len(owed):
+            f = self.signed_distance(ub_pt[owed]) - offset[ub_sec[owed]]
+            absorb(exact_t, owed, ub_sec[owed], f, ub_pt[owed])
+
+        return ClearanceResult(best, best_sec, best_pt)

@@ -1,0 +1,369 @@
+"""Keep-out distances and body clearance against closed forms and independent meshes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hrsa_cam import kinematics as kin
+from hrsa_cam.confinement import (
+    CLEARANCE_TOL_MM,
+    Bore,
+    Box,
+    Confinement,
+    Cylinder,
+    MeshKeepOut,
+)
+from hrsa_cam.exceptions import InputError, MeshError, ShapeError
+from hrsa_cam.robot import Robot
+
+MESHES = Path(__file__).resolve().parents[2] / "shared" / "meshes"
+TOL = 0.05  # mm: the promised bound on (reported - true) body clearance
+
+
+def test_promised_tolerance():
+    assert CLEARANCE_TOL_MM <= TOL
+
+
+def rotation(seed: int) -> np.ndarray:
+    """A fixed, generic proper rotation."""
+    q, r = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+def pose(seed: int, shift=(0.0, 0.0, 0.0)) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = rotation(seed)
+    T[:3, 3] = shift
+    return T
+
+
+def apply(T: np.ndarray, p) -> np.ndarray:
+    return np.asarray(p, float) @ T[:3, :3].T + T[:3, 3]
+
+
+# --------------------------------------------------------------------------- primitives
+
+
+def test_box_closed_form_values():
+    T = pose(1, (5.0, -7.0, 11.0))
+    box = Box(center=T[:3, 3], size=(2.0, 4.0, 6.0), rotation=T[:3, :3])
+    local = [(10, 0, 0), (2, 3, 4), (0, 0, 0), (0.5, 0, 0), (0, -1.5, 2.9), (0, 0, -3)]
+    expected = [9.0, np.sqrt(3.0), -1.0, -0.5, -0.1, 0.0]
+    np.testing.assert_allclose(box.signed_distance(apply(T, local)), expected, atol=1e-12)
+
+
+def test_box_from_bounds_and_batch_shape():
+    box = Box.from_bounds((0, 0, 0), (2, 4, 6))
+    d = box.signed_distance(np.zeros((2, 5, 3)))
+    assert d.shape == (2, 5)
+    np.testing.assert_allclose(d, 0.0)
+    assert box.signed_distance([1, 2, 10]) == pytest.approx(4.0)
+
+
+def test_cylinder_closed_form_values():
+    T = pose(2, (1.0, 2.0, 3.0))
+    cyl = Cylinder(apply(T, (0, 0, 0)), apply(T, (0, 0, 10)), 2.0)
+    local = [(0, 0, 15), (5, 0, 5), (0, 0, 5), (0, 0.3, 9.5), (4, 0, 14), (0, 3, -1)]
+    expected = [5.0, 3.0, -2.0, -0.5, np.hypot(2, 4), np.hypot(1, 1)]
+    np.testing.assert_allclose(cyl.signed_distance(apply(T, local)), expected, atol=1e-12)
+
+
+def test_bore_closed_form_values():
+    T = pose(3, (-4.0, 0.0, 9.0))
+    bore = Bore(apply(T, (0, 0, 0)), apply(T, (0, 0, 100)), 10.0)
+    local = [(3, 0, 50), (0, 12, 50), (12, 0, 0.5), (5, 0, -3), (20, 0, -3), (0, 0, -50)]
+    local += [(0, 0, 130), (30, 0, 60)]
+    expected = [7.0, -2.0, -0.5, np.hypot(5, 3), 3.0, np.hypot(10, 50), np.hypot(10, 30), -20.0]
+    np.testing.assert_allclose(bore.signed_distance(apply(T, local)), expected, atol=1e-12)
+
+
+def test_from_axis_constructors():
+    c = Cylinder.from_axis((0, 0, 0), (0, 0, 5), 10.0, 1.0)
+    np.testing.assert_allclose(c.p1, (0, 0, 10))
+    b = Bore.from_axis((1, 0, 0), (2, 0, 0), 3.0, 1.0)
+    np.testing.assert_allclose(b.p1, (4, 0, 0))
+
+
+def test_mesh_box_agrees_with_box_primitive():
+    T = pose(4, (10.0, 20.0, -5.0))
+    size = np.array([30.0, 12.0, 8.0])
+    box = Box.from_pose(T, size)
+    mesh = MeshKeepOut(trimesh.creation.box(extents=size, transform=T))
+    assert mesh.signed
+    rng = np.random.default_rng(0)
+    p = apply(T, rng.uniform(-1, 1, (400, 3)) * (size / 2 + 10))
+    exact = box.signed_distance(p)
+    assert (exact < 0).sum() > 20  # some points inside
+    np.testing.assert_allclose(mesh.signed_distance(p), exact, atol=1e-9)
+    lo, hi = mesh.distance_bounds(p)
+    assert np.all(lo <= exact + 1e-9) and np.all(exact <= hi + 1e-9)
+
+
+def test_cylinder_and_bore_agree_with_polygonal_meshes():
+    n = 128
+    R = 10.0
+    sag = R * (1 - np.cos(np.pi / n)) + 1e-9  # Hausdorff distance of the inscribed polygon
+    T = pose(5, (3.0, -2.0, 40.0))
+    p0, p1 = apply(T, (0, 0, 0)), apply(T, (0, 0, 100))
+    rng = np.random.default_rng(1)
+    local = np.column_stack([rng.uniform(-2 * R, 2 * R, (500, 2)), rng.uniform(-30, 130, 500)])
+    p = apply(T, local)
+    cyl = trimesh.creation.cylinder(radius=R, segment=[p0, p1], sections=n)
+    np.testing.assert_allclose(
+        MeshKeepOut(cyl).signed_distance(p), Cylinder(p0, p1, R).signed_distance(p), atol=sag
+    )
+    # A bore is an annulus whose outer wall is far away (it reaches to infinity).
+    ann = trimesh.creation.annulus(r_min=R, r_max=20 * R, segment=[p0, p1], sections=n)
+    np.testing.assert_allclose(
+        MeshKeepOut(ann).signed_distance(p), Bore(p0, p1, R).signed_distance(p), atol=sag
+    )
+
+
+def test_open_mesh_is_unsigned():
+    box = trimesh.creation.box(extents=(10.0, 10.0, 10.0))
+    open_box = trimesh.Trimesh(box.vertices, box.faces[2:], process=False)
+    ko = MeshKeepOut(open_box)
+    assert not ko.signed
+    d = ko.signed_distance([[0, 0, 0], [0, 0, 20]])
+    assert np.all(d > 0)
+    assert d[0] == pytest.approx(5.0)
+
+
+@pytest.mark.skipif(not MESHES.is_dir(), reason="shared meshes absent")
+def test_real_mesh_matches_trimesh_signed_distance():
+    mesh = trimesh.load(MESHES / "idler_riser.STL")
+    mesh.apply_scale(25.4)
+    ko = MeshKeepOut(mesh)
+    assert ko.signed
+    rng = np.random.default_rng(2)
+    lo, hi = mesh.bounds
+    p = rng.uniform(lo - 15, hi + 15, (1500, 3))
+    ref = -trimesh.proximity.signed_distance(mesh, p)  # trimesh: positive inside
+    d = ko.signed_distance(p)
+    np.testing.assert_allclose(d, ref, atol=1e-9)
+    blo, bhi = ko.distance_bounds(p)
+    assert np.all(blo <= d + 1e-9) and np.all(d <= bhi + 1e-9)
+
+
+def test_confinement_is_min_and_inf_when_empty():
+    a, b = Box.from_bounds((0, 0, 0), (1, 1, 1)), Box.from_bounds((5, 0, 0), (6, 1, 1))
+    conf = Confinement((a, b))
+    p = np.array([[3.0, 0.5, 0.5], [-1.0, 0.5, 0.5]])
+    np.testing.assert_allclose(conf.signed_distance(p), [2.0, 1.0])
+    assert np.all(np.isinf(Confinement().signed_distance(p)))
+    res = Confinement().body_clearance(Robot(), np.zeros((2, 6)))
+    assert np.all(np.isinf(res.clearance)) and np.all(res.section == -1)
+
+
+# --------------------------------------------------------------------------- body clearance
+
+
+@pytest.mark.parametrize("seed", [0, 7])
+def test_straight_arm_along_bore_axis_is_exact(seed):
+    base = pose(seed, (10.0, -20.0, 30.0)) if seed else np.eye(4)
+    robot = Robot(base=base)
+    R, c = 20.0, 0.5
+    bore = Bore(apply(base, (0, 0, -10)), apply(base, (0, 0, 400)), R)
+    res = Confinement((bore,), clearance_mm=c).body_clearance(robot, np.zeros((3, 6)))
+    np.testing.assert_allclose(res.clearance, R - 6.0 - c, atol=1e-12)
+    assert res.clear.all()
+
+
+def _pole_case(theta, phi_frac, d0, outside, base):
+    """A circle arc of three equal bends and a pole perpendicular to its plane.
+
+    With qd = 0 and qb = theta in every section the backbone is one arc of radius r = S/theta
+    about C = (r, 0, 0), from angle 0 to 3 theta; its points are C + r (-cos a, 0, sin a). A pole
+    along y through P = C + (r +- d0)(-cos phi, 0, sin phi), phi inside the arc, is exactly d0
+    from the arc (nearest at angle phi).
+    """
+    S = 100.0
+    r = S / theta
+    phi = phi_frac * 3 * theta
+    rp = r + d0 if outside else r - d0
+    P = np.array([r - rp * np.cos(phi), 0.0, rp * np.sin(phi)])
+    pole = Cylinder(apply(base, P - [0, 150, 0]), apply(base, P + np.array([0, 150, 0])), 2.0)
+    q = np.array([0.0, theta] * 3)
+    return pole, q
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    theta=st.floats(0.15, 0.9),
+    phi_frac=st.floats(0.03, 0.97),
+    d0=st.floats(9.0, 30.0),
+    outside=st.booleans(),
+    c=st.floats(0.0, 2.0),
+    seed=st.integers(0, 50),
+)
+def test_arc_near_pole_within_tolerance_of_closed_form(theta, phi_frac, d0, outside, c, seed):
+    base = pose(seed, (seed * 3.0, -seed, 2.0 * seed))
+    pole, q = _pole_case(theta, phi_frac, d0, outside, base)
+    res = Confinement((pole,), clearance_mm=c).body_clearance(Robot(base=base), q[None])
+    true = d0 - 2.0 - 6.0 - c
+    assert true - 1e-9 <= res.clearance[0] <= true + TOL
+    # The worst point is where the pole is nearest: at the pole's angle on the arc.
+    assert pole.signed_distance(res.point[0]) - 6.0 - c == pytest.approx(res.clearance[0])
+
+
+def _dense_truth(conf: Confinement, robot: Robot, q: np.ndarray, n: int = 2001) -> np.ndarray:
+    """Min over a dense sampling; within half the spacing (Lipschitz) above the true min."""
+    bb = kin.backbone(q, robot.lengths, n)
+    pts = bb.points @ robot.base[:3, :3].T + robot.base[:3, 3]
+    f = conf.signed_distance(pts) - robot.body_radius[:, None] - conf.clearance_mm
+    return f.reshape(len(q), -1).min(axis=1)
+
+
+def _scene(shift=(0.0, 0.0, 0.0)):
+    shift = np.asarray(shift, float)
+    return (
+        Box(center=np.array([40.0, 10.0, 150.0]) + shift, size=(30, 200, 20), rotation=rotation(8)),
+        Cylinder(np.array([-60.0, -100, 120]) + shift, np.array([-60.0, 100, 220]) + shift, 8.0),
+        Bore(np.array([0.0, 0, -20]) + shift, np.array([0.0, 0, 60]) + shift, 45.0),
+    )
+
+
+def test_random_configurations_match_dense_sampling():
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-np.pi / 2, np.pi / 2, (40, 6)) * np.tile([1, 0.6], 3)
+    robot = Robot()
+    conf = Confinement(_scene(), clearance_mm=0.3)
+    res = conf.body_clearance(robot, q)
+    dense = _dense_truth(conf, robot, q)
+    spacing = 100.0 / 2000
+    assert np.all(res.clearance >= dense - spacing / 2 - 1e-9)
+    assert np.all(res.clearance <= dense + TOL)
+
+
+@pytest.mark.skipif(not MESHES.is_dir(), reason="shared meshes absent")
+def test_real_mesh_clearance_matches_dense_sampling():
+    plate = trimesh.load(MESHES / "plate_holes.STL")
+    # Arm base under the plate's middle, reaching up towards it.
+    base = np.eye(4)
+    base[:3, 3] = (100.0, 150.0, -290.0)
+    robot = Robot(base=base)
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-np.pi / 2, np.pi / 2, (4, 6)) * np.tile([1, 0.3], 3)
+    conf = Confinement((MeshKeepOut(plate),), clearance_mm=0.5)
+    res = conf.body_clearance(robot, q)
+    dense = _dense_truth(conf, robot, q, n=801)
+    spacing = 100.0 / 800
+    assert np.all(res.clearance >= dense - spacing / 2 - 1e-9)
+    assert np.all(res.clearance <= dense + TOL)
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    q=st.lists(st.floats(-1.5, 1.5), min_size=6, max_size=6),
+    shift=st.lists(st.floats(-500, 500), min_size=3, max_size=3),
+)
+def test_translation_invariance(q, shift):
+    q = np.array(q)[None]
+    a = Confinement(_scene()).body_clearance(Robot(), q)
+    T = np.eye(4)
+    T[:3, 3] = shift
+    b = Confinement(_scene(shift)).body_clearance(Robot(base=T), q)
+    assert abs(a.clearance[0] - b.clearance[0]) <= TOL + 1e-9
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    q=st.lists(st.floats(-1.5, 1.5), min_size=6, max_size=6),
+    c1=st.floats(0.0, 5.0),
+    dc=st.floats(0.0, 5.0),
+)
+def test_monotonic_in_clearance_margin(q, c1, dc):
+    q = np.array(q)[None]
+    a = Confinement(_scene(), clearance_mm=c1).body_clearance(Robot(), q).clearance[0]
+    b = Confinement(_scene(), clearance_mm=c1 + dc).body_clearance(Robot(), q).clearance[0]
+    assert b <= a + 1e-9
+    assert abs((a - b) - dc) <= TOL + 1e-9
+
+
+def test_mesh_box_and_box_primitive_give_same_body_clearance():
+    T = pose(9, (30.0, 0.0, 200.0))
+    size = np.array([40.0, 60.0, 25.0])
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-np.pi / 2, np.pi / 2, (30, 6)) * np.tile([1, 0.5], 3)
+    a = Confinement((Box.from_pose(T, size),)).body_clearance(Robot(), q)
+    mesh = trimesh.creation.box(extents=size, transform=T)
+    b = Confinement((MeshKeepOut(mesh),)).body_clearance(Robot(), q)
+    assert np.all(np.abs(a.clearance - b.clearance) <= TOL + 1e-9)
+
+
+# --------------------------------------------------------------------------- tip exemption
+
+
+def test_tip_exemption_closed_form():
+    # Straight arm along z to z = 300; a wide box from z = 295 up holds the last 5 mm.
+    box = Box(center=(0.0, 0.0, 345.0), size=(200.0, 200.0, 100.0))
+    conf = Confinement((box,), tip_exempt_mm=20.0)
+    res = conf.body_clearance(Robot(), np.zeros((2, 6)), touching=[True, False])
+    # Exempt: the nearest permitted point is 20 mm back, at z = 280: 15 mm below the box.
+    np.testing.assert_allclose(res.clearance, [15.0 - 6.0, -5.0 - 6.0], atol=1e-12)
+    np.testing.assert_allclose(res.point[0], [0, 0, 280.0], atol=1e-12)
+    assert list(res.section) == [2, 2]
+
+
+def test_tip_exemption_boundary_in_middle_section_and_whole_arm():
+    box = Box(center=(0.0, 0.0, 200.0), size=(200.0, 200.0, 100.0))  # z in [150, 250]
+    q = np.zeros((2, 6))
+    res = Confinement((box,), tip_exempt_mm=180.0).body_clearance(Robot(), q, [True, False])
+    # Boundary at z = 120, in the middle of section 2 (index 1).
+    np.testing.assert_allclose(res.clearance, [30.0 - 6.0, -50.0 - 6.0], atol=1e-12)
+    assert res.section[0] == 1
+    res = Confinement((box,), tip_exempt_mm=300.0).body_clearance(Robot(), q, [True, False])
+    assert np.isinf(res.clearance[0]) and res.section[0] == -1
+    assert res.clearance[1] == pytest.approx(-56.0)
+
+
+def test_bent_tip_exemption_against_dense_sampling():
+    # A bent arm whose tip dips into a box; exempt the last 37 mm (boundary between samples).
+    rng = np.random.default_rng(6)
+    q = rng.uniform(-np.pi / 2, np.pi / 2, (10, 6)) * np.tile([1, 0.5], 3)
+    robot = Robot()
+    tips = robot.end_effector(q)[:, :3, 3]
+    boxes = tuple(Box(center=t + np.array([0, 0, 8.0]), size=(60.0, 60.0, 30.0)) for t in tips[:1])
+    conf = Confinement(boxes, tip_exempt_mm=37.0)
+    res = conf.body_clearance(robot, q[:1], touching=[True])
+    n = 3001  # dense samples; keep those at least 37 mm from the tip
+    bb = kin.backbone(q[:1], robot.lengths, n)
+    from_tip = (np.array([200.0, 100.0, 0.0])[:, None] + 100.0 - bb.s)[None]
+    f = conf.signed_distance(bb.points) - 6.0
+    dense = np.where(from_tip >= 37.0, f, np.inf).min()
+    assert dense - 100.0 / (n - 1) / 2 - 1e-9 <= res.clearance[0] <= dense + TOL
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def test_bad_input_raises_input_errors():
+    with pytest.raises(InputError, match=r"box\.size"):
+        Box(center=(0, 0, 0), size=(1, -1, 1))
+    with pytest.raises(InputError, match="rotation"):
+        Box(center=(0, 0, 0), size=(1, 1, 1), rotation=np.diag([1.0, 1.0, -1.0]))
+    with pytest.raises(InputError, match="coincide"):
+        Cylinder((0, 0, 0), (0, 0, 0), 1.0)
+    with pytest.raises(InputError, match=r"bore\.radius"):
+        Bore((0, 0, 0), (0, 0, 1), 0.0)
+    with pytest.raises(InputError, match=r"keep_outs\[0\]"):
+        Confinement(("box",))
+    with pytest.raises(InputError, match="clearance_mm"):
+        Confinement((), clearance_mm=-1.0)
+    with pytest.raises(MeshError):
+        MeshKeepOut(trimesh.Trimesh())
+    conf = Confinement((Box.from_bounds((0, 0, 0), (1, 1, 1)),))
+    with pytest.raises(ShapeError):
+        conf.body_clearance(Robot(), np.zeros(6))
+    with pytest.raises(ShapeError, match="touching"):
+        conf.body_clearance(Robot(), np.zeros((2, 6)), touching=[True])
+    with pytest.raises(InputError, match="points"):
+        conf.signed_distance([[np.nan, 0, 0]])
+    assert issubclass(InputError, ValueError)
