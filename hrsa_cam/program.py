@@ -84,6 +84,8 @@ INTERPOLATED_PASS, INTERPOLATED_MOVE, DWELL = "I", "M", "D"
 #: Kinds whose target is a planned tool-path point (checked at the position tolerance); the
 #: others lie on the intended path between points (checked at the path tolerance).
 POINT_KINDS = frozenset("CARLSD")
+#: Kinds whose target is a point looked at from a standoff along the tool axis (``sr=``).
+AIM_KINDS = frozenset("SD")
 
 ProgressFn = Callable[[int, int, str], None]
 
@@ -167,6 +169,8 @@ class _Rows:
     pos: list = field(default_factory=list)
     axis: list = field(default_factory=list)
     axis_tol: list = field(default_factory=list)
+    tip: list = field(default_factory=list)
+    sr: list = field(default_factory=list)
     dev: list = field(default_factory=list)  # chord deviation of the block ending here
 
     def add(self, **kw: Any) -> None:
@@ -207,24 +211,40 @@ def _refine(
         is_knot = np.insert(is_knot, at + 1, False)
 
 
+def _aims(kind: np.ndarray) -> np.ndarray:
+    """Blocks whose target is a point looked at (inspect stations and their dwells)."""
+    return np.isin(kind, list(AIM_KINDS))
+
+
 def _blocks(traj: Trajectory, path_mm: float, axis_rad: float) -> _Rows:
+    """Blocks of every segment. ``pos`` is the recorded target; ``tip`` the tip position the
+    chord of a block is measured against (the target, or for an aim block its FK tip)."""
     robot = traj.robot
     rows = _Rows()
+    nan2 = np.full((1, 2), np.nan)
+
+    def point_row(op_k: int, i: int, w: np.ndarray, t: float, kind: str | None = None) -> None:
+        op = traj.operations[op_k]
+        letter = kind or KIND_LETTER.get(int(op.kinds[i]), "C")
+        aim = letter in AIM_KINDS
+        rows.add(
+            t=np.array([t]),
+            w=w[None],
+            op=np.array([op_k]),
+            point=np.array([i]),
+            kind=np.array([letter]),
+            pos=op.positions[i][None],
+            tip=_tip_axis(robot, w)[0][None] if aim else op.positions[i][None],
+            axis=op.axes[i][None],
+            axis_tol=op.axis_tol[i : i + 1],
+            sr=op.standoff_range[i][None] if aim else nan2,
+            dev=np.zeros(1),
+        )
+
     op0 = traj.operations[0]
-    w0 = kin.to_bending_vector(op0.q[0])
-    rows.add(
-        t=np.zeros(1),
-        w=w0[None],
-        op=np.zeros(1, int),
-        point=np.zeros(1, int),
-        kind=np.array([KIND_LETTER.get(int(op0.kinds[0]), "C")]),
-        pos=op0.positions[:1],
-        axis=op0.axes[:1],
-        axis_tol=op0.axis_tol[:1],
-        dev=np.zeros(1),
-    )
+    point_row(0, 0, kin.to_bending_vector(op0.q[0]), 0.0)
     for seg in traj.segments:
-        w_prev, p_prev, a_prev = rows.w[-1][-1], rows.pos[-1][-1], rows.axis[-1][-1]
+        w_prev, tip_prev, a_prev = rows.w[-1][-1], rows.tip[-1][-1], rows.axis[-1][-1]
         if isinstance(seg, PassSegment):
             op = traj.operations[seg.op]
             t = seg.knot_times.copy()
@@ -248,21 +268,26 @@ def _blocks(traj: Trajectory, path_mm: float, axis_rad: float) -> _Rows:
             kind = np.where(knot, kinds[knot_idx], INTERPOLATED_PASS)
             point = np.where(knot, seg.points[knot_idx], -1)
             sl = slice(1, None)
+            n = len(t) - 1
             rows.add(
                 t=t[sl],
                 w=w[sl],
-                op=np.full(len(t) - 1, seg.op),
+                op=np.full(n, seg.op),
                 point=point[sl],
                 kind=kind[sl],
                 pos=pos[sl],
+                tip=pos[sl],
                 axis=axis[sl],
                 axis_tol=ax_tol[sl],
+                sr=np.full((n, 2), np.nan),
                 dev=dev[sl],
             )
         elif isinstance(seg, MoveSegment):
             op = traj.operations[seg.op]
             t = np.array([seg.t_start, seg.t_start + seg.duration])
-            end_pos, end_axis = op.positions[seg.point], op.axes[seg.point]
+            letter = KIND_LETTER.get(seg.kind, "L")
+            aim = letter in AIM_KINDS
+            end_tip = _tip_axis(robot, seg.w_end)[0] if aim else op.positions[seg.point]
 
             def sample(tm: np.ndarray, seg: MoveSegment = seg) -> tuple[np.ndarray, ...]:
                 wm = seg.evaluate(tm)[0]
@@ -274,38 +299,33 @@ def _blocks(traj: Trajectory, path_mm: float, axis_rad: float) -> _Rows:
                 t,
                 sample,
                 np.stack([w_prev, seg.w_end]),
-                np.stack([p_prev, end_pos]),
-                np.stack([a_prev, end_axis]),
+                np.stack([tip_prev, end_tip]),
+                np.stack([a_prev, op.axes[seg.point]]),
                 np.ones(2, bool),
                 path_mm,
             )
             n = len(t) - 1
-            kind = np.where(knot[1:], KIND_LETTER.get(seg.kind, "L"), INTERPOLATED_MOVE)
-            ax_tol = np.where(knot[1:], op.axis_tol[seg.point], axis_rad)
+            tip = pos[1:].copy()
+            pos = pos[1:].copy()
+            pos[-1] = op.positions[seg.point]
+            sr = np.full((n, 2), np.nan)
+            if aim:
+                sr[-1] = op.standoff_range[seg.point]
             rows.add(
                 t=t[1:],
                 w=w[1:],
                 op=np.full(n, seg.op),
                 point=np.where(knot[1:], seg.point, -1),
-                kind=kind,
-                pos=pos[1:],
+                kind=np.where(knot[1:], letter, INTERPOLATED_MOVE),
+                pos=pos,
+                tip=tip,
                 axis=axis[1:],
-                axis_tol=ax_tol,
+                axis_tol=np.where(knot[1:], op.axis_tol[seg.point], axis_rad),
+                sr=sr,
                 dev=dev[1:],
             )
         elif isinstance(seg, DwellSegment):
-            op = traj.operations[seg.op]
-            rows.add(
-                t=np.array([seg.t_start + seg.duration]),
-                w=seg.w[None],
-                op=np.array([seg.op]),
-                point=np.array([seg.point]),
-                kind=np.array([DWELL]),
-                pos=op.positions[seg.point][None],
-                axis=op.axes[seg.point][None],
-                axis_tol=op.axis_tol[seg.point : seg.point + 1],
-                dev=np.zeros(1),
-            )
+            point_row(seg.op, seg.point, seg.w, seg.t_start + seg.duration, DWELL)
     return rows
 
 
@@ -339,6 +359,8 @@ def format_program(traj: Trajectory, rows: _Rows, meta: dict) -> tuple[str, np.n
     pos, axis, ax_tol = rows.cat("pos"), rows.cat("axis"), rows.cat("axis_tol")
     axis = axis / np.linalg.norm(axis, axis=1, keepdims=True)
     q_deg = np.rad2deg(q)
+    sr = rows.cat("sr")
+    sr_text = ["" if np.isnan(r[0]) else f" sr={_nums(r, POS_DECIMALS, ',')}" for r in sr]
     lines = ["%"]
 
     def h(key: str, value: str) -> None:
@@ -369,7 +391,8 @@ def format_program(traj: Trajectory, rows: _Rows, meta: dict) -> tuple[str, np.n
         h(
             f"operation.{k}",
             f"name={_safe(o.name)} type={_safe(o.type)} strategy={_safe(o.strategy)} "
-            f"feed_mm_s={o.feed_mm_s!r} position_mm={o.position_tol_mm!r} points={len(o.q)}",
+            f"feed_mm_s={o.feed_mm_s!r} position_mm={o.position_tol_mm!r} points={len(o.q)} "
+            f"touching={int(o.touching)}",
         )
     h("blocks", str(len(t)))
     h("cycle_time_s", _num(traj.duration, TIME_DECIMALS))
@@ -380,7 +403,7 @@ def format_program(traj: Trajectory, rows: _Rows, meta: dict) -> tuple[str, np.n
         target = (
             f"(t={_num(t[k], TIME_DECIMALS)} o={op[k]} i={point[k]} k={kind[k]} "
             f"p={_nums(pos[k], POS_DECIMALS, ',')} a={_nums(axis[k], DIR_DECIMALS, ',')} "
-            f"ta={_num(np.rad2deg(ax_tol[k]), 6)})"
+            f"ta={_num(np.rad2deg(ax_tol[k]), 6)}{sr_text[k]})"
         )
         words = " ".join(
             f"{a}{_num(v, AXIS_DECIMALS)}" for a, v in zip(AXIS_LETTERS, q_deg[k], strict=True)
@@ -529,7 +552,7 @@ _NUM = r"-?\d+\.\d+"
 _AX = r"-?\d+\.\d{6}"
 _TARGET = (
     rf"\(t=({_NUM}) o=(\d+) i=(-?\d+) k=([A-Z]) p=({_NUM}),({_NUM}),({_NUM}) "
-    rf"a=({_NUM}),({_NUM}),({_NUM}) ta=({_NUM})\)"
+    rf"a=({_NUM}),({_NUM}),({_NUM}) ta=({_NUM})(?: sr=({_NUM}),({_NUM}))?\)"
 )
 _AXES = rf"X({_AX}) Y({_AX}) Z({_AX}) A({_AX}) B({_AX}) C({_AX})"
 _RE_G1 = re.compile(rf"N(\d+) G([01]) {_AXES}(?: F({_NUM}))? {_TARGET}")
@@ -580,6 +603,7 @@ class Blocks:
         op, point: ``(M,)`` operation and tool-path point the block serves (-1: interpolated).
         kind: ``(M,)`` kind letters. target_pos: ``(M, 3)`` mm. target_axis: ``(M, 3)``.
         axis_tol: ``(M,)`` rad.
+        standoff_range: ``(M, 2)`` mm for aim blocks (kinds ``S``, ``D``), NaN elsewhere.
     """
 
     line: np.ndarray
@@ -595,6 +619,7 @@ class Blocks:
     target_pos: np.ndarray
     target_axis: np.ndarray
     axis_tol: np.ndarray
+    standoff_range: np.ndarray
 
     def __len__(self) -> int:
         return len(self.line)
@@ -715,6 +740,7 @@ def parse_program(text: str, file: str | None = None) -> Program:
             fields["feed_mm_s"] = float(fields["feed_mm_s"])
             fields["position_mm"] = float(fields["position_mm"])
             fields["points"] = int(fields["points"])
+            fields["touching"] = fields.get("touching", "1") == "1"
         except (KeyError, ValueError):
             raise ProgramError(
                 f"header operation.{k}: expected name, type, strategy, feed_mm_s, "
@@ -822,6 +848,9 @@ def parse_program(text: str, file: str | None = None) -> Program:
         target_pos=np.array([[float(v) for v in x[4:7]] for x in tg]).reshape(n, 3),
         target_axis=np.array([[float(v) for v in x[7:10]] for x in tg]).reshape(n, 3),
         axis_tol=np.deg2rad(np.array([float(x[10]) for x in tg])),
+        standoff_range=np.array(
+            [[np.nan, np.nan] if x[11] is None else [float(x[11]), float(x[12])] for x in tg]
+        ).reshape(n, 2),
     )
     return Program(
         file=file,

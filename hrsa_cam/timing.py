@@ -95,6 +95,9 @@ class OperationPath:
         feed_mm_s: tool-tip speed along cutting passes, mm/s.
         strategy: the strategy that served the operation (``"6dof"``, ``"none"``, ...).
         dwell_s: time to stay still at each INSPECT point, s.
+        standoff_range: ``(N, 2)`` mm, the allowed tip distance along the axis from an INSPECT
+            point's target (the point looked at), or None without inspect points.
+        touching: whether the operation's CUT points touch the part (tip exempt from clearance).
     """
 
     name: str
@@ -109,6 +112,8 @@ class OperationPath:
     feed_mm_s: float
     strategy: str = "none"
     dwell_s: float = 0.0
+    standoff_range: np.ndarray | None = None
+    touching: bool = True
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -132,6 +137,16 @@ class OperationPath:
                 raise InputError("must be finite", where=f"{self.name}.{name}")
             arr.setflags(write=False)
             set_(self, name, arr)
+        if self.standoff_range is not None:
+            sr = np.array(self.standoff_range, dtype=float)
+            if sr.shape != (n, 2) or np.any(~np.isfinite(sr[self.kinds == INSPECT])):
+                raise ShapeError(
+                    f"expected ({n}, 2), got {sr.shape}", where=f"{self.name}.standoff"
+                )
+            sr.setflags(write=False)
+            set_(self, "standoff_range", sr)
+        elif np.any(self.kinds == INSPECT):
+            raise InputError("inspect points need a standoff range", where=f"{self.name}.standoff")
         if not (np.isfinite(self.feed_mm_s) and self.feed_mm_s > 0):
             raise InputError(f"must be > 0 mm/s, got {self.feed_mm_s}", where=f"{self.name}.feed")
         if not (np.isfinite(self.dwell_s) and self.dwell_s >= 0):
@@ -400,7 +415,7 @@ class MoveSegment:
 
     Attributes:
         op: operation index the move leads into. point: index of the destination point in that
-            operation. kind: the destination's point kind (or LINK between operations).
+            operation. kind: the destination's point kind.
         w_start, w_end: ``(6,)`` rad. t_start, duration: s. trajectory: the ruckig result.
     """
 
@@ -637,8 +652,7 @@ def time_operations(
                     j += 1
             w_first = w_all[i]
             if w_now is not None and np.max(np.abs(w_first - w_now)) > 0.0:
-                kind = int(op.kinds[i]) if i > 0 else LINK
-                seg = _move(robot, otg, w_now, w_first, t, op=k, point=i, kind=kind)
+                seg = _move(robot, otg, w_now, w_first, t, op=k, point=i, kind=int(op.kinds[i]))
                 segments.append(seg)
                 feed_time += seg.duration
                 t += seg.duration
@@ -687,7 +701,7 @@ def trajectory_from_plan(plan: Any, *, progress: ProgressFn | None = None) -> Tr
     job = plan.job
     ops = []
     for spec, op in zip(job.operations, plan.operations, strict=True):
-        tol = job.tolerances_for(spec) if hasattr(job, "tolerances_for") else job.tolerances
+        tol = getattr(op, "tolerances", None) or job.tolerances_for(spec)
         tp = op.toolpath
         ops.append(
             OperationPath(
@@ -703,6 +717,8 @@ def trajectory_from_plan(plan: Any, *, progress: ProgressFn | None = None) -> Tr
                 feed_mm_s=float(getattr(spec, "feed_mm_s", None) or job.feed_mm_s),
                 strategy=f"{op.strategy_dof}dof" if op.strategy_dof else "none",
                 dwell_s=float(getattr(spec, "dwell_s", 0.0) or 0.0),
+                standoff_range=tp.standoff_range,
+                touching=bool(np.any(tp.touching)),
             )
         )
     meta = {

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from . import kinematics as kin
-from .program import CHORD_FRACTIONS, POINT_KINDS, Issue, Program, chord_deviation
+from .program import AIM_KINDS, CHORD_FRACTIONS, POINT_KINDS, Issue, Program, chord_deviation
 
 __all__ = ["QUANT_AXIS_RAD", "QUANT_MM", "CheckSummary", "VerifyReport", "verify_program"]
 
@@ -133,6 +133,13 @@ class VerifyReport:
                 {"line": v.line, "check": v.check, "message": v.message} for v in self.violations
             ],
         }
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle between row vectors, rad (atan2 form: accurate near 0)."""
+    nb = np.linalg.norm(b, axis=1, keepdims=True)
+    ub = b / np.where(nb > 0, nb, 1.0)
+    return np.arctan2(np.linalg.norm(np.cross(a, ub), axis=1), np.einsum("ij,ij->i", a, ub))
 
 
 def _fmt(x: float) -> str:
@@ -303,16 +310,21 @@ def verify_program(
     if m:
         T = robot.tool_pose(q)
         tip, ax = T[:, :3, 3], T[:, :3, 2]
-        pos_err = np.linalg.norm(tip - b.target_pos, axis=1)
+        aim = np.isin(b.kind, list(AIM_KINDS))
+        # Aim blocks look at their target from a standoff along the axis: check the aim angle
+        # and the standoff range; the others put the tip on the target.
+        d = b.target_pos - tip
+        standoff = np.einsum("ij,ij->i", d, ax)
+        miss = np.linalg.norm(d - standoff[:, None] * ax, axis=1)
+        pos_err = np.where(aim, miss, np.linalg.norm(d, axis=1))
         n_ax = np.linalg.norm(b.target_axis, axis=1)
-        unit_ax = b.target_axis / np.where(n_ax > 0, n_ax, 1.0)[:, None]
-        cosang = np.clip(np.einsum("ij,ij->i", ax, unit_ax), -1.0, 1.0)
-        ax_err = np.arctan2(np.linalg.norm(np.cross(ax, unit_ax), axis=1), cosang)
+        want = np.where(aim[:, None], d, b.target_axis)
+        ax_err = _angle(ax, want)
         op_tol = np.array([o["position_mm"] for o in program.operations])
         is_point = np.isin(b.kind, list(POINT_KINDS))
         op_idx = np.clip(b.op, 0, len(op_tol) - 1)
         pos_lim = np.where(is_point, op_tol[op_idx], tol["path_mm"])
-        bad = np.flatnonzero(pos_err > pos_lim + QUANT_MM)
+        bad = np.flatnonzero(~aim & (pos_err > pos_lim + QUANT_MM))
         flag(
             "position",
             bad,
@@ -322,29 +334,43 @@ def verify_program(
                 for k in bad
             ],
         )
+        lo, hi = b.standoff_range[:, 0], b.standoff_range[:, 1]
+        bad = np.flatnonzero(aim & ~((standoff >= lo - QUANT_MM) & (standoff <= hi + QUANT_MM)))
+        flag(
+            "position",
+            bad,
+            [
+                f"standoff {_fmt(standoff[k])} mm outside [{_fmt(lo[k])}, {_fmt(hi[k])}] mm"
+                for k in bad
+            ],
+        )
         bad = np.flatnonzero((ax_err > b.axis_tol + QUANT_AXIS_RAD) | (n_ax < 0.5))
         flag(
             "axis",
             bad,
             [
-                f"tool axis {math.degrees(ax_err[k]):.6g} deg from its target "
+                f"tool axis {math.degrees(ax_err[k]):.6g} deg from its "
+                f"{'line of sight' if aim[k] else 'target'} "
                 f"(tolerance {math.degrees(b.axis_tol[k]):.6g} deg)"
                 for k in bad
             ],
         )
-        k = int(np.argmax(pos_err / pos_lim))
+        ratio = np.where(aim, 0.0, pos_err / pos_lim)
+        k = int(np.argmax(ratio))
         worst["position"] = (float(pos_err[k]), float(pos_lim[k]), "mm")
         k = int(np.argmax(ax_err / np.maximum(b.axis_tol, 1e-300)))
         worst["axis"] = (math.degrees(ax_err[k]), math.degrees(b.axis_tol[k]), "deg")
+        chord_ref = np.where(aim[:, None], tip, b.target_pos)
     else:
         pos_err = ax_err = np.zeros(0)
+        chord_ref = np.zeros((0, 3))
     step(5, "path")
 
     # ------------------------------------------------------------------ path between blocks
     deviation = np.zeros(m)
     if m >= 2:
         deviation[1:] = chord_deviation(
-            robot, w[:-1], w[1:], b.target_pos[:-1], b.target_pos[1:], CHORD_FRACTIONS
+            robot, w[:-1], w[1:], chord_ref[:-1], chord_ref[1:], CHORD_FRACTIONS
         )
         lim = tol["path_mm"] + QUANT_MM
         bad = np.flatnonzero(deviation > lim)
@@ -410,7 +436,8 @@ def _clearance(
         found.append(Issue(2, "clearance", "the job's robot differs from the program header's"))
     if not len(q):
         return "no blocks"
-    touching = np.isin(b.kind, ["C", "I"])
+    op_touch = np.array([bool(o.get("touching", True)) for o in program.operations])
+    touching = np.isin(b.kind, ["C", "I"]) & op_touch[np.clip(b.op, 0, len(op_touch) - 1)]
     mid_w = 0.5 * (w[1:] + w[:-1])
     q_all = np.concatenate([q, kin.from_bending_vector(mid_w)])
     touch_all = np.concatenate([touching, touching[1:] & touching[:-1]])
