@@ -67,6 +67,10 @@ _LAMBDA0 = 1e-3
 _LAMBDA_DOWN = 10.0
 #: Weighted squared residual below which the Jacobian is no longer re-evaluated (mm^2).
 _CHORD_BELOW = 0.0
+#: Null-space steps toward the seed for redundant tasks (see :func:`_settle`).
+_SETTLE_STEPS = 4
+#: Deviation from the neighbours' midpoint below which a path point is never re-solved, rad.
+_GLITCH_RAD = 1e-5
 #: Iterations given to each deterministic start before moving on to the next.
 _FIRST_ITER = 20
 _LAMBDA_MAX = 1e7
@@ -758,6 +762,36 @@ def _lm(
     return w, cost, conv, stat, iters
 
 
+def _settle(
+    prob: _Problem, x: np.ndarray, idx: np.ndarray, x_ref: np.ndarray, steps: int = _SETTLE_STEPS
+) -> np.ndarray:
+    """Redundant tasks: slide converged solutions ``x (k, n)`` along the solution set toward
+    ``x_ref`` (native coordinates), by steps ``J^+ r + (I - J^+ J)(x_ref - x)``, finishing with
+    Newton steps. A target keeps the moved solution only if it is still converged and nearer.
+    """
+    if prob.m >= prob.n or len(x) == 0:
+        return x
+    eye = np.eye(prob.n)
+    y = x.copy()
+    for it in range(steps + 2):
+        F = prob.frame(y)
+        r = prob.residual(F, idx)[0]
+        J = prob.jacobian(y, F, idx)
+        JT = np.swapaxes(J, -1, -2)
+        K = J @ JT
+        K = K + (1e-12 * np.trace(K, axis1=-2, axis2=-1) + 1e-300)[:, None, None] * np.eye(prob.m)
+        Jp = JT @ np.linalg.inv(K)
+        dy = (Jp @ r[..., None])[..., 0]
+        if it < steps:
+            dy = dy + ((eye - Jp @ J) @ (x_ref - y)[..., None])[..., 0]
+        y = prob.project(y + dy)
+    _, pos, ang = prob.residual(prob.frame(y), idx)
+    keep = prob.converged(pos, ang) & (
+        np.linalg.norm(y - x_ref, axis=1) < np.linalg.norm(x - x_ref, axis=1)
+    )
+    return np.where(keep[:, None], y, x)
+
+
 def _multistart(
     prob: _Problem,
     starts: list[Start],
@@ -880,6 +914,10 @@ def solve(
     wf, _conv, stat, iters = _multistart(
         prob, starts, int(restarts), int(max_iter), min(int(max_iter), _FIRST_ITER)
     )
+    if seed is not None and prob.m < prob.n:
+        # One start was the seed: of the solutions, prefer the one nearest it.
+        near = np.flatnonzero(_conv)
+        wf[near] = _settle(prob, wf[near], near, prob.from_w(sw[near]))
     return _finish(prob, wf, stat, iters, batch, h, dof, reference=None)
 
 
@@ -1026,7 +1064,41 @@ def solve_path(
         iters[j] = it[nok] + itw[0]
         x_prev, vel = x[j], np.zeros(prob.n)
         i = j + 1
+    x, extra = _smooth(prob, x, stat, int(max_iter))
+    iters += extra
     return _finish(prob, x, stat, iters, batch, h, dof, reference=ref_q, path=True)
+
+
+def _smooth(
+    prob: _Problem, x: np.ndarray, stat: np.ndarray, max_iter: int, passes: int = 2
+) -> tuple[np.ndarray, np.ndarray]:
+    """Repair isolated glitches of a solved path (near a fold two solutions lie close together
+    and a warm start can land on the other for one point): a point whose second difference
+    stands out is solved again from the midpoint of its neighbours and takes that solution if
+    it converged and lies nearer the midpoint. Vectorised over the flagged points."""
+    extra = np.zeros(len(x), np.int32)
+    if len(x) < 3:
+        return x, extra
+    for _ in range(passes):
+        _, pos, ang = prob.residual(prob.frame(x), np.arange(len(x)))
+        ok = prob.converged(pos, ang)
+        mid = 0.5 * (x[:-2] + x[2:])
+        dev = np.max(np.abs(x[1:-1] - mid), axis=1)
+        typical = np.median(dev) if dev.size else 0.0
+        flag = np.flatnonzero(
+            (dev > max(10.0 * typical, _GLITCH_RAD)) & ok[1:-1] & ok[:-2] & ok[2:]
+        )
+        if flag.size == 0:
+            break
+        idx = flag + 1
+        xs, _c, cv, _st, it = _lm(prob, mid[flag], idx, max_iter, native=True)
+        extra[idx] += it
+        nearer = cv & (
+            np.max(np.abs(xs - mid[flag]), axis=1) < np.max(np.abs(x[idx] - mid[flag]), axis=1)
+        )
+        x = x.copy()
+        x[idx[nearer]] = xs[nearer]
+    return x, extra
 
 
 def _native_to_w(prob: _Problem, xf: np.ndarray) -> np.ndarray:
