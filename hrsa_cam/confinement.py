@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Union
+from typing import NamedTuple, Union
 
 import numpy as np
 import trimesh
@@ -276,6 +276,16 @@ class Bore(_Exact):
         return _box2d(self.radius - rho, np.abs(t - length / 2) - length / 2)
 
 
+class _Cover(NamedTuple):
+    """Acceleration data of a mesh keep-out (see :meth:`MeshKeepOut._covering`)."""
+
+    tree: cKDTree  # vertices of the subdivided copy
+    eps: float  # every surface point is within eps of one of them, mm
+    vface: np.ndarray  # (V,) an original triangle that holds each of them
+    centre: np.ndarray  # (F, 3) bounding-sphere centre of each original triangle
+    size: np.ndarray  # (F,) its radius, mm
+
+
 @dataclass(frozen=True, eq=False)
 class MeshKeepOut:
     """A keep-out given as a triangle mesh, part coordinates, mm.
@@ -310,39 +320,45 @@ class MeshKeepOut:
     def signed_distance(self, points: ArrayLike) -> np.ndarray:
         """Distance to the mesh, mm: ``(..., 3) -> (...)``; negative inside if watertight.
 
-        Exact closest-point distance over the triangles (``trimesh.triangles.closest_point``),
-        with candidate triangles from the mesh's r-tree inside a box whose half-width is the
-        distance to the nearest vertex of the subdivided copy (an upper bound, much tighter than
-        trimesh's nearest original vertex on meshes with large faces). The sign comes from
-        trimesh's ray-parity ``contains``.
+        Exact closest-point distance over the triangles (``trimesh.triangles.closest_point``).
+        Candidates: the triangle under the nearest vertex of a subdivided copy gives an upper
+        bound ``u``; the r-tree gives the triangles whose boxes reach within ``u``, and those
+        whose bounding spheres stay farther than ``u`` are dropped before the exact test. The
+        sign comes from trimesh's ray-parity ``contains``.
         """
         p = _points(points)
         flat = p.reshape(-1, 3)
         out = np.empty(len(flat))
-        tree, _ = self._covering()
+        cover = self._covering()
         rtree_index = self.mesh.triangles_tree
         triangles = self.mesh.triangles.view(np.ndarray)
         for start in range(0, len(flat), _CHUNK):
-            chunk = flat[start : start + _CHUNK]
-            reach = tree.query(chunk)[0][:, None] * (1 + 1e-9) + 1e-9
-            ids, counts = rtree_index.intersection_v(chunk - reach, chunk + reach)
-            ids, counts = ids.astype(np.intp), counts.astype(np.intp)
-            owner = np.repeat(np.arange(len(chunk)), counts)
-            near = trimesh.triangles.closest_point(triangles[ids], chunk[owner])
-            d2 = np.sum((near - chunk[owner]) ** 2, axis=-1)
-            out[start : start + len(chunk)] = np.sqrt(
-                np.minimum.reduceat(d2, np.concatenate([[0], np.cumsum(counts)[:-1]]))
+            x = flat[start : start + _CHUNK]
+            vi = cover.tree.query(x)[1]
+            d2 = np.sum(
+                (trimesh.triangles.closest_point(triangles[cover.vface[vi]], x) - x) ** 2, -1
             )
+            reach = (np.sqrt(d2) * (1 + 1e-9) + 1e-9)[:, None]
+            ids, counts = rtree_index.intersection_v(x - reach, x + reach)
+            ids, owner = ids.astype(np.intp), np.repeat(np.arange(len(x)), counts.astype(np.intp))
+            gap = np.linalg.norm(x[owner] - cover.centre[ids], axis=-1) - cover.size[ids]
+            hit = gap <= reach[owner, 0]
+            ids, owner = ids[hit], owner[hit]
+            near = trimesh.triangles.closest_point(triangles[ids], x[owner])
+            np.minimum.at(d2, owner, np.sum((near - x[owner]) ** 2, axis=-1))
+            out[start : start + len(x)] = np.sqrt(d2)
         if self.signed and len(flat):
             out = np.where(self.mesh.contains(flat), -out, out)
         return out.reshape(p.shape[:-1])
 
-    def _covering(self) -> tuple[cKDTree, float]:
-        """A k-d tree of surface points and a radius within which they cover the surface."""
+    def _covering(self) -> _Cover:
+        """Surface points that cover the surface within ``eps``, and per-triangle spheres."""
         if not self._cover:
             m = self.mesh
             edge = max(COVER_EDGE_MM, math.sqrt(float(m.area) / (0.4 * _COVER_MAX_FACES)))
-            v, f = trimesh.remesh.subdivide_to_size(m.vertices, m.faces, edge, max_iter=30)
+            v, f, index = trimesh.remesh.subdivide_to_size(
+                m.vertices, m.faces, edge, max_iter=30, return_index=True
+            )
             tri = v[f]
             sides = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=-1)  # (F, 3)
             area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=-1)
@@ -351,9 +367,14 @@ class MeshKeepOut:
             # A triangle's points lie within its circumradius of a vertex (the farthest point
             # of each vertex's Voronoi cell is on a bisector, short of the circumcentre), and
             # within its longest side of every vertex; slivers need the second bound.
-            radius = float(np.max(np.fmin(sides.max(axis=-1), circum)))
-            self._cover.extend([cKDTree(v), radius])
-        return self._cover[0], self._cover[1]
+            eps = float(np.max(np.fmin(sides.max(axis=-1), circum)))
+            vface = np.zeros(len(v), dtype=np.intp)
+            vface[f.ravel()] = np.repeat(index, 3)  # an original triangle under each vertex
+            orig = m.triangles.view(np.ndarray)
+            centre = orig.mean(axis=1)
+            size = np.linalg.norm(orig - centre[:, None], axis=-1).max(axis=1)
+            self._cover.append(_Cover(cKDTree(v), eps, vface, centre, size))
+        return self._cover[0]
 
     def distance_bounds(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Cheap bounds ``lo <= signed_distance <= hi``, mm, each ``(...)``.
@@ -364,8 +385,9 @@ class MeshKeepOut:
         """
         p = _points(points)
         flat = p.reshape(-1, 3)
-        tree, eps = self._covering()
-        k = tree.query(flat)[0] if len(flat) else np.zeros(0)
+        cover = self._covering()
+        eps = cover.eps
+        k = cover.tree.query(flat)[0] if len(flat) else np.zeros(0)
         near = np.maximum(k - eps, 0.0)
         if self.signed:
             lo, hi = -k, k.copy()
