@@ -32,7 +32,7 @@ from . import ik
 from . import toolpath as tp_mod
 from .exceptions import InputError
 from .job import Job, Tolerances
-from .toolpath import ToolPath
+from .toolpath import PointKind, ToolPath
 
 __all__ = [
     "REASONS",
@@ -47,12 +47,24 @@ Progress = Callable[[int, int, str], None]
 #: Reasons a point rejects a strategy, in the order they are tested.
 REASONS: tuple[str, ...] = ("unreachable", "out_of_tolerance", "limit", "collision")
 
-#: Least-squares weights ``(per mm, per rad)`` for a strategy that cannot meet position and axis
-#: together: the position dominates (it is the part's geometry; the axis has a tolerance), so the
-#: fit lands on the tip and spends the remaining freedom on the axis. The position error this
-#: trade leaves is about ``(w_angle / w_position)^2 * axis_error / lever`` (1e-7 mm for a 0.2 rad
-#: error on a 100 mm lever), far below any position tolerance.
-UNDERACTUATED_WEIGHTS: tuple[float, float] = (1.0, 0.01)
+#: Least-squares weights ``(per mm, per rad)`` for a strategy that cannot meet position and
+#: axis together, tried in turn, each solve started from the previous one's joints. The first
+#: (the solver's default, one radian like one mean section length) finds a good compromise;
+#: the later ones shift the weight onto the position (it is the part's geometry; the axis has a
+#: tolerance) while the iteration stays near that compromise. A single solve with the final
+#: weights lands on the tip too, but wherever the axis happens to be: the axis term is too weak
+#: to steer it. The position error the final weights leave is about
+#: ``(w_angle / w_position)^2 * axis_error / lever`` (1e-7 mm for 0.2 rad on a 100 mm lever).
+UNDERACTUATED_WEIGHTS: tuple[tuple[float, float] | None, ...] = (
+    None,
+    (1.0, 10.0),
+    (1.0, 3.0),
+    (1.0, 1.0),
+    (1.0, 0.3),
+    (1.0, 0.1),
+    (1.0, 0.03),
+    (1.0, 0.01),
+)
 
 #: Slack on the joint-limit test, rad: the solver returns joints inside the limits, but a limit
 #: written in degrees converts to radians with a rounding error.
@@ -140,18 +152,59 @@ def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.einsum("ni,ni->n", a, b))
 
 
-def _solve(targets: np.ndarray, dof: int, job: Job, hold: np.ndarray, **kw) -> np.ndarray:
-    """Joints for stage-frame tool targets, continuous along the path where possible."""
+def _solve(
+    targets: np.ndarray,
+    dof: int,
+    job: Job,
+    hold: np.ndarray,
+    continuation: bool = False,
+    seed: np.ndarray | None = None,
+    **kw,
+) -> np.ndarray:
+    """Joints ``(N, 6)`` for stage-frame tool targets ``(N, 4, 4)``.
+
+    Without ``seed`` the targets are a path: ``ik.solve_path`` from ``hold``, so consecutive
+    points stay on one branch. With ``seed (N, 6)`` each point starts from its own seed. With
+    ``continuation`` (a strategy with fewer DoF than the task needs), the solve then runs on
+    through :data:`UNDERACTUATED_WEIGHTS`, each stage seeded with the previous joints.
+    """
     robot = job.robot
     common = dict(
-        lengths=robot.lengths, hold=hold, tool=robot.tool, joint_limits=robot.joint_limits, **kw
+        lengths=robot.lengths, hold=hold, tool=robot.tool, joint_limits=robot.joint_limits
     )
     if len(targets) == 0:
         return np.zeros((0, 6))
-    solve_path = getattr(ik, "solve_path", None)
-    if solve_path is not None:
-        return solve_path(targets, dof, q_start=hold, **common).q
-    return ik.solve(targets, dof, seed=hold, **common).q
+    first, *rest = UNDERACTUATED_WEIGHTS if continuation else (None,)
+    if seed is None:
+        q = ik.solve_path(targets, dof, q_start=hold, weights=first, **common, **kw).q
+    else:
+        q = ik.solve(targets, dof, seed=seed, weights=first, **common, **kw).q
+    for weights in rest:
+        # Local refinement from each point's own joints: no restarts, so no branch changes.
+        q = ik.solve(targets, dof, seed=q, weights=weights, restarts=0, **common, **kw).q
+    return q
+
+
+def _solve_cut_path(tp: ToolPath, targets: np.ndarray, dof: int, job: Job, hold, **kw):
+    """Cut points along the path first; then each approach/retract point from the joints of
+    the cut point it leads to or comes from (a short move off the surface, so a near start)."""
+    cut = tp.kinds == PointKind.CUT
+    q = np.zeros((len(tp), 6))
+    if not np.any(cut) or np.all(cut):
+        return _solve(targets, dof, job, hold, **kw)
+    q[cut] = _solve(targets[cut], dof, job, hold, **kw)
+    idx = np.flatnonzero(~cut)
+    cut_idx = np.flatnonzero(cut)
+    # The neighbouring cut point in the same pass: the next for approach, the previous else.
+    ahead = tp.kinds[idx] == PointKind.APPROACH
+    pos = np.searchsorted(cut_idx, idx)
+    nb = np.where(
+        ahead, cut_idx[np.minimum(pos, len(cut_idx) - 1)], cut_idx[np.maximum(pos - 1, 0)]
+    )
+    same = tp.passes[nb] == tp.passes[idx]
+    seeds = np.where(same[:, None], q[nb], hold)
+    q[idx] = _solve(targets[idx], dof, job, hold, seed=seeds, **kw)
+    return q
 
 
 def _judge_cut(tp: ToolPath, q: np.ndarray, job: Job, tol: Tolerances, dof: int) -> _Attempt:
@@ -196,10 +249,10 @@ def _finish(tp, q, F, pos, ax, standoff, far, off, job: Job, dof: int) -> _Attem
 def _attempt(tp: ToolPath, op, job: Job, tol: Tolerances, dof: int) -> _Attempt:
     robot = job.robot
     hold = job.hold(op)
-    weights = UNDERACTUATED_WEIGHTS if dof < 6 else None
     if op.type != "inspect":
         targets = robot.to_stage_frame(tp.poses())
-        q = _solve(
+        q = _solve_cut_path(
+            tp,
             targets,
             dof,
             job,
@@ -207,7 +260,7 @@ def _attempt(tp: ToolPath, op, job: Job, tol: Tolerances, dof: int) -> _Attempt:
             task="axis",
             position_tol=tol.position_mm,
             angle_tol=float(tp.axis_tol.min()) if len(tp) else tol.axis_rad,
-            weights=weights,
+            continuation=dof < 6,
         )
         return _judge_cut(tp, q, job, tol, dof)
     # Inspection: first aim at each target; where that leaves the standoff out of range, put
@@ -238,7 +291,7 @@ def _attempt(tp: ToolPath, op, job: Job, tol: Tolerances, dof: int) -> _Attempt:
         task="axis",
         position_tol=float(np.ptp(tp.standoff_range[redo], axis=1).min()) / 2,
         angle_tol=float(tp.axis_tol.min()),
-        weights=UNDERACTUATED_WEIGHTS if dof < 6 else None,
+        continuation=dof < 6,
     )
     q = q_aim.copy()
     q[redo] = q_axis

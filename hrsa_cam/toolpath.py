@@ -372,9 +372,16 @@ def contour(op: Any, job: Any) -> ToolPath:
     mesh = ctx.mesh
     nz = _unit(op.plane_normal)
     levels = op.levels()
-    lines, _, faces = trimesh.intersections.mesh_multiplane(
+    lines2d, to_3d, faces = trimesh.intersections.mesh_multiplane(
         mesh, plane_origin=np.zeros(3), plane_normal=nz, heights=levels
     )
+    # Sections come back in each plane's 2D frame; lift them to part coordinates.
+    lines = [
+        trimesh.transform_points(
+            np.column_stack([np.asarray(seg).reshape(-1, 2), np.zeros(2 * len(seg))]), T
+        ).reshape(-1, 2, 3)
+        for seg, T in zip(lines2d, to_3d, strict=True)
+    ]
     u, _ = _perp_basis(nz)
     pts_all, faces_all, pass_all = [], [], []
     n_pass = 0

@@ -6,7 +6,7 @@ Run from anywhere: ``python jobs/make_meshes.py``. Writes binary STL files next 
   Camber 6 mm over the chord, twist +-12 deg over the span: a surface on which the tool axis
   keeps turning, so only 6 DoF can follow it.
 - ``bore.stl``: a straight tube, 20 mm bore radius, 30 mm outer radius, 400 mm long, from z = 0.
-- ``dome.stl``: a sphere of 80 mm radius (an icosphere) centred at z = 330 mm: the underside
+- ``dome.stl``: a sphere of 80 mm radius (an icosphere) centred at z = 350 mm: the underside
   of a dome overhead, contoured at waterlines.
 
 All in mm, in part coordinates as the jobs use them (each job's ``part.pose`` is identity).
@@ -52,7 +52,7 @@ def bore() -> trimesh.Trimesh:
 
 def dome() -> trimesh.Trimesh:
     m = trimesh.creation.icosphere(subdivisions=3, radius=80.0)
-    m.apply_translation([0.0, 0.0, 330.0])
+    m.apply_translation([0.0, 0.0, 350.0])
     return m
 
 
