@@ -252,9 +252,11 @@ def _blocks(traj: Trajectory, path_mm: float, axis_rad: float) -> _Rows:
             w[0] = w_prev
 
             def sample(tm: np.ndarray, seg: PassSegment = seg) -> tuple[np.ndarray, ...]:
-                s = seg.s_at(tm)
-                pos, ax = seg.target_at(s)
-                return seg.spline(s), pos, ax
+                # Between tool-path points the intended path is the smooth curve the pass
+                # follows at the feed (a polyline's corners cannot be taken without stopping).
+                wm = seg.spline(seg.s_at(tm))
+                pm, am = _tip_axis(robot, wm)
+                return wm, pm, am
 
             t, w, pos, axis, knot, dev = _refine(
                 robot, t, sample, w, seg.positions, seg.axes, np.ones(len(t), bool), path_mm

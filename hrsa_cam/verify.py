@@ -437,7 +437,14 @@ def _clearance(
     if not len(q):
         return "no blocks"
     op_touch = np.array([bool(o.get("touching", True)) for o in program.operations])
-    touching = np.isin(b.kind, ["C", "I"]) & op_touch[np.clip(b.op, 0, len(op_touch) - 1)]
+    cut = np.isin(b.kind, ["C", "I"]) & op_touch[np.clip(b.op, 0, len(op_touch) - 1)]
+    # A move's blocks share the tip exemption of a touching point it starts or ends at: an
+    # approach ends on the surface, so its last millimetres are inside the margin by design.
+    move = b.kind == "M"
+    idx = np.arange(len(q))
+    prev_end = np.maximum.accumulate(np.where(~move, idx, 0))
+    next_end = np.minimum.accumulate(np.where(~move, idx, len(q) - 1)[::-1])[::-1]
+    touching = cut | (move & (cut[prev_end] | cut[next_end]))
     mid_w = 0.5 * (w[1:] + w[:-1])
     q_all = np.concatenate([q, kin.from_bending_vector(mid_w)])
     touch_all = np.concatenate([touching, touching[1:] & touching[:-1]])
