@@ -65,14 +65,14 @@ _INNER_FRACTION = 1e-3
 #: tip distance used to place a virtual "bend point" (see :func:`_cold_seeds`).
 _LAMBDA0 = 1e-3
 _LAMBDA_DOWN = 10.0
-#: Weighted squared residual below which the Jacobian is no longer re-evaluated (mm^2).
-_CHORD_BELOW = 0.0
 #: Null-space steps toward the seed for redundant tasks (see :func:`_settle`).
 _SETTLE_STEPS = 4
 #: Deviation from the neighbours' midpoint below which a path point is never re-solved, rad.
 _GLITCH_RAD = 1e-5
+#: Largest replicated batch (targets x starts) run at once by :func:`_multistart`.
+_GROUP_ROWS = 60000
 #: Iterations given to each deterministic start before moving on to the next.
-_FIRST_ITER = 20
+_FIRST_ITER = 16
 _LAMBDA_MAX = 1e7
 
 
@@ -733,7 +733,8 @@ def _lm(
             if rows.size:
                 keep = (~blocked[rows]).astype(float)
                 dw[rows] = keep * _step(Ja[rows] * keep[:, None, :], ra[rows], la[rows])
-        wt = prob.project(w[act] + dw)
+        wa_before = w[act]
+        wt = prob.project(wa_before + dw)
         Ft = prob.frame(wt)
         rt, post, angt = prob.residual(Ft, idx[act])
         ct = np.sum(rt * rt, axis=-1)
@@ -753,9 +754,7 @@ def _lm(
             cost_before[better] - ct[better] <= 1e-10 * cost_before[better]
         )
         stat[acc[tiny & ~conv[acc]]] = True
-        # Close to a solution the old Jacobian is good to the size of the last step, so the
-        # chord step converges as fast as Newton's would there: skip the costly re-evaluation.
-        need_j = acc[~conv[acc] & (ct[better] > _CHORD_BELOW)]
+        need_j = acc[~conv[acc]]
         if need_j.size:
             J[need_j] = prob.jacobian(w[need_j], F[need_j], idx[need_j])
         act = act[~(conv[act] | stat[act])]
@@ -799,34 +798,52 @@ def _multistart(
     max_iter: int,
     first_iter: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Run the starts in order, then the restart table, each only on the still-unsolved targets.
+    """The first start for every target; for the targets it missed, the other deterministic
+    starts together; for those still missed, the pseudo-random restarts together.
 
-    The deterministic starts get ``first_iter`` iterations each (a good start converges well
-    within that; a bad one is cheaper to abandon), the restarts ``max_iter``.
+    Running a group of starts as one batch (targets replicated) avoids long tails of
+    iterations on a handful of targets. Each target takes the first start, in order, that
+    converged, so its answer does not depend on the rest of the batch; where none did, the
+    lowest weighted cost (the best fit). Deterministic starts get ``first_iter`` iterations,
+    restarts ``max_iter``.
 
-    Returns ``(w (N, n), converged (N,), stationary (N,), iterations (N,))``; where nothing
-    converged, ``w`` is the best fit found (lowest weighted cost).
+    Returns ``(x (N, n), converged (N,), stationary (N,), iterations (N,))`` with ``x`` in the
+    iteration's coordinates.
     """
     N = len(prob.targets)
     table = _restart_table(restarts, prob.limits, prob.free)
-    budget = [first_iter] * len(starts) + [max_iter] * len(table)
-    starts = [*starts, *((lambda idx, t=t: np.broadcast_to(t, (len(idx), prob.n))) for t in table)]
+    rand = [(lambda idx, t=t: np.broadcast_to(t, (len(idx), prob.n))) for t in table]
+    groups = [(starts[:1], first_iter), (starts[1:], first_iter), (rand, max_iter)]
     best_w = np.zeros((N, prob.n))
     best_c = np.full(N, np.inf)
     conv = np.zeros(N, bool)
     stat = np.zeros(N, bool)
     iters = np.zeros(N, np.int32)
     todo = np.arange(N)
-    for start, n_it in zip(starts, budget, strict=True):
-        if todo.size == 0:
-            break
-        w, c, cv, st, it = _lm(prob, np.array(start(todo), dtype=float), todo, n_it)
-        iters[todo] += it
-        take = cv | (c < best_c[todo])
-        tk = todo[take]
-        best_w[tk], best_c[tk] = w[take], c[take]
-        conv[tk] = cv[take]
-        stat[tk] = st[take]
+    for group, n_it in groups:
+        if todo.size == 0 or not group:
+            continue
+        # Bound the replicated batch; the blocks are independent.
+        per = max(1, _GROUP_ROWS // len(group))
+        for b0 in range(0, todo.size, per):
+            blk = todo[b0 : b0 + per]
+            x0 = np.concatenate([np.array(st(blk), dtype=float) for st in group])
+            w, c, cv, sta, it = _lm(prob, x0, np.tile(blk, len(group)), n_it)
+            S = len(group)
+            w, c = w.reshape(S, len(blk), -1), c.reshape(S, len(blk))
+            cv, sta, it = cv.reshape(S, -1), sta.reshape(S, -1), it.reshape(S, -1)
+            iters[blk] += it.sum(axis=0)
+            first = np.argmax(cv, axis=0)
+            anyc = cv[first, np.arange(len(blk))]
+            pick = np.where(anyc, first, np.argmin(c, axis=0))
+            col = np.arange(len(blk))
+            pc = c[pick, col]
+            take = anyc | (pc < best_c[blk])
+            tb = blk[take]
+            best_w[tb] = w[pick, col][take]
+            best_c[tb] = pc[take]
+            conv[tb] = anyc[take]
+            stat[tb] = sta[pick, col][take]
         todo = todo[~conv[todo]]
     return best_w, conv, stat, iters
 
