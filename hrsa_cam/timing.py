@@ -8,11 +8,11 @@ smooth through a straight section and across the ``qd = +-pi/2`` edge, and where
   (mm) along its target polyline; ``w(s)`` is a C2 cubic spline through the IK solutions. A path
   speed ceiling ``C(s)`` (mm/s) keeps ``|w'| sdot``, ``|w''| sdot^2 + |w'| sddot`` and
   ``|w'''| sdot^3 + 3 |w''| sdot |sddot| + |w'| |sdddot|`` within the limits, given path-space
-  acceleration and jerk budgets ``A_s``, ``J_s`` (half of what the limits allow at the worst
-  point, so that the curvature terms keep the other half). The pass starts and ends at rest,
-  cruises at the feed wherever ``C(s)`` allows it, and changes speed with jerk-limited S-curves
-  (the profile ruckig's velocity interface gives; the tests check that). It never stops inside
-  a pass.
+  acceleration and jerk budgets ``A_s``, ``J_s``: a share of what the limits allow at the worst
+  point (the curvature terms keep the rest; of a few shares, the one giving the fastest pass
+  wins). The pass starts and ends at rest, cruises at the feed wherever ``C(s)`` allows it, and
+  changes speed with jerk-limited S-curves (the profile ruckig's velocity interface gives; the
+  tests check that). It never stops inside a pass.
 - Approach, retract, link and inspection moves are rest-to-rest, time-optimal ruckig moves in
   ``w`` with phase synchronisation (a straight line in ``w``).
 - Every junction is at rest with zero acceleration, so position, velocity and acceleration are
@@ -24,6 +24,7 @@ Units: mm, rad, s. Nothing here writes files; :mod:`hrsa_cam.program` turns a
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -58,6 +59,8 @@ CUT, APPROACH, RETRACT, LINK, INSPECT = 0, 1, 2, 3, 4
 #: Fraction of each joint limit the path speed ceiling may use; the rest absorbs the spline's
 #: variation between the grid points where the ceiling is evaluated.
 CEILING_SAFETY = 0.9
+#: Shares of the acceleration and jerk limits given to the path's speed changes, tried per pass.
+BUDGET_SHARES = (0.3, 0.5, 0.7, 0.9)
 #: Ceiling samples per knot interval of a pass.
 CEILING_GRID = 4
 #: Speed levels below the feed are rounded down to powers of this ratio, so that a slowly
@@ -207,6 +210,13 @@ def scurve_distance(v0: np.ndarray | float, v1: np.ndarray | float, acc: float, 
     return 0.5 * (v0 + v1) * scurve_duration(v1 - v0, acc, jerk)
 
 
+def _sdist(v0: float, v1: float, acc: float, jerk: float) -> float:
+    """:func:`scurve_distance` for Python floats (the profile search calls it many times)."""
+    d = abs(v1 - v0)
+    t = d / acc + acc / jerk if d >= acc * acc / jerk else 2.0 * math.sqrt(d / jerk)
+    return 0.5 * (v0 + v1) * t
+
+
 def _scurve_phases(v0: float, v1: float, acc: float, jerk: float) -> list[tuple[float, float]]:
     """(jerk, duration) of the constant-jerk phases of a speed change v0 -> v1."""
     dv = v1 - v0
@@ -217,7 +227,7 @@ def _scurve_phases(v0: float, v1: float, acc: float, jerk: float) -> list[tuple[
     if d >= acc * acc / jerk:
         tj, ta = acc / jerk, d / acc - acc / jerk
     else:
-        tj, ta = np.sqrt(d / jerk), 0.0
+        tj, ta = math.sqrt(d / jerk), 0.0
     out = [(sgn * jerk, tj)]
     if ta > 0:
         out.append((0.0, ta))
@@ -227,12 +237,12 @@ def _scurve_phases(v0: float, v1: float, acc: float, jerk: float) -> list[tuple[
 
 def _reach(v0: float, length: float, acc: float, jerk: float, vmax: float) -> float:
     """The highest speed ``<= vmax`` reachable from ``v0`` (up) within ``length``."""
-    if scurve_distance(v0, vmax, acc, jerk) <= length:
+    if _sdist(v0, vmax, acc, jerk) <= length:
         return vmax
     lo, hi = v0, vmax
     for _ in range(60):
         mid = 0.5 * (lo + hi)
-        if scurve_distance(v0, mid, acc, jerk) <= length:
+        if _sdist(v0, mid, acc, jerk) <= length:
             lo = mid
         else:
             hi = mid
@@ -243,7 +253,7 @@ def _peak(b0: float, b1: float, length: float, cap: float, acc: float, jerk: flo
     """Highest cruise speed ``<= cap`` with room to go ``b0 -> v -> b1`` within ``length``."""
 
     def need(v: float) -> float:
-        return float(scurve_distance(b0, v, acc, jerk) + scurve_distance(v, b1, acc, jerk))
+        return _sdist(b0, v, acc, jerk) + _sdist(v, b1, acc, jerk)
 
     if need(cap) <= length:
         return cap
@@ -333,7 +343,8 @@ def _pass_profile(
     lengths = s_grid[ends] - s_grid[starts]
     caps = level[starts]
     r = len(caps)
-    b = np.zeros(r + 1)
+    lengths, caps = lengths.tolist(), caps.tolist()
+    b = [0.0] * (r + 1)
     for i in range(r):  # forward: how fast can we be at each boundary
         if i == r - 1:
             break
@@ -345,8 +356,8 @@ def _pass_profile(
     phases: list[tuple[float, float]] = []
     for i in range(r):
         vp = _peak(b[i], b[i + 1], lengths[i], caps[i], acc, jerk)
-        up = float(scurve_distance(b[i], vp, acc, jerk))
-        down = float(scurve_distance(vp, b[i + 1], acc, jerk))
+        up = _sdist(b[i], vp, acc, jerk)
+        down = _sdist(vp, b[i + 1], acc, jerk)
         phases += _scurve_phases(b[i], vp, acc, jerk)
         cruise = lengths[i] - up - down
         if cruise > 0 and vp > 0:
@@ -551,6 +562,23 @@ class Trajectory:
 # --------------------------------------------------------------------------- the time law
 
 
+def _jerk_ceiling(d2: np.ndarray, d3: np.ndarray, rem: np.ndarray, acc_s: float) -> np.ndarray:
+    """Largest ``V >= 0`` with ``d3 V^3 + 3 d2 acc_s V <= rem``, elementwise.
+
+    The left side is convex and increasing in ``V``: Newton from a feasible start overshoots
+    once and then falls monotonically onto the root; the last iterate is kept only if it is
+    feasible, else the (feasible) start.
+    """
+    tiny = 1e-300
+    a, b = np.maximum(d3, tiny), 3.0 * np.maximum(d2, tiny) * acc_s
+    v0 = np.minimum(np.cbrt(rem / (2 * a)), rem / (2 * b))
+    v = v0.copy()
+    for _ in range(8):
+        v = v - (a * v**3 + b * v - rem) / (3 * a * v**2 + b)
+    v = v * (1 - 1e-12)
+    return np.where(a * v**3 + b * v <= rem, v, v0)
+
+
 def _pass_segment(
     robot: Robot, op_index: int, op: OperationPath, idx: np.ndarray, t_start: float
 ) -> PassSegment:
@@ -570,21 +598,21 @@ def _pass_segment(
     )
     tiny = 1e-300
     d1max = np.maximum(d1.max(axis=0), tiny)
-    acc_s = 0.5 * float(np.min(acc / d1max))
-    jerk_s = 0.5 * float(np.min(jerk / d1max))
-    with np.errstate(divide="ignore"):
-        c_v = np.min(vel / np.maximum(d1, tiny), axis=1)
-        c_a = np.min(np.sqrt((acc - d1 * acc_s) / np.maximum(d2, tiny)), axis=1)
-        rem = jerk - d1 * jerk_s
-        c_j = np.min(
-            np.minimum(
-                np.cbrt(rem / (2 * np.maximum(d3, tiny))),
-                rem / (6 * np.maximum(d2, tiny) * acc_s),
-            ),
-            axis=1,
-        )
-    ceiling = np.minimum(np.minimum(c_v, c_a), c_j)
-    profile = _pass_profile(ceiling, s_grid, op.feed_mm_s, acc_s, jerk_s)
+    c_v = np.min(vel / np.maximum(d1, tiny), axis=1)
+    profile = None
+    # The share of the acceleration and jerk limits left to speed changes (the rest bounds the
+    # cruise ceiling): a bigger share gives short ramps, a smaller one a higher ceiling on
+    # curved stretches. Try a few and keep the fastest profile.
+    for share in BUDGET_SHARES:
+        acc_s = share * float(np.min(acc / d1max))
+        jerk_s = share * float(np.min(jerk / d1max))
+        with np.errstate(divide="ignore"):
+            c_a = np.min(np.sqrt((acc - d1 * acc_s) / np.maximum(d2, tiny)), axis=1)
+            c_j = np.min(_jerk_ceiling(d2, d3, jerk - d1 * jerk_s, acc_s), axis=1)
+        ceiling = np.minimum(np.minimum(c_v, c_a), c_j)
+        trial = _pass_profile(ceiling, s_grid, op.feed_mm_s, acc_s, jerk_s)
+        if profile is None or trial.duration < profile.duration:
+            profile = trial
     knot_t = t_start + profile.time_at(s)
     knot_t[0], knot_t[-1] = t_start, t_start + profile.duration
     return PassSegment(op_index, idx, s, spline, profile, t_start, knot_t, pos, op.axes[idx])
