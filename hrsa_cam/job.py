@@ -677,12 +677,14 @@ def _errors_to_job_error(exc: pydantic.ValidationError, root: yaml.Node, file: s
         else:
             node, _ = _node_at(root, loc)
         line = node.start_mark.line + 1 if node is not None else None
-        located.append((line or 0, ".".join(str(p) for p in loc), _describe(error)))
-    # The first by position in the file is what the user meets first when reading it.
-    located.sort(key=lambda t: t[0])
-    line, key, message = located[0]
+        unknown = error["type"] == "extra_forbidden"
+        located.append((not unknown, line or 0, ".".join(str(p) for p in loc), _describe(error)))
+    # An unknown key first (a typo also makes the intended key "missing"), then by position in
+    # the file: what the user meets first when reading it.
+    located.sort(key=lambda t: (t[0], t[1]))
+    _, line, key, message = located[0]
     # Unions report one error per branch; count the distinct places that are wrong.
-    extra = len({(ln, k) for ln, k, _ in located}) - 1
+    extra = len({(ln, k) for _, ln, k, _ in located}) - 1
     if extra > 0:
         message += f" (and {extra} more {'error' if extra == 1 else 'errors'})"
     return JobError(message, file=file, key=key or None, line=line or None)

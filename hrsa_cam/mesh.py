@@ -26,9 +26,9 @@ __all__ = [
 #: File types accepted for part and keep-out meshes.
 MESH_SUFFIXES: tuple[str, ...] = (".stl", ".obj", ".ply")
 
-#: Beyond this angle between an interpolated vertex normal and its face normal, the face sits on
-#: a crease (a machined edge) and its own normal is used: smoothing across a 90 deg edge would
-#: tilt the tool by 45 deg. rad.
+#: Beyond this angle between a vertex normal and a face's normal, the vertex sits on a crease (a
+#: machined edge) for that face, and the face's own normal is used there: smoothing across a
+#: 90 deg edge would tilt the tool by up to 45 deg. rad.
 CREASE_ANGLE_RAD: float = np.deg2rad(30.0)
 
 #: Faces with less area than this fraction of the mean face area count as slivers, mm^2 / mm^2.
@@ -123,8 +123,10 @@ def surface_normals(
 
     With ``smooth``, the vertex normals of the face are interpolated with the point's
     barycentric coordinates, so that the tool axis on a faceted curved surface turns gradually
-    instead of jumping at every edge. Where that normal leaves the face normal by more than
-    ``CREASE_ANGLE_RAD`` (the face borders a sharp edge), the face normal is kept.
+    instead of jumping at every edge. A vertex normal more than ``CREASE_ANGLE_RAD`` from the
+    face's own normal (the vertex sits on a sharp edge, where averaging mixes the faces on both
+    sides) is replaced by the face normal for that face, so flat faces next to machined edges
+    keep their exact normal.
     """
     points = np.asarray(points, dtype=float).reshape(-1, 3)
     faces = np.asarray(faces, dtype=np.int64).reshape(-1)
@@ -134,9 +136,9 @@ def surface_normals(
     tri = mesh.triangles[faces]
     bary = trimesh.triangles.points_to_barycentric(tri, points)
     vn = mesh.vertex_normals[mesh.faces[faces]]  # (N, 3 vertices, 3)
+    crease = np.einsum("nvi,ni->nv", vn, face_n) < np.cos(CREASE_ANGLE_RAD)
+    vn = np.where(crease[..., None], face_n[:, None, :], vn)
     n = np.einsum("nv,nvi->ni", bary, vn)
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     n = np.divide(n, norm, out=face_n.copy(), where=norm > 1e-12)
-    crease = np.einsum("ni,ni->n", n, face_n) < np.cos(CREASE_ANGLE_RAD)
-    n[crease] = face_n[crease]
     return n

@@ -238,12 +238,31 @@ def _judge_inspect(tp: ToolPath, q: np.ndarray, job: Job, dof: int) -> _Attempt:
 def _finish(tp, q, F, pos, ax, standoff, far, off, job: Job, dof: int) -> _Attempt:
     robot = job.robot
     limit = ~robot.within_limits(q, tol=LIMIT_SLACK_RAD)
-    clearance = job.confinement.body_clearance(robot, q, tp.touching).clearance
-    collide = ~(clearance >= 0.0)
     reason = np.full(len(q), -1, dtype=np.int8)
-    for i, bad in enumerate((far, off, limit, collide)):
+    for i, bad in enumerate((far, off, limit)):
         reason = np.where((reason < 0) & bad, i, reason).astype(np.int8)
+    # Clearance is the expensive check (distance queries along the body): only where nothing
+    # else has failed. The rest stay NaN until a plan reports them (see _fill_clearance).
+    clearance = np.full(len(q), np.nan)
+    need = reason < 0
+    if np.any(need):
+        clearance[need] = job.confinement.body_clearance(
+            robot, q[need], tp.touching[need]
+        ).clearance
+    collide = need & ~(clearance >= 0.0)
+    reason[collide] = REASONS.index("collision")
     return _Attempt(dof, q, F, pos, ax, standoff, clearance, reason)
+
+
+def _fill_clearance(att: _Attempt, tp: ToolPath, job: Job) -> np.ndarray:
+    """The attempt's clearance with the points skipped in :func:`_finish` computed too."""
+    out = att.clearance.copy()
+    todo = np.isnan(out)
+    if np.any(todo):
+        out[todo] = job.confinement.body_clearance(
+            job.robot, att.q[todo], tp.touching[todo]
+        ).clearance
+    return out
 
 
 def _attempt(tp: ToolPath, op, job: Job, tol: Tolerances, dof: int) -> _Attempt:
@@ -353,7 +372,7 @@ def plan_operation(
         achieved=best.achieved,
         position_error=best.position_error,
         axis_error=best.axis_error,
-        clearance=best.clearance,
+        clearance=_fill_clearance(best, tp, job),
         ok=best.ok,
         rejected=rejected,
         tolerances=tol,
