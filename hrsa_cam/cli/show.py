@@ -1,0 +1,228 @@
+"""``hrsa show`` (a preview of a job or a program) and ``hrsa report`` (error plots)."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import typer
+
+from ..exceptions import InputError
+from . import command, err
+
+_SHOW_HELP = """Preview a job or a program before cutting: the part (shaded), the keep-outs
+(translucent), the tool path coloured by position error or by strategy, and the arm's body at
+chosen points.
+
+A job (`.yaml`) is planned first; a program (`.ngc`) is checked by an independent FK, and
+`--job` adds its part, keep-outs and body clearance. Exit 0: written and every point within
+tolerance; 1: written, but some points are out of tolerance or unserved; 2: unusable input.
+
+Example: `hrsa show jobs/blade_raster.yaml -o preview.png --html preview.html`
+"""
+
+_REPORT_HELP = """Plot a program's position error, axis error, body clearance, tip speed against
+feed and velocity use of each bending-vector component, against time.
+
+Prints the worst figures (JSON with `--json`). Exit 0: no violations by the independent check;
+1: violations (see `hrsa verify`); 2: unusable input.
+
+Example: `hrsa report out/blade.ngc --job jobs/blade_raster.yaml --plot errors.png`
+"""
+
+
+@contextlib.contextmanager
+def _progress(quiet: bool) -> Iterator:
+    """A rich progress bar on stderr; yields ``update(done, total, label)``."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    console = Console(stderr=True)
+    if quiet or not console.is_terminal:  # no bar (nor its blank line) in logs and pipes
+        yield lambda done, total, label: None
+        return
+
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    ) as bar:
+        task = bar.add_task("starting", total=None)
+
+        def update(done: int, total: int, label: str) -> None:
+            bar.update(task, completed=done, total=total, description=label)
+
+        yield update
+
+
+def _load_job(path: Path):
+    from ..job import load_job
+
+    job = load_job(path)
+    for w in job.warnings:
+        err(w)
+    return job
+
+
+def _is_job(path: Path) -> bool:
+    return path.suffix.lower() in (".yaml", ".yml")
+
+
+@command("show", help=_SHOW_HELP)
+def show_cmd(
+    source: Path = typer.Argument(
+        ..., help="A job (.yaml) or a program (.ngc).", show_default=False
+    ),
+    output: Path | None = typer.Option(None, "-o", "--output", help="The PNG to write."),
+    html: Path | None = typer.Option(
+        None, "--html", help="Also write a self-contained interactive view (needs plotly)."
+    ),
+    color: str = typer.Option("error", "--color", help="Colour the path by `error` or `strategy`."),
+    at: str = typer.Option(
+        "first,worst,last",
+        "--at",
+        help="Where to draw the arm: `first`, `worst`, `last` or 0-based point indices, "
+        "comma-separated.",
+    ),
+    size: str = typer.Option("1600x1200", "--size", help="PNG size, WIDTHxHEIGHT pixels."),
+    job_file: Path | None = typer.Option(
+        None, "--job", help="For a program: the job YAML, for its part, keep-outs, clearance."
+    ),
+    as_json: bool = typer.Option(False, "--json", help="Print what was written as JSON."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    from .. import plots
+
+    if output is None and html is None:
+        raise InputError("nothing to write: give -o PREVIEW.png and/or --html PREVIEW.html")
+    if color not in ("error", "strategy"):
+        raise InputError(f"expected error or strategy, got {color!r}", where="--color")
+    size_px = plots.parse_size(size)
+    with _progress(quiet) as update:
+        if _is_job(source):
+            if job_file is not None:
+                raise InputError("--job is for programs; the source is already a job")
+            from ..planner import plan_job
+
+            plan = plan_job(_load_job(source), progress=update)
+            data = plots.PreviewData.from_plan(plan)
+        else:
+            from ..program import read_program
+            from ..verify import verify_program
+
+            program = read_program(source)
+            job = _load_job(job_file) if job_file is not None else None
+            update(0, 2, "checking")
+            report = verify_program(program, None)
+            update(1, 2, "clearance" if job is not None else "checking")
+            data = plots.PreviewData.from_program(program, report, job)
+        idx = plots.parse_at(at, data)
+        update(0, 1, "rendering")
+        written: dict[str, object] = {}
+        if output is not None:
+            w, h = plots.render_preview(data, output, size_px=size_px, color=color, at=idx)
+            written["png"] = {"path": str(output), "size_px": [w, h]}
+        if html is not None:
+            plots.render_preview_html(data, html, color=color, at=idx)
+            written["html"] = {"path": str(html)}
+    tol = data.position_tol_mm
+    over = int(np.count_nonzero(data.position_error > tol)) if np.isfinite(tol) else 0
+    unserved = int(np.count_nonzero(data.strategy == 0)) if _is_job(source) else 0
+    summary = {
+        "source": str(source),
+        "title": data.title,
+        "points": len(data),
+        "at": idx,
+        "max_position_error_mm": float(np.nanmax(data.position_error)),
+        "over_tolerance": over,
+        "unserved": unserved,
+        **written,
+    }
+    if as_json:
+        typer.echo(json.dumps(summary, indent=2, sort_keys=True))
+    else:
+        for key in ("png", "html"):
+            if key in written:
+                typer.echo(written[key]["path"])  # type: ignore[index]
+        if not quiet:
+            err(
+                f"{data.title}: {len(data)} points, arm at {','.join(map(str, idx))}; "
+                f"{over} over tolerance, {unserved} unserved"
+            )
+    if over or unserved:
+        raise typer.Exit(1)
+
+
+@command("report", help=_REPORT_HELP)
+def report_cmd(
+    program_file: Path = typer.Argument(..., help="The .ngc program.", show_default=False),
+    plot: Path | None = typer.Option(None, "--plot", help="Write the error plots (PNG) here."),
+    job_file: Path | None = typer.Option(
+        None, "--job", help="The job YAML: adds the body clearance against its keep-outs."
+    ),
+    size: str = typer.Option("1400x1100", "--size", help="PNG size, WIDTHxHEIGHT pixels."),
+    as_json: bool = typer.Option(False, "--json", help="Print the figures as JSON."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    from .. import plots
+    from ..program import read_program
+    from ..verify import verify_program
+
+    size_px = plots.parse_size(size)
+    with _progress(quiet) as update:
+        program = read_program(program_file)
+        job = _load_job(job_file) if job_file is not None else None
+        update(0, 3, "checking")
+        report = verify_program(program, job)
+        update(1, 3, "series")
+        s = plots.program_series(program, report, job)
+        if plot is not None:
+            update(2, 3, "plotting")
+            plots.plot_program_errors(
+                **s,
+                path=plot,
+                size_px=size_px,
+                title=str(program.header.get("job.name", program_file.name)),
+                tolerances=program.tolerances,
+            )
+
+    def worst(a: np.ndarray, fn) -> float | None:
+        a = a[np.isfinite(a)]
+        return round(float(fn(a)), 9) if len(a) else None
+
+    out = {
+        "program": str(program_file),
+        "blocks": len(program.blocks),
+        "cycle_time_s": round(float(report.cycle_time_s), 6),
+        "max_position_error_mm": worst(s["position_error"], np.max),
+        "max_axis_error_deg": worst(np.degrees(s["axis_error"]), np.max),
+        "min_clearance_mm": worst(s["clearance"], np.min),
+        "max_tip_speed_mm_s": worst(s["tip_speed"], np.max),
+        "max_velocity_use": worst(s["velocity_use"].ravel(), np.max),
+        "violations": len(report.violations),
+        "plot": None if plot is None else str(plot),
+    }
+    if as_json:
+        typer.echo(json.dumps(out, indent=2, sort_keys=True))
+    else:
+
+        def f(v: float | None, fmt: str) -> str:
+            return "not checked" if v is None else format(v, fmt)
+
+        typer.echo(f"blocks              {out['blocks']}")
+        typer.echo(f"cycle time          {out['cycle_time_s']:.3f} s")
+        typer.echo(f"max position error  {f(out['max_position_error_mm'], '.6f')} mm")
+        typer.echo(f"max axis error      {f(out['max_axis_error_deg'], '.6f')} deg")
+        typer.echo(f"min clearance       {f(out['min_clearance_mm'], '.3f')} mm")
+        typer.echo(f"max tip speed       {f(out['max_tip_speed_mm_s'], '.3f')} mm/s")
+        typer.echo(f"max velocity use    {f(out['max_velocity_use'], '.4f')}")
+        typer.echo(f"violations          {out['violations']}")
+        if plot is not None and not quiet:
+            err(f"wrote {plot}")
+    if report.violations:
+        raise typer.Exit(1)
