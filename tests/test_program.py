@@ -8,6 +8,7 @@ import itertools
 import re
 import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -205,3 +206,68 @@ def test_rs274_reads_the_program(written, tmp_path):
     bad.write_text("%\nG1 X1 (a (nested) comment)\n%\n")
     run = subprocess.run(["rs274", "-g", str(bad)], capture_output=True, text=True, timeout=60)
     assert run.returncode != 0
+
+
+# --------------------------------------------------------------------------- the example jobs
+
+JOBS = sorted((Path(__file__).resolve().parents[1] / "jobs").glob("*.yaml"))
+
+
+@pytest.fixture(scope="module", params=[p.stem for p in JOBS])
+def example(request, tmp_path_factory):
+    planner = pytest.importorskip("hrsa_cam.planner")
+    from hrsa_cam.job import load_job
+
+    job = load_job(JOBS[[p.stem for p in JOBS].index(request.param)])
+    plan = planner.plan_job(job)
+    path = tmp_path_factory.mktemp("ex") / f"{job.name}.ngc"
+    return job, plan, path, write_program(path, plan)
+
+
+def test_example_limits_at_1ms_and_path(example):
+    """Each example's timed trajectory, sampled at 1 ms: every bending-vector component within
+    its velocity, acceleration and jerk limits (finite differences, which the mean-value and
+    Peano-kernel theorems bound by the true maxima); the controller's linear-in-w motion between
+    blocks within the path tolerance of the timed path; tool-path points on their targets."""
+    job, plan, _, result = example
+    traj, robot = result.trajectory, job.robot
+    t = np.arange(0.0, traj.duration, 1e-3)
+    w = traj.evaluate(t)[0]
+    for k, lim in ((1, robot.vel_limit), (2, robot.acc_limit), (3, robot.jerk_limit)):
+        rate = np.abs(np.diff(w, k, axis=0)).max(axis=0) / 1e-3**k
+        assert np.all(rate <= lim * (1 + 1e-6) + 1e-5), (k, rate / lim)
+    b = result.program.blocks
+    wb = kin.to_bending_vector(b.q)
+    # Linear in w between blocks, at 1 ms, against the timed trajectory at the same fraction
+    # of arc: the distance to the nearest of a dense sampling of the trajectory's tip path.
+    tip_path = robot.tool_pose(kin.from_bending_vector(w))[:, :3, 3]
+    j = np.flatnonzero(np.diff(b.times) > 0) + 1
+    worst = 0.0
+    for k in j[:: max(1, len(j) // 200)]:  # a spread of 200 blocks keeps the test fast
+        n = max(2, int(np.ceil((b.times[k] - b.times[k - 1]) / 1e-3)) + 1)
+        f = np.linspace(0, 1, n)[:, None]
+        lin = robot.tool_pose(kin.from_bending_vector((1 - f) * wb[k - 1] + f * wb[k]))
+        near = (t >= b.times[k - 1] - 0.01) & (t <= b.times[k] + 0.01)
+        d = np.linalg.norm(lin[:, None, :3, 3] - tip_path[near][None], axis=-1).min(axis=1)
+        worst = max(worst, d.max())
+    # The trajectory sampled at 1 ms is a polyline of chords: allow their sagitta on top.
+    step = np.linalg.norm(np.diff(tip_path, axis=0), axis=1).max()
+    assert worst <= job.tolerances.path_mm + step / 2
+    for op, pt in zip(plan.operations, traj.point_times, strict=True):
+        tip = robot.tool_pose(kin.from_bending_vector(traj.evaluate(pt)[0]))[:, :3, 3]
+        on = op.toolpath.kinds != 4  # inspect targets are looked at, not touched
+        if on.any():
+            err = np.linalg.norm(tip - op.toolpath.positions, axis=1)[on]
+            assert err.max() <= op.tolerances.position_mm
+
+
+def test_example_programs_verify_and_parse(example):
+    from hrsa_cam.verify import verify_program
+
+    _, _, path, result = example
+    report = verify_program(read_program(path))
+    assert report.ok, report.violations[:5]
+    assert result.summary["cycle_time_s"] == pytest.approx(result.program.blocks.times[-1], 1e-6)
+    if shutil.which("rs274"):
+        run = subprocess.run(["rs274", "-g", str(path)], capture_output=True, text=True, timeout=60)
+        assert run.returncode == 0, run.stderr[-300:]
