@@ -281,6 +281,10 @@ class AxisSpec(_Model):
     lead_deg: Finite = Field(0.0, description="toward the feed direction, first")
     tilt_deg: Finite = Field(0.0, description="sideways, about the feed direction, second")
     direction: Vec3 | None = Field(None, description="fixed axis, part coords (mode: fixed)")
+    smooth_normals: bool = Field(
+        True,
+        description="interpolate vertex normals across facets (false: the facet's own normal)",
+    )
 
     @model_validator(mode="after")
     def _fixed(self) -> AxisSpec:

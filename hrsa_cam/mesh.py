@@ -26,10 +26,10 @@ __all__ = [
 #: File types accepted for part and keep-out meshes.
 MESH_SUFFIXES: tuple[str, ...] = (".stl", ".obj", ".ply")
 
-#: Beyond this angle between a vertex normal and a face's normal, the vertex sits on a crease (a
-#: machined edge) for that face, and the face's own normal is used there: smoothing across a
-#: 90 deg edge would tilt the tool by up to 45 deg. rad.
-CREASE_ANGLE_RAD: float = np.deg2rad(30.0)
+#: Faces more than this angle apart meet at a crease (a machined edge) and are not smoothed
+#: together: smoothing across a 45 deg chamfer would tilt the tool on the flat face beside it.
+#: Adjacent facets of a smooth surface tessellated for machining differ by a few degrees. rad.
+CREASE_ANGLE_RAD: float = np.deg2rad(15.0)
 
 #: Faces with less area than this fraction of the mean face area count as slivers, mm^2 / mm^2.
 _SLIVER_FRACTION = 1e-12
@@ -121,24 +121,26 @@ def surface_normals(
 ) -> np.ndarray:
     """Outward unit normals at points on given faces: ``(N, 3), (N,) -> (N, 3)``.
 
-    With ``smooth``, the vertex normals of the face are interpolated with the point's
-    barycentric coordinates, so that the tool axis on a faceted curved surface turns gradually
-    instead of jumping at every edge. A vertex normal more than ``CREASE_ANGLE_RAD`` from the
-    face's own normal (the vertex sits on a sharp edge, where averaging mixes the faces on both
-    sides) is replaced by the face normal for that face, so flat faces next to machined edges
-    keep their exact normal.
+    With ``smooth``, each corner of the face gets a normal averaged (area-weighted) over the
+    faces around that vertex that lie within ``CREASE_ANGLE_RAD`` of this face, and the three
+    are interpolated with the point's barycentric coordinates. So the tool axis on a faceted
+    curved surface turns gradually instead of jumping at every edge, while a flat face beside
+    a machined edge (a chamfer, a hole) keeps its exact normal: the faces across the edge are
+    not averaged in.
     """
     points = np.asarray(points, dtype=float).reshape(-1, 3)
     faces = np.asarray(faces, dtype=np.int64).reshape(-1)
     face_n = mesh.face_normals[faces]
     if not smooth or len(faces) == 0:
         return face_n.copy()
-    tri = mesh.triangles[faces]
-    bary = trimesh.triangles.points_to_barycentric(tri, points)
-    vn = mesh.vertex_normals[mesh.faces[faces]]  # (N, 3 vertices, 3)
-    crease = np.einsum("nvi,ni->nv", vn, face_n) < np.cos(CREASE_ANGLE_RAD)
-    vn = np.where(crease[..., None], face_n[:, None, :], vn)
-    n = np.einsum("nv,nvi->ni", bary, vn)
+    bary = trimesh.triangles.points_to_barycentric(mesh.triangles[faces], points)
+    around = mesh.vertex_faces[mesh.faces[faces]]  # (N, 3, D) faces at each corner, -1 pad
+    valid = around >= 0
+    safe = np.where(valid, around, 0)
+    nbr_n = mesh.face_normals[safe]  # (N, 3, D, 3)
+    same_side = np.einsum("nvdi,ni->nvd", nbr_n, face_n) >= np.cos(CREASE_ANGLE_RAD)
+    w = np.where(valid & same_side, mesh.area_faces[safe], 0.0)
+    corner = np.einsum("nvd,nvdi->nvi", w, nbr_n)
+    n = np.einsum("nv,nvi->ni", bary, corner)
     norm = np.linalg.norm(n, axis=1, keepdims=True)
-    n = np.divide(n, norm, out=face_n.copy(), where=norm > 1e-12)
-    return n
+    return np.divide(n, norm, out=face_n.copy(), where=norm > 1e-12)

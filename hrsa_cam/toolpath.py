@@ -197,6 +197,7 @@ class _Context:
     lead: float
     tilt: float
     fixed_axis: np.ndarray | None
+    smooth: bool = True
 
 
 def _context(op: Any, job: Any) -> _Context:
@@ -211,6 +212,7 @@ def _context(op: Any, job: Any) -> _Context:
         lead=math.radians(op.axis.lead_deg),
         tilt=math.radians(op.axis.tilt_deg),
         fixed_axis=fixed,
+        smooth=bool(op.axis.smooth_normals),
     )
 
 
@@ -237,7 +239,9 @@ def _cut_path(
         first = np.flatnonzero(np.r_[True, passes[1:] != passes[:-1]])
         last = np.r_[first[1:] - 1, n - 1]
         # Insert approach before each pass's first point and retract after its last.
-        order = np.concatenate([np.arange(n) * 2 + 1, first * 2, last * 2 + 2])
+        # Sort keys: approach 3i before its cut 3i+1, retract 3j+2 after the pass's last cut
+        # 3j+1 and before the next pass's approach 3(j+1); no ties, even for one-point passes.
+        order = np.concatenate([np.arange(n) * 3 + 1, first * 3, last * 3 + 2])
         kind = np.concatenate(
             [kinds, np.full(len(first), PointKind.APPROACH), np.full(len(last), PointKind.RETRACT)]
         ).astype(np.int8)
@@ -262,10 +266,10 @@ def _cut_path(
     )
 
 
-def _project(mesh: trimesh.Trimesh, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Closest surface points and smoothed normals: ``(N, 3) -> (N, 3), (N, 3)``."""
-    closest, _, tri = trimesh.proximity.closest_point(mesh, points)
-    return closest, surface_normals(mesh, closest, tri)
+def _project(ctx: _Context, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closest surface points and their normals: ``(N, 3) -> (N, 3), (N, 3)``."""
+    closest, _, tri = trimesh.proximity.closest_point(ctx.mesh, points)
+    return closest, surface_normals(ctx.mesh, closest, tri, smooth=ctx.smooth)
 
 
 # --------------------------------------------------------------------------- strategies
@@ -305,9 +309,10 @@ def raster(op: Any, job: Any) -> ToolPath:
     hit = np.zeros(len(origins), dtype=bool)
     point = np.zeros_like(origins)
     face = np.zeros(len(origins), dtype=np.int64)
-    hit[ray], point[ray], face[ray] = True, loc, tri
+    if len(ray):
+        hit[ray], point[ray], face[ray] = True, loc, tri
     normal = np.zeros_like(origins)
-    normal[hit] = surface_normals(mesh, point[hit], face[hit])
+    normal[hit] = surface_normals(mesh, point[hit], face[hit], smooth=ctx.smooth)
     hit &= np.einsum("ni,i->n", normal, d) < -1e-6
     if not np.any(hit):
         raise InputError(
@@ -419,7 +424,7 @@ def contour(op: Any, job: Any) -> ToolPath:
         )
     pts = np.vstack(pts_all)
     fcs = np.concatenate(faces_all)
-    normals = surface_normals(mesh, pts, fcs)
+    normals = surface_normals(mesh, pts, fcs, smooth=ctx.smooth)
     passes = np.concatenate(pass_all)
     return _cut_path(ctx, pts, normals, passes, np.broadcast_to(u, pts.shape), touching=True)
 
@@ -433,7 +438,7 @@ def points(op: Any, job: Any) -> ToolPath:
     ctx = _context(op, job)
     spots = np.asarray(op.spots_mm, dtype=float)
     if op.project:
-        surface, normals = _project(ctx.mesh, spots)
+        surface, normals = _project(ctx, spots)
     else:
         surface = spots
         if ctx.fixed_axis is None:
@@ -457,7 +462,7 @@ def path(op: Any, job: Any) -> ToolPath:
     ]
     samples = np.vstack([parts[0]] + [p[1:] for p in parts[1:]])
     if op.project:
-        surface, normals = _project(ctx.mesh, samples)
+        surface, normals = _project(ctx, samples)
     else:
         surface, normals = samples, np.zeros_like(samples)
     passes = np.zeros(len(surface), dtype=np.int64)
@@ -472,7 +477,7 @@ def inspect(op: Any, job: Any) -> ToolPath:
     ctx = _context(op, job)
     targets = np.asarray(op.targets_mm, dtype=float)
     if op.project:
-        surface, normals = _project(ctx.mesh, targets)
+        surface, normals = _project(ctx, targets)
     else:
         surface, normals = targets, np.zeros_like(targets)
     if ctx.fixed_axis is not None:
