@@ -491,7 +491,8 @@ def export_trajectory(
             owner = np.clip(np.searchsorted(pt, starts, side="right") - 1, 0, len(pt) - 1)
             np.maximum.at(d, owner, dev[mine])
         points.append(PointTiming(pt, d, use[k]))
-    all_use = np.concatenate([p.velocity_use for p in points]) if points else np.zeros((0, 6))
+    # Velocity use over the whole program (moves included), at the block times.
+    all_use = np.abs(traj.evaluate(t)[1]) / traj.robot.vel_limit
     summary = {
         "blocks": len(t),
         "cycle_time_s": round(traj.duration, TIME_DECIMALS),
