@@ -271,3 +271,39 @@ def test_example_programs_verify_and_parse(example):
     if shutil.which("rs274"):
         run = subprocess.run(["rs274", "-g", str(path)], capture_output=True, text=True, timeout=60)
         assert run.returncode == 0, run.stderr[-300:]
+
+
+def test_inspection_stations_with_dwell(robot, tmp_path):
+    """Stations are reached at rest and held with G4; their targets are the points looked at."""
+    q = np.array([[0.1, 0.3, 0.2, 0.2, 0.0, 0.3], [0.4, 0.2, -0.2, 0.3, 0.5, 0.2]])
+    T = robot.tool_pose(q)
+    look = T[:, :3, 3] + 30.0 * T[:, :3, 2]  # 30 mm ahead along the axis
+    op = OperationPath(
+        name="look",
+        type="inspect",
+        positions=look,
+        axes=T[:, :3, 2],
+        kinds=np.full(2, 4, np.int8),
+        passes=np.arange(2),
+        q=q,
+        axis_tol=np.full(2, np.deg2rad(0.2)),
+        position_tol_mm=0.01,
+        feed_mm_s=5.0,
+        dwell_s=0.5,
+        standoff_range=np.tile([20.0, 60.0], (2, 1)),
+        touching=False,
+    )
+    traj = time_operations(robot, [op], meta=META)
+    path = tmp_path / "look.ngc"
+    result = write_program(path, traj)
+    text = path.read_text()
+    assert text.count(" G4 P0.500000 ") == 2
+    assert traj.duration == pytest.approx(sum(s.duration for s in traj.segments))
+    b = result.program.blocks
+    assert np.all(np.isfinite(b.standoff_range[np.isin(b.kind, ["S", "D"])]))
+    from hrsa_cam.verify import verify_program
+
+    assert verify_program(result.program).ok
+    if shutil.which("rs274"):
+        run = subprocess.run(["rs274", "-g", str(path)], capture_output=True, text=True, timeout=60)
+        assert run.returncode == 0 and "DWELL(0.5000)" in run.stdout

@@ -168,3 +168,30 @@ def test_cli_exit_codes_and_json(program, tmp_path):
     r = hrsa("verify", str(junk))
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "Traceback" not in r.stderr
+
+
+def test_standoff_outside_the_range_is_caught(tmp_path):
+    robot = Robot()
+    q = np.array([[0.1, 0.3, 0.2, 0.2, 0.0, 0.3], [0.4, 0.2, -0.2, 0.3, 0.5, 0.2]])
+    T = robot.tool_pose(q)
+    op = OperationPath(
+        name="look",
+        type="inspect",
+        positions=T[:, :3, 3] + 30.0 * T[:, :3, 2],
+        axes=T[:, :3, 2],
+        kinds=np.full(2, 4, np.int8),
+        passes=np.arange(2),
+        q=q,
+        axis_tol=np.full(2, np.deg2rad(0.2)),
+        position_tol_mm=0.01,
+        feed_mm_s=5.0,
+        standoff_range=np.tile([20.0, 60.0], (2, 1)),
+    )
+    path = tmp_path / "look.ngc"
+    write_program(path, time_operations(robot, [op], meta=META))
+    lines = lines_of(path)
+    assert verify_program(parse_program("\n".join(lines) + "\n")).ok
+    k = max(i for i, ln in enumerate(lines) if " k=S " in ln)
+    edited = lines[k].replace("sr=20.000000,60.000000", "sr=40.000000,60.000000")
+    report = verify_program(parse_program(reseal([*lines[:k], edited, *lines[k + 1 :]])))
+    assert any("standoff" in v.message for v in report.violations if v.line == k + 1)
