@@ -147,9 +147,8 @@ def main() -> None:
     for starts, label in ((1, "single start"), (10, "multi-start (up to 10)")):
         sb, okb = baseline(T[:nb], starts)
         rb = nb / sb
-        print(
-            f"{'least_squares ' + label:34s} {nb:6d} {rb:10.1f} {100 * okb.mean():9.2f}% {rate / rb:15.0f}x"
-        )
+        name = "least_squares " + label
+        print(f"{name:34s} {nb:6d} {rb:10.1f} {100 * okb.mean():9.2f}% {rate / rb:15.0f}x")
 
 
 if __name__ == "__main__":

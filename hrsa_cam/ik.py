@@ -1197,12 +1197,30 @@ def _finish(
     else:
         q = np.clip(prob.full(wf), prob.limits[:, 0], prob.limits[:, 1])
     q[:, : 6 - dof] = h[: 6 - dof]  # held joints bit-for-bit, whatever the folding did
+    fail = np.where(
+        stat,
+        IKStatus.APPROXIMATE if approximate else IKStatus.OFF_REACHABLE_SET,
+        IKStatus.NOT_CONVERGED,
+    )
+    return _result(prob, q, fail, iters, batch, dof, method)
+
+
+def _result(
+    prob: _Problem,
+    q: np.ndarray,
+    fail: np.ndarray,
+    iters: np.ndarray,
+    batch: tuple[int, ...],
+    dof: int,
+    method: str,
+) -> IKResult:
+    """The result for joints ``q (N, 6)``: errors and success from an independent FK of
+    ``q``; ``fail (N,)`` is the status where that check fails."""
     w = kin.to_bending_vector(q)
     F = kin.forward(q, prob.lengths) @ prob.tool
     pos, ang, standoff = _task_errors(F, prob.targets, prob.task)
     success = _judge(pos, ang, prob.task, prob.position_tol, prob.angle_tol)
-    status = np.full(len(q), IKStatus.NOT_CONVERGED, np.int8)
-    status[stat] = IKStatus.APPROXIMATE if approximate else IKStatus.OFF_REACHABLE_SET
+    status = np.asarray(fail, np.int8).copy()
     status[success] = IKStatus.OK
     shape = tuple(batch)
     return IKResult(
