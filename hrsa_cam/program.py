@@ -80,6 +80,7 @@ TIME_DECIMALS = 6
 
 #: Block kind letters in the target comment.
 KIND_LETTER = {CUT: "C", APPROACH: "A", RETRACT: "R", LINK: "L", INSPECT: "S"}
+_LETTERS = np.array([KIND_LETTER[k] for k in sorted(KIND_LETTER)])
 INTERPOLATED_PASS, INTERPOLATED_MOVE, DWELL = "I", "M", "D"
 #: Kinds whose target is a planned tool-path point (checked at the position tolerance); the
 #: others lie on the intended path between points (checked at the path tolerance).
@@ -266,7 +267,7 @@ def _blocks(traj: Trajectory, path_mm: float, axis_rad: float) -> _Rows:
             tol_k = op.axis_tol[seg.points]
             nxt = np.minimum(knot_idx + 1, len(tol_k) - 1)
             ax_tol = np.where(knot, tol_k[knot_idx], np.maximum(tol_k[knot_idx], tol_k[nxt]))
-            kinds = np.array([KIND_LETTER.get(int(op.kinds[p]), "C") for p in seg.points])
+            kinds = _LETTERS[op.kinds[seg.points]]
             kind = np.where(knot, kinds[knot_idx], INTERPOLATED_PASS)
             point = np.where(knot, seg.points[knot_idx], -1)
             sl = slice(1, None)
@@ -335,12 +336,24 @@ def _fold(w: np.ndarray) -> np.ndarray:
     """Joints of block bending vectors, folded, with ``qd`` carried through straight sections
     and the ``+-90`` edge from the block before (the only places where it is ambiguous)."""
     q = kin.from_bending_vector(w)
-    qd = q[:, 0::2]
     theta = np.hypot(w[:, 0::2], w[:, 1::2])
-    ambiguous = np.any((theta == 0.0) | np.isclose(np.abs(qd), np.pi / 2, rtol=0, atol=1e-12), 1)
-    for k in np.flatnonzero(ambiguous):
-        if k > 0:
-            q[k] = kin.from_bending_vector(w[k], reference=q[k - 1])
+
+    def carry_straight() -> None:
+        # A straight section keeps the last bent block's direction (0 before any).
+        idx = np.arange(len(q))[:, None]
+        last = np.maximum.accumulate(np.where(theta > 0, idx, -1), axis=0)
+        qd = q[:, 0::2]
+        q[:, 0::2] = np.where(
+            theta > 0, qd, np.where(last >= 0, qd[np.maximum(last, 0), np.arange(3)], 0.0)
+        )
+
+    carry_straight()
+    edge = np.isclose(np.abs(q[:, 0::2]), np.pi / 2, rtol=0, atol=1e-12) & (theta > 0)
+    rows = np.flatnonzero(edge.any(axis=1))
+    for k in rows[rows > 0]:  # rare: exactly on the edge, keep the previous block's side
+        q[k] = kin.from_bending_vector(w[k], reference=q[k - 1])
+    if len(rows):
+        carry_straight()
     return q
 
 

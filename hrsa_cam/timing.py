@@ -140,6 +140,8 @@ class OperationPath:
                 raise InputError("must be finite", where=f"{self.name}.{name}")
             arr.setflags(write=False)
             set_(self, name, arr)
+        if np.any((self.kinds < CUT) | (self.kinds > INSPECT)):
+            raise InputError("point kinds must be 0..4 (PointKind)", where=f"{self.name}.kinds")
         if self.standoff_range is not None:
             sr = np.array(self.standoff_range, dtype=float)
             if sr.shape != (n, 2) or np.any(~np.isfinite(sr[self.kinds == INSPECT])):
