@@ -52,10 +52,10 @@ CLEARANCE_TOL_MM: float = 0.05
 #: when the clearance is nearly constant along the arm (a straight arm down a bore).
 COARSE_SPACING_MM: float = 5.0
 
-#: Longest edge of the subdivided surface copy whose vertices bound mesh distances cheaply, mm
-#: (raised for large meshes to keep the copy under ``_COVER_MAX_FACES`` faces, roughly).
-COVER_EDGE_MM: float = 4.0
-_COVER_MAX_FACES = 4e5
+#: Mesh distances are bounded cheaply by the nearest of a set of surface points that cover the
+#: surface within this radius, mm (raised for large meshes to keep under ``_COVER_MAX_POINTS``).
+COVER_RADIUS_MM: float = 2.0
+_COVER_MAX_POINTS = 3e5
 # Points per r-tree query in exact mesh distances, to bound the candidate-pair memory.
 _CHUNK = 4096
 
@@ -279,7 +279,7 @@ class Bore(_Exact):
 class _Cover(NamedTuple):
     """Acceleration data of a mesh keep-out (see :meth:`MeshKeepOut._covering`)."""
 
-    tree: cKDTree  # vertices of the subdivided copy
+    tree: cKDTree  # vertices of the covering set
     eps: float  # every surface point is within eps of one of them, mm
     vface: np.ndarray  # (V,) an original triangle that holds each of them
     centre: np.ndarray  # (F, 3) bounding-sphere centre of each original triangle
@@ -321,7 +321,7 @@ class MeshKeepOut:
         """Distance to the mesh, mm: ``(..., 3) -> (...)``; negative inside if watertight.
 
         Exact closest-point distance over the triangles (``trimesh.triangles.closest_point``).
-        Candidates: the triangle under the nearest vertex of a subdivided copy gives an upper
+        Candidates: the triangle under the nearest vertex of a covering set gives an upper
         bound ``u``; the r-tree gives the triangles whose boxes reach within ``u``, and those
         whose bounding spheres stay farther than ``u`` are dropped before the exact test. The
         sign comes from trimesh's ray-parity ``contains``.
@@ -352,34 +352,53 @@ class MeshKeepOut:
         return out.reshape(p.shape[:-1])
 
     def _covering(self) -> _Cover:
-        """Surface points that cover the surface within ``eps``, and per-triangle spheres."""
+        """Surface points that cover the surface within ``eps``, and per-triangle spheres.
+
+        Each triangle gets a barycentric grid of ``n`` divisions; its ``n^2`` sub-triangles are
+        copies of it scaled by ``1/n``. Every point of a triangle lies within its circumradius of
+        a vertex (the farthest point of a vertex's Voronoi cell is on a bisector, short of the
+        circumcentre) and within its longest side of every vertex (slivers need this one), so
+        the grid covers the triangle within ``min(longest side, circumradius) / n``.
+        """
         if not self._cover:
-            m = self.mesh
-            edge = max(COVER_EDGE_MM, math.sqrt(float(m.area) / (0.4 * _COVER_MAX_FACES)))
-            v, f, index = trimesh.remesh.subdivide_to_size(
-                m.vertices, m.faces, edge, max_iter=30, return_index=True
+            orig = self.mesh.triangles.view(np.ndarray)  # (F, 3, 3)
+            sides = np.linalg.norm(orig - np.roll(orig, 1, axis=1), axis=-1)
+            area2 = np.linalg.norm(
+                np.cross(orig[:, 1] - orig[:, 0], orig[:, 2] - orig[:, 0]), axis=-1
             )
-            tri = v[f]
-            sides = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=-1)  # (F, 3)
-            area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=-1)
             with np.errstate(divide="ignore", invalid="ignore"):
                 circum = np.prod(sides, axis=-1) / (2.0 * area2)
-            # A triangle's points lie within its circumradius of a vertex (the farthest point
-            # of each vertex's Voronoi cell is on a bisector, short of the circumcentre), and
-            # within its longest side of every vertex; slivers need the second bound.
-            eps = float(np.max(np.fmin(sides.max(axis=-1), circum)))
-            vface = np.zeros(len(v), dtype=np.intp)
-            vface[f.ravel()] = np.repeat(index, 3)  # an original triangle under each vertex
-            orig = m.triangles.view(np.ndarray)
+            reach = np.fmin(sides.max(axis=-1), circum)  # covering radius of each triangle
+            target = COVER_RADIUS_MM
+            while True:
+                n = np.maximum(1, np.ceil(reach / target)).astype(np.intp)
+                total = float(np.sum((n + 1) * (n + 2) / 2))
+                if total <= _COVER_MAX_POINTS:
+                    break
+                target *= 1.05 * math.sqrt(total / _COVER_MAX_POINTS)
+            pts, owner = [], []
+            for level in np.unique(n):
+                faces = np.flatnonzero(n == level)
+                i, j = np.nonzero(np.add.outer(np.arange(level + 1), np.arange(level + 1)) <= level)
+                tri = orig[faces]
+                grid = (
+                    tri[:, None, 0]
+                    + (i / level)[None, :, None] * (tri[:, None, 1] - tri[:, None, 0])
+                    + (j / level)[None, :, None] * (tri[:, None, 2] - tri[:, None, 0])
+                )
+                pts.append(grid.reshape(-1, 3))
+                owner.append(np.repeat(faces, len(i)))
+            eps = float(np.max(reach / n))
             centre = orig.mean(axis=1)
             size = np.linalg.norm(orig - centre[:, None], axis=-1).max(axis=1)
-            self._cover.append(_Cover(cKDTree(v), eps, vface, centre, size))
+            tree = cKDTree(np.concatenate(pts))
+            self._cover.append(_Cover(tree, eps, np.concatenate(owner), centre, size))
         return self._cover[0]
 
     def distance_bounds(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Cheap bounds ``lo <= signed_distance <= hi``, mm, each ``(...)``.
 
-        The nearest vertex of a finely subdivided copy of the surface is at a distance ``k``
+        The nearest vertex of a finely covering set of the surface is at a distance ``k``
         with ``|d| in [k - eps, k]``; a ray-parity inside test gives the sign, trusted only at
         least ``k - eps > 0`` away from the surface.
         """
