@@ -57,14 +57,14 @@ REASONS: tuple[str, ...] = ("unreachable", "out_of_tolerance", "limit", "collisi
 #: ``(w_angle / w_position)^2 * axis_error / lever`` (1e-7 mm for 0.2 rad on a 100 mm lever).
 UNDERACTUATED_WEIGHTS: tuple[tuple[float, float] | None, ...] = (
     None,
-    (1.0, 10.0),
     (1.0, 3.0),
-    (1.0, 1.0),
     (1.0, 0.3),
-    (1.0, 0.1),
     (1.0, 0.03),
     (1.0, 0.01),
 )
+
+#: Bend of the alternative starting poses tried when the default branch collides, rad.
+ALT_START_BEND_RAD: float = 0.35
 
 #: Slack on the joint-limit test, rad: the solver returns joints inside the limits, but a limit
 #: written in degrees converts to radians with a rounding error.
@@ -159,11 +159,13 @@ def _solve(
     hold: np.ndarray,
     continuation: bool = False,
     seed: np.ndarray | None = None,
+    start: np.ndarray | None = None,
     **kw,
 ) -> np.ndarray:
     """Joints ``(N, 6)`` for stage-frame tool targets ``(N, 4, 4)``.
 
-    Without ``seed`` the targets are a path: ``ik.solve_path`` from ``hold``, so consecutive
+    Without ``seed`` the targets are a path: ``ik.solve_path`` from ``start`` (default
+    ``hold``; the held joints are ``hold``'s either way), so consecutive
     points stay on one branch. With ``seed (N, 6)`` each point starts from its own seed. With
     ``continuation`` (a strategy with fewer DoF than the task needs), the solve then runs on
     through :data:`UNDERACTUATED_WEIGHTS`, each stage seeded with the previous joints.
@@ -176,7 +178,8 @@ def _solve(
         return np.zeros((0, 6))
     first, *rest = UNDERACTUATED_WEIGHTS if continuation else (None,)
     if seed is None:
-        q = ik.solve_path(targets, dof, q_start=hold, weights=first, **common, **kw).q
+        q_start = hold if start is None else start
+        q = ik.solve_path(targets, dof, q_start=q_start, weights=first, **common, **kw).q
     else:
         q = ik.solve(targets, dof, seed=seed, weights=first, **common, **kw).q
     for weights in rest:
@@ -185,14 +188,16 @@ def _solve(
     return q
 
 
-def _solve_cut_path(tp: ToolPath, targets: np.ndarray, dof: int, job: Job, hold, **kw):
+def _solve_cut_path(
+    tp: ToolPath, targets: np.ndarray, dof: int, job: Job, hold, start=None, **kw
+) -> np.ndarray:
     """Cut points along the path first; then each approach/retract point from the joints of
     the cut point it leads to or comes from (a short move off the surface, so a near start)."""
     cut = tp.kinds == PointKind.CUT
     q = np.zeros((len(tp), 6))
     if not np.any(cut) or np.all(cut):
-        return _solve(targets, dof, job, hold, **kw)
-    q[cut] = _solve(targets[cut], dof, job, hold, **kw)
+        return _solve(targets, dof, job, hold, start=start, **kw)
+    q[cut] = _solve(targets[cut], dof, job, hold, start=start, **kw)
     idx = np.flatnonzero(~cut)
     cut_idx = np.flatnonzero(cut)
     # The neighbouring cut point in the same pass: the next for approach, the previous else.
@@ -265,7 +270,11 @@ def _fill_clearance(att: _Attempt, tp: ToolPath, job: Job) -> np.ndarray:
     return out
 
 
-def _attempt(tp: ToolPath, op, job: Job, tol: Tolerances, dof: int) -> _Attempt:
+def _attempt(
+    tp: ToolPath, op, job: Job, tol: Tolerances, dof: int, start: np.ndarray | None = None
+) -> _Attempt:
+    """Solve and judge every point of ``tp`` with ``dof`` moving joints, the path's solve
+    starting from ``start`` (default: the operation's hold pose)."""
     robot = job.robot
     hold = job.hold(op)
     if op.type != "inspect":
@@ -276,6 +285,7 @@ def _attempt(tp: ToolPath, op, job: Job, tol: Tolerances, dof: int) -> _Attempt:
             dof,
             job,
             hold,
+            start=start,
             task="axis",
             position_tol=tol.position_mm,
             angle_tol=float(tp.axis_tol.min()) if len(tp) else tol.axis_rad,
@@ -291,6 +301,7 @@ def _attempt(tp: ToolPath, op, job: Job, tol: Tolerances, dof: int) -> _Attempt:
         dof,
         job,
         hold,
+        start=start,
         task="aim",
         position_tol=tol.position_mm,
         angle_tol=float(tp.axis_tol.min()),
@@ -318,6 +329,47 @@ def _attempt(tp: ToolPath, op, job: Job, tol: Tolerances, dof: int) -> _Attempt:
     better = second.ok & ~first.ok
     q = np.where(better[:, None], q, q_aim)
     return _judge_inspect(tp, q, job, dof)
+
+
+def _alternative_starts(hold: np.ndarray, dof: int) -> list[np.ndarray]:
+    """Deterministic starting poses that bend the free sections other than the last one.
+
+    The IK knows nothing of the keep-outs; where the arm is redundant (4 and 6 DoF), the branch
+    a path's solve follows is set by its start. These starts bend sections 1-2 (6 DoF) or
+    section 2 (4 DoF) by ``ALT_START_BEND_RAD`` in four directions, and for 6 DoF also into
+    S-shapes, so that a collision of the default branch can be tried around.
+    """
+    if dof < 4:
+        return []
+    b = ALT_START_BEND_RAD
+    out = []
+    for qd in (0.0, np.pi / 2):
+        for sign in (1.0, -1.0):
+            s = hold.copy()
+            if dof == 6:
+                s[0:4] = (qd, sign * b, qd, sign * b)
+                out.append(s.copy())
+                s[0:4] = (qd, sign * b, qd, -sign * b)
+            else:
+                s[2:4] = (qd, sign * b)
+            out.append(s)
+    return out
+
+
+def _avoid_collisions(att: _Attempt, tp: ToolPath, op, job: Job, tol: Tolerances) -> _Attempt:
+    """If body collisions reject points, solve again from :func:`_alternative_starts` and keep
+    the attempt that serves the most points (the first such on a tie)."""
+    collision = REASONS.index("collision")
+    if not np.any(att.reason == collision):
+        return att
+    best = att
+    for start in _alternative_starts(job.hold(op), att.dof):
+        alt = _attempt(tp, op, job, tol, att.dof, start=start)
+        if np.count_nonzero(alt.ok) > np.count_nonzero(best.ok):
+            best = alt
+        if np.all(best.ok):
+            break
+    return best
 
 
 def _strategies(op, job: Job) -> tuple[int, ...]:
@@ -351,6 +403,7 @@ def plan_operation(
         if progress is not None:
             progress(done + k, total, f"{op.name}: {dof} DoF")
         att = _attempt(tp, op, job, tol, dof)
+        att = _avoid_collisions(att, tp, op, job, tol)
         tried.append(att)
         if np.all(att.ok):
             chosen = att

@@ -1,0 +1,194 @@
+"""`hrsa plan` and `hrsa schema`: exit codes, one-line errors, fixed outputs, byte-identical."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import trimesh
+from typer.testing import CliRunner
+
+from hrsa_cam.cli import _load_commands, app
+from hrsa_cam.report import CSV_COLUMNS
+
+ROOT = Path(__file__).resolve().parents[1]
+FIG8 = ROOT / "jobs" / "fig8_line.yaml"
+
+_load_commands()
+runner = CliRunner()
+
+JOB = """\
+version: 1
+name: cli
+part:
+  mesh: box.stl
+operations:
+  - name: a
+    type: raster
+    region:
+      center_mm: [0, 0, -50]
+      size_mm: [10, 10]
+    stepover_mm: 2
+    sample_interval_mm: 1
+"""
+
+
+def run(*args: str):
+    return runner.invoke(app, list(args))
+
+
+@pytest.fixture
+def box_dir(tmp_path: Path) -> Path:
+    (tmp_path / "box.stl").write_bytes(
+        trimesh.creation.box(extents=(40, 40, 10)).export(file_type="stl")
+    )
+    return tmp_path
+
+
+def one_line_error(result, *needles: str) -> str:
+    assert result.exit_code == 2, (result.exit_code, result.stdout, result.stderr)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    assert "Traceback" not in result.stderr
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    ("text", "needles"),
+    [
+        ("version: 1\nname: x\noperations: [\n", ("job.yaml:", "malformed YAML")),
+        ("", ("job.yaml", "empty")),
+        (JOB.replace("part:\n  mesh: box.stl", "part:\n  - box.stl"), ("job.yaml:4", "part")),
+        (JOB.replace("stepover_mm: 2", "stepovr_mm: 2"), ("job.yaml:11", "stepovr_mm", "unknown")),
+        (JOB.replace("stepover_mm: 2", "stepover_mm: -1"), ("job.yaml:11", "stepover_mm", "> 0")),
+        (JOB.replace("box.stl", "absent.stl"), ("job.yaml:4", "part.mesh", "absent.stl")),
+    ],
+    ids=["malformed", "empty", "list-for-mapping", "unknown-key", "negative-stepover", "no-mesh"],
+)
+def test_bad_input_exits_2_with_one_line(box_dir: Path, text: str, needles):
+    p = box_dir / "job.yaml"
+    p.write_text(text)
+    one_line_error(run("plan", str(p)), *needles)
+
+
+def test_file_that_is_no_mesh(tmp_path: Path):
+    (tmp_path / "box.stl").write_text("solid nothing\nendsolid nothing\n")
+    p = tmp_path / "job.yaml"
+    p.write_text(JOB)
+    one_line_error(run("plan", str(p)), "box.stl", "not a mesh")
+
+
+def test_missing_job_file(tmp_path: Path):
+    one_line_error(run("plan", str(tmp_path / "none.yaml")), "none.yaml", "no such job file")
+
+
+SPOT = """\
+version: 1
+name: cli
+part:
+  mesh: box.stl
+  pose: {position_mm: [0, 0, 900]}
+operations:
+  - name: a
+    type: points
+    spots_mm: [[0, 0, 890]]
+"""
+
+LINE = """\
+version: 1
+name: line
+operations:
+  - name: l
+    type: path
+    strategy: 6
+    points_mm: [[150, 20, 220], [146, 20, 220]]
+    sample_interval_mm: 1
+    project: false
+    approach: false
+    axis: {mode: fixed, direction: [0.85, 0.3741, 0.3708]}
+"""
+
+
+def test_unreachable_target_exits_1_and_names_it(box_dir: Path):
+    text = SPOT
+    p = box_dir / "job.yaml"
+    p.write_text(text)
+    r = run("plan", str(p), "--quiet", "-o", str(box_dir / "out"))
+    assert r.exit_code == 1, r.stderr
+    assert "unserved: a:" in r.stderr and "Traceback" not in r.stderr
+    summary = json.loads((box_dir / "out" / "cli.summary.json").read_text())
+    assert summary["within_tolerance"] is False
+    assert summary["operations"][0]["strategy_dof"] is None
+    assert summary["unserved"] and summary["unserved"][0]["operation"] == "a"
+
+
+def test_plan_writes_fixed_outputs_byte_identically(tmp_path: Path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    r1 = run("plan", str(FIG8), "-o", str(a), "--quiet")
+    r2 = run("plan", str(FIG8), "-o", str(b), "--quiet")
+    assert r1.exit_code == 0 and r2.exit_code == 0, r1.stderr
+    assert r1.stdout == "" and r1.stderr == ""  # --quiet
+    for name in ("fig8_line.report.csv", "fig8_line.summary.json"):
+        assert (a / name).read_bytes() == (b / name).read_bytes()
+    rows = list(csv.DictReader((a / "fig8_line.report.csv").open()))
+    assert tuple(rows[0]) == CSV_COLUMNS and len(rows) == 31
+    assert all(r["ok"] == "1" and r["strategy_dof"] == "6" for r in rows)
+    assert max(float(r["position_error_mm"]) for r in rows) <= 0.001
+    summary = json.loads((a / "fig8_line.summary.json").read_text())
+    assert {"job", "within_tolerance", "operations"} <= set(summary)
+    op = summary["operations"][0]
+    assert {
+        "name",
+        "type",
+        "strategy_dof",
+        "points",
+        "max_position_error_mm",
+        "max_axis_error_deg",
+        "min_clearance_mm",
+        "rejected",
+    } <= set(op)
+    assert op["strategy_dof"] == 6 and op["points"] == 31 and set(op["rejected"]) == {"2", "4"}
+
+
+def test_json_goes_to_stdout_and_the_table_to_stderr(tmp_path: Path):
+    p = tmp_path / "line.yaml"
+    p.write_text(LINE)
+    r = run("plan", str(p), "--json")
+    assert r.exit_code == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["job"] == "line" and summary["operations"][0]["strategy_dof"] == 6
+    r = run("plan", str(p))
+    assert r.exit_code == 0 and r.stdout == ""
+    assert "6" in r.stderr and " l " in r.stderr
+
+
+def test_schema_is_json_schema():
+    r = run("schema")
+    assert r.exit_code == 0
+    schema = json.loads(r.stdout)
+    assert schema["additionalProperties"] is False
+    assert {"version", "name", "operations"} <= set(schema["properties"])
+
+
+def test_help_has_an_example():
+    r = run("plan", "--help")
+    assert r.exit_code == 0 and "hrsa plan jobs/" in r.stdout
+
+
+def test_real_entry_point_no_traceback(tmp_path: Path):
+    p = tmp_path / "job.yaml"
+    p.write_text("version: 1\nname: x\noperations: {a: 1}\n")
+    r = subprocess.run(
+        [sys.executable, "-c", "from hrsa_cam.cli import main; main()", "plan", str(p)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.count("\n") == 1 and "operations" in r.stderr

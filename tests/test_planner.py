@@ -1,0 +1,289 @@
+"""The strategy planner, judged by an independent forward kinematics, never by its own numbers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+import yaml
+
+from hrsa_cam import kinematics as kin
+from hrsa_cam import planner
+from hrsa_cam.job import load_job
+from hrsa_cam.toolpath import PointKind, ToolPath
+
+ROOT = Path(__file__).resolve().parents[1]
+MESHES = Path(__file__).resolve().parents[2] / "shared" / "meshes"
+
+EXPECTED = {"blade_raster": 6, "bore_inspect": 2, "dome_contour": 4, "fig8_line": 6}
+
+
+def independent_check(job, op_plan) -> np.ndarray:
+    """Per-point ok from a forward kinematics written out here, not Robot.tool_pose."""
+    r = job.robot
+    F = r.base @ kin.forward(op_plan.q, r.lengths) @ r.tool
+    tp = op_plan.toolpath
+    tol = op_plan.tolerances
+    z, p = F[:, :3, 2], F[:, :3, 3]
+    if op_plan.type == "inspect":
+        d = tp.positions - p
+        standoff = np.sum(d * z, axis=1)
+        cosang = standoff / np.linalg.norm(d, axis=1)
+        good = np.arccos(np.clip(cosang, -1, 1)) <= tp.axis_tol + 1e-12
+        good &= (standoff >= tp.standoff_range[:, 0]) & (standoff <= tp.standoff_range[:, 1])
+    else:
+        good = np.linalg.norm(p - tp.positions, axis=1) <= tol.position_mm
+        cosang = np.sum(z * tp.axes, axis=1)
+        good &= np.arccos(np.clip(cosang, -1, 1)) <= tp.axis_tol + 1e-9
+    lo, hi = r.joint_limits[:, 0], r.joint_limits[:, 1]
+    good &= np.all((op_plan.q >= lo - 1e-12) & (op_plan.q <= hi + 1e-12), axis=1)
+    return good
+
+
+@pytest.fixture(scope="module")
+def example_plans():
+    out = {}
+    for name in EXPECTED:
+        job = load_job(ROOT / "jobs" / f"{name}.yaml")
+        out[name] = (job, planner.plan_job(job))
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_example_jobs_plan_within_tolerance(example_plans, name):
+    job, plan = example_plans[name]
+    assert plan.within_tolerance and not plan.unserved
+    for op in plan.operations:
+        assert op.strategy_dof == EXPECTED[name]
+        assert np.all(independent_check(job, op)), "a success an independent FK rejects"
+        assert np.all(op.clearance >= 0) or job.confinement.keep_outs == ()
+        # every lower strategy tried was rejected, with reasons that add up to the points
+        lower = [d for d in (2, 4, 6) if d < op.strategy_dof and d <= job.max_dof]
+        assert sorted(op.rejected) == lower
+        for counts in op.rejected.values():
+            assert set(counts) == set(planner.REASONS)
+            assert 0 < sum(counts.values()) <= len(op.toolpath)
+
+
+def test_examples_use_all_three_strategies():
+    assert set(EXPECTED.values()) == {2, 4, 6}
+
+
+def test_held_sections_are_held(example_plans):
+    for job, plan in example_plans.values():
+        for op in plan.operations:
+            hold = np.deg2rad(next(o for o in job.operations if o.name == op.name).hold_deg)
+            n_held = 6 - op.strategy_dof
+            assert np.array_equal(
+                op.q[:, :n_held], np.broadcast_to(hold[:n_held], (len(op.q), n_held))
+            )
+
+
+def test_reported_errors_are_the_fk_errors(example_plans):
+    job, plan = example_plans["blade_raster"]
+    op = plan.operations[0]
+    r = job.robot
+    F = r.base @ kin.forward(op.q, r.lengths) @ r.tool
+    np.testing.assert_allclose(op.achieved, F, atol=1e-9)
+    np.testing.assert_allclose(
+        op.position_error, np.linalg.norm(F[:, :3, 3] - op.toolpath.positions, axis=1), atol=1e-9
+    )
+
+
+def test_cut_passes_are_continuous_in_joint_space(example_plans):
+    # Consecutive cut points of one pass a few mm apart: the bending vectors move little.
+    for key in ("blade_raster", "dome_contour"):
+        _, plan = example_plans[key]
+        op = plan.operations[0]
+        tp = op.toolpath
+        w = kin.to_bending_vector(op.q)
+        cut = tp.kinds == PointKind.CUT
+        same = cut[1:] & cut[:-1] & (tp.passes[1:] == tp.passes[:-1])
+        steps = np.linalg.norm(np.diff(w, axis=0), axis=1)[same]
+        assert steps.max() < 0.2, key
+
+
+# --------------------------------------------------------------------------- escalation
+
+
+def _free_space_job(tmp_path: Path, keep_out: list, max_dof: int = 6):
+    spec = {
+        "version": 1,
+        "name": "esc",
+        "confinement": {"clearance_mm": 2, "keep_out": keep_out, "max_dof": max_dof},
+        "tolerances": {"position_mm": 0.01, "axis_deg": 0.1},
+        "operations": [
+            {
+                "name": "arc",
+                "type": "path",
+                "points_mm": [[0, 0, 0], [1, 0, 0]],
+                "sample_interval_mm": 1,
+                "project": False,
+                "axis": {"mode": "fixed", "direction": [0, 0, 1]},
+            }
+        ],
+    }
+    p = tmp_path / "job.yaml"
+    p.write_text(yaml.safe_dump(spec))
+    return load_job(p)
+
+
+def _section3_targets() -> ToolPath:
+    """Tool poses that section 3 alone reaches exactly: FK with sections 1-2 straight."""
+    q = np.zeros((7, 6))
+    q[:, 4] = np.linspace(-0.3, 0.3, 7)
+    q[:, 5] = 0.7
+    T = kin.forward(q)
+    n = len(q)
+    return ToolPath(
+        positions=T[:, :3, 3].copy(),
+        axes=T[:, :3, 2].copy(),
+        kinds=np.zeros(n, np.int8),
+        passes=np.zeros(n, np.int32),
+        normals=np.zeros((n, 3)),
+        touching=np.zeros(n, bool),
+        axis_tol=np.full(n, np.radians(0.1)),
+    )
+
+
+# A box beside the straight section 2, on the side away from the bend: 1 mm from the body.
+BLOCK = {"type": "box", "center_mm": [-12, 0, 150], "size_mm": [10, 40, 40]}
+
+
+def test_two_dof_serves_in_free_space(tmp_path):
+    job = _free_space_job(tmp_path, [])
+    op = planner.plan_operation(job, job.operations[0], toolpath=_section3_targets())
+    assert op.strategy_dof == 2 and op.rejected == {}
+
+
+def test_keep_out_forces_escalation(tmp_path):
+    job = _free_space_job(tmp_path, [BLOCK])
+    tp = _section3_targets()
+    op = planner.plan_operation(job, job.operations[0], toolpath=tp)
+    # 2 and 4 DoF keep section 2 straight (held, or the only exact fit): they hit the box
+    assert op.rejected[2]["collision"] == len(tp)
+    assert op.strategy_dof == 6
+    assert np.all(independent_check(job, op))
+    # the clearance is real: sample the body and measure against the box directly
+    bb = kin.backbone(op.q, job.robot.lengths, 41).points.reshape(len(tp), -1, 3)
+    lo = np.array(BLOCK["center_mm"]) - np.array(BLOCK["size_mm"]) / 2
+    hi = np.array(BLOCK["center_mm"]) + np.array(BLOCK["size_mm"]) / 2
+    outside = np.linalg.norm(np.maximum(np.maximum(lo - bb, bb - hi), 0), axis=-1)
+    assert outside.min() >= 6 + 2 - 0.05  # body radius + clearance, less the sampling
+
+
+def test_keep_out_with_a_cap_reports_unserved(tmp_path):
+    job = _free_space_job(tmp_path, [BLOCK], max_dof=2)
+    tp = _section3_targets()
+    op = planner.plan_operation(job, job.operations[0], toolpath=tp)
+    assert op.strategy_dof is None
+    assert op.unserved.tolist() == list(range(len(tp)))
+    assert set(op.reason.tolist()) == {planner.REASONS.index("collision")}
+    assert np.all(op.clearance < 0)
+    # the best effort still reports honest errors: the tip itself is on target
+    assert op.position_error.max() < 0.01
+
+
+def test_unreachable_spot_is_listed(tmp_path):
+    (tmp_path / "box.stl").write_bytes(
+        trimesh.creation.box(extents=(40, 40, 10)).export(file_type="stl")
+    )
+    spec = {
+        "version": 1,
+        "name": "far",
+        "part": {"mesh": "box.stl", "pose": {"position_mm": [0, 0, 800]}},
+        "operations": [{"name": "spot", "type": "points", "spots_mm": [[0, 0, 790]]}],
+    }
+    p = tmp_path / "job.yaml"
+    p.write_text(yaml.safe_dump(spec))
+    job = load_job(p)
+    plan = planner.plan_job(job)
+    assert not plan.within_tolerance
+    assert plan.unserved == [("spot", 0), ("spot", 1), ("spot", 2)]
+    op = plan.operations[0]
+    assert all(c["unreachable"] == 3 for c in op.rejected.values())
+    assert op.position_error.min() > 400  # 800 mm away, the arm is 300 long
+
+
+def test_progress_is_reported(tmp_path):
+    job = _free_space_job(tmp_path, [])
+    calls = []
+    planner.plan_job(job, progress=lambda d, t, label: calls.append((d, t, label)))
+    assert calls[0][0] == 0 and calls[-1][0] == calls[-1][1] and calls[-1][1] == 3
+
+
+# --------------------------------------------------------------------------- real meshes
+
+
+@pytest.mark.skipif(not MESHES.is_dir(), reason="shared meshes not present")
+def test_plan_on_the_holed_plate(tmp_path):
+    # The real plate (mm), under the arm's reach; a coarse raster over part of its underside.
+    spec = {
+        "version": 1,
+        "name": "plate",
+        "robot": {
+            "base": {"position_mm": [101.6, 152.4, -285], "rpy_deg": [0, 0, 0]},
+            "tool": {"type": "ball", "radius_mm": 2},
+        },
+        "part": {"mesh": str(MESHES / "plate_holes.STL"), "units": "mm"},
+        "confinement": {"clearance_mm": 1, "tip_exempt_mm": 12},
+        "tolerances": {"position_mm": 0.01, "axis_deg": 0.5},
+        "safe_standoff_mm": 8,
+        "operations": [
+            {
+                "name": "under",
+                "type": "raster",
+                "region": {"center_mm": [101.6, 152.4, -50], "size_mm": [40, 20]},
+                "stepover_mm": 10,
+                "sample_interval_mm": 8,
+            }
+        ],
+    }
+    p = tmp_path / "plate.yaml"
+    p.write_text(yaml.safe_dump(spec))
+    job = load_job(p)
+    plan = planner.plan_job(job)
+    op = plan.operations[0]
+    # Whatever it decides, a point is ok exactly when the independent check says so ...
+    assert np.array_equal(op.ok, independent_check(job, op) & (op.clearance >= 0))
+    # ... and here the flat underside is served.
+    assert plan.within_tolerance, op.rejected
+
+
+@pytest.mark.skipif(not MESHES.is_dir(), reason="shared meshes not present")
+def test_inspect_on_the_idler_riser_in_inches(tmp_path):
+    # Look at three spots on the inch-unit riser from below with a camera.
+    raw = trimesh.load_mesh(MESHES / "idler_riser.STL")
+    c = raw.bounds.mean(axis=0) * 25.4
+    spec = {
+        "version": 1,
+        "name": "riser",
+        "robot": {
+            "base": {"position_mm": [float(c[0]), float(c[1]), -330.0]},
+            "tool": {"type": "camera"},
+        },
+        "part": {"mesh": str(MESHES / "idler_riser.STL"), "units": "inch"},
+        "confinement": {"tip_exempt_mm": 0},
+        "tolerances": {"axis_deg": 0.5},
+        "operations": [
+            {
+                "name": "look",
+                "type": "inspect",
+                "targets_mm": [
+                    [float(c[0]) + dx, float(c[1]) + dy, -10.0]
+                    for dx, dy in ((0, 0), (10, 5), (-10, -5))
+                ],
+                "standoff_range_mm": [20, 80],
+            }
+        ],
+    }
+    p = tmp_path / "riser.yaml"
+    p.write_text(yaml.safe_dump(spec))
+    job = load_job(p)
+    plan = planner.plan_job(job)
+    op = plan.operations[0]
+    assert np.array_equal(op.ok, independent_check(job, op) & (op.clearance >= 0))
+    assert plan.within_tolerance, (op.rejected, op.standoff)
+    assert op.strategy_dof in (2, 4, 6)
