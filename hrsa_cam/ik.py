@@ -698,6 +698,10 @@ def _lm(
     if act.size:
         J[act] = prob.jacobian(w[act], F[act], idx[act])
     radius = _disc_radius(prob.limits, prob.free) if prob.coords == "w" else None
+    # Relative cost decrease of an accepted step below which the fit counts as stationary. A
+    # best fit with a residual converges only linearly, so an over-determined task stops
+    # earlier (the fit's cost is then within about that fraction of its minimum).
+    flat = 1e-6 if prob.m > prob.n else 1e-10
     for _ in range(max_iter):
         if act.size == 0:
             break
@@ -751,7 +755,7 @@ def _lm(
         stat[rej] = lam[rej] > _LAMBDA_MAX
         # ... or an accepted step that no longer lowers the cost: a best fit (or a limit).
         tiny = (np.max(np.abs(dw[better]), axis=-1) < 1e-15) | (
-            cost_before[better] - ct[better] <= 1e-10 * cost_before[better]
+            cost_before[better] - ct[better] <= flat * cost_before[better]
         )
         stat[acc[tiny & ~conv[acc]]] = True
         need_j = acc[~conv[acc]]
@@ -1014,7 +1018,10 @@ def solve_path(
     def cold(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Cold multistart of the points ``idx``, batched: ``(x, converged, stationary, it)``."""
         sub = dataclasses.replace(prob, targets=prob.targets[idx])
-        return _multistart(sub, _cold_starts(sub), int(restarts), int(max_iter), first)
+        # Along a path an over-determined miss is mostly a stretch off the reachable set: the
+        # deterministic starts suffice to find a way back onto it (and a best fit meanwhile).
+        n_rand = 0 if prob.m > prob.n else int(restarts)
+        return _multistart(sub, _cold_starts(sub), n_rand, int(max_iter), first)
 
     def cost(xs: np.ndarray, idx: np.ndarray) -> np.ndarray:
         r = prob.residual(prob.frame(xs), idx)[0]
