@@ -935,6 +935,19 @@ def solve(
     wf, _conv, stat, iters = _multistart(
         prob, starts, int(restarts), int(max_iter), min(int(max_iter), _FIRST_ITER)
     )
+    if _disc_radius(prob.limits, prob.free) is None and not np.all(_conv):
+        # Narrow limits: the feasible set in bending vectors is not convex (two sectors per
+        # section), and the projection can trap an iterate. Joint coordinates have a box
+        # instead (but the straight-section singularity): try the misses there too.
+        miss = np.flatnonzero(~_conv)
+        sub = dataclasses.replace(prob, targets=prob.targets[miss], coords="q")
+        sub_starts = [lambda idx, m=miss: wf[m][idx], *_cold_starts(sub)]
+        xq, cq, sq, iq = _multistart(
+            sub, sub_starts, int(restarts), int(max_iter), min(int(max_iter), _FIRST_ITER)
+        )
+        got = miss[cq]
+        wf[got], _conv[got], stat[got] = _native_to_w(sub, xq[cq]), True, sq[cq]
+        iters[miss] += iq
     if seed is not None and prob.m < prob.n:
         # One start was the seed: of the solutions, prefer the one nearest it.
         near = np.flatnonzero(_conv)
@@ -1149,7 +1162,7 @@ def _setup(targets, dof, lengths, hold, task, tool, joint_limits, position_tol, 
     batch = T.shape[:-2]
     free = np.arange(6 - dof, 6)
     w_held = kin.to_bending_vector(h)
-    coords = "w" if _disc_radius(lim, free) is not None else "q"
+    coords = "w"
     prob = _Problem(
         targets=T.reshape(-1, 4, 4),
         task=task,
