@@ -3,7 +3,9 @@
 The job: ``--passes`` raster-like passes of ``--points`` cutting points each (targets are FK of
 smooth joint paths, so no planner is needed), each with an approach and a retract point.
 
-Run: ``/tmp/venv/bin/python bench/verify.py`` (``--passes 20 --points 500`` by default).
+Run: ``/tmp/venv/bin/python bench/verify.py`` (``--passes 20 --points 500`` by default);
+``--wiggle 1`` for passes where the limits bind; ``--blade 10000`` to time the same stages on
+the planned 10,000-point blade raster of ``bench/plan.py`` instead (planning is slow).
 Goals (issue 5): export well inside the 10 s end-to-end budget, verify under 2 s.
 """
 
@@ -55,18 +57,58 @@ def synthetic_job(
     ]
 
 
+def planned_blade(points: int):
+    """The ~``points``-point blade raster of ``bench/plan.py``, planned (6 DoF)."""
+    import importlib.util
+
+    from hrsa_cam.job import load_job
+    from hrsa_cam.planner import plan_job
+
+    spec = importlib.util.spec_from_file_location("bench_plan", Path(__file__).with_name("plan.py"))
+    bench_plan = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench_plan)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.yaml"
+        path.write_text(bench_plan._job_text(points, "6"))
+        job = load_job(path)
+        t0 = time.perf_counter()
+        plan = plan_job(job)
+        return job, plan, time.perf_counter() - t0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--passes", type=int, default=20)
     ap.add_argument("--points", type=int, default=500)
     ap.add_argument("--repeat", type=int, default=3, help="best of N")
     ap.add_argument("--wiggle", type=float, default=0.0, help="0: limits free; 1: they bind")
+    ap.add_argument(
+        "--blade",
+        type=int,
+        default=0,
+        metavar="POINTS",
+        help="instead, plan bench/plan.py's blade raster with this many points (slow: planning)",
+    )
     args = ap.parse_args()
-    robot = Robot(tool=tool_frame((0.0, 0.0, 10.0)))
-    ops = synthetic_job(robot, args.passes, args.points, args.wiggle)
-    meta = {"job_name": "bench", "job_sha256": "0" * 64, "path_mm": 0.05, "axis_rad": 0.0087}
-    n_points = sum(len(o.q) for o in ops)
     best: dict[str, float] = {}
+    job = None
+    if args.blade:
+        from hrsa_cam.timing import trajectory_from_plan
+
+        job, plan, best["plan_job (not timed here: bench/plan.py)"] = planned_blade(args.blade)
+        n_points = sum(len(o.q) for o in plan.operations)
+
+        def law():
+            return trajectory_from_plan(plan)
+
+    else:
+        robot = Robot(tool=tool_frame((0.0, 0.0, 10.0)))
+        ops = synthetic_job(robot, args.passes, args.points, args.wiggle)
+        meta = {"job_name": "bench", "job_sha256": "0" * 64, "path_mm": 0.05, "axis_rad": 0.0087}
+        n_points = sum(len(o.q) for o in ops)
+
+        def law():
+            return time_operations(robot, ops, meta=meta)
 
     def clock(name: str, fn):
         out = None
@@ -78,11 +120,17 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.ngc"
-        traj = clock("time law", lambda: time_operations(robot, ops, meta=meta))
+        traj = clock("time law", law)
         result = clock("blocks + format + parse", lambda: export_trajectory(traj))
         clock("write_program (all of the above + atomic write)", lambda: write_program(path, traj))
         prog = clock("read_program", lambda: read_program(path))
         report = clock("verify_program", lambda: verify_program(prog))
+        if job is not None:
+            t0 = time.perf_counter()
+            with_job = verify_program(prog, job)
+            best["verify_program with --job (clearance)"] = time.perf_counter() - t0
+            if not with_job.ok:
+                print(f"verify --job: {len(with_job.violations)} violations")
         size = path.stat().st_size
     print(f"points {n_points}, blocks {len(prog.blocks)}, program {size / 1e6:.2f} MB")
     print(

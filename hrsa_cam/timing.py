@@ -238,10 +238,31 @@ def _scurve_phases(v0: float, v1: float, acc: float, jerk: float) -> list[tuple[
 
 
 def _reach(v0: float, length: float, acc: float, jerk: float, vmax: float) -> float:
-    """The highest speed ``<= vmax`` reachable from ``v0`` (up) within ``length``."""
+    """The highest speed ``<= vmax`` reachable from ``v0`` (up) within ``length``.
+
+    Closed form: with the acceleration saturated (``dv >= acc^2/jerk``) the distance is a
+    quadratic in ``dv``; otherwise ``x = sqrt(dv)`` solves ``x^3 + 2 v0 x = length sqrt(jerk)``,
+    taken by Newton from above (convex, increasing). Bisection is the fallback.
+    """
     if _sdist(v0, vmax, acc, jerk) <= length:
         return vmax
-    lo, hi = v0, vmax
+    c = acc * acc / jerk
+    bq = 2 * v0 + c
+    dv = 0.5 * (-bq + math.sqrt(max(bq * bq - 4 * (2 * v0 * c - 2 * acc * length), 0.0)))
+    if dv < c:
+        q = length * math.sqrt(jerk)
+        x = max(q ** (1 / 3), 1e-300)
+        for _ in range(50):
+            step = (x**3 + 2 * v0 * x - q) / (3 * x * x + 2 * v0)
+            x -= step
+            if abs(step) <= 1e-15 * x:
+                break
+        dv = x * x
+    v = min(v0 + dv * (1 - 1e-12), vmax)
+    if _sdist(v0, v, acc, jerk) <= length:
+        return v
+    # Rounding of v - v0 pushed it just past: the answer is within a hair below v.
+    lo, hi = v0, v
     for _ in range(60):
         mid = 0.5 * (lo + hi)
         if _sdist(v0, mid, acc, jerk) <= length:
@@ -251,22 +272,22 @@ def _reach(v0: float, length: float, acc: float, jerk: float, vmax: float) -> fl
     return lo
 
 
-def _peak(b0: float, b1: float, length: float, cap: float, acc: float, jerk: float) -> float:
-    """Highest cruise speed ``<= cap`` with room to go ``b0 -> v -> b1`` within ``length``."""
+def _peaks(
+    b0: np.ndarray, b1: np.ndarray, length: np.ndarray, cap: np.ndarray, acc: float, jerk: float
+) -> np.ndarray:
+    """Per region, the highest cruise speed ``<= cap`` with room to go ``b0 -> v -> b1`` within
+    ``length`` (bisection, all regions at once; ``max(b0, b1)`` always fits)."""
 
-    def need(v: float) -> float:
-        return _sdist(b0, v, acc, jerk) + _sdist(v, b1, acc, jerk)
+    def need(v: np.ndarray) -> np.ndarray:
+        return scurve_distance(b0, v, acc, jerk) + scurve_distance(v, b1, acc, jerk)
 
-    if need(cap) <= length:
-        return cap
-    lo, hi = max(b0, b1), cap
+    lo, hi = np.maximum(b0, b1), cap.copy()
+    fits = need(hi) <= length
     for _ in range(60):
         mid = 0.5 * (lo + hi)
-        if need(mid) <= length:
-            lo = mid
-        else:
-            hi = mid
-    return lo
+        ok = need(mid) <= length
+        lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+    return np.where(fits, cap, lo)
 
 
 @dataclass(frozen=True, eq=False)
@@ -356,8 +377,10 @@ def _pass_profile(
         if b[i] > b[i + 1]:
             b[i] = _reach(b[i + 1], lengths[i], acc, jerk, b[i])
     phases: list[tuple[float, float]] = []
+    ba = np.array(b)
+    peaks = _peaks(ba[:-1], ba[1:], np.array(lengths), np.array(caps), acc, jerk).tolist()
     for i in range(r):
-        vp = _peak(b[i], b[i + 1], lengths[i], caps[i], acc, jerk)
+        vp = peaks[i]
         up = _sdist(b[i], vp, acc, jerk)
         down = _sdist(vp, b[i + 1], acc, jerk)
         phases += _scurve_phases(b[i], vp, acc, jerk)
@@ -605,7 +628,7 @@ def _pass_segment(
     # The share of the acceleration and jerk limits left to speed changes (the rest bounds the
     # cruise ceiling): a bigger share gives short ramps, a smaller one a higher ceiling on
     # curved stretches. Try a few and keep the fastest profile.
-    for share in BUDGET_SHARES:
+    for share in sorted(BUDGET_SHARES, reverse=True):
         acc_s = share * float(np.min(acc / d1max))
         jerk_s = share * float(np.min(jerk / d1max))
         with np.errstate(divide="ignore"):
@@ -615,6 +638,8 @@ def _pass_segment(
         trial = _pass_profile(ceiling, s_grid, op.feed_mm_s, acc_s, jerk_s)
         if profile is None or trial.duration < profile.duration:
             profile = trial
+        if np.all(ceiling >= op.feed_mm_s):
+            break  # nothing binds: the largest share (shortest ramps) is the best
     knot_t = t_start + profile.time_at(s)
     knot_t[0], knot_t[-1] = t_start, t_start + profile.duration
     return PassSegment(op_index, idx, s, spline, profile, t_start, knot_t, pos, op.axes[idx])

@@ -197,3 +197,23 @@ def test_bad_input_is_input_error():
         synthetic_op(robot, 10, feed=0.0)
     with pytest.raises(ValueError, match="no operations"):
         time_operations(robot, [])
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    v0=st.floats(0, 50),
+    length=st.floats(1e-4, 100),
+    acc=st.floats(10, 3000),
+    jerk=st.floats(100, 30000),
+    vmax=st.floats(0, 100),
+)
+def test_reach_is_feasible_and_nearly_maximal(v0, length, acc, jerk, vmax):
+    """The fastest speed reachable within a length: checked against the distance formula."""
+    from hrsa_cam.timing import _reach
+
+    vmax = max(vmax, v0)
+    v = _reach(v0, length, acc, jerk, vmax)
+    assert v0 <= v <= vmax
+    assert scurve_distance(v0, v, acc, jerk) <= length
+    if v < vmax:
+        assert scurve_distance(v0, v + 1e-6 * (1 + v), acc, jerk) > length
