@@ -9,7 +9,10 @@ which **every** point
   cutting points; for inspection, the aim angle (tool axis to the target) and the standoff
   range;
 - stays within the joint limits;
-- keeps the arm's body clear of the confinement (``Confinement.body_clearance``).
+- keeps the arm's body clear of the confinement (``Confinement.body_clearance``), at the point
+  and along the rest-to-rest move that arrives at it (approach, retract, link and inspection
+  moves are straight lines in bending-vector space in the time law; they are sampled there).
+  The move from one operation to the next is not checked here.
 
 Fewer moving sections is stiffer; the held sections come from the operation's ``hold_deg``.
 
@@ -29,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import ik
+from . import kinematics as kin
 from . import toolpath as tp_mod
 from .exceptions import InputError
 from .job import Job, Tolerances
@@ -66,6 +70,11 @@ UNDERACTUATED_WEIGHTS: tuple[tuple[float, float] | None, ...] = (
 #: Bend of the alternative starting poses tried when the default branch collides, rad.
 ALT_START_BEND_RAD: float = 0.35
 
+#: Spacing bound of the clearance samples along point-to-point moves, mm of body travel, and
+#: the most samples per move.
+MOVE_SAMPLE_MM: float = 5.0
+MOVE_SAMPLES_MAX: int = 24
+
 #: Slack on the joint-limit test, rad: the solver returns joints inside the limits, but a limit
 #: written in degrees converts to radians with a rounding error.
 LIMIT_SLACK_RAD: float = 1e-12
@@ -84,7 +93,9 @@ class OperationPlan:
         position_error: ``(N,)`` mm: tip to target; for inspect, the target's distance from the
             tool-axis line.
         axis_error: ``(N,)`` rad: tool axis to target axis; for inspect, the aim angle.
-        clearance: ``(N,)`` mm, body clearance (``>= 0`` is clear; ``inf`` with no keep-outs).
+        clearance: ``(N,)`` mm, body clearance (``>= 0`` is clear; ``inf`` with no keep-outs),
+            at the point and along the point-to-point move that arrives at it (approach,
+            retract, link, inspection moves: straight lines in bending-vector space).
         ok: ``(N,)`` bool: within tolerance, in limits and clear.
         rejected: per strategy tried and rejected, counts ``{reason: points}`` (:data:`REASONS`).
         tolerances: the operation's tolerances (job values with its overrides).
@@ -256,7 +267,49 @@ def _finish(tp, q, F, pos, ax, standoff, far, off, job: Job, dof: int) -> _Attem
         ).clearance
     collide = need & ~(clearance >= 0.0)
     reason[collide] = REASONS.index("collision")
+    move = _move_clearance(tp, q, reason, job)
+    clearance = np.fmin(clearance, move)
+    reason[(reason < 0) & (move < 0)] = REASONS.index("collision")
     return _Attempt(dof, q, F, pos, ax, standoff, clearance, reason)
+
+
+def _move_clearance(tp: ToolPath, q: np.ndarray, reason: np.ndarray, job: Job) -> np.ndarray:
+    """Body clearance along the point-to-point moves, charged to the point each move reaches.
+
+    Approach, retract, link and inspection moves run on straight lines in bending-vector
+    coordinates (the time law's rest-to-rest moves), so their clearance is sampled on that line,
+    about every ``MOVE_SAMPLE_MM`` of tip travel bound. Moves within a cutting pass follow the
+    cut points and are not moves in this sense. Only moves whose two ends passed every other
+    check are sampled. Returns ``(N,)`` mm, ``+inf`` where no move arrives or nothing was
+    sampled.
+    """
+    out = np.full(len(q), np.inf)
+    if len(q) < 2 or not job.confinement.keep_outs:
+        return out
+    kinds, passes = tp.kinds, tp.passes
+    cut = kinds == PointKind.CUT
+    within_pass = cut[:-1] & cut[1:] & (passes[:-1] == passes[1:])
+    ends_ok = (reason[:-1] < 0) & (reason[1:] < 0)
+    moves = np.flatnonzero(~within_pass & ends_ok)
+    if len(moves) == 0:
+        return out
+    w = kin.to_bending_vector(q)
+    dw = w[moves + 1] - w[moves]
+    # A bending-vector step of d rad moves no point of the body more than d * total length.
+    travel = np.abs(dw).sum(axis=1) * float(job.robot.lengths.sum())
+    n = np.clip(np.ceil(travel / MOVE_SAMPLE_MM), 1, MOVE_SAMPLES_MAX).astype(int)
+    which = np.repeat(np.arange(len(moves)), n)
+    k = np.arange(len(which)) - np.repeat(np.cumsum(n) - n, n)
+    t = (k + 1) / (n[which] + 1)
+    ws = w[moves][which] + t[:, None] * dw[which]
+    qs = kin.from_bending_vector(ws, reference=q[moves][which])
+    # The tool may touch where the move starts or ends on the surface.
+    touch = tp.touching[moves][which] | tp.touching[moves + 1][which]
+    c = job.confinement.body_clearance(job.robot, qs, touch).clearance
+    worst = np.full(len(moves), np.inf)
+    np.minimum.at(worst, which, c)
+    out[moves + 1] = worst
+    return out
 
 
 def _fill_clearance(att: _Attempt, tp: ToolPath, job: Job) -> np.ndarray:

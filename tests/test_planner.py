@@ -287,3 +287,29 @@ def test_inspect_on_the_idler_riser_in_inches(tmp_path):
     assert np.array_equal(op.ok, independent_check(job, op) & (op.clearance >= 0))
     assert plan.within_tolerance, (op.rejected, op.standoff)
     assert op.strategy_dof in (2, 4, 6)
+
+
+def test_a_link_move_through_a_keep_out_is_caught(tmp_path):
+    # Two stations, section 3 bent one way, then the other: both poses are clear, but the
+    # straight move between them in bending-vector space swings the tip through z = 300,
+    # where a small box sits.
+    q = np.zeros((2, 6))
+    q[:, 5] = [0.8, -0.8]
+    T = kin.forward(q)
+    tp = ToolPath(
+        positions=T[:, :3, 3].copy(),
+        axes=T[:, :3, 2].copy(),
+        kinds=np.zeros(2, np.int8),
+        passes=np.arange(2, dtype=np.int32),
+        normals=np.zeros((2, 3)),
+        touching=np.zeros(2, bool),
+        axis_tol=np.full(2, np.radians(0.1)),
+    )
+    box = {"type": "box", "center_mm": [0, 0, 300], "size_mm": [10, 10, 10]}
+    job = _free_space_job(tmp_path, [box], max_dof=2)
+    op = planner.plan_operation(job, job.operations[0], toolpath=tp)
+    direct = job.confinement.body_clearance(job.robot, op.q, tp.touching).clearance
+    assert np.all(direct >= 0)  # each pose on its own is clear
+    assert op.ok.tolist() == [True, False]  # the move into the second is not
+    assert op.reason[1] == planner.REASONS.index("collision") and op.clearance[1] < 0
+    assert op.clearance[0] == pytest.approx(direct[0])
