@@ -561,6 +561,20 @@ def _table(key: tuple) -> tuple[np.ndarray, cKDTree]:
     return wf, cKDTree(_features(T, task, float(np.mean(L))))
 
 
+_TABLE_JACOBIANS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _table_jacobians(prob: _Problem, key: tuple, table_w: np.ndarray):
+    """Frames and weighted task Jacobians of the (6-DoF) table, cached per robot and task."""
+    full = (*key, prob.weights)
+    if full not in _TABLE_JACOBIANS:
+        if len(_TABLE_JACOBIANS) > 16:
+            _TABLE_JACOBIANS.clear()
+        F = prob.frame(table_w)
+        _TABLE_JACOBIANS[full] = (F, prob.jacobian(table_w, F, np.zeros(len(table_w), int)))
+    return _TABLE_JACOBIANS[full]
+
+
 def _chain(wf: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     """Product of the section transforms of bending vectors ``(k, 2 j)`` with ``j`` lengths."""
     T = np.broadcast_to(np.eye(4), (len(wf), 4, 4))
@@ -596,6 +610,7 @@ def _cold_starts(prob: _Problem) -> list[Start]:
             def start(idx: np.ndarray) -> np.ndarray:
                 if j == 0:
                     _, nn = tree.query(_features(rel[idx], prob.task, scale), k=1, **_QUERY)
+                    cache["first"] = nn
                     return table_w[nn]
                 if "nn" not in cache:
                     # The further neighbours are only wanted for the few the first missed.
@@ -607,7 +622,17 @@ def _cold_starts(prob: _Problem) -> list[Start]:
 
             return start
 
-        starts.append(neighbour(0))
+        first = neighbour(0)
+        if prob.n == 6 and prob.task in ("pose", "axis", "position"):
+            # With no held section the table's configurations are in the base frame: their
+            # frames and task Jacobians, computed once, spare the first evaluation of both.
+            def pre(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                F_tab, J_tab = _table_jacobians(prob, key, table_w)
+                nn = cache["first"]
+                return F_tab[nn], J_tab[nn]
+
+            first.pre = pre  # type: ignore[attr-defined]
+        starts.append(first)
     Tee = rel @ np.linalg.inv(prob.tool)
     if prob.task in ("pose", "axis"):
         axis = Tee[:, :3, 2] if prob.task == "pose" else rel[:, :3, 2]
@@ -676,6 +701,8 @@ def _lm(
     idx: np.ndarray,
     max_iter: int,
     native: bool = False,
+    F0: np.ndarray | None = None,
+    J0: np.ndarray | None = None,
 ):
     """Batched Levenberg-Marquardt from starts ``w0 (k, n)`` for targets ``idx (k,)``.
 
@@ -686,7 +713,7 @@ def _lm(
     k, n = w0.shape
     m = prob.m
     w = prob.project(np.array(w0, dtype=float)) if native else prob.from_w(w0)
-    F = prob.frame(w)
+    F = prob.frame(w) if F0 is None else np.array(F0)
     r, pos, ang = prob.residual(F, idx)
     cost = np.sum(r * r, axis=-1)
     conv = prob.converged(pos, ang)
@@ -694,9 +721,12 @@ def _lm(
     iters = np.zeros(k, np.int32)
     lam = np.full(k, _LAMBDA0)
     act = np.flatnonzero(~conv)
-    J = np.empty((k, m, n))
-    if act.size:
-        J[act] = prob.jacobian(w[act], F[act], idx[act])
+    if J0 is not None:
+        J = np.array(J0)
+    else:
+        J = np.empty((k, m, n))
+        if act.size:
+            J[act] = prob.jacobian(w[act], F[act], idx[act])
     radius = _disc_radius(prob.limits, prob.free) if prob.coords == "w" else None
     # Relative cost decrease of an accepted step below which the fit counts as stationary. A
     # best fit with a residual converges only linearly, so an over-determined task stops
@@ -832,7 +862,9 @@ def _multistart(
         for b0 in range(0, todo.size, per):
             blk = todo[b0 : b0 + per]
             x0 = np.concatenate([np.array(st(blk), dtype=float) for st in group])
-            w, c, cv, sta, it = _lm(prob, x0, np.tile(blk, len(group)), n_it)
+            pre = getattr(group[0], "pre", None) if len(group) == 1 else None
+            F0, J0 = pre(blk) if pre is not None else (None, None)
+            w, c, cv, sta, it = _lm(prob, x0, np.tile(blk, len(group)), n_it, F0=F0, J0=J0)
             S = len(group)
             w, c = w.reshape(S, len(blk), -1), c.reshape(S, len(blk))
             cv, sta, it = cv.reshape(S, -1), sta.reshape(S, -1), it.reshape(S, -1)
