@@ -34,6 +34,7 @@ from .constants import (
     DEFAULT_LENGTHS_MM,
     DEFAULT_VEL_LIMIT,
     JOINT_LIMIT_RAD,
+    JOINT_NAMES,
 )
 from .exceptions import InputError, JobError, MeshError
 from .mesh import load_mesh, watertight_warning
@@ -408,6 +409,10 @@ class InspectSpec(_Operation):
 
     @model_validator(mode="after")
     def _range(self) -> InspectSpec:
+        if self.axis.lead_deg or self.axis.tilt_deg:
+            raise ValueError(
+                "lead_deg and tilt_deg do not apply to inspect (the aim sets the axis)"
+            )
         lo, hi = self.standoff_range_mm
         if lo >= hi:
             raise ValueError(f"standoff_range_mm must be [lo, hi] with lo < hi, got [{lo}, {hi}]")
@@ -863,6 +868,20 @@ def load_job(path: str | os.PathLike) -> Job:
         robot = _robot(spec.robot)
     except InputError as exc:
         raise JobError(str(exc), file=file, key="robot", line=_line(root, ["robot"])) from None
+    lo, hi = np.degrees(robot.joint_limits[:, 0]), np.degrees(robot.joint_limits[:, 1])
+    for i, op in enumerate(spec.operations):
+        hold = np.asarray(op.hold_deg, dtype=float)
+        bad = np.flatnonzero((hold < lo - 1e-9) | (hold > hi + 1e-9))
+        if len(bad):
+            k = int(bad[0])
+            loc = ["operations", i, "hold_deg"]
+            raise JobError(
+                f"{JOINT_NAMES[k]} = {hold[k]:g} deg is outside its limits "
+                f"[{lo[k]:g}, {hi[k]:g}] deg",
+                file=file,
+                key=".".join(map(str, loc)),
+                line=_line(root, loc),
+            )
     confinement = _confinement(spec, part, base_dir, file, root, warn)
     return Job(
         name=spec.name,

@@ -244,3 +244,30 @@ def test_schema_forbids_unknown_keys_and_covers_every_example():
 
     for p in EXAMPLES:
         assert set(keys(yaml.safe_load(p.read_text()))) <= known, p.name
+
+
+def test_hold_outside_the_joint_limits(box_dir: Path):
+    text = MINIMAL.replace(
+        "    type: raster", "    type: raster\n    hold_deg: [0, 0, 0, 95, 0, 0]"
+    ).replace("part:", "robot:\n  joint_limits_deg: {qd: [-90, 90], qb: [-80, 80]}\npart:")
+    e = error_of(write(box_dir, text))
+    assert e.key == "operations.0.hold_deg" and "qb2" in str(e) and "95" in str(e)
+
+
+def test_inspect_rejects_lead(box_dir: Path):
+    text = MINIMAL.replace(
+        """    type: raster
+    region:
+      center_mm: [0, 0, -50]
+      size_mm: [10, 10]
+    stepover_mm: 2
+    sample_interval_mm: 1
+""",
+        """    type: inspect
+    targets_mm: [[0, 0, -5]]
+    standoff_range_mm: [10, 20]
+    axis: {lead_deg: 5}
+""",
+    )
+    e = error_of(write(box_dir, text))
+    assert e.key == "operations.0" and "lead_deg" in str(e)
