@@ -416,7 +416,8 @@ def verify_program(
 def _clearance(
     program: Program, job: Any, q: np.ndarray, w: np.ndarray, found: list, worst: dict
 ) -> str:
-    """Body clearance at the blocks and at the midpoints between them (linear in ``w``)."""
+    """Body clearance at the blocks and at the midpoints between them (linear in ``w``), where
+    the blocks' own clearance does not already rule a violation out."""
     conf = getattr(job, "confinement", None)
     if conf is None or not hasattr(conf, "body_clearance"):
         return "the job has no confinement with body_clearance: not checked"
@@ -445,24 +446,41 @@ def _clearance(
     prev_end = np.maximum.accumulate(np.where(~move, idx, 0))
     next_end = np.minimum.accumulate(np.where(~move, idx, len(q) - 1)[::-1])[::-1]
     touching = cut | (move & (cut[prev_end] | cut[next_end]))
-    mid_w = 0.5 * (w[1:] + w[:-1])
-    q_all = np.concatenate([q, kin.from_bending_vector(mid_w)])
-    touch_all = np.concatenate([touching, touching[1:] & touching[:-1]])
-    res = conf.body_clearance(pr, q_all, touching=touch_all)
-    c = res.clearance
     m = len(q)
+    at_blocks = conf.body_clearance(pr, q, touching=touching)
+    # Between two blocks no body point moves further than (arm length) x (sum over sections of
+    # |delta w_k|) from either end (a section's rotation changes by at most |delta w_k|, and
+    # every body point is within the arm length of the section it rides on); half of that to the
+    # midpoint. A midpoint whose ends clear the margin by more than that (less the clearance
+    # tolerance) cannot be inside it: only the others are computed.
+    dw = np.linalg.norm(np.diff(w, axis=0).reshape(-1, 3, 2), axis=2).sum(axis=1)
+    reach = 0.5 * float(pr.lengths.sum()) * dw
+    c_end = np.minimum(at_blocks.clearance[1:], at_blocks.clearance[:-1])
+    same_touch = touching[1:] == touching[:-1]
+    need = ~(same_touch & (c_end - at_blocks.tolerance_mm > reach))
+    mid = np.flatnonzero(need)
+    if len(mid):
+        mid_w = 0.5 * (w[mid + 1] + w[mid])
+        between = conf.body_clearance(
+            pr, kin.from_bending_vector(mid_w), touching=touching[mid + 1] & touching[mid]
+        )
+        c_mid, sec_mid = between.clearance, between.section
+    else:
+        c_mid, sec_mid = np.zeros(0), np.zeros(0, int)
+    c = np.concatenate([at_blocks.clearance, c_mid])
+    section = np.concatenate([at_blocks.section, sec_mid])
+    owner = np.concatenate([np.arange(m), mid + 1])
     bad = np.flatnonzero(c < 0)
     for k in bad:
-        blk = k if k < m else k - m + 1
         where = "at this block" if k < m else "between this block and the one before"
         found.append(
             Issue(
-                int(b.line[blk]) if len(b.line) else last,
+                int(b.line[owner[k]]) if len(b.line) else last,
                 "clearance",
                 f"arm body {_fmt(-c[k])} mm inside the keep-out margin {where} "
-                f"(section {int(res.section[k]) + 1})",
+                f"(section {int(section[k]) + 1})",
             )
         )
     finite = c[np.isfinite(c)]
     worst["clearance"] = (float(finite.min()) if len(finite) else None, 0.0, "mm")
-    return f"{len(q_all)} configurations checked"
+    return f"{m} blocks and {len(mid)} of {m - 1} midpoints computed"
