@@ -195,3 +195,28 @@ def test_standoff_outside_the_range_is_caught(tmp_path):
     edited = lines[k].replace("sr=20.000000,60.000000", "sr=40.000000,60.000000")
     report = verify_program(parse_program(reseal([*lines[:k], edited, *lines[k + 1 :]])))
     assert any("standoff" in v.message for v in report.violations if v.line == k + 1)
+
+
+def test_clearance_with_a_job(program):
+    """A keep-out box put where a move passes is found at that move's block; one far away is not;
+    a job with another SHA-256 is named."""
+    from types import SimpleNamespace
+
+    from hrsa_cam.confinement import Box, Confinement
+
+    prog = parse_program(program.read_text())
+    b = prog.blocks
+    k = int(np.flatnonzero(b.kind == "M")[len(np.flatnonzero(b.kind == "M")) // 2])
+    tip = prog.robot.tool_pose(b.q[k])[:3, 3]
+    sha = prog.header["job.sha256"]
+
+    def job(center, sha256=sha):
+        conf = Confinement(keep_outs=(Box.from_bounds(center - 1.0, center + 1.0),))
+        return SimpleNamespace(confinement=conf, robot=prog.robot, sha256=sha256)
+
+    report = verify_program(prog, job(tip))
+    assert "clearance" in checks_at(report, int(b.line[k]))
+    far = verify_program(prog, job(tip + 5000.0))
+    assert far.ok, far.violations[:3]
+    other = verify_program(prog, job(tip + 5000.0, sha256="00" * 32))
+    assert any("not the one" in v.message for v in other.violations)
