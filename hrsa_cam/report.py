@@ -142,8 +142,8 @@ def summary(plan: Plan) -> dict[str, Any]:
                 "strategy_dof": op.strategy_dof,
                 "points": n,
                 "served": int(np.count_nonzero(op.ok)),
-                "max_position_error_mm": _num(op.position_error.max()) if n else 0.0,
-                "max_axis_error_deg": _num(math.degrees(op.axis_error.max())) if n else 0.0,
+                "max_position_error_mm": _num(op.position_error.max(), 9) if n else 0.0,
+                "max_axis_error_deg": _num(math.degrees(op.axis_error.max()), 9) if n else 0.0,
                 "min_clearance_mm": _num(op.clearance.min(), 3) if n else None,
                 "rejected": {str(d): dict(c) for d, c in sorted(op.rejected.items())},
                 "tolerances": {

@@ -25,6 +25,9 @@ from typing import Any
 
 import numpy as np
 import trimesh
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from .exceptions import InputError
 from .mesh import surface_normals
@@ -300,8 +303,11 @@ def raster(op: Any, job: Any) -> ToolPath:
     center = np.asarray(reg.center_mm, dtype=float)
     grid = center + S[..., None] * u + off[..., None] * v
     # Start every ray outside the part's bounding sphere so the first hit is the outer skin.
-    back = float(np.linalg.norm(center - mesh.bounding_sphere.primitive.center)) + float(
-        mesh.bounding_sphere.primitive.radius
+    sphere = mesh.bounding_sphere.primitive
+    back = (
+        float(np.linalg.norm(center - sphere.center))
+        + float(sphere.radius)
+        + math.hypot(length / 2, width / 2)
     )
     origins = grid.reshape(-1, 3) - (back + 1.0) * d
     dirs = np.broadcast_to(d, origins.shape)
@@ -338,8 +344,13 @@ def _chain_segments(segments: np.ndarray) -> list[np.ndarray]:
     """
     pts = segments.reshape(-1, 3)
     scale = max(float(np.ptp(pts, axis=0).max()), 1e-9)
-    key = np.round(pts / (scale * 1e-9)).astype(np.int64)
-    _, vid = np.unique(key, axis=0, return_inverse=True)
+    # Endpoints within a tolerance are one vertex: pairs from a KD-tree, joined transitively
+    # (rounding to a grid would split pairs that straddle a grid line).
+    pairs = cKDTree(pts).query_pairs(r=scale * 1e-9, output_type="ndarray")
+    graph = coo_matrix(
+        (np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(pts), len(pts))
+    )
+    _, vid = connected_components(graph, directed=False)
     vid = vid.reshape(-1, 2)
     ok = vid[:, 0] != vid[:, 1]
     n_v = int(vid.max()) + 1
