@@ -414,28 +414,62 @@ class _Problem:
             lever = F[:, :3, 3] - kin_tip(F, self.tool)  # tool tip relative to the EE origin
             # v_tool = v_ee + omega x lever = v_ee - lever x omega
             Jv = Jv - np.cross(lever[:, :, None], Jw, axisa=1, axisb=1, axisc=1)
+        R = F[:, :3, :3]
+        # Pose and axis: the rotation rows are the residual's derivative at the solution
+        # (the turn omega itself). That is a better model far from it than the exact derivative
+        # (with the inverse SO(3) Jacobian factor): on 10,000 cold 6-DoF targets it took 7%
+        # (pose) and 28% (axis) fewer iterations.
         if self.task == "pose":
             return np.concatenate([wp * Jv, wa * Jw], axis=1)
+        if self.task == "position":
+            return wp * Jv
         if self.task == "axis":
-            x, y = F[:, :3, 0], F[:, :3, 1]
+            x, y = R[:, :, 0], R[:, :, 1]
             jx = np.einsum("ki,kin->kn", x, Jw)[:, None]
             jy = np.einsum("ki,kin->kn", y, Jw)[:, None]
             return np.concatenate([wp * Jv, wa * jx, wa * jy], axis=1)
-        if self.task == "position":
-            return wp * Jv
-        x, y = F[:, :3, 0], F[:, :3, 1]
+        # Aim needs the exact derivative: the first-order one, valid near the solution only,
+        # gives no descent from a start that looks away from the point (17% of cold starts).
+        # Aim: r = f(theta) (-a_y, a_x) with a = R^T d/|d| the point's direction in the tool
+        # frame, theta its angle from z and f = theta / sin(theta) (the rotation vector that
+        # turns z onto it, in tool x-y). Its derivative: da = R^T ([d^] omega - P v / |d|)
+        # with P = I - d^ d^T; see :func:`_direction_rows` for the rest.
         d = self.targets[idx, :3, 3] - F[:, :3, 3]
-        inv = 1.0 / np.maximum(np.linalg.norm(d, axis=-1), 1e-9)[:, None]
-        # Turning the tool by omega turns the axis; moving the tip by v turns the direction
-        # of the point by -(z x v)/|d| (to first order near the solution).
-        jx = np.einsum("ki,kin->kn", x, Jw) - inv * np.einsum("ki,kin->kn", y, Jv)
-        jy = np.einsum("ki,kin->kn", y, Jw) + inv * np.einsum("ki,kin->kn", x, Jv)
-        return wa * np.stack([jx, jy], axis=1)
+        dist = np.maximum(np.linalg.norm(d, axis=-1), 1e-12)
+        dh = d / dist[:, None]
+        cross = np.cross(dh[:, :, None], Jw, axisa=1, axisb=1, axisc=1)
+        proj = Jv - dh[:, :, None] * np.einsum("ki,kin->kn", dh, Jv)[:, None, :]
+        A = np.swapaxes(R, -1, -2) @ (cross - proj / dist[:, None, None])
+        return wa * _direction_rows(R, dh, A)
 
     def converged(self, pos: np.ndarray, ang: np.ndarray) -> np.ndarray:
         if self.task == "position":
             return pos <= self.inner_pos
         return (pos <= self.inner_pos) & (ang <= self.inner_ang)
+
+
+def _direction_rows(R: np.ndarray, dh: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """Rows ``(k, 2, n)`` of ``-d r`` for ``r = f(theta) (-a_y, a_x)``, ``a = R^T dh``,
+    given ``A = da/dw (k, 3, n)``: ``df = g (a_z (a_x da_x + a_y da_y) - s^2 da_z)`` with
+    ``s = sin(theta)``, ``g = f'(theta) / s = (sin - theta cos) / sin^3`` (1/3 at 0)."""
+    a = np.einsum("kji,kj->ki", R, dh)
+    sn = np.hypot(a[:, 0], a[:, 1])
+    theta = np.arctan2(sn, a[:, 2])
+    # Pointing away (theta ~ pi) the map is singular: bound the factors there.
+    f = np.where(theta < np.pi / 2, 1.0 / np.sinc(theta / np.pi), theta / np.maximum(sn, 1e-3))
+    small = theta < 1e-2
+    th_s = np.where(small, 1.0, theta)
+    g = np.where(
+        small,
+        1.0 / 3.0 + (2.0 / 15.0) * theta**2,
+        (np.sin(th_s) - th_s * np.cos(th_s)) / np.maximum(np.sin(th_s), 1e-3) ** 3,
+    )
+    df = (g * a[:, 2])[:, None] * (a[:, 0, None] * A[:, 0] + a[:, 1, None] * A[:, 1]) - (g * sn**2)[
+        :, None
+    ] * A[:, 2]
+    j1 = df * a[:, 1, None] + f[:, None] * A[:, 1]
+    j2 = -df * a[:, 0, None] - f[:, None] * A[:, 0]
+    return np.stack([j1, j2], axis=1)
 
 
 def kin_tip(F: np.ndarray, tool: np.ndarray) -> np.ndarray:
