@@ -70,6 +70,14 @@ UNDERACTUATED_WEIGHTS: tuple[tuple[float, float] | None, ...] = (
 #: Bend of the alternative starting poses tried when the default branch collides, rad.
 ALT_START_BEND_RAD: float = 0.35
 
+#: Above this many points, a strategy that is not the last candidate is first tried on a
+#: screen of this many (in :data:`SCREEN_WINDOWS` runs of consecutive points). If any of them
+#: is unreachable, out of tolerance or off limits, the strategy cannot serve every point and is
+#: rejected with the screen's counts (``checked`` says how many points were solved); otherwise
+#: the whole path is solved. It spares a 10,000-point raster two hopeless full solves.
+SCREEN_POINTS: int = 256
+SCREEN_WINDOWS: int = 8
+
 #: Spacing bound of the clearance samples along point-to-point moves, mm of body travel, and
 #: the most samples per move.
 MOVE_SAMPLE_MM: float = 5.0
@@ -97,7 +105,8 @@ class OperationPlan:
             at the point and along the point-to-point move that arrives at it (approach,
             retract, link, inspection moves: straight lines in bending-vector space).
         ok: ``(N,)`` bool: within tolerance, in limits and clear.
-        rejected: per strategy tried and rejected, counts ``{reason: points}`` (:data:`REASONS`).
+        rejected: per strategy tried and rejected, counts ``{reason: points}`` (:data:`REASONS`)
+            and ``checked``: the points solved (all, or a screen of :data:`SCREEN_POINTS`).
         tolerances: the operation's tolerances (job values with its overrides).
         standoff: ``(N,)`` mm along the tool axis to the target for inspect points, NaN else.
         reason: ``(N,)`` index into :data:`REASONS` of each point's first failure, -1 if ok.
@@ -155,7 +164,9 @@ class _Attempt:
         return self.reason < 0
 
     def counts(self) -> dict[str, int]:
-        return {r: int(np.count_nonzero(self.reason == i)) for i, r in enumerate(REASONS)}
+        out = {r: int(np.count_nonzero(self.reason == i)) for i, r in enumerate(REASONS)}
+        out["checked"] = len(self.reason)
+        return out
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -425,6 +436,28 @@ def _avoid_collisions(att: _Attempt, tp: ToolPath, op, job: Job, tol: Tolerances
     return best
 
 
+def _screen_indices(n: int) -> np.ndarray:
+    """:data:`SCREEN_WINDOWS` evenly spread runs of consecutive points, :data:`SCREEN_POINTS`
+    in all: dense enough that a path solve over them behaves as over the whole path."""
+    size = SCREEN_POINTS // SCREEN_WINDOWS
+    starts = np.round(np.linspace(0, n - size, SCREEN_WINDOWS)).astype(int)
+    return np.unique((starts[:, None] + np.arange(size)).ravel())
+
+
+def _subpath(tp: ToolPath, idx: np.ndarray) -> ToolPath:
+    """The points ``idx`` of a tool path, as a tool path."""
+    return ToolPath(
+        positions=tp.positions[idx],
+        axes=tp.axes[idx],
+        kinds=tp.kinds[idx],
+        passes=tp.passes[idx],
+        normals=tp.normals[idx],
+        touching=tp.touching[idx],
+        axis_tol=tp.axis_tol[idx],
+        standoff_range=None if tp.standoff_range is None else tp.standoff_range[idx],
+    )
+
+
 def _strategies(op, job: Job) -> tuple[int, ...]:
     cap = job.max_dof
     if op.strategy == "auto":
@@ -452,20 +485,30 @@ def plan_operation(
     tried: list[_Attempt] = []
     chosen: _Attempt | None = None
     dofs = _strategies(op, job)
+    full: list[_Attempt] = []
     for k, dof in enumerate(dofs):
         if progress is not None:
             progress(done + k, total, f"{op.name}: {dof} DoF")
+        if k < len(dofs) - 1 and len(tp) > SCREEN_POINTS:
+            screen = _attempt(_subpath(tp, _screen_indices(len(tp))), op, job, tol, dof)
+            # Collisions on the screen may come from joining the windows; only the other
+            # reasons reject a strategy without the full solve.
+            if np.any((screen.reason >= 0) & (screen.reason != REASONS.index("collision"))):
+                tried.append(screen)
+                continue
         att = _attempt(tp, op, job, tol, dof)
         att = _avoid_collisions(att, tp, op, job, tol)
         tried.append(att)
+        full.append(att)
         if np.all(att.ok):
             chosen = att
             break
     if progress is not None:
         progress(done + len(dofs), total, f"{op.name}: done")
     if chosen is None:
-        # Best effort: most points served, the higher DoF on a tie.
-        best = max(tried, key=lambda a: (int(np.count_nonzero(a.ok)), a.dof))
+        # Best effort: most points served, the higher DoF on a tie. The last strategy is
+        # never screened, so there is always a full attempt.
+        best = max(full, key=lambda a: (int(np.count_nonzero(a.ok)), a.dof))
     else:
         best = chosen
     rejected = {a.dof: a.counts() for a in tried if a is not chosen}

@@ -63,8 +63,9 @@ def test_example_jobs_plan_within_tolerance(example_plans, name):
         lower = [d for d in (2, 4, 6) if d < op.strategy_dof and d <= job.max_dof]
         assert sorted(op.rejected) == lower
         for counts in op.rejected.values():
-            assert set(counts) == set(planner.REASONS)
-            assert 0 < sum(counts.values()) <= len(op.toolpath)
+            assert set(counts) == {*planner.REASONS, "checked"}
+            assert 0 < sum(counts[r] for r in planner.REASONS) <= counts["checked"]
+            assert counts["checked"] == len(op.toolpath)  # small jobs: no screening
 
 
 def test_examples_use_all_three_strategies():
@@ -203,7 +204,7 @@ def test_unreachable_spot_is_listed(tmp_path):
     assert not plan.within_tolerance
     assert plan.unserved == [("spot", 0), ("spot", 1), ("spot", 2)]
     op = plan.operations[0]
-    assert all(c["unreachable"] == 3 for c in op.rejected.values())
+    assert all(c["unreachable"] == 3 == c["checked"] for c in op.rejected.values())
     assert op.position_error.min() > 400  # 800 mm away, the arm is 300 long
 
 
@@ -313,3 +314,35 @@ def test_a_link_move_through_a_keep_out_is_caught(tmp_path):
     assert op.ok.tolist() == [True, False]  # the move into the second is not
     assert op.reason[1] == planner.REASONS.index("collision") and op.clearance[1] < 0
     assert op.clearance[0] == pytest.approx(direct[0])
+
+
+def test_large_paths_screen_lower_strategies(tmp_path):
+    spec = yaml.safe_load((ROOT / "jobs" / "fig8_line.yaml").read_text())
+    spec["operations"][0]["sample_interval_mm"] = 0.1  # 301 points
+    p = tmp_path / "fine.yaml"
+    p.write_text(yaml.safe_dump(spec))
+    job = load_job(p)
+    op = planner.plan_job(job).operations[0]
+    assert len(op.toolpath) == 301 and op.strategy_dof == 6
+    for dof in (2, 4):
+        assert op.rejected[dof]["checked"] == planner.SCREEN_POINTS
+    assert np.all(independent_check(job, op))
+
+
+def test_screening_does_not_reject_a_strategy_that_serves(tmp_path):
+    job = _free_space_job(tmp_path, [])
+    q = np.zeros((300, 6))
+    q[:, 4] = np.linspace(-0.6, 0.6, 300)
+    q[:, 5] = 0.7
+    T = kin.forward(q)
+    tp = ToolPath(
+        positions=T[:, :3, 3].copy(),
+        axes=T[:, :3, 2].copy(),
+        kinds=np.zeros(300, np.int8),
+        passes=np.zeros(300, np.int32),
+        normals=np.zeros((300, 3)),
+        touching=np.zeros(300, bool),
+        axis_tol=np.full(300, np.radians(0.1)),
+    )
+    op = planner.plan_operation(job, job.operations[0], toolpath=tp)
+    assert op.strategy_dof == 2 and np.all(independent_check(job, op))
