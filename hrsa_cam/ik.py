@@ -61,10 +61,12 @@ RESTART_RNG_SEED: int = 20240603
 #: Internal stopping point as a fraction of the user tolerance: the iteration runs on until
 #: the errors are this far inside the tolerance, so that the independent FK check has margin.
 _INNER_FRACTION = 1e-3
-#: A straight step of the arm toward the axis-task / aim seed: the fraction of the target
-#: tip distance used to place a virtual "bend point" (see :func:`_cold_seeds`).
+#: Levenberg-Marquardt damping: initial value (relative to the mean diagonal of the normal
+#: matrix), the factor it falls by after an accepted step, and the value that declares a
+#: target stationary (no step of any length lowers its error).
 _LAMBDA0 = 1e-3
 _LAMBDA_DOWN = 10.0
+_LAMBDA_MAX = 1e7
 #: Null-space steps toward the seed for redundant tasks (see :func:`_settle`).
 _SETTLE_STEPS = 4
 #: Deviation from the neighbours' midpoint below which a path point is never re-solved, rad.
@@ -73,7 +75,6 @@ _GLITCH_RAD = 1e-5
 _GROUP_ROWS = 60000
 #: Iterations given to each deterministic start before moving on to the next.
 _FIRST_ITER = 16
-_LAMBDA_MAX = 1e7
 
 
 class IKStatus(IntEnum):
@@ -411,7 +412,7 @@ class _Problem:
         Jv, Jw = J[:, :3], J[:, 3:]
         wp, wa = self.weights
         if np.any(self.tool[:3, 3] != 0):
-            lever = F[:, :3, 3] - kin_tip(F, self.tool)  # tool tip relative to the EE origin
+            lever = F[:, :3, 3] - _ee_origin(F, self.tool)  # tool tip relative to the EE origin
             # v_tool = v_ee + omega x lever = v_ee - lever x omega
             Jv = Jv - np.cross(lever[:, :, None], Jw, axisa=1, axisb=1, axisc=1)
         R = F[:, :3, :3]
@@ -472,7 +473,7 @@ def _direction_rows(R: np.ndarray, dh: np.ndarray, A: np.ndarray) -> np.ndarray:
     return np.stack([j1, j2], axis=1)
 
 
-def kin_tip(F: np.ndarray, tool: np.ndarray) -> np.ndarray:
+def _ee_origin(F: np.ndarray, tool: np.ndarray) -> np.ndarray:
     """EE origin from tool frames ``F (k, 4, 4)``: ``F @ inv(tool)`` translation."""
     Rt, pt = tool[:3, :3], tool[:3, 3]
     # EE origin = p_F - R_ee pt, with R_ee = R_F Rt^T.
@@ -683,7 +684,16 @@ def _cold_starts(prob: _Problem) -> list[Start]:
     axis2 = np.stack(
         [np.sin(theta) * np.cos(delta), np.sin(theta) * np.sin(delta), np.cos(theta)], -1
     )
-    starts.append(lambda idx: _bend_equal(axis2[idx], nsec))
+
+    def arc(idx: np.ndarray) -> np.ndarray:
+        return _bend_equal(axis2[idx], nsec)
+
+    if nsec == 1 and prob.task != "aim":
+        # One free section: the arc through the position is the exact closed form on the
+        # section's reachable set, so it goes first.
+        starts.insert(0, arc)
+    else:
+        starts.append(arc)
     if prob.task != "aim":
         starts.extend(neighbour(j) for j in range(1, _TABLE_NEIGHBOURS))
     return starts
