@@ -740,8 +740,14 @@ def parse_program(text: str, file: str | None = None) -> Program:
         )
         tolerances = {k: float(get(f"tolerance.{k}", 1)[0]) for k in ("position_mm", "axis_rad")}
         tolerances["path_mm"] = float(get("tolerance.path_mm", 1)[0])
-        for key in ("blocks", "cycle_time_s", "feed_limited_time_s"):
+        for key in ("cycle_time_s", "feed_limited_time_s"):
             get(key, 1)
+        if not re.fullmatch(r"\d+", header["blocks"]):
+            raise ProgramError(
+                f"header blocks: expected a whole number, got {header['blocks']!r}",
+                file=file,
+                line=header_line["blocks"],
+            )
     except ProgramError:
         raise
     except (KeyError, InputError) as exc:

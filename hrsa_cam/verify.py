@@ -301,7 +301,8 @@ def verify_program(
                 flag("order", at[zero], ["zero duration"] * len(zero))
                 velocity_use[at] = ratio.max(axis=1)
             # The true maximum is at least |estimate| - rounding bound: report that.
-            floor = np.where(ok_dt[:, None], np.maximum(np.abs(est) - err, 0.0), 0.0)
+            with np.errstate(invalid="ignore"):
+                floor = np.where(ok_dt[:, None], np.maximum(np.abs(est) - err, 0.0), 0.0)
             k = np.unravel_index(np.argmax(floor / lim), floor.shape)
             worst[name] = (float(floor[k]), float(lim[k[1]]), unit)
     step(4, "fk")

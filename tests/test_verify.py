@@ -15,6 +15,8 @@ import sys
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hrsa_cam.exceptions import ProgramError
 from hrsa_cam.program import parse_program, write_program
@@ -220,3 +222,47 @@ def test_clearance_with_a_job(program):
     assert far.ok, far.violations[:3]
     other = verify_program(prog, job(tip + 5000.0, sha256="00" * 32))
     assert any("not the one" in v.message for v in other.violations)
+
+
+@pytest.fixture(scope="module")
+def small_text(tmp_path_factory):
+    robot = Robot()
+    path = tmp_path_factory.mktemp("s") / "s.ngc"
+    op = synthetic_op(robot, 30, [0.2, 0.4, -0.5, 0.3, 0.1, 0.2], "a")
+    write_program(path, time_operations(robot, [op], meta=META))
+    return path.read_text()
+
+
+@settings(max_examples=80, deadline=None)
+@given(data=st.data())
+def test_mangled_files_never_crash_and_block_edits_are_caught(small_text, data):
+    """Cut the file anywhere (never clean); delete, duplicate or swap block lines and reseal
+    (never clean); garble any character and reseal (a ProgramError or a report, never another
+    exception: a small edit of a tolerance can be legitimately clean)."""
+    lines = small_text.split("\n")[:-1]
+    blocks = [k for k, ln in enumerate(lines) if ln.startswith("N")]
+    how = data.draw(st.sampled_from(["cut", "delete", "duplicate", "swap", "garble"]))
+    i = data.draw(st.sampled_from(blocks))
+    if how == "cut":
+        text = small_text[: data.draw(st.integers(0, len(small_text) - 1))]
+    elif how == "delete":
+        text = reseal(lines[:i] + lines[i + 1 :])
+    elif how == "duplicate":
+        text = reseal([*lines[: i + 1], lines[i], *lines[i + 1 :]])
+    elif how == "swap":
+        j = data.draw(st.sampled_from([k for k in blocks if k != i]))
+        lines[i], lines[j] = lines[j], lines[i]
+        text = reseal(lines)
+    else:
+        r = data.draw(st.integers(1, len(lines) - 3))
+        k = data.draw(st.integers(0, max(0, len(lines[r]) - 1)))
+        ch = data.draw(st.sampled_from("0123456789-.( )XNF="))
+        lines[r] = lines[r][:k] + ch + lines[r][k + 1 :]
+        text = reseal(lines)
+    try:
+        program = parse_program(text)
+    except ProgramError:
+        return
+    report = verify_program(program)
+    if how != "garble":
+        assert not report.ok
