@@ -26,13 +26,14 @@ def _floats(text: str, name: str) -> list[float]:
 
 
 def _rows_to_poses(rows: np.ndarray, where: str) -> np.ndarray:
-    """``(N, 16)`` row-major poses or ``(N, 6)`` ``x, y, z, ax, ay, az`` -> ``(N, 4, 4)``."""
+    """``(N, 16)`` row-major poses, ``(N, 6)`` ``x, y, z, ax, ay, az`` (tip and tool axis) or
+    ``(N, 3)`` points (identity rotation; for ``position`` and ``aim``) -> ``(N, 4, 4)``."""
     if rows.ndim == 3 and rows.shape[1:] == (4, 4):
         return rows
-    if rows.ndim != 2 or rows.shape[1] not in (16, 6):
+    if rows.ndim != 2 or rows.shape[1] not in (16, 6, 3):
         raise ShapeError(
-            f"expected 16 numbers (a row-major 4x4 pose) or 6 (x, y, z, ax, ay, az) per row, "
-            f"got shape {rows.shape}",
+            f"expected 16 numbers (a row-major 4x4 pose), 6 (x, y, z, ax, ay, az) or 3 "
+            f"(x, y, z) per row, got shape {rows.shape}",
             where=where,
         )
     if not np.all(np.isfinite(rows)):
@@ -40,6 +41,10 @@ def _rows_to_poses(rows: np.ndarray, where: str) -> np.ndarray:
         raise InputError(f"row {bad + 1} holds NaN or inf", where=where)
     if rows.shape[1] == 16:
         return rows.reshape(-1, 4, 4)
+    if rows.shape[1] == 3:
+        out = np.tile(np.eye(4), (len(rows), 1, 1))
+        out[:, :3, 3] = rows
+        return out
     out = np.empty((len(rows), 4, 4))
     for i, r in enumerate(rows):
         try:
@@ -87,12 +92,14 @@ def ik_cmd(
     pose: str | None = typer.Option(
         None,
         "--pose",
-        help="One target: 16 numbers (row-major 4x4, mm), or 6: x y z ax ay az (tip and axis).",
+        help="One target: 16 numbers (row-major 4x4, mm); 6: x y z ax ay az (tip and axis, for "
+        "--task axis); or 3: x y z (for --task position or aim).",
     ),
     file: Path | None = typer.Option(
         None,
         "--file",
-        help="Targets: .csv (16 or 6 numbers per row, as --pose) or .npy ((N,4,4), (N,16), (N,6)).",
+        help="Targets: .csv (16, 6 or 3 numbers per row, as --pose; a header line is skipped) "
+        "or .npy ((N,4,4), (N,16), (N,6), (N,3)).",
     ),
     dof: int = typer.Option(6, "--dof", help="2 (section 3), 4 (sections 2-3) or 6."),
     task: str = typer.Option("pose", "--task", help="pose, axis, position or aim."),
@@ -112,6 +119,7 @@ def ik_cmd(
 
     Examples: `hrsa ik --pose "1 0 0 0  0 1 0 0  0 0 1 300  0 0 0 1"`,
     `hrsa ik --pose "120 0 260 0.78 0 0.62" --task axis --json`,
+    `hrsa ik --pose "0 40 330" --task aim --json`,
     `hrsa ik --file poses.csv --dof 4 --hold-deg "10,20,0,0,0,0"`.
     """
     if (pose is None) == (file is None):
@@ -185,7 +193,10 @@ def ik_cmd(
         for i in range(len(q)):
             qs = " ".join(f"{x:12.7f}" for x in np.rad2deg(q[i]))
             flag = "yes" if ok[i] else "NO"
-            typer.echo(f"{i:<4d}{flag:4s}{names[i]:18s} {pos[i]:11.3e}  {ang[i]:11.3e}  {qs}")
+            extra = f"  standoff {standoff[i]:.6f} mm" if task == "aim" else ""
+            typer.echo(
+                f"{i:<4d}{flag:4s}{names[i]:18s} {pos[i]:11.3e}  {ang[i]:11.3e}  {qs}{extra}"
+            )
     if not np.all(ok):
         err(f"{int((~ok).sum())} of {len(q)} targets not solved within tolerance")
         raise typer.Exit(1)
