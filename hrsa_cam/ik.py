@@ -3,8 +3,18 @@
 Every solver here works in the bending vector ``w = (u1, v1, u2, v2, u3, v3)`` (see
 :mod:`hrsa_cam.kinematics`), where the section transform is smooth through a straight section
 and the ``|qb| <= pi/2`` limit is a disc. The numerical core is a batched Levenberg-Marquardt
-iteration with per-target damping, steps projected back into the joint limits, deterministic
-multi-start, and iteration only on the not-yet-converged targets.
+iteration with per-target damping (which carries it through the rank-4 all-straight pose),
+steps projected back into the joint limits (sliding along a limit circle rather than stopping
+at it), and iteration only on the not-yet-converged targets. Narrower joint limits make the
+feasible set of a section two sectors; the misses there are tried again in joint coordinates.
+
+Starts, deterministic and in this order, each only for the targets the earlier ones missed:
+the user's ``seed``; the nearest of a fixed table of sampled configurations (a KD-tree on
+the tool frame; for one free section, the exact closed form of NOTES.md goes first); the
+sections bent equally in the plane of the target's axis or of its position; further table
+neighbours; then pseudo-random restarts from ``np.random.default_rng(RESTART_RNG_SEED)``.
+A target takes the first start that converged, so its answer does not depend on the batch.
+Redundant tasks end with null-space steps toward ``seed`` (:func:`_settle`).
 
 The returned errors are never the solver's residual: they come from an independent
 :func:`hrsa_cam.kinematics.forward` of the returned joints, and ``success`` is decided from them.
