@@ -313,6 +313,7 @@ class _Operation(_Model):
     standoff_mm: Positive | None = Field(
         None, description="approach/retract standoff; the job's safe_standoff_mm if absent"
     )
+    feed_mm_s: Positive | None = Field(None, description="feed of this operation's passes")
 
 
 class RegionSpec(_Model):
@@ -381,6 +382,7 @@ class PointsSpec(_Operation):
     type: Literal["points"]
     spots_mm: tuple[Vec3, ...] = Field(min_length=1)
     project: bool = Field(True, description="snap each spot to the closest surface point")
+    dwell_s: NonNegative = Field(0.0, description="time at each spot, s")
 
 
 class PathSpec(_Operation):
@@ -406,6 +408,7 @@ class InspectSpec(_Operation):
     targets_mm: tuple[Vec3, ...] = Field(min_length=1)
     project: bool = Field(True, description="snap each target to the closest surface point")
     standoff_range_mm: tuple[Positive, Positive]
+    dwell_s: NonNegative = Field(0.0, description="time at each station (exposure), s")
 
     @model_validator(mode="after")
     def _range(self) -> InspectSpec:

@@ -55,5 +55,6 @@ operations:
       - [14.1421, -14.1421, 345]
     project: true
     standoff_range_mm: [20, 60]      # the camera's focus range along its axis
+    dwell_s: 0.5                     # exposure time at each station
     axis:
       mode: normal                   # nominal line of sight: into the wall
