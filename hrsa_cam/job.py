@@ -28,6 +28,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from scipy.spatial.transform import Rotation
 
+from . import confinement as conf
 from .constants import (
     DEFAULT_ACC_LIMIT,
     DEFAULT_JERK_LIMIT,
@@ -498,19 +499,19 @@ class Job:
     spec: JobSpec
     robot: Robot
     part: trimesh.Trimesh | None
-    confinement: Any
+    confinement: conf.Confinement
     max_dof: int
     tolerances: Tolerances
-    operations: tuple[Any, ...]
+    operations: tuple[OperationSpec, ...]
     feed_mm_s: float
     safe_standoff_mm: float
     warnings: tuple[str, ...] = ()
 
-    def tolerances_for(self, op: Any) -> Tolerances:
+    def tolerances_for(self, op: OperationSpec) -> Tolerances:
         """The tolerances of one operation (job-wide values with its overrides)."""
         return Tolerances.from_spec(self.spec.tolerances, op.tolerances)
 
-    def hold(self, op: Any) -> np.ndarray:
+    def hold(self, op: OperationSpec) -> np.ndarray:
         """``(6,)`` held joints of an operation, rad."""
         return np.deg2rad(np.asarray(op.hold_deg, dtype=float))
 
@@ -812,10 +813,15 @@ def _mesh(spec: PartSpec, base_dir: Path, file: str, root: yaml.Node, loc: list)
         ) from None
 
 
-def _confinement(spec: JobSpec, part, base_dir: Path, file: str, root: yaml.Node, warn: list):
-    from . import confinement as conf  # the clearance geometry lives there
-
-    keep: list[Any] = []
+def _confinement(
+    spec: JobSpec,
+    part: trimesh.Trimesh | None,
+    base_dir: Path,
+    file: str,
+    root: yaml.Node,
+    warn: list[str],
+) -> conf.Confinement:
+    keep: list[conf.KeepOut] = []
     cs = spec.confinement
     for i, ko in enumerate(cs.keep_out):
         if isinstance(ko, BoxSpec):

@@ -9,6 +9,11 @@ The summary's keys are fixed (scripts and CI read them): ``job``, ``within_toler
 min_clearance_mm, rejected}]``. Extra keys (``sha256``, ``unserved``, ``warnings``, per
 operation ``served`` and the tolerances) only add to those. ``min_clearance_mm`` is ``null`` when
 nothing is kept out.
+
+For ``inspect`` rows, ``target_*`` is the point looked at, ``position_error_mm`` its distance
+from the tool-axis line, ``axis_error_deg`` the aim angle, and ``standoff_mm`` the distance
+from the tip to the point along the axis. ``clearance_mm`` covers the point and the move that
+arrives at it; ``reason`` is the first failing check of a point that is not ``ok``.
 """
 
 from __future__ import annotations
