@@ -10,9 +10,10 @@ smooth through a straight section and across the ``qd = +-pi/2`` edge, and where
   ``|w'''| sdot^3 + 3 |w''| sdot |sddot| + |w'| |sdddot|`` within the limits, given path-space
   acceleration and jerk budgets ``A_s``, ``J_s``: a share of what the limits allow at the worst
   point (the curvature terms keep the rest; of a few shares, the one giving the fastest pass
-  wins). The pass starts and ends at rest, cruises at the feed wherever ``C(s)`` allows it, and
-  changes speed with jerk-limited S-curves (the profile ruckig's velocity interface gives; the
-  tests check that). It never stops inside a pass.
+  wins; where the ceiling binds, it is then raised while the sampled profile keeps every
+  component under 95 % of its limits). The pass starts and ends at rest, cruises at the feed
+  wherever ``C(s)`` allows it, and changes speed with jerk-limited S-curves (the profile
+  ruckig's velocity interface gives; the tests check that). It never stops inside a pass.
 - Approach, retract, link and inspection moves are rest-to-rest, time-optimal ruckig moves in
   ``w`` with phase synchronisation (a straight line in ``w``).
 - Every junction is at rest with zero acceleration, so position, velocity and acceleration are
@@ -61,6 +62,11 @@ CUT, APPROACH, RETRACT, LINK, INSPECT = 0, 1, 2, 3, 4
 CEILING_SAFETY = 0.9
 #: Shares of the acceleration and jerk limits given to the path's speed changes, tried per pass.
 BUDGET_SHARES = (0.3, 0.5, 0.7, 0.9)
+#: Where a pass's ceiling binds, it is raised while the profile sampled every RELAX_STEP_S
+#: seconds uses at most RELAX_TARGET of every limit, in at most RELAX_ROUNDS tries.
+RELAX_TARGET = 0.95
+RELAX_STEP_S = 2e-3
+RELAX_ROUNDS = 4
 #: Ceiling samples per knot interval of a pass.
 CEILING_GRID = 4
 #: Speed levels below the feed are rounded down to powers of this ratio, so that a slowly
@@ -604,6 +610,51 @@ def _jerk_ceiling(d2: np.ndarray, d3: np.ndarray, rem: np.ndarray, acc_s: float)
     return np.where(a * v**3 + b * v <= rem, v, v0)
 
 
+def limit_use(robot: Robot, spline: CubicSpline, profile: Profile, step_s: float) -> float:
+    """Largest ``|rate| / limit`` over the components of ``w(s(t))`` and over velocity,
+    acceleration and jerk, from the analytic chain rule sampled every ``step_s`` and at each
+    phase start of the profile (where the jerk of ``s(t)`` changes)."""
+    t = np.unique(np.concatenate([np.arange(0.0, profile.duration, step_s), profile.t0]))
+    s, sd, sdd, sddd = profile.evaluate(t)
+    s = np.clip(s, 0.0, spline.x[-1])
+    d1, d2, d3 = (spline(s, k) for k in (1, 2, 3))
+    sd, sdd, sddd = sd[:, None], sdd[:, None], np.broadcast_to(sddd, s.shape)[:, None]
+    vel = np.abs(d1 * sd) / robot.vel_limit
+    acc = np.abs(d2 * sd**2 + d1 * sdd) / robot.acc_limit
+    jerk = np.abs(d3 * sd**3 + 3 * d2 * sd * sdd + d1 * sddd) / robot.jerk_limit
+    return float(max(vel.max(), acc.max(), jerk.max()))
+
+
+def _relax(
+    robot: Robot,
+    spline: CubicSpline,
+    profile: Profile,
+    s_grid: np.ndarray,
+    feed: float,
+    ceiling: np.ndarray,
+    acc_s: float,
+    jerk_s: float,
+) -> Profile:
+    """Where the ceiling binds it is conservative (the speed-change budget is held back
+    everywhere). Scale it up by the margin the sampled profile leaves (jerk scales with the
+    cube of the speed, the most cautious law) while the sampled use stays under
+    :data:`RELAX_TARGET`; keep the fastest profile that passes."""
+    use = limit_use(robot, spline, profile, RELAX_STEP_S)
+    gain = 1.0
+    for _ in range(RELAX_ROUNDS):
+        if use >= RELAX_TARGET * 0.97:
+            break
+        trial_gain = gain * (RELAX_TARGET * 0.97 / use) ** (1 / 3)
+        trial = _pass_profile(ceiling * trial_gain, s_grid, feed, acc_s, jerk_s)
+        trial_use = limit_use(robot, spline, trial, RELAX_STEP_S)
+        if trial_use > RELAX_TARGET:
+            break
+        gain, use = trial_gain, trial_use
+        if trial.duration < profile.duration:
+            profile = trial
+    return profile
+
+
 def _pass_segment(
     robot: Robot, op_index: int, op: OperationPath, idx: np.ndarray, t_start: float
 ) -> PassSegment:
@@ -637,9 +688,11 @@ def _pass_segment(
         ceiling = np.minimum(np.minimum(c_v, c_a), c_j)
         trial = _pass_profile(ceiling, s_grid, op.feed_mm_s, acc_s, jerk_s)
         if profile is None or trial.duration < profile.duration:
-            profile = trial
+            profile, best = trial, (ceiling, acc_s, jerk_s)
         if np.all(ceiling >= op.feed_mm_s):
             break  # nothing binds: the largest share (shortest ramps) is the best
+    else:
+        profile = _relax(robot, spline, profile, s_grid, op.feed_mm_s, *best)
     knot_t = t_start + profile.time_at(s)
     knot_t[0], knot_t[-1] = t_start, t_start + profile.duration
     return PassSegment(op_index, idx, s, spline, profile, t_start, knot_t, pos, op.axes[idx])

@@ -217,3 +217,25 @@ def test_reach_is_feasible_and_nearly_maximal(v0, length, acc, jerk, vmax):
     assert scurve_distance(v0, v, acc, jerk) <= length
     if v < vmax:
         assert scurve_distance(v0, v + 1e-6 * (1 + v), acc, jerk) > length
+
+
+def test_acceleration_and_jerk_binding_pass_stays_within_and_near_limits():
+    """A pass where the tip nearly stops while the joints keep moving: the law slows there, stays
+    within every limit at 1 ms, and uses most of the binding one (it is not needlessly slow)."""
+    robot = Robot()
+    u = np.linspace(0.0, 1.0, 400)[:, None]
+    q = np.array([0.1, 0.5, -0.3, 0.4, 0.2, 0.3]) + u * [0, 0, 0, 0, 0.6, 0]
+    q = q + 0.05 * np.sin(3 * u) * np.array([0, 1, 0, 1, 0, 0])
+    op = OperationPath.from_joint_path(robot, q, feed_mm_s=20.0)
+    traj = time_operations(robot, [op])
+    assert_within_limits(robot, traj)
+    _, w = sample_uniform(traj)
+    vel, acc, jerk = finite_rates(w)
+    use = max(
+        (vel / robot.vel_limit).max(),
+        (acc / robot.acc_limit).max(),
+        (jerk / robot.jerk_limit).max(),
+    )
+    assert use > 0.8
+    seg = traj.segments[0]
+    assert seg.duration > 1.2 * seg.length_mm / 20.0  # it did have to slow down
