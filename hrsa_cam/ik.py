@@ -77,6 +77,8 @@ _INNER_FRACTION = 1e-3
 _LAMBDA0 = 1e-3
 _LAMBDA_DOWN = 10.0
 _LAMBDA_MAX = 1e7
+#: Undamped Newton steps tried from a near miss (see :func:`_newton_rescue`).
+_RESCUE_STEPS = 8
 #: Null-space steps toward the seed for redundant tasks (see :func:`_settle`).
 _SETTLE_STEPS = 4
 #: Deviation from the neighbours' midpoint below which a path point is never re-solved, rad.
@@ -935,7 +937,41 @@ def _multistart(
             conv[tb] = anyc[take]
             stat[tb] = sta[pick, col][take]
         todo = todo[~conv[todo]]
+        if todo.size and prob.m <= prob.n:
+            # Near a singular solution the Newton step can raise the error once before it
+            # falls quadratically, and the damping then stalls a start just short of it: from
+            # the best fits so far, a few undamped steps accepted unconditionally.
+            x, cv, it = _newton_rescue(prob, best_w[todo], todo)
+            iters[todo] += it
+            got = todo[cv]
+            best_w[got], conv[got], stat[got] = x[cv], True, False
+            todo = todo[~cv]
     return best_w, conv, stat, iters
+
+
+def _newton_rescue(
+    prob: _Problem, x: np.ndarray, idx: np.ndarray, steps: int = _RESCUE_STEPS
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Undamped (minimum-norm) Newton steps from ``x (k, n)``; returns the converged ones'
+    coordinates, a converged flag and the steps taken. Only for square or wide tasks."""
+    y = x.copy()
+    conv = np.zeros(len(x), bool)
+    it = np.zeros(len(x), np.int32)
+    act = np.arange(len(x))
+    for _ in range(steps):
+        F = prob.frame(y[act])
+        r, pos, ang = prob.residual(F, idx[act])
+        done = prob.converged(pos, ang)
+        conv[act[done]] = True
+        act, F, r = act[~done], F[~done], r[~done]
+        if act.size == 0:
+            break
+        J = prob.jacobian(y[act], F, idx[act])
+        dy = _step(J, r, np.full(act.size, 1e-14))
+        ok = np.all(np.isfinite(dy), axis=1)
+        y[act[ok]] = prob.project(y[act[ok]] + dy[ok])
+        it[act] += 1
+    return np.where(conv[:, None], y, x), conv, it
 
 
 # --------------------------------------------------------------------------- public API
