@@ -19,7 +19,7 @@ Conventions (docs/design.md):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import IntEnum
 from typing import Any
 
@@ -456,7 +456,11 @@ def points(op: Any, job: Any) -> ToolPath:
             raise InputError("axis mode normal needs project: true", where=f"operations.{op.name}")
         normals = -np.broadcast_to(ctx.fixed_axis, spots.shape)
     passes = np.arange(len(spots))
-    return _cut_path(ctx, surface, normals, passes, np.array([1.0, 0.0, 0.0]), touching=op.project)
+    tp = _cut_path(ctx, surface, normals, passes, np.array([1.0, 0.0, 0.0]), touching=op.project)
+    if not op.project:
+        # The axis stood in for the normal (for the ball offset); off the surface it is zero.
+        tp = replace(tp, normals=np.zeros_like(tp.normals))
+    return tp
 
 
 def path(op: Any, job: Any) -> ToolPath:

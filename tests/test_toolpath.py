@@ -329,3 +329,19 @@ def test_contour_on_featuretype_in_inches(tmp_path):
     # normals are unit and, on a waterline, never point straight along the plane normal
     np.testing.assert_allclose(np.linalg.norm(tp.normals[cut], axis=1), 1, atol=1e-12)
     assert np.all(np.linalg.norm(tp.normals[cut, :2], axis=1) > 1e-6)
+
+
+def test_points_in_space_with_a_fixed_axis(tmp_path):
+    op = {
+        "name": "p",
+        "type": "points",
+        "spots_mm": [[0, 0, 100]],
+        "project": False,
+        "standoff_mm": 20,
+        "axis": {"mode": "fixed", "direction": [0, 0, 1]},
+    }
+    tp, _ = build(tmp_path, BOX, op, robot={"tool": {"type": "ball", "radius_mm": 2}})
+    # the ball touches the spot along the axis: its centre is 2 mm back, approach 20 more
+    np.testing.assert_allclose(tp.positions, [[0, 0, 78], [0, 0, 98], [0, 0, 78]])
+    np.testing.assert_allclose(tp.normals, 0)
+    assert not tp.touching.any()
