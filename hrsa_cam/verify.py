@@ -200,9 +200,18 @@ def verify_program(
     step(1, "order")
 
     # ------------------------------------------------------------------ order
-    expect = np.arange(1, m + 1)
+    # Each N against the one before it, so that one deleted block is one violation, not one
+    # per block after it.
+    expect = np.concatenate([[1], b.number[:-1] + 1]) if m else np.zeros(0, int)
     bad = np.flatnonzero(b.number != expect)
-    flag("order", bad, [f"N{b.number[k]} where N{expect[k]} was expected" for k in bad])
+    flag(
+        "order",
+        bad,
+        [
+            f"N{b.number[k]} after N{b.number[k - 1]}" if k else f"N{b.number[k]} first, not N1"
+            for k in bad
+        ],
+    )
     if m and b.code[0] != 0:
         flag("order", np.array([0]), ["the first block must be the G0 to the start pose"])
     late_g0 = np.flatnonzero(b.code[1:] == 0) + 1
