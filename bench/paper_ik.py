@@ -106,7 +106,10 @@ def kappa_tables() -> None:
 
 
 def eq38_tables() -> None:
-    print("## 6 DoF, Eq. 38 (resolved rate, J^-1, best dt of 1/.5/.25/.125), up to 100 iterations")
+    print(
+        "## 6 DoF, Eq. 38 (resolved rate, J^-1, best dt of 1, 1/2 ... 1/1024 or 0), "
+        "up to 100 iterations"
+    )
     rng = np.random.default_rng(5)
     n = 300
     print(f"{'targets':40s} {'jacobian':>9s} {'solved':>8s} {'p50 err mm':>11s} {'p50 iters':>10s}")
@@ -139,6 +142,32 @@ def eq38_tables() -> None:
         f"{label:40s} {'-':>9s} {100 * res.success.mean():7.1f}% "
         f"{np.median(res.position_error):11.3e}"
     )
+    print()
+
+
+def eq38_convergence() -> None:
+    print("## Eq. 38 convergence: median position error (mm) after k iterations, 300 targets")
+    print("## near PAPER_START (sigma 0.1 rad); and why: the Eq. 42 column near a straight section")
+    rng = np.random.default_rng(6)
+    start = np.array(ik_paper.PAPER_START)
+    T = kin.forward(np.clip(start + rng.normal(0, 0.1, size=(300, 6)), -HALF, HALF))
+    ks = (0, 1, 2, 3, 5, 10, 20, 50, 100)
+    print(f"{'jacobian':>9s} " + " ".join(f"{'k=' + str(k):>9s}" for k in ks))
+    for jac in ("paper", "exact"):
+        errs = []
+        for k in ks:
+            if k == 0:
+                q = np.broadcast_to(start, (len(T), 6))
+            else:
+                q, _ = ik_paper.resolved_rate(T, start, jacobian=jac, max_iter=k)
+            errs.append(np.median(np.linalg.norm(kin.forward(q)[:, :3, 3] - T[:, :3, 3], axis=1)))
+        print(f"{jac:>9s} " + " ".join(f"{e:9.2e}" for e in errs))
+    print(f"{'qb2 rad':>9s} {'|Eq.42 col| mm/rad':>19s} {'|exact col| mm/rad':>19s}")
+    for qb in (0.5, 1e-1, 1e-2, 1e-3, 1e-6, 0.0):
+        q = np.array([0.3, 0.4, 0.2, qb, -0.5, 0.6])
+        cp = np.linalg.norm(kin.jacobian(q, method="paper")[:3, 3])
+        ce = np.linalg.norm(kin.jacobian(q)[:3, 3])
+        print(f"{qb:9.0e} {cp:19.4e} {ce:19.4e}")
     print()
 
 
@@ -184,6 +213,7 @@ def main() -> None:
     two_dof_table()
     kappa_tables()
     eq38_tables()
+    eq38_convergence()
     fig8()
 
 

@@ -9,7 +9,7 @@
   element error of the pose.
 - 6 DoF, Eq. 38: resolved rate ``q += J^-1 v_e dt`` with the paper's Jacobian (Eqs. 40-51,
   :func:`hrsa_cam.kinematics.jacobian` with ``method="paper"``), ``v_e`` the pose error and
-  ``dt`` the step of a few that minimises the error.
+  ``dt`` the halving of 1 (or 0) that minimises the error.
 
 Faithful, errors included: the paper's order of Eqs. 18/27 is corrected (NOTES.md: the
 distal target is ``inverse(T_held) @ x_ef``), and where the paper leaves a choice open it is
@@ -78,8 +78,9 @@ TABLE_I: tuple[tuple[float, float], ...] = (
 
 #: Start of the Eq. 38 iteration when no seed is given, rad: every section bent 0.3 rad.
 PAPER_START: tuple[float, ...] = (0.0, 0.3, 0.0, 0.3, 0.0, 0.3)
-#: The ``dt`` candidates of Eq. 38 ("a scalar that minimizes the error").
-_DT = (1.0, 0.5, 0.25, 0.125)
+#: The ``dt`` candidates of Eq. 38 ("a scalar that minimizes the error"): halvings from 1;
+#: if none lowers the error, ``dt = 0`` (the iteration stays put).
+_DT = tuple(0.5**k for k in range(11))
 
 
 def kappa_eq36(c: ArrayLike) -> np.ndarray:
@@ -203,7 +204,8 @@ def resolved_rate(
     angle_tol: float = DEFAULT_ANGLE_TOL_RAD,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 38 iterated to a pose, batched: ``q += J^-1(q) e dt`` until the error is within
-    tolerance (``e`` the position error and rotation vector, ``dt`` the best of a few).
+    tolerance (``e`` the position error and rotation vector, ``dt`` the best of 1, 1/2, ...
+    1/1024, or 0 if none lowers the error ``|e_p| + mean(S) |e_r|``).
 
     Args:
         targets: ``(N, 4, 4)`` end-effector targets. q0: ``(N, 6)`` or ``(6,)`` starts, rad.
@@ -232,7 +234,8 @@ def resolved_rate(
             dq = _solve_or_pinv(kin.jacobian(q[act], L, method=jacobian), e)
         # A (numerically) singular J^-1 gives no usable step: the iteration is stuck there.
         dq[~np.all(np.isfinite(dq), axis=1)] = 0.0
-        best, best_n = q[act], np.full(act.size, np.inf)
+        best = q[act]
+        best_n = np.linalg.norm(e[:, :3], axis=1) + np.mean(L) * np.linalg.norm(e[:, 3:], axis=1)
         for dt in _DT:
             qt = np.clip(q[act] + dt * dq, lim[:, 0], lim[:, 1])
             et = _pose_error(kin.forward(qt, L), T[act])
