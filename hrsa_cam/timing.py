@@ -444,12 +444,6 @@ class PassSegment:
         """Arc length reached at program times ``t``, mm."""
         return np.clip(self.profile.evaluate(np.asarray(t) - self.t_start)[0], 0.0, self.s[-1])
 
-    def target_at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Points of the target polyline at arc lengths ``s``: positions ``(M, 3)``, unit axes."""
-        pos = np.stack([np.interp(s, self.s, self.positions[:, k]) for k in range(3)], -1)
-        ax = np.stack([np.interp(s, self.s, self.axes[:, k]) for k in range(3)], -1)
-        return pos, ax / np.linalg.norm(ax, axis=-1, keepdims=True)
-
 
 @dataclass(frozen=True, eq=False)
 class MoveSegment:
