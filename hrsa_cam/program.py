@@ -212,11 +212,6 @@ def _refine(
         is_knot = np.insert(is_knot, at + 1, False)
 
 
-def _aims(kind: np.ndarray) -> np.ndarray:
-    """Blocks whose target is a point looked at (inspect stations and their dwells)."""
-    return np.isin(kind, list(AIM_KINDS))
-
-
 def _blocks(traj: Trajectory, path_mm: float, axis_rad: float) -> _Rows:
     """Blocks of every segment. ``pos`` is the recorded target; ``tip`` the tip position the
     chord of a block is measured against (the target, or for an aim block its FK tip)."""
