@@ -1010,8 +1010,9 @@ def solve(
         joint_limits: ``(6, 2)`` rad, default ``+-pi/2``. Every returned ``q`` lies inside.
         position_tol, angle_tol: success tolerances, mm and rad.
         max_iter: iterations per start.
-        restarts: pseudo-random restarts for targets the first starts miss (default 24, or 4
+        restarts: pseudo-random restarts for targets the first starts miss (default 24, or 2
             when the task has more equations than free joints, where misses are expected).
+            ``0`` with a ``seed``: a local solve from the seed alone (no branch change).
         weights: ``(w_position, w_angle)`` of the least-squares fit, per mm and per rad;
             default ``(1, mean(lengths))``. Matters only where the task cannot be met.
 
@@ -1049,7 +1050,8 @@ def solve(
         sq = kin.check_joints(seed, "seed")
         sw = kin.to_bending_vector(np.broadcast_to(sq, (*batch, 6)).reshape(N, 6))[:, prob.free]
         starts.append(lambda idx: sw[idx])
-    starts.extend(_cold_starts(prob))
+    if seed is None or restarts != 0:
+        starts.extend(_cold_starts(prob))
     if restarts is None:
         # With more equations than joints most misses are off the reachable set, where
         # every start ends at a best fit: a few are enough to pick the best of them.

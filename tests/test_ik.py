@@ -385,3 +385,14 @@ def test_cli_file_axis_task_and_exit_codes(cli, tmp_path):
         res = CliRunner().invoke(cli, bad)
         assert res.exit_code == 2, (bad, res.output)
         assert "Traceback" not in res.output
+
+
+def test_zero_restarts_with_a_seed_is_a_local_solve():
+    q = random_q(30, seed=42)
+    T = kin.forward(q)
+    far = np.zeros((30, 6))  # the all-straight pose: a poor start for most targets
+    local = ik.solve(T, seed=far, restarts=0, max_iter=3)
+    full = ik.solve(T, seed=far, max_iter=3)
+    # Three iterations from straight rarely reach a target; the other starts often do.
+    assert local.success.sum() < full.success.sum()
+    check_honest(local, T, "pose")
