@@ -71,6 +71,8 @@ CHORD_SAFETY = 0.5
 WRITE_FRACTIONS = np.arange(1, 8) / 8.0
 CHORD_FRACTIONS = np.array([0.25, 0.5, 0.75])
 MAX_LINE = 255
+INTERPOLATION = "linear-in-bending-vector"
+AXES = " ".join(f"{a}={j}" for a, j in zip(AXIS_LETTERS, JOINT_NAMES, strict=True))
 #: Decimals: axis words (deg), F (1/min), positions (mm), axis components, times (s).
 AXIS_DECIMALS = 6
 F_DECIMALS = 6
@@ -381,8 +383,8 @@ def format_program(traj: Trajectory, rows: _Rows, meta: dict) -> tuple[str, np.n
     h("job.sha256", str(meta.get("job_sha256", "none")))
     h("tool.version", tool_version())
     h("units", "mm rad s; axis words deg; F inverse time 1/min")
-    h("axes", " ".join(f"{a}={j}" for a, j in zip(AXIS_LETTERS, JOINT_NAMES, strict=True)))
-    h("interpolation", "linear-in-bending-vector")
+    h("axes", AXES)
+    h("interpolation", INTERPOLATION)
     h("robot.lengths_mm", _exact(robot.lengths))
     for r in range(4):
         h(f"robot.base.row{r}", _exact(robot.base[r]))
@@ -718,6 +720,13 @@ def parse_program(text: str, file: str | None = None) -> Program:
     missing = [k for k in _REQUIRED if k not in header]
     if missing:
         raise ProgramError(f"header key {missing[0]!r} is missing", file=file, line=i + 1)
+    for key, want in (("interpolation", INTERPOLATION), ("axes", AXES)):
+        if key in header and header[key] != want:
+            raise ProgramError(
+                f"header {key}: only {want!r} is supported, got {header[key]!r}",
+                file=file,
+                line=header_line[key],
+            )
 
     def get(key: str, n: int) -> np.ndarray:
         return _floats(header, key, n, file, header_line.get(key, i))

@@ -266,3 +266,16 @@ def test_mangled_files_never_crash_and_block_edits_are_caught(small_text, data):
     report = verify_program(program)
     if how != "garble":
         assert not report.ok
+
+
+def test_joint_beyond_limits_and_foreign_interpolation(program):
+    lines = lines_of(program)
+    k = cut_block_index(lines)
+    m = re.search(r" A(-?\d+\.\d{6})", lines[k])
+    edited = lines[k].replace(m.group(0), " A90.500000")
+    report = verify_program(parse_program(reseal([*lines[:k], edited, *lines[k + 1 :]])))
+    assert "limits" in checks_at(report, k + 1)
+    i = next(j for j, ln in enumerate(lines) if ln.startswith("(hrsa interpolation"))
+    other = [*lines[:i], "(hrsa interpolation = linear-in-joints)", *lines[i + 1 :]]
+    with pytest.raises(ProgramError, match="only 'linear-in-bending-vector'"):
+        parse_program(reseal(other))
