@@ -346,3 +346,32 @@ def test_screening_does_not_reject_a_strategy_that_serves(tmp_path):
     )
     op = planner.plan_operation(job, job.operations[0], toolpath=tp)
     assert op.strategy_dof == 2 and np.all(independent_check(job, op))
+
+
+@pytest.mark.skipif(not MESHES.is_dir(), reason="shared meshes not present")
+def test_points_on_featuretype_from_above(tmp_path):
+    # The inch-unit part, the arm coming down from above (base z axis pointing down).
+    spec = {
+        "version": 1,
+        "name": "ft",
+        "robot": {
+            "base": {"position_mm": [0, 0, 34.925 + 290], "rpy_deg": [180, 0, 0]},
+            "tool": {"type": "ball", "radius_mm": 2},
+        },
+        "part": {"mesh": str(MESHES / "featuretype.STL"), "units": "inch"},
+        "confinement": {"clearance_mm": 1, "tip_exempt_mm": 12},
+        "safe_standoff_mm": 8,
+        "operations": [
+            {"name": "spots", "type": "points", "spots_mm": [[20, 10, 40], [-20, -5, 40]]}
+        ],
+    }
+    p = tmp_path / "ft.yaml"
+    p.write_text(yaml.safe_dump(spec))
+    job = load_job(p)
+    plan = planner.plan_job(job)
+    op = plan.operations[0]
+    assert np.array_equal(op.ok, independent_check(job, op) & (op.clearance >= 0))
+    assert plan.within_tolerance, op.rejected
+    # the spots were snapped onto the top face (34.925 mm = 1.375 in), ball centre 2 mm above
+    cut = op.toolpath.kinds == PointKind.CUT
+    np.testing.assert_allclose(op.achieved[cut, 2, 3], 34.925 + 2, atol=0.01)
