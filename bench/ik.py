@@ -10,6 +10,7 @@ the returned joints. Times are wall-clock, best of ``--repeat`` runs (the machin
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import time
 
@@ -44,17 +45,32 @@ def pct(a: np.ndarray) -> str:
     return " ".join(f"{x:9.2e}" for x in p)
 
 
-def row(label: str, n: int, seconds: float, res: ik.IKResult) -> None:
+def false_claims(res: ik.IKResult, T: np.ndarray, task: str, tool=None) -> int:
+    """Successes that this script's own FK check rejects (pose/axis tasks)."""
+    F = kin.forward(res.q) @ (np.eye(4) if tool is None else tool)
+    pos = np.linalg.norm(F[:, :3, 3] - T[:, :3, 3], axis=1)
+    if task == "pose":
+        ang = Rotation.from_matrix(np.swapaxes(T[:, :3, :3], 1, 2) @ F[:, :3, :3]).magnitude()
+    else:
+        c = np.clip(np.sum(F[:, :3, 2] * T[:, :3, 2], axis=1), -1, 1)
+        ang = np.arccos(c)  # coarse near 0 (1e-8 rad), so judged against 1e-9 + 1e-7
+        return int(np.sum(res.success & ((pos > 1e-6) | (ang > 1e-9 + 1e-7))))
+    return int(np.sum(res.success & ((pos > 1e-6) | (ang > 1e-9))))
+
+
+def row(label: str, n: int, seconds: float, res: ik.IKResult, claims: int | None = None) -> None:
+    fc = "-" if claims is None else str(claims)
     print(
-        f"{label:34s} {n:6d} {n / seconds:10.0f} {100 * res.success.mean():9.3f}%  "
-        f"{pct(res.position_error)}  {pct(res.angle_error)}"
+        f"{label:40s} {n:6d} {n / seconds:10.0f} {100 * res.success.mean():9.3f}%  "
+        f"{pct(res.position_error)}  {pct(res.angle_error)} {fc:>6s}"
     )
 
 
 def header() -> None:
     print(
-        f"{'case':34s} {'poses':>6s} {'poses/s':>10s} {'solved':>10s}  "
-        f"{'pos_err_mm p50/p99/p99.99/max':>39s}  {'angle_err_rad p50/p99/p99.99/max':>39s}"
+        f"{'case':40s} {'poses':>6s} {'poses/s':>10s} {'solved':>10s}  "
+        f"{'pos_err_mm p50/p99/p99.99/max':>39s}  {'angle_err_rad p50/p99/p99.99/max':>39s} "
+        f"{'false':>6s}"
     )
 
 
@@ -93,7 +109,12 @@ def main() -> None:
     ap.add_argument("--baseline", type=int, default=200)
     ap.add_argument("--repeat", type=int, default=3)
     a = ap.parse_args()
-    print(f"# bench/ik.py  numpy {np.__version__}  python {platform.python_version()}")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(
+        f"# bench/ik.py  numpy {np.__version__}  python {platform.python_version()}  "
+        f"cpus {os.cpu_count()}  load average {load:.2f} (the machine is shared)"
+    )
+    print("# false = successes that an FK check in this script rejects")
     T = targets(a.n, seed=0)
     t0 = time.perf_counter()
     ik.solve(T[:1])  # builds and caches the KD-tree of sampled configurations
@@ -103,10 +124,16 @@ def main() -> None:
     print()
     header()
     sec, res = timed(lambda: ik.solve(T), a.repeat)
-    row("6 DoF pose, cold start, batched", a.n, sec, res)
+    row("6 DoF pose, cold start, batched", a.n, sec, res, false_claims(res, T, "pose"))
     rate = a.n / sec
     sec_axis, res_axis = timed(lambda: ik.solve(T, task="axis"), a.repeat)
-    row("6 DoF axis, cold start, batched", a.n, sec_axis, res_axis)
+    row(
+        "6 DoF axis, cold start, batched",
+        a.n,
+        sec_axis,
+        res_axis,
+        false_claims(res_axis, T, "axis"),
+    )
     sec_pos, res_pos = timed(lambda: ik.solve(T, task="position"), a.repeat)
     row("6 DoF position, cold start", a.n, sec_pos, res_pos)
     Ta = T.copy()
@@ -120,7 +147,16 @@ def main() -> None:
             s, r = timed(
                 lambda Td=Td, dof=dof, task=task: ik.solve(Td, dof, hold=hold, task=task), a.repeat
             )
-            row(f"{dof} DoF {task}, on its reachable set", a.n, s, r)
+            row(f"{dof} DoF {task}, on its reachable set", a.n, s, r, false_claims(r, Td, task))
+        # The 6-DoF targets are off the lower-DoF reachable sets: best fits, never a success.
+        s, r = timed(lambda dof=dof: ik.solve(T[:2000], dof, hold=hold), 1)
+        row(
+            f"{dof} DoF pose, off its set (6-DoF targets)",
+            2000,
+            s,
+            r,
+            false_claims(r, T[:2000], "pose"),
+        )
     # A path: the batched cold solve above against warm starts along an ordered path.
     t = np.linspace(0, 1, a.n)
     w = np.stack(
@@ -143,12 +179,12 @@ def main() -> None:
         f"baseline: scipy.optimize.least_squares per pose on the first {nb} targets, "
         "joint space, bounded; rates extrapolated from that subset"
     )
-    print(f"{'case':34s} {'poses':>6s} {'poses/s':>10s} {'solved':>10s} {'ours / baseline':>16s}")
+    print(f"{'case':40s} {'poses':>6s} {'poses/s':>10s} {'solved':>10s} {'ours / baseline':>16s}")
     for starts, label in ((1, "single start"), (10, "multi-start (up to 10)")):
         sb, okb = baseline(T[:nb], starts)
         rb = nb / sb
         name = "least_squares " + label
-        print(f"{name:34s} {nb:6d} {rb:10.1f} {100 * okb.mean():9.2f}% {rate / rb:15.0f}x")
+        print(f"{name:40s} {nb:6d} {rb:10.1f} {100 * okb.mean():9.2f}% {rate / rb:15.0f}x")
 
 
 if __name__ == "__main__":
