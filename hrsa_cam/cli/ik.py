@@ -149,10 +149,12 @@ def ik_cmd(
     if len(targets) <= _CHUNK:
         res = [ik.solve(targets, dof, **kw)]
     else:
+        from rich.console import Console
         from rich.progress import Progress
 
         res = []
-        with Progress(transient=True, console=None) as bar:
+        # On stderr: stdout carries the results (and must stay clean for --json).
+        with Progress(transient=True, console=Console(stderr=True)) as bar:
             job = bar.add_task("solving", total=len(targets))
             for a in range(0, len(targets), _CHUNK):
                 res.append(ik.solve(targets[a : a + _CHUNK], dof, **kw))
