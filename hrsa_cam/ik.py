@@ -568,8 +568,9 @@ _TABLE_SIZE = {1: 1024, 2: 4096, 3: 16384}
 #: How many nearest table neighbours are tried as starts before pseudo-random restarts.
 _TABLE_NEIGHBOURS = 4
 #: KD-tree query options: an approximate neighbour (within 2x the nearest distance) seeds as
-#: well and is several times faster to find.
-_QUERY = {"eps": 1.0, "workers": -1}
+#: well and is several times faster to find. One thread: on this 2-core machine, shared,
+#: more were slower.
+_QUERY = {"eps": 1.0, "workers": 1}
 
 
 def _bend_equal(axis: np.ndarray, nsec: int) -> np.ndarray:
