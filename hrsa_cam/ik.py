@@ -373,6 +373,15 @@ class _Problem:
         return np.clip(xf, self.limits[self.free, 0], self.limits[self.free, 1])
 
     @functools.cached_property
+    def beyond_reach(self) -> np.ndarray:
+        """``(N,)`` targets whose tool tip lies farther from the base than any configuration
+        can put it (a chord is no longer than its arc): provably unreachable."""
+        if self.task == "aim":
+            return np.zeros(len(self.targets), bool)
+        reach = float(np.sum(self.lengths)) + float(np.linalg.norm(self.tool[:3, 3]))
+        return np.linalg.norm(self.targets[:, :3, 3], axis=-1) > reach * (1 + 1e-9)
+
+    @functools.cached_property
     def identity_tool(self) -> bool:
         return bool(np.all(self.tool == np.eye(4)))
 
@@ -911,7 +920,11 @@ def _multistart(
     stat = np.zeros(N, bool)
     iters = np.zeros(N, np.int32)
     todo = np.arange(N)
-    for group, n_it in groups:
+    for g, (group, n_it) in enumerate(groups):
+        if g == 2:
+            # No restarts for a target out of reach: every start ends at a best fit, and the
+            # deterministic ones have found one.
+            todo = todo[~prob.beyond_reach[todo]]
         if todo.size == 0 or not group:
             continue
         # Bound the replicated batch; the blocks are independent.
@@ -947,6 +960,7 @@ def _multistart(
             got = todo[cv]
             best_w[got], conv[got], stat[got] = x[cv], True, False
             todo = todo[~cv]
+    stat[prob.beyond_reach & ~conv] = True  # provably off the reachable set
     return best_w, conv, stat, iters
 
 
@@ -1342,6 +1356,7 @@ def _finish(
     else:
         q = np.clip(prob.full(wf), prob.limits[:, 0], prob.limits[:, 1])
     q[:, : 6 - dof] = h[: 6 - dof]  # held joints bit-for-bit, whatever the folding did
+    stat = np.asarray(stat, bool) | prob.beyond_reach
     fail = np.where(
         stat,
         IKStatus.APPROXIMATE if approximate else IKStatus.OFF_REACHABLE_SET,
