@@ -14,6 +14,8 @@ Checks (each violation names its line):
   theorem; the kernel is a non-negative B-spline), so the estimates never exceed the true
   maxima: a reported violation is real. The tolerance added is the exact worst-case effect of
   the axis words' rounding on each difference, plus ``1e-6`` relative.
+- ``feed``: tip speed between consecutive blocks of a pass (chord over duration) at most the
+  operation's feed, plus 1 %.
 - ``position``, ``axis``: FK of every block against its target: tool-path points within their
   operation's position tolerance, blocks between points within the path tolerance, the axis
   within the block's ``ta``; plus :data:`QUANT_MM` / :data:`QUANT_AXIS_RAD` for rounding.
@@ -45,6 +47,9 @@ QUANT_AXIS_RAD = 5e-7
 QUANT_Q_RAD = math.radians(0.5e-6)
 #: Allowed difference between a block's ``t=`` and its start plus its duration, s.
 TIME_TOL_S = 2e-6
+#: Allowed excess of the tip speed over the feed along a pass (the pass is timed on the
+#: target polyline's arc length; its smooth curve is longer by far less than this).
+FEED_REL_TOL = 0.01
 #: Relative slack on the rate limits (floating-point evaluation of the differences).
 RATE_REL_TOL = 1e-6
 
@@ -59,6 +64,7 @@ CHECKS = (
     "velocity",
     "acceleration",
     "jerk",
+    "feed",
     "position",
     "axis",
     "path",
@@ -371,6 +377,26 @@ def verify_program(
         k = int(np.argmax(ax_err / np.maximum(b.axis_tol, 1e-300)))
         worst["axis"] = (math.degrees(ax_err[k]), math.degrees(b.axis_tol[k]), "deg")
         chord_ref = np.where(aim[:, None], tip, b.target_pos)
+        # Along a pass the tip runs at the feed at most: a chord is never longer than its arc.
+        on_pass = np.isin(b.kind, ["C", "I"])
+        pair = np.flatnonzero(on_pass[1:] & on_pass[:-1] & (b.op[1:] == b.op[:-1])) + 1
+        if len(pair):
+            feeds = np.array([o["feed_mm_s"] for o in program.operations])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                speed = np.linalg.norm(tip[pair] - tip[pair - 1], axis=1) / b.duration[pair]
+            lim = feeds[op_idx[pair]] * (1 + FEED_REL_TOL) + 2 * QUANT_MM / b.duration[pair]
+            over = np.flatnonzero(~(speed <= lim))
+            flag(
+                "feed",
+                pair[over],
+                [
+                    f"tip at {_fmt(speed[k])} mm/s on a pass, feed {_fmt(feeds[op_idx[pair[k]]])}"
+                    f" mm/s"
+                    for k in over
+                ],
+            )
+            k = int(np.argmax(speed / feeds[op_idx[pair]]))
+            worst["feed"] = (float(speed[k]), float(feeds[op_idx[pair[k]]]), "mm/s")
     else:
         pos_err = ax_err = np.zeros(0)
         chord_ref = np.zeros((0, 3))

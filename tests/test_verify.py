@@ -279,3 +279,13 @@ def test_joint_beyond_limits_and_foreign_interpolation(program):
     other = [*lines[:i], "(hrsa interpolation = linear-in-joints)", *lines[i + 1 :]]
     with pytest.raises(ProgramError, match="only 'linear-in-bending-vector'"):
         parse_program(reseal(other))
+
+
+def test_faster_than_the_feed_is_caught(program):
+    """A cut block sped up by a fifth breaks no joint limit here, but runs over the feed."""
+    lines = lines_of(program)
+    k = cut_block_index(lines)
+    m = re.search(r" F(\d+\.\d{6})", lines[k])
+    edited = lines[k].replace(m.group(0), f" F{float(m.group(1)) * 1.2:.6f}")
+    report = verify_program(parse_program(reseal([*lines[:k], edited, *lines[k + 1 :]])))
+    assert "feed" in checks_at(report, k + 1)
