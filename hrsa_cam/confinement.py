@@ -30,6 +30,7 @@ from .robot import Robot
 ArrayLike = np.typing.ArrayLike
 
 __all__ = [
+    "CLEARANCE_REL_TOL",
     "CLEARANCE_TOL_MM",
     "COARSE_SPACING_MM",
     "Bore",
@@ -41,10 +42,12 @@ __all__ = [
     "MeshKeepOut",
 ]
 
-#: The reported body clearance is never more than this above the true minimum over the continuous
-#: backbone (and never below it), mm. Set to the planner's resolution of interest: a tenth of a
-#: typical 0.5 mm clearance margin.
+#: The reported body clearance ``c`` is never below the true minimum over the continuous backbone
+#: and never more than ``max(CLEARANCE_TOL_MM, CLEARANCE_REL_TOL * |c|)`` above it, mm: a tenth of
+#: a typical 0.5 mm margin where it matters, near zero, and 0.2 % far from the keep-outs, where
+#: a flat distance profile would otherwise cost hundreds of exact mesh queries per configuration.
 CLEARANCE_TOL_MM: float = 0.05
+CLEARANCE_REL_TOL: float = 0.002
 
 #: Spacing of the first, uniform samples along each section, mm of arc. Coarse on purpose: the
 #: branch and bound refines only where the Lipschitz bound says the minimum may hide, so a coarse
@@ -56,6 +59,8 @@ COARSE_SPACING_MM: float = 5.0
 #: surface within this radius, mm (raised for large meshes to keep under ``_COVER_MAX_POINTS``).
 COVER_RADIUS_MM: float = 2.0
 _COVER_MAX_POINTS = 3e5
+# Edges longer than this are bisected before the covering grids are laid, mm.
+_SPLIT_EDGE_MM = 16.0
 # Points per r-tree query in exact mesh distances, to bound the candidate-pair memory.
 _CHUNK = 4096
 
@@ -324,47 +329,89 @@ class MeshKeepOut:
         Candidates: the triangle under the nearest vertex of a covering set gives an upper
         bound ``u``; the r-tree gives the triangles whose boxes reach within ``u``, and those
         whose bounding spheres stay farther than ``u`` are dropped before the exact test. The
-        sign comes from trimesh's ray-parity ``contains``.
+        sign comes from the closest triangle's side, or trimesh's ray-parity ``contains`` where
+        the closest point is on an edge or a vertex.
         """
         p = _points(points)
-        flat = p.reshape(-1, 3)
-        out = np.empty(len(flat))
+        return self._signed(p.reshape(-1, 3)).reshape(p.shape[:-1])
+
+    def _closest(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Exact closest points of ``(M, 3)`` points on the triangles: distance ``(M,)`` mm,
+        triangle ``(M,)`` and point ``(M, 3)``."""
+        dist, face, near_pt = np.empty(len(flat)), np.empty(len(flat), np.intp), np.empty_like(flat)
         cover = self._covering()
         rtree_index = self.mesh.triangles_tree
         triangles = self.mesh.triangles.view(np.ndarray)
         for start in range(0, len(flat), _CHUNK):
             x = flat[start : start + _CHUNK]
-            vi = cover.tree.query(x)[1]
-            d2 = np.sum(
-                (trimesh.triangles.closest_point(triangles[cover.vface[vi]], x) - x) ** 2, -1
-            )
-            reach = (np.sqrt(d2) * (1 + 1e-9) + 1e-9)[:, None]
+            f0 = cover.vface[cover.tree.query(x)[1]]
+            d0 = np.linalg.norm(trimesh.triangles.closest_point(triangles[f0], x) - x, axis=-1)
+            reach = (d0 * (1 + 1e-9) + 1e-9)[:, None]
             ids, counts = rtree_index.intersection_v(x - reach, x + reach)
             ids, owner = ids.astype(np.intp), np.repeat(np.arange(len(x)), counts.astype(np.intp))
             gap = np.linalg.norm(x[owner] - cover.centre[ids], axis=-1) - cover.size[ids]
             hit = gap <= reach[owner, 0]
-            ids, owner = ids[hit], owner[hit]
+            # The triangle under the nearest covering point is a candidate whatever the r-tree
+            # and its rounding say.
+            ids = np.concatenate([f0, ids[hit]])
+            owner = np.concatenate([np.arange(len(x)), owner[hit]])
             near = trimesh.triangles.closest_point(triangles[ids], x[owner])
-            np.minimum.at(d2, owner, np.sum((near - x[owner]) ** 2, axis=-1))
-            out[start : start + len(x)] = np.sqrt(d2)
-        if self.signed and len(flat):
-            out = np.where(self.mesh.contains(flat), -out, out)
-        return out.reshape(p.shape[:-1])
+            d2 = np.sum((near - x[owner]) ** 2, axis=-1)
+            order = np.lexsort((d2, owner))
+            first = order[np.concatenate([[True], owner[order][1:] != owner[order][:-1]])]
+            sl = slice(start, start + len(x))
+            dist[sl], face[sl], near_pt[sl] = np.sqrt(d2[first]), ids[first], near[first]
+        return dist, face, near_pt
+
+    def _unsigned(self, flat: np.ndarray) -> np.ndarray:
+        """Exact unsigned distance of ``(M, 3)`` points to the triangles, mm."""
+        return self._closest(flat)[0]
+
+    def _signed(self, flat: np.ndarray) -> np.ndarray:
+        """Exact signed distance of ``(M, 3)`` points (negative inside), mm.
+
+        Where the closest point lies inside a triangle, the side is that of the triangle's
+        plane (normals point out of a consistently wound closed mesh of positive volume);
+        where it lies on an edge or a vertex, a ray-parity test decides.
+        """
+        d, face, near = self._closest(flat)
+        if not self.signed or len(flat) == 0:
+            return d
+        tri = self.mesh.triangles.view(np.ndarray)[face]
+        bary = trimesh.triangles.points_to_barycentric(tri, near)
+        normal = self.mesh.face_normals[face] * (1.0 if self.mesh.volume >= 0 else -1.0)
+        side = np.einsum("ij,ij->i", flat - near, normal)
+        clear_cut = np.all(bary > 1e-9, axis=1) & (np.abs(side) > 1e-9 * (1 + d))
+        outside = side > 0
+        ask = ~clear_cut & (d > 0)
+        if ask.any():
+            outside[ask] = ~self._inside(flat[ask])
+        return np.where(outside | (d == 0), d, -d)
+
+    def _inside(self, points: np.ndarray) -> np.ndarray:
+        """``(M, 3) -> (M,)`` bool: inside the (watertight) mesh, by trimesh's ray parity."""
+        return np.asarray(self.mesh.contains(points), dtype=bool)
 
     def _covering(self) -> _Cover:
         """Surface points that cover the surface within ``eps``, and per-triangle spheres.
 
-        Each triangle gets a barycentric grid of ``n`` divisions; its ``n^2`` sub-triangles are
+        Long edges are bisected first (``trimesh.remesh.subdivide_to_size``), so that slivers
+        turn into small, better shaped pieces; each piece gets a barycentric grid of ``n``
+        divisions; its ``n^2`` sub-triangles are
         copies of it scaled by ``1/n``. Every point of a triangle lies within its circumradius of
         a vertex (the farthest point of a vertex's Voronoi cell is on a bisector, short of the
         circumcentre) and within its longest side of every vertex (slivers need this one), so
         the grid covers the triangle within ``min(longest side, circumradius) / n``.
         """
         if not self._cover:
-            orig = self.mesh.triangles.view(np.ndarray)  # (F, 3, 3)
-            sides = np.linalg.norm(orig - np.roll(orig, 1, axis=1), axis=-1)
+            m = self.mesh
+            v, f, index = trimesh.remesh.subdivide_to_size(
+                m.vertices, m.faces, _SPLIT_EDGE_MM, max_iter=40, return_index=True
+            )
+            pieces = v[f]  # (P, 3, 3), each inside original triangle index[p]
+            sides = np.linalg.norm(pieces - np.roll(pieces, 1, axis=1), axis=-1)
             area2 = np.linalg.norm(
-                np.cross(orig[:, 1] - orig[:, 0], orig[:, 2] - orig[:, 0]), axis=-1
+                np.cross(pieces[:, 1] - pieces[:, 0], pieces[:, 2] - pieces[:, 0]), axis=-1
             )
             with np.errstate(divide="ignore", invalid="ignore"):
                 circum = np.prod(sides, axis=-1) / (2.0 * area2)
@@ -373,22 +420,23 @@ class MeshKeepOut:
             while True:
                 n = np.maximum(1, np.ceil(reach / target)).astype(np.intp)
                 total = float(np.sum((n + 1) * (n + 2) / 2))
-                if total <= _COVER_MAX_POINTS:
+                if total <= _COVER_MAX_POINTS or n.max() == 1:
                     break
                 target *= 1.05 * math.sqrt(total / _COVER_MAX_POINTS)
             pts, owner = [], []
             for level in np.unique(n):
                 faces = np.flatnonzero(n == level)
                 i, j = np.nonzero(np.add.outer(np.arange(level + 1), np.arange(level + 1)) <= level)
-                tri = orig[faces]
+                tri = pieces[faces]
                 grid = (
                     tri[:, None, 0]
                     + (i / level)[None, :, None] * (tri[:, None, 1] - tri[:, None, 0])
                     + (j / level)[None, :, None] * (tri[:, None, 2] - tri[:, None, 0])
                 )
                 pts.append(grid.reshape(-1, 3))
-                owner.append(np.repeat(faces, len(i)))
+                owner.append(np.repeat(index[faces], len(i)))
             eps = float(np.max(reach / n))
+            orig = m.triangles.view(np.ndarray)
             centre = orig.mean(axis=1)
             size = np.linalg.norm(orig - centre[:, None], axis=-1).max(axis=1)
             tree = cKDTree(np.concatenate(pts))
@@ -412,7 +460,7 @@ class MeshKeepOut:
             lo, hi = -k, k.copy()
             far = near > 0
             if far.any():
-                inside = self.mesh.contains(flat[far])
+                inside = self._inside(flat[far])
                 lo[far] = np.where(inside, -k[far], near[far])
                 hi[far] = np.where(inside, -near[far], k[far])
         else:
@@ -434,10 +482,11 @@ class ClearanceResult:
     Attributes:
         clearance: ``(N,)`` mm: min over the (non-exempt) body of distance to the keep-outs minus
             the section's body radius minus ``clearance_mm``. ``>= 0`` is clear. ``+inf`` if there
-            are no keep-outs or the whole arm is exempt. Within ``[true, true + tolerance_mm]``.
+            are no keep-outs or the whole arm is exempt. Within ``[true, true + tol]`` with
+            ``tol = max(CLEARANCE_TOL_MM, CLEARANCE_REL_TOL * |clearance|)``.
         section: ``(N,)`` int, 0-based section of the worst spot (-1 where clearance is inf).
         point: ``(N, 3)`` the worst backbone point, part coordinates, mm (NaN where inf).
-        tolerance_mm: the bound on ``clearance - true minimum``.
+        tolerance_mm: the largest ``tol`` over the configurations, mm.
     """
 
     clearance: np.ndarray
@@ -523,17 +572,24 @@ class Confinement:
                 section. The result does not depend on it beyond the tolerance.
 
         Returns:
-            A :class:`ClearanceResult`; its clearance lies in ``[true, true + CLEARANCE_TOL_MM]``
-            where ``true`` is the minimum over the continuous, non-exempt backbone.
+            A :class:`ClearanceResult`; its clearance lies in ``[true, true + tol]`` where
+            ``true`` is the minimum over the continuous, non-exempt backbone and ``tol`` is
+            ``max(CLEARANCE_TOL_MM, CLEARANCE_REL_TOL * |clearance|)``.
 
         Method: signed distance is 1-Lipschitz and the backbone has unit speed in arc length, so
         on an interval of length ``h`` whose end values are at least ``la, lb`` the clearance is
-        at least ``(la + lb - h) / 2``. Samples carry cheap bounds (exact for primitives, see
-        :meth:`MeshKeepOut.distance_bounds` for meshes); a sample whose lower bound could be the
-        minimum is evaluated exactly, and an interval whose bound is not within
-        :data:`CLEARANCE_TOL_MM` of the best exact value is split in :data:`_SPLIT`, all in one
-        call per keep-out per round. The best value is attained (an upper bound of the minimum)
-        and, when nothing is left to split, at most the tolerance above it.
+        at least ``(la + lb - h) / 2``. Samples carry cheap bounds (exact for primitives; for
+        meshes the distance to the nearest covering point, see :meth:`MeshKeepOut.distance_bounds`).
+        A sample whose lower bound could be the minimum is evaluated exactly, and an interval
+        whose bound is not within ``tol`` of the best value is split in
+        :data:`_SPLIT`, all in one call per keep-out per round. The best value is attained (an
+        upper bound of the minimum) and, when nothing is left to split, at most the tolerance
+        above it.
+
+        Inside or outside a watertight mesh: the same Lipschitz bound on the unsigned distance
+        proves that a stretch of backbone does not reach the surface, so it cannot change side;
+        one ray-parity test per such stretch (at its point farthest from the surface) signs
+        all of its samples, and the samples split from it later.
         """
         if not isinstance(robot, Robot):
             raise InputError(f"expected a Robot, got {type(robot).__name__}", where="robot")
@@ -564,7 +620,9 @@ class Confinement:
             return ClearanceResult(best, best_sec, best_pt)
 
         offset = robot.body_radius + self.clearance_mm  # (3,) subtracted per section
-        R, t0 = robot.base[:3, :3], robot.base[:3, 3]
+        prims = [k for k in self.keep_outs if not isinstance(k, MeshKeepOut)]
+        meshes = [k for k in self.keep_outs if isinstance(k, MeshKeepOut)]
+        covers = [m._covering() for m in meshes]
         w = kin.to_bending_vector(q)
         sec_T = kin.section_bending_transform(w[:, 0::2], w[:, 1::2], lengths)  # (N, 3, 4, 4)
         prefix = np.empty_like(sec_T)
@@ -591,6 +649,48 @@ class Confinement:
                 + A[:, :3, 3]
             )
 
+        def bounds(pts: np.ndarray, sec: np.ndarray, signs: list[np.ndarray] | None) -> dict:
+            """Bounds of the clearance at points, and per mesh its unsigned lower bound ``u``
+            and side ``g`` (+1 outside, -1 inside, 0 unknown). ``signs``: sides known already."""
+            lo = np.full(len(pts), np.inf)
+            for k in prims:
+                lo = np.minimum(lo, k.signed_distance(pts))
+            hi = lo.copy()
+            out: dict[str, np.ndarray] = {}
+            for j, (m, cov) in enumerate(zip(meshes, covers, strict=True)):
+                kd = cov.tree.query(pts)[0]
+                u = kd - cov.eps
+                if m.signed:
+                    g = np.zeros(len(pts), np.int8) if signs is None else signs[j].copy()
+                    ask = (g == 0) & (u > 0)
+                    if ask.any():
+                        g[ask] = np.where(m._inside(pts[ask]), -1, 1)
+                    mlo = np.where(g > 0, np.maximum(u, 0.0), -kd)
+                    mhi = np.where(g < 0, -np.maximum(u, 0.0), kd)
+                else:
+                    g = np.ones(len(pts), np.int8)
+                    mlo, mhi = np.maximum(u, 0.0), kd
+                lo, hi = np.minimum(lo, mlo), np.minimum(hi, mhi)
+                out[f"u{j}"], out[f"g{j}"] = u, g
+            out["lo"], out["hi"] = lo - offset[sec], hi - offset[sec]
+            return out
+
+        def exact(pts: np.ndarray, sec: np.ndarray, signs: list[np.ndarray]) -> np.ndarray:
+            """Exact clearance at points; a mesh's known side saves its ray test."""
+            f = np.full(len(pts), np.inf)
+            for k in prims:
+                f = np.minimum(f, k.signed_distance(pts))
+            for j, m in enumerate(meshes):
+                g = signs[j]
+                if not m.signed or np.all(g != 0):
+                    d = m._unsigned(pts)
+                    d = np.where(g < 0, -d, d) if m.signed else d
+                else:
+                    d = m._signed(pts)
+                    d = np.where(g != 0, np.copysign(d, g), d)
+                f = np.minimum(f, d)
+            return f - offset[sec]
+
         # ``best``: lowest exact value (attained, the answer); ``ub``: lowest upper bound, exact
         # or not, which is all that pruning needs. Each with the section and point it came from.
         ub, ub_sec, ub_pt = best.copy(), best_sec.copy(), best_pt.copy()
@@ -614,16 +714,44 @@ class Confinement:
             val[c], sec_[c], pt[c] = c_f[at], c_sec[at], c_pt[at]
 
         exact_t, upper_t = (best, best_sec, best_pt), (ub, ub_sec, ub_pt)
+        mesh_keys = [f"{x}{j}" for j in range(len(meshes)) for x in ("u", "g")]
 
         # Coarse grid from the kinematics module's own backbone sampler.
         bb = kin.backbone(q, lengths, n)
-        grid_pts = bb.points @ R.T + t0  # (N, 3, n, 3)
-        shape = grid_pts.shape[:-1]
-        g_lo, g_hi = self.distance_bounds(grid_pts)
-        g_lo, g_hi = g_lo - offset[:, None], g_hi - offset[:, None]
-        cfg_g = np.broadcast_to(np.arange(n_cfg)[:, None, None], shape)
+        grid_pts = (bb.points @ robot.base[:3, :3].T + robot.base[:3, 3]).reshape(-1, 3)
+        shape = (n_cfg, 3, n)
         sec_g = np.broadcast_to(np.arange(3)[None, :, None], shape)
+        # Side of every grid sample from one ray test per stretch of backbone that provably
+        # stays off a mesh's surface (consecutive samples, including across the junctions).
+        s_chain = bb.s.ravel()  # (3n,) arc length within the section, in chain order
+        gap = np.diff(s_chain)
+        gap[n - 1 :: n] = 0.0  # junctions: the end of one section is the start of the next
+        sides = []
+        for m, cov in zip(meshes, covers, strict=True):
+            if not m.signed:
+                sides.append(np.ones(len(grid_pts), np.int8))
+                continue
+            u = (cov.tree.query(grid_pts)[0] - cov.eps).reshape(n_cfg, 3 * n)
+            safe = u[:, :-1] + u[:, 1:] > gap
+            start = np.ones(u.shape, dtype=bool)
+            start[:, 1:] = ~safe
+            run = np.cumsum(start.ravel()) - 1  # stretch id of each sample
+            flat_u = u.ravel()
+            order = np.lexsort((-flat_u, run))  # per stretch, the farthest sample first
+            first = order[np.concatenate([[True], run[order][1:] != run[order][:-1]])]
+            rep_ok = flat_u[first] > 0
+            side = np.zeros(len(first), np.int8)
+            if rep_ok.any():
+                side[rep_ok] = np.where(m._inside(grid_pts[first[rep_ok]]), -1, 1)
+            sides.append(side[run])
+        g_nodes = bounds(grid_pts, sec_g.ravel(), sides)
+
+        def grid(key: str) -> np.ndarray:
+            return g_nodes[key].reshape(shape)
+
+        cfg_g = np.broadcast_to(np.arange(n_cfg)[:, None, None], shape)
         s_g = np.broadcast_to(bb.s[None], shape)
+        pts_g = grid_pts.reshape(*shape, 3)
 
         # Exemption boundary: arc length s_b in section k_b, the same for every configuration.
         tails = np.concatenate([np.cumsum(lengths[::-1])[::-1][1:], [0.0]])  # after section k
@@ -640,81 +768,100 @@ class Confinement:
         else:
             ok = ~(t_row & ((sec_g > k_b) | ((sec_g == k_b) & (s_g > s_b))))
 
-        # Nodes: permitted samples with bounds. Intervals between consecutive grid samples.
-        ex = ok & (g_lo == g_hi)
-        absorb(exact_t, cfg_g[ex], sec_g[ex], g_lo[ex], grid_pts[ex])
-        absorb(upper_t, cfg_g[ok], sec_g[ok], g_hi[ok], grid_pts[ok])
+        lo_g, hi_g = grid("lo"), grid("hi")
+        ex = ok & (lo_g == hi_g)
+        absorb(exact_t, cfg_g[ex], sec_g[ex], lo_g[ex], pts_g[ex])
+        absorb(upper_t, cfg_g[ok], sec_g[ok], hi_g[ok], pts_g[ok])
+        # Intervals between consecutive grid samples of a section, as a dict of flat arrays.
         keep = ok[..., :-1]
-        icfg, isec = cfg_g[..., :-1][keep], sec_g[..., :-1][keep]
-        isa, isb = s_g[..., :-1][keep], s_g[..., 1:][keep]
-        la, lb_ = g_lo[..., :-1][keep], g_lo[..., 1:][keep]
-        ha, hb = g_hi[..., :-1][keep], g_hi[..., 1:][keep]
+        iv = {"cfg": cfg_g[..., :-1][keep], "sec": sec_g[..., :-1][keep]}
+        iv["sa"], iv["sb"] = s_g[..., :-1][keep], s_g[..., 1:][keep]
+        for key in ("lo", "hi", *mesh_keys):
+            arr = grid(key)
+            iv[key + "a"], iv[key + "b"] = arr[..., :-1][keep], arr[..., 1:][keep]
         if k_b < 3 and touch.any():
             tc = np.nonzero(touch)[0]
-            p_b = locate(tc, np.full(len(tc), k_b), np.full(len(tc), s_b))
-            f_b = self.signed_distance(p_b) - offset[k_b]
+            sec_b = np.full(len(tc), k_b)
+            p_b = locate(tc, sec_b, np.full(len(tc), s_b))
+            b_nodes = bounds(p_b, sec_b, None)
+            f_b = exact(p_b, sec_b, [b_nodes[f"g{j}"] for j in range(len(meshes))])
+            b_nodes["lo"], b_nodes["hi"] = f_b, f_b.copy()
             for target in (exact_t, upper_t):
-                absorb(target, tc, np.full(len(tc), k_b), f_b, p_b)
+                absorb(target, tc, sec_b, f_b, p_b)
             # Intervals of touching configurations that straddle the boundary end at it.
-            cross = (isec == k_b) & (isb > s_b) & touch[icfg]
+            cross = (iv["sec"] == k_b) & (iv["sb"] > s_b) & touch[iv["cfg"]]
             row = np.full(n_cfg, -1)
             row[tc] = np.arange(len(tc))
-            j = row[icfg[cross]]
-            isb[cross], lb_[cross], hb[cross] = s_b, f_b[j], f_b[j]
-            nonempty = isb > isa
-            icfg, isec, isa, isb, la, lb_, ha, hb = (
-                x[nonempty] for x in (icfg, isec, isa, isb, la, lb_, ha, hb)
-            )
+            jb = row[iv["cfg"][cross]]
+            iv["sb"][cross] = s_b
+            for key in ("lo", "hi", *mesh_keys):
+                iv[key + "b"][cross] = b_nodes[key][jb]
+            iv = {k: v[iv["sb"] > iv["sa"]] for k, v in iv.items()}
 
-        tol = CLEARANCE_TOL_MM
         frac = np.arange(1, _SPLIT) / _SPLIT
+
+        def tol_of(c: np.ndarray) -> np.ndarray:
+            # ub - tol(ub) grows with ub, so a prune stays valid as ub falls.
+            return np.maximum(CLEARANCE_TOL_MM, CLEARANCE_REL_TOL * np.abs(c))
+
+        def live(iv: dict) -> np.ndarray:
+            u = ub[iv["cfg"]]
+            return (iv["loa"] + iv["lob"] - (iv["sb"] - iv["sa"])) / 2 < u - tol_of(u)
+
         for _ in range(_MAX_ROUNDS):
-            live = (la + lb_ - (isb - isa)) / 2 < ub[icfg] - tol
-            if not live.any():
+            alive = live(iv)
+            if not alive.any():
                 break
-            icfg, isec, isa, isb, la, lb_, ha, hb = (
-                x[live] for x in (icfg, isec, isa, isb, la, lb_, ha, hb)
-            )
+            iv = {k: v[alive] for k, v in iv.items()}
             # Ends whose lower bound could be (nearly) the minimum: evaluate exactly.
-            for lo_, hi_, s_ in ((la, ha, isa), (lb_, hb, isb)):
-                vague = (lo_ < hi_) & (lo_ < ub[icfg] - tol / 2)
+            for end in ("a", "b"):
+                lo_, hi_ = iv["lo" + end], iv["hi" + end]
+                u = ub[iv["cfg"]]
+                vague = (lo_ < hi_) & (lo_ < u - tol_of(u) / 2)
                 if vague.any():
-                    c_, k_ = icfg[vague], isec[vague]
-                    p_ = locate(c_, k_, s_[vague])
-                    f = self.signed_distance(p_) - offset[k_]
+                    c_, k_ = iv["cfg"][vague], iv["sec"][vague]
+                    p_ = locate(c_, k_, iv["s" + end][vague])
+                    f = exact(p_, k_, [iv[f"g{j}{end}"][vague] for j in range(len(meshes))])
                     lo_[vague], hi_[vague] = f, f
                     for target in (exact_t, upper_t):
                         absorb(target, c_, k_, f, p_)
-            live = (la + lb_ - (isb - isa)) / 2 < ub[icfg] - tol
-            icfg, isec, isa, isb, la, lb_, ha, hb = (
-                x[live] for x in (icfg, isec, isa, isb, la, lb_, ha, hb)
-            )
-            m = len(icfg)
+            alive = live(iv)
+            iv = {k: v[alive] for k, v in iv.items()}
+            m = len(iv["cfg"])
             if m == 0:
                 break
-            new_s = isa[:, None] + (isb - isa)[:, None] * frac  # (m, SPLIT - 1)
-            new_cfg = np.repeat(icfg, _SPLIT - 1)
-            new_sec = np.repeat(isec, _SPLIT - 1)
+            h = iv["sb"] - iv["sa"]
+            new_s = iv["sa"][:, None] + h[:, None] * frac  # (m, SPLIT - 1)
+            new_cfg = np.repeat(iv["cfg"], _SPLIT - 1)
+            new_sec = np.repeat(iv["sec"], _SPLIT - 1)
+            # A split point inherits a mesh side from an interval that stays off its surface.
+            hints = []
+            for j in range(len(meshes)):
+                ga, gb = iv[f"g{j}a"], iv[f"g{j}b"]
+                safe = iv[f"u{j}a"] + iv[f"u{j}b"] > h
+                hints.append(np.repeat(np.where(safe, np.where(ga != 0, ga, gb), 0), _SPLIT - 1))
             new_p = locate(new_cfg, new_sec, new_s.ravel())
-            new_lo, new_hi = self.distance_bounds(new_p)
-            new_lo, new_hi = new_lo - offset[new_sec], new_hi - offset[new_sec]
-            exact = new_lo == new_hi
-            absorb(exact_t, new_cfg[exact], new_sec[exact], new_lo[exact], new_p[exact])
-            absorb(upper_t, new_cfg, new_sec, new_hi, new_p)
-
-            s_n = _nodes(isa, new_s, isb)
-            lo_n, hi_n = _nodes(la, new_lo, lb_), _nodes(ha, new_hi, hb)
-            icfg, isec = np.repeat(icfg, _SPLIT), np.repeat(isec, _SPLIT)
-            isa, isb = s_n[:, :-1].ravel(), s_n[:, 1:].ravel()
-            la, lb_ = lo_n[:, :-1].ravel(), lo_n[:, 1:].ravel()
-            ha, hb = hi_n[:, :-1].ravel(), hi_n[:, 1:].ravel()
+            nodes = bounds(new_p, new_sec, hints)
+            exact_new = nodes["lo"] == nodes["hi"]
+            absorb(exact_t, new_cfg[exact_new], new_sec[exact_new], nodes["lo"][exact_new],
+                   new_p[exact_new])  # fmt: skip
+            absorb(upper_t, new_cfg, new_sec, nodes["hi"], new_p)
+            nxt = {"cfg": np.repeat(iv["cfg"], _SPLIT), "sec": np.repeat(iv["sec"], _SPLIT)}
+            s_n = _nodes(iv["sa"], new_s, iv["sb"])
+            nxt["sa"], nxt["sb"] = s_n[:, :-1].ravel(), s_n[:, 1:].ravel()
+            for key in ("lo", "hi", *mesh_keys):
+                v_n = _nodes(iv[key + "a"], nodes[key], iv[key + "b"])
+                nxt[key + "a"], nxt[key + "b"] = v_n[:, :-1].ravel(), v_n[:, 1:].ravel()
+            iv = nxt
         else:  # pragma: no cover - the spacing shrinks geometrically; this cannot run out
             raise RuntimeError("clearance refinement did not converge")
-        # Every interval is now bounded below by ub - tol, so the true minimum is too. Where the
+        # Every interval is now bounded below by ub - tol(ub), so the true minimum is too. Where the
         # lowest upper bound came from an inexact sample, its exact value (<= ub) finishes it.
         owed = np.nonzero(ub < best)[0]
         if len(owed):
-            f = self.signed_distance(ub_pt[owed]) - offset[ub_sec[owed]]
+            f = exact(ub_pt[owed], ub_sec[owed], [np.zeros(len(owed), np.int8)] * len(meshes))
             absorb(exact_t, owed, ub_sec[owed], f, ub_pt[owed])
 
-        return ClearanceResult(best, best_sec, best_pt)
+        finite = np.isfinite(best)
+        tol_max = float(tol_of(best[finite]).max()) if finite.any() else CLEARANCE_TOL_MM
+        return ClearanceResult(best, best_sec, best_pt, tol_max)

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from hrsa_cam import kinematics as kin
 from hrsa_cam.confinement import (
+    CLEARANCE_REL_TOL,
     CLEARANCE_TOL_MM,
     Bore,
     Box,
@@ -23,11 +24,16 @@ from hrsa_cam.exceptions import InputError, MeshError, ShapeError
 from hrsa_cam.robot import Robot
 
 MESHES = Path(__file__).resolve().parents[2] / "shared" / "meshes"
-TOL = 0.05  # mm: the promised bound on (reported - true) body clearance
+TOL = 0.05  # mm: the promised bound on (reported - true) body clearance near zero
+REL = 0.002  # and relative to |clearance| far from the keep-outs
+
+
+def tol(c):
+    return np.maximum(TOL, REL * np.abs(c))
 
 
 def test_promised_tolerance():
-    assert CLEARANCE_TOL_MM <= TOL
+    assert CLEARANCE_TOL_MM <= TOL and CLEARANCE_REL_TOL <= REL
 
 
 def rotation(seed: int) -> np.ndarray:
@@ -239,7 +245,8 @@ def test_random_configurations_match_dense_sampling():
     dense = _dense_truth(conf, robot, q)
     spacing = 100.0 / 2000
     assert np.all(res.clearance >= dense - spacing / 2 - 1e-9)
-    assert np.all(res.clearance <= dense + TOL)
+    assert np.all(res.clearance <= dense + tol(res.clearance))
+    assert res.tolerance_mm == pytest.approx(float(tol(res.clearance).max()))
 
 
 @pytest.mark.skipif(not MESHES.is_dir(), reason="shared meshes absent")
@@ -256,7 +263,7 @@ def test_real_mesh_clearance_matches_dense_sampling():
     dense = _dense_truth(conf, robot, q, n=801)
     spacing = 100.0 / 800
     assert np.all(res.clearance >= dense - spacing / 2 - 1e-9)
-    assert np.all(res.clearance <= dense + TOL)
+    assert np.all(res.clearance <= dense + tol(res.clearance))
 
 
 @settings(max_examples=15, deadline=None)
@@ -270,7 +277,7 @@ def test_translation_invariance(q, shift):
     T = np.eye(4)
     T[:3, 3] = shift
     b = Confinement(_scene(shift)).body_clearance(Robot(base=T), q)
-    assert abs(a.clearance[0] - b.clearance[0]) <= TOL + 1e-9
+    assert abs(a.clearance[0] - b.clearance[0]) <= tol(a.clearance[0]) + 1e-9
 
 
 @settings(max_examples=15, deadline=None)
@@ -284,7 +291,7 @@ def test_monotonic_in_clearance_margin(q, c1, dc):
     a = Confinement(_scene(), clearance_mm=c1).body_clearance(Robot(), q).clearance[0]
     b = Confinement(_scene(), clearance_mm=c1 + dc).body_clearance(Robot(), q).clearance[0]
     assert b <= a + 1e-9
-    assert abs((a - b) - dc) <= TOL + 1e-9
+    assert abs((a - b) - dc) <= max(tol(a), tol(b)) + 1e-9
 
 
 def test_mesh_box_and_box_primitive_give_same_body_clearance():
@@ -295,7 +302,7 @@ def test_mesh_box_and_box_primitive_give_same_body_clearance():
     a = Confinement((Box.from_pose(T, size),)).body_clearance(Robot(), q)
     mesh = trimesh.creation.box(extents=size, transform=T)
     b = Confinement((MeshKeepOut(mesh),)).body_clearance(Robot(), q)
-    assert np.all(np.abs(a.clearance - b.clearance) <= TOL + 1e-9)
+    assert np.all(np.abs(a.clearance - b.clearance) <= tol(a.clearance) + 1e-9)
 
 
 # --------------------------------------------------------------------------- tip exemption
@@ -338,7 +345,7 @@ def test_bent_tip_exemption_against_dense_sampling():
     from_tip = (np.array([200.0, 100.0, 0.0])[:, None] + 100.0 - bb.s)[None]
     f = conf.signed_distance(bb.points) - 6.0
     dense = np.where(from_tip >= 37.0, f, np.inf).min()
-    assert dense - 100.0 / (n - 1) / 2 - 1e-9 <= res.clearance[0] <= dense + TOL
+    assert dense - 100.0 / (n - 1) / 2 - 1e-9 <= res.clearance[0] <= dense + tol(dense)
 
 
 # --------------------------------------------------------------------------- bad input
