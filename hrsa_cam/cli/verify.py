@@ -117,21 +117,18 @@ def export_cmd(
     ),
     as_json: bool = typer.Option(False, "--json", help="Summary as JSON on stdout."),
 ) -> None:
-    """Plan a job, time it and write the joint program (until `hrsa plan` does all of it).
+    """Plan a job, time it and write the joint program (what `hrsa plan` ends with).
 
     Exit codes: 0 written and within tolerance, 1 written but some points are not, 2 unusable
     input.
 
     Example: `hrsa export jobs/blade.yaml -o out/blade.ngc --tendons out/blade.csv`
     """
+    from ..job import load_job
+    from ..planner import plan_job
     from ..program import write_program, write_tendons
 
-    try:
-        from ..planner import plan_job
-    except ImportError:
-        err("error: hrsa_cam.planner is not available yet")
-        raise typer.Exit(2) from None
-    job_obj = _load_job(job)
+    job_obj = load_job(job)
     with _progress("planning") as update:
         plan = plan_job(job_obj)
         result = write_program(output, plan, progress=update)
