@@ -212,7 +212,13 @@ def plot_workspace(
         for key, style in (("max_height_mm", "-"), ("min_height_mm", "--")):
             if isinstance(extents.get(key), (int, float)):
                 v = float(extents[key])
-                sl.axhline(v, color=STYLE["tolerance"], ls=style, lw=1, label=f"{key[:10]}")
+                sl.axhline(
+                    v,
+                    color=STYLE["tolerance"],
+                    ls=style,
+                    lw=1,
+                    label=key.removesuffix("_mm").replace("_", " "),
+                )
         r = extents.get("max_radius_mm")
         if isinstance(r, (int, float)):
             for sgn in (-1, 1):
@@ -549,7 +555,7 @@ def render_preview(
             raise InputError(f"point {i} is not in 0..{len(data) - 1}", where="at")
     fig = _figure(size_px)
     with _rc():
-        ax = fig.add_axes((0.0, 0.03, 0.86, 0.88), projection="3d")
+        ax = fig.add_axes((0.0, 0.06, 0.86, 0.82), projection="3d")
         # Fixed drawing order instead of mplot3d's per-collection depth sort, which hides a
         # path on the surface behind the part: part, keep-outs, arm, then the path on top.
         ax.computed_zorder = False
@@ -565,7 +571,7 @@ def render_preview(
             )
             ax.add_collection3d(pc)
             extent.append(np.asarray(data.part.bounds, float))
-        for k in data.keep_outs:
+        for k in _other_keep_outs(data.keep_outs, data.part):
             m = _keep_out_mesh(k)
             ax.add_collection3d(
                 Poly3DCollection(
@@ -641,8 +647,8 @@ def render_preview(
             c = data.clearance[i]
             note = (
                 f"{label}: point {i} ({data.operation_names[data.operation[i]]} "
-                f"{data.point[i]}), error {data.position_error[i]:.4f} mm, "
-                f"{np.degrees(data.axis_error[i]):.3f} deg"
+                f"{data.point[i]}), error {data.position_error[i]:.3g} mm, "
+                f"{np.degrees(data.axis_error[i]):.3g} deg"
             )
             if np.isfinite(c):
                 note += f", clearance {c:.2f} mm"
@@ -714,7 +720,7 @@ def render_preview_html(
 
     if data.part is not None:
         traces.append(mesh3d(data.part, STYLE["part"], 1.0, "part"))
-    for n, k in enumerate(data.keep_outs):
+    for n, k in enumerate(_other_keep_outs(data.keep_outs, data.part)):
         traces.append(mesh3d(_keep_out_mesh(k), STYLE["keep_out"], 0.25, f"keep-out {n}"))
     hover = [
         f"{data.operation_names[o]} point {p}<br>position error {e:.6f} mm<br>"
