@@ -4,8 +4,8 @@ Everything is timed in ``w = (u1, v1, u2, v2, u3, v3)`` (rad), where the section
 smooth through a straight section and across the ``qd = +-pi/2`` edge, and where the robot's
 ``vel_limit``, ``acc_limit``, ``jerk_limit`` apply per component (rad/s, rad/s^2, rad/s^3).
 
-- A cutting pass (a run of CUT points of one pass) is parameterised by the tip's arc length ``s``
-  (mm) along its target polyline; ``w(s)`` is a C2 cubic spline through the IK solutions. A path
+- A cutting pass (a run of CUT points of one pass) is parameterised by the arc length ``s`` (mm)
+  of the curve the tip follows; ``w(s)`` is a C2 cubic spline through the IK solutions. A path
   speed ceiling ``C(s)`` (mm/s) keeps ``|w'| sdot``, ``|w''| sdot^2 + |w'| sddot`` and
   ``|w'''| sdot^3 + 3 |w''| sdot |sddot| + |w'| |sdddot|`` within the limits, given path-space
   acceleration and jerk budgets ``A_s``, ``J_s``: a share of what the limits allow at the worst
@@ -408,7 +408,7 @@ class PassSegment:
 
     Attributes:
         op: operation index. points: ``(K,)`` indices of the pass's knots in the operation.
-        s: ``(K,)`` arc length of the knots along the target polyline, mm.
+        s: ``(K,)`` arc length of the knots along the tip's curve, mm.
         spline: ``w(s)``, a C2 cubic spline, rad per mm^k.
         profile: ``s(t)``. t_start: start time in the program, s.
         knot_times: ``(K,)`` time of each knot in the program, s.
@@ -649,6 +649,29 @@ def _relax(
     return profile
 
 
+def _tip_rate(robot: Robot, spline: CubicSpline, s: np.ndarray) -> np.ndarray:
+    """``|d tip / ds|`` of the tool tip along ``w(s)``, ``(M,)`` (1 for unit-speed curves)."""
+    w, dw = spline(s), spline(s, 1)
+    J = kin.bending_jacobian(w, robot.lengths)
+    T = kin.forward_bending(w, robot.lengths)
+    lever = T[:, :3, :3] @ robot.tool[:3, 3]
+    v = np.einsum("mij,mj->mi", J[:, :3], dw)
+    om = np.einsum("mij,mj->mi", J[:, 3:], dw)
+    return np.linalg.norm(v + np.cross(om, lever), axis=1)
+
+
+def _curve_length(robot: Robot, spline: CubicSpline, s: np.ndarray) -> np.ndarray:
+    """Arc length of the tip's curve at the knots ``s``, mm (3-point Gauss-Legendre per
+    interval)."""
+    h = np.diff(s)
+    nodes = np.array([0.5 - math.sqrt(0.15), 0.5, 0.5 + math.sqrt(0.15)])
+    weights = np.array([5.0, 8.0, 5.0]) / 18.0
+    at = (s[:-1, None] + h[:, None] * nodes).ravel()
+    rate = _tip_rate(robot, spline, at).reshape(-1, 3)
+    # Strictly increasing even where the tip all but stops (the spline needs it).
+    return np.concatenate([[0.0], np.cumsum(np.maximum(h * (rate @ weights), 1e-6 * h))])
+
+
 def _pass_segment(
     robot: Robot, op_index: int, op: OperationPath, idx: np.ndarray, t_start: float
 ) -> PassSegment:
@@ -658,11 +681,16 @@ def _pass_segment(
     idx, pos = idx[keep], pos[keep]
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos, axis=0), axis=1))])
     w = kin.to_bending_vector(op.q[idx])
+    # The feed is the tip's speed along the curve it really follows, which is longer than the
+    # target polyline: re-parameterise by that curve's arc length (one fixed-point step leaves
+    # |d tip / ds| within ~1e-4 of 1; the rest is taken off the feed below).
+    s = _curve_length(robot, CubicSpline(s, w, axis=0), s)
     spline = CubicSpline(s, w, axis=0)
     frac = np.arange(CEILING_GRID) / CEILING_GRID + 0.5 / CEILING_GRID
     s_grid = np.concatenate([(s[:-1, None] + np.diff(s)[:, None] * frac).ravel(), s[-1:]])
     s_grid = np.concatenate([[0.0], s_grid])
     d1, d2, d3 = (np.abs(spline(s_grid, k)) for k in (1, 2, 3))
+    feed = op.feed_mm_s / max(1.0, float(_tip_rate(robot, spline, s_grid).max()))
     vel, acc, jerk = (
         CEILING_SAFETY * lim for lim in (robot.vel_limit, robot.acc_limit, robot.jerk_limit)
     )
@@ -680,13 +708,13 @@ def _pass_segment(
             c_a = np.min(np.sqrt((acc - d1 * acc_s) / np.maximum(d2, tiny)), axis=1)
             c_j = np.min(_jerk_ceiling(d2, d3, jerk - d1 * jerk_s, acc_s), axis=1)
         ceiling = np.minimum(np.minimum(c_v, c_a), c_j)
-        trial = _pass_profile(ceiling, s_grid, op.feed_mm_s, acc_s, jerk_s)
+        trial = _pass_profile(ceiling, s_grid, feed, acc_s, jerk_s)
         if profile is None or trial.duration < profile.duration:
             profile, best = trial, (ceiling, acc_s, jerk_s)
-        if np.all(ceiling >= op.feed_mm_s):
+        if np.all(ceiling >= feed):
             break  # nothing binds: the largest share (shortest ramps) is the best
     else:
-        profile = _relax(robot, spline, profile, s_grid, op.feed_mm_s, *best)
+        profile = _relax(robot, spline, profile, s_grid, feed, *best)
     knot_t = t_start + profile.time_at(s)
     knot_t[0], knot_t[-1] = t_start, t_start + profile.duration
     return PassSegment(op_index, idx, s, spline, profile, t_start, knot_t, pos, op.axes[idx])

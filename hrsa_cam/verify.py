@@ -15,7 +15,7 @@ Checks (each violation names its line):
   maxima: a reported violation is real. The tolerance added is the exact worst-case effect of
   the axis words' rounding on each difference, plus ``1e-6`` relative.
 - ``feed``: tip speed between consecutive blocks of a pass (chord over duration) at most the
-  operation's feed, plus 1 %.
+  operation's feed, plus 0.1 %.
 - ``position``, ``axis``: FK of every block against its target: tool-path points within their
   operation's position tolerance, blocks between points within the path tolerance, the axis
   within the block's ``ta``; plus :data:`QUANT_MM` / :data:`QUANT_AXIS_RAD` for rounding.
@@ -47,9 +47,9 @@ QUANT_AXIS_RAD = 5e-7
 QUANT_Q_RAD = math.radians(0.5e-6)
 #: Allowed difference between a block's ``t=`` and its start plus its duration, s.
 TIME_TOL_S = 2e-6
-#: Allowed excess of the tip speed over the feed along a pass (the pass is timed on the
-#: target polyline's arc length; its smooth curve is longer by far less than this).
-FEED_REL_TOL = 0.01
+#: Allowed excess of the tip speed over the feed along a pass (a chord is never longer than
+#: its arc, so this only absorbs the time law's estimate of the curve's length).
+FEED_REL_TOL = 1e-3
 #: Relative slack on the rate limits (floating-point evaluation of the differences).
 RATE_REL_TOL = 1e-6
 
