@@ -439,8 +439,10 @@ class MeshKeepOut:
             orig = m.triangles.view(np.ndarray)
             centre = orig.mean(axis=1)
             size = np.linalg.norm(orig - centre[:, None], axis=-1).max(axis=1)
-            tree = cKDTree(np.concatenate(pts))
-            self._cover.append(_Cover(tree, eps, np.concatenate(owner), centre, size))
+            # Grids share their edges and vertices: duplicates would slow the k-d tree tenfold.
+            pts_u, first = np.unique(np.concatenate(pts), axis=0, return_index=True)
+            tree = cKDTree(pts_u)
+            self._cover.append(_Cover(tree, eps, np.concatenate(owner)[first], centre, size))
         return self._cover[0]
 
     def distance_bounds(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
