@@ -65,8 +65,8 @@ BUDGET_SHARES = (0.3, 0.5, 0.7, 0.9)
 #: Where a pass's ceiling binds, it is raised while the profile sampled every RELAX_STEP_S
 #: seconds uses at most RELAX_TARGET of every limit, in at most RELAX_ROUNDS tries.
 RELAX_TARGET = 0.95
-RELAX_STEP_S = 2e-3
-RELAX_ROUNDS = 4
+RELAX_STEP_S = 4e-3
+RELAX_ROUNDS = 6
 #: Ceiling samples per knot interval of a pass.
 CEILING_GRID = 4
 #: Speed levels below the feed are rounded down to powers of this ratio, so that a slowly
@@ -289,7 +289,7 @@ def _peaks(
 
     lo, hi = np.maximum(b0, b1), cap.copy()
     fits = need(hi) <= length
-    for _ in range(60):
+    for _ in range(44):  # 2^-44 of the range: far below any speed that matters
         mid = 0.5 * (lo + hi)
         ok = need(mid) <= length
         lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
@@ -606,8 +606,13 @@ def _jerk_ceiling(d2: np.ndarray, d3: np.ndarray, rem: np.ndarray, acc_s: float)
 
 def limit_use(robot: Robot, spline: CubicSpline, profile: Profile, step_s: float) -> float:
     """Largest ``|rate| / limit`` over the components of ``w(s(t))`` and over velocity,
-    acceleration and jerk, from the analytic chain rule sampled every ``step_s`` and at each
-    phase start of the profile (where the jerk of ``s(t)`` changes)."""
+    acceleration and jerk, from the analytic chain rule sampled every ``step_s`` (finer if a
+    knot interval is shorter) and at each phase start of the profile (where the jerk of ``s(t)``
+    changes)."""
+    # At least two samples in every knot interval (the spline's third derivative is constant on
+    # each, and jumps at the knots); the speed never exceeds the highest phase speed.
+    vmax = max(float(profile.v0.max()), 1e-12)
+    step_s = min(step_s, 0.5 * float(np.diff(spline.x).min()) / vmax)
     t = np.unique(np.concatenate([np.arange(0.0, profile.duration, step_s), profile.t0]))
     s, sd, sdd, sddd = profile.evaluate(t)
     s = np.clip(s, 0.0, spline.x[-1])
@@ -634,16 +639,17 @@ def _relax(
     cube of the speed, the most cautious law) while the sampled use stays under
     :data:`RELAX_TARGET`; keep the fastest profile that passes."""
     use = limit_use(robot, spline, profile, RELAX_STEP_S)
-    gain = 1.0
+    gain, step = 1.0, (RELAX_TARGET * 0.97 / use) ** (1 / 3)
     for _ in range(RELAX_ROUNDS):
-        if use >= RELAX_TARGET * 0.97:
+        if use >= RELAX_TARGET * 0.97 or step < 1.01:
             break
-        trial_gain = gain * (RELAX_TARGET * 0.97 / use) ** (1 / 3)
-        trial = _pass_profile(ceiling * trial_gain, s_grid, feed, acc_s, jerk_s)
+        trial = _pass_profile(ceiling * gain * step, s_grid, feed, acc_s, jerk_s)
         trial_use = limit_use(robot, spline, trial, RELAX_STEP_S)
         if trial_use > RELAX_TARGET:
-            break
-        gain, use = trial_gain, trial_use
+            step = math.sqrt(step)  # too far: try half the way (in log scale)
+            continue
+        gain, use = gain * step, trial_use
+        step = (RELAX_TARGET * 0.97 / use) ** (1 / 3)
         if trial.duration < profile.duration:
             profile = trial
     return profile
