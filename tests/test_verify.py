@@ -244,7 +244,8 @@ def test_mangled_files_never_crash_and_block_edits_are_caught(small_text, data):
     how = data.draw(st.sampled_from(["cut", "delete", "duplicate", "swap", "garble"]))
     i = data.draw(st.sampled_from(blocks))
     if how == "cut":
-        text = small_text[: data.draw(st.integers(0, len(small_text) - 1))]
+        # Anywhere before the closing "%" (dropping only the final newline changes nothing).
+        text = small_text[: data.draw(st.integers(0, len(small_text) - 2))]
     elif how == "delete":
         text = reseal(lines[:i] + lines[i + 1 :])
     elif how == "duplicate":
