@@ -631,25 +631,25 @@ class Confinement:
         prefix[:, 0] = np.eye(4)
         prefix[:, 1] = sec_T[:, 0]
         prefix[:, 2] = sec_T[:, 0] @ sec_T[:, 1]
-        # Stage-4 base -> part coordinates folded into each section's base frame.
-        prefix = robot.base @ prefix
+        # Stage-4 base -> part coordinates folded into each section's base frame; rows
+        # 3 * configuration + section.
+        frames34 = np.ascontiguousarray((robot.base @ prefix)[:, :, :3, :].reshape(-1, 3, 4))
+        w_sec = np.ascontiguousarray(w.reshape(-1, 2))  # (u, v) of each section, same rows
 
         def locate(cfg: np.ndarray, sec: np.ndarray, s: np.ndarray) -> np.ndarray:
             """Part-coordinate backbone points at arc length ``s`` of section ``sec``, (M, 3)."""
             # The partial arc of length s has bending vector (s/S)(u, v); its tip in the
             # section's base frame is s (h u', h v', g) in the stable forms of ``kinematics``
             # (g = sin x / x, h = (1 - cos x) / x^2), without building the 4x4 transforms.
+            row = cfg * 3 + sec
             frac = s / lengths[sec]
-            u, v = w[cfg, 2 * sec] * frac, w[cfg, 2 * sec + 1] * frac
-            theta = np.hypot(u, v)
-            sh = s * 0.5 * np.sinc(theta / (2 * np.pi)) ** 2
-            A = prefix[cfg, sec]
-            return (
-                A[:, :3, 0] * (sh * u)[:, None]
-                + A[:, :3, 1] * (sh * v)[:, None]
-                + A[:, :3, 2] * (s * np.sinc(theta / np.pi))[:, None]
-                + A[:, :3, 3]
-            )
+            uv = w_sec[row] * frac[:, None]  # (M, 2) bending vector of the partial arc
+            theta = np.hypot(uv[:, 0], uv[:, 1])
+            local = np.empty((len(s), 4))
+            local[:, :2] = uv * (s * 0.5 * np.sinc(theta / (2 * np.pi)) ** 2)[:, None]
+            local[:, 2] = s * np.sinc(theta / np.pi)
+            local[:, 3] = 1.0
+            return np.einsum("mij,mj->mi", frames34[row], local)
 
         def bounds(pts: np.ndarray, sec: np.ndarray, signs: list[np.ndarray] | None) -> dict:
             """Bounds of the clearance at points, and per mesh its unsigned lower bound ``u``
