@@ -82,6 +82,8 @@ SCREEN_WINDOWS: int = 8
 #: the most samples per move.
 MOVE_SAMPLE_MM: float = 5.0
 MOVE_SAMPLES_MAX: int = 24
+#: Backbone points per section compared between a move's ends to size its sampling.
+MOVE_BODY_POINTS: int = 11
 
 #: Slack on the joint-limit test, rad: the solver returns joints inside the limits, but a limit
 #: written in degrees converts to radians with a rounding error.
@@ -289,7 +291,8 @@ def _move_clearance(tp: ToolPath, q: np.ndarray, reason: np.ndarray, job: Job) -
 
     Approach, retract, link and inspection moves run on straight lines in bending-vector
     coordinates (the time law's rest-to-rest moves), so their clearance is sampled on that line,
-    about every ``MOVE_SAMPLE_MM`` of tip travel bound. Moves within a cutting pass follow the
+    about every ``MOVE_SAMPLE_MM / 2`` of body travel between the ends. This is a sampled check,
+    not a certified one like the clearance at the points. Moves within a cutting pass follow the
     cut points and are not moves in this sense. Only moves whose two ends passed every other
     check are sampled. Returns ``(N,)`` mm, ``+inf`` where no move arrives or nothing was
     sampled.
@@ -306,9 +309,16 @@ def _move_clearance(tp: ToolPath, q: np.ndarray, reason: np.ndarray, job: Job) -
         return out
     w = kin.to_bending_vector(q)
     dw = w[moves + 1] - w[moves]
-    # A bending-vector step of d rad moves no point of the body more than d * total length.
-    travel = np.abs(dw).sum(axis=1) * float(job.robot.lengths.sum())
-    n = np.clip(np.ceil(travel / MOVE_SAMPLE_MM), 1, MOVE_SAMPLES_MAX).astype(int)
+    # Samples by how far the body moves between the two ends (backbone points compared), with
+    # a factor for the bulge of the straight line in w between them. A bound from |dw| alone
+    # is 10-20 times larger on real moves, where the sections trade bends.
+    ends = np.unique(np.r_[moves, moves + 1])
+    pts = np.zeros((len(q), 3 * MOVE_BODY_POINTS, 3))
+    pts[ends] = kin.backbone(q[ends], job.robot.lengths, MOVE_BODY_POINTS).points.reshape(
+        len(ends), -1, 3
+    )
+    travel = np.linalg.norm(pts[moves + 1] - pts[moves], axis=2).max(axis=1)
+    n = np.clip(np.ceil(2.0 * travel / MOVE_SAMPLE_MM), 1, MOVE_SAMPLES_MAX).astype(int)
     which = np.repeat(np.arange(len(moves)), n)
     k = np.arange(len(which)) - np.repeat(np.cumsum(n) - n, n)
     t = (k + 1) / (n[which] + 1)
