@@ -7,6 +7,12 @@ space, and the backbone is parametrised by arc length, so along any section the 
 1-Lipschitz function of arc length. :meth:`Confinement.body_clearance` uses that to bound the
 true minimum between samples (branch and bound, see there) instead of trusting a fixed grid.
 
+Meshes: exact distances come from trimesh's triangle closest points, with candidates pruned by
+an r-tree and bounding spheres; cheap bounds come from a k-d tree of points that cover the
+surface within a known radius; the side of a watertight mesh comes from the closest triangle
+or a ray-parity test, and along the backbone from one such test per stretch that provably does
+not reach the surface. A mesh that is not watertight gives unsigned distances.
+
 Conventions (docs/design.md): the body of section ``k`` is its backbone swept with
 ``robot.body_radius[k]``; clearance = distance from the backbone to the keep-out minus that radius
 minus ``clearance_mm``, so ``>= 0`` means clear. The last ``tip_exempt_mm`` of arc length, measured
@@ -64,7 +70,7 @@ _SPLIT_EDGE_MM = 16.0
 # Points per r-tree query in exact mesh distances, to bound the candidate-pair memory.
 _CHUNK = 4096
 
-# Each surviving interval is split into this many; three rounds take 5 mm to 0.04 mm < 2 * tol.
+# Each surviving interval is split into this many; three rounds take 5 mm to 0.04 mm <= tol.
 _SPLIT = 5
 _MAX_ROUNDS = 40
 

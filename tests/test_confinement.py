@@ -305,6 +305,25 @@ def test_mesh_box_and_box_primitive_give_same_body_clearance():
     assert np.all(np.abs(a.clearance - b.clearance) <= tol(a.clearance) + 1e-9)
 
 
+def test_straight_arm_through_mesh_box_and_mesh_ring():
+    # Through a watertight box z in [100, 200], |x|, |y| <= 50: deepest at z = 150, 50 mm in.
+    box = trimesh.creation.box(extents=(100.0, 100.0, 100.0))
+    box.apply_translation((0.0, 0.0, 150.0))
+    res = Confinement((MeshKeepOut(box),)).body_clearance(Robot(), np.zeros((2, 6)))
+    np.testing.assert_allclose(res.clearance, -50.0 - 6.0, atol=tol(56.0))
+    assert np.all(res.clearance >= -56.0 - 1e-9)
+    # Down the hole of a ring: outside the solid although surrounded by it; the polygon's
+    # inner wall is at the apothem R cos(pi / n) from the axis.
+    n, R = 64, 20.0
+    ring = trimesh.creation.annulus(r_min=R, r_max=60.0, segment=[(0, 0, 100.0), (0, 0, 200.0)],
+                                    sections=n)  # fmt: skip
+    ko = MeshKeepOut(ring)
+    assert ko.signed
+    res = Confinement((ko,), clearance_mm=1.0).body_clearance(Robot(), np.zeros((2, 6)))
+    true = R * np.cos(np.pi / n) - 6.0 - 1.0
+    assert np.all((res.clearance >= true - 1e-9) & (res.clearance <= true + TOL))
+
+
 # --------------------------------------------------------------------------- tip exemption
 
 
