@@ -272,6 +272,8 @@ class PreviewData:
         marked: ``(K,)`` bool: points drawn with a marker (cutting and inspection points;
             approach, retract and link points are only part of the path line).
         position_tol_mm: the position tolerance, mm, marked on the colour bar.
+        ok: ``(K,)`` bool: the point passed its judge (the planner's tolerance, limit and
+            clearance tests; for a program, no violation of the independent check on its line).
     """
 
     title: str
@@ -290,6 +292,11 @@ class PreviewData:
     q: np.ndarray
     marked: np.ndarray
     position_tol_mm: float = float("nan")
+    ok: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.ok is None:
+            object.__setattr__(self, "ok", np.ones(len(self.positions), dtype=bool))
 
     def __len__(self) -> int:
         return len(self.positions)
@@ -326,6 +333,7 @@ class PreviewData:
             q=cat(lambda op: op.q).astype(float),
             marked=np.isin(kinds, [int(PointKind.CUT), int(PointKind.INSPECT)]),
             position_tol_mm=float(getattr(tol, "position_mm", float("nan"))),
+            ok=cat(lambda op: op.ok).astype(bool),
         )
 
     @classmethod
@@ -378,6 +386,7 @@ class PreviewData:
             q=np.asarray(b.q, dtype=float),
             marked=np.isin(b.kind, ["C", "S", "D"]),
             position_tol_mm=float(program.tolerances.get("position_mm", float("nan"))),
+            ok=~np.isin(b.line, [v.line for v in report.violations]),
         )
 
 
@@ -667,10 +676,9 @@ def render_preview(
         ax.legend(handles=handles, loc="upper left", fontsize="small")
         fig.text(0.01, 0.01, "\n".join(notes), fontsize="small", family="monospace", va="bottom")
         what = "position error" if color == "error" else "strategy"
-        n_bad = int(np.count_nonzero(data.position_error > data.position_tol_mm))
+        n_bad = int(np.count_nonzero(~data.ok))
         sub = f"{len(data)} points, coloured by {what}; arm at {', '.join(map(str, idx))}"
-        if math.isfinite(data.position_tol_mm):
-            sub += f"; {n_bad} over the {data.position_tol_mm:g} mm tolerance"
+        sub += f"; {n_bad} failing" if n_bad else "; all pass"
         fig.suptitle(f"{data.title}\n{sub}", fontsize=STYLE["font_size"] + 2)
     return _write_png(fig, path)
 

@@ -295,6 +295,22 @@ def test_show_and_report_cli_on_a_program(tmp_path, bore_program):
     assert html.exists()
 
 
+def test_show_exit_1_when_the_independent_check_fails(tmp_path, bore_program):
+    _, prog = bore_program
+    lines = prog.read_text().splitlines(keepends=True)
+    k = next(i for i, ln in enumerate(lines) if " G1 " in ln)
+    words = lines[k].split(" ")
+    j = next(i for i, w in enumerate(words) if w.startswith("Y"))
+    words[j] = f"Y{float(words[j][1:]) + 3.0:.6f}"  # bend section 1 by 3 more degrees
+    lines[k] = " ".join(words)
+    bad = tmp_path / "bad.ngc"
+    bad.write_text("".join(lines))
+    r = hrsa("show", str(bad), "-o", str(tmp_path / "bad.png"), "--json", "-q")
+    assert r.returncode == 1, r.stderr
+    assert json.loads(r.stdout)["failing"] >= 1
+    assert (tmp_path / "bad.png").exists()
+
+
 def test_show_cli_errors_are_one_line_exit_2(tmp_path):
     for args in (
         ["show", str(tmp_path / "missing.ngc"), "-o", str(tmp_path / "x.png")],

@@ -18,8 +18,9 @@ _SHOW_HELP = """Preview a job or a program before cutting: the part (shaded), th
 chosen points.
 
 A job (`.yaml`) is planned first; a program (`.ngc`) is checked by an independent FK, and
-`--job` adds its part, keep-outs and body clearance. Exit 0: written and every point within
-tolerance; 1: written, but some points are out of tolerance or unserved; 2: unusable input.
+`--job` adds its part, keep-outs and body clearance. Exit 0: written and every point passes
+(the planner's tolerance, limit and clearance tests; for a program, the independent check);
+1: written, but some points fail or are unserved; 2: unusable input.
 
 Example: `hrsa show jobs/blade_raster.yaml -o preview.png --html preview.html`
 """
@@ -118,7 +119,7 @@ def show_cmd(
             program = read_program(source)
             job = _load_job(job_file) if job_file is not None else None
             update(0, 2, "checking")
-            report = verify_program(program, None)
+            report = verify_program(program, job)
             update(1, 2, "clearance" if job is not None else "checking")
             data = plots.PreviewData.from_program(program, report, job)
         idx = plots.parse_at(at, data)
@@ -130,8 +131,7 @@ def show_cmd(
         if html is not None:
             plots.render_preview_html(data, html, color=color, at=idx)
             written["html"] = {"path": str(html)}
-    tol = data.position_tol_mm
-    over = int(np.count_nonzero(data.position_error > tol)) if np.isfinite(tol) else 0
+    failing = int(np.count_nonzero(~data.ok))
     unserved = int(np.count_nonzero(data.strategy == 0)) if _is_job(source) else 0
     summary = {
         "source": str(source),
@@ -139,7 +139,7 @@ def show_cmd(
         "points": len(data),
         "at": idx,
         "max_position_error_mm": float(np.nanmax(data.position_error)),
-        "over_tolerance": over,
+        "failing": failing,
         "unserved": unserved,
         **written,
     }
@@ -152,9 +152,9 @@ def show_cmd(
         if not quiet:
             err(
                 f"{data.title}: {len(data)} points, arm at {','.join(map(str, idx))}; "
-                f"{over} over tolerance, {unserved} unserved"
+                f"{failing} failing, {unserved} unserved"
             )
-    if over or unserved:
+    if failing or unserved:
         raise typer.Exit(1)
 
 
