@@ -184,16 +184,19 @@ def plot_workspace(
             bottom=0.07,
         )
         ax = fig.add_subplot(gs[:, 0], projection="3d")
-        ax.scatter(*tips.T, s=0.6, color="#555555", alpha=0.3, depthshade=False, label="tip")
+        # The whole cloud of tips, then the section ends of a subset over it (the tip is the end
+        # of section 3, so the cloud takes its colour).
+        ax.scatter(*tips.T, s=0.6, color=STYLE["sections"][2], alpha=0.25, depthshade=False)
         for k in range(3):
             ax.scatter(
                 *ends[:, k].T,
                 s=4.0,
                 color=STYLE["sections"][k],
                 depthshade=False,
-                label=f"end of section {k + 1}",
+                label="tip (end of section 3)" if k == 2 else f"end of section {k + 1}",
             )
         _equal_3d(ax, np.concatenate([tips, ends.reshape(-1, 3), np.zeros((1, 3))]))
+        ax.zaxis.labelpad = 12
         ax.view_init(elev=18, azim=-60)
         ax.legend(loc="upper left", fontsize="small", markerscale=3)
         ax.set_title("(a) reachable tip positions and section ends")
@@ -203,7 +206,7 @@ def plot_workspace(
         slab = max(2.0, 0.02 * float(np.ptp(tips[:, 0]) or 1.0))
         on = np.abs(tips[:, 1]) < slab
         sl.scatter(
-            tips[on, 0], tips[on, 2], s=2.0, color="#555555", label=f"tips, |y| < {slab:.0f}"
+            tips[on, 0], tips[on, 2], s=2.0, color="#555555", label=f"tips, |y| < {slab:.0f} mm"
         )
         for k in range(3):
             e = ends[:, k]
