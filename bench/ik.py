@@ -108,6 +108,12 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=10000)
     ap.add_argument("--baseline", type=int, default=200)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument(
+        "--sweep",
+        type=int,
+        default=0,
+        help="also solve this many further batches of 100,000 (6 DoF pose, cold) and count misses",
+    )
     a = ap.parse_args()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(
@@ -173,6 +179,16 @@ def main() -> None:
     Tp = kin.forward_bending(w)
     s, r = timed(lambda: ik.solve_path(Tp, q_start=kin.from_bending_vector(w[0])), a.repeat)
     row("6 DoF pose, solve_path (warm)", a.n, s, r)
+    if a.sweep:
+        miss, total, t0 = 0, 0, time.perf_counter()
+        for b in range(a.sweep):
+            Tb = targets(100_000, seed=1000 + b)
+            rb = ik.solve(Tb)
+            miss += false_claims(rb, Tb, "pose") + int(np.sum(~rb.success))
+            total += len(Tb)
+        rate = total / (time.perf_counter() - t0)
+        print(f"sweep: {total} cold 6-DoF pose targets, {miss} not solved, {rate:.0f} poses/s")
+        rate = a.n / sec
     print()
     nb = min(a.baseline, a.n)
     print(
