@@ -65,13 +65,24 @@ def main() -> None:
             finally:
                 stages["clearance"] = stages.get("clearance", 0.0) + time.perf_counter() - s
 
+        real_moves = planner._move_clearance
+
+        def timed_moves(*a, **k):
+            s = time.perf_counter()
+            try:
+                return real_moves(*a, **k)
+            finally:
+                stages["moves"] = stages.get("moves", 0.0) + time.perf_counter() - s
+
         conf_cls.body_clearance = timed_clearance
+        planner._move_clearance = timed_moves
         try:
             t3 = time.perf_counter()
             plan = planner.plan_operation(job, op, toolpath=tp)
             t4 = time.perf_counter()
         finally:
             conf_cls.body_clearance = real_clearance
+            planner._move_clearance = real_moves
 
     clearance = stages.get("clearance", 0.0)
     print(f"points            {len(tp)} ({int((tp.kinds == 0).sum())} cut)")
@@ -80,7 +91,8 @@ def main() -> None:
     print(f"load job + mesh   {t1 - t0:8.3f} s")
     print(f"tool path         {t2 - t1:8.3f} s")
     print(f"IK + FK judging   {t4 - t3 - clearance:8.3f} s")
-    print(f"clearance         {clearance:8.3f} s")
+    moves = stages.get("moves", 0.0)
+    print(f"clearance         {clearance:8.3f} s (of which along moves {moves:.3f} s)")
     print(f"total             {t4 - t0:8.3f} s")
 
 
