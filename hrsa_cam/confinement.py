@@ -67,8 +67,8 @@ COVER_RADIUS_MM: float = 2.0
 _COVER_MAX_POINTS = 3e5
 # Edges longer than this are bisected before the covering grids are laid, mm.
 _SPLIT_EDGE_MM = 16.0
-# Points per r-tree query in exact mesh distances, to bound the candidate-pair memory.
-_CHUNK = 4096
+# Point-triangle candidate pairs per r-tree query in exact mesh distances (memory bound).
+_PAIR_BUDGET = 1e7
 
 # Each surviving interval is split into this many; three rounds take 5 mm to 0.04 mm <= tol.
 _SPLIT = 5
@@ -348,8 +348,10 @@ class MeshKeepOut:
         cover = self._covering()
         rtree_index = self.mesh.triangles_tree
         triangles = self.mesh.triangles.view(np.ndarray)
-        for start in range(0, len(flat), _CHUNK):
-            x = flat[start : start + _CHUNK]
+        # Far from a large mesh every triangle can be a candidate: size chunks by the worst case.
+        chunk = int(max(16, min(4096, _PAIR_BUDGET // max(1, len(self.mesh.faces)))))
+        for start in range(0, len(flat), chunk):
+            x = flat[start : start + chunk]
             f0 = cover.vface[cover.tree.query(x)[1]]
             d0 = np.linalg.norm(trimesh.triangles.closest_point(triangles[f0], x) - x, axis=-1)
             reach = (d0 * (1 + 1e-9) + 1e-9)[:, None]
