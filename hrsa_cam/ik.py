@@ -1074,24 +1074,37 @@ def solve(
     wf, _conv, stat, iters = _multistart(
         prob, starts, int(restarts), int(max_iter), min(int(max_iter), _FIRST_ITER)
     )
-    if _disc_radius(prob.limits, prob.free) is None and not np.all(_conv):
-        # Narrow limits: the feasible set in bending vectors is not convex (two sectors per
-        # section), and the projection can trap an iterate. Joint coordinates have a box
-        # instead (but the straight-section singularity): try the misses there too.
-        miss = np.flatnonzero(~_conv)
-        sub = dataclasses.replace(prob, targets=prob.targets[miss], coords="q")
-        sub_starts = [lambda idx, m=miss: wf[m][idx], *_cold_starts(sub)]
-        xq, cq, sq, iq = _multistart(
-            sub, sub_starts, int(restarts), int(max_iter), min(int(max_iter), _FIRST_ITER)
-        )
-        got = miss[cq]
-        wf[got], _conv[got], stat[got] = _native_to_w(sub, xq[cq]), True, sq[cq]
-        iters[miss] += iq
+    _narrow_retry(prob, wf, _conv, stat, iters, int(restarts), int(max_iter))
     if seed is not None and prob.m < prob.n:
         # One start was the seed: of the solutions, prefer the one nearest it.
         near = np.flatnonzero(_conv)
         wf[near] = _settle(prob, wf[near], near, prob.from_w(sw[near]))
     return _finish(prob, wf, stat, iters, batch, h, dof, reference=None)
+
+
+def _narrow_retry(
+    prob: _Problem,
+    wf: np.ndarray,
+    conv: np.ndarray,
+    stat: np.ndarray,
+    iters: np.ndarray,
+    restarts: int,
+    max_iter: int,
+) -> None:
+    """Narrow limits: the feasible set in bending vectors is not convex (two sectors per
+    section), and the projection can trap an iterate. Joint coordinates have a box instead
+    (but the straight-section singularity): the misses are tried there too, from their best
+    fit and the cold starts. Updates the arrays in place."""
+    if _disc_radius(prob.limits, prob.free) is not None or np.all(conv):
+        return
+    miss = np.flatnonzero(~conv)
+    sub = dataclasses.replace(prob, targets=prob.targets[miss], coords="q")
+    best = wf[miss].copy()
+    starts = [lambda idx: best[idx], *_cold_starts(sub)]
+    xq, cq, sq, iq = _multistart(sub, starts, restarts, max_iter, min(max_iter, _FIRST_ITER))
+    got = miss[cq]
+    wf[got], conv[got], stat[got] = _native_to_w(sub, xq[cq]), True, sq[cq]
+    iters[miss] += iq
 
 
 def solve_path(
@@ -1173,7 +1186,9 @@ def solve_path(
         # Along a path an over-determined miss is mostly a stretch off the reachable set: the
         # deterministic starts suffice to find a way back onto it (and a best fit meanwhile).
         n_rand = 0 if prob.m > prob.n else int(restarts)
-        return _multistart(sub, _cold_starts(sub), n_rand, int(max_iter), first)
+        xs, cv, st, it = _multistart(sub, _cold_starts(sub), n_rand, int(max_iter), first)
+        _narrow_retry(sub, xs, cv, st, it, n_rand, int(max_iter))
+        return xs, cv, st, it
 
     def cost(xs: np.ndarray, idx: np.ndarray) -> np.ndarray:
         r = prob.residual(prob.frame(xs), idx)[0]

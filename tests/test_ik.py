@@ -396,3 +396,25 @@ def test_zero_restarts_with_a_seed_is_a_local_solve():
     # Three iterations from straight rarely reach a target; the other starts often do.
     assert local.success.sum() < full.success.sum()
     check_honest(local, T, "pose")
+
+
+def test_path_with_narrow_limits_through_straight_sections():
+    lim = np.array([[-0.5, 1.0], [-1.0, 0.3]] * 3)
+    t = np.linspace(0, 1, 200)
+    # Every bend crosses zero (qb changes sign) inside the narrow box.
+    q = np.stack(
+        [
+            0.2 + 0.5 * t,
+            0.25 - 1.1 * t,
+            -0.4 + 1.2 * t,
+            -0.8 + 1.0 * t,
+            0.9 - 1.3 * t,
+            0.2 - 0.9 * t,
+        ],
+        axis=1,
+    )
+    T = kin.forward(q)
+    res = ik.solve_path(T, joint_limits=lim, q_start=q[0])
+    assert res.success.all()
+    assert np.all((res.q >= lim[:, 0]) & (res.q <= lim[:, 1]))
+    np.testing.assert_allclose(res.w, kin.to_bending_vector(q), atol=1e-6)
