@@ -506,6 +506,13 @@ class Job:
     feed_mm_s: float
     safe_standoff_mm: float
     warnings: tuple[str, ...] = ()
+    op_lines: tuple[int | None, ...] = ()
+
+    def error(self, op: OperationSpec, message: str) -> JobError:
+        """A one-line :class:`JobError` about an operation, at its line in the job file."""
+        i = next(k for k, o in enumerate(self.operations) if o is op)
+        line = self.op_lines[i] if i < len(self.op_lines) else None
+        return JobError(message, file=str(self.path), key=f"operations.{i}", line=line)
 
     def tolerances_for(self, op: OperationSpec) -> Tolerances:
         """The tolerances of one operation (job-wide values with its overrides)."""
@@ -906,4 +913,5 @@ def load_job(path: str | os.PathLike) -> Job:
         feed_mm_s=float(spec.feed_mm_s),
         safe_standoff_mm=float(spec.safe_standoff_mm),
         warnings=tuple(warn),
+        op_lines=tuple(_line(root, ["operations", i]) for i in range(len(spec.operations))),
     )

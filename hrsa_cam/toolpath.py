@@ -29,7 +29,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .exceptions import InputError
+from .exceptions import InputError, JobError
 from .mesh import surface_normals
 
 __all__ = [
@@ -40,6 +40,12 @@ __all__ = [
     "pose_frames",
     "resample_polyline",
 ]
+
+
+#: Most points one operation's tool path may have, and most contour levels: beyond them a
+#: spacing is taken for a typo (a 0.001 mm stepover) rather than planned for hours.
+MAX_POINTS: int = 1_000_000
+MAX_LEVELS: int = 10_000
 
 
 class PointKind(IntEnum):
@@ -278,6 +284,26 @@ def _project(ctx: _Context, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 # --------------------------------------------------------------------------- strategies
 
 
+def _check_count(n: int, op: Any, what: str) -> None:
+    # A slip of a decimal point in a spacing must not fill the memory before anything is said.
+    if n > MAX_POINTS:
+        raise InputError(
+            f"{n} tool-path points (more than {MAX_POINTS}): check {what}",
+            where=f"operations.{op.name}",
+        )
+
+
+def _levels(op: Any) -> np.ndarray:
+    if op.heights_mm is None:
+        n = math.floor(abs(op.to_mm - op.from_mm) / op.stepdown_mm + 1e-9) + 1
+        if n > MAX_LEVELS:
+            raise InputError(
+                f"{n} contour levels (more than {MAX_LEVELS}): check stepdown_mm",
+                where=f"operations.{op.name}",
+            )
+    return op.levels()
+
+
 def raster(op: Any, job: Any) -> ToolPath:
     """Zig-zag passes: a grid on the region's plane, cast along ``ray_direction`` onto the part.
 
@@ -294,6 +320,7 @@ def raster(op: Any, job: Any) -> ToolPath:
     length, width = reg.size_mm
     n_along = max(1, math.ceil(length / op.sample_interval_mm - 1e-9)) + 1
     n_lines = math.floor(width / op.stepover_mm + 1e-9) + 1
+    _check_count(n_along * n_lines, op, "stepover_mm and sample_interval_mm")
     s = np.linspace(-length / 2, length / 2, n_along)
     o = (np.arange(n_lines) - (n_lines - 1) / 2) * op.stepover_mm
     S = np.broadcast_to(s, (n_lines, n_along)).copy()
@@ -387,7 +414,7 @@ def contour(op: Any, job: Any) -> ToolPath:
     ctx = _context(op, job)
     mesh = ctx.mesh
     nz = _unit(op.plane_normal)
-    levels = op.levels()
+    levels = _levels(op)
     lines2d, to_3d, faces = trimesh.intersections.mesh_multiplane(
         mesh, plane_origin=np.zeros(3), plane_normal=nz, heights=levels
     )
@@ -400,7 +427,7 @@ def contour(op: Any, job: Any) -> ToolPath:
     ]
     u, _ = _perp_basis(nz)
     pts_all, faces_all, pass_all = [], [], []
-    n_pass = 0
+    n_pass = n_total = 0
     for segs, fcs in zip(lines, faces, strict=True):
         if len(segs) == 0:
             continue
@@ -422,6 +449,9 @@ def contour(op: Any, job: Any) -> ToolPath:
                 start = int(np.argmax(poly[:-1] @ u))
                 poly = np.vstack([np.roll(poly[:-1], -start, axis=0), poly[start : start + 1]])
                 seg_faces = np.roll(seg_faces, -start)
+            length = float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum())
+            n_total += math.ceil(length / op.sample_interval_mm) + 1
+            _check_count(n_total, op, "sample_interval_mm")
             samples, seg = resample_polyline(poly, op.sample_interval_mm)
             pts_all.append(samples)
             faces_all.append(seg_faces[seg])
@@ -471,6 +501,8 @@ def path(op: Any, job: Any) -> ToolPath:
     """
     ctx = _context(op, job)
     poly = np.asarray(op.points_mm, dtype=float)
+    length = float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum())
+    _check_count(math.ceil(length / op.sample_interval_mm) + len(poly), op, "sample_interval_mm")
     # Keep the given vertices exactly: resample each segment on its own.
     parts = [
         resample_polyline(poly[i : i + 2], op.sample_interval_mm)[0] for i in range(len(poly) - 1)
@@ -525,5 +557,16 @@ _BUILDERS = {
 
 
 def build(op: Any, job: Any) -> ToolPath:
-    """The tool path of one operation of ``job`` (a :class:`hrsa_cam.job.Job`)."""
-    return _BUILDERS[op.type](op, job)
+    """The tool path of one operation of ``job`` (a :class:`hrsa_cam.job.Job`).
+
+    Raises:
+        JobError: the operation cannot make a tool path (its region misses the part, a spacing
+            gives too many points), named by the job file, line and operation.
+    """
+    try:
+        return _BUILDERS[op.type](op, job)
+    except JobError:
+        raise
+    except InputError as exc:
+        reason = str(exc).split(": ", 1)[-1] if exc.where else str(exc)
+        raise job.error(op, f"{op.name}: {reason}") from None

@@ -192,3 +192,9 @@ def test_real_entry_point_no_traceback(tmp_path: Path):
     )
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert r.stderr.count("\n") == 1 and "operations" in r.stderr
+
+
+def test_a_region_off_the_part_names_the_operation_line(box_dir: Path):
+    p = box_dir / "job.yaml"
+    p.write_text(JOB.replace("center_mm: [0, 0, -50]", "center_mm: [500, 0, -50]"))
+    one_line_error(run("plan", str(p)), "job.yaml:6", "operations.0", "does not meet the part")

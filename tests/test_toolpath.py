@@ -345,3 +345,18 @@ def test_points_in_space_with_a_fixed_axis(tmp_path):
     np.testing.assert_allclose(tp.positions, [[0, 0, 78], [0, 0, 98], [0, 0, 78]])
     np.testing.assert_allclose(tp.normals, 0)
     assert not tp.touching.any()
+
+
+def test_a_spacing_typo_is_an_input_error_not_a_hang(tmp_path):
+    with pytest.raises(ValueError, match="stepover_mm"):
+        build(tmp_path, BOX, raster_op(stepover_mm=0.0001, sample_interval_mm=0.0001))
+    op = {
+        "name": "c",
+        "type": "contour",
+        "stepdown_mm": 1e-6,
+        "from_mm": -1,
+        "to_mm": 1,
+        "sample_interval_mm": 1,
+    }
+    with pytest.raises(ValueError, match="stepdown_mm"):
+        build(tmp_path, BOX, op)
