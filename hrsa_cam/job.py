@@ -510,7 +510,9 @@ class Job:
 
     def error(self, op: OperationSpec, message: str) -> JobError:
         """A one-line :class:`JobError` about an operation, at its line in the job file."""
-        i = next(k for k, o in enumerate(self.operations) if o is op)
+        i = next((k for k, o in enumerate(self.operations) if o.name == op.name), None)
+        if i is None:
+            return JobError(message, file=str(self.path), key=f"operations.{op.name}")
         line = self.op_lines[i] if i < len(self.op_lines) else None
         return JobError(message, file=str(self.path), key=f"operations.{i}", line=line)
 
