@@ -6,9 +6,10 @@ named ``*_deg``.
 
 The summary's keys are fixed (scripts and CI read them): ``job``, ``within_tolerance`` and
 ``operations: [{name, type, strategy_dof, points, max_position_error_mm, max_axis_error_deg,
-min_clearance_mm, rejected}]``. Extra keys (``sha256``, ``unserved``, ``warnings``, per
-operation ``served`` and the tolerances) only add to those. ``min_clearance_mm`` is ``null`` when
-nothing is kept out.
+min_clearance_mm, rejected}]``, and for the timed program ``cycle_time_s`` and
+``feed_limited_time_s`` (``null`` when no program was made because points are unserved). Extra
+keys (``sha256``, ``unserved``, ``warnings``, ``program``, per operation ``served`` and the
+tolerances) only add to those. ``min_clearance_mm`` is ``null`` when nothing is kept out.
 
 For ``inspect`` rows, ``target_*`` is the point looked at, ``position_error_mm`` its distance
 from the tool-axis line, ``axis_error_deg`` the aim angle, and ``standoff_mm`` the distance
@@ -30,6 +31,7 @@ import numpy as np
 from .constants import JOINT_NAMES
 from .io import atomic_write_text
 from .planner import REASONS, OperationPlan, Plan
+from .program import ExportResult, PointTiming
 from .toolpath import PointKind
 
 __all__ = [
@@ -39,6 +41,9 @@ __all__ = [
     "summary_json",
     "write_report",
 ]
+
+#: Bending-vector components, whose rates the time law limits.
+BENDING_NAMES: tuple[str, ...] = ("u1", "v1", "u2", "v2", "u3", "v3")
 
 #: Columns of the per-point CSV, in order.
 CSV_COLUMNS: tuple[str, ...] = (
@@ -66,6 +71,9 @@ CSV_COLUMNS: tuple[str, ...] = (
     "ok",
     "reason",
     *(f"{n}_deg" for n in JOINT_NAMES),
+    "time_s",
+    "block_deviation_mm",
+    *(f"vel_use_{c}" for c in BENDING_NAMES),
 )
 
 _MM = "{:.6f}"  # 1 nm: far below any tolerance, stable across platforms
@@ -84,7 +92,7 @@ def _fmt(fmt: str, x: float) -> str:
     return out[1:] if out.startswith("-") and float(out) == 0.0 else out
 
 
-def _rows(op: OperationPlan) -> list[list[str]]:
+def _rows(op: OperationPlan, timing: PointTiming | None = None) -> list[list[str]]:
     tp = op.toolpath
     n = len(tp)
     standoff = op.standoff if op.standoff is not None else np.full(n, np.nan)
@@ -108,16 +116,28 @@ def _rows(op: OperationPlan) -> list[list[str]]:
             "" if reason[i] < 0 else REASONS[int(reason[i])],
         ]
         row += [_fmt(_UNIT, v) for v in q_deg[i]]
+        if timing is None:
+            row += [""] * (2 + len(BENDING_NAMES))
+        else:
+            row += [_fmt("{:.6f}", timing.time_s[i]), _fmt("{:.6f}", timing.deviation_mm[i])]
+            row += [_fmt("{:.4f}", v) for v in timing.velocity_use[i]]
         rows.append(row)
     return rows
 
 
-def csv_text(plan: Plan) -> str:
-    """The per-point report as CSV text (LF line ends), one row per tool-path point."""
+def csv_text(plan: Plan, export: ExportResult | None = None) -> str:
+    """The per-point report as CSV text (LF line ends), one row per tool-path point.
+
+    With the program's ``export``, each row also has the time the point is reached, the largest
+    tip deviation between blocks from it to the next point (linear-in-bending-vector
+    interpolation, against the intended path), and the velocity use ``|w_dot| / limit`` of each
+    bending-vector component there. Without it those cells are empty.
+    """
     buf = io.StringIO()
     buf.write(",".join(CSV_COLUMNS) + "\n")
-    for op in plan.operations:
-        for row in _rows(op):
+    timings = export.points if export is not None else (None,) * len(plan.operations)
+    for op, timing in zip(plan.operations, timings, strict=True):
+        for row in _rows(op, timing):
             buf.write(",".join(_csv_cell(c) for c in row) + "\n")
     return buf.getvalue()
 
@@ -134,8 +154,13 @@ def _num(x: float, digits: int = 6) -> float | None:
     return 0.0 if r == 0 else r
 
 
-def summary(plan: Plan) -> dict[str, Any]:
-    """The summary as a JSON-ready dict (see the module docstring for its fixed keys)."""
+def summary(plan: Plan, export: ExportResult | None = None) -> dict[str, Any]:
+    """The summary as a JSON-ready dict (see the module docstring for its fixed keys).
+
+    ``cycle_time_s`` and ``feed_limited_time_s`` come from the program's ``export`` (``None``
+    when there is no program), and ``program`` holds its block count, feed ratio, largest
+    deviation between blocks and largest velocity use.
+    """
     ops = []
     for op in plan.operations:
         n = len(op.toolpath)
@@ -169,12 +194,15 @@ def summary(plan: Plan) -> dict[str, Any]:
         "operations": ops,
         "unserved": [{"operation": name, "index": i} for name, i in plan.unserved],
         "warnings": list(job.warnings),
+        "cycle_time_s": None if export is None else export.summary["cycle_time_s"],
+        "feed_limited_time_s": None if export is None else export.summary["feed_limited_time_s"],
+        "program": None if export is None else dict(sorted(export.summary.items())),
     }
 
 
-def summary_json(plan: Plan) -> str:
+def summary_json(plan: Plan, export: ExportResult | None = None) -> str:
     """The summary as JSON text: sorted keys, indent 2, trailing newline."""
-    return json.dumps(summary(plan), sort_keys=True, indent=2, allow_nan=False) + "\n"
+    return json.dumps(summary(plan, export), sort_keys=True, indent=2, allow_nan=False) + "\n"
 
 
 def write_report(plan: Plan, outdir: str | os.PathLike) -> tuple[Path, Path]:

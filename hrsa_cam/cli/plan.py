@@ -13,9 +13,12 @@ from . import command, err
 _PLAN_HELP = """Plan a job: tool paths on the part, the fewest DoF (2, 4, 6) that serve each
 operation.
 
-Writes `OUTDIR/<job>.report.csv` (one row per point) and `OUTDIR/<job>.summary.json`, and prints
-a summary table on stderr. Exit 0: every point within tolerance; 1: planned, but some points are
-out of tolerance or unserved (listed on stderr); 2: unusable input.
+Times the motion (jerk-limited, at the feed) and writes the joint program `OUTDIR/<job>.ngc`,
+`OUTDIR/<job>.report.csv` (one row per point) and `OUTDIR/<job>.summary.json`, and prints a
+summary table on stderr. Check the program with `hrsa verify OUTDIR/<job>.ngc --job JOB`.
+
+Exit 0: every point within tolerance; 1: planned, but some points are out of tolerance or
+unserved (listed on stderr; then no program is written); 2: unusable input.
 
 Example: `hrsa plan jobs/blade_raster.yaml -o out/`
 """
@@ -68,20 +71,23 @@ def _table(summary: dict) -> None:
 def plan_cmd(
     job_file: Path = typer.Argument(..., help="The job YAML.", show_default=False),
     outdir: Path | None = typer.Option(
-        None, "-o", "--outdir", help="Write the report CSV and summary JSON here."
+        None, "-o", "--outdir", help="Write the program, report CSV and summary JSON here."
+    ),
+    tendons: bool = typer.Option(
+        False, "--tendons", help="Also write <job>.tendons.csv: the timed trajectory in tendons."
     ),
     as_json: bool = typer.Option(False, "--json", help="Print the summary JSON on stdout."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No table, no progress bar."),
 ) -> None:
     from ..job import load_job
-    from ..planner import plan_job
-    from ..report import summary, summary_json, write_report
+    from ..pipeline import run_job, write_outputs
+    from ..report import summary
 
     job = load_job(job_file)
     for w in job.warnings:
         err(w)
     if quiet:
-        plan = plan_job(job)
+        result = run_job(job)
     else:
         from rich.console import Console
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -99,16 +105,22 @@ def plan_cmd(
             def progress(done: int, total: int, label: str) -> None:
                 bar.update(task, completed=done, total=total, description=label)
 
-            plan = plan_job(job, progress=progress)
-    summ = summary(plan)
+            result = run_job(job, progress=progress)
+    plan = result.plan
     if outdir is not None:
-        csv_path, json_path = write_report(plan, outdir)
+        paths = write_outputs(result, outdir, tendons=tendons)
         if not quiet:
-            err(f"wrote {csv_path} and {json_path}")
+            err("wrote " + ", ".join(str(p) for p in paths))
     if as_json:
-        typer.echo(summary_json(plan), nl=False)
+        typer.echo(result.summary_json(), nl=False)
     elif not quiet:
+        summ = summary(plan, result.export)
         _table(summ)
+        if result.export is not None:
+            err(
+                f"program: {summ['program']['blocks']} blocks, cycle {summ['cycle_time_s']:.3f} s"
+                f" (feed-limited {summ['feed_limited_time_s']:.3f} s)"
+            )
     for op in plan.operations:
         bad = op.unserved
         if len(bad):
@@ -119,6 +131,7 @@ def plan_cmd(
                 f"axis {math.degrees(op.axis_error[bad].max()):.3f} deg"
             )
     if not plan.within_tolerance:
+        err("no program written: a program must serve every point")
         raise typer.Exit(1)
 
 

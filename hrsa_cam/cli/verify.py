@@ -106,38 +106,3 @@ def verify_cmd(
         status = "clean" if report.ok else f"{len(report.violations)} violations"
         err(f"{program}: {report.blocks} blocks, {report.cycle_time_s:.3f} s: {status}")
     raise typer.Exit(0 if report.ok else 1)
-
-
-@command("export")
-def export_cmd(
-    job: Path = typer.Argument(..., help="The job YAML to plan, time and export."),
-    output: Path = typer.Option(..., "-o", "--output", help="The .ngc program to write."),
-    tendons: Path | None = typer.Option(
-        None, "--tendons", help="Also write the timed trajectory as tendon displacements (CSV)."
-    ),
-    as_json: bool = typer.Option(False, "--json", help="Summary as JSON on stdout."),
-) -> None:
-    """Plan a job, time it and write the joint program (what `hrsa plan` ends with).
-
-    Exit codes: 0 written and within tolerance, 1 written but some points are not, 2 unusable
-    input.
-
-    Example: `hrsa export jobs/blade.yaml -o out/blade.ngc --tendons out/blade.csv`
-    """
-    from ..job import load_job
-    from ..planner import plan_job
-    from ..program import write_program, write_tendons
-
-    job_obj = load_job(job)
-    with _progress("planning") as update:
-        plan = plan_job(job_obj)
-        result = write_program(output, plan, progress=update)
-    if tendons is not None:
-        write_tendons(tendons, result.program)
-    summary = {"program": str(output), **result.summary}
-    if as_json:
-        typer.echo(json.dumps(summary, sort_keys=True, indent=2))
-    else:
-        for k in sorted(summary):
-            typer.echo(f"{k}: {summary[k]}")
-    raise typer.Exit(0 if getattr(plan, "within_tolerance", True) else 1)

@@ -1,0 +1,78 @@
+"""The whole job: plan, time, export, in one call that a notebook or the CLI can use.
+
+``run_job(job)`` plans every operation (:mod:`planner`), and if every point is served, times the
+motion (:mod:`timing`) and formats the RS274 program (:mod:`program`), all in memory.
+``write_outputs`` then writes the report, the summary, the program and, if asked, the tendon
+trajectory, each atomically. A plan with unserved points gets its report and summary but no
+program: a program that skips points is not one a controller should run.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from .io import atomic_write_text
+from .job import Job
+from .planner import Plan, plan_job
+from .program import ExportResult, export_trajectory, write_tendons
+from .report import csv_text, summary_json
+from .timing import ProgressFn, trajectory_from_plan
+
+__all__ = ["JobResult", "run_job", "write_outputs"]
+
+
+@dataclass(frozen=True, eq=False)
+class JobResult:
+    """A planned and (if every point was served) timed and exported job."""
+
+    plan: Plan
+    export: ExportResult | None
+
+    @property
+    def within_tolerance(self) -> bool:
+        return bool(self.plan.within_tolerance)
+
+    def summary_json(self) -> str:
+        """The summary JSON text (see :mod:`report`), with the program's timing figures."""
+        return summary_json(self.plan, self.export)
+
+    def report_csv(self) -> str:
+        """The per-point CSV text, with time, deviation and velocity use per point."""
+        return csv_text(self.plan, self.export)
+
+
+def run_job(job: Job, *, progress: ProgressFn | None = None) -> JobResult:
+    """Plan ``job``; if every point is served, time it and format its program (nothing written).
+
+    ``progress(done, total, label)`` is called as the stages advance.
+    """
+    plan = plan_job(job, progress=progress)
+    if not plan.within_tolerance:
+        return JobResult(plan, None)
+    traj = trajectory_from_plan(plan, progress=progress)
+    return JobResult(plan, export_trajectory(traj, progress=progress))
+
+
+def write_outputs(
+    result: JobResult, outdir: str | os.PathLike, *, tendons: bool = False
+) -> list[Path]:
+    """Write ``<job>.report.csv``, ``<job>.summary.json`` and, when there is a program,
+    ``<job>.ngc`` (and ``<job>.tendons.csv`` with ``tendons``) into ``outdir``.
+
+    Each file is written atomically. Returns the paths written.
+    """
+    out = Path(outdir)
+    name = result.plan.job.name
+    paths = [out / f"{name}.report.csv", out / f"{name}.summary.json"]
+    atomic_write_text(paths[0], result.report_csv())
+    atomic_write_text(paths[1], result.summary_json())
+    if result.export is not None:
+        ngc = out / f"{name}.ngc"
+        atomic_write_text(ngc, result.export.text)
+        paths.append(ngc)
+        if tendons:
+            paths.append(out / f"{name}.tendons.csv")
+            write_tendons(paths[-1], result.export.program)
+    return paths
