@@ -2,7 +2,8 @@
 
 Each example job is planned again and compared with its reviewed golden files, numerically:
 same blocks, joints within 1e-4 deg, times within 1e-5 s, the same header apart from the tool
-version; the summary's numbers within a relative 1e-6. Every golden program passes
+version; the summary's numbers within a relative 1e-6 (clearances within their certified
+0.05 mm). Every golden program passes
 `hrsa verify` (with its job, so clearance too), and LinuxCNC's `rs274 -g` where installed.
 """
 
@@ -50,7 +51,9 @@ def _close(a, b, path="summary"):
         for i, (x, y) in enumerate(zip(a, b, strict=True)):
             _close(x, y, f"{path}[{i}]")
     elif isinstance(a, float) and isinstance(b, float):
-        assert math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-6), (path, a, b)
+        # Clearance is certified to within 0.05 mm of the true minimum, not to rounding.
+        tol = 0.05 if "clearance" in path else 1e-6
+        assert math.isclose(a, b, rel_tol=1e-6, abs_tol=tol), (path, a, b)
     else:
         assert a == b, (path, a, b)
 
