@@ -25,6 +25,7 @@ import math
 from dataclasses import dataclass, field
 from typing import NamedTuple, Union
 
+import igl
 import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
@@ -297,6 +298,15 @@ class _Cover(NamedTuple):
     size: np.ndarray  # (F,) its radius, mm
 
 
+class _Tree(NamedTuple):
+    """libigl AABB tree of a mesh keep-out with the arrays it was built on."""
+
+    tree: igl.AABB
+    V: np.ndarray  # (V, 3) float64 vertices, mm
+    F: np.ndarray  # (F, 3) int64 faces
+    by_winding: bool  # faces consistently wound: sign by winding number
+
+
 @dataclass(frozen=True, eq=False)
 class MeshKeepOut:
     """A keep-out given as a triangle mesh, part coordinates, mm.
@@ -313,6 +323,7 @@ class MeshKeepOut:
     mesh: trimesh.Trimesh
     signed: bool = field(init=False)
     _cover: list = field(init=False, repr=False, default_factory=list)
+    _aabb: list = field(init=False, repr=False, default_factory=list)
 
     def __post_init__(self) -> None:
         if not isinstance(self.mesh, trimesh.Trimesh):
@@ -341,35 +352,29 @@ class MeshKeepOut:
         p = _points(points)
         return self._signed(p.reshape(-1, 3)).reshape(p.shape[:-1])
 
+    def _tree(self) -> _Tree:
+        """The mesh's libigl AABB tree and arrays, built on first use and kept."""
+        if not self._aabb:
+            V = np.ascontiguousarray(self.mesh.vertices, dtype=np.float64)
+            F = np.ascontiguousarray(self.mesh.faces, dtype=np.int64)
+            V.setflags(write=False)
+            F.setflags(write=False)
+            tree = igl.AABB()
+            tree.init(V, F)
+            # The winding number signs a closed mesh whatever the orientation of its faces, as
+            # long as they agree; a mesh whose faces disagree is signed by ray parity instead.
+            self._aabb.append(_Tree(tree, V, F, bool(self.mesh.is_winding_consistent)))
+        return self._aabb[0]
+
     def _closest(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact closest points of ``(M, 3)`` points on the triangles: distance ``(M,)`` mm,
-        triangle ``(M,)`` and point ``(M, 3)``."""
-        dist, face, near_pt = np.empty(len(flat)), np.empty(len(flat), np.intp), np.empty_like(flat)
-        cover = self._covering()
-        rtree_index = self.mesh.triangles_tree
-        triangles = self.mesh.triangles.view(np.ndarray)
-        # Far from a large mesh every triangle can be a candidate: size chunks by the worst case.
-        chunk = int(max(16, min(4096, _PAIR_BUDGET // max(1, len(self.mesh.faces)))))
-        for start in range(0, len(flat), chunk):
-            x = flat[start : start + chunk]
-            f0 = cover.vface[cover.tree.query(x)[1]]
-            d0 = np.linalg.norm(trimesh.triangles.closest_point(triangles[f0], x) - x, axis=-1)
-            reach = (d0 * (1 + 1e-9) + 1e-9)[:, None]
-            ids, counts = rtree_index.intersection_v(x - reach, x + reach)
-            ids, owner = ids.astype(np.intp), np.repeat(np.arange(len(x)), counts.astype(np.intp))
-            gap = np.linalg.norm(x[owner] - cover.centre[ids], axis=-1) - cover.size[ids]
-            hit = gap <= reach[owner, 0]
-            # The triangle under the nearest covering point is a candidate whatever the r-tree
-            # and its rounding say.
-            ids = np.concatenate([f0, ids[hit]])
-            owner = np.concatenate([np.arange(len(x)), owner[hit]])
-            near = trimesh.triangles.closest_point(triangles[ids], x[owner])
-            d2 = np.sum((near - x[owner]) ** 2, axis=-1)
-            order = np.lexsort((d2, owner))
-            first = order[np.concatenate([[True], owner[order][1:] != owner[order][:-1]])]
-            sl = slice(start, start + len(x))
-            dist[sl], face[sl], near_pt[sl] = np.sqrt(d2[first]), ids[first], near[first]
-        return dist, face, near_pt
+        triangle ``(M,)`` and point ``(M, 3)`` (libigl's AABB tree, exact point-triangle
+        distances in double precision)."""
+        if len(flat) == 0:
+            return np.zeros(0), np.zeros(0, np.intp), np.zeros((0, 3))
+        t = self._tree()
+        d2, face, near = t.tree.squared_distance(t.V, t.F, np.ascontiguousarray(flat, float))
+        return np.sqrt(d2), face, near
 
     def _unsigned(self, flat: np.ndarray) -> np.ndarray:
         """Exact unsigned distance of ``(M, 3)`` points to the triangles, mm."""
@@ -378,26 +383,31 @@ class MeshKeepOut:
     def _signed(self, flat: np.ndarray) -> np.ndarray:
         """Exact signed distance of ``(M, 3)`` points (negative inside), mm.
 
-        Where the closest point lies inside a triangle, the side is that of the triangle's
-        plane (normals point out of a consistently wound closed mesh of positive volume);
-        where it lies on an edge or a vertex, a ray-parity test decides.
+        The side comes from the generalised winding number (see :meth:`_inside`), which is an
+        integer up to rounding off the surface; on the surface (distance 0) no side is needed.
         """
-        d, face, near = self._closest(flat)
+        d = self._unsigned(flat)
         if not self.signed or len(flat) == 0:
             return d
-        tri = self.mesh.triangles.view(np.ndarray)[face]
-        bary = trimesh.triangles.points_to_barycentric(tri, near)
-        normal = self.mesh.face_normals[face] * (1.0 if self.mesh.volume >= 0 else -1.0)
-        side = np.einsum("ij,ij->i", flat - near, normal)
-        clear_cut = np.all(bary > 1e-9, axis=1) & (np.abs(side) > 1e-9 * (1 + d))
-        outside = side > 0
-        ask = ~clear_cut & (d > 0)
-        if ask.any():
-            outside[ask] = ~self._inside(flat[ask])
-        return np.where(outside | (d == 0), d, -d)
+        inside = np.zeros(len(flat), dtype=bool)
+        off = d > 0
+        if off.any():
+            inside[off] = self._inside(flat[off])
+        return np.where(inside, -d, d)
 
     def _inside(self, points: np.ndarray) -> np.ndarray:
-        """``(M, 3) -> (M,)`` bool: inside the (watertight) mesh, by trimesh's ray parity."""
+        """``(M, 3) -> (M,)`` bool: inside the (watertight) mesh.
+
+        By the winding number (libigl, exact) where the faces are consistently wound: ``|w|``
+        is 1 inside and 0 outside a closed mesh, for either orientation; else trimesh's ray
+        parity.
+        """
+        if len(points) == 0:
+            return np.zeros(0, dtype=bool)
+        t = self._tree()
+        if t.by_winding:
+            w = igl.winding_number(t.V, t.F, np.ascontiguousarray(points, float))
+            return np.abs(w) > 0.5
         return np.asarray(self.mesh.contains(points), dtype=bool)
 
     def _covering(self) -> _Cover:
