@@ -1,7 +1,10 @@
 """Benchmark: plan a raster of about 10,000 points on the blade example, stage by stage.
 
 Prints the time of each stage (job load, tool path, IK, clearance, whole plan) and the point
-count. The job is jobs/blade_raster.yaml with the raster made finer to reach ``--points``.
+count, then, end to end, the time law, the program export (block placement, formatting and an
+atomic write), and ``hrsa verify`` of the written program (without and with the job's
+clearance check), with the feed-limited / cycle time ratio. The job is jobs/blade_raster.yaml
+with the raster made finer to reach ``--points``.
 
     python bench/plan.py                 # ~10,000 points, 6 DoF forced
     python bench/plan.py --points 2000 --strategy auto
@@ -94,6 +97,39 @@ def main() -> None:
     moves = stages.get("moves", 0.0)
     print(f"clearance         {clearance:8.3f} s (of which along moves {moves:.3f} s)")
     print(f"total             {t4 - t0:8.3f} s")
+    if not plan.ok.all():
+        print("not every point served: no program, no end-to-end figures")
+        return
+
+    from hrsa_cam.planner import Plan
+    from hrsa_cam.program import export_trajectory, read_program
+    from hrsa_cam.timing import trajectory_from_plan
+    from hrsa_cam.verify import verify_program
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t5 = time.perf_counter()
+        traj = trajectory_from_plan(Plan(job, [plan], True))
+        t6 = time.perf_counter()
+        result = export_trajectory(traj)
+        out = Path(tmp) / "bench.ngc"
+        from hrsa_cam.io import atomic_write_text
+
+        atomic_write_text(out, result.text)
+        t7 = time.perf_counter()
+        report = verify_program(read_program(out))
+        t8 = time.perf_counter()
+        report_job = verify_program(read_program(out), job)
+        t9 = time.perf_counter()
+    summ = result.summary
+    print(f"time law          {t6 - t5:8.3f} s")
+    print(f"export + write    {t7 - t6:8.3f} s ({summ['blocks']} blocks)")
+    print(f"end to end        {t7 - t0:8.3f} s (job file to program on disk)")
+    print(f"verify            {t8 - t7:8.3f} s ({'clean' if report.ok else 'VIOLATIONS'})")
+    print(f"verify --job      {t9 - t8:8.3f} s ({'clean' if report_job.ok else 'VIOLATIONS'})")
+    print(
+        f"cycle {summ['cycle_time_s']:.3f} s, feed-limited {summ['feed_limited_time_s']:.3f} s,"
+        f" ratio {summ['feed_ratio']:.4f}"
+    )
 
 
 if __name__ == "__main__":
