@@ -72,3 +72,16 @@ def test_workspace_extents_closed_form():
     assert out["max_radius_mm"] == pytest.approx(200 + 200 / np.pi, abs=1e-6)
     # The paper's Fig. 5c height (363.66 mm) exceeds the 300 mm backbone: it cannot hold.
     assert out["max_height_mm"] < 363.66
+
+
+def test_workspace_plot_is_written(tmp_path):
+    import matplotlib.image as mpimg
+
+    out = tmp_path / "ws.png"
+    r = hrsa("workspace", "--samples", "2000", "--plot", str(out))
+    assert r.returncode == 0, r.stderr
+    img = mpimg.imread(out)
+    assert img.shape[0] > 100 and img.shape[1] > 100
+    # The section-1 end points are drawn in red: some strongly red pixels exist.
+    red = (img[..., 0] > 0.7) & (img[..., 1] < 0.35) & (img[..., 2] < 0.35)
+    assert red.sum() > 50
