@@ -134,14 +134,21 @@ def test_plan_writes_fixed_outputs_byte_identically(tmp_path: Path):
     r2 = run("plan", str(FIG8), "-o", str(b), "--quiet")
     assert r1.exit_code == 0 and r2.exit_code == 0, r1.stderr
     assert r1.stdout == "" and r1.stderr == ""  # --quiet
-    for name in ("fig8_line.report.csv", "fig8_line.summary.json"):
+    for name in ("fig8_line.report.csv", "fig8_line.summary.json", "fig8_line.ngc"):
         assert (a / name).read_bytes() == (b / name).read_bytes()
     rows = list(csv.DictReader((a / "fig8_line.report.csv").open()))
     assert tuple(rows[0]) == CSV_COLUMNS and len(rows) == 31
     assert all(r["ok"] == "1" and r["strategy_dof"] == "6" for r in rows)
     assert max(float(r["position_error_mm"]) for r in rows) <= 0.001
     summary = json.loads((a / "fig8_line.summary.json").read_text())
-    assert {"job", "within_tolerance", "operations"} <= set(summary)
+    assert {"job", "within_tolerance", "operations", "cycle_time_s", "feed_limited_time_s"} <= set(
+        summary
+    )
+    # The path is 30 mm at the job's feed: the feed-limited time is length / feed, and the cycle
+    # (which starts and ends at rest) cannot be shorter.
+    assert summary["feed_limited_time_s"] == pytest.approx(30.0 / 5.0, rel=1e-6)
+    assert summary["cycle_time_s"] >= summary["feed_limited_time_s"]
+    assert rows[-1]["time_s"] and float(rows[-1]["time_s"]) <= summary["cycle_time_s"]
     op = summary["operations"][0]
     assert {
         "name",
