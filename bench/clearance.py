@@ -1,9 +1,9 @@
 """Benchmark: body clearance (``Confinement.body_clearance``) per configuration, and its error.
 
-Scenes: closed-form primitives (box, cylinder, bore); a nearly straight arm down a primitive bore
-(the flat-profile case); plate_holes.STL from ../shared/meshes (if present); the blade job
-(jobs/blade_raster.yaml: its robot, margin, tip exemption and mesh). Configurations are random
-within the joint limits, kept where the tip is within 40 mm of the keep-outs (near the part).
+Scenes: closed-form primitives (box, cylinder, bore); a straight or nearly straight arm down a
+primitive bore (the flat-profile case); plate_holes.STL from ../shared/meshes (if present); the
+blade job (jobs/blade_raster.yaml: its robot, margin, tip exemption and mesh). Configurations
+are random within the joint limits, kept where the tip is within 40 mm of the keep-outs.
 For each N it prints ms per configuration; on a subset it prints the error of the reported
 clearance ``c`` against a dense sampling of the backbone (``n`` points per section, spacing
 ``h``): the true minimum lies in ``[dense - h/2, dense]``, so ``c - dense`` must lie in
@@ -118,7 +118,9 @@ def _configurations(robot, conf, mode: str, n: int, reference, rng) -> tuple:
     lo, hi = robot.joint_limits[:, 0], robot.joint_limits[:, 1]
     if mode == "straight":
         q = rng.uniform(lo, hi, (n, 6))
-        q[:, 1::2] *= 0.01  # nearly straight: the clearance profile is flat along the bore
+        # Straight (even rows) and nearly straight (odd rows): the clearance profile is flat
+        # along the bore.
+        q[:, 1::2] *= np.where(np.arange(n) % 2 == 0, 0.0, 0.01)[:, None]
         return q, np.zeros(n, bool)
     if mode == "any":
         return rng.uniform(lo, hi, (n, 6)), np.zeros(n, bool)

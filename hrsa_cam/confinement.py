@@ -7,11 +7,13 @@ space, and the backbone is parametrised by arc length, so along any section the 
 1-Lipschitz function of arc length. :meth:`Confinement.body_clearance` uses that to bound the
 true minimum between samples (branch and bound, see there) instead of trusting a fixed grid.
 
-Meshes: exact distances come from trimesh's triangle closest points, with candidates pruned by
-an r-tree and bounding spheres; cheap bounds come from a k-d tree of points that cover the
-surface within a known radius; the side of a watertight mesh comes from the closest triangle
-or a ray-parity test, and along the backbone from one such test per stretch that provably does
-not reach the surface. A mesh that is not watertight gives unsigned distances.
+Meshes: exact distances come from libigl's AABB tree (built once per mesh and kept), the side
+of a watertight mesh from its generalised winding number. A mesh that is not watertight gives
+unsigned distances.
+
+For a :class:`Bore`, ``R - rho`` (radius minus distance from the axis) is a concave function
+below the signed distance everywhere; along an arc it is bounded below by its smaller end value
+minus the arc's sagitta, which prunes the flat profile of an arm down a bore at once.
 
 Conventions (docs/design.md): the body of section ``k`` is its backbone swept with
 ``robot.body_radius[k]``; clearance = distance from the backbone to the keep-out minus that radius
@@ -28,7 +30,6 @@ from typing import NamedTuple, Union
 import igl
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
 
 from . import kinematics as kin
 from .exceptions import InputError, MeshError, ShapeError
@@ -57,23 +58,13 @@ CLEARANCE_TOL_MM: float = 0.05
 CLEARANCE_REL_TOL: float = 0.002
 
 #: Spacing of the first, uniform samples along each section, mm of arc. Coarse on purpose: the
-#: branch and bound refines only where the Lipschitz bound says the minimum may hide, so a coarse
-#: grid costs few distance queries (which are expensive for meshes), while a finer grid only helps
-#: when the clearance is nearly constant along the arm (a straight arm down a bore).
-COARSE_SPACING_MM: float = 5.0
+#: branch and bound refines only where its bounds say the minimum may hide, and most of the arm
+#: is far from the part, where one exact query per 34 mm proves a whole stretch clear.
+COARSE_SPACING_MM: float = 34.0
 
-#: Mesh distances are bounded cheaply by the nearest of a set of surface points that cover the
-#: surface within this radius, mm (raised for large meshes to keep under ``_COVER_MAX_POINTS``).
-COVER_RADIUS_MM: float = 2.0
-_COVER_MAX_POINTS = 3e5
-# Edges longer than this are bisected before the covering grids are laid, mm.
-_SPLIT_EDGE_MM = 16.0
-# Point-triangle candidate pairs per r-tree query in exact mesh distances (memory bound).
-_PAIR_BUDGET = 1e7
-
-# Each surviving interval is split into this many; three rounds take 5 mm to 0.04 mm <= tol.
-_SPLIT = 5
-_MAX_ROUNDS = 40
+# Each surviving interval is split into this many.
+_SPLIT = 3
+_MAX_ROUNDS = 60
 
 
 # --------------------------------------------------------------------------- validation helpers
@@ -116,8 +107,20 @@ def _points(points: ArrayLike) -> np.ndarray:
 
 
 def _nodes(a: np.ndarray, inner: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Interval ends ``a, b`` ``(m,)`` with their interior points ``inner`` -> ``(m, j + 2)``."""
-    return np.concatenate([a[:, None], inner.reshape(len(a), -1), b[:, None]], axis=1)
+    """Interval ends ``a, b`` ``(m, ...)`` with their ``j`` interior values ``inner``
+    ``(m * j, ...)`` -> ``(m, j + 2, ...)``."""
+    mid = inner.reshape(len(a), -1, *a.shape[1:])
+    return np.concatenate([a[:, None], mid, b[:, None]], axis=1)
+
+
+def _sagitta(kappa: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Farthest distance of a circle arc of curvature ``kappa`` (1/mm) and length ``h`` (mm)
+    from its chord, mm: ``(1 - cos(kappa h / 2)) / kappa``, stable as ``kappa -> 0``.
+
+    Past a half turn the chord argument fails; every arc point is still within ``h / 2`` of an
+    end, so ``h / 2`` is returned there."""
+    x = kappa * h / 4.0
+    return np.where(x <= np.pi / 4, 0.5 * h * np.sin(x) * np.sinc(x / np.pi), 0.5 * h)
 
 
 def _box2d(qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
@@ -287,15 +290,16 @@ class Bore(_Exact):
         t, rho, length = _axis_coords(_points(points), self.p0, self.p1)
         return _box2d(self.radius - rho, np.abs(t - length / 2) - length / 2)
 
+    def _with_minorant(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distance and ``R - rho`` of ``(M, 3)`` points, mm, each ``(M,)``.
 
-class _Cover(NamedTuple):
-    """Acceleration data of a mesh keep-out (see :meth:`MeshKeepOut._covering`)."""
-
-    tree: cKDTree  # vertices of the covering set
-    eps: float  # every surface point is within eps of one of them, mm
-    vface: np.ndarray  # (V,) an original triangle that holds each of them
-    centre: np.ndarray  # (F, 3) bounding-sphere centre of each original triangle
-    size: np.ndarray  # (F,) its radius, mm
+        ``R - rho <= signed distance`` everywhere: where ``rho < R`` the keep-out (inside
+        ``rho >= R``) is at least ``R - rho`` away; where ``rho >= R`` the free tube is at most
+        ``rho - R`` away. It is concave (``rho`` is a norm of a linear map) and 1-Lipschitz.
+        """
+        t, rho, length = _axis_coords(flat, self.p0, self.p1)
+        g = self.radius - rho
+        return _box2d(g, np.abs(t - length / 2) - length / 2), g
 
 
 class _Tree(NamedTuple):
@@ -308,7 +312,7 @@ class _Tree(NamedTuple):
 
 
 @dataclass(frozen=True, eq=False)
-class MeshKeepOut:
+class MeshKeepOut(_Exact):
     """A keep-out given as a triangle mesh, part coordinates, mm.
 
     A watertight mesh is a solid: the signed distance is negative inside (trimesh's own sign,
@@ -322,7 +326,6 @@ class MeshKeepOut:
 
     mesh: trimesh.Trimesh
     signed: bool = field(init=False)
-    _cover: list = field(init=False, repr=False, default_factory=list)
     _aabb: list = field(init=False, repr=False, default_factory=list)
 
     def __post_init__(self) -> None:
@@ -342,12 +345,8 @@ class MeshKeepOut:
     def signed_distance(self, points: ArrayLike) -> np.ndarray:
         """Distance to the mesh, mm: ``(..., 3) -> (...)``; negative inside if watertight.
 
-        Exact closest-point distance over the triangles (``trimesh.triangles.closest_point``).
-        Candidates: the triangle under the nearest vertex of a covering set gives an upper
-        bound ``u``; the r-tree gives the triangles whose boxes reach within ``u``, and those
-        whose bounding spheres stay farther than ``u`` are dropped before the exact test. The
-        sign comes from the closest triangle's side, or trimesh's ray-parity ``contains`` where
-        the closest point is on an edge or a vertex.
+        Exact closest-point distance over the triangles (libigl's AABB tree, built on the first
+        query and kept); the side from the winding number (see :meth:`_inside`).
         """
         p = _points(points)
         return self._signed(p.reshape(-1, 3)).reshape(p.shape[:-1])
@@ -409,83 +408,6 @@ class MeshKeepOut:
             w = igl.winding_number(t.V, t.F, np.ascontiguousarray(points, float))
             return np.abs(w) > 0.5
         return np.asarray(self.mesh.contains(points), dtype=bool)
-
-    def _covering(self) -> _Cover:
-        """Surface points that cover the surface within ``eps``, and per-triangle spheres.
-
-        Long edges are bisected first (``trimesh.remesh.subdivide_to_size``), so that slivers
-        turn into small, better shaped pieces; each piece gets a barycentric grid of ``n``
-        divisions; its ``n^2`` sub-triangles are
-        copies of it scaled by ``1/n``. Every point of a triangle lies within its circumradius of
-        a vertex (the farthest point of a vertex's Voronoi cell is on a bisector, short of the
-        circumcentre) and within its longest side of every vertex (slivers need this one), so
-        the grid covers the triangle within ``min(longest side, circumradius) / n``.
-        """
-        if not self._cover:
-            m = self.mesh
-            v, f, index = trimesh.remesh.subdivide_to_size(
-                m.vertices, m.faces, _SPLIT_EDGE_MM, max_iter=40, return_index=True
-            )
-            pieces = v[f]  # (P, 3, 3), each inside original triangle index[p]
-            sides = np.linalg.norm(pieces - np.roll(pieces, 1, axis=1), axis=-1)
-            area2 = np.linalg.norm(
-                np.cross(pieces[:, 1] - pieces[:, 0], pieces[:, 2] - pieces[:, 0]), axis=-1
-            )
-            with np.errstate(divide="ignore", invalid="ignore"):
-                circum = np.prod(sides, axis=-1) / (2.0 * area2)
-            reach = np.fmin(sides.max(axis=-1), circum)  # covering radius of each triangle
-            target = COVER_RADIUS_MM
-            while True:
-                n = np.maximum(1, np.ceil(reach / target)).astype(np.intp)
-                total = float(np.sum((n + 1) * (n + 2) / 2))
-                if total <= _COVER_MAX_POINTS or n.max() == 1:
-                    break
-                target *= 1.05 * math.sqrt(total / _COVER_MAX_POINTS)
-            pts, owner = [], []
-            for level in np.unique(n):
-                faces = np.flatnonzero(n == level)
-                i, j = np.nonzero(np.add.outer(np.arange(level + 1), np.arange(level + 1)) <= level)
-                tri = pieces[faces]
-                grid = (
-                    tri[:, None, 0]
-                    + (i / level)[None, :, None] * (tri[:, None, 1] - tri[:, None, 0])
-                    + (j / level)[None, :, None] * (tri[:, None, 2] - tri[:, None, 0])
-                )
-                pts.append(grid.reshape(-1, 3))
-                owner.append(np.repeat(index[faces], len(i)))
-            eps = float(np.max(reach / n))
-            orig = m.triangles.view(np.ndarray)
-            centre = orig.mean(axis=1)
-            size = np.linalg.norm(orig - centre[:, None], axis=-1).max(axis=1)
-            # Grids share their edges and vertices: duplicates would slow the k-d tree tenfold.
-            pts_u, first = np.unique(np.concatenate(pts), axis=0, return_index=True)
-            tree = cKDTree(pts_u)
-            self._cover.append(_Cover(tree, eps, np.concatenate(owner)[first], centre, size))
-        return self._cover[0]
-
-    def distance_bounds(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-        """Cheap bounds ``lo <= signed_distance <= hi``, mm, each ``(...)``.
-
-        The nearest vertex of a finely covering set of the surface is at a distance ``k``
-        with ``|d| in [k - eps, k]``; a ray-parity inside test gives the sign, trusted only at
-        least ``k - eps > 0`` away from the surface.
-        """
-        p = _points(points)
-        flat = p.reshape(-1, 3)
-        cover = self._covering()
-        eps = cover.eps
-        k = cover.tree.query(flat)[0] if len(flat) else np.zeros(0)
-        near = np.maximum(k - eps, 0.0)
-        if self.signed:
-            lo, hi = -k, k.copy()
-            far = near > 0
-            if far.any():
-                inside = self._inside(flat[far])
-                lo[far] = np.where(inside, -k[far], near[far])
-                hi[far] = np.where(inside, -near[far], k[far])
-        else:
-            lo, hi = near, k
-        return lo.reshape(p.shape[:-1]), hi.reshape(p.shape[:-1])
 
 
 KeepOut = Union[Box, Cylinder, Bore, MeshKeepOut]  # noqa: UP007 (runtime isinstance on 3.10)
@@ -597,19 +519,15 @@ class Confinement:
             ``max(CLEARANCE_TOL_MM, CLEARANCE_REL_TOL * |clearance|)``.
 
         Method: signed distance is 1-Lipschitz and the backbone has unit speed in arc length, so
-        on an interval of length ``h`` whose end values are at least ``la, lb`` the clearance is
-        at least ``(la + lb - h) / 2``. Samples carry cheap bounds (exact for primitives; for
-        meshes the distance to the nearest covering point, see :meth:`MeshKeepOut.distance_bounds`).
-        A sample whose lower bound could be the minimum is evaluated exactly, and an interval
-        whose bound is not within ``tol`` of the best value is split in
-        :data:`_SPLIT`, all in one call per keep-out per round. The best value is attained (an
-        upper bound of the minimum) and, when nothing is left to split, at most the tolerance
-        above it.
-
-        Inside or outside a watertight mesh: the same Lipschitz bound on the unsigned distance
-        proves that a stretch of backbone does not reach the surface, so it cannot change side;
-        one ray-parity test per such stretch (at its point farthest from the surface) signs
-        all of its samples, and the samples split from it later.
+        on an interval of length ``h`` whose end values per keep-out are ``fa, fb`` that
+        keep-out's clearance is at least ``(fa + fb - h) / 2``; for a :class:`Bore` also at least
+        ``min(ga, gb) - sagitta`` with ``g = R - rho`` its concave minorant (every arc point is
+        within the arc's sagitta of its chord, on which ``g`` is at least its smaller end value).
+        Every sample is evaluated exactly (closed forms; for meshes libigl's AABB tree), so the
+        best value is attained, an upper bound of the minimum. An interval whose bound is below
+        the best value minus ``tol`` is split in :data:`_SPLIT`, all configurations' intervals in
+        one call per keep-out per round; when nothing is left to split, the minimum is at most
+        ``tol`` below the best value.
         """
         if not isinstance(robot, Robot):
             raise InputError(f"expected a Robot, got {type(robot).__name__}", where="robot")
@@ -640,9 +558,7 @@ class Confinement:
             return ClearanceResult(best, best_sec, best_pt)
 
         offset = robot.body_radius + self.clearance_mm  # (3,) subtracted per section
-        prims = [k for k in self.keep_outs if not isinstance(k, MeshKeepOut)]
-        meshes = [k for k in self.keep_outs if isinstance(k, MeshKeepOut)]
-        covers = [m._covering() for m in meshes]
+        kos = self.keep_outs
         w = kin.to_bending_vector(q)
         sec_T = kin.section_bending_transform(w[:, 0::2], w[:, 1::2], lengths)  # (N, 3, 4, 4)
         prefix = np.empty_like(sec_T)
@@ -653,6 +569,8 @@ class Confinement:
         # 3 * configuration + section.
         frames34 = np.ascontiguousarray((robot.base @ prefix)[:, :, :3, :].reshape(-1, 3, 4))
         w_sec = np.ascontiguousarray(w.reshape(-1, 2))  # (u, v) of each section, same rows
+        # Constant curvature per section: its bend angle over its length, 1/mm, same rows.
+        kappa = np.hypot(w_sec[:, 0], w_sec[:, 1]) / np.tile(lengths, n_cfg)
 
         def locate(cfg: np.ndarray, sec: np.ndarray, s: np.ndarray) -> np.ndarray:
             """Part-coordinate backbone points at arc length ``s`` of section ``sec``, (M, 3)."""
@@ -669,106 +587,43 @@ class Confinement:
             local[:, 3] = 1.0
             return np.einsum("mij,mj->mi", frames34[row], local)
 
-        def bounds(pts: np.ndarray, sec: np.ndarray, signs: list[np.ndarray] | None) -> dict:
-            """Bounds of the clearance at points, and per mesh its unsigned lower bound ``u``
-            and side ``g`` (+1 outside, -1 inside, 0 unknown). ``signs``: sides known already."""
-            lo = np.full(len(pts), np.inf)
-            for k in prims:
-                lo = np.minimum(lo, k.signed_distance(pts))
-            hi = lo.copy()
-            out: dict[str, np.ndarray] = {}
-            for j, (m, cov) in enumerate(zip(meshes, covers, strict=True)):
-                kd = cov.tree.query(pts)[0]
-                u = kd - cov.eps
-                if m.signed:
-                    g = np.zeros(len(pts), np.int8) if signs is None else signs[j].copy()
-                    ask = (g == 0) & (u > 0)
-                    if ask.any():
-                        g[ask] = np.where(m._inside(pts[ask]), -1, 1)
-                    mlo = np.where(g > 0, np.maximum(u, 0.0), -kd)
-                    mhi = np.where(g < 0, -np.maximum(u, 0.0), kd)
+        def values(pts: np.ndarray, sec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """Exact clearance per keep-out at points ``(M, K)``, mm, and the concave minorants
+            of the bores ``(M, K)`` (``-inf`` for the other keep-outs)."""
+            f = np.empty((len(pts), len(kos)))
+            g = np.full((len(pts), len(kos)), -np.inf)
+            for j, k in enumerate(kos):
+                if isinstance(k, Bore):
+                    f[:, j], g[:, j] = k._with_minorant(pts)
                 else:
-                    g = np.ones(len(pts), np.int8)
-                    mlo, mhi = np.maximum(u, 0.0), kd
-                lo, hi = np.minimum(lo, mlo), np.minimum(hi, mhi)
-                out[f"u{j}"], out[f"g{j}"] = u, g
-            out["lo"], out["hi"] = lo - offset[sec], hi - offset[sec]
-            return out
+                    f[:, j] = k.signed_distance(pts)
+            off = offset[sec][:, None]
+            return f - off, g - off
 
-        def exact(pts: np.ndarray, sec: np.ndarray, signs: list[np.ndarray]) -> np.ndarray:
-            """Exact clearance at points; a mesh's known side saves its ray test."""
-            f = np.full(len(pts), np.inf)
-            for k in prims:
-                f = np.minimum(f, k.signed_distance(pts))
-            for j, m in enumerate(meshes):
-                g = signs[j]
-                if not m.signed or np.all(g != 0):
-                    d = m._unsigned(pts)
-                    d = np.where(g < 0, -d, d) if m.signed else d
-                else:
-                    d = m._signed(pts)
-                    d = np.where(g != 0, np.copysign(d, g), d)
-                f = np.minimum(f, d)
-            return f - offset[sec]
-
-        # ``best``: lowest exact value (attained, the answer); ``ub``: lowest upper bound, exact
-        # or not, which is all that pruning needs. Each with the section and point it came from.
-        ub, ub_sec, ub_pt = best.copy(), best_sec.copy(), best_pt.copy()
-
-        def absorb(target, c_cfg, c_sec, c_f, c_pt) -> None:
-            """Lower ``target`` (value, section, point arrays) per configuration to ``c_f``."""
+        def absorb(c_cfg, c_sec, c_f, c_pt) -> None:
+            """Lower ``best`` (with its section and point) per configuration to ``c_f``."""
             if len(c_cfg) == 0:
                 return
             if np.any(c_cfg[1:] < c_cfg[:-1]):
                 order = np.argsort(c_cfg, kind="stable")
                 c_cfg, c_sec, c_f, c_pt = c_cfg[order], c_sec[order], c_f[order], c_pt[order]
-            val, sec_, pt = target
             starts = np.flatnonzero(np.concatenate([[True], c_cfg[1:] != c_cfg[:-1]]))
             gmin = np.minimum.reduceat(c_f, starts)
             gid = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, len(c_cfg))))
             at = np.flatnonzero(c_f == gmin[gid])
             at = at[np.concatenate([[True], gid[at[1:]] != gid[at[:-1]]])]  # first per group
             c = c_cfg[at]
-            better = c_f[at] < val[c]
+            better = c_f[at] < best[c]
             c, at = c[better], at[better]
-            val[c], sec_[c], pt[c] = c_f[at], c_sec[at], c_pt[at]
-
-        exact_t, upper_t = (best, best_sec, best_pt), (ub, ub_sec, ub_pt)
-        mesh_keys = [f"{x}{j}" for j in range(len(meshes)) for x in ("u", "g")]
+            best[c], best_sec[c], best_pt[c] = c_f[at], c_sec[at], c_pt[at]
 
         # Coarse grid from the kinematics module's own backbone sampler.
         bb = kin.backbone(q, lengths, n)
         grid_pts = (bb.points @ robot.base[:3, :3].T + robot.base[:3, 3]).reshape(-1, 3)
         shape = (n_cfg, 3, n)
         sec_g = np.broadcast_to(np.arange(3)[None, :, None], shape)
-        # Side of every grid sample from one ray test per stretch of backbone that provably
-        # stays off a mesh's surface (consecutive samples, including across the junctions).
-        s_chain = bb.s.ravel()  # (3n,) arc length within the section, in chain order
-        gap = np.diff(s_chain)
-        gap[n - 1 :: n] = 0.0  # junctions: the end of one section is the start of the next
-        sides = []
-        for m, cov in zip(meshes, covers, strict=True):
-            if not m.signed:
-                sides.append(np.ones(len(grid_pts), np.int8))
-                continue
-            u = (cov.tree.query(grid_pts)[0] - cov.eps).reshape(n_cfg, 3 * n)
-            safe = u[:, :-1] + u[:, 1:] > gap
-            start = np.ones(u.shape, dtype=bool)
-            start[:, 1:] = ~safe
-            run = np.cumsum(start.ravel()) - 1  # stretch id of each sample
-            flat_u = u.ravel()
-            order = np.lexsort((-flat_u, run))  # per stretch, the farthest sample first
-            first = order[np.concatenate([[True], run[order][1:] != run[order][:-1]])]
-            rep_ok = flat_u[first] > 0
-            side = np.zeros(len(first), np.int8)
-            if rep_ok.any():
-                side[rep_ok] = np.where(m._inside(grid_pts[first[rep_ok]]), -1, 1)
-            sides.append(side[run])
-        g_nodes = bounds(grid_pts, sec_g.ravel(), sides)
-
-        def grid(key: str) -> np.ndarray:
-            return g_nodes[key].reshape(shape)
-
+        f_grid, g_grid = values(grid_pts, sec_g.ravel())
+        f_g, g_g = f_grid.reshape(*shape, -1), g_grid.reshape(*shape, -1)
         cfg_g = np.broadcast_to(np.arange(n_cfg)[:, None, None], shape)
         s_g = np.broadcast_to(bb.s[None], shape)
         pts_g = grid_pts.reshape(*shape, 3)
@@ -788,99 +643,68 @@ class Confinement:
         else:
             ok = ~(t_row & ((sec_g > k_b) | ((sec_g == k_b) & (s_g > s_b))))
 
-        lo_g, hi_g = grid("lo"), grid("hi")
-        ex = ok & (lo_g == hi_g)
-        absorb(exact_t, cfg_g[ex], sec_g[ex], lo_g[ex], pts_g[ex])
-        absorb(upper_t, cfg_g[ok], sec_g[ok], hi_g[ok], pts_g[ok])
-        # Intervals between consecutive grid samples of a section, as a dict of flat arrays.
+        absorb(cfg_g[ok], sec_g[ok], f_g[ok].min(axis=-1), pts_g[ok])
+        # Intervals between consecutive grid samples of a section, as a dict of flat arrays
+        # (per keep-out values ``(m, K)``).
         keep = ok[..., :-1]
         iv = {"cfg": cfg_g[..., :-1][keep], "sec": sec_g[..., :-1][keep]}
         iv["sa"], iv["sb"] = s_g[..., :-1][keep], s_g[..., 1:][keep]
-        for key in ("lo", "hi", *mesh_keys):
-            arr = grid(key)
-            iv[key + "a"], iv[key + "b"] = arr[..., :-1][keep], arr[..., 1:][keep]
+        iv["fa"], iv["fb"] = f_g[..., :-1, :][keep], f_g[..., 1:, :][keep]
+        iv["ga"], iv["gb"] = g_g[..., :-1, :][keep], g_g[..., 1:, :][keep]
         if k_b < 3 and touch.any():
             tc = np.nonzero(touch)[0]
             sec_b = np.full(len(tc), k_b)
             p_b = locate(tc, sec_b, np.full(len(tc), s_b))
-            b_nodes = bounds(p_b, sec_b, None)
-            f_b = exact(p_b, sec_b, [b_nodes[f"g{j}"] for j in range(len(meshes))])
-            b_nodes["lo"], b_nodes["hi"] = f_b, f_b.copy()
-            for target in (exact_t, upper_t):
-                absorb(target, tc, sec_b, f_b, p_b)
+            f_b, g_b = values(p_b, sec_b)
+            absorb(tc, sec_b, f_b.min(axis=-1), p_b)
             # Intervals of touching configurations that straddle the boundary end at it.
             cross = (iv["sec"] == k_b) & (iv["sb"] > s_b) & touch[iv["cfg"]]
             row = np.full(n_cfg, -1)
             row[tc] = np.arange(len(tc))
             jb = row[iv["cfg"][cross]]
             iv["sb"][cross] = s_b
-            for key in ("lo", "hi", *mesh_keys):
-                iv[key + "b"][cross] = b_nodes[key][jb]
+            iv["fb"][cross], iv["gb"][cross] = f_b[jb], g_b[jb]
             iv = {k: v[iv["sb"] > iv["sa"]] for k, v in iv.items()}
 
         frac = np.arange(1, _SPLIT) / _SPLIT
 
         def tol_of(c: np.ndarray) -> np.ndarray:
-            # ub - tol(ub) grows with ub, so a prune stays valid as ub falls.
+            # best - tol(best) grows with best, so a prune stays valid as best falls.
             return np.maximum(CLEARANCE_TOL_MM, CLEARANCE_REL_TOL * np.abs(c))
 
         def live(iv: dict) -> np.ndarray:
-            u = ub[iv["cfg"]]
-            return (iv["loa"] + iv["lob"] - (iv["sb"] - iv["sa"])) / 2 < u - tol_of(u)
+            """Intervals whose lower bound does not yet prove them within tol of the best."""
+            h = iv["sb"] - iv["sa"]
+            lip = (iv["fa"] + iv["fb"] - h[:, None]) / 2
+            sag = _sagitta(kappa[iv["cfg"] * 3 + iv["sec"]], h)
+            arc = np.minimum(iv["ga"], iv["gb"]) - sag[:, None]
+            lower = np.maximum(lip, arc).min(axis=1)
+            u = best[iv["cfg"]]
+            return lower < u - tol_of(u)
 
         for _ in range(_MAX_ROUNDS):
             alive = live(iv)
             if not alive.any():
                 break
             iv = {k: v[alive] for k, v in iv.items()}
-            # Ends whose lower bound could be (nearly) the minimum: evaluate exactly.
-            for end in ("a", "b"):
-                lo_, hi_ = iv["lo" + end], iv["hi" + end]
-                u = ub[iv["cfg"]]
-                vague = (lo_ < hi_) & (lo_ < u - tol_of(u) / 2)
-                if vague.any():
-                    c_, k_ = iv["cfg"][vague], iv["sec"][vague]
-                    p_ = locate(c_, k_, iv["s" + end][vague])
-                    f = exact(p_, k_, [iv[f"g{j}{end}"][vague] for j in range(len(meshes))])
-                    lo_[vague], hi_[vague] = f, f
-                    for target in (exact_t, upper_t):
-                        absorb(target, c_, k_, f, p_)
-            alive = live(iv)
-            iv = {k: v[alive] for k, v in iv.items()}
-            m = len(iv["cfg"])
-            if m == 0:
-                break
             h = iv["sb"] - iv["sa"]
             new_s = iv["sa"][:, None] + h[:, None] * frac  # (m, SPLIT - 1)
             new_cfg = np.repeat(iv["cfg"], _SPLIT - 1)
             new_sec = np.repeat(iv["sec"], _SPLIT - 1)
-            # A split point inherits a mesh side from an interval that stays off its surface.
-            hints = []
-            for j in range(len(meshes)):
-                ga, gb = iv[f"g{j}a"], iv[f"g{j}b"]
-                safe = iv[f"u{j}a"] + iv[f"u{j}b"] > h
-                hints.append(np.repeat(np.where(safe, np.where(ga != 0, ga, gb), 0), _SPLIT - 1))
             new_p = locate(new_cfg, new_sec, new_s.ravel())
-            nodes = bounds(new_p, new_sec, hints)
-            exact_new = nodes["lo"] == nodes["hi"]
-            absorb(exact_t, new_cfg[exact_new], new_sec[exact_new], nodes["lo"][exact_new],
-                   new_p[exact_new])  # fmt: skip
-            absorb(upper_t, new_cfg, new_sec, nodes["hi"], new_p)
+            f_n, g_n = values(new_p, new_sec)
+            absorb(new_cfg, new_sec, f_n.min(axis=-1), new_p)
             nxt = {"cfg": np.repeat(iv["cfg"], _SPLIT), "sec": np.repeat(iv["sec"], _SPLIT)}
             s_n = _nodes(iv["sa"], new_s, iv["sb"])
             nxt["sa"], nxt["sb"] = s_n[:, :-1].ravel(), s_n[:, 1:].ravel()
-            for key in ("lo", "hi", *mesh_keys):
-                v_n = _nodes(iv[key + "a"], nodes[key], iv[key + "b"])
-                nxt[key + "a"], nxt[key + "b"] = v_n[:, :-1].ravel(), v_n[:, 1:].ravel()
+            for key, val in (("f", f_n), ("g", g_n)):
+                v_n = _nodes(iv[key + "a"], val, iv[key + "b"])
+                nxt[key + "a"] = v_n[:, :-1].reshape(-1, len(kos))
+                nxt[key + "b"] = v_n[:, 1:].reshape(-1, len(kos))
             iv = nxt
         else:  # pragma: no cover - the spacing shrinks geometrically; this cannot run out
             raise RuntimeError("clearance refinement did not converge")
-        # Every interval is now bounded below by ub - tol(ub), so the true minimum is too. Where the
-        # lowest upper bound came from an inexact sample, its exact value (<= ub) finishes it.
-        owed = np.nonzero(ub < best)[0]
-        if len(owed):
-            f = exact(ub_pt[owed], ub_sec[owed], [np.zeros(len(owed), np.int8)] * len(meshes))
-            absorb(exact_t, owed, ub_sec[owed], f, ub_pt[owed])
+        # Every interval is now bounded below by best - tol(best), so the true minimum is too.
 
         finite = np.isfinite(best)
         tol_max = float(tol_of(best[finite]).max()) if finite.any() else CLEARANCE_TOL_MM
