@@ -142,8 +142,10 @@ def test_raster_pattern_angle_and_ball_offset(tmp_path):
 
 def test_raster_splits_passes_at_holes(tmp_path):
     # A plate with a through-hole: the grid line through the hole becomes two passes.
-    plate = trimesh.creation.box(extents=(60, 40, 10))
-    hole_free = plate.slice_plane([0, 0, 0], [1, 0, 0], cap=False)  # just to get an open mesh
+    plate = trimesh.creation.box(extents=(60, 40, 10)).subdivide().subdivide()
+    # The half at x > 0, open along x = 0 (an edge line after subdividing): an open mesh.
+    keep = np.flatnonzero(plate.triangles_center[:, 0] > 0)
+    hole_free = plate.submesh([keep], append=True)
     assert not hole_free.is_watertight
     tp, job = build(
         tmp_path, hole_free, raster_op(region={"center_mm": [0, 0, -50], "size_mm": [40, 20]})
