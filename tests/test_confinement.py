@@ -393,3 +393,105 @@ def test_bad_input_raises_input_errors():
     with pytest.raises(InputError, match="points"):
         conf.signed_distance([[np.nan, 0, 0]])
     assert issubclass(InputError, ValueError)
+
+
+# --------------------------------------------------------------------------- fast paths
+
+
+REAL_MESHES = [("plate_holes.STL", 1.0), ("featuretype.STL", 25.4), ("idler_riser.STL", 25.4)]
+
+
+@pytest.mark.skipif(not MESHES.is_dir(), reason="shared meshes absent")
+@pytest.mark.parametrize(("name", "scale"), REAL_MESHES)
+def test_every_real_mesh_matches_trimesh_signed_distance(name, scale):
+    # libigl's tree and winding number against trimesh's own closest points and ray parity,
+    # near the surface (where sides are decided) and around the part.
+    mesh = trimesh.load(MESHES / name)
+    mesh.apply_scale(scale)
+    ko = MeshKeepOut(mesh)
+    assert ko.signed
+    rng = np.random.default_rng(11)
+    lo, hi = mesh.bounds
+    surf, face = trimesh.sample.sample_surface(mesh, 300, seed=12)
+    near = surf + mesh.face_normals[face] * rng.uniform(-2.0, 2.0, (300, 1))
+    p = np.vstack([rng.uniform(lo - 20, hi + 20, (500, 3)), near])
+    ref = -trimesh.proximity.signed_distance(mesh, p)  # trimesh: positive inside
+    np.testing.assert_allclose(ko.signed_distance(p), ref, atol=1e-9)
+    assert (ref < 0).sum() > 50 and (ref > 0).sum() > 50
+
+
+def test_inverted_and_inconsistently_wound_meshes_keep_their_sides():
+    box = Box.from_bounds((-5.0, -10.0, -15.0), (5.0, 10.0, 15.0))
+    mesh = trimesh.creation.box(extents=(10.0, 20.0, 30.0))
+    inverted = mesh.copy()
+    inverted.invert()  # every face turned: negative volume, winding number -1 inside
+    flipped = np.vstack([mesh.faces[:1, ::-1], mesh.faces[1:]])  # one face turned
+    mixed = trimesh.Trimesh(mesh.vertices, flipped, process=False)
+    assert mixed.is_watertight and not mixed.is_winding_consistent
+    p = np.random.default_rng(13).uniform(-20.0, 20.0, (600, 3))
+    exact = box.signed_distance(p)
+    for m in (mesh, inverted, mixed):
+        np.testing.assert_allclose(MeshKeepOut(m).signed_distance(p), exact, atol=1e-9)
+
+
+def _bore_along(p0: np.ndarray, p1: np.ndarray, radius: float) -> Bore:
+    axis = (p1 - p0) / np.linalg.norm(p1 - p0)
+    return Bore(p0 - 10.0 * axis, p1 + 10.0 * axis, radius)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    theta=st.floats(0.05, 0.5),
+    qd=st.floats(-np.pi, np.pi),
+    c=st.floats(0.0, 2.0),
+    seed=st.integers(0, 50),
+)
+def test_bent_arc_down_bore_along_its_chord_closed_form(theta, qd, c, seed):
+    # Three equal bends in one plane make one circle arc of radius r = 100 / theta through the
+    # bore's axis at both ends; farthest from the axis, by the arc's sagitta, at its middle.
+    # Equal distances at the ends of an interval hide that bulge: only the sagitta term of the
+    # bore bound (or fine splitting) finds it.
+    base = pose(seed, (seed * 2.0, -seed, 3.0 * seed))
+    robot = Robot(base=base)
+    q = np.array([qd, theta] * 3)[None]
+    tip = robot.end_effector(q)[0, :3, 3]
+    r = 100.0 / theta
+    sag = r * (1 - np.cos(1.5 * theta))
+    R = 6.0 + c + sag + 5.0
+    res = Confinement((_bore_along(base[:3, 3], tip, R),), clearance_mm=c).body_clearance(robot, q)
+    true = R - sag - 6.0 - c
+    assert true - 1e-9 <= res.clearance[0] <= true + TOL
+    assert res.section[0] == 1  # the middle of the arc is in the middle section
+
+
+@pytest.mark.parametrize("offset", [0.0, 3.0, 11.5])
+def test_straight_arm_parallel_to_bore_axis_off_centre(offset):
+    base = pose(21, (5.0, 6.0, 7.0))
+    robot = Robot(base=base)
+    R, c = 20.0, 0.5
+    start = apply(base, (offset, 0.0, -30.0))
+    bore = Bore(start, apply(base, (offset, 0.0, 250.0)), R)
+    q = np.zeros((4, 6))
+    q[:, 0::2] = np.random.default_rng(22).uniform(-1.5, 1.5, (4, 3))  # any direction, no bend
+    res = Confinement((bore,), clearance_mm=c).body_clearance(robot, q)
+    # The bore ends at 250 mm: the last 50 mm of arm are beyond it and unconstrained.
+    np.testing.assert_allclose(res.clearance, R - offset - 6.0 - c, atol=1e-9)
+
+
+def test_bore_with_obstacles_matches_dense_sampling():
+    # Nearly straight arms down a bore that a box and a mesh reach into: the bore's arc bound
+    # and the other keep-outs' Lipschitz bounds are combined per keep-out.
+    bore = Bore((0.0, 0.0, -20.0), (0.0, 0.0, 400.0), 40.0)
+    box = Box(center=(30.0, 0.0, 150.0), size=(20.0, 20.0, 40.0), rotation=rotation(23))
+    ring = trimesh.creation.box(extents=(15.0, 15.0, 15.0))
+    ring.apply_translation((-28.0, 10.0, 240.0))
+    conf = Confinement((bore, box, MeshKeepOut(ring)), clearance_mm=0.4)
+    rng = np.random.default_rng(24)
+    q = rng.uniform(-np.pi / 2, np.pi / 2, (30, 6)) * np.tile([1.0, 0.15], 3)
+    q[:10, 1::2] = 0.0
+    res = conf.body_clearance(Robot(), q)
+    dense = _dense_truth(conf, Robot(), q)
+    spacing = 100.0 / 2000
+    assert np.all(res.clearance >= dense - spacing / 2 - 1e-9)
+    assert np.all(res.clearance <= dense + tol(res.clearance))
+    assert res.clearance.min() < 0 < res.clearance.max()
