@@ -123,6 +123,28 @@ def _sagitta(kappa: np.ndarray, h: np.ndarray) -> np.ndarray:
     return np.where(x <= np.pi / 4, 0.5 * h * np.sin(x) * np.sinc(x / np.pi), 0.5 * h)
 
 
+def _tangent_bound(iv: dict, convex: np.ndarray) -> np.ndarray:
+    """Lower bound ``(m, K)`` of convex keep-outs' clearance on the chords of intervals, mm
+    (``-inf`` for the other keep-outs).
+
+    On the chord ``c(t) = a + t (b - a)`` the clearance is at least the larger of the two
+    tangent planes ``A(t) = fa + t na.(b - a)`` and ``B(t) = fb + (1 - t) nb.(a - b)``; the
+    minimum over ``[0, 1]`` of that convex, piecewise-linear function is at an end or where
+    they cross.
+    """
+    d = iv["pb"] - iv["pa"]
+    alpha = np.einsum("mkj,mj->mk", iv["na"], d)
+    beta = -np.einsum("mkj,mj->mk", iv["nb"], d)
+    fa, fb = iv["fa"], iv["fb"]
+    low = np.minimum(np.maximum(fa, fb + beta), np.maximum(fa + alpha, fb))
+    den = alpha + beta
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (fb + beta - fa) / den
+    mid = (den != 0) & (t > 0) & (t < 1)
+    low = np.where(mid, np.minimum(low, fa + alpha * np.where(mid, t, 0.0)), low)
+    return np.where(convex, low, -np.inf)
+
+
 def _box2d(qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
     """Signed distance to the 2-D region ``qx <= 0 and qy <= 0`` (exact, both signs)."""
     outside = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0))
@@ -212,6 +234,25 @@ class Box(_Exact):
         outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
         return outside + np.minimum(q.max(axis=-1), 0.0)
 
+    def _with_gradient(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distance ``(M,)`` of ``(M, 3)`` points, mm, and a unit (sub)gradient ``(M, 3)``.
+
+        The signed distance of a convex solid is convex, so ``d(x) >= d(a) + n_a . (x - a)``
+        for all ``x``. Outside, ``n`` points from the closest point; inside, it is the normal of
+        the nearest face (0 on a deepest point, which is a minimum).
+        """
+        local = (flat - self.center) @ self.rotation
+        q = np.abs(local) - self.size / 2
+        out = np.maximum(q, 0.0)
+        norm_out = np.linalg.norm(out, axis=-1)
+        inside = norm_out == 0.0
+        n_local = np.sign(local) * out / np.where(inside, 1.0, norm_out)[:, None]
+        face = np.argmax(q, axis=-1)
+        rows = np.flatnonzero(inside)
+        n_local[rows, face[rows]] = np.sign(local[rows, face[rows]])
+        d = norm_out + np.minimum(q.max(axis=-1), 0.0)
+        return d, n_local @ self.rotation.T
+
 
 @dataclass(frozen=True, eq=False)
 class Cylinder(_Exact):
@@ -247,6 +288,26 @@ class Cylinder(_Exact):
         """Exact signed distance, mm: ``(..., 3) -> (...)``, positive outside the cylinder."""
         t, rho, length = _axis_coords(_points(points), self.p0, self.p1)
         return _box2d(rho - self.radius, np.abs(t - length / 2) - length / 2)
+
+    def _with_gradient(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distance ``(M,)`` of ``(M, 3)`` points, mm, and a unit (sub)gradient ``(M, 3)``
+        (see :meth:`Box._with_gradient`: the capped cylinder is convex too)."""
+        axis = self.p1 - self.p0
+        length = float(np.linalg.norm(axis))
+        a = axis / length
+        rel = flat - self.p0
+        t = rel @ a
+        radial = rel - t[:, None] * a
+        rho = np.linalg.norm(radial, axis=-1)
+        e_r = radial / np.where(rho > 0, rho, 1.0)[:, None]  # 0 on the axis
+        e_t = np.sign(t - length / 2)[:, None] * a
+        qx, qy = rho - self.radius, np.abs(t - length / 2) - length / 2
+        gx, gy = np.maximum(qx, 0.0), np.maximum(qy, 0.0)
+        out = np.hypot(gx, gy)
+        inside = out == 0.0
+        wx = np.where(inside, qx >= qy, gx / np.where(inside, 1.0, out))
+        wy = np.where(inside, qx < qy, gy / np.where(inside, 1.0, out))
+        return _box2d(qx, qy), wx[:, None] * e_r + wy[:, None] * e_t
 
 
 @dataclass(frozen=True, eq=False)
@@ -520,9 +581,11 @@ class Confinement:
 
         Method: signed distance is 1-Lipschitz and the backbone has unit speed in arc length, so
         on an interval of length ``h`` whose end values per keep-out are ``fa, fb`` that
-        keep-out's clearance is at least ``(fa + fb - h) / 2``; for a :class:`Bore` also at least
-        ``min(ga, gb) - sagitta`` with ``g = R - rho`` its concave minorant (every arc point is
-        within the arc's sagitta of its chord, on which ``g`` is at least its smaller end value).
+        keep-out's clearance is at least ``(fa + fb - h) / 2``. Every arc point is within the
+        arc's sagitta of its chord, so a bound on the chord minus the sagitta holds too: for a
+        :class:`Bore`, ``min(ga, gb)`` with ``g = R - rho`` its concave minorant; for a
+        :class:`Box` or :class:`Cylinder` (convex, so their signed distance is convex) the
+        larger of the two end points' tangent planes.
         Every sample is evaluated exactly (closed forms; for meshes libigl's AABB tree), so the
         best value is attained, an upper bound of the minimum. An interval whose bound is below
         the best value minus ``tol`` is split in :data:`_SPLIT`, all configurations' intervals in
@@ -587,18 +650,24 @@ class Confinement:
             local[:, 3] = 1.0
             return np.einsum("mij,mj->mi", frames34[row], local)
 
-        def values(pts: np.ndarray, sec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            """Exact clearance per keep-out at points ``(M, K)``, mm, and the concave minorants
-            of the bores ``(M, K)`` (``-inf`` for the other keep-outs)."""
+        convex = np.array([isinstance(k, (Box, Cylinder)) for k in kos])
+
+        def values(pts: np.ndarray, sec: np.ndarray) -> dict:
+            """At points ``(M, 3)``: ``f`` the exact clearance per keep-out ``(M, K)``, mm; ``g``
+            the bores' concave minorants ``(M, K)`` (``-inf`` for the others); ``n`` the convex
+            keep-outs' unit gradients ``(M, K, 3)`` (0 for the others); ``p`` the points."""
             f = np.empty((len(pts), len(kos)))
             g = np.full((len(pts), len(kos)), -np.inf)
+            nrm = np.zeros((len(pts), len(kos), 3))
             for j, k in enumerate(kos):
                 if isinstance(k, Bore):
                     f[:, j], g[:, j] = k._with_minorant(pts)
+                elif convex[j]:
+                    f[:, j], nrm[:, j] = k._with_gradient(pts)
                 else:
                     f[:, j] = k.signed_distance(pts)
             off = offset[sec][:, None]
-            return f - off, g - off
+            return {"f": f - off, "g": g - off, "n": nrm, "p": pts}
 
         def absorb(c_cfg, c_sec, c_f, c_pt) -> None:
             """Lower ``best`` (with its section and point) per configuration to ``c_f``."""
@@ -622,8 +691,8 @@ class Confinement:
         grid_pts = (bb.points @ robot.base[:3, :3].T + robot.base[:3, 3]).reshape(-1, 3)
         shape = (n_cfg, 3, n)
         sec_g = np.broadcast_to(np.arange(3)[None, :, None], shape)
-        f_grid, g_grid = values(grid_pts, sec_g.ravel())
-        f_g, g_g = f_grid.reshape(*shape, -1), g_grid.reshape(*shape, -1)
+        v_grid = values(grid_pts, sec_g.ravel())
+        v_g = {key: val.reshape(*shape, *val.shape[1:]) for key, val in v_grid.items()}
         cfg_g = np.broadcast_to(np.arange(n_cfg)[:, None, None], shape)
         s_g = np.broadcast_to(bb.s[None], shape)
         pts_g = grid_pts.reshape(*shape, 3)
@@ -643,27 +712,28 @@ class Confinement:
         else:
             ok = ~(t_row & ((sec_g > k_b) | ((sec_g == k_b) & (s_g > s_b))))
 
-        absorb(cfg_g[ok], sec_g[ok], f_g[ok].min(axis=-1), pts_g[ok])
+        absorb(cfg_g[ok], sec_g[ok], v_g["f"][ok].min(axis=-1), pts_g[ok])
         # Intervals between consecutive grid samples of a section, as a dict of flat arrays
         # (per keep-out values ``(m, K)``).
         keep = ok[..., :-1]
         iv = {"cfg": cfg_g[..., :-1][keep], "sec": sec_g[..., :-1][keep]}
         iv["sa"], iv["sb"] = s_g[..., :-1][keep], s_g[..., 1:][keep]
-        iv["fa"], iv["fb"] = f_g[..., :-1, :][keep], f_g[..., 1:, :][keep]
-        iv["ga"], iv["gb"] = g_g[..., :-1, :][keep], g_g[..., 1:, :][keep]
+        for key, val in v_g.items():
+            iv[key + "a"], iv[key + "b"] = val[:, :, :-1][keep], val[:, :, 1:][keep]
         if k_b < 3 and touch.any():
             tc = np.nonzero(touch)[0]
             sec_b = np.full(len(tc), k_b)
             p_b = locate(tc, sec_b, np.full(len(tc), s_b))
-            f_b, g_b = values(p_b, sec_b)
-            absorb(tc, sec_b, f_b.min(axis=-1), p_b)
+            v_b = values(p_b, sec_b)
+            absorb(tc, sec_b, v_b["f"].min(axis=-1), p_b)
             # Intervals of touching configurations that straddle the boundary end at it.
             cross = (iv["sec"] == k_b) & (iv["sb"] > s_b) & touch[iv["cfg"]]
             row = np.full(n_cfg, -1)
             row[tc] = np.arange(len(tc))
             jb = row[iv["cfg"][cross]]
             iv["sb"][cross] = s_b
-            iv["fb"][cross], iv["gb"][cross] = f_b[jb], g_b[jb]
+            for key, val in v_b.items():
+                iv[key + "b"][cross] = val[jb]
             iv = {k: v[iv["sb"] > iv["sa"]] for k, v in iv.items()}
 
         frac = np.arange(1, _SPLIT) / _SPLIT
@@ -676,8 +746,8 @@ class Confinement:
             """Intervals whose lower bound does not yet prove them within tol of the best."""
             h = iv["sb"] - iv["sa"]
             lip = (iv["fa"] + iv["fb"] - h[:, None]) / 2
-            sag = _sagitta(kappa[iv["cfg"] * 3 + iv["sec"]], h)
-            arc = np.minimum(iv["ga"], iv["gb"]) - sag[:, None]
+            sag = _sagitta(kappa[iv["cfg"] * 3 + iv["sec"]], h)[:, None]
+            arc = np.maximum(np.minimum(iv["ga"], iv["gb"]), _tangent_bound(iv, convex)) - sag
             lower = np.maximum(lip, arc).min(axis=1)
             u = best[iv["cfg"]]
             return lower < u - tol_of(u)
@@ -692,15 +762,16 @@ class Confinement:
             new_cfg = np.repeat(iv["cfg"], _SPLIT - 1)
             new_sec = np.repeat(iv["sec"], _SPLIT - 1)
             new_p = locate(new_cfg, new_sec, new_s.ravel())
-            f_n, g_n = values(new_p, new_sec)
-            absorb(new_cfg, new_sec, f_n.min(axis=-1), new_p)
+            v_n = values(new_p, new_sec)
+            absorb(new_cfg, new_sec, v_n["f"].min(axis=-1), new_p)
             nxt = {"cfg": np.repeat(iv["cfg"], _SPLIT), "sec": np.repeat(iv["sec"], _SPLIT)}
             s_n = _nodes(iv["sa"], new_s, iv["sb"])
             nxt["sa"], nxt["sb"] = s_n[:, :-1].ravel(), s_n[:, 1:].ravel()
-            for key, val in (("f", f_n), ("g", g_n)):
-                v_n = _nodes(iv[key + "a"], val, iv[key + "b"])
-                nxt[key + "a"] = v_n[:, :-1].reshape(-1, len(kos))
-                nxt[key + "b"] = v_n[:, 1:].reshape(-1, len(kos))
+            for key, val in v_n.items():
+                a = iv[key + "a"]
+                both = _nodes(a, val, iv[key + "b"])
+                nxt[key + "a"] = both[:, :-1].reshape(-1, *a.shape[1:])
+                nxt[key + "b"] = both[:, 1:].reshape(-1, *a.shape[1:])
             iv = nxt
         else:  # pragma: no cover - the spacing shrinks geometrically; this cannot run out
             raise RuntimeError("clearance refinement did not converge")

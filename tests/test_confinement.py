@@ -401,23 +401,46 @@ def test_bad_input_raises_input_errors():
 REAL_MESHES = [("plate_holes.STL", 1.0), ("featuretype.STL", 25.4), ("idler_riser.STL", 25.4)]
 
 
+def _parity_inside(mesh: trimesh.Trimesh, p: np.ndarray, rays: int = 5) -> np.ndarray:
+    """Inside by the majority of ray-parity counts along ``rays`` fixed generic directions.
+
+    trimesh's own ``contains`` picks its rays at random and, on featuretype.STL, a few points
+    change side from one call to the next; a majority of fixed directions does not.
+    """
+    votes = np.zeros(len(p), int)
+    for d in np.random.default_rng(14).normal(size=(rays, 3)):
+        d = np.broadcast_to(d / np.linalg.norm(d), p.shape)
+        _, ray, _ = mesh.ray.intersects_location(p, d, multiple_hits=True)
+        votes += np.bincount(ray, minlength=len(p)) % 2
+    return votes > rays // 2
+
+
 @pytest.mark.skipif(not MESHES.is_dir(), reason="shared meshes absent")
 @pytest.mark.parametrize(("name", "scale"), REAL_MESHES)
-def test_every_real_mesh_matches_trimesh_signed_distance(name, scale):
-    # libigl's tree and winding number against trimesh's own closest points and ray parity,
-    # near the surface (where sides are decided) and around the part.
+def test_every_real_mesh_matches_trimesh_distances_and_sides(name, scale):
+    # libigl's tree against trimesh's closest points, its winding number against ray parity
+    # (around the part) and against the side of a surface point's own face (near the surface).
     mesh = trimesh.load(MESHES / name)
     mesh.apply_scale(scale)
     ko = MeshKeepOut(mesh)
     assert ko.signed
     rng = np.random.default_rng(11)
     lo, hi = mesh.bounds
+    far = rng.uniform(lo - 20, hi + 20, (500, 3))
     surf, face = trimesh.sample.sample_surface(mesh, 300, seed=12)
-    near = surf + mesh.face_normals[face] * rng.uniform(-2.0, 2.0, (300, 1))
-    p = np.vstack([rng.uniform(lo - 20, hi + 20, (500, 3)), near])
-    ref = -trimesh.proximity.signed_distance(mesh, p)  # trimesh: positive inside
-    np.testing.assert_allclose(ko.signed_distance(p), ref, atol=1e-9)
-    assert (ref < 0).sum() > 50 and (ref > 0).sum() > 50
+    step = rng.choice([-1.0, 1.0], 300) * rng.uniform(0.01, 0.5, 300)
+    near = surf + mesh.face_normals[face] * step[:, None]
+    p = np.vstack([far, near])
+    d = ko.signed_distance(p)
+    unsigned = trimesh.proximity.closest_point(mesh, p)[1]
+    np.testing.assert_allclose(np.abs(d), unsigned, atol=1e-9)
+    inside = _parity_inside(mesh, far)
+    assert np.array_equal(d[:500] < 0, inside)
+    assert 5 < inside.sum() < 495
+    # Where the sampled point is the closest, the side is that of its face's normal.
+    own = np.abs(unsigned[500:] - np.abs(step)) < 1e-9
+    assert own.sum() > 200
+    assert np.array_equal(np.sign(d[500:][own]), np.sign(step[own]))
 
 
 def test_inverted_and_inconsistently_wound_meshes_keep_their_sides():
@@ -495,3 +518,33 @@ def test_bore_with_obstacles_matches_dense_sampling():
     assert np.all(res.clearance >= dense - spacing / 2 - 1e-9)
     assert np.all(res.clearance <= dense + tol(res.clearance))
     assert res.clearance.min() < 0 < res.clearance.max()
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    theta=st.one_of(st.just(0.0), st.floats(0.01, 0.5)),
+    qd=st.floats(-np.pi, np.pi),
+    gap=st.floats(0.5, 30.0),
+    seed=st.integers(0, 50),
+)
+def test_bent_arc_beside_box_face_parallel_to_its_chord_closed_form(theta, qd, gap, seed):
+    # A box face parallel to the chord of a one-plane arc, on the side it bulges to: nearest
+    # at the arc's middle, by gap - sagitta. Straight (theta = 0): a flat profile all along.
+    base = pose(seed, (seed * 1.0, 2.0 * seed, -seed))
+    robot = Robot(base=base)
+    q = np.array([qd, theta] * 3)[None]
+    bb = kin.backbone(q, robot.lengths, 3)
+    start, mid = apply(base, bb.points[0, 0, 0]), apply(base, bb.points[0, 1, 1])
+    end = apply(base, bb.points[0, 2, 2])
+    along = (end - start) / np.linalg.norm(end - start)
+    sag = 100.0 / theta * (1 - np.cos(1.5 * theta)) if theta > 0 else 0.0
+    side = rotation(seed)[:, 0] if theta == 0 else mid - (start + end) / 2
+    side = side - (side @ along) * along
+    side /= np.linalg.norm(side)
+    third = np.cross(side, along)
+    R = np.column_stack([side, along, third])
+    centre = (start + end) / 2 + (gap + sag + 500.0) * side
+    box = Box(center=centre, size=(1000.0, 1000.0, 1000.0), rotation=R)
+    res = Confinement((box,), clearance_mm=0.5).body_clearance(robot, q)
+    true = gap - 6.0 - 0.5
+    assert true - 1e-9 <= res.clearance[0] <= true + TOL
