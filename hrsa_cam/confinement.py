@@ -11,9 +11,12 @@ Meshes: exact distances come from libigl's AABB tree (built once per mesh and ke
 of a watertight mesh from its generalised winding number. A mesh that is not watertight gives
 unsigned distances.
 
-For a :class:`Bore`, ``R - rho`` (radius minus distance from the axis) is a concave function
-below the signed distance everywhere; along an arc it is bounded below by its smaller end value
-minus the arc's sagitta, which prunes the flat profile of an arm down a bore at once.
+Flat profiles (a straight arm down a bore or along a wall) would need fine Lipschitz steps
+everywhere; closed forms bound a whole stretch instead. Every arc point is within the arc's
+sagitta of its chord, and on the chord: for a :class:`Bore`, ``R - rho`` (radius minus distance
+from the axis), a concave function below the signed distance everywhere, is at least its smaller
+end value; for a :class:`Box` or :class:`Cylinder`, convex solids with convex signed distances,
+the tangent planes at the ends are below it.
 
 Conventions (docs/design.md): the body of section ``k`` is its backbone swept with
 ``robot.body_radius[k]``; clearance = distance from the backbone to the keep-out minus that radius
@@ -175,7 +178,7 @@ def _segment(p0: ArrayLike, p1: ArrayLike, where: str) -> tuple[np.ndarray, np.n
 
 
 class _Exact:
-    """Closed-form keep-outs: their bounds are the exact value."""
+    """Keep-outs with exact distances everywhere: their bounds are the exact value."""
 
     def distance_bounds(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """``(lo, hi)``, both the exact signed distance, mm, ``(...)``."""
@@ -355,8 +358,9 @@ class Bore(_Exact):
         """Signed distance and ``R - rho`` of ``(M, 3)`` points, mm, each ``(M,)``.
 
         ``R - rho <= signed distance`` everywhere: where ``rho < R`` the keep-out (inside
-        ``rho >= R``) is at least ``R - rho`` away; where ``rho >= R`` the free tube is at most
-        ``rho - R`` away. It is concave (``rho`` is a norm of a linear map) and 1-Lipschitz.
+        ``rho >= R``) is at least ``R - rho`` away; in the wall the free tube is at most
+        ``rho - R`` away; beyond the end planes the distance is ``>= 0``. It is concave (``rho``
+        is the norm of a linear map) and 1-Lipschitz.
         """
         t, rho, length = _axis_coords(flat, self.p0, self.p1)
         g = self.radius - rho
@@ -547,7 +551,7 @@ class Confinement:
     def distance_bounds(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Cheap ``(lo, hi)`` with ``lo <= signed_distance(points) <= hi``, mm, each ``(...)``.
 
-        Exact (``lo == hi``) for the closed-form keep-outs; see :meth:`MeshKeepOut.distance_bounds`.
+        Exact (``lo == hi``): every keep-out has exact distances (meshes by libigl's AABB tree).
         """
         p = _points(points)
         lo, hi = np.full(p.shape[:-1], np.inf), np.full(p.shape[:-1], np.inf)
