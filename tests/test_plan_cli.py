@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import trimesh
 from typer.testing import CliRunner
@@ -205,3 +206,20 @@ def test_a_region_off_the_part_names_the_operation_line(box_dir: Path):
     p = box_dir / "job.yaml"
     p.write_text(JOB.replace("center_mm: [0, 0, -50]", "center_mm: [500, 0, -50]"))
     one_line_error(run("plan", str(p)), "job.yaml:6", "operations.0", "does not meet the part")
+
+
+def test_plan_tendons_csv_matches_the_program(tmp_path: Path):
+    from hrsa_cam import kinematics as kin
+    from hrsa_cam.program import read_program
+
+    r = run("plan", str(FIG8), "-o", str(tmp_path), "--quiet", "--tendons")
+    assert r.exit_code == 0, r.stderr
+    prog = read_program(tmp_path / "fig8_line.ngc")
+    rows = list(csv.reader((tmp_path / "fig8_line.tendons.csv").open()))
+    assert rows[0][0] == "t_s" and len(rows) - 1 == len(prog.blocks)
+    # Each row is the tendon map of that block's joints (linear in the bending vector).
+    want = kin.tendon_displacements(kin.to_bending_vector(prog.blocks.q)).reshape(
+        len(prog.blocks), -1
+    )
+    got = np.array([[float(x) for x in row[1:]] for row in rows[1:]])
+    np.testing.assert_allclose(got, want, atol=2e-6)
