@@ -7,9 +7,10 @@ Errors: an :class:`~hrsa_cam.exceptions.InputError` becomes one line on stderr a
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import typer
@@ -39,6 +40,36 @@ def _root(
 def err(message: str) -> None:
     """One message line on stderr."""
     typer.echo(message, err=True)
+
+
+@contextlib.contextmanager
+def progress_bar(label: str = "working", *, quiet: bool = False) -> Iterator:
+    """A transient rich progress bar on stderr (stdout carries results and must stay clean for
+    ``--json``). Yields ``update(done, total, label)``, the library's progress callback.
+
+    Nothing is drawn with ``quiet`` or when stderr is no terminal (no bar in logs and pipes).
+    """
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    console = Console(stderr=True)
+    if quiet or not console.is_terminal:
+        yield lambda done, total, what: None
+        return
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    ) as bar:
+        task = bar.add_task(label, total=None)
+
+        def update(done: int, total: int, what: str) -> None:
+            bar.update(task, completed=done, total=max(total, 1), description=what)
+
+        yield update
 
 
 def guarded(func: Callable[..., Any]) -> Callable[..., Any]:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import typer
 
-from . import command, err
+from . import command, err, progress_bar
 
 _PLAN_HELP = """Plan a job: tool paths on the part, the fewest DoF (2, 4, 6) that serve each
 operation.
@@ -86,26 +86,8 @@ def plan_cmd(
     job = load_job(job_file)
     for w in job.warnings:
         err(w)
-    if quiet:
-        result = run_job(job)
-    else:
-        from rich.console import Console
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-        with Progress(
-            TextColumn("{task.description}"),
-            BarColumn(),
-            TextColumn("{task.completed}/{task.total}"),
-            TimeElapsedColumn(),
-            console=Console(stderr=True),
-            transient=True,
-        ) as bar:
-            task = bar.add_task("planning", total=None)
-
-            def progress(done: int, total: int, label: str) -> None:
-                bar.update(task, completed=done, total=total, description=label)
-
-            result = run_job(job, progress=progress)
+    with progress_bar("planning", quiet=quiet) as update:
+        result = run_job(job, progress=update)
     plan = result.plan
     if outdir is not None:
         paths = write_outputs(result, outdir, tendons=tendons)

@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import typer
 
 from ..exceptions import InputError
-from . import command, err
+from . import command, err, progress_bar
 
 _SHOW_HELP = """Preview a job or a program before cutting: the part (shaded), the keep-outs
 (translucent), the tool path coloured by position error or by strategy, and the arm's body at
@@ -33,32 +31,6 @@ Prints the worst figures (JSON with `--json`). Exit 0: no violations by the inde
 
 Example: `hrsa report out/blade.ngc --job jobs/blade_raster.yaml --plot errors.png`
 """
-
-
-@contextlib.contextmanager
-def _progress(quiet: bool) -> Iterator:
-    """A rich progress bar on stderr; yields ``update(done, total, label)``."""
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    console = Console(stderr=True)
-    if quiet or not console.is_terminal:  # no bar (nor its blank line) in logs and pipes
-        yield lambda done, total, label: None
-        return
-
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TimeElapsedColumn(),
-        console=console,
-        transient=True,
-    ) as bar:
-        task = bar.add_task("starting", total=None)
-
-        def update(done: int, total: int, label: str) -> None:
-            bar.update(task, completed=done, total=total, description=label)
-
-        yield update
 
 
 def _load_job(path: Path):
@@ -104,7 +76,7 @@ def show_cmd(
     if color not in ("error", "strategy"):
         raise InputError(f"expected error or strategy, got {color!r}", where="--color")
     size_px = plots.parse_size(size)
-    with _progress(quiet) as update:
+    with progress_bar("starting", quiet=quiet) as update:
         if _is_job(source):
             if job_file is not None:
                 raise InputError("--job is for programs; the source is already a job")
@@ -174,7 +146,7 @@ def report_cmd(
     from ..verify import verify_program
 
     size_px = plots.parse_size(size)
-    with _progress(quiet) as update:
+    with progress_bar("starting", quiet=quiet) as update:
         program = read_program(program_file)
         job = _load_job(job_file) if job_file is not None else None
         update(0, 3, "checking")

@@ -1,41 +1,16 @@
-"""``hrsa verify`` (independent check of a program) and ``hrsa export`` (plan, time, write)."""
+"""``hrsa verify``: the independent check of a program."""
 
 from __future__ import annotations
 
-import contextlib
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import typer
 
-from . import command, err
+from . import command, err, progress_bar
 
 #: Violations printed in full before "... and N more" (``--json`` has them all).
 SHOWN_VIOLATIONS = 50
-
-
-@contextlib.contextmanager
-def _progress(label: str) -> Iterator:
-    """A rich progress bar on stderr (transient); yields a ``progress(done, total, label)``."""
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    console = Console(stderr=True)
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TimeElapsedColumn(),
-        console=console,
-        transient=True,
-        disable=not console.is_terminal,
-    ) as bar:
-        task = bar.add_task(label, total=1)
-
-        def update(done: int, total: int, what: str) -> None:
-            bar.update(task, completed=done, total=max(total, 1), description=what)
-
-        yield update
 
 
 def _table(report) -> None:
@@ -60,12 +35,12 @@ def _table(report) -> None:
 
 
 def _load_job(path: Path):
-    try:
-        from ..job import load_job
-    except ImportError:
-        err("note: hrsa_cam.job is not available: clearance not checked")
-        return None
-    return load_job(path)
+    from ..job import load_job
+
+    job = load_job(path)
+    for w in job.warnings:
+        err(w)
+    return job
 
 
 @command("verify")
@@ -92,7 +67,7 @@ def verify_cmd(
 
     prog = read_program(program)
     job_obj = _load_job(job) if job is not None else None
-    with _progress("verifying") as update:
+    with progress_bar("verifying") as update:
         report = verify_program(prog, job_obj, progress=update)
     if as_json:
         typer.echo(json.dumps(report.to_dict(), sort_keys=True, indent=2))
