@@ -16,7 +16,8 @@ everywhere; closed forms bound a whole stretch instead. Every arc point is withi
 sagitta of its chord, and on the chord: for a :class:`Bore`, ``R - rho`` (radius minus distance
 from the axis), a concave function below the signed distance everywhere, is at least its smaller
 end value; for a :class:`Box` or :class:`Cylinder`, convex solids with convex signed distances,
-the tangent planes at the ends are below it.
+the tangent planes at the ends are below it; for a mesh, the exact distance from the chord
+segment to the triangles (where a long stretch looks flat and few triangles are near).
 
 Conventions (docs/design.md): the body of section ``k`` is its backbone swept with
 ``robot.body_radius[k]``; clearance = distance from the backbone to the keep-out minus that radius
@@ -67,6 +68,10 @@ COARSE_SPACING_MM: float = 34.0
 
 # Each surviving interval is split into this many.
 _SPLIT = 3
+# Mesh chord bounds (see ``MeshKeepOut._segment_distance``): only for intervals at least this
+# long, mm (shorter ones are cheaper to split), and with at most this many candidate triangles.
+_CHORD_MIN_MM = 3.0
+_CHORD_MAX_CANDIDATES = 512
 _MAX_ROUNDS = 60
 
 
@@ -124,6 +129,34 @@ def _sagitta(kappa: np.ndarray, h: np.ndarray) -> np.ndarray:
     end, so ``h / 2`` is returned there."""
     x = kappa * h / 4.0
     return np.where(x <= np.pi / 4, 0.5 * h * np.sin(x) * np.sinc(x / np.pi), 0.5 * h)
+
+
+def _segment_segment_distance(
+    p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray
+) -> np.ndarray:
+    """Distance between segments ``[p1, q1]`` and ``[p2, q2]``, each ``(M, 3)``, mm ``(M,)``.
+
+    The closest parameters of the two lines, clamped to the segments in the order of Ericson,
+    *Real-Time Collision Detection* 5.1.9 (exact for parallel and degenerate segments too).
+    """
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a = np.einsum("ij,ij->i", d1, d1)
+    e = np.einsum("ij,ij->i", d2, d2)
+    f = np.einsum("ij,ij->i", d2, r)
+    c = np.einsum("ij,ij->i", d1, r)
+    b = np.einsum("ij,ij->i", d1, d2)
+    a_ = np.where(a > 0, a, 1.0)
+    e_ = np.where(e > 0, e, 1.0)
+    denom = a * e - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(denom > 1e-12 * a * e, np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
+    t = (b * s + f) / e_
+    s = np.where(t < 0, np.clip(-c / a_, 0, 1), np.where(t > 1, np.clip((b - c) / a_, 0, 1), s))
+    t = np.clip(t, 0.0, 1.0)
+    # A segment that is a point: the other's closest parameter to it.
+    s = np.where(a > 0, np.where(e > 0, s, np.clip(-c / a_, 0.0, 1.0)), 0.0)
+    t = np.where(e > 0, np.where(a > 0, t, np.clip(f / e_, 0.0, 1.0)), 0.0)
+    return np.linalg.norm(p1 + d1 * s[:, None] - p2 - d2 * t[:, None], axis=-1)
 
 
 def _tangent_bound(iv: dict, convex: np.ndarray) -> np.ndarray:
@@ -450,14 +483,22 @@ class MeshKeepOut(_Exact):
         The side comes from the generalised winding number (see :meth:`_inside`), which is an
         integer up to rounding off the surface; on the surface (distance 0) no side is needed.
         """
-        d = self._unsigned(flat)
+        return self._signed_and_direction(flat)[0]
+
+    def _signed_and_direction(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distance ``(M,)`` of ``(M, 3)`` points, mm, and the unit direction from the
+        closest surface point to each point ``(M, 3)`` (the gradient of the unsigned
+        distance; 0 on the surface)."""
+        d, _, near = self._closest(flat)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            direction = np.where((d > 0)[:, None], (flat - near) / d[:, None], 0.0)
         if not self.signed or len(flat) == 0:
-            return d
+            return d, direction
         inside = np.zeros(len(flat), dtype=bool)
         off = d > 0
         if off.any():
             inside[off] = self._inside(flat[off])
-        return np.where(inside, -d, d)
+        return np.where(inside, -d, d), direction
 
     def _inside(self, points: np.ndarray) -> np.ndarray:
         """``(M, 3) -> (M,)`` bool: inside the (watertight) mesh.
@@ -473,6 +514,55 @@ class MeshKeepOut(_Exact):
             w = igl.winding_number(t.V, t.F, np.ascontiguousarray(points, float))
             return np.abs(w) > 0.5
         return np.asarray(self.mesh.contains(points), dtype=bool)
+
+    def _segment_distance(self, a: np.ndarray, b: np.ndarray, reach: np.ndarray) -> np.ndarray:
+        """Lower bound ``(M,)`` of the distance from segments ``[a, b]`` ``(M, 3)`` to the
+        triangles, mm: ``min(exact distance, reach)``; ``nan`` where more than
+        :data:`_CHORD_MAX_CANDIDATES` triangles come within ``reach`` of a segment's box.
+
+        Candidates: triangles whose boxes meet the segment's box grown by ``reach`` (a triangle
+        nearer than ``reach`` must). A segment and a triangle are nearest at an end of the
+        segment (point-triangle) or along an edge of the triangle (segment-segment), unless
+        the segment crosses the triangle (distance 0): the crossing test is only needed where
+        the ends lie on opposite sides of the plane, and where rounding misplaces it the
+        crossing is at an edge, which the edge distances catch.
+        """
+        out = np.full(len(a), np.nan)
+        if len(a) == 0:
+            return out
+        pad = (reach + 1e-6)[:, None]
+        ids, counts = self.mesh.triangles_tree.intersection_v(
+            np.minimum(a, b) - pad, np.maximum(a, b) + pad
+        )
+        counts = counts.astype(np.intp)
+        small = counts <= _CHORD_MAX_CANDIDATES
+        out[small] = reach[small]
+        owner = np.repeat(np.arange(len(a)), counts)
+        use = small[owner]
+        ids, owner = ids.astype(np.intp)[use], owner[use]
+        if len(ids) == 0:
+            return out
+        tri = self.mesh.triangles.view(np.ndarray)[ids]  # (P, 3, 3)
+        pa, pb = a[owner], b[owner]
+        d = np.minimum(
+            np.linalg.norm(trimesh.triangles.closest_point(tri, pa) - pa, axis=-1),
+            np.linalg.norm(trimesh.triangles.closest_point(tri, pb) - pb, axis=-1),
+        )
+        for i in range(3):
+            d = np.minimum(d, _segment_segment_distance(pa, pb, tri[:, i], tri[:, (i + 1) % 3]))
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        sa = np.einsum("ij,ij->i", n, pa - tri[:, 0])
+        sb = np.einsum("ij,ij->i", n, pb - tri[:, 0])
+        cross = ((sa > 0) & (sb < 0)) | ((sa < 0) & (sb > 0))
+        if cross.any():
+            k = np.flatnonzero(cross)
+            x = pa[k] + (sa[k] / (sa[k] - sb[k]))[:, None] * (pb[k] - pa[k])
+            bary = trimesh.triangles.points_to_barycentric(tri[k], x)
+            d[k[np.all(bary >= -1e-9, axis=1)]] = 0.0
+        best = np.full(len(a), np.inf)
+        np.minimum.at(best, owner, d)
+        out[small] = np.minimum(reach[small], best[small])
+        return out
 
 
 KeepOut = Union[Box, Cylinder, Bore, MeshKeepOut]  # noqa: UP007 (runtime isinstance on 3.10)
@@ -589,7 +679,8 @@ class Confinement:
         arc's sagitta of its chord, so a bound on the chord minus the sagitta holds too: for a
         :class:`Bore`, ``min(ga, gb)`` with ``g = R - rho`` its concave minorant; for a
         :class:`Box` or :class:`Cylinder` (convex, so their signed distance is convex) the
-        larger of the two end points' tangent planes.
+        larger of the two end points' tangent planes; for a mesh, outside it, the chord's exact
+        distance to the triangles (tried on long intervals that look flat, see ``live``).
         Every sample is evaluated exactly (closed forms; for meshes libigl's AABB tree), so the
         best value is attained, an upper bound of the minimum. An interval whose bound is below
         the best value minus ``tol`` is split in :data:`_SPLIT`, all configurations' intervals in
@@ -659,7 +750,8 @@ class Confinement:
         def values(pts: np.ndarray, sec: np.ndarray) -> dict:
             """At points ``(M, 3)``: ``f`` the exact clearance per keep-out ``(M, K)``, mm; ``g``
             the bores' concave minorants ``(M, K)`` (``-inf`` for the others); ``n`` the convex
-            keep-outs' unit gradients ``(M, K, 3)`` (0 for the others); ``p`` the points."""
+            keep-outs' unit gradients and the meshes' directions from their closest points
+            ``(M, K, 3)`` (0 for the others); ``p`` the points."""
             f = np.empty((len(pts), len(kos)))
             g = np.full((len(pts), len(kos)), -np.inf)
             nrm = np.zeros((len(pts), len(kos), 3))
@@ -668,6 +760,8 @@ class Confinement:
                     f[:, j], g[:, j] = k._with_minorant(pts)
                 elif convex[j]:
                     f[:, j], nrm[:, j] = k._with_gradient(pts)
+                elif isinstance(k, MeshKeepOut):
+                    f[:, j], nrm[:, j] = k._signed_and_direction(pts)
                 else:
                     f[:, j] = k.signed_distance(pts)
             off = offset[sec][:, None]
@@ -746,15 +840,42 @@ class Confinement:
             # best - tol(best) grows with best, so a prune stays valid as best falls.
             return np.maximum(CLEARANCE_TOL_MM, CLEARANCE_REL_TOL * np.abs(c))
 
+        meshes = [j for j, k in enumerate(kos) if isinstance(k, MeshKeepOut)]
+
         def live(iv: dict) -> np.ndarray:
             """Intervals whose lower bound does not yet prove them within tol of the best."""
             h = iv["sb"] - iv["sa"]
             lip = (iv["fa"] + iv["fb"] - h[:, None]) / 2
-            sag = _sagitta(kappa[iv["cfg"] * 3 + iv["sec"]], h)[:, None]
-            arc = np.maximum(np.minimum(iv["ga"], iv["gb"]), _tangent_bound(iv, convex)) - sag
-            lower = np.maximum(lip, arc).min(axis=1)
+            sag = _sagitta(kappa[iv["cfg"] * 3 + iv["sec"]], h)
+            arc = np.maximum(np.minimum(iv["ga"], iv["gb"]), _tangent_bound(iv, convex))
+            lower = np.maximum(lip, arc - sag[:, None])
             u = best[iv["cfg"]]
-            return lower < u - tol_of(u)
+            need = u - tol_of(u)
+            alive = lower.min(axis=1) < need
+            # Long intervals that only a mesh keeps alive: the distance from their chord to the
+            # mesh, minus the sagitta, bounds the arc (the flat profile of an arm along a wall).
+            # It keeps the side of the interval's start as long as it stays positive.
+            chord = iv["pb"] - iv["pa"]
+            slack = -tol_of(u)
+            for j in meshes:
+                off = offset[iv["sec"]]
+                want = need + off + sag  # chord distance that would prove the interval
+                # Worth a try where the distance does not fall into the interval from either
+                # end (to first order): flat, not a dip that splitting will find anyway.
+                flat = (np.einsum("mj,mj->m", iv["na"][:, j], chord) >= slack) & (
+                    np.einsum("mj,mj->m", iv["nb"][:, j], -chord) >= slack
+                )
+                try_ = alive & flat & (lower[:, j] < need) & (h >= _CHORD_MIN_MM) & (need + off > 0)
+                if kos[j].signed:
+                    try_ &= iv["fa"][:, j] + off > 0  # outside at the start
+                if not try_.any():
+                    continue
+                k = np.flatnonzero(try_)
+                dist = kos[j]._segment_distance(iv["pa"][k], iv["pb"][k], want[k])
+                ok_ = dist >= want[k]  # nan (too many candidates) is False
+                lower[k[ok_], j] = np.maximum(lower[k[ok_], j], need[k[ok_]])
+                alive = lower.min(axis=1) < need
+            return alive
 
         for _ in range(_MAX_ROUNDS):
             alive = live(iv)

@@ -548,3 +548,85 @@ def test_bent_arc_beside_box_face_parallel_to_its_chord_closed_form(theta, qd, g
     res = Confinement((box,), clearance_mm=0.5).body_clearance(robot, q)
     true = gap - 6.0 - 0.5
     assert true - 1e-9 <= res.clearance[0] <= true + TOL
+
+
+def _dense_segment_distance(p1, q1, p2, q2, n=301):
+    s = np.linspace(0.0, 1.0, n)
+    a = p1 + s[:, None] * (q1 - p1)
+    b = p2 + s[:, None] * (q2 - p2)
+    return np.linalg.norm(a[:, None] - b[None], axis=-1).min()
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    pts=st.lists(st.floats(-10, 10), min_size=12, max_size=12),
+    kind=st.sampled_from(["generic", "parallel", "point"]),
+)
+def test_segment_segment_distance_against_dense_sampling(pts, kind):
+    from hrsa_cam.confinement import _segment_segment_distance
+
+    p1, q1, p2, q2 = np.array(pts).reshape(4, 3)
+    if kind == "parallel":
+        q2 = p2 + 0.7 * (q1 - p1)
+    elif kind == "point":
+        q2 = p2.copy()
+    d = _segment_segment_distance(p1[None], q1[None], p2[None], q2[None])[0]
+    dense = _dense_segment_distance(p1, q1, p2, q2)
+    step = (np.linalg.norm(q1 - p1) + np.linalg.norm(q2 - p2)) / 300
+    assert dense - step - 1e-9 <= d <= dense + 1e-9
+
+
+def test_mesh_segment_distance_is_a_tight_lower_bound():
+    # Segments around, into and through a sphere mesh: the bound never exceeds the distance of
+    # densely sampled segment points (trimesh's closest points) and is within the spacing of it.
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=10.0)
+    ko = MeshKeepOut(sphere)
+    rng = np.random.default_rng(31)
+    a = rng.uniform(-25.0, 25.0, (120, 3))
+    b = a + rng.normal(size=(120, 3)) * 12.0
+    a[:20] *= (12.0 / np.linalg.norm(a[:20], axis=1) + 1.0)[:, None]  # outside the sphere
+    b[:20] = -a[:20]  # through the middle: crossing the surface twice
+    reach = np.full(120, 30.0)
+    reach[-40:] = 2.0  # only whether they come within 2 mm
+    lb = ko._segment_distance(a, b, reach)
+    assert not np.isnan(lb).any()
+    n = 401
+    s = np.linspace(0.0, 1.0, n)
+    pts = (a[:, None] + s[None, :, None] * (b - a)[:, None]).reshape(-1, 3)
+    dense = trimesh.proximity.closest_point(sphere, pts)[1].reshape(120, n).min(axis=1)
+    spacing = np.linalg.norm(b - a, axis=1) / (n - 1)
+    assert np.all(lb <= dense + 1e-9)
+    assert np.all(lb >= np.minimum(dense - spacing / 2, reach) - 1e-9)
+    assert np.all(lb[:20] == 0.0)
+    capped = dense > reach + spacing
+    assert capped[-40:].sum() > 10 and np.all(lb[capped] == reach[capped])
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    theta=st.one_of(st.just(0.0), st.floats(0.01, 0.5)),
+    qd=st.floats(-np.pi, np.pi),
+    gap=st.floats(0.5, 30.0),
+    seed=st.integers(0, 50),
+)
+def test_arc_beside_mesh_wall_parallel_to_its_chord_closed_form(theta, qd, gap, seed):
+    # The box-face case with the wall as a mesh: straight arms are the flat profile that the
+    # chord distance (minus the sagitta) settles; bent ones bulge towards the wall.
+    base = pose(seed, (seed * 1.0, 2.0 * seed, -seed))
+    robot = Robot(base=base)
+    q = np.array([qd, theta] * 3)[None]
+    bb = kin.backbone(q, robot.lengths, 3)
+    start, mid = apply(base, bb.points[0, 0, 0]), apply(base, bb.points[0, 1, 1])
+    end = apply(base, bb.points[0, 2, 2])
+    along = (end - start) / np.linalg.norm(end - start)
+    sag = 100.0 / theta * (1 - np.cos(1.5 * theta)) if theta > 0 else 0.0
+    side = rotation(seed)[:, 0] if theta == 0 else mid - (start + end) / 2
+    side = side - (side @ along) * along
+    side /= np.linalg.norm(side)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([side, along, np.cross(side, along)])
+    T[:3, 3] = (start + end) / 2 + (gap + sag + 30.0) * side
+    wall = trimesh.creation.box(extents=(60.0, 1000.0, 1000.0), transform=T)
+    res = Confinement((MeshKeepOut(wall),), clearance_mm=0.5).body_clearance(robot, q)
+    true = gap - 6.0 - 0.5
+    assert true - 1e-9 <= res.clearance[0] <= true + TOL
