@@ -1,7 +1,8 @@
 """Benchmark: body clearance (``Confinement.body_clearance``) per configuration, and its error.
 
-Scenes: closed-form primitives (box, cylinder, bore); a straight or nearly straight arm down a
-primitive bore (the flat-profile case); plate_holes.STL from ../shared/meshes (if present); the
+Scenes: closed-form primitives (box, cylinder, bore); flat profiles: straight or nearly straight
+arms down a primitive bore, beside a mesh wall, and down the mesh tube of jobs/bore_inspect.yaml
+(with its primitive bore); plate_holes.STL from ../shared/meshes (if present); the
 blade job (jobs/blade_raster.yaml: its robot, margin, tip exemption and mesh). Configurations
 are random within the joint limits, kept where the tip is within 40 mm of the keep-outs.
 For each N it prints ms per configuration; on a subset it prints the error of the reported
@@ -94,6 +95,24 @@ def _scenes(cm, which: list[str]):
     if "bore" in which:
         keep = (cm.Bore((0.0, 0, -10), (0.0, 0, 400), 20.0),)
         out["bore"] = (Robot(), cm.Confinement(keep, clearance_mm=0.5), "straight")
+    if "wall" in which:
+        import trimesh
+
+        wall = trimesh.creation.box(extents=(40.0, 200.0, 450.0))
+        wall.apply_translation((40.0, 0.0, 175.0))  # a face 20 mm beside the straight arm
+        out["mesh_wall"] = (Robot(), cm.Confinement((cm.MeshKeepOut(wall),), 0.5), "straight")
+    if "bore_mesh" in which:
+        from hrsa_cam.job import load_job
+
+        job = load_job(ROOT / "jobs" / "bore_inspect.yaml")  # a mesh tube and a primitive bore
+        keep = tuple(
+            cm.MeshKeepOut(k.mesh)
+            if type(k).__name__ == "MeshKeepOut"
+            else cm.Bore(k.p0, k.p1, k.radius)
+            for k in job.confinement.keep_outs
+        )
+        conf = cm.Confinement(keep, clearance_mm=job.confinement.clearance_mm)
+        out["bore_mesh"] = (job.robot, conf, "straight")
     if "plate" in which and (MESHES / "plate_holes.STL").is_file():
         import trimesh
 
@@ -137,7 +156,11 @@ def _configurations(robot, conf, mode: str, n: int, reference, rng) -> tuple:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, nargs="+", default=[1000, 10_000])
-    ap.add_argument("--scene", nargs="+", default=["primitives", "bore", "plate", "blade"])
+    ap.add_argument(
+        "--scene",
+        nargs="+",
+        default=["primitives", "bore", "wall", "bore_mesh", "plate", "blade"],
+    )
     ap.add_argument("--check", type=int, default=40, help="configurations checked densely")
     ap.add_argument("--dense", type=int, default=1001, help="dense samples per section")
     ap.add_argument("--impl", default=None, help="a confinement.py to time instead")
