@@ -123,10 +123,17 @@ def test_unreachable_target_exits_1_and_names_it(box_dir: Path):
     r = run("plan", str(p), "--quiet", "-o", str(box_dir / "out"))
     assert r.exit_code == 1, r.stderr
     assert "unserved: a:" in r.stderr and "Traceback" not in r.stderr
+    # A program that skips points is not one a controller should run: report, no program.
+    assert "no program written" in r.stderr
+    assert sorted(x.name for x in (box_dir / "out").iterdir()) == [
+        "cli.report.csv",
+        "cli.summary.json",
+    ]
     summary = json.loads((box_dir / "out" / "cli.summary.json").read_text())
     assert summary["within_tolerance"] is False
     assert summary["operations"][0]["strategy_dof"] is None
     assert summary["unserved"] and summary["unserved"][0]["operation"] == "a"
+    assert summary["cycle_time_s"] is None and summary["program"] is None
 
 
 def test_plan_writes_fixed_outputs_byte_identically(tmp_path: Path):
