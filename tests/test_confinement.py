@@ -520,16 +520,13 @@ def test_bore_with_obstacles_matches_dense_sampling():
     assert res.clearance.min() < 0 < res.clearance.max()
 
 
-@settings(max_examples=25, deadline=None)
-@given(
-    theta=st.one_of(st.just(0.0), st.floats(0.01, 0.5)),
-    qd=st.floats(-np.pi, np.pi),
-    gap=st.floats(0.5, 30.0),
-    seed=st.integers(0, 50),
-)
-def test_bent_arc_beside_box_face_parallel_to_its_chord_closed_form(theta, qd, gap, seed):
-    # A box face parallel to the chord of a one-plane arc, on the side it bulges to: nearest
-    # at the arc's middle, by gap - sagitta. Straight (theta = 0): a flat profile all along.
+def planar_arc(theta: float, qd: float, seed: int):
+    """A one-plane arm (every section bent ``theta`` in direction ``qd``) on a random base.
+
+    Returns the robot, ``q (1, 6)``, the middle of the arm's chord, the unit chord direction
+    ``along``, the unit direction ``side`` the arc bulges to (any perpendicular when
+    straight), and the sagitta of the whole arc over its chord, mm.
+    """
     base = pose(seed, (seed * 1.0, 2.0 * seed, -seed))
     robot = Robot(base=base)
     q = np.array([qd, theta] * 3)[None]
@@ -540,10 +537,23 @@ def test_bent_arc_beside_box_face_parallel_to_its_chord_closed_form(theta, qd, g
     sag = 100.0 / theta * (1 - np.cos(1.5 * theta)) if theta > 0 else 0.0
     side = rotation(seed)[:, 0] if theta == 0 else mid - (start + end) / 2
     side = side - (side @ along) * along
-    side /= np.linalg.norm(side)
+    return robot, q, (start + end) / 2, along, side / np.linalg.norm(side), sag
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    theta=st.one_of(st.just(0.0), st.floats(0.01, 0.5)),
+    qd=st.floats(-np.pi, np.pi),
+    gap=st.floats(0.5, 30.0),
+    seed=st.integers(0, 50),
+)
+def test_bent_arc_beside_box_face_parallel_to_its_chord_closed_form(theta, qd, gap, seed):
+    # A box face parallel to the chord of a one-plane arc, on the side it bulges to: nearest
+    # at the arc's middle, by gap - sagitta. Straight (theta = 0): a flat profile all along.
+    robot, q, chord_mid, along, side, sag = planar_arc(theta, qd, seed)
     third = np.cross(side, along)
     R = np.column_stack([side, along, third])
-    centre = (start + end) / 2 + (gap + sag + 500.0) * side
+    centre = chord_mid + (gap + sag + 500.0) * side
     box = Box(center=centre, size=(1000.0, 1000.0, 1000.0), rotation=R)
     res = Confinement((box,), clearance_mm=0.5).body_clearance(robot, q)
     true = gap - 6.0 - 0.5
@@ -612,20 +622,10 @@ def test_mesh_segment_distance_is_a_tight_lower_bound():
 def test_arc_beside_mesh_wall_parallel_to_its_chord_closed_form(theta, qd, gap, seed):
     # The box-face case with the wall as a mesh: straight arms are the flat profile that the
     # chord distance (minus the sagitta) settles; bent ones bulge towards the wall.
-    base = pose(seed, (seed * 1.0, 2.0 * seed, -seed))
-    robot = Robot(base=base)
-    q = np.array([qd, theta] * 3)[None]
-    bb = kin.backbone(q, robot.lengths, 3)
-    start, mid = apply(base, bb.points[0, 0, 0]), apply(base, bb.points[0, 1, 1])
-    end = apply(base, bb.points[0, 2, 2])
-    along = (end - start) / np.linalg.norm(end - start)
-    sag = 100.0 / theta * (1 - np.cos(1.5 * theta)) if theta > 0 else 0.0
-    side = rotation(seed)[:, 0] if theta == 0 else mid - (start + end) / 2
-    side = side - (side @ along) * along
-    side /= np.linalg.norm(side)
+    robot, q, chord_mid, along, side, sag = planar_arc(theta, qd, seed)
     T = np.eye(4)
     T[:3, :3] = np.column_stack([side, along, np.cross(side, along)])
-    T[:3, 3] = (start + end) / 2 + (gap + sag + 30.0) * side
+    T[:3, 3] = chord_mid + (gap + sag + 30.0) * side
     wall = trimesh.creation.box(extents=(60.0, 1000.0, 1000.0), transform=T)
     res = Confinement((MeshKeepOut(wall),), clearance_mm=0.5).body_clearance(robot, q)
     true = gap - 6.0 - 0.5
