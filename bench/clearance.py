@@ -180,14 +180,19 @@ def main() -> None:
             res = conf.body_clearance(robot, q, touch)
             dt = time.perf_counter() - t0
             k = min(args.check, n)
+            timing = (
+                f"{name:<12} {n:>6} {1e3 * dt / n:>8.3f} {dt:>8.2f} {res.clearance.min():>9.3f}"
+            )
+            if k == 0:  # --check 0: timing only
+                print(timing)
+                continue
             dense = _dense(conf, robot, q[:k], touch[:k], args.dense, reference)
             h = float(robot.lengths.max()) / (args.dense - 1)
             c = res.clearance[:k]
             err = c - dense
             tol = np.maximum(0.05, 0.002 * np.abs(c))
             bad = int(np.sum((err < -h / 2 - 1e-9) | (err > tol + 1e-9)))
-            print(f"{name:<12} {n:>6} {1e3 * dt / n:>8.3f} {dt:>8.2f} {res.clearance.min():>9.3f} "
-                  f"{err.min():>9.4f} {err.max():>9.4f} {tol.max():>6.3f} {bad:>4}")  # fmt: skip
+            print(f"{timing} {err.min():>9.4f} {err.max():>9.4f} {tol.max():>6.3f} {bad:>4}")
     print("err = reported - dense minimum on the first --check configurations (mm); it must lie")
     print("in [-h/2, tol] with h the dense spacing; bad counts those outside.")
 

@@ -28,6 +28,7 @@ back from the tip, is exempt where the tool is meant to touch.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple, Union
 
@@ -159,28 +160,6 @@ def _segment_segment_distance(
     return np.linalg.norm(p1 + d1 * s[:, None] - p2 - d2 * t[:, None], axis=-1)
 
 
-def _tangent_bound(iv: dict, convex: np.ndarray) -> np.ndarray:
-    """Lower bound ``(m, K)`` of convex keep-outs' clearance on the chords of intervals, mm
-    (``-inf`` for the other keep-outs).
-
-    On the chord ``c(t) = a + t (b - a)`` the clearance is at least the larger of the two
-    tangent planes ``A(t) = fa + t na.(b - a)`` and ``B(t) = fb + (1 - t) nb.(a - b)``; the
-    minimum over ``[0, 1]`` of that convex, piecewise-linear function is at an end or where
-    they cross.
-    """
-    d = iv["pb"] - iv["pa"]
-    alpha = np.einsum("mkj,mj->mk", iv["na"], d)
-    beta = -np.einsum("mkj,mj->mk", iv["nb"], d)
-    fa, fb = iv["fa"], iv["fb"]
-    low = np.minimum(np.maximum(fa, fb + beta), np.maximum(fa + alpha, fb))
-    den = alpha + beta
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (fb + beta - fa) / den
-    mid = (den != 0) & (t > 0) & (t < 1)
-    low = np.where(mid, np.minimum(low, fa + alpha * np.where(mid, t, 0.0)), low)
-    return np.where(convex, low, -np.inf)
-
-
 def _box2d(qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
     """Signed distance to the 2-D region ``qx <= 0 and qy <= 0`` (exact, both signs)."""
     outside = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0))
@@ -212,6 +191,10 @@ def _segment(p0: ArrayLike, p1: ArrayLike, where: str) -> tuple[np.ndarray, np.n
 
 class _Exact:
     """Keep-outs with exact distances everywhere: their bounds are the exact value."""
+
+    def signed_distance(self, points: ArrayLike) -> np.ndarray:
+        """Exact signed distance, mm: ``(..., 3) -> (...)`` (each keep-out defines it)."""
+        raise NotImplementedError
 
     def distance_bounds(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """``(lo, hi)``, both the exact signed distance, mm, ``(...)``."""
@@ -260,7 +243,7 @@ class Box(_Exact):
         T = np.asarray(pose, dtype=float)
         if T.shape != (4, 4):
             raise ShapeError(f"expected shape (4, 4), got {T.shape}", where="box.pose")
-        return cls(center=T[:3, 3], size=size, rotation=T[:3, :3])
+        return cls(center=T[:3, 3], size=_vec3(size, "box.size"), rotation=T[:3, :3])
 
     def signed_distance(self, points: ArrayLike) -> np.ndarray:
         """Exact signed distance, mm: ``(..., 3) -> (...)``, positive outside the box."""
@@ -710,13 +693,146 @@ class Confinement:
                 )
 
         best = np.full(n_cfg, np.inf)
-        best_sec = np.full(n_cfg, -1)
-        best_pt = np.full((n_cfg, 3), np.nan)
         if not self.keep_outs or n_cfg == 0:
-            return ClearanceResult(best, best_sec, best_pt)
+            return ClearanceResult(best, np.full(n_cfg, -1), np.full((n_cfg, 3), np.nan))
+        return _ClearanceSearch(self, robot, q, touch).run(n)
 
-        offset = robot.body_radius + self.clearance_mm  # (3,) subtracted per section
-        kos = self.keep_outs
+
+# --------------------------------------------------------------------------- clearance search
+
+
+@dataclass(frozen=True, eq=False)
+class _Samples:
+    """Exact values at ``M`` backbone points (or ``(..., M)`` before flattening).
+
+    Attributes:
+        f: ``(M, K)`` clearance per keep-out (signed distance minus the section's offset), mm.
+        g: ``(M, K)`` the bores' concave minorants minus the offset, mm (``-inf`` elsewhere).
+        n: ``(M, K, 3)`` the convex keep-outs' unit gradients and the meshes' directions from
+            their closest points (0 for the others).
+        p: ``(M, 3)`` the points, part coordinates, mm.
+    """
+
+    f: np.ndarray
+    g: np.ndarray
+    n: np.ndarray
+    p: np.ndarray
+
+    def map(self, fn: Callable[[np.ndarray], np.ndarray]) -> _Samples:
+        """The same function applied to every field."""
+        return _Samples(fn(self.f), fn(self.g), fn(self.n), fn(self.p))
+
+
+@dataclass(frozen=True, eq=False)
+class _Intervals:
+    """``m`` arc intervals ``[sa, sb]`` of one section of one configuration, with the exact
+    values at both ends.
+
+    Attributes:
+        cfg: ``(m,)`` configuration index. sec: ``(m,)`` section index (0..2).
+        sa, sb: ``(m,)`` arc lengths of the ends within the section, mm.
+        a, b: the :class:`_Samples` at ``sa`` and at ``sb``.
+    """
+
+    cfg: np.ndarray
+    sec: np.ndarray
+    sa: np.ndarray
+    sb: np.ndarray
+    a: _Samples
+    b: _Samples
+
+    def __getitem__(self, sel: np.ndarray) -> _Intervals:
+        """The intervals picked by a mask or index array ``sel``."""
+        return _Intervals(
+            self.cfg[sel],
+            self.sec[sel],
+            self.sa[sel],
+            self.sb[sel],
+            self.a.map(lambda v: v[sel]),
+            self.b.map(lambda v: v[sel]),
+        )
+
+    @property
+    def h(self) -> np.ndarray:
+        """``(m,)`` interval lengths, mm."""
+        return self.sb - self.sa
+
+    def split(self, new_s: np.ndarray, new: _Samples) -> _Intervals:
+        """Each interval cut at its ``(m, j)`` interior arc lengths ``new_s`` with values ``new``
+        (``m * j`` points, interval-major) -> ``m * (j + 1)`` intervals, in order."""
+        parts = new_s.shape[1] + 1
+        s_n = _nodes(self.sa, new_s, self.sb)
+
+        def ends(a: np.ndarray, mid: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            both = _nodes(a, mid, b)
+            return both[:, :-1].reshape(-1, *a.shape[1:]), both[:, 1:].reshape(-1, *a.shape[1:])
+
+        pairs = [
+            ends(a, m, b)
+            for a, m, b in zip(
+                (self.a.f, self.a.g, self.a.n, self.a.p),
+                (new.f, new.g, new.n, new.p),
+                (self.b.f, self.b.g, self.b.n, self.b.p),
+                strict=True,
+            )
+        ]
+        return _Intervals(
+            np.repeat(self.cfg, parts),
+            np.repeat(self.sec, parts),
+            s_n[:, :-1].ravel(),
+            s_n[:, 1:].ravel(),
+            _Samples(*(lo for lo, _ in pairs)),
+            _Samples(*(hi for _, hi in pairs)),
+        )
+
+
+def _tangent_bound(iv: _Intervals, convex: np.ndarray) -> np.ndarray:
+    """Lower bound ``(m, K)`` of convex keep-outs' clearance on the chords of intervals, mm
+    (``-inf`` for the other keep-outs).
+
+    On the chord ``c(t) = a + t (b - a)`` the clearance is at least the larger of the two
+    tangent planes ``A(t) = fa + t na.(b - a)`` and ``B(t) = fb + (1 - t) nb.(a - b)``; the
+    minimum over ``[0, 1]`` of that convex, piecewise-linear function is at an end or where
+    they cross.
+    """
+    d = iv.b.p - iv.a.p
+    alpha = np.einsum("mkj,mj->mk", iv.a.n, d)
+    beta = -np.einsum("mkj,mj->mk", iv.b.n, d)
+    fa, fb = iv.a.f, iv.b.f
+    low = np.minimum(np.maximum(fa, fb + beta), np.maximum(fa + alpha, fb))
+    den = alpha + beta
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (fb + beta - fa) / den
+    mid = (den != 0) & (t > 0) & (t < 1)
+    low = np.where(mid, np.minimum(low, fa + alpha * np.where(mid, t, 0.0)), low)
+    return np.where(convex, low, -np.inf)
+
+
+def _tol_of(c: np.ndarray) -> np.ndarray:
+    """The clearance tolerance at reported clearances ``c``, mm (see :data:`CLEARANCE_TOL_MM`).
+
+    ``c - tol(c)`` grows with ``c``, so a prune stays valid as the best value falls."""
+    return np.maximum(CLEARANCE_TOL_MM, CLEARANCE_REL_TOL * np.abs(c))
+
+
+class _ClearanceSearch:
+    """The branch and bound of :meth:`Confinement.body_clearance` for ``N`` configurations.
+
+    Holds the per-section frames and curvatures, and the best (attained) clearance so far per
+    configuration with its section and point; :meth:`run` refines intervals until every one is
+    proved within tolerance of the best.
+    """
+
+    def __init__(self, conf: Confinement, robot: Robot, q: np.ndarray, touch: np.ndarray) -> None:
+        self.conf, self.robot, self.q, self.touch = conf, robot, q, touch
+        self.kos = conf.keep_outs
+        n_cfg = q.shape[0]
+        self.n_cfg = n_cfg
+        self.best = np.full(n_cfg, np.inf)
+        self.best_sec = np.full(n_cfg, -1)
+        self.best_pt = np.full((n_cfg, 3), np.nan)
+        self.offset = robot.body_radius + conf.clearance_mm  # (3,) subtracted per section
+        lengths = self.lengths = robot.lengths
         w = kin.to_bending_vector(q)
         sec_T = kin.section_bending_transform(w[:, 0::2], w[:, 1::2], lengths)  # (N, 3, 4, 4)
         prefix = np.empty_like(sec_T)
@@ -725,183 +841,207 @@ class Confinement:
         prefix[:, 2] = sec_T[:, 0] @ sec_T[:, 1]
         # Stage-4 base -> part coordinates folded into each section's base frame; rows
         # 3 * configuration + section.
-        frames34 = np.ascontiguousarray((robot.base @ prefix)[:, :, :3, :].reshape(-1, 3, 4))
-        w_sec = np.ascontiguousarray(w.reshape(-1, 2))  # (u, v) of each section, same rows
+        self.frames34 = np.ascontiguousarray((robot.base @ prefix)[:, :, :3, :].reshape(-1, 3, 4))
+        self.w_sec = np.ascontiguousarray(w.reshape(-1, 2))  # (u, v) of each section, same rows
         # Constant curvature per section: its bend angle over its length, 1/mm, same rows.
-        kappa = np.hypot(w_sec[:, 0], w_sec[:, 1]) / np.tile(lengths, n_cfg)
+        self.kappa = np.hypot(self.w_sec[:, 0], self.w_sec[:, 1]) / np.tile(lengths, n_cfg)
+        self.convex = np.array([isinstance(k, (Box, Cylinder)) for k in self.kos])
+        self.meshes = [j for j, k in enumerate(self.kos) if isinstance(k, MeshKeepOut)]
 
-        def locate(cfg: np.ndarray, sec: np.ndarray, s: np.ndarray) -> np.ndarray:
-            """Part-coordinate backbone points at arc length ``s`` of section ``sec``, (M, 3)."""
-            # The partial arc of length s has bending vector (s/S)(u, v); its tip in the
-            # section's base frame is s (h u', h v', g) in the stable forms of ``kinematics``
-            # (g = sin x / x, h = (1 - cos x) / x^2), without building the 4x4 transforms.
-            row = cfg * 3 + sec
-            frac = s / lengths[sec]
-            uv = w_sec[row] * frac[:, None]  # (M, 2) bending vector of the partial arc
-            theta = np.hypot(uv[:, 0], uv[:, 1])
-            local = np.empty((len(s), 4))
-            local[:, :2] = uv * (s * 0.5 * np.sinc(theta / (2 * np.pi)) ** 2)[:, None]
-            local[:, 2] = s * np.sinc(theta / np.pi)
-            local[:, 3] = 1.0
-            return np.einsum("mij,mj->mi", frames34[row], local)
+    def locate(self, cfg: np.ndarray, sec: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """Part-coordinate backbone points at arc length ``s`` of section ``sec``, (M, 3)."""
+        # The partial arc of length s has bending vector (s/S)(u, v); its tip in the
+        # section's base frame is s (h u', h v', g) in the stable forms of ``kinematics``
+        # (g = sin x / x, h = (1 - cos x) / x^2), without building the 4x4 transforms.
+        row = cfg * 3 + sec
+        frac = s / self.lengths[sec]
+        uv = self.w_sec[row] * frac[:, None]  # (M, 2) bending vector of the partial arc
+        theta = np.hypot(uv[:, 0], uv[:, 1])
+        local = np.empty((len(s), 4))
+        local[:, :2] = uv * (s * 0.5 * np.sinc(theta / (2 * np.pi)) ** 2)[:, None]
+        local[:, 2] = s * np.sinc(theta / np.pi)
+        local[:, 3] = 1.0
+        return np.einsum("mij,mj->mi", self.frames34[row], local)
 
-        convex = np.array([isinstance(k, (Box, Cylinder)) for k in kos])
+    def values(self, pts: np.ndarray, sec: np.ndarray) -> _Samples:
+        """The exact :class:`_Samples` at points ``(M, 3)`` of sections ``sec`` ``(M,)``."""
+        kos = self.kos
+        f = np.empty((len(pts), len(kos)))
+        g = np.full((len(pts), len(kos)), -np.inf)
+        nrm = np.zeros((len(pts), len(kos), 3))
+        for j, k in enumerate(kos):
+            if isinstance(k, Bore):
+                f[:, j], g[:, j] = k._with_minorant(pts)
+            elif isinstance(k, (Box, Cylinder)):
+                f[:, j], nrm[:, j] = k._with_gradient(pts)
+            elif isinstance(k, MeshKeepOut):
+                f[:, j], nrm[:, j] = k._signed_and_direction(pts)
+            else:
+                f[:, j] = k.signed_distance(pts)
+        off = self.offset[sec][:, None]
+        return _Samples(f - off, g - off, nrm, pts)
 
-        def values(pts: np.ndarray, sec: np.ndarray) -> dict:
-            """At points ``(M, 3)``: ``f`` the exact clearance per keep-out ``(M, K)``, mm; ``g``
-            the bores' concave minorants ``(M, K)`` (``-inf`` for the others); ``n`` the convex
-            keep-outs' unit gradients and the meshes' directions from their closest points
-            ``(M, K, 3)`` (0 for the others); ``p`` the points."""
-            f = np.empty((len(pts), len(kos)))
-            g = np.full((len(pts), len(kos)), -np.inf)
-            nrm = np.zeros((len(pts), len(kos), 3))
-            for j, k in enumerate(kos):
-                if isinstance(k, Bore):
-                    f[:, j], g[:, j] = k._with_minorant(pts)
-                elif convex[j]:
-                    f[:, j], nrm[:, j] = k._with_gradient(pts)
-                elif isinstance(k, MeshKeepOut):
-                    f[:, j], nrm[:, j] = k._signed_and_direction(pts)
-                else:
-                    f[:, j] = k.signed_distance(pts)
-            off = offset[sec][:, None]
-            return {"f": f - off, "g": g - off, "n": nrm, "p": pts}
+    def absorb(
+        self, c_cfg: np.ndarray, c_sec: np.ndarray, c_f: np.ndarray, c_pt: np.ndarray
+    ) -> None:
+        """Lower ``best`` (with its section and point) per configuration to ``c_f`` ``(M,)``."""
+        if len(c_cfg) == 0:
+            return
+        if np.any(c_cfg[1:] < c_cfg[:-1]):
+            order = np.argsort(c_cfg, kind="stable")
+            c_cfg, c_sec, c_f, c_pt = c_cfg[order], c_sec[order], c_f[order], c_pt[order]
+        starts = np.flatnonzero(np.concatenate([[True], c_cfg[1:] != c_cfg[:-1]]))
+        gmin = np.minimum.reduceat(c_f, starts)
+        gid = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, len(c_cfg))))
+        at = np.flatnonzero(c_f == gmin[gid])
+        at = at[np.concatenate([[True], gid[at[1:]] != gid[at[:-1]]])]  # first per group
+        c = c_cfg[at]
+        better = c_f[at] < self.best[c]
+        c, at = c[better], at[better]
+        self.best[c], self.best_sec[c], self.best_pt[c] = c_f[at], c_sec[at], c_pt[at]
 
-        def absorb(c_cfg, c_sec, c_f, c_pt) -> None:
-            """Lower ``best`` (with its section and point) per configuration to ``c_f``."""
-            if len(c_cfg) == 0:
-                return
-            if np.any(c_cfg[1:] < c_cfg[:-1]):
-                order = np.argsort(c_cfg, kind="stable")
-                c_cfg, c_sec, c_f, c_pt = c_cfg[order], c_sec[order], c_f[order], c_pt[order]
-            starts = np.flatnonzero(np.concatenate([[True], c_cfg[1:] != c_cfg[:-1]]))
-            gmin = np.minimum.reduceat(c_f, starts)
-            gid = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, len(c_cfg))))
-            at = np.flatnonzero(c_f == gmin[gid])
-            at = at[np.concatenate([[True], gid[at[1:]] != gid[at[:-1]]])]  # first per group
-            c = c_cfg[at]
-            better = c_f[at] < best[c]
-            c, at = c[better], at[better]
-            best[c], best_sec[c], best_pt[c] = c_f[at], c_sec[at], c_pt[at]
+    def _boundary(self) -> tuple[int, float]:
+        """Exemption boundary: arc length ``s_b`` in section ``k_b``, the same for every
+        configuration (``k_b = 3`` when nothing is exempt; the boundary lies past the tip)."""
+        lengths, E = self.lengths, self.conf.tip_exempt_mm
+        tails = np.concatenate([np.cumsum(lengths[::-1])[::-1][1:], [0.0]])  # after section k
+        if E > 0 and float(lengths.sum()) > E:
+            k_b = int(np.nonzero(tails <= E)[0][0])
+            return k_b, float(lengths[k_b] - (E - tails[k_b]))
+        return 3, 0.0
 
-        # Coarse grid from the kinematics module's own backbone sampler.
-        bb = kin.backbone(q, lengths, n)
-        grid_pts = (bb.points @ robot.base[:3, :3].T + robot.base[:3, 3]).reshape(-1, 3)
+    def grid(self, n: int) -> _Intervals:
+        """Evaluate the coarse grid of ``n`` samples per section (absorbing the non-exempt
+        ones) and return the intervals between consecutive non-exempt samples."""
+        q, n_cfg, touch = self.q, self.n_cfg, self.touch
+        bb = kin.backbone(q, self.lengths, n)  # the kinematics module's own sampler
+        grid_pts = (bb.points @ self.robot.base[:3, :3].T + self.robot.base[:3, 3]).reshape(-1, 3)
         shape = (n_cfg, 3, n)
         sec_g = np.broadcast_to(np.arange(3)[None, :, None], shape)
-        v_grid = values(grid_pts, sec_g.ravel())
-        v_g = {key: val.reshape(*shape, *val.shape[1:]) for key, val in v_grid.items()}
+        v_g = self.values(grid_pts, sec_g.ravel()).map(lambda v: v.reshape(*shape, *v.shape[1:]))
         cfg_g = np.broadcast_to(np.arange(n_cfg)[:, None, None], shape)
         s_g = np.broadcast_to(bb.s[None], shape)
         pts_g = grid_pts.reshape(*shape, 3)
-
-        # Exemption boundary: arc length s_b in section k_b, the same for every configuration.
-        tails = np.concatenate([np.cumsum(lengths[::-1])[::-1][1:], [0.0]])  # after section k
-        E = self.tip_exempt_mm
-        exempt_all = float(lengths.sum()) <= E
-        if E > 0 and not exempt_all:
-            k_b = int(np.nonzero(tails <= E)[0][0])
-            s_b = float(lengths[k_b] - (E - tails[k_b]))
-        else:
-            k_b, s_b = 3, 0.0  # nothing exempt: the boundary lies past the tip
+        k_b, s_b = self._boundary()
         t_row = touch[:, None, None]
-        if exempt_all:
+        if float(self.lengths.sum()) <= self.conf.tip_exempt_mm:  # the whole arm is exempt
             ok = ~np.broadcast_to(t_row, shape)
         else:
             ok = ~(t_row & ((sec_g > k_b) | ((sec_g == k_b) & (s_g > s_b))))
-
-        absorb(cfg_g[ok], sec_g[ok], v_g["f"][ok].min(axis=-1), pts_g[ok])
-        # Intervals between consecutive grid samples of a section, as a dict of flat arrays
-        # (per keep-out values ``(m, K)``).
+        self.absorb(cfg_g[ok], sec_g[ok], v_g.f[ok].min(axis=-1), pts_g[ok])
         keep = ok[..., :-1]
-        iv = {"cfg": cfg_g[..., :-1][keep], "sec": sec_g[..., :-1][keep]}
-        iv["sa"], iv["sb"] = s_g[..., :-1][keep], s_g[..., 1:][keep]
-        for key, val in v_g.items():
-            iv[key + "a"], iv[key + "b"] = val[:, :, :-1][keep], val[:, :, 1:][keep]
+        iv = _Intervals(
+            cfg_g[..., :-1][keep],
+            sec_g[..., :-1][keep],
+            s_g[..., :-1][keep],
+            s_g[..., 1:][keep],
+            v_g.map(lambda v: v[:, :, :-1][keep]),
+            v_g.map(lambda v: v[:, :, 1:][keep]),
+        )
         if k_b < 3 and touch.any():
-            tc = np.nonzero(touch)[0]
-            sec_b = np.full(len(tc), k_b)
-            p_b = locate(tc, sec_b, np.full(len(tc), s_b))
-            v_b = values(p_b, sec_b)
-            absorb(tc, sec_b, v_b["f"].min(axis=-1), p_b)
-            # Intervals of touching configurations that straddle the boundary end at it.
-            cross = (iv["sec"] == k_b) & (iv["sb"] > s_b) & touch[iv["cfg"]]
-            row = np.full(n_cfg, -1)
-            row[tc] = np.arange(len(tc))
-            jb = row[iv["cfg"][cross]]
-            iv["sb"][cross] = s_b
-            for key, val in v_b.items():
-                iv[key + "b"][cross] = val[jb]
-            iv = {k: v[iv["sb"] > iv["sa"]] for k, v in iv.items()}
+            iv = self._clip_at_boundary(iv, k_b, s_b)
+        return iv
 
-        frac = np.arange(1, _SPLIT) / _SPLIT
+    def _clip_at_boundary(self, iv: _Intervals, k_b: int, s_b: float) -> _Intervals:
+        """Intervals of touching configurations that straddle the exemption boundary end at it
+        (its sample absorbed); empty intervals are dropped."""
+        tc = np.nonzero(self.touch)[0]
+        sec_b = np.full(len(tc), k_b)
+        p_b = self.locate(tc, sec_b, np.full(len(tc), s_b))
+        v_b = self.values(p_b, sec_b)
+        self.absorb(tc, sec_b, v_b.f.min(axis=-1), p_b)
+        cross = (iv.sec == k_b) & (iv.sb > s_b) & self.touch[iv.cfg]
+        row = np.full(self.n_cfg, -1)
+        row[tc] = np.arange(len(tc))
+        jb = row[iv.cfg[cross]]
 
-        def tol_of(c: np.ndarray) -> np.ndarray:
-            # best - tol(best) grows with best, so a prune stays valid as best falls.
-            return np.maximum(CLEARANCE_TOL_MM, CLEARANCE_REL_TOL * np.abs(c))
+        def put(end: np.ndarray, at_b: np.ndarray) -> np.ndarray:
+            out = end.copy()
+            out[cross] = at_b[jb]
+            return out
 
-        meshes = [j for j, k in enumerate(kos) if isinstance(k, MeshKeepOut)]
+        sb = iv.sb.copy()
+        sb[cross] = s_b
+        b = _Samples(put(iv.b.f, v_b.f), put(iv.b.g, v_b.g), put(iv.b.n, v_b.n), put(iv.b.p, v_b.p))
+        clipped = _Intervals(iv.cfg, iv.sec, iv.sa, sb, iv.a, b)
+        return clipped[clipped.sb > clipped.sa]
 
-        def live(iv: dict) -> np.ndarray:
-            """Intervals whose lower bound does not yet prove them within tol of the best."""
-            h = iv["sb"] - iv["sa"]
-            lip = (iv["fa"] + iv["fb"] - h[:, None]) / 2
-            sag = _sagitta(kappa[iv["cfg"] * 3 + iv["sec"]], h)
-            arc = np.maximum(np.minimum(iv["ga"], iv["gb"]), _tangent_bound(iv, convex))
-            lower = np.maximum(lip, arc - sag[:, None])
-            u = best[iv["cfg"]]
-            need = u - tol_of(u)
-            alive = lower.min(axis=1) < need
-            # Long intervals that only a mesh keeps alive: the distance from their chord to the
-            # mesh, minus the sagitta, bounds the arc (the flat profile of an arm along a wall).
-            # It keeps the side of the interval's start as long as it stays positive.
-            chord = iv["pb"] - iv["pa"]
-            slack = -tol_of(u)
-            for j in meshes:
-                off = offset[iv["sec"]]
-                want = need + off + sag  # chord distance that would prove the interval
-                # Worth a try where the distance does not fall into the interval from either
-                # end (to first order): flat, not a dip that splitting will find anyway.
-                flat = (np.einsum("mj,mj->m", iv["na"][:, j], chord) >= slack) & (
-                    np.einsum("mj,mj->m", iv["nb"][:, j], -chord) >= slack
-                )
-                try_ = alive & flat & (lower[:, j] < need) & (h >= _CHORD_MIN_MM) & (need + off > 0)
-                if kos[j].signed:
-                    try_ &= iv["fa"][:, j] + off > 0  # outside at the start
-                if not try_.any():
-                    continue
-                k = np.flatnonzero(try_)
-                dist = kos[j]._segment_distance(iv["pa"][k], iv["pb"][k], want[k])
-                ok_ = dist >= want[k]  # nan (too many candidates) is False
-                lower[k[ok_], j] = np.maximum(lower[k[ok_], j], need[k[ok_]])
-                alive = lower.min(axis=1) < need
+    def live(self, iv: _Intervals) -> np.ndarray:
+        """``(m,)`` bool: intervals whose lower bound does not yet prove them within tol of the
+        best."""
+        h = iv.h
+        lip = (iv.a.f + iv.b.f - h[:, None]) / 2
+        sag = _sagitta(self.kappa[iv.cfg * 3 + iv.sec], h)
+        arc = np.maximum(np.minimum(iv.a.g, iv.b.g), _tangent_bound(iv, self.convex))
+        lower = np.maximum(lip, arc - sag[:, None])
+        u = self.best[iv.cfg]
+        need = u - _tol_of(u)
+        alive = lower.min(axis=1) < need
+        for j in self.meshes:
+            alive = self._mesh_chords(iv, j, lower, need, sag, -_tol_of(u), alive)
+        return alive
+
+    def _mesh_chords(
+        self,
+        iv: _Intervals,
+        j: int,
+        lower: np.ndarray,
+        need: np.ndarray,
+        sag: np.ndarray,
+        slack: np.ndarray,
+        alive: np.ndarray,
+    ) -> np.ndarray:
+        """Raise ``lower[:, j]`` (in place) where the chord's distance to mesh keep-out ``j``
+        proves an interval, and return the new ``alive``.
+
+        Long intervals that only a mesh keeps alive: the distance from their chord to the mesh,
+        minus the sagitta, bounds the arc (the flat profile of an arm along a wall). It keeps
+        the side of the interval's start as long as it stays positive.
+        """
+        k_o = self.kos[j]
+        assert isinstance(k_o, MeshKeepOut)
+        chord = iv.b.p - iv.a.p
+        off = self.offset[iv.sec]
+        want = need + off + sag  # chord distance that would prove the interval
+        # Worth a try where the distance does not fall into the interval from either end (to
+        # first order): flat, not a dip that splitting will find anyway.
+        flat = (np.einsum("mj,mj->m", iv.a.n[:, j], chord) >= slack) & (
+            np.einsum("mj,mj->m", iv.b.n[:, j], -chord) >= slack
+        )
+        try_ = alive & flat & (lower[:, j] < need) & (iv.h >= _CHORD_MIN_MM) & (need + off > 0)
+        if k_o.signed:
+            try_ &= iv.a.f[:, j] + off > 0  # outside at the start
+        if not try_.any():
             return alive
+        k = np.flatnonzero(try_)
+        dist = k_o._segment_distance(iv.a.p[k], iv.b.p[k], want[k])
+        ok_ = dist >= want[k]  # nan (too many candidates) is False
+        lower[k[ok_], j] = np.maximum(lower[k[ok_], j], need[k[ok_]])
+        return lower.min(axis=1) < need
 
+    def refine(self, iv: _Intervals) -> _Intervals:
+        """Split every interval in :data:`_SPLIT`, evaluating (and absorbing) the new points."""
+        frac = np.arange(1, _SPLIT) / _SPLIT
+        new_s = iv.sa[:, None] + iv.h[:, None] * frac  # (m, SPLIT - 1)
+        new_cfg = np.repeat(iv.cfg, _SPLIT - 1)
+        new_sec = np.repeat(iv.sec, _SPLIT - 1)
+        new_p = self.locate(new_cfg, new_sec, new_s.ravel())
+        v_n = self.values(new_p, new_sec)
+        self.absorb(new_cfg, new_sec, v_n.f.min(axis=-1), new_p)
+        return iv.split(new_s, v_n)
+
+    def run(self, n: int) -> ClearanceResult:
+        """The search from a coarse grid of ``n`` samples per section."""
+        iv = self.grid(n)
         for _ in range(_MAX_ROUNDS):
-            alive = live(iv)
+            alive = self.live(iv)
             if not alive.any():
                 break
-            iv = {k: v[alive] for k, v in iv.items()}
-            h = iv["sb"] - iv["sa"]
-            new_s = iv["sa"][:, None] + h[:, None] * frac  # (m, SPLIT - 1)
-            new_cfg = np.repeat(iv["cfg"], _SPLIT - 1)
-            new_sec = np.repeat(iv["sec"], _SPLIT - 1)
-            new_p = locate(new_cfg, new_sec, new_s.ravel())
-            v_n = values(new_p, new_sec)
-            absorb(new_cfg, new_sec, v_n["f"].min(axis=-1), new_p)
-            nxt = {"cfg": np.repeat(iv["cfg"], _SPLIT), "sec": np.repeat(iv["sec"], _SPLIT)}
-            s_n = _nodes(iv["sa"], new_s, iv["sb"])
-            nxt["sa"], nxt["sb"] = s_n[:, :-1].ravel(), s_n[:, 1:].ravel()
-            for key, val in v_n.items():
-                a = iv[key + "a"]
-                both = _nodes(a, val, iv[key + "b"])
-                nxt[key + "a"] = both[:, :-1].reshape(-1, *a.shape[1:])
-                nxt[key + "b"] = both[:, 1:].reshape(-1, *a.shape[1:])
-            iv = nxt
+            iv = self.refine(iv[alive])
         else:  # pragma: no cover - the spacing shrinks geometrically; this cannot run out
             raise RuntimeError("clearance refinement did not converge")
         # Every interval is now bounded below by best - tol(best), so the true minimum is too.
-
+        best = self.best
         finite = np.isfinite(best)
-        tol_max = float(tol_of(best[finite]).max()) if finite.any() else CLEARANCE_TOL_MM
-        return ClearanceResult(best, best_sec, best_pt, tol_max)
+        tol_max = float(_tol_of(best[finite]).max()) if finite.any() else CLEARANCE_TOL_MM
+        return ClearanceResult(best, self.best_sec, self.best_pt, tol_max)
