@@ -1,5 +1,9 @@
 """Pictures: the workspace, previews of the arm, the part and the tool path, and error plots.
 
+Rendering only: what a preview shows comes from ``hrsa_cam.preview`` (its data and its list of
+draw steps); :func:`render_preview` (PNG) and :func:`render_preview_html` (plotly) draw that one
+list, each primitive by a small function of its own.
+
 Everything renders headless with matplotlib's Agg canvas on a private :class:`Figure` (no global
 ``pyplot`` state, safe in a notebook or a server), to PNG bytes that are written atomically.
 Sizes are exact pixels: a figure of ``size_px`` at :data:`STYLE` ``dpi``, never cropped. The same
@@ -14,22 +18,30 @@ from __future__ import annotations
 import io
 import math
 import os
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from . import kinematics as kin
-from .confinement import Bore, Box, Cylinder, MeshKeepOut
 from .exceptions import InputError, ShapeError
 from .io import atomic_write_bytes, atomic_write_text
-from .robot import Robot
+from .preview import (
+    ArmPose,
+    ErrorMarkers,
+    PathLine,
+    PreviewData,
+    Step,
+    StrategyMarkers,
+    Surface,
+    camera_view,
+    draw_steps,
+    strategy_label,
+    tube,
+)
 
 __all__ = [
     "STYLE",
-    "PreviewData",
-    "parse_at",
     "parse_size",
     "plot_program_errors",
     "plot_workspace",
@@ -54,8 +66,6 @@ STYLE: dict[str, Any] = {
     "tolerance": "#d62728",
     "light": (0.35, -0.45, 0.82),  # direction towards the light, part coordinates
 }
-
-_STRATEGY_LABEL = {2: "2 DoF", 4: "4 DoF", 6: "6 DoF", 0: "no strategy"}
 
 
 # --------------------------------------------------------------------------- infrastructure
@@ -252,249 +262,7 @@ def plot_workspace(
     return _write_png(fig, path)
 
 
-# --------------------------------------------------------------------------- preview data
-
-
-@dataclass(frozen=True, eq=False)
-class PreviewData:
-    """What a preview shows, from a plan or from a program. ``K`` path points, in path order.
-
-    Attributes:
-        title: names the job (or program).
-        robot: the robot (lengths, base, body radii).
-        part: the part mesh, part coordinates, mm, or None.
-        keep_outs: keep-out primitives and meshes other than the part itself.
-        positions: ``(K, 3)`` tool-tip targets, mm. axes: ``(K, 3)`` unit tool axes (into the
-            part), used to put the camera on the side the tool works from.
-        position_error: ``(K,)`` mm, from an independent FK. axis_error: ``(K,)`` rad.
-        clearance: ``(K,)`` mm body clearance, NaN where not known.
-        strategy: ``(K,)`` int DoF of the strategy that serves the point, 0 for none.
-        operation: ``(K,)`` int index into ``operation_names``. point: ``(K,)`` int index of
-            the point within its operation (-1 for interpolated program blocks).
-        q: ``(K, 6)`` joints, rad.
-        marked: ``(K,)`` bool: points drawn with a marker (cutting and inspection points;
-            approach, retract and link points are only part of the path line).
-        position_tol_mm: the position tolerance, mm, marked on the colour bar.
-        ok: ``(K,)`` bool: the point passed its judge (the planner's tolerance, limit and
-            clearance tests; for a program, no violation of the independent check on its line).
-    """
-
-    title: str
-    robot: Robot
-    part: Any
-    keep_outs: tuple
-    positions: np.ndarray
-    axes: np.ndarray
-    position_error: np.ndarray
-    axis_error: np.ndarray
-    clearance: np.ndarray
-    strategy: np.ndarray
-    operation: np.ndarray
-    operation_names: tuple[str, ...]
-    point: np.ndarray
-    q: np.ndarray
-    marked: np.ndarray
-    position_tol_mm: float = float("nan")
-    ok: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        if self.ok is None:
-            object.__setattr__(self, "ok", np.ones(len(self.positions), dtype=bool))
-
-    def __len__(self) -> int:
-        return len(self.positions)
-
-    @classmethod
-    def from_plan(cls, plan: Any) -> PreviewData:
-        """From a :class:`~hrsa_cam.planner.Plan` (errors and clearance as the planner judged)."""
-        from .toolpath import PointKind
-
-        job = plan.job
-        ops = list(plan.operations)
-        if not ops or sum(len(op.q) for op in ops) == 0:
-            raise InputError("the plan has no points to show", where=str(job.name))
-
-        def cat(f):
-            return np.concatenate([np.asarray(f(op)) for op in ops])
-
-        kinds = cat(lambda op: op.toolpath.kinds)
-        tol = getattr(job, "tolerances", None)
-        return cls(
-            title=str(job.name),
-            robot=job.robot,
-            part=job.part,
-            keep_outs=_other_keep_outs(job.confinement.keep_outs, job.part),
-            positions=cat(lambda op: op.toolpath.positions).astype(float),
-            axes=cat(lambda op: op.toolpath.axes).astype(float),
-            position_error=cat(lambda op: op.position_error).astype(float),
-            axis_error=cat(lambda op: op.axis_error).astype(float),
-            clearance=cat(lambda op: op.clearance).astype(float),
-            strategy=cat(lambda op: np.full(len(op.q), op.strategy_dof or 0)).astype(int),
-            operation=np.concatenate([np.full(len(op.q), i) for i, op in enumerate(ops)]),
-            operation_names=tuple(op.name for op in ops),
-            point=np.concatenate([np.arange(len(op.q)) for op in ops]),
-            q=cat(lambda op: op.q).astype(float),
-            marked=np.isin(kinds, [int(PointKind.CUT), int(PointKind.INSPECT)]),
-            position_tol_mm=float(getattr(tol, "position_mm", float("nan"))),
-            ok=cat(lambda op: op.ok).astype(bool),
-        )
-
-    @classmethod
-    def from_program(cls, program: Any, report: Any = None, job: Any = None) -> PreviewData:
-        """From a parsed program (``program.read_program``), one point per motion block.
-
-        Args:
-            program: the :class:`~hrsa_cam.program.Program`.
-            report: its :class:`~hrsa_cam.verify.VerifyReport` (errors from an independent FK);
-                computed here if None.
-            job: optional job: adds the part, the keep-outs and the body clearance.
-        """
-        from .verify import verify_program
-
-        b = program.blocks
-        if len(b) == 0:
-            raise InputError("the program has no blocks", where=str(program.file))
-        if report is None:
-            report = verify_program(program, None)
-        strategies = []
-        for o in program.operations:
-            s = str(o.get("strategy", "none")).removesuffix("dof")
-            strategies.append(int(s) if s.isdigit() else 0)
-        op = np.asarray(b.op, dtype=int)
-        known = (op >= 0) & (op < len(strategies))
-        strategy = np.where(known, np.asarray([*strategies, 0])[np.where(known, op, -1)], 0)
-        part, keep, clearance = None, (), np.full(len(b), np.nan)
-        if job is not None:
-            part = job.part
-            keep = _other_keep_outs(job.confinement.keep_outs, job.part)
-            clearance = program_clearance(program, job)
-        name = program.header.get("job.name", "program")
-        return cls(
-            title=f"{name} ({os.path.basename(str(program.file))})" if program.file else name,
-            robot=program.robot,
-            part=part,
-            keep_outs=keep,
-            positions=np.asarray(b.target_pos, dtype=float),
-            axes=np.asarray(b.target_axis, dtype=float),
-            position_error=np.asarray(report.position_error, dtype=float),
-            axis_error=np.asarray(report.axis_error, dtype=float),
-            clearance=clearance,
-            strategy=strategy.astype(int),
-            operation=np.where(known, op, 0),
-            operation_names=tuple(
-                str(o.get("name", f"op{i}")) for i, o in enumerate(program.operations)
-            )
-            or ("program",),
-            point=np.asarray(b.point, dtype=int),
-            q=np.asarray(b.q, dtype=float),
-            marked=np.isin(b.kind, ["C", "S", "D"]),
-            position_tol_mm=float(program.tolerances.get("position_mm", float("nan"))),
-            ok=~np.isin(b.line, [v.line for v in report.violations]),
-        )
-
-
-def _other_keep_outs(keep_outs: Sequence[Any], part: Any) -> tuple:
-    """The keep-outs without the part itself (drawn shaded, not as a keep-out)."""
-    return tuple(k for k in keep_outs if not (isinstance(k, MeshKeepOut) and k.mesh is part))
-
-
-def program_clearance(program: Any, job: Any) -> np.ndarray:
-    """Body clearance at each block of a program against a job's keep-outs, mm ``(M,)``.
-
-    The tip exemption follows ``verify``: cutting blocks (``C``, ``I``) of touching operations,
-    and the interpolated move blocks (``M``) of a move that starts or ends at one (an approach
-    ends on the surface, so its last millimetres are inside the margin by design).
-    """
-    b = program.blocks
-    m = len(b)
-    touch_op = np.array([bool(o.get("touching", True)) for o in program.operations] or [False])
-    op = np.clip(np.asarray(b.op, dtype=int), 0, len(touch_op) - 1)
-    cut = np.isin(b.kind, ["C", "I"]) & touch_op[op]
-    move = np.asarray(b.kind) == "M"
-    idx = np.arange(m)
-    prev_end = np.maximum.accumulate(np.where(~move, idx, 0))
-    next_end = np.minimum.accumulate(np.where(~move, idx, m - 1)[::-1])[::-1]
-    touching = cut | (move & (cut[prev_end] | cut[next_end]))
-    return job.confinement.body_clearance(program.robot, b.q, touching=touching).clearance
-
-
-def parse_at(text: str, data: PreviewData) -> list[int]:
-    """``"first,worst,last"`` or point indices (0-based, in path order) -> indices.
-
-    ``worst`` is the point with the largest position error.
-    """
-    k = len(data)
-    out: list[int] = []
-    for tok in str(text).split(","):
-        tok = tok.strip().lower()
-        if tok == "first":
-            out.append(0)
-        elif tok == "last":
-            out.append(k - 1)
-        elif tok == "worst":
-            err_ = np.where(np.isfinite(data.position_error), data.position_error, -np.inf)
-            out.append(int(np.argmax(err_)))
-        elif tok.lstrip("-").isdigit():
-            i = int(tok)
-            if not 0 <= i < k:
-                raise InputError(f"point {i} is not in 0..{k - 1}", where="--at")
-            out.append(i)
-        else:
-            raise InputError(
-                f"expected first, worst, last or a point index, got {tok!r}", where="--at"
-            )
-    return list(dict.fromkeys(out))
-
-
-# --------------------------------------------------------------------------- geometry to draw
-
-
-def _keep_out_mesh(k: Any):
-    """A triangle mesh that draws a keep-out (a bore as a short-walled tube)."""
-    import trimesh
-
-    if isinstance(k, MeshKeepOut):
-        return k.mesh
-    if isinstance(k, Box):
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = k.rotation, k.center
-        return trimesh.creation.box(extents=k.size, transform=T)
-    if isinstance(k, Cylinder):
-        return trimesh.creation.cylinder(radius=k.radius, segment=[k.p0, k.p1], sections=48)
-    if isinstance(k, Bore):
-        wall = max(2.0, 0.15 * k.radius)
-        return trimesh.creation.annulus(
-            r_min=k.radius, r_max=k.radius + wall, segment=[k.p0, k.p1], sections=48
-        )
-    raise InputError(f"cannot draw a {type(k).__name__}", where="keep_outs")
-
-
-def _tube(points: np.ndarray, radius: float, m: int = 16) -> tuple[np.ndarray, np.ndarray]:
-    """A tube of ``radius`` around a polyline ``(n, 3)``: vertices ``(n * m, 3)``, triangles."""
-    n = len(points)
-    t = np.gradient(points, axis=0)
-    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
-    # One reference direction for the whole section keeps the rings from twisting.
-    ref = np.array([1.0, 0.0, 0.0]) if abs(t[0, 0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(t, ref)
-    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
-    v = np.cross(t, u)
-    a = np.linspace(0.0, 2 * np.pi, m, endpoint=False)
-    ring = np.cos(a)[None, :, None] * u[:, None] + np.sin(a)[None, :, None] * v[:, None]
-    verts = (points[:, None, :] + radius * ring).reshape(-1, 3)
-    i, j = np.meshgrid(np.arange(n - 1), np.arange(m), indexing="ij")
-    a0, a1 = i * m + j, i * m + (j + 1) % m
-    b0, b1 = a0 + m, a1 + m
-    faces = np.concatenate([np.stack([a0, a1, b1], -1), np.stack([a0, b1, b0], -1)]).reshape(-1, 3)
-    return verts, faces
-
-
-def _arm(data: PreviewData, idx: Sequence[int], n: int = 41) -> np.ndarray:
-    """Backbone points of the chosen configurations in part coordinates, ``(len, 3, n, 3)``."""
-    q = data.q[list(idx)]
-    bb = kin.backbone(q, data.robot.lengths, n)
-    R, t = data.robot.base[:3, :3], data.robot.base[:3, 3]
-    return bb.points @ R.T + t
+# --------------------------------------------------------------------------- PNG preview
 
 
 def _shade(normals: np.ndarray, colour: str, view: tuple[float, float]) -> np.ndarray:
@@ -511,30 +279,106 @@ def _shade(normals: np.ndarray, colour: str, view: tuple[float, float]) -> np.nd
     return rgba
 
 
-def _view(data: PreviewData) -> tuple[float, float]:
-    """Camera ``(elev, azim)`` in degrees: from the side the tool works from (against the mean
-    tool axis) when the axes agree on one; else across the line from the arm's base to the part,
-    so that both are seen side by side."""
-    ax_ = data.axes[np.all(np.isfinite(data.axes), axis=1)]
-    c = -ax_.mean(axis=0) if len(ax_) else np.zeros(3)
-    n = float(np.linalg.norm(c))
-    target = (
-        np.asarray(data.part.bounds, float).mean(axis=0)
-        if data.part is not None
-        else np.nanmean(data.positions, axis=0)
-    )
-    d = target - data.robot.base[:3, 3]
-    side = (
-        float(np.degrees(np.arctan2(d[1], d[0]))) - 60.0 if np.hypot(d[0], d[1]) > 1e-6 else -60.0
-    )
-    if n < 0.3:
-        return 22.0, side
-    elev = float(np.clip(np.degrees(np.arcsin(c[2] / n)), -35.0, 35.0))
-    azim = float(np.degrees(np.arctan2(c[1], c[0]))) if np.hypot(c[0], c[1]) > 0.2 * n else side
-    return elev, azim
+def _strategy_colour(dof: int) -> str:
+    return STYLE["strategy"].get(int(dof), STYLE["strategy"][0])
 
 
-# --------------------------------------------------------------------------- PNG preview
+@dataclass
+class _Canvas:
+    """A 3-D matplotlib axes being drawn on, with what the legend, the bounds and the notes
+    collect from the steps."""
+
+    fig: Any
+    ax: Any
+    view: tuple[float, float]
+    handles: list[Any] = field(default_factory=list)
+    extent: list[np.ndarray] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    arms: int = 0
+
+
+def _png_surface(cv: _Canvas, s: Surface) -> None:
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    if s.role == "part":
+        colours = _shade(s.mesh.face_normals, STYLE["part"], cv.view)
+        pc = Poly3DCollection(s.mesh.triangles, facecolors=colours, linewidths=0, zorder=1)
+        cv.extent.append(np.asarray(s.mesh.bounds, float))
+    else:
+        pc = Poly3DCollection(
+            s.mesh.triangles,
+            facecolors=STYLE["keep_out"],
+            alpha=STYLE["keep_out_alpha"],
+            linewidths=0,
+            zorder=2,
+        )
+    cv.ax.add_collection3d(pc)
+
+
+def _png_path(cv: _Canvas, s: PathLine) -> None:
+    """The path line, operation by operation."""
+    for o in np.unique(s.operation):
+        sel = s.operation == o
+        cv.ax.plot(*s.points[sel].T, color=STYLE["path_line"], lw=0.7, zorder=4)
+
+
+def _png_error_markers(cv: _Canvas, s: ErrorMarkers) -> None:
+    """Markers on the error colour scale, with its colour bar (and the tolerance on it)."""
+    sc = cv.ax.scatter(
+        *s.points.T,
+        c=s.error,
+        cmap=STYLE["error_cmap"],
+        vmin=0.0,
+        vmax=s.vmax if s.vmax > 0 else 1.0,
+        s=14,
+        depthshade=False,
+        zorder=6,
+    )
+    cb = cv.fig.colorbar(sc, ax=cv.ax, shrink=0.55, pad=0.02, fraction=0.04)
+    cb.set_label("position error, mm (independent FK)")
+    if math.isfinite(s.tol_mm) and s.tol_mm <= s.vmax:
+        cb.ax.axhline(s.tol_mm, color=STYLE["tolerance"], lw=2)
+        cb.set_label("position error, mm (independent FK); red: tolerance")
+
+
+def _png_strategy_markers(cv: _Canvas, s: StrategyMarkers) -> None:
+    from matplotlib.lines import Line2D
+
+    col = _strategy_colour(s.dof)
+    cv.ax.scatter(*s.points.T, color=col, s=14, depthshade=False, zorder=6)
+    cv.handles.append(Line2D([], [], marker="o", ls="", color=col, label=s.label))
+
+
+def _png_arm(cv: _Canvas, s: ArmPose) -> None:
+    """The three section bodies as tubes around their backbones, labelled."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    for k in range(3):
+        pts = s.backbone[k]
+        v, f = tube(pts, float(s.radius[k]))
+        cv.ax.add_collection3d(
+            Poly3DCollection(
+                v[f],
+                facecolors=STYLE["sections"][k],
+                alpha=STYLE["arm_alpha"],
+                linewidths=0,
+                zorder=3,
+            )
+        )
+        cv.ax.plot(*pts.T, color="#222222", lw=0.8, zorder=3)
+    cv.ax.text(*s.label_at, f" {s.label}", fontsize="small", zorder=10)
+    cv.notes.append(s.note)
+    cv.extent.append(s.backbone.reshape(-1, 3))
+    cv.arms += 1
+
+
+_PNG_DRAW: dict[type, Callable[[_Canvas, Any], None]] = {
+    Surface: _png_surface,
+    PathLine: _png_path,
+    ErrorMarkers: _png_error_markers,
+    StrategyMarkers: _png_strategy_markers,
+    ArmPose: _png_arm,
+}
 
 
 def render_preview(
@@ -555,138 +399,136 @@ def render_preview(
     Returns:
         The written image size, pixels.
     """
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
-    if color not in ("error", "strategy"):
-        raise InputError(f"expected 'error' or 'strategy', got {color!r}", where="color")
-    idx = parse_at("first,worst,last", data) if at is None else [int(i) for i in at]
-    for i in idx:
-        if not 0 <= i < len(data):
-            raise InputError(f"point {i} is not in 0..{len(data) - 1}", where="at")
+    steps = draw_steps(data, color, at)
     fig = _figure(size_px)
     with _rc():
         ax = fig.add_axes((0.0, 0.06, 0.86, 0.82), projection="3d")
         # Fixed drawing order instead of mplot3d's per-collection depth sort, which hides a
         # path on the surface behind the part: part, keep-outs, arm, then the path on top.
         ax.computed_zorder = False
-        view = _view(data)
-        extent = [data.positions, data.robot.base[None, :3, 3]]
-        if data.part is not None:
-            tri = data.part.triangles
-            pc = Poly3DCollection(
-                tri,
-                facecolors=_shade(data.part.face_normals, STYLE["part"], view),
-                linewidths=0,
-                zorder=1,
-            )
-            ax.add_collection3d(pc)
-            extent.append(np.asarray(data.part.bounds, float))
-        for k in _other_keep_outs(data.keep_outs, data.part):
-            m = _keep_out_mesh(k)
-            ax.add_collection3d(
-                Poly3DCollection(
-                    m.triangles,
-                    facecolors=STYLE["keep_out"],
-                    alpha=STYLE["keep_out_alpha"],
-                    linewidths=0,
-                    zorder=2,
-                )
-            )
-        # The path line, operation by operation, then markers on the working points.
-        for o in np.unique(data.operation):
-            sel = data.operation == o
-            ax.plot(*data.positions[sel].T, color=STYLE["path_line"], lw=0.7, zorder=4)
-        mk = data.marked if data.marked.any() else np.ones(len(data), bool)
-        handles: list[Any] = []
-        if color == "error":
-            err_ = data.position_error[mk]
-            vmax = float(np.nanmax(err_)) if np.isfinite(err_).any() else 1.0
-            if math.isfinite(data.position_tol_mm):
-                vmax = max(vmax, data.position_tol_mm)
-            sc = ax.scatter(
-                *data.positions[mk].T,
-                c=err_,
-                cmap=STYLE["error_cmap"],
-                vmin=0.0,
-                vmax=vmax if vmax > 0 else 1.0,
-                s=14,
-                depthshade=False,
-                zorder=6,
-            )
-            cb = fig.colorbar(sc, ax=ax, shrink=0.55, pad=0.02, fraction=0.04)
-            cb.set_label("position error, mm (independent FK)")
-            if math.isfinite(data.position_tol_mm) and data.position_tol_mm <= vmax:
-                cb.ax.axhline(data.position_tol_mm, color=STYLE["tolerance"], lw=2)
-                cb.set_label("position error, mm (independent FK); red: tolerance")
-        else:
-            for dof in sorted(np.unique(data.strategy[mk])):
-                sel = mk & (data.strategy == dof)
-                col = STYLE["strategy"].get(int(dof), STYLE["strategy"][0])
-                ax.scatter(*data.positions[sel].T, color=col, s=14, depthshade=False, zorder=6)
-                handles.append(
-                    Line2D(
-                        [],
-                        [],
-                        marker="o",
-                        ls="",
-                        color=col,
-                        label=_STRATEGY_LABEL.get(int(dof), f"{dof} DoF"),
-                    )
-                )
-        arms = _arm(data, idx)
-        names = {0: "first", len(data) - 1: "last"}
-        worst = parse_at("worst", data)[0]
-        names.setdefault(worst, "worst")
-        notes: list[str] = []
-        for j, i in enumerate(idx):
-            for s in range(3):
-                pts = arms[j, s]
-                v, f = _tube(pts, float(data.robot.body_radius[s]))
-                ax.add_collection3d(
-                    Poly3DCollection(
-                        v[f],
-                        facecolors=STYLE["sections"][s],
-                        alpha=STYLE["arm_alpha"],
-                        linewidths=0,
-                        zorder=3,
-                    )
-                )
-                ax.plot(*pts.T, color="#222222", lw=0.8, zorder=3)
-            label = names.get(i, f"#{i}")
-            ax.text(*arms[j, 1, -1 - 6 * j], f" {label}", fontsize="small", zorder=10)
-            c = data.clearance[i]
-            note = (
-                f"{label}: point {i} ({data.operation_names[data.operation[i]]} "
-                f"{data.point[i]}), error {data.position_error[i]:.3g} mm, "
-                f"{np.degrees(data.axis_error[i]):.3g} deg"
-            )
-            if np.isfinite(c):
-                note += f", clearance {c:.2f} mm"
-            notes.append(note)
-            extent.append(arms[j].reshape(-1, 3))
-        _equal_3d(ax, np.concatenate(extent))
+        view = camera_view(data)
+        cv = _Canvas(fig, ax, view, extent=[data.positions, data.robot.base[None, :3, 3]])
+        for step in steps:
+            _PNG_DRAW[type(step)](cv, step)
+        _equal_3d(ax, np.concatenate(cv.extent))
         ax.view_init(*view)
-        handles += [
-            Patch(color=STYLE["sections"][s], label=f"section {s + 1} body") for s in range(3)
-        ]
-        if data.part is not None:
-            handles.append(Patch(color=STYLE["part"], label="part"))
-        if data.keep_outs:
-            handles.append(Patch(color=STYLE["keep_out"], alpha=0.4, label="keep-out"))
-        handles.append(Line2D([], [], color=STYLE["path_line"], label="tool path"))
-        ax.legend(handles=handles, loc="upper left", fontsize="small")
-        fig.text(0.01, 0.01, "\n".join(notes), fontsize="small", family="monospace", va="bottom")
+        _png_legend(cv, data)
+        fig.text(0.01, 0.01, "\n".join(cv.notes), fontsize="small", family="monospace", va="bottom")
         what = "position error" if color == "error" else "strategy"
-        n_bad = int(np.count_nonzero(~data.ok))
-        sub = f"{len(data)} points, coloured by {what}; arm at {', '.join(map(str, idx))}"
+        n_bad = int(np.count_nonzero(~data.passed))
+        arms = [str(s.index) for s in steps if isinstance(s, ArmPose)]
+        sub = f"{len(data)} points, coloured by {what}; arm at {', '.join(arms)}"
         sub += f"; {n_bad} failing" if n_bad else "; all pass"
         fig.suptitle(f"{data.title}\n{sub}", fontsize=STYLE["font_size"] + 2)
     return _write_png(fig, path)
 
 
+def _png_legend(cv: _Canvas, data: PreviewData) -> None:
+    """The strategies (if drawn), the section bodies, the part, the keep-outs, the path."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles = cv.handles
+    handles += [Patch(color=STYLE["sections"][s], label=f"section {s + 1} body") for s in range(3)]
+    if data.part is not None:
+        handles.append(Patch(color=STYLE["part"], label="part"))
+    if data.keep_outs:
+        handles.append(Patch(color=STYLE["keep_out"], alpha=0.4, label="keep-out"))
+    handles.append(Line2D([], [], color=STYLE["path_line"], label="tool path"))
+    cv.ax.legend(handles=handles, loc="upper left", fontsize="small")
+
+
 # --------------------------------------------------------------------------- HTML preview
+
+
+def _hover(data: PreviewData) -> np.ndarray:
+    """``(K,)`` hover text per path point: operation, point, errors, clearance, strategy."""
+    hover = [
+        f"{data.operation_names[o]} point {p}<br>position error {e:.6f} mm<br>"
+        f"axis error {np.degrees(a):.4f} deg<br>"
+        + (f"clearance {c:.3f} mm<br>" if np.isfinite(c) else "")
+        + strategy_label(s)
+        for o, p, e, a, c, s in zip(
+            data.operation,
+            data.point,
+            data.position_error,
+            data.axis_error,
+            data.clearance,
+            data.strategy,
+            strict=True,
+        )
+    ]
+    return np.asarray(hover, dtype=object)
+
+
+def _mesh3d(go: Any, v: np.ndarray, f: np.ndarray, **style: Any) -> Any:
+    """A plotly Mesh3d of vertices ``(V, 3)`` and triangles ``(F, 3)``."""
+    return go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=f[:, 0], j=f[:, 1], k=f[:, 2], **style)
+
+
+def _html_traces(go: Any, step: Step, hover: np.ndarray) -> list[Any]:
+    """The plotly traces of one draw step."""
+    if isinstance(step, Surface):
+        part = step.role == "part"
+        return [
+            _mesh3d(
+                go,
+                np.asarray(step.mesh.vertices, float),
+                np.asarray(step.mesh.faces),
+                color=STYLE["part"] if part else STYLE["keep_out"],
+                opacity=1.0 if part else 0.25,
+                name=step.name,
+                showlegend=True,
+                hoverinfo="name",
+                flatshading=True,
+                lighting={"ambient": 0.45, "diffuse": 0.7, "specular": 0.1},
+            )
+        ]
+    if isinstance(step, PathLine):
+        x, y, z = step.points.T
+        line = {"color": STYLE["path_line"], "width": 2}
+        return [
+            go.Scatter3d(x=x, y=y, z=z, mode="lines", line=line, name="tool path", hoverinfo="skip")
+        ]
+    if isinstance(step, (ErrorMarkers, StrategyMarkers)):
+        return [_html_markers(go, step, hover)]
+    return [
+        _mesh3d(
+            go,
+            *tube(step.backbone[k], float(step.radius[k]), m=12),
+            color=STYLE["sections"][k],
+            opacity=0.6,
+            name=f"arm at {step.index}: section {k + 1}",
+            hoverinfo="name",
+            showlegend=(k == 0),
+        )
+        for k in range(3)
+    ]
+
+
+def _html_markers(go: Any, step: ErrorMarkers | StrategyMarkers, hover: np.ndarray) -> Any:
+    x, y, z = step.points.T
+    if isinstance(step, ErrorMarkers):
+        name = "points"
+        marker = {
+            "size": 3,
+            "color": step.error,
+            "colorscale": "Viridis",
+            "cmin": 0.0,
+            "colorbar": {"title": {"text": "position error, mm"}},
+        }
+    else:
+        name, marker = step.label, {"size": 3, "color": _strategy_colour(step.dof)}
+    return go.Scatter3d(
+        x=x,
+        y=y,
+        z=z,
+        mode="markers",
+        name=name,
+        marker=marker,
+        hovertext=hover[step.index],
+        hoverinfo="text",
+    )
 
 
 def render_preview_html(
@@ -706,116 +548,9 @@ def render_preview_html(
         raise InputError(
             "the HTML view needs plotly: pip install hrsa-cam[html]", where="--html"
         ) from None
-    if color not in ("error", "strategy"):
-        raise InputError(f"expected 'error' or 'strategy', got {color!r}", where="color")
-    idx = parse_at("first,worst,last", data) if at is None else [int(i) for i in at]
-    traces: list[Any] = []
-
-    def mesh3d(m, colour: str, opacity: float, name: str) -> Any:
-        v, f = np.asarray(m.vertices, float), np.asarray(m.faces)
-        return go.Mesh3d(
-            x=v[:, 0],
-            y=v[:, 1],
-            z=v[:, 2],
-            i=f[:, 0],
-            j=f[:, 1],
-            k=f[:, 2],
-            color=colour,
-            opacity=opacity,
-            name=name,
-            showlegend=True,
-            hoverinfo="name",
-            flatshading=True,
-            lighting={"ambient": 0.45, "diffuse": 0.7, "specular": 0.1},
-        )
-
-    if data.part is not None:
-        traces.append(mesh3d(data.part, STYLE["part"], 1.0, "part"))
-    for n, k in enumerate(_other_keep_outs(data.keep_outs, data.part)):
-        traces.append(mesh3d(_keep_out_mesh(k), STYLE["keep_out"], 0.25, f"keep-out {n}"))
-    hover = [
-        f"{data.operation_names[o]} point {p}<br>position error {e:.6f} mm<br>"
-        f"axis error {np.degrees(a):.4f} deg<br>"
-        + (f"clearance {c:.3f} mm<br>" if np.isfinite(c) else "")
-        + _STRATEGY_LABEL.get(int(s), f"{s} DoF")
-        for o, p, e, a, c, s in zip(
-            data.operation,
-            data.point,
-            data.position_error,
-            data.axis_error,
-            data.clearance,
-            data.strategy,
-            strict=True,
-        )
-    ]
-    hover = np.asarray(hover, dtype=object)
-    x, y, z = data.positions.T
-    traces.append(
-        go.Scatter3d(
-            x=x,
-            y=y,
-            z=z,
-            mode="lines",
-            line={"color": STYLE["path_line"], "width": 2},
-            name="tool path",
-            hoverinfo="skip",
-        )
-    )
-    mk = data.marked if data.marked.any() else np.ones(len(data), bool)
-    if color == "error":
-        traces.append(
-            go.Scatter3d(
-                x=x[mk],
-                y=y[mk],
-                z=z[mk],
-                mode="markers",
-                name="points",
-                marker={
-                    "size": 3,
-                    "color": data.position_error[mk],
-                    "colorscale": "Viridis",
-                    "cmin": 0.0,
-                    "colorbar": {"title": {"text": "position error, mm"}},
-                },
-                hovertext=hover[mk],
-                hoverinfo="text",
-            )
-        )
-    else:
-        for dof in sorted(np.unique(data.strategy[mk])):
-            sel = mk & (data.strategy == dof)
-            traces.append(
-                go.Scatter3d(
-                    x=x[sel],
-                    y=y[sel],
-                    z=z[sel],
-                    mode="markers",
-                    name=_STRATEGY_LABEL.get(int(dof), f"{dof} DoF"),
-                    marker={"size": 3, "color": STYLE["strategy"].get(int(dof), "#d62728")},
-                    hovertext=hover[sel],
-                    hoverinfo="text",
-                )
-            )
-    arms = _arm(data, idx)
-    for j, i in enumerate(idx):
-        for s in range(3):
-            v, f = _tube(arms[j, s], float(data.robot.body_radius[s]), m=12)
-            traces.append(
-                go.Mesh3d(
-                    x=v[:, 0],
-                    y=v[:, 1],
-                    z=v[:, 2],
-                    i=f[:, 0],
-                    j=f[:, 1],
-                    k=f[:, 2],
-                    color=STYLE["sections"][s],
-                    opacity=0.6,
-                    name=f"arm at {i}: section {s + 1}",
-                    hoverinfo="name",
-                    showlegend=(s == 0),
-                )
-            )
-    fig = go.Figure(traces)
+    steps = draw_steps(data, color, at)
+    hover = _hover(data)
+    fig = go.Figure([t for step in steps for t in _html_traces(go, step, hover)])
     fig.update_layout(
         title={"text": f"{data.title}: {len(data)} points"},
         scene={
@@ -838,43 +573,6 @@ def render_preview_html(
 
 
 # --------------------------------------------------------------------------- program plots
-
-
-def program_series(program: Any, report: Any = None, job: Any = None) -> dict[str, np.ndarray]:
-    """Per-block series of a program for :func:`plot_program_errors`.
-
-    Returns a dict of ``(M,)`` arrays ``time_s``, ``position_error`` (mm), ``axis_error`` (rad),
-    ``clearance`` (mm, NaN without a job), ``tip_speed`` (mm/s, of the chord into each block),
-    ``feed`` (mm/s, the operation's feed on cutting blocks, NaN elsewhere), and
-    ``velocity_use`` ``(M, 6)``: ``|dw/dt| / vel_limit`` per bending-vector component.
-    """
-    from .verify import verify_program
-
-    b = program.blocks
-    if report is None:
-        report = verify_program(program, None)
-    robot = program.robot
-    tip = robot.tool_pose(b.q)[:, :3, 3]
-    dur = np.asarray(b.duration, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        step = np.linalg.norm(np.diff(tip, axis=0), axis=1)
-        speed = np.concatenate([[np.nan], np.where(dur[1:] > 0, step / dur[1:], np.nan)])
-        dw = np.abs(np.diff(kin.to_bending_vector(b.q), axis=0))
-        use = np.where(dur[1:, None] > 0, dw / dur[1:, None] / robot.vel_limit, np.nan)
-    feeds = np.array([float(o.get("feed_mm_s", np.nan)) for o in program.operations] or [np.nan])
-    op = np.clip(np.asarray(b.op, dtype=int), 0, len(feeds) - 1)
-    feed = np.where(np.isin(b.kind, ["C", "I"]), feeds[op], np.nan)
-    return {
-        "time_s": np.asarray(b.times, dtype=float),
-        "position_error": np.asarray(report.position_error, dtype=float),
-        "axis_error": np.asarray(report.axis_error, dtype=float),
-        "clearance": program_clearance(program, job)
-        if job is not None
-        else np.full(len(b), np.nan),
-        "tip_speed": speed,
-        "feed": feed,
-        "velocity_use": np.concatenate([np.full((1, 6), np.nan), use]),
-    }
 
 
 def plot_program_errors(

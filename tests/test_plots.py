@@ -14,7 +14,7 @@ import trimesh
 from matplotlib.colors import to_rgb
 from matplotlib.image import imread
 
-from hrsa_cam import plots
+from hrsa_cam import plots, preview
 from hrsa_cam import workspace as ws
 from hrsa_cam.confinement import Bore, Box, MeshKeepOut
 from hrsa_cam.exceptions import InputError, ShapeError
@@ -43,7 +43,7 @@ def count_shades(img: np.ndarray, colour: str, tol: float = 0.02) -> int:
     return int(np.count_nonzero(np.all(np.abs(chroma - c / c.sum()) < tol, axis=-1) & ~grey))
 
 
-def scene(n: int = 40) -> plots.PreviewData:
+def scene(n: int = 40) -> preview.PreviewData:
     """An arm reaching a slab from below, with a box and a bore keep-out: no planner needed."""
     rng = np.random.default_rng(0)
     base = np.eye(4)
@@ -56,7 +56,7 @@ def scene(n: int = 40) -> plots.PreviewData:
     part = trimesh.creation.box(extents=(160.0, 160.0, 10.0))
     part.apply_translation((0.0, 0.0, top + 5.0))
     err = np.abs(rng.normal(0, 0.004, n))
-    return plots.PreviewData(
+    return preview.PreviewData(
         title="test scene",
         robot=robot,
         part=part,
@@ -78,6 +78,52 @@ def scene(n: int = 40) -> plots.PreviewData:
         marked=np.ones(n, dtype=bool),
         position_tol_mm=0.01,
     )
+
+
+# --------------------------------------------------------------------------- draw steps
+
+
+def test_tube_rings_are_round_normal_and_untwisted():
+    """Every ring vertex is one radius from its backbone point, in the plane normal to the
+    tangent (closed form of a helix), and rings do not twist: a vertex moves less than the
+    backbone step plus a small turn between consecutive rings."""
+    s = np.linspace(0.0, 4.0, 81)
+    pts = np.stack([60 * np.cos(s), 60 * np.sin(s), 25 * s], axis=-1)  # a helix, mm
+    tangent = np.stack([-60 * np.sin(s), 60 * np.cos(s), np.full_like(s, 25.0)], axis=-1)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    m, r = 16, 4.0
+    verts, faces = preview.tube(pts, r, m=m)
+    rings = verts.reshape(len(pts), m, 3) - pts[:, None]
+    np.testing.assert_allclose(np.linalg.norm(rings, axis=-1), r, rtol=1e-12)
+    inner = np.abs(np.einsum("nmj,nj->nm", rings, tangent))[1:-1]  # central differences inside
+    assert inner.max() < 0.02 * r
+    step = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    moved = np.linalg.norm(np.diff(rings, axis=0), axis=-1).max(axis=1)
+    assert np.all(moved < 0.5 * r + step)
+    assert faces.shape == (2 * (len(pts) - 1) * m, 3) and faces.max() == len(verts) - 1
+
+
+def test_draw_steps_cover_the_scene_once():
+    data = scene(12)
+    steps = preview.draw_steps(data, "strategy", at=[0, 5])
+    surfaces = [st for st in steps if isinstance(st, preview.Surface)]
+    # The part once (shaded), the box and the bore as keep-outs; the part's own keep-out mesh
+    # is not drawn a second time.
+    assert [st.role for st in surfaces] == ["part", "keep_out", "keep_out"]
+    markers = [st for st in steps if isinstance(st, preview.StrategyMarkers)]
+    assert sorted(st.dof for st in markers) == [2, 6]
+    got = np.sort(np.concatenate([st.index for st in markers]))
+    np.testing.assert_array_equal(got, np.arange(12))  # every marked point exactly once
+    arms = [st for st in steps if isinstance(st, preview.ArmPose)]
+    assert [a.index for a in arms] == [0, 5] and arms[0].label == "first"
+    assert arms[0].backbone.shape == (3, 41, 3)
+    # The backbone ends at the end effector (forward kinematics through the base pose).
+    end = data.robot.end_effector(data.q[[0, 5]])[:, :3, 3]
+    np.testing.assert_allclose([a.backbone[2, -1] for a in arms], end, atol=1e-9)
+    (err_,) = [st for st in preview.draw_steps(data) if isinstance(st, preview.ErrorMarkers)]
+    assert err_.vmax == max(float(data.position_error.max()), 0.01)
+    with pytest.raises(InputError, match="at"):
+        preview.draw_steps(data, at=[12])
 
 
 # --------------------------------------------------------------------------- PNGs
@@ -141,12 +187,12 @@ def test_preview_rejects_bad_requests(tmp_path):
 def test_parse_at_and_size():
     data = scene(10)
     worst = int(np.argmax(data.position_error))
-    assert plots.parse_at("first,worst,last", data) == list(dict.fromkeys([0, worst, 9]))
-    assert plots.parse_at("3, 3,first", data) == [3, 0]
+    assert preview.parse_at("first,worst,last", data) == list(dict.fromkeys([0, worst, 9]))
+    assert preview.parse_at("3, 3,first", data) == [3, 0]
     with pytest.raises(InputError, match="--at"):
-        plots.parse_at("middle", data)
+        preview.parse_at("middle", data)
     with pytest.raises(InputError, match="--at"):
-        plots.parse_at("10", data)
+        preview.parse_at("10", data)
     assert plots.parse_size("1600x1200") == (1600, 1200)
     with pytest.raises(InputError, match="size"):
         plots.parse_size("big")
@@ -265,7 +311,7 @@ def bore_program(tmp_path_factory):
 
 def test_preview_of_a_real_plan(tmp_path, bore_program):
     plan, _ = bore_program
-    data = plots.PreviewData.from_plan(plan)
+    data = preview.PreviewData.from_plan(plan)
     assert len(data) == sum(len(op.q) for op in plan.operations)
     np.testing.assert_allclose(data.position_error, plan.operations[0].position_error)
     out = tmp_path / "bore.png"

@@ -3,13 +3,19 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import typer
 
 from ..exceptions import InputError
+from ..progress import ProgressFn
 from . import command, err, progress_bar
+
+if TYPE_CHECKING:
+    from ..preview import PreviewData
 
 _SHOW_HELP = """Preview a job or a program before cutting: the part (shaded), the keep-outs
 (translucent), the tool path coloured by position error or by strategy, and the arm's body at
@@ -69,7 +75,7 @@ def show_cmd(
     as_json: bool = typer.Option(False, "--json", help="Print what was written as JSON."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
-    from .. import plots
+    from .. import plots, preview
 
     if output is None and html is None:
         raise InputError("nothing to write: give -o PREVIEW.png and/or --html PREVIEW.html")
@@ -77,33 +83,17 @@ def show_cmd(
         raise InputError(f"expected error or strategy, got {color!r}", where="--color")
     size_px = plots.parse_size(size)
     with progress_bar("starting", quiet=quiet) as update:
-        if _is_job(source):
-            if job_file is not None:
-                raise InputError("--job is for programs; the source is already a job")
-            from ..planner import plan_job
-
-            plan = plan_job(_load_job(source), progress=update)
-            data = plots.PreviewData.from_plan(plan)
-        else:
-            from ..program import read_program
-            from ..verify import verify_program
-
-            program = read_program(source)
-            job = _load_job(job_file) if job_file is not None else None
-            update(0, 2, "checking")
-            report = verify_program(program, job)
-            update(1, 2, "clearance" if job is not None else "checking")
-            data = plots.PreviewData.from_program(program, report, job)
-        idx = plots.parse_at(at, data)
+        data = _preview_data(source, job_file, update)
+        idx = preview.parse_at(at, data)
         update(0, 1, "rendering")
-        written: dict[str, object] = {}
+        written: dict[str, dict[str, object]] = {}
         if output is not None:
             w, h = plots.render_preview(data, output, size_px=size_px, color=color, at=idx)
             written["png"] = {"path": str(output), "size_px": [w, h]}
         if html is not None:
             plots.render_preview_html(data, html, color=color, at=idx)
             written["html"] = {"path": str(html)}
-    failing = int(np.count_nonzero(~data.ok))
+    failing = int(np.count_nonzero(~data.passed))
     unserved = int(np.count_nonzero(data.strategy == 0)) if _is_job(source) else 0
     summary = {
         "source": str(source),
@@ -120,7 +110,7 @@ def show_cmd(
     else:
         for key in ("png", "html"):
             if key in written:
-                typer.echo(written[key]["path"])  # type: ignore[index]
+                typer.echo(written[key]["path"])
         if not quiet:
             err(
                 f"{data.title}: {len(data)} points, arm at {','.join(map(str, idx))}; "
@@ -128,6 +118,27 @@ def show_cmd(
             )
     if failing or unserved:
         raise typer.Exit(1)
+
+
+def _preview_data(source: Path, job_file: Path | None, update: ProgressFn) -> PreviewData:
+    """A job planned, or a program checked (with the job's part, keep-outs and clearance)."""
+    from ..preview import PreviewData
+
+    if _is_job(source):
+        if job_file is not None:
+            raise InputError("--job is for programs; the source is already a job")
+        from ..planner import plan_job
+
+        return PreviewData.from_plan(plan_job(_load_job(source), progress=update))
+    from ..program import read_program
+    from ..verify import verify_program
+
+    program = read_program(source)
+    job = _load_job(job_file) if job_file is not None else None
+    update(0, 2, "checking")
+    report = verify_program(program, job)
+    update(1, 2, "clearance" if job is not None else "checking")
+    return PreviewData.from_program(program, report, job)
 
 
 @command("report", help=_REPORT_HELP)
@@ -141,7 +152,7 @@ def report_cmd(
     as_json: bool = typer.Option(False, "--json", help="Print the figures as JSON."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
-    from .. import plots
+    from .. import plots, preview
     from ..program import read_program
     from ..verify import verify_program
 
@@ -152,7 +163,7 @@ def report_cmd(
         update(0, 3, "checking")
         report = verify_program(program, job)
         update(1, 3, "series")
-        s = plots.program_series(program, report, job)
+        s = preview.program_series(program, report, job)
         if plot is not None:
             update(2, 3, "plotting")
             plots.plot_program_errors(
@@ -163,38 +174,52 @@ def report_cmd(
                 tolerances=program.tolerances,
             )
 
-    def worst(a: np.ndarray, fn) -> float | None:
-        a = a[np.isfinite(a)]
-        return round(float(fn(a)), 9) if len(a) else None
-
+    figures = _report_figures(s)
+    cycle_time_s = round(float(report.cycle_time_s), 6)
     out = {
         "program": str(program_file),
         "blocks": len(program.blocks),
-        "cycle_time_s": round(float(report.cycle_time_s), 6),
-        "max_position_error_mm": worst(s["position_error"], np.max),
-        "max_axis_error_deg": worst(np.degrees(s["axis_error"]), np.max),
-        "min_clearance_mm": worst(s["clearance"], np.min),
-        "max_tip_speed_mm_s": worst(s["tip_speed"], np.max),
-        "max_velocity_use": worst(s["velocity_use"].ravel(), np.max),
+        "cycle_time_s": cycle_time_s,
+        **figures,
         "violations": len(report.violations),
         "plot": None if plot is None else str(plot),
     }
     if as_json:
         typer.echo(json.dumps(out, indent=2, sort_keys=True))
     else:
-
-        def f(v: float | None, fmt: str) -> str:
-            return "not checked" if v is None else format(v, fmt)
-
         typer.echo(f"blocks              {out['blocks']}")
-        typer.echo(f"cycle time          {out['cycle_time_s']:.3f} s")
-        typer.echo(f"max position error  {f(out['max_position_error_mm'], '.6f')} mm")
-        typer.echo(f"max axis error      {f(out['max_axis_error_deg'], '.6f')} deg")
-        typer.echo(f"min clearance       {f(out['min_clearance_mm'], '.3f')} mm")
-        typer.echo(f"max tip speed       {f(out['max_tip_speed_mm_s'], '.3f')} mm/s")
-        typer.echo(f"max velocity use    {f(out['max_velocity_use'], '.4f')}")
+        typer.echo(f"cycle time          {cycle_time_s:.3f} s")
+        for label, key, fmt, unit in _REPORT_LINES:
+            v = figures[key]
+            typer.echo(f"{label:<20}{'not checked' if v is None else format(v, fmt)}{unit}")
         typer.echo(f"violations          {out['violations']}")
         if plot is not None and not quiet:
             err(f"wrote {plot}")
     if report.violations:
         raise typer.Exit(1)
+
+
+#: The report's figures as printed: label, key, format, unit.
+_REPORT_LINES = (
+    ("max position error", "max_position_error_mm", ".6f", " mm"),
+    ("max axis error", "max_axis_error_deg", ".6f", " deg"),
+    ("min clearance", "min_clearance_mm", ".3f", " mm"),
+    ("max tip speed", "max_tip_speed_mm_s", ".3f", " mm/s"),
+    ("max velocity use", "max_velocity_use", ".4f", ""),
+)
+
+
+def _report_figures(s: dict[str, np.ndarray]) -> dict[str, float | None]:
+    """The extremes of a program's series (None where nothing was checked)."""
+
+    def worst(a: np.ndarray, fn: Callable[[np.ndarray], Any]) -> float | None:
+        a = a[np.isfinite(a)]
+        return round(float(fn(a)), 9) if len(a) else None
+
+    return {
+        "max_position_error_mm": worst(s["position_error"], np.max),
+        "max_axis_error_deg": worst(np.degrees(s["axis_error"]), np.max),
+        "min_clearance_mm": worst(s["clearance"], np.min),
+        "max_tip_speed_mm_s": worst(s["tip_speed"], np.max),
+        "max_velocity_use": worst(s["velocity_use"].ravel(), np.max),
+    }
