@@ -144,7 +144,7 @@ def _equal_3d(ax, points: np.ndarray) -> None:
     ax.set_zlabel("z, mm")
 
 
-def _as_points(a: Any, name: str, last: int = 3) -> np.ndarray:
+def _as_points(a: np.typing.ArrayLike, name: str, last: int = 3) -> np.ndarray:
     arr = np.asarray(a, dtype=float)
     if arr.ndim != 2 or arr.shape[1] != last:
         raise ShapeError(f"expected shape (N, {last}), got {arr.shape}", where=name)
@@ -152,6 +152,53 @@ def _as_points(a: Any, name: str, last: int = 3) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- workspace
+
+
+def _workspace_cloud(ax: Any, tips: np.ndarray, ends: np.ndarray) -> None:
+    """(a) The whole cloud of tips ``(N, 3)``, then the section ends ``(M, 3, 3)`` over it (the
+    tip is the end of section 3, so the cloud takes its colour), mm."""
+    ax.scatter(*tips.T, s=0.6, color=STYLE["sections"][2], alpha=0.25, depthshade=False)
+    for k in range(3):
+        ax.scatter(
+            *ends[:, k].T,
+            s=4.0,
+            color=STYLE["sections"][k],
+            depthshade=False,
+            label="tip (end of section 3)" if k == 2 else f"end of section {k + 1}",
+        )
+    _equal_3d(ax, np.concatenate([tips, ends.reshape(-1, 3), np.zeros((1, 3))]))
+    ax.zaxis.labelpad = 12
+    ax.view_init(elev=18, azim=-60)
+    ax.legend(loc="upper left", fontsize="small", markerscale=3)
+    ax.set_title("(a) reachable tip positions and section ends")
+
+
+def _workspace_slice(sl: Any, tips: np.ndarray, ends: np.ndarray, extents: dict[str, Any]) -> None:
+    """(b) The slice ``|y| <`` a few mm through the base axis: the profile of the workspace,
+    with the extreme heights and the largest radius marked."""
+    slab = max(2.0, 0.02 * float(np.ptp(tips[:, 0]) or 1.0))
+    on = np.abs(tips[:, 1]) < slab
+    sl.scatter(tips[on, 0], tips[on, 2], s=2.0, color="#555555", label=f"tips, |y| < {slab:.0f} mm")
+    for k in range(3):
+        e = ends[:, k]
+        m = np.abs(e[:, 1]) < slab
+        sl.scatter(e[m, 0], e[m, 2], s=4.0, color=STYLE["sections"][k])
+    for key, style in (("max_height_mm", "-"), ("min_height_mm", "--")):
+        if isinstance(extents.get(key), (int, float)):
+            v = float(extents[key])
+            label = key.removesuffix("_mm").replace("_", " ")
+            sl.axhline(v, color=STYLE["tolerance"], ls=style, lw=1, label=label)
+    r = extents.get("max_radius_mm")
+    if isinstance(r, (int, float)):
+        for sgn in (-1, 1):
+            which = "max radius" if sgn > 0 else None
+            sl.axvline(sgn * float(r), color=STYLE["tolerance"], ls=":", lw=1, label=which)
+    sl.set_aspect("equal", adjustable="datalim")
+    sl.set_xlabel("x, mm")
+    sl.set_ylabel("z, mm")
+    sl.grid(True, color=STYLE["grid"])
+    sl.legend(loc="lower left", fontsize="small", markerscale=3)
+    sl.set_title("(b) slice through the base axis")
 
 
 def plot_workspace(
@@ -193,62 +240,8 @@ def plot_workspace(
             top=0.9,
             bottom=0.07,
         )
-        ax = fig.add_subplot(gs[:, 0], projection="3d")
-        # The whole cloud of tips, then the section ends of a subset over it (the tip is the end
-        # of section 3, so the cloud takes its colour).
-        ax.scatter(*tips.T, s=0.6, color=STYLE["sections"][2], alpha=0.25, depthshade=False)
-        for k in range(3):
-            ax.scatter(
-                *ends[:, k].T,
-                s=4.0,
-                color=STYLE["sections"][k],
-                depthshade=False,
-                label="tip (end of section 3)" if k == 2 else f"end of section {k + 1}",
-            )
-        _equal_3d(ax, np.concatenate([tips, ends.reshape(-1, 3), np.zeros((1, 3))]))
-        ax.zaxis.labelpad = 12
-        ax.view_init(elev=18, azim=-60)
-        ax.legend(loc="upper left", fontsize="small", markerscale=3)
-        ax.set_title("(a) reachable tip positions and section ends")
-
-        # (b) the slice |y| < a few mm through the base axis: the profile of the workspace.
-        sl = fig.add_subplot(gs[0, 1])
-        slab = max(2.0, 0.02 * float(np.ptp(tips[:, 0]) or 1.0))
-        on = np.abs(tips[:, 1]) < slab
-        sl.scatter(
-            tips[on, 0], tips[on, 2], s=2.0, color="#555555", label=f"tips, |y| < {slab:.0f} mm"
-        )
-        for k in range(3):
-            e = ends[:, k]
-            m = np.abs(e[:, 1]) < slab
-            sl.scatter(e[m, 0], e[m, 2], s=4.0, color=STYLE["sections"][k])
-        for key, style in (("max_height_mm", "-"), ("min_height_mm", "--")):
-            if isinstance(extents.get(key), (int, float)):
-                v = float(extents[key])
-                sl.axhline(
-                    v,
-                    color=STYLE["tolerance"],
-                    ls=style,
-                    lw=1,
-                    label=key.removesuffix("_mm").replace("_", " "),
-                )
-        r = extents.get("max_radius_mm")
-        if isinstance(r, (int, float)):
-            for sgn in (-1, 1):
-                sl.axvline(
-                    sgn * float(r),
-                    color=STYLE["tolerance"],
-                    ls=":",
-                    lw=1,
-                    label="max radius" if sgn > 0 else None,
-                )
-        sl.set_aspect("equal", adjustable="datalim")
-        sl.set_xlabel("x, mm")
-        sl.set_ylabel("z, mm")
-        sl.grid(True, color=STYLE["grid"])
-        sl.legend(loc="lower left", fontsize="small", markerscale=3)
-        sl.set_title("(b) slice through the base axis")
-
+        _workspace_cloud(fig.add_subplot(gs[:, 0], projection="3d"), tips, ends)
+        _workspace_slice(fig.add_subplot(gs[0, 1]), tips, ends, extents)
         tx = fig.add_subplot(gs[1, 1])
         tx.axis("off")
         lines = [
@@ -575,6 +568,66 @@ def render_preview_html(
 # --------------------------------------------------------------------------- program plots
 
 
+def _panel(ax: Any, t: np.ndarray, y: np.ndarray, label: str, colour: str = "#1f77b4") -> None:
+    ax.plot(t, y, color=colour, lw=1.0)
+    ax.set_ylabel(label)
+    ax.grid(True, color=STYLE["grid"])
+
+
+def _error_panels(
+    axs: Any, t: np.ndarray, arrs: dict[str, np.ndarray], clear: np.ndarray, tol: dict[str, float]
+) -> None:
+    """Position error (mm), axis error (deg) and clearance (mm) against time, with their
+    tolerances and the clearance's zero as red lines."""
+    red = STYLE["tolerance"]
+    _panel(axs[0], t, arrs["position_error"], "position error, mm")
+    if "position_mm" in tol:
+        axs[0].axhline(tol["position_mm"], color=red, lw=1, ls="--", label="tolerance")
+        axs[0].legend(loc="upper right", fontsize="small")
+    _panel(axs[1], t, np.degrees(arrs["axis_error"]), "axis error, deg")
+    if "axis_rad" in tol:
+        axs[1].axhline(np.degrees(tol["axis_rad"]), color=red, lw=1, ls="--")
+    if np.isfinite(clear).any():
+        _panel(axs[2], t, np.where(np.isfinite(clear), clear, np.nan), "clearance, mm")
+        axs[2].axhline(0.0, color=red, lw=1, ls="--")
+    else:
+        axs[2].set_ylabel("clearance, mm")
+        axs[2].text(
+            0.5,
+            0.5,
+            "not checked (no job given)",
+            ha="center",
+            va="center",
+            transform=axs[2].transAxes,
+            color="#777777",
+        )
+
+
+def _speed_panels(axs: Any, t: np.ndarray, arrs: dict[str, np.ndarray], use: np.ndarray) -> None:
+    """Tip speed against feed (mm/s) and the velocity use of each bending-vector component
+    ``(M, C)`` (the limit as a red line) against time."""
+    axs[0].plot(t, arrs["tip_speed"], color="#1f77b4", lw=1.0, label="tip speed")
+    axs[0].plot(t, arrs["feed"], color="#ff7f0e", lw=1.5, ls="--", label="feed")
+    axs[0].set_ylabel("speed, mm/s")
+    axs[0].grid(True, color=STYLE["grid"])
+    axs[0].legend(loc="upper right", fontsize="small")
+    for c in range(use.shape[1]):
+        name = ("u1", "v1", "u2", "v2", "u3", "v3")[c] if use.shape[1] == 6 else "max"
+        axs[1].plot(
+            t,
+            use[:, c],
+            lw=0.9,
+            color=STYLE["sections"][c // 2 % 3],
+            ls="-" if c % 2 == 0 else ":",
+            label=name,
+        )
+    axs[1].axhline(1.0, color=STYLE["tolerance"], lw=1, ls="--")
+    axs[1].set_ylabel("velocity use")
+    axs[1].set_xlabel("time, s")
+    axs[1].grid(True, color=STYLE["grid"])
+    axs[1].legend(loc="upper right", fontsize="small", ncol=6)
+
+
 def plot_program_errors(
     time_s: np.ndarray,
     position_error: np.ndarray,
@@ -621,53 +674,7 @@ def plot_program_errors(
     with _rc():
         axs = fig.subplots(5, 1, sharex=True, gridspec_kw={"hspace": 0.12})
         fig.subplots_adjust(left=0.08, right=0.97, top=0.93, bottom=0.06)
-        red = STYLE["tolerance"]
-
-        def panel(ax, y, label, colour="#1f77b4"):
-            ax.plot(t, y, color=colour, lw=1.0)
-            ax.set_ylabel(label)
-            ax.grid(True, color=STYLE["grid"])
-
-        panel(axs[0], arrs["position_error"], "position error, mm")
-        if "position_mm" in tol:
-            axs[0].axhline(tol["position_mm"], color=red, lw=1, ls="--", label="tolerance")
-            axs[0].legend(loc="upper right", fontsize="small")
-        panel(axs[1], np.degrees(arrs["axis_error"]), "axis error, deg")
-        if "axis_rad" in tol:
-            axs[1].axhline(np.degrees(tol["axis_rad"]), color=red, lw=1, ls="--")
-        if np.isfinite(clear).any():
-            panel(axs[2], np.where(np.isfinite(clear), clear, np.nan), "clearance, mm")
-            axs[2].axhline(0.0, color=red, lw=1, ls="--")
-        else:
-            axs[2].set_ylabel("clearance, mm")
-            axs[2].text(
-                0.5,
-                0.5,
-                "not checked (no job given)",
-                ha="center",
-                va="center",
-                transform=axs[2].transAxes,
-                color="#777777",
-            )
-        axs[3].plot(t, arrs["tip_speed"], color="#1f77b4", lw=1.0, label="tip speed")
-        axs[3].plot(t, arrs["feed"], color="#ff7f0e", lw=1.5, ls="--", label="feed")
-        axs[3].set_ylabel("speed, mm/s")
-        axs[3].grid(True, color=STYLE["grid"])
-        axs[3].legend(loc="upper right", fontsize="small")
-        for c in range(use.shape[1]):
-            name = ("u1", "v1", "u2", "v2", "u3", "v3")[c] if use.shape[1] == 6 else "max"
-            axs[4].plot(
-                t,
-                use[:, c],
-                lw=0.9,
-                color=STYLE["sections"][c // 2 % 3],
-                ls="-" if c % 2 == 0 else ":",
-                label=name,
-            )
-        axs[4].axhline(1.0, color=red, lw=1, ls="--")
-        axs[4].set_ylabel("velocity use")
-        axs[4].set_xlabel("time, s")
-        axs[4].grid(True, color=STYLE["grid"])
-        axs[4].legend(loc="upper right", fontsize="small", ncol=6)
+        _error_panels(axs[:3], t, arrs, clear, tol)
+        _speed_panels(axs[3:], t, arrs, use)
         fig.suptitle(f"{title}: errors and speeds along the program ({m} blocks)")
     return _write_png(fig, path)
