@@ -407,7 +407,7 @@ class MeshKeepOut(_Exact):
 
     mesh: trimesh.Trimesh
     signed: bool = field(init=False)
-    _aabb: list = field(init=False, repr=False, default_factory=list)
+    _aabb: list[_Tree] = field(init=False, repr=False, default_factory=list)
 
     def __post_init__(self) -> None:
         if not isinstance(self.mesh, trimesh.Trimesh):
@@ -590,7 +590,7 @@ class Confinement:
         tip_exempt_mm: arc length from the tip back that may touch where the tool touches, mm.
     """
 
-    keep_outs: tuple = ()
+    keep_outs: tuple[KeepOut, ...] = ()
     clearance_mm: float = 0.0
     tip_exempt_mm: float = 0.0
 
@@ -846,7 +846,7 @@ class _ClearanceSearch:
         # Constant curvature per section: its bend angle over its length, 1/mm, same rows.
         self.kappa = np.hypot(self.w_sec[:, 0], self.w_sec[:, 1]) / np.tile(lengths, n_cfg)
         self.convex = np.array([isinstance(k, (Box, Cylinder)) for k in self.kos])
-        self.meshes = [j for j, k in enumerate(self.kos) if isinstance(k, MeshKeepOut)]
+        self.meshes = [(j, k) for j, k in enumerate(self.kos) if isinstance(k, MeshKeepOut)]
 
     def locate(self, cfg: np.ndarray, sec: np.ndarray, s: np.ndarray) -> np.ndarray:
         """Part-coordinate backbone points at arc length ``s`` of section ``sec``, (M, 3)."""
@@ -977,29 +977,28 @@ class _ClearanceSearch:
         u = self.best[iv.cfg]
         need = u - _tol_of(u)
         alive = lower.min(axis=1) < need
-        for j in self.meshes:
-            alive = self._mesh_chords(iv, j, lower, need, sag, -_tol_of(u), alive)
+        for j, mesh in self.meshes:
+            alive = self._mesh_chords(iv, j, mesh, lower, need, sag, -_tol_of(u), alive)
         return alive
 
     def _mesh_chords(
         self,
         iv: _Intervals,
         j: int,
+        mesh: MeshKeepOut,
         lower: np.ndarray,
         need: np.ndarray,
         sag: np.ndarray,
         slack: np.ndarray,
         alive: np.ndarray,
     ) -> np.ndarray:
-        """Raise ``lower[:, j]`` (in place) where the chord's distance to mesh keep-out ``j``
+        """Raise ``lower[:, j]`` (in place) where the chord's distance to ``mesh`` (keep-out ``j``)
         proves an interval, and return the new ``alive``.
 
         Long intervals that only a mesh keeps alive: the distance from their chord to the mesh,
         minus the sagitta, bounds the arc (the flat profile of an arm along a wall). It keeps
         the side of the interval's start as long as it stays positive.
         """
-        k_o = self.kos[j]
-        assert isinstance(k_o, MeshKeepOut)
         chord = iv.b.p - iv.a.p
         off = self.offset[iv.sec]
         want = need + off + sag  # chord distance that would prove the interval
@@ -1009,12 +1008,12 @@ class _ClearanceSearch:
             np.einsum("mj,mj->m", iv.b.n[:, j], -chord) >= slack
         )
         try_ = alive & flat & (lower[:, j] < need) & (iv.h >= _CHORD_MIN_MM) & (need + off > 0)
-        if k_o.signed:
+        if mesh.signed:
             try_ &= iv.a.f[:, j] + off > 0  # outside at the start
         if not try_.any():
             return alive
         k = np.flatnonzero(try_)
-        dist = k_o._segment_distance(iv.a.p[k], iv.b.p[k], want[k])
+        dist = mesh._segment_distance(iv.a.p[k], iv.b.p[k], want[k])
         ok_ = dist >= want[k]  # nan (too many candidates) is False
         lower[k[ok_], j] = np.maximum(lower[k[ok_], j], need[k[ok_]])
         return lower.min(axis=1) < need
