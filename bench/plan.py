@@ -101,9 +101,9 @@ def main() -> None:
         print("not every point served: no program, no end-to-end figures")
         return
 
+    from hrsa_cam.pipeline import trajectory_from_plan
     from hrsa_cam.planner import Plan
     from hrsa_cam.program import export_trajectory, read_program
-    from hrsa_cam.timing import trajectory_from_plan
     from hrsa_cam.verify import verify_program
 
     with tempfile.TemporaryDirectory() as tmp:

@@ -18,9 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from hrsa_cam.kinds import PointKind
 from hrsa_cam.program import export_trajectory, read_program, write_program
 from hrsa_cam.robot import Robot, tool_frame
-from hrsa_cam.timing import APPROACH, CUT, RETRACT, OperationPath, time_operations
+from hrsa_cam.timing import OperationPath, time_operations
 from hrsa_cam.verify import verify_program
 
 
@@ -41,7 +42,7 @@ def synthetic_job(
         lift = q[[0]] + [0.0, -0.05, 0.0, 0.0, 0.0, 0.0]
         end = q[[-1]] + [0.0, -0.05, 0.0, 0.0, 0.0, 0.0]
         q_rows += [lift, q, end]
-        kinds += [[APPROACH], [CUT] * points, [RETRACT]]
+        kinds += [[PointKind.APPROACH], [PointKind.CUT] * points, [PointKind.RETRACT]]
         pass_ids += [[p] * (points + 2)]
     q = np.concatenate(q_rows)
     return [
@@ -93,7 +94,7 @@ def main() -> None:
     best: dict[str, float] = {}
     job = None
     if args.blade:
-        from hrsa_cam.timing import trajectory_from_plan
+        from hrsa_cam.pipeline import trajectory_from_plan
 
         job, plan, best["plan_job (not timed here: bench/plan.py)"] = planned_blade(args.blade)
         n_points = sum(len(o.q) for o in plan.operations)

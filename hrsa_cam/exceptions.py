@@ -71,3 +71,7 @@ class ProgramError(InputError):
         if line is not None:
             where += f":{line}"
         super().__init__(message, where=where or None)
+
+
+class TimingError(HrsaError):
+    """ruckig could not time a move (should not happen with valid limits)."""

@@ -13,14 +13,17 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from .io import atomic_write_text
 from .job import Job
 from .planner import Plan, plan_job
 from .program import ExportResult, export_trajectory, write_tendons
+from .progress import ProgressFn
 from .report import csv_text, summary_json
-from .timing import ProgressFn, trajectory_from_plan
+from .timing import OperationPath, Trajectory, time_operations
 
-__all__ = ["JobResult", "run_job", "write_outputs"]
+__all__ = ["JobResult", "run_job", "trajectory_from_plan", "write_outputs"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,6 +44,45 @@ class JobResult:
     def report_csv(self) -> str:
         """The per-point CSV text, with time, deviation and velocity use per point."""
         return csv_text(self.plan, self.export)
+
+
+def trajectory_from_plan(plan: Plan, *, progress: ProgressFn | None = None) -> Trajectory:
+    """Time a plan: the one place that knows both the planner's and the time law's types.
+
+    Uses ``plan.job`` (robot, name, sha256, tolerances, feed) and, per operation, its tool path
+    (positions, axes, kinds, passes, axis_tol, standoff range), ``q`` and ``strategy_dof``.
+    """
+    job = plan.job
+    ops = []
+    for spec, op in zip(job.operations, plan.operations, strict=True):
+        tol = op.tolerances or job.tolerances_for(spec)
+        tp = op.toolpath
+        ops.append(
+            OperationPath(
+                name=op.name,
+                type=op.type,
+                positions=tp.positions,
+                axes=tp.axes,
+                kinds=tp.kinds,
+                passes=tp.passes,
+                q=op.q,
+                axis_tol=tp.axis_tol,
+                position_tol_mm=tol.position_mm,
+                feed_mm_s=float(spec.feed_mm_s or job.feed_mm_s),
+                strategy=f"{op.strategy_dof}dof" if op.strategy_dof else "none",
+                dwell_s=float(getattr(spec, "dwell_s", 0.0) or 0.0),
+                standoff_range=tp.standoff_range,
+                touching=bool(np.any(tp.touching)),
+            )
+        )
+    meta = {
+        "job_name": job.name,
+        "job_sha256": job.sha256,
+        "position_mm": job.tolerances.position_mm,
+        "axis_rad": job.tolerances.axis_rad,
+        "path_mm": job.tolerances.path_mm,
+    }
+    return time_operations(job.robot, ops, meta=meta, progress=progress)
 
 
 def run_job(job: Job, *, progress: ProgressFn | None = None) -> JobResult:

@@ -17,30 +17,20 @@ import hashlib
 import importlib.metadata
 import os
 import re
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from . import kinematics as kin
+from .blocks import CHORD_FRACTIONS, BlockRows, chord_deviation, place_blocks
 from .constants import AXIS_LETTERS, JOINT_NAMES
 from .exceptions import InputError, ProgramError
 from .io import atomic_write_text
+from .kinds import DWELL
+from .progress import ProgressFn
 from .robot import Robot
-from .timing import (
-    APPROACH,
-    CUT,
-    INSPECT,
-    LINK,
-    RETRACT,
-    DwellSegment,
-    MoveSegment,
-    PassSegment,
-    Trajectory,
-    trajectory_from_plan,
-)
+from .timing import Trajectory
 
 __all__ = [
     "CHORD_FRACTIONS",
@@ -60,16 +50,6 @@ __all__ = [
 ]
 
 FORMAT_VERSION = 1
-#: Longest time between blocks, s: keeps the timing law visible to the controller and to verify.
-MAX_BLOCK_S = 0.25
-#: Blocks closer in time than this are not split further, s (a path the spline cannot follow
-#: within tolerance is reported, not refined forever).
-MIN_BLOCK_S = 2e-3
-#: The writer splits a block until its chord deviation is under this fraction of the path
-#: tolerance, checked at ``WRITE_FRACTIONS``; verify checks at ``CHORD_FRACTIONS``.
-CHORD_SAFETY = 0.5
-WRITE_FRACTIONS = np.arange(1, 8) / 8.0
-CHORD_FRACTIONS = np.array([0.25, 0.5, 0.75])
 MAX_LINE = 255
 INTERPOLATION = "linear-in-bending-vector"
 AXES = " ".join(f"{a}={j}" for a, j in zip(AXIS_LETTERS, JOINT_NAMES, strict=True))
@@ -79,18 +59,6 @@ F_DECIMALS = 6
 POS_DECIMALS = 6
 DIR_DECIMALS = 9
 TIME_DECIMALS = 6
-
-#: Block kind letters in the target comment.
-KIND_LETTER = {CUT: "C", APPROACH: "A", RETRACT: "R", LINK: "L", INSPECT: "S"}
-_LETTERS = np.array([KIND_LETTER[k] for k in sorted(KIND_LETTER)])
-INTERPOLATED_PASS, INTERPOLATED_MOVE, DWELL = "I", "M", "D"
-#: Kinds whose target is a planned tool-path point (checked at the position tolerance); the
-#: others lie on the intended path between points (checked at the path tolerance).
-POINT_KINDS = frozenset("CARLSD")
-#: Kinds whose target is a point looked at from a standoff along the tool axis (``sr=``).
-AIM_KINDS = frozenset("SD")
-
-ProgressFn = Callable[[int, int, str], None]
 
 
 def _num(x: float, decimals: int) -> str:
@@ -117,216 +85,7 @@ def tool_version() -> str:
         return importlib.metadata.version("hrsa-cam")
 
 
-# --------------------------------------------------------------------------- geometry helpers
-
-
-def _tip_axis(robot: Robot, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    T = robot.base @ kin.forward_bending(w, robot.lengths) @ robot.tool
-    return T[..., :3, 3], T[..., :3, 2]
-
-
-def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance of points ``p (..., 3)`` from segments ``[a, b]``."""
-    ab = b - a
-    den = np.einsum("...i,...i->...", ab, ab)
-    f = np.where(den > 0, np.einsum("...i,...i->...", p - a, ab) / np.where(den > 0, den, 1), 0)
-    return np.linalg.norm(p - (a + np.clip(f, 0, 1)[..., None] * ab), axis=-1)
-
-
-def chord_deviation(
-    robot: Robot,
-    w0: np.ndarray,
-    w1: np.ndarray,
-    p0: np.ndarray,
-    p1: np.ndarray,
-    fractions: np.ndarray = CHORD_FRACTIONS,
-) -> np.ndarray:
-    """Tip deviation between blocks under linear-in-``w`` interpolation, mm.
-
-    Args:
-        w0, w1: ``(M, 6)`` bending vectors of consecutive blocks. p0, p1: ``(M, 3)`` their
-            target tip positions. fractions: interior fractions where the chord is evaluated.
-
-    Returns:
-        ``(M,)`` the largest distance of ``FK((1-f) w0 + f w1)`` from the segment ``[p0, p1]``.
-    """
-    f = np.asarray(fractions)[None, :, None]
-    w = (1.0 - f) * w0[:, None, :] + f * w1[:, None, :]
-    tip, _ = _tip_axis(robot, w)
-    d = _segment_distance(tip, p0[:, None, :], p1[:, None, :])
-    return d.max(axis=1) if d.shape[1] else np.zeros(len(w0))
-
-
-# --------------------------------------------------------------------------- block placement
-
-
-@dataclass
-class _Rows:
-    """Blocks under construction (list of arrays, concatenated at the end)."""
-
-    t: list = field(default_factory=list)
-    w: list = field(default_factory=list)
-    op: list = field(default_factory=list)
-    point: list = field(default_factory=list)
-    kind: list = field(default_factory=list)
-    pos: list = field(default_factory=list)
-    axis: list = field(default_factory=list)
-    axis_tol: list = field(default_factory=list)
-    tip: list = field(default_factory=list)
-    sr: list = field(default_factory=list)
-    dev: list = field(default_factory=list)  # chord deviation of the block ending here
-
-    def add(self, **kw: Any) -> None:
-        for k, v in kw.items():
-            getattr(self, k).append(v)
-
-    def cat(self, name: str) -> np.ndarray:
-        return np.concatenate(getattr(self, name))
-
-
-def _refine(
-    robot: Robot,
-    t: np.ndarray,
-    sample: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]],
-    w: np.ndarray,
-    pos: np.ndarray,
-    axis: np.ndarray,
-    is_knot: np.ndarray,
-    tol: float,
-) -> tuple[np.ndarray, ...]:
-    """Insert blocks at interval midpoints until every chord is within ``CHORD_SAFETY * tol``
-    and no block is longer than ``MAX_BLOCK_S``. ``sample(t) -> (w, pos, axis)`` gives the
-    trajectory and the intended path. Returns the refined arrays and each block's chord
-    deviation (of the interval ending at it; 0 for the first)."""
-    while True:
-        dev = chord_deviation(robot, w[:-1], w[1:], pos[:-1], pos[1:], WRITE_FRACTIONS)
-        dt = np.diff(t)
-        bad = ((dev > CHORD_SAFETY * tol) & (dt > 2 * MIN_BLOCK_S)) | (dt > MAX_BLOCK_S)
-        if not bad.any():
-            return t, w, pos, axis, is_knot, np.concatenate([[0.0], dev])
-        at = np.flatnonzero(bad)
-        tm = 0.5 * (t[at] + t[at + 1])
-        wm, pm, am = sample(tm)
-        t = np.insert(t, at + 1, tm)
-        w = np.insert(w, at + 1, wm, axis=0)
-        pos = np.insert(pos, at + 1, pm, axis=0)
-        axis = np.insert(axis, at + 1, am, axis=0)
-        is_knot = np.insert(is_knot, at + 1, False)
-
-
-def _blocks(traj: Trajectory, path_mm: float, axis_rad: float) -> _Rows:
-    """Blocks of every segment. ``pos`` is the recorded target; ``tip`` the tip position the
-    chord of a block is measured against (the target, or for an aim block its FK tip)."""
-    robot = traj.robot
-    rows = _Rows()
-    nan2 = np.full((1, 2), np.nan)
-
-    def point_row(op_k: int, i: int, w: np.ndarray, t: float, kind: str | None = None) -> None:
-        op = traj.operations[op_k]
-        letter = kind or KIND_LETTER.get(int(op.kinds[i]), "C")
-        aim = letter in AIM_KINDS
-        rows.add(
-            t=np.array([t]),
-            w=w[None],
-            op=np.array([op_k]),
-            point=np.array([i]),
-            kind=np.array([letter]),
-            pos=op.positions[i][None],
-            tip=_tip_axis(robot, w)[0][None] if aim else op.positions[i][None],
-            axis=op.axes[i][None],
-            axis_tol=op.axis_tol[i : i + 1],
-            sr=op.standoff_range[i][None] if aim else nan2,
-            dev=np.zeros(1),
-        )
-
-    op0 = traj.operations[0]
-    point_row(0, 0, kin.to_bending_vector(op0.q[0]), 0.0)
-    for seg in traj.segments:
-        w_prev, tip_prev, a_prev = rows.w[-1][-1], rows.tip[-1][-1], rows.axis[-1][-1]
-        if isinstance(seg, PassSegment):
-            op = traj.operations[seg.op]
-            t = seg.knot_times.copy()
-            w = seg.spline(seg.s)
-            w[0] = w_prev
-
-            def sample(tm: np.ndarray, seg: PassSegment = seg) -> tuple[np.ndarray, ...]:
-                # Between tool-path points the intended path is the smooth curve the pass
-                # follows at the feed (a polyline's corners cannot be taken without stopping).
-                wm = seg.spline(seg.s_at(tm))
-                pm, am = _tip_axis(robot, wm)
-                return wm, pm, am
-
-            t, w, pos, axis, knot, dev = _refine(
-                robot, t, sample, w, seg.positions, seg.axes, np.ones(len(t), bool), path_mm
-            )
-            # Interpolated blocks get the looser of the two neighbouring knots' axis tolerances.
-            knot_idx = np.cumsum(knot) - 1
-            tol_k = op.axis_tol[seg.points]
-            nxt = np.minimum(knot_idx + 1, len(tol_k) - 1)
-            ax_tol = np.where(knot, tol_k[knot_idx], np.maximum(tol_k[knot_idx], tol_k[nxt]))
-            kinds = _LETTERS[op.kinds[seg.points]]
-            kind = np.where(knot, kinds[knot_idx], INTERPOLATED_PASS)
-            point = np.where(knot, seg.points[knot_idx], -1)
-            sl = slice(1, None)
-            n = len(t) - 1
-            rows.add(
-                t=t[sl],
-                w=w[sl],
-                op=np.full(n, seg.op),
-                point=point[sl],
-                kind=kind[sl],
-                pos=pos[sl],
-                tip=pos[sl],
-                axis=axis[sl],
-                axis_tol=ax_tol[sl],
-                sr=np.full((n, 2), np.nan),
-                dev=dev[sl],
-            )
-        elif isinstance(seg, MoveSegment):
-            op = traj.operations[seg.op]
-            t = np.array([seg.t_start, seg.t_start + seg.duration])
-            letter = KIND_LETTER.get(seg.kind, "L")
-            aim = letter in AIM_KINDS
-            end_tip = _tip_axis(robot, seg.w_end)[0] if aim else op.positions[seg.point]
-
-            def sample(tm: np.ndarray, seg: MoveSegment = seg) -> tuple[np.ndarray, ...]:
-                wm = seg.evaluate(tm)[0]
-                pm, am = _tip_axis(robot, wm)
-                return wm, pm, am
-
-            t, w, pos, axis, knot, dev = _refine(
-                robot,
-                t,
-                sample,
-                np.stack([w_prev, seg.w_end]),
-                np.stack([tip_prev, end_tip]),
-                np.stack([a_prev, op.axes[seg.point]]),
-                np.ones(2, bool),
-                path_mm,
-            )
-            n = len(t) - 1
-            tip = pos[1:].copy()
-            pos = pos[1:].copy()
-            pos[-1] = op.positions[seg.point]
-            sr = np.full((n, 2), np.nan)
-            if aim:
-                sr[-1] = op.standoff_range[seg.point]
-            rows.add(
-                t=t[1:],
-                w=w[1:],
-                op=np.full(n, seg.op),
-                point=np.where(knot[1:], seg.point, -1),
-                kind=np.where(knot[1:], letter, INTERPOLATED_MOVE),
-                pos=pos,
-                tip=tip,
-                axis=axis[1:],
-                axis_tol=np.where(knot[1:], op.axis_tol[seg.point], axis_rad),
-                sr=sr,
-                dev=dev[1:],
-            )
-        elif isinstance(seg, DwellSegment):
-            point_row(seg.op, seg.point, seg.w, seg.t_start + seg.duration, DWELL)
-    return rows
+# --------------------------------------------------------------------------- the joints
 
 
 def _fold(w: np.ndarray) -> np.ndarray:
@@ -361,7 +120,7 @@ def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", str(name)) or "_"
 
 
-def format_program(traj: Trajectory, rows: _Rows, meta: dict) -> tuple[str, np.ndarray]:
+def format_program(traj: Trajectory, rows: BlockRows, meta: dict) -> tuple[str, np.ndarray]:
     """The program text for placed blocks. Returns ``(text, q_blocks)``."""
     robot = traj.robot
     t = rows.cat("t")
@@ -484,7 +243,7 @@ def export_trajectory(
     axis_rad = float(meta.get("axis_rad", np.deg2rad(0.5)))
     if progress:
         progress(0, 2, "placing blocks")
-    rows = _blocks(traj, path_mm, axis_rad)
+    rows = place_blocks(traj, path_mm, axis_rad)
     text, _ = format_program(traj, rows, meta)
     if progress:
         progress(1, 2, "checking the text")
@@ -518,23 +277,19 @@ def export_trajectory(
 
 def write_program(
     path: str | os.PathLike,
-    plan_or_trajectory: Any,
+    traj: Trajectory,
     *,
     meta: dict | None = None,
     progress: ProgressFn | None = None,
 ) -> ExportResult:
-    """Time (if given a ``Plan``), place blocks and write the program atomically.
+    """Place blocks on a timed trajectory and write the program atomically.
 
     Args:
         path: the ``.ngc`` file.
-        plan_or_trajectory: a ``planner.Plan`` or a :class:`~hrsa_cam.timing.Trajectory`.
+        traj: the timed trajectory (:func:`hrsa_cam.pipeline.trajectory_from_plan` times a
+            plan).
         meta: header values overriding the trajectory's (see :func:`export_trajectory`).
     """
-    traj = (
-        plan_or_trajectory
-        if isinstance(plan_or_trajectory, Trajectory)
-        else trajectory_from_plan(plan_or_trajectory, progress=progress)
-    )
     result = export_trajectory(traj, meta=meta, progress=progress)
     atomic_write_text(path, result.text)
     return result

@@ -1,8 +1,8 @@
 """The per-point CSV report and the summary JSON of a plan.
 
-Both are written atomically (:mod:`hrsa_cam.io`) with fixed float formats and sorted JSON keys,
-so the same plan gives byte-identical files. Degrees appear here (the edge), in columns and keys
-named ``*_deg``.
+Both are text with fixed float formats and sorted JSON keys, so the same plan gives
+byte-identical files (:func:`hrsa_cam.pipeline.write_outputs` writes them atomically). Degrees
+appear here (the edge), in columns and keys named ``*_deg``.
 
 The summary's keys are fixed (scripts and CI read them): ``job``, ``within_tolerance`` and
 ``operations: [{name, type, strategy_dof, points, max_position_error_mm, max_axis_error_deg,
@@ -22,24 +22,20 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .constants import JOINT_NAMES
-from .io import atomic_write_text
+from .kinds import PointKind
 from .planner import REASONS, OperationPlan, Plan
 from .program import ExportResult, PointTiming
-from .toolpath import PointKind
 
 __all__ = [
     "CSV_COLUMNS",
     "csv_text",
     "summary",
     "summary_json",
-    "write_report",
 ]
 
 #: Bending-vector components, whose rates the time law limits.
@@ -203,16 +199,3 @@ def summary(plan: Plan, export: ExportResult | None = None) -> dict[str, Any]:
 def summary_json(plan: Plan, export: ExportResult | None = None) -> str:
     """The summary as JSON text: sorted keys, indent 2, trailing newline."""
     return json.dumps(summary(plan, export), sort_keys=True, indent=2, allow_nan=False) + "\n"
-
-
-def write_report(plan: Plan, outdir: str | os.PathLike) -> tuple[Path, Path]:
-    """Write ``OUTDIR/<job>.report.csv`` and ``OUTDIR/<job>.summary.json`` atomically.
-
-    Returns the two paths.
-    """
-    out = Path(outdir)
-    csv_path = out / f"{plan.job.name}.report.csv"
-    json_path = out / f"{plan.job.name}.summary.json"
-    atomic_write_text(csv_path, csv_text(plan))
-    atomic_write_text(json_path, summary_json(plan))
-    return csv_path, json_path

@@ -26,16 +26,17 @@ Units: mm, rad, s. Nothing here writes files; :mod:`hrsa_cam.program` turns a
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 import ruckig
 from scipy.interpolate import CubicSpline
 
 from . import kinematics as kin
-from .exceptions import HrsaError, InputError, ShapeError
+from .exceptions import InputError, ShapeError, TimingError
+from .kinds import PointKind
+from .progress import ProgressFn
 from .robot import Robot
 
 __all__ = [
@@ -45,17 +46,12 @@ __all__ = [
     "OperationPath",
     "PassSegment",
     "Profile",
-    "TimingError",
     "Trajectory",
     "scurve_distance",
     "scurve_duration",
+    "scurve_reach",
     "time_operations",
-    "trajectory_from_plan",
 ]
-
-#: Point kinds, as in ``hrsa_cam.toolpath.PointKind`` (kept as ints so that timing does not
-#: depend on the tool-path module).
-CUT, APPROACH, RETRACT, LINK, INSPECT = 0, 1, 2, 3, 4
 
 #: Fraction of each joint limit the path speed ceiling may use; the rest absorbs the spline's
 #: variation between the grid points where the ceiling is evaluated.
@@ -78,13 +74,6 @@ MIN_SPEED_MM_S = 1e-6
 #: Consecutive targets closer than this are one point of the pass (mm).
 DUPLICATE_MM = 1e-9
 
-ProgressFn = Callable[[int, int, str], None]
-
-
-class TimingError(HrsaError):
-    """ruckig could not time a move (should not happen with valid limits)."""
-
-
 # --------------------------------------------------------------------------- inputs
 
 
@@ -96,7 +85,7 @@ class OperationPath:
         name: operation name. type: operation type (``raster``, ``contour``, ...).
         positions: ``(N, 3)`` tool-tip targets, part coordinates, mm.
         axes: ``(N, 3)`` unit tool-axis targets.
-        kinds: ``(N,)`` point kinds (``toolpath.PointKind`` values).
+        kinds: ``(N,)`` point kinds (:class:`hrsa_cam.kinds.PointKind` values).
         passes: ``(N,)`` pass index of each point.
         q: ``(N, 6)`` joint solutions, rad.
         axis_tol: ``(N,)`` allowed tool-axis error per point, rad.
@@ -146,17 +135,17 @@ class OperationPath:
                 raise InputError("must be finite", where=f"{self.name}.{name}")
             arr.setflags(write=False)
             set_(self, name, arr)
-        if np.any((self.kinds < CUT) | (self.kinds > INSPECT)):
+        if np.any((self.kinds < PointKind.CUT) | (self.kinds > PointKind.INSPECT)):
             raise InputError("point kinds must be 0..4 (PointKind)", where=f"{self.name}.kinds")
         if self.standoff_range is not None:
             sr = np.array(self.standoff_range, dtype=float)
-            if sr.shape != (n, 2) or np.any(~np.isfinite(sr[self.kinds == INSPECT])):
+            if sr.shape != (n, 2) or np.any(~np.isfinite(sr[self.kinds == PointKind.INSPECT])):
                 raise ShapeError(
                     f"expected ({n}, 2), got {sr.shape}", where=f"{self.name}.standoff"
                 )
             sr.setflags(write=False)
             set_(self, "standoff_range", sr)
-        elif np.any(self.kinds == INSPECT):
+        elif np.any(self.kinds == PointKind.INSPECT):
             raise InputError("inspect points need a standoff range", where=f"{self.name}.standoff")
         if not (np.isfinite(self.feed_mm_s) and self.feed_mm_s > 0):
             raise InputError(f"must be > 0 mm/s, got {self.feed_mm_s}", where=f"{self.name}.feed")
@@ -243,7 +232,7 @@ def _scurve_phases(v0: float, v1: float, acc: float, jerk: float) -> list[tuple[
     return out
 
 
-def _reach(v0: float, length: float, acc: float, jerk: float, vmax: float) -> float:
+def scurve_reach(v0: float, length: float, acc: float, jerk: float, vmax: float) -> float:
     """The highest speed ``<= vmax`` reachable from ``v0`` (up) within ``length``.
 
     Closed form: with the acceleration saturated (``dv >= acc^2/jerk``) the distance is a
@@ -378,10 +367,10 @@ def _pass_profile(
         if i == r - 1:
             break
         cap = min(caps[i], caps[i + 1])
-        b[i + 1] = cap if cap <= b[i] else _reach(b[i], lengths[i], acc, jerk, cap)
+        b[i + 1] = cap if cap <= b[i] else scurve_reach(b[i], lengths[i], acc, jerk, cap)
     for i in range(r - 1, -1, -1):  # backward: slow enough to stop in time
         if b[i] > b[i + 1]:
-            b[i] = _reach(b[i + 1], lengths[i], acc, jerk, b[i])
+            b[i] = scurve_reach(b[i + 1], lengths[i], acc, jerk, b[i])
     phases: list[tuple[float, float]] = []
     ba = np.array(b)
     peaks = _peaks(ba[:-1], ba[1:], np.array(lengths), np.array(caps), acc, jerk).tolist()
@@ -462,7 +451,7 @@ class MoveSegment:
     w_end: np.ndarray
     t_start: float
     duration: float
-    trajectory: Any
+    trajectory: ruckig.Trajectory
 
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         # ruckig evaluates one time per call; moves are short, so this loop is over few samples.
@@ -531,10 +520,6 @@ class Trajectory:
     meta: dict = field(default_factory=dict)
 
     @property
-    def cycle_time_s(self) -> float:
-        return self.duration
-
-    @property
     def segment_starts(self) -> np.ndarray:
         return np.array([seg.t_start for seg in self.segments])
 
@@ -549,11 +534,6 @@ class Trajectory:
             sel = idx == k
             w[sel], wd[sel], wdd[sel] = self.segments[k].evaluate(t[sel])
         return w, wd, wdd
-
-    def sample(self, step_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Times ``0, step, ...`` and the end, and ``w`` there: ``(M,)``, ``(M, 6)``."""
-        t = np.append(np.arange(0.0, self.duration, step_s), self.duration)
-        return t, self.evaluate(t)[0]
 
     def velocity_use(self) -> tuple[np.ndarray, ...]:
         """Per operation ``(N, 6)``: ``|w_dot| / vel_limit`` at each tool-path point."""
@@ -779,7 +759,7 @@ def time_operations(
         n = len(op.q)
         times = np.zeros(n)
         w_all = kin.to_bending_vector(op.q)
-        cut = op.kinds == CUT
+        cut = op.kinds == PointKind.CUT
         i = 0
         while i < n:
             j = i + 1
@@ -805,7 +785,7 @@ def time_operations(
             else:
                 times[i] = t
                 w_now = w_all[i]
-                if op.kinds[i] == INSPECT and op.dwell_s > 0:
+                if op.kinds[i] == PointKind.INSPECT and op.dwell_s > 0:
                     segments.append(DwellSegment(k, i, w_now, t, op.dwell_s))
                     feed_time += op.dwell_s
                     t += op.dwell_s
@@ -823,45 +803,3 @@ def time_operations(
         feed_limited_time_s=float(feed_time),
         meta=dict(meta or {}),
     )
-
-
-# --------------------------------------------------------------------------- plan adapter
-
-
-def trajectory_from_plan(plan: Any, *, progress: ProgressFn | None = None) -> Trajectory:
-    """Time a ``planner.Plan``: the one place that knows the planner's types.
-
-    Uses ``plan.job`` (robot, name, sha256, tolerances, feed) and, per operation,
-    ``toolpath`` (positions, axes, kinds, passes, axis_tol), ``q`` and ``strategy_dof``.
-    """
-    job = plan.job
-    ops = []
-    for spec, op in zip(job.operations, plan.operations, strict=True):
-        tol = getattr(op, "tolerances", None) or job.tolerances_for(spec)
-        tp = op.toolpath
-        ops.append(
-            OperationPath(
-                name=op.name,
-                type=op.type,
-                positions=tp.positions,
-                axes=tp.axes,
-                kinds=tp.kinds,
-                passes=tp.passes,
-                q=op.q,
-                axis_tol=tp.axis_tol,
-                position_tol_mm=tol.position_mm,
-                feed_mm_s=float(getattr(spec, "feed_mm_s", None) or job.feed_mm_s),
-                strategy=f"{op.strategy_dof}dof" if op.strategy_dof else "none",
-                dwell_s=float(getattr(spec, "dwell_s", 0.0) or 0.0),
-                standoff_range=tp.standoff_range,
-                touching=bool(np.any(tp.touching)),
-            )
-        )
-    meta = {
-        "job_name": job.name,
-        "job_sha256": job.sha256,
-        "position_mm": job.tolerances.position_mm,
-        "axis_rad": job.tolerances.axis_rad,
-        "path_mm": job.tolerances.path_mm,
-    }
-    return time_operations(job.robot, ops, meta=meta, progress=progress)

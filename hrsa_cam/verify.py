@@ -20,21 +20,24 @@ Checks (each violation names its line):
   operation's position tolerance, blocks between points within the path tolerance, the axis
   within the block's ``ta``; plus :data:`QUANT_MM` / :data:`QUANT_AXIS_RAD` for rounding.
 - ``path``: tip deviation between consecutive blocks under linear-in-``w`` interpolation,
-  at :data:`hrsa_cam.program.CHORD_FRACTIONS`, from the segment between their targets.
+  at :data:`hrsa_cam.blocks.CHORD_FRACTIONS`, from the segment between their targets.
 - ``clearance`` (with a job): the arm's body at every block and between blocks.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from . import kinematics as kin
-from .program import AIM_KINDS, CHORD_FRACTIONS, POINT_KINDS, Issue, Program, chord_deviation
+from .blocks import CHORD_FRACTIONS, chord_deviation
+from .geometry import angle_between, unit_rows
+from .kinds import AIM_LETTERS, INTERPOLATED_MOVE, ON_PASS_LETTERS, POINT_LETTERS
+from .program import Issue, Program
+from .progress import ProgressFn
 
 __all__ = ["QUANT_AXIS_RAD", "QUANT_MM", "CheckSummary", "VerifyReport", "verify_program"]
 
@@ -53,7 +56,6 @@ FEED_REL_TOL = 1e-3
 #: Relative slack on the rate limits (floating-point evaluation of the differences).
 RATE_REL_TOL = 1e-6
 
-ProgressFn = Callable[[int, int, str], None]
 CHECKS = (
     "syntax",
     "structure",
@@ -139,13 +141,6 @@ class VerifyReport:
                 {"line": v.line, "check": v.check, "message": v.message} for v in self.violations
             ],
         }
-
-
-def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Angle between row vectors, rad (atan2 form: accurate near 0)."""
-    nb = np.linalg.norm(b, axis=1, keepdims=True)
-    ub = b / np.where(nb > 0, nb, 1.0)
-    return np.arctan2(np.linalg.norm(np.cross(a, ub), axis=1), np.einsum("ij,ij->i", a, ub))
 
 
 def _fmt(x: float) -> str:
@@ -326,7 +321,7 @@ def verify_program(
     if m:
         T = robot.tool_pose(q)
         tip, ax = T[:, :3, 3], T[:, :3, 2]
-        aim = np.isin(b.kind, list(AIM_KINDS))
+        aim = np.isin(b.kind, list(AIM_LETTERS))
         # Aim blocks look at their target from a standoff along the axis: check the aim angle
         # and the standoff range; the others put the tip on the target.
         d = b.target_pos - tip
@@ -335,9 +330,9 @@ def verify_program(
         pos_err = np.where(aim, miss, np.linalg.norm(d, axis=1))
         n_ax = np.linalg.norm(b.target_axis, axis=1)
         want = np.where(aim[:, None], d, b.target_axis)
-        ax_err = _angle(ax, want)
+        ax_err = angle_between(ax, unit_rows(want))
         op_tol = np.array([o["position_mm"] for o in program.operations])
-        is_point = np.isin(b.kind, list(POINT_KINDS))
+        is_point = np.isin(b.kind, list(POINT_LETTERS))
         op_idx = np.clip(b.op, 0, len(op_tol) - 1)
         pos_lim = np.where(is_point, op_tol[op_idx], tol["path_mm"])
         bad = np.flatnonzero(~aim & (pos_err > pos_lim + QUANT_MM))
@@ -378,7 +373,7 @@ def verify_program(
         worst["axis"] = (math.degrees(ax_err[k]), math.degrees(b.axis_tol[k]), "deg")
         chord_ref = np.where(aim[:, None], tip, b.target_pos)
         # Along a pass the tip runs at the feed at most: a chord is never longer than its arc.
-        on_pass = np.isin(b.kind, ["C", "I"])
+        on_pass = np.isin(b.kind, list(ON_PASS_LETTERS))
         pair = np.flatnonzero(on_pass[1:] & on_pass[:-1] & (b.op[1:] == b.op[:-1])) + 1
         if len(pair):
             feeds = np.array([o["feed_mm_s"] for o in program.operations])
@@ -474,10 +469,10 @@ def _clearance(
     if not len(q):
         return "no blocks"
     op_touch = np.array([bool(o.get("touching", True)) for o in program.operations])
-    cut = np.isin(b.kind, ["C", "I"]) & op_touch[np.clip(b.op, 0, len(op_touch) - 1)]
+    cut = np.isin(b.kind, list(ON_PASS_LETTERS)) & op_touch[np.clip(b.op, 0, len(op_touch) - 1)]
     # A move's blocks share the tip exemption of a touching point it starts or ends at: an
     # approach ends on the surface, so its last millimetres are inside the margin by design.
-    move = b.kind == "M"
+    move = b.kind == INTERPOLATED_MOVE
     idx = np.arange(len(q))
     prev_end = np.maximum.accumulate(np.where(~move, idx, 0))
     next_end = np.minimum.accumulate(np.where(~move, idx, len(q) - 1)[::-1])[::-1]

@@ -251,6 +251,7 @@ def hrsa(*args: str):
 def bore_program(tmp_path_factory):
     """The bore inspection example planned and exported once."""
     from hrsa_cam.job import load_job
+    from hrsa_cam.pipeline import trajectory_from_plan
     from hrsa_cam.planner import plan_job
     from hrsa_cam.program import write_program
 
@@ -259,7 +260,7 @@ def bore_program(tmp_path_factory):
     job = load_job(JOBS / "bore_inspect.yaml")
     plan = plan_job(job)
     path = tmp_path_factory.mktemp("prog") / "bore.ngc"
-    write_program(path, plan)
+    write_program(path, trajectory_from_plan(plan))
     return plan, path
 
 

@@ -17,9 +17,11 @@ from hypothesis import strategies as st
 
 from hrsa_cam import kinematics as kin
 from hrsa_cam.exceptions import InputError, ProgramError
+from hrsa_cam.kinds import PointKind
+from hrsa_cam.pipeline import trajectory_from_plan
 from hrsa_cam.program import parse_program, read_program, write_program, write_tendons
 from hrsa_cam.robot import Robot, tool_frame
-from hrsa_cam.timing import APPROACH, CUT, RETRACT, OperationPath, PassSegment, time_operations
+from hrsa_cam.timing import OperationPath, PassSegment, time_operations
 
 META = {"job_name": "synthetic", "job_sha256": "ab" * 32, "path_mm": 0.05, "axis_rad": 0.01}
 
@@ -28,8 +30,8 @@ def synthetic_op(robot, n=300, q0=(0.2, 0.4, -0.5, 0.3, 0.1, 0.2), name="op", fe
     u = np.linspace(0.0, 1.0, n)[:, None]
     q = np.asarray(q0) + np.array([0.3, 0.2, 0.4, 0.1, 0.1, 0.05]) * u
     q = q + 0.1 * np.sin(2 * u) * np.array([0, 1, 0, 1, 0, 1])
-    kinds = np.full(n, CUT, np.int8)
-    kinds[0], kinds[-1] = APPROACH, RETRACT
+    kinds = np.full(n, PointKind.CUT, np.int8)
+    kinds[0], kinds[-1] = PointKind.APPROACH, PointKind.RETRACT
     return OperationPath.from_joint_path(robot, q, name=name, kinds=kinds, feed_mm_s=feed)
 
 
@@ -221,7 +223,7 @@ def example(request, tmp_path_factory):
     job = load_job(JOBS[[p.stem for p in JOBS].index(request.param)])
     plan = planner.plan_job(job)
     path = tmp_path_factory.mktemp("ex") / f"{job.name}.ngc"
-    return job, plan, path, write_program(path, plan)
+    return job, plan, path, write_program(path, trajectory_from_plan(plan))
 
 
 def test_example_limits_at_1ms_and_path(example):

@@ -11,16 +11,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hrsa_cam import kinematics as kin
+from hrsa_cam.kinds import PointKind
 from hrsa_cam.robot import Robot
 from hrsa_cam.timing import (
-    APPROACH,
-    CUT,
-    RETRACT,
     MoveSegment,
     OperationPath,
     PassSegment,
     scurve_distance,
     scurve_duration,
+    scurve_reach,
     time_operations,
 )
 
@@ -33,8 +32,8 @@ def synthetic_op(robot, n=400, q0=None, dq=None, feed=10.0, name="op", curve=0.1
     q0 = np.array([0.2, 0.4, -0.5, 0.3, 0.1, 0.2]) if q0 is None else np.asarray(q0)
     dq = np.array([0.3, 0.2, 0.4, 0.1, 0.1, 0.05]) if dq is None else np.asarray(dq)
     q = q0 + dq * u + curve * np.sin(2.0 * u) * np.array([0, 1, 0, 1, 0, 1])
-    kinds = np.full(n, CUT, np.int8)
-    kinds[0], kinds[-1] = APPROACH, RETRACT
+    kinds = np.full(n, PointKind.CUT, np.int8)
+    kinds[0], kinds[-1] = PointKind.APPROACH, PointKind.RETRACT
     return OperationPath.from_joint_path(robot, q, name=name, kinds=kinds, feed_mm_s=feed)
 
 
@@ -209,10 +208,8 @@ def test_bad_input_is_input_error():
 )
 def test_reach_is_feasible_and_nearly_maximal(v0, length, acc, jerk, vmax):
     """The fastest speed reachable within a length: checked against the distance formula."""
-    from hrsa_cam.timing import _reach
-
     vmax = max(vmax, v0)
-    v = _reach(v0, length, acc, jerk, vmax)
+    v = scurve_reach(v0, length, acc, jerk, vmax)
     assert v0 <= v <= vmax
     assert scurve_distance(v0, v, acc, jerk) <= length
     if v < vmax:

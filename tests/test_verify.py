@@ -19,9 +19,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hrsa_cam.exceptions import ProgramError
+from hrsa_cam.kinds import PointKind
 from hrsa_cam.program import parse_program, write_program
 from hrsa_cam.robot import Robot
-from hrsa_cam.timing import APPROACH, CUT, RETRACT, OperationPath, time_operations
+from hrsa_cam.timing import OperationPath, time_operations
 from hrsa_cam.verify import verify_program
 
 META = {"job_name": "synthetic", "job_sha256": "cd" * 32, "path_mm": 0.05, "axis_rad": 0.01}
@@ -31,8 +32,8 @@ RATES = {"velocity", "acceleration", "jerk"}
 def synthetic_op(robot, n, q0, name):
     u = np.linspace(0.0, 1.0, n)[:, None]
     q = np.asarray(q0) + np.array([0.3, 0.2, 0.4, 0.1, 0.1, 0.05]) * u
-    kinds = np.full(n, CUT, np.int8)
-    kinds[0], kinds[-1] = APPROACH, RETRACT
+    kinds = np.full(n, PointKind.CUT, np.int8)
+    kinds[0], kinds[-1] = PointKind.APPROACH, PointKind.RETRACT
     return OperationPath.from_joint_path(robot, q, name=name, kinds=kinds, feed_mm_s=10.0)
 
 

@@ -1,0 +1,309 @@
+"""Block placement: where the program's blocks go on a timed trajectory.
+
+The controller interpolates linearly in the bending vector ``w`` between blocks. Blocks are
+placed so that under that model the tool tip stays within the path tolerance of the straight
+segment between consecutive block targets: every tool-path point is a block, and intervals are
+split at their midpoints until each chord is within ``CHORD_SAFETY`` of the tolerance and no
+block lasts longer than ``MAX_BLOCK_S``.
+
+Units: mm, rad, s. :mod:`hrsa_cam.program` formats the placed blocks as text.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import kinematics as kin
+from .kinds import (
+    AIM_LETTERS,
+    DWELL,
+    INTERPOLATED_MOVE,
+    INTERPOLATED_PASS,
+    KIND_LETTER,
+    KIND_LETTERS,
+)
+from .robot import Robot
+from .timing import DwellSegment, MoveSegment, PassSegment, Trajectory
+
+__all__ = [
+    "CHORD_FRACTIONS",
+    "CHORD_SAFETY",
+    "MAX_BLOCK_S",
+    "MIN_BLOCK_S",
+    "WRITE_FRACTIONS",
+    "BlockRows",
+    "chord_deviation",
+    "place_blocks",
+    "tip_axis",
+]
+
+#: Longest time between blocks, s: keeps the timing law visible to the controller and to verify.
+MAX_BLOCK_S = 0.25
+#: Blocks closer in time than this are not split further, s (a path the spline cannot follow
+#: within tolerance is reported, not refined forever).
+MIN_BLOCK_S = 2e-3
+#: The writer splits a block until its chord deviation is under this fraction of the path
+#: tolerance, checked at ``WRITE_FRACTIONS``; verify checks at ``CHORD_FRACTIONS``.
+CHORD_SAFETY = 0.5
+WRITE_FRACTIONS = np.arange(1, 8) / 8.0
+CHORD_FRACTIONS = np.array([0.25, 0.5, 0.75])
+
+#: ``sample(t) -> (w, tip, axis)``: the trajectory at times ``t (K,)`` and the intended path.
+Sampler = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def tip_axis(robot: Robot, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tool tip ``(..., 3)`` mm and tool axis ``(..., 3)`` of bending vectors ``w (..., 6)``."""
+    T = robot.base @ kin.forward_bending(w, robot.lengths) @ robot.tool
+    return T[..., :3, 3], T[..., :3, 2]
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance of points ``p (..., 3)`` from segments ``[a, b]``."""
+    ab = b - a
+    den = np.einsum("...i,...i->...", ab, ab)
+    f = np.where(den > 0, np.einsum("...i,...i->...", p - a, ab) / np.where(den > 0, den, 1), 0)
+    return np.linalg.norm(p - (a + np.clip(f, 0, 1)[..., None] * ab), axis=-1)
+
+
+def chord_deviation(
+    robot: Robot,
+    w0: np.ndarray,
+    w1: np.ndarray,
+    p0: np.ndarray,
+    p1: np.ndarray,
+    fractions: np.ndarray = CHORD_FRACTIONS,
+) -> np.ndarray:
+    """Tip deviation between blocks under linear-in-``w`` interpolation, mm.
+
+    Args:
+        w0, w1: ``(M, 6)`` bending vectors of consecutive blocks. p0, p1: ``(M, 3)`` their
+            target tip positions. fractions: interior fractions where the chord is evaluated.
+
+    Returns:
+        ``(M,)`` the largest distance of ``FK((1-f) w0 + f w1)`` from the segment ``[p0, p1]``.
+    """
+    f = np.asarray(fractions)[None, :, None]
+    w = (1.0 - f) * w0[:, None, :] + f * w1[:, None, :]
+    tip, _ = tip_axis(robot, w)
+    d = _segment_distance(tip, p0[:, None, :], p1[:, None, :])
+    return d.max(axis=1) if d.shape[1] else np.zeros(len(w0))
+
+
+@dataclass
+class BlockRows:
+    """Blocks under construction: per field a list of arrays, concatenated by :meth:`cat`.
+
+    Fields (each list entry has a leading block axis ``K``): ``t`` s, ``w`` ``(K, 6)`` rad,
+    ``op``, ``point`` (-1: interpolated), ``kind`` letters, ``pos`` ``(K, 3)`` mm (the recorded
+    target), ``axis`` ``(K, 3)``, ``axis_tol`` rad, ``tip`` ``(K, 3)`` mm (what the chord of the
+    block is measured against: the target, or for an aim block its FK tip), ``sr`` ``(K, 2)`` mm
+    (NaN off aim blocks), ``dev`` mm (chord deviation of the interval ending at the block).
+    """
+
+    t: list = field(default_factory=list)
+    w: list = field(default_factory=list)
+    op: list = field(default_factory=list)
+    point: list = field(default_factory=list)
+    kind: list = field(default_factory=list)
+    pos: list = field(default_factory=list)
+    axis: list = field(default_factory=list)
+    axis_tol: list = field(default_factory=list)
+    tip: list = field(default_factory=list)
+    sr: list = field(default_factory=list)
+    dev: list = field(default_factory=list)
+
+    def add(self, **kw: Any) -> None:
+        for k, v in kw.items():
+            getattr(self, k).append(v)
+
+    def cat(self, name: str) -> np.ndarray:
+        return np.concatenate(getattr(self, name))
+
+
+def _refine(
+    robot: Robot,
+    t: np.ndarray,
+    sample: Sampler,
+    w: np.ndarray,
+    pos: np.ndarray,
+    axis: np.ndarray,
+    is_knot: np.ndarray,
+    tol: float,
+) -> tuple[np.ndarray, ...]:
+    """Insert blocks at interval midpoints until every chord is within ``CHORD_SAFETY * tol``
+    and no block is longer than ``MAX_BLOCK_S``. ``sample(t) -> (w, pos, axis)`` gives the
+    trajectory and the intended path. Returns the refined arrays and each block's chord
+    deviation (of the interval ending at it; 0 for the first)."""
+    while True:
+        dev = chord_deviation(robot, w[:-1], w[1:], pos[:-1], pos[1:], WRITE_FRACTIONS)
+        dt = np.diff(t)
+        bad = ((dev > CHORD_SAFETY * tol) & (dt > 2 * MIN_BLOCK_S)) | (dt > MAX_BLOCK_S)
+        if not bad.any():
+            return t, w, pos, axis, is_knot, np.concatenate([[0.0], dev])
+        at = np.flatnonzero(bad)
+        tm = 0.5 * (t[at] + t[at + 1])
+        wm, pm, am = sample(tm)
+        t = np.insert(t, at + 1, tm)
+        w = np.insert(w, at + 1, wm, axis=0)
+        pos = np.insert(pos, at + 1, pm, axis=0)
+        axis = np.insert(axis, at + 1, am, axis=0)
+        is_knot = np.insert(is_knot, at + 1, False)
+
+
+def _point_row(
+    rows: BlockRows,
+    traj: Trajectory,
+    op_k: int,
+    i: int,
+    w: np.ndarray,
+    t: float,
+    kind: str | None = None,
+) -> None:
+    """One block at tool-path point ``i`` of operation ``op_k``, at bending vector ``w (6,)``."""
+    op = traj.operations[op_k]
+    letter = kind or KIND_LETTER.get(int(op.kinds[i]), "C")
+    aim = letter in AIM_LETTERS
+    rows.add(
+        t=np.array([t]),
+        w=w[None],
+        op=np.array([op_k]),
+        point=np.array([i]),
+        kind=np.array([letter]),
+        pos=op.positions[i][None],
+        tip=tip_axis(traj.robot, w)[0][None] if aim else op.positions[i][None],
+        axis=op.axes[i][None],
+        axis_tol=op.axis_tol[i : i + 1],
+        sr=op.standoff_range[i][None] if aim and op.standoff_range is not None else _NAN2,
+        dev=np.zeros(1),
+    )
+
+
+_NAN2 = np.full((1, 2), np.nan)
+
+
+def _pass_rows(
+    rows: BlockRows, traj: Trajectory, seg: PassSegment, w_prev: np.ndarray, path_mm: float
+) -> None:
+    """The blocks of a cutting pass after its first point (the block before is its start)."""
+    robot = traj.robot
+    op = traj.operations[seg.op]
+    w = seg.spline(seg.s)
+    w[0] = w_prev
+
+    def sample(tm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # Between tool-path points the intended path is the smooth curve the pass follows at
+        # the feed (a polyline's corners cannot be taken without stopping).
+        wm = seg.spline(seg.s_at(tm))
+        pm, am = tip_axis(robot, wm)
+        return wm, pm, am
+
+    t, w, pos, axis, knot, dev = _refine(
+        robot,
+        seg.knot_times.copy(),
+        sample,
+        w,
+        seg.positions,
+        seg.axes,
+        np.ones(len(seg.knot_times), bool),
+        path_mm,
+    )
+    # Interpolated blocks get the looser of the two neighbouring knots' axis tolerances.
+    knot_idx = np.cumsum(knot) - 1
+    tol_k = op.axis_tol[seg.points]
+    nxt = np.minimum(knot_idx + 1, len(tol_k) - 1)
+    ax_tol = np.where(knot, tol_k[knot_idx], np.maximum(tol_k[knot_idx], tol_k[nxt]))
+    kinds = KIND_LETTERS[op.kinds[seg.points]]
+    kind = np.where(knot, kinds[knot_idx], INTERPOLATED_PASS)
+    point = np.where(knot, seg.points[knot_idx], -1)
+    sl = slice(1, None)
+    n = len(t) - 1
+    rows.add(
+        t=t[sl],
+        w=w[sl],
+        op=np.full(n, seg.op),
+        point=point[sl],
+        kind=kind[sl],
+        pos=pos[sl],
+        tip=pos[sl],
+        axis=axis[sl],
+        axis_tol=ax_tol[sl],
+        sr=np.full((n, 2), np.nan),
+        dev=dev[sl],
+    )
+
+
+def _move_rows(
+    rows: BlockRows,
+    traj: Trajectory,
+    seg: MoveSegment,
+    path_mm: float,
+    axis_rad: float,
+) -> None:
+    """The blocks of a rest-to-rest move from the last block placed to ``seg``'s point."""
+    robot = traj.robot
+    op = traj.operations[seg.op]
+    w_prev, tip_prev, a_prev = rows.w[-1][-1], rows.tip[-1][-1], rows.axis[-1][-1]
+    letter = KIND_LETTER.get(seg.kind, "L")
+    aim = letter in AIM_LETTERS
+    end_tip = tip_axis(robot, seg.w_end)[0] if aim else op.positions[seg.point]
+
+    def sample(tm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        wm = seg.evaluate(tm)[0]
+        pm, am = tip_axis(robot, wm)
+        return wm, pm, am
+
+    t, w, pos, axis, knot, dev = _refine(
+        robot,
+        np.array([seg.t_start, seg.t_start + seg.duration]),
+        sample,
+        np.stack([w_prev, seg.w_end]),
+        np.stack([tip_prev, end_tip]),
+        np.stack([a_prev, op.axes[seg.point]]),
+        np.ones(2, bool),
+        path_mm,
+    )
+    n = len(t) - 1
+    tip = pos[1:].copy()
+    pos = pos[1:].copy()
+    pos[-1] = op.positions[seg.point]
+    sr = np.full((n, 2), np.nan)
+    if aim and op.standoff_range is not None:
+        sr[-1] = op.standoff_range[seg.point]
+    rows.add(
+        t=t[1:],
+        w=w[1:],
+        op=np.full(n, seg.op),
+        point=np.where(knot[1:], seg.point, -1),
+        kind=np.where(knot[1:], letter, INTERPOLATED_MOVE),
+        pos=pos,
+        tip=tip,
+        axis=axis[1:],
+        axis_tol=np.where(knot[1:], op.axis_tol[seg.point], axis_rad),
+        sr=sr,
+        dev=dev[1:],
+    )
+
+
+def place_blocks(traj: Trajectory, path_mm: float, axis_rad: float) -> BlockRows:
+    """The blocks of every segment of ``traj``, in time order, from its first point.
+
+    Args:
+        path_mm: path tolerance, mm (chords are split to half of it). axis_rad: the axis
+            tolerance of interpolated move blocks, rad.
+    """
+    rows = BlockRows()
+    op0 = traj.operations[0]
+    _point_row(rows, traj, 0, 0, kin.to_bending_vector(op0.q[0]), 0.0)
+    for seg in traj.segments:
+        if isinstance(seg, PassSegment):
+            _pass_rows(rows, traj, seg, rows.w[-1][-1], path_mm)
+        elif isinstance(seg, MoveSegment):
+            _move_rows(rows, traj, seg, path_mm, axis_rad)
+        elif isinstance(seg, DwellSegment):
+            _point_row(rows, traj, seg.op, seg.point, seg.w, seg.t_start + seg.duration, DWELL)
+    return rows
