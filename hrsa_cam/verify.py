@@ -27,17 +27,22 @@ Checks (each violation names its line):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import kinematics as kin
 from .blocks import CHORD_FRACTIONS, chord_deviation
+from .constants import JOINT_NAMES
 from .geometry import angle_between, unit_rows
 from .kinds import AIM_LETTERS, INTERPOLATED_MOVE, ON_PASS_LETTERS, POINT_LETTERS
-from .program import Issue, Program
+from .program import Blocks, Issue, Program
 from .progress import ProgressFn
+
+if TYPE_CHECKING:
+    from .job import Job
 
 __all__ = ["QUANT_AXIS_RAD", "QUANT_MM", "CheckSummary", "VerifyReport", "verify_program"]
 
@@ -165,47 +170,82 @@ def _rates(
     return out
 
 
-def verify_program(
-    program: Program, job: Any | None = None, *, progress: ProgressFn | None = None
-) -> VerifyReport:
-    """Check a parsed program; see the module docstring for what is checked.
+#: ``worst[check] = (worst value, its limit, unit)`` of the summary rows.
+Worst = dict[str, tuple[float | None, float | None, str]]
 
-    Args:
-        program: from :func:`hrsa_cam.program.read_program`.
-        job: optional ``hrsa_cam.job.Job``: adds the clearance check against its keep-outs.
-        progress: optional ``progress(done, total, label)``.
+
+@dataclass(eq=False)
+class _Run:
+    """What the checks share: the program, its blocks' joints, and what earlier checks derived.
+
+    ``found`` collects the violations in the order the checks run; ``worst`` the summary values.
+    ``w`` ``(M, 6)`` rad; ``tip`` ``(M, 3)`` mm and ``chord_ref`` ``(M, 3)`` mm (the tip
+    positions the path check measures chords against) come from the target check.
     """
-    robot = program.robot
-    b = program.blocks
-    m = len(b)
-    tol = program.tolerances
-    found: list[Issue] = [i for i in program.issues]
-    worst: dict[str, tuple[float | None, float | None, str]] = {}
 
-    def flag(check: str, idx: np.ndarray, msgs: list[str]) -> None:
+    program: Program
+    job: Job | None
+    q: np.ndarray
+    w: np.ndarray
+    found: list[Issue]
+    worst: Worst = field(default_factory=dict)
+    velocity_use: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    position_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    axis_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    deviation: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    tip: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    chord_ref: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    clearance_note: str = "no job given"
+
+    @classmethod
+    def from_program(cls, program: Program, job: Job | None) -> _Run:
+        m = len(program.blocks)
+        q = program.blocks.q
+        w = kin.to_bending_vector(q) if m else np.zeros((0, 6))
+        run = cls(program, job, q, w, list(program.issues))
+        run.velocity_use, run.deviation = np.zeros(m), np.zeros(m)
+        return run
+
+    @property
+    def blocks(self) -> Blocks:
+        return self.program.blocks
+
+    @property
+    def m(self) -> int:
+        return len(self.program.blocks)
+
+    @property
+    def total_s(self) -> float:
+        """Sum of the block durations, s."""
+        return float(self.blocks.times[-1]) if self.m else 0.0
+
+    @property
+    def last_line(self) -> int:
+        """The line a whole-program issue is reported at: the last block's, or the file's end."""
+        return int(self.blocks.line[-1]) if self.m else self.program.n_lines
+
+    def flag(self, check: str, idx: np.ndarray, msgs: list[str]) -> None:
+        """One issue per block index in ``idx``, at the block's line."""
         for k, msg in zip(idx, msgs, strict=True):
-            found.append(Issue(int(b.line[k]), check, msg))
+            self.found.append(Issue(int(self.blocks.line[k]), check, msg))
 
-    def step(done: int, label: str) -> None:
-        if progress:
-            progress(done, 6, label)
 
-    # ------------------------------------------------------------------ checksum
-    last = program.n_lines
-    if program.checksum_recorded is not None and (
-        program.checksum_recorded != program.checksum_computed
-    ):
-        found.append(
-            Issue(last - 1, "checksum", "body SHA-256 differs from the footer: the file was edited")
-        )
-    step(1, "order")
+def _check_checksum(run: _Run) -> None:
+    """The body's SHA-256 against the footer's."""
+    p = run.program
+    if p.checksum_recorded is not None and p.checksum_recorded != p.checksum_computed:
+        msg = "body SHA-256 differs from the footer: the file was edited"
+        run.found.append(Issue(p.n_lines - 1, "checksum", msg))
 
-    # ------------------------------------------------------------------ order
+
+def _check_numbers(run: _Run) -> None:
+    """N words 1..M, the G0 first and only there."""
+    b, m = run.blocks, run.m
     # Each N against the one before it, so that one deleted block is one violation, not one
     # per block after it.
     expect = np.concatenate([[1], b.number[:-1] + 1]) if m else np.zeros(0, int)
     bad = np.flatnonzero(b.number != expect)
-    flag(
+    run.flag(
         "order",
         bad,
         [
@@ -214,250 +254,318 @@ def verify_program(
         ],
     )
     if m and b.code[0] != 0:
-        flag("order", np.array([0]), ["the first block must be the G0 to the start pose"])
+        run.flag("order", np.array([0]), ["the first block must be the G0 to the start pose"])
     late_g0 = np.flatnonzero(b.code[1:] == 0) + 1
-    flag("order", late_g0, ["G0 after the first block"] * len(late_g0))
-    if m:
-        start = np.concatenate([[0.0], b.recorded_t[:-1]])
-        gap = b.recorded_t - (start + b.duration)
-        bad = np.flatnonzero(np.abs(gap) > TIME_TOL_S)
-        flag(
-            "order",
-            bad,
-            [
-                f"t={b.recorded_t[k]:.6f} s but the block before ends at {start[k]:.6f} s and "
-                f"this one lasts {b.duration[k]:.6f} s"
-                for k in bad
-            ],
-        )
-        back = np.flatnonzero(np.diff(b.op) < 0) + 1
-        flag("order", back, [f"operation {b.op[k]} after operation {b.op[k - 1]}" for k in back])
-        pts = np.flatnonzero(b.point >= 0)
-        same = b.op[pts][1:] == b.op[pts][:-1]
-        back = pts[1:][same & (b.point[pts][1:] < b.point[pts][:-1])]
-        flag("order", back, [f"tool-path point {b.point[k]} after a later one" for k in back])
-        n_ops = len(program.operations)
-        off = np.flatnonzero((b.op < 0) | (b.op >= n_ops))
-        flag("order", off, [f"operation {b.op[k]} is not in the header" for k in off])
-    if m != program.declared_blocks:
-        found.append(
-            Issue(
-                int(b.line[-1]) if m else last,
-                "order",
-                f"{m} blocks, the header declares {program.declared_blocks}",
-            )
-        )
-    total = float(b.times[-1]) if m else 0.0
-    if abs(total - program.cycle_time_s) > TIME_TOL_S + 1e-9 * m:
-        found.append(
-            Issue(
-                int(b.line[-1]) if m else last,
-                "order",
-                f"the blocks last {total:.6f} s, the header says {program.cycle_time_s:.6f} s",
-            )
-        )
-    step(2, "limits")
+    run.flag("order", late_g0, ["G0 after the first block"] * len(late_g0))
 
-    # ------------------------------------------------------------------ joint limits
-    q = b.q
+
+def _check_sequence(run: _Run) -> None:
+    """Each ``t=`` against the durations; operations and tool-path points in order."""
+    b = run.blocks
+    start = np.concatenate([[0.0], b.recorded_t[:-1]])
+    gap = b.recorded_t - (start + b.duration)
+    bad = np.flatnonzero(np.abs(gap) > TIME_TOL_S)
+    run.flag(
+        "order",
+        bad,
+        [
+            f"t={b.recorded_t[k]:.6f} s but the block before ends at {start[k]:.6f} s and "
+            f"this one lasts {b.duration[k]:.6f} s"
+            for k in bad
+        ],
+    )
+    back = np.flatnonzero(np.diff(b.op) < 0) + 1
+    run.flag("order", back, [f"operation {b.op[k]} after operation {b.op[k - 1]}" for k in back])
+    pts = np.flatnonzero(b.point >= 0)
+    same = b.op[pts][1:] == b.op[pts][:-1]
+    back = pts[1:][same & (b.point[pts][1:] < b.point[pts][:-1])]
+    run.flag("order", back, [f"tool-path point {b.point[k]} after a later one" for k in back])
+    n_ops = len(run.program.operations)
+    off = np.flatnonzero((b.op < 0) | (b.op >= n_ops))
+    run.flag("order", off, [f"operation {b.op[k]} is not in the header" for k in off])
+
+
+def _check_order(run: _Run) -> None:
+    """Numbers, times and order of the blocks; the block count and cycle time of the header."""
+    p, m = run.program, run.m
+    _check_numbers(run)
+    if m:
+        _check_sequence(run)
+    if m != p.declared_blocks:
+        msg = f"{m} blocks, the header declares {p.declared_blocks}"
+        run.found.append(Issue(run.last_line, "order", msg))
+    total = run.total_s
+    if abs(total - p.cycle_time_s) > TIME_TOL_S + 1e-9 * m:
+        msg = f"the blocks last {total:.6f} s, the header says {p.cycle_time_s:.6f} s"
+        run.found.append(Issue(run.last_line, "order", msg))
+
+
+def _check_limits(run: _Run) -> None:
+    """Folded joints within ``[-90, 90]`` deg and the recorded joint limits."""
+    q, robot = run.q, run.program.robot
     lo, hi = robot.joint_limits[:, 0], robot.joint_limits[:, 1]
     qt = QUANT_Q_RAD * 1.01
     over = (q < lo - qt) | (q > hi + qt) | (np.abs(q) > np.pi / 2 + qt)
     rows = np.flatnonzero(over.any(axis=1))
-    names = ("qd1", "qb1", "qd2", "qb2", "qd3", "qb3")
     msgs = []
     for k in rows:
         j = int(np.flatnonzero(over[k])[0])
         msgs.append(
-            f"{names[j]} = {math.degrees(q[k, j]):.6f} deg outside "
+            f"{JOINT_NAMES[j]} = {math.degrees(q[k, j]):.6f} deg outside "
             f"[{math.degrees(lo[j]):.6f}, {math.degrees(hi[j]):.6f}] deg"
         )
-    flag("limits", rows, msgs)
-    excess = np.maximum(lo - q, q - hi).max() if m else -np.inf
-    worst["limits"] = (math.degrees(excess) if m else None, 0.0, "deg past (<0: margin)")
-    step(3, "rates")
-
-    # ------------------------------------------------------------------ rates
-    w = kin.to_bending_vector(q) if m else np.zeros((0, 6))
-    velocity_use = np.zeros(m)
-    if m >= 2:
-        eps = QUANT_Q_RAD * (1.0 + np.max(np.abs(q[:, 1::2]), axis=1)) * 1.01
-        limits = (robot.vel_limit, robot.acc_limit, robot.jerk_limit)
-        units = ("rad/s", "rad/s^2", "rad/s^3")
-        for (est, err, at), lim, name, unit in zip(
-            _rates(b.times, w, eps),
-            limits,
-            ("velocity", "acceleration", "jerk"),
-            units,
-            strict=True,
-        ):
-            if not len(at):
-                worst[name] = (None, None, unit)
-                continue
-            ok_dt = np.all(np.isfinite(est), axis=1)
-            ratio = np.where(ok_dt[:, None], np.abs(est) / lim, 0.0)
-            bad = ok_dt[:, None] & (np.abs(est) > lim * (1 + RATE_REL_TOL) + err)
-            rows = np.flatnonzero(bad.any(axis=1))
-            msgs = []
-            for r in rows:
-                j = int(np.argmax(np.where(bad[r], ratio[r], -1)))
-                msgs.append(
-                    f"{name} of w{j + 1} ({'uv'[j % 2]}{j // 2 + 1}) is {_fmt(abs(est[r, j]))} "
-                    f"{unit}, limit {_fmt(lim[j])}"
-                )
-            flag(name, at[rows], msgs)
-            zero = np.flatnonzero(~ok_dt)
-            if name == "velocity":
-                flag("order", at[zero], ["zero duration"] * len(zero))
-                velocity_use[at] = ratio.max(axis=1)
-            # The true maximum is at least |estimate| - rounding bound: report that.
-            with np.errstate(invalid="ignore"):
-                floor = np.where(ok_dt[:, None], np.maximum(np.abs(est) - err, 0.0), 0.0)
-            k = np.unravel_index(np.argmax(floor / lim), floor.shape)
-            worst[name] = (float(floor[k]), float(lim[k[1]]), unit)
-    step(4, "fk")
-
-    # ------------------------------------------------------------------ FK against the targets
-    if m:
-        T = robot.tool_pose(q)
-        tip, ax = T[:, :3, 3], T[:, :3, 2]
-        aim = np.isin(b.kind, list(AIM_LETTERS))
-        # Aim blocks look at their target from a standoff along the axis: check the aim angle
-        # and the standoff range; the others put the tip on the target.
-        d = b.target_pos - tip
-        standoff = np.einsum("ij,ij->i", d, ax)
-        miss = np.linalg.norm(d - standoff[:, None] * ax, axis=1)
-        pos_err = np.where(aim, miss, np.linalg.norm(d, axis=1))
-        n_ax = np.linalg.norm(b.target_axis, axis=1)
-        want = np.where(aim[:, None], d, b.target_axis)
-        ax_err = angle_between(ax, unit_rows(want))
-        op_tol = np.array([o["position_mm"] for o in program.operations])
-        is_point = np.isin(b.kind, list(POINT_LETTERS))
-        op_idx = np.clip(b.op, 0, len(op_tol) - 1)
-        pos_lim = np.where(is_point, op_tol[op_idx], tol["path_mm"])
-        bad = np.flatnonzero(~aim & (pos_err > pos_lim + QUANT_MM))
-        flag(
-            "position",
-            bad,
-            [
-                f"tip {_fmt(pos_err[k])} mm from its target "
-                f"({'point' if is_point[k] else 'path'} tolerance {_fmt(pos_lim[k])} mm)"
-                for k in bad
-            ],
-        )
-        lo, hi = b.standoff_range[:, 0], b.standoff_range[:, 1]
-        bad = np.flatnonzero(aim & ~((standoff >= lo - QUANT_MM) & (standoff <= hi + QUANT_MM)))
-        flag(
-            "position",
-            bad,
-            [
-                f"standoff {_fmt(standoff[k])} mm outside [{_fmt(lo[k])}, {_fmt(hi[k])}] mm"
-                for k in bad
-            ],
-        )
-        bad = np.flatnonzero((ax_err > b.axis_tol + QUANT_AXIS_RAD) | (n_ax < 0.5))
-        flag(
-            "axis",
-            bad,
-            [
-                f"tool axis {math.degrees(ax_err[k]):.6g} deg from its "
-                f"{'line of sight' if aim[k] else 'target'} "
-                f"(tolerance {math.degrees(b.axis_tol[k]):.6g} deg)"
-                for k in bad
-            ],
-        )
-        ratio = np.where(aim, 0.0, pos_err / pos_lim)
-        k = int(np.argmax(ratio))
-        worst["position"] = (float(pos_err[k]), float(pos_lim[k]), "mm")
-        k = int(np.argmax(ax_err / np.maximum(b.axis_tol, 1e-300)))
-        worst["axis"] = (math.degrees(ax_err[k]), math.degrees(b.axis_tol[k]), "deg")
-        chord_ref = np.where(aim[:, None], tip, b.target_pos)
-        # Along a pass the tip runs at the feed at most: a chord is never longer than its arc.
-        on_pass = np.isin(b.kind, list(ON_PASS_LETTERS))
-        pair = np.flatnonzero(on_pass[1:] & on_pass[:-1] & (b.op[1:] == b.op[:-1])) + 1
-        if len(pair):
-            feeds = np.array([o["feed_mm_s"] for o in program.operations])
-            with np.errstate(divide="ignore", invalid="ignore"):
-                speed = np.linalg.norm(tip[pair] - tip[pair - 1], axis=1) / b.duration[pair]
-            lim = feeds[op_idx[pair]] * (1 + FEED_REL_TOL) + 2 * QUANT_MM / b.duration[pair]
-            over = np.flatnonzero(~(speed <= lim))
-            flag(
-                "feed",
-                pair[over],
-                [
-                    f"tip at {_fmt(speed[k])} mm/s on a pass, feed {_fmt(feeds[op_idx[pair[k]]])}"
-                    f" mm/s"
-                    for k in over
-                ],
-            )
-            k = int(np.argmax(speed / feeds[op_idx[pair]]))
-            worst["feed"] = (float(speed[k]), float(feeds[op_idx[pair[k]]]), "mm/s")
+    run.flag("limits", rows, msgs)
+    if run.m:
+        excess = float(np.maximum(lo - q, q - hi).max())
+        run.worst["limits"] = (math.degrees(excess), 0.0, "deg past (<0: margin)")
     else:
-        pos_err = ax_err = np.zeros(0)
-        chord_ref = np.zeros((0, 3))
-    step(5, "path")
+        run.worst["limits"] = (None, 0.0, "deg past (<0: margin)")
 
-    # ------------------------------------------------------------------ path between blocks
-    deviation = np.zeros(m)
-    if m >= 2:
-        deviation[1:] = chord_deviation(
-            robot, w[:-1], w[1:], chord_ref[:-1], chord_ref[1:], CHORD_FRACTIONS
+
+def _check_rate(
+    run: _Run,
+    name: str,
+    unit: str,
+    lim: np.ndarray,
+    rate: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    """One rate (``name``: velocity, acceleration or jerk) against its limit ``lim (6,)``.
+
+    ``rate`` is ``(estimate, rounding bound, block index)`` from :func:`_rates`.
+    """
+    est, err, at = rate
+    if not len(at):
+        run.worst[name] = (None, None, unit)
+        return
+    ok_dt = np.all(np.isfinite(est), axis=1)
+    ratio = np.where(ok_dt[:, None], np.abs(est) / lim, 0.0)
+    bad = ok_dt[:, None] & (np.abs(est) > lim * (1 + RATE_REL_TOL) + err)
+    rows = np.flatnonzero(bad.any(axis=1))
+    msgs = []
+    for r in rows:
+        j = int(np.argmax(np.where(bad[r], ratio[r], -1)))
+        msgs.append(
+            f"{name} of w{j + 1} ({'uv'[j % 2]}{j // 2 + 1}) is {_fmt(abs(est[r, j]))} "
+            f"{unit}, limit {_fmt(lim[j])}"
         )
-        lim = tol["path_mm"] + QUANT_MM
-        bad = np.flatnonzero(deviation > lim)
-        flag(
-            "path",
-            bad,
-            [
-                f"tip leaves the path by {_fmt(deviation[k])} mm between this block and the one "
-                f"before (tolerance {_fmt(tol['path_mm'])} mm)"
-                for k in bad
-            ],
-        )
-        worst["path"] = (float(deviation.max()), tol["path_mm"], "mm")
+    run.flag(name, at[rows], msgs)
+    if name == "velocity":
+        zero = np.flatnonzero(~ok_dt)
+        run.flag("order", at[zero], ["zero duration"] * len(zero))
+        run.velocity_use[at] = ratio.max(axis=1)
+    # The true maximum is at least |estimate| - rounding bound: report that.
+    with np.errstate(invalid="ignore"):
+        floor = np.where(ok_dt[:, None], np.maximum(np.abs(est) - err, 0.0), 0.0)
+    at_max = np.unravel_index(np.argmax(floor / lim), floor.shape)
+    run.worst[name] = (float(floor[at_max]), float(lim[at_max[1]]), unit)
 
-    # ------------------------------------------------------------------ clearance
-    clearance_note = "no job given"
-    if job is not None:
-        clearance_note = _clearance(program, job, q, w, found, worst)
-    step(6, "done")
 
-    counts = {c: 0 for c in CHECKS}
-    for v in found:
-        counts[v.check] = counts.get(v.check, 0) + 1
-    checks = []
-    for c in CHECKS:
-        wv, lv, unit = worst.get(c, (None, None, ""))
-        note = clearance_note if c == "clearance" else ""
-        checks.append(CheckSummary(c, counts.get(c, 0), wv, lv, unit, note))
-    found.sort(key=lambda v: (v.line, CHECKS.index(v.check) if v.check in CHECKS else 99))
-    return VerifyReport(
-        file=program.file,
-        blocks=m,
-        violations=tuple(found),
-        checks=tuple(checks),
-        cycle_time_s=total,
-        position_error=pos_err,
-        axis_error=ax_err,
-        deviation=deviation,
-        velocity_use=velocity_use,
+def _check_rates(run: _Run) -> None:
+    """Velocity, acceleration and jerk of ``w`` from divided differences over the block times."""
+    if run.m < 2:
+        return
+    robot, q = run.program.robot, run.q
+    eps = QUANT_Q_RAD * (1.0 + np.max(np.abs(q[:, 1::2]), axis=1)) * 1.01
+    limits = (robot.vel_limit, robot.acc_limit, robot.jerk_limit)
+    names = ("velocity", "acceleration", "jerk")
+    units = ("rad/s", "rad/s^2", "rad/s^3")
+    rates = _rates(run.blocks.times, run.w, eps)
+    for rate, lim, name, unit in zip(rates, limits, names, units, strict=True):
+        _check_rate(run, name, unit, lim, rate)
+
+
+def _check_targets(run: _Run) -> None:
+    """FK of every block against its target: tip position (or aim and standoff) and axis."""
+    if not run.m:
+        return
+    b, p = run.blocks, run.program
+    T = p.robot.tool_pose(run.q)
+    tip, ax = T[:, :3, 3], T[:, :3, 2]
+    aim = np.isin(b.kind, list(AIM_LETTERS))
+    # Aim blocks look at their target from a standoff along the axis: check the aim angle
+    # and the standoff range; the others put the tip on the target.
+    d = b.target_pos - tip
+    standoff = np.einsum("ij,ij->i", d, ax)
+    miss = np.linalg.norm(d - standoff[:, None] * ax, axis=1)
+    pos_err = np.where(aim, miss, np.linalg.norm(d, axis=1))
+    ax_err = angle_between(ax, unit_rows(np.where(aim[:, None], d, b.target_axis)))
+    op_tol = np.array([o["position_mm"] for o in p.operations])
+    is_point = np.isin(b.kind, list(POINT_LETTERS))
+    pos_lim = np.where(is_point, op_tol[_op_index(run)], p.tolerances["path_mm"])
+    bad = np.flatnonzero(~aim & (pos_err > pos_lim + QUANT_MM))
+    run.flag(
+        "position",
+        bad,
+        [
+            f"tip {_fmt(pos_err[k])} mm from its target "
+            f"({'point' if is_point[k] else 'path'} tolerance {_fmt(pos_lim[k])} mm)"
+            for k in bad
+        ],
+    )
+    _check_standoff(run, aim, standoff)
+    _check_axis(run, aim, ax_err, np.linalg.norm(b.target_axis, axis=1))
+    k = int(np.argmax(np.where(aim, 0.0, pos_err / pos_lim)))
+    run.worst["position"] = (float(pos_err[k]), float(pos_lim[k]), "mm")
+    run.position_error, run.axis_error, run.tip = pos_err, ax_err, tip
+    run.chord_ref = np.where(aim[:, None], tip, b.target_pos)
+
+
+def _op_index(run: _Run) -> np.ndarray:
+    """``(M,)`` each block's operation, clipped to the header's operations."""
+    return np.clip(run.blocks.op, 0, len(run.program.operations) - 1)
+
+
+def _check_standoff(run: _Run, aim: np.ndarray, standoff: np.ndarray) -> None:
+    """Aim blocks: the tip's distance along the axis within the block's ``sr=`` range."""
+    lo, hi = run.blocks.standoff_range[:, 0], run.blocks.standoff_range[:, 1]
+    bad = np.flatnonzero(aim & ~((standoff >= lo - QUANT_MM) & (standoff <= hi + QUANT_MM)))
+    run.flag(
+        "position",
+        bad,
+        [f"standoff {_fmt(standoff[k])} mm outside [{_fmt(lo[k])}, {_fmt(hi[k])}] mm" for k in bad],
     )
 
 
-def _clearance(
-    program: Program, job: Any, q: np.ndarray, w: np.ndarray, found: list, worst: dict
-) -> str:
-    """Body clearance at the blocks and at the midpoints between them (linear in ``w``), where
-    the blocks' own clearance does not already rule a violation out."""
-    conf = getattr(job, "confinement", None)
-    if conf is None or not hasattr(conf, "body_clearance"):
-        return "the job has no confinement with body_clearance: not checked"
-    b = program.blocks
-    last = program.n_lines
-    if getattr(job, "sha256", None) not in (None, program.header.get("job.sha256")):
-        found.append(Issue(2, "clearance", "the job file is not the one the program was made from"))
-    jr = job.robot
-    pr = program.robot
+def _check_axis(run: _Run, aim: np.ndarray, ax_err: np.ndarray, n_ax: np.ndarray) -> None:
+    """The tool axis within the block's ``ta`` of its target axis (aim: line of sight)."""
+    axis_tol = run.blocks.axis_tol
+    bad = np.flatnonzero((ax_err > axis_tol + QUANT_AXIS_RAD) | (n_ax < 0.5))
+    run.flag(
+        "axis",
+        bad,
+        [
+            f"tool axis {math.degrees(ax_err[k]):.6g} deg from its "
+            f"{'line of sight' if aim[k] else 'target'} "
+            f"(tolerance {math.degrees(axis_tol[k]):.6g} deg)"
+            for k in bad
+        ],
+    )
+    k = int(np.argmax(ax_err / np.maximum(axis_tol, 1e-300)))
+    run.worst["axis"] = (math.degrees(ax_err[k]), math.degrees(axis_tol[k]), "deg")
+
+
+def _check_feed(run: _Run) -> None:
+    """Tip speed between consecutive blocks of a pass at most the operation's feed."""
+    if not run.m:
+        return
+    b, tip = run.blocks, run.tip
+    # Along a pass the tip runs at the feed at most: a chord is never longer than its arc.
+    on_pass = np.isin(b.kind, list(ON_PASS_LETTERS))
+    pair = np.flatnonzero(on_pass[1:] & on_pass[:-1] & (b.op[1:] == b.op[:-1])) + 1
+    if not len(pair):
+        return
+    feed = np.array([o["feed_mm_s"] for o in run.program.operations])[_op_index(run)[pair]]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        speed = np.linalg.norm(tip[pair] - tip[pair - 1], axis=1) / b.duration[pair]
+    lim = feed * (1 + FEED_REL_TOL) + 2 * QUANT_MM / b.duration[pair]
+    over = np.flatnonzero(~(speed <= lim))
+    run.flag(
+        "feed",
+        pair[over],
+        [f"tip at {_fmt(speed[k])} mm/s on a pass, feed {_fmt(feed[k])} mm/s" for k in over],
+    )
+    k = int(np.argmax(speed / feed))
+    run.worst["feed"] = (float(speed[k]), float(feed[k]), "mm/s")
+
+
+def _check_path(run: _Run) -> None:
+    """Tip deviation between consecutive blocks under linear-in-``w`` interpolation."""
+    if run.m < 2:
+        return
+    w, ref, path_mm = run.w, run.chord_ref, run.program.tolerances["path_mm"]
+    deviation = run.deviation
+    deviation[1:] = chord_deviation(
+        run.program.robot, w[:-1], w[1:], ref[:-1], ref[1:], CHORD_FRACTIONS
+    )
+    bad = np.flatnonzero(deviation > path_mm + QUANT_MM)
+    run.flag(
+        "path",
+        bad,
+        [
+            f"tip leaves the path by {_fmt(deviation[k])} mm between this block and the one "
+            f"before (tolerance {_fmt(path_mm)} mm)"
+            for k in bad
+        ],
+    )
+    run.worst["path"] = (float(deviation.max()), path_mm, "mm")
+
+
+def _check_clearance(run: _Run) -> None:
+    """With a job: the arm's body against its keep-outs, at and between the blocks."""
+    if run.job is not None:
+        run.clearance_note = _clearance(run, run.job)
+
+
+#: The checks in the order they run: ``(progress label, check)``. Each check appends its
+#: violations to the run (in block order) and may set its summary values.
+CHECK_TABLE: tuple[tuple[str, Callable[[_Run], None]], ...] = (
+    ("checksum", _check_checksum),
+    ("order", _check_order),
+    ("limits", _check_limits),
+    ("rates", _check_rates),
+    ("fk", _check_targets),
+    ("feed", _check_feed),
+    ("path", _check_path),
+    ("clearance", _check_clearance),
+)
+
+
+def verify_program(
+    program: Program, job: Job | None = None, *, progress: ProgressFn | None = None
+) -> VerifyReport:
+    """Check a parsed program; see the module docstring for what is checked.
+
+    Args:
+        program: from :func:`hrsa_cam.program.read_program`.
+        job: optional :class:`~hrsa_cam.job.Job`: adds the clearance check against its
+            keep-outs.
+        progress: optional ``progress(done, total, label)``.
+    """
+    run = _Run.from_program(program, job)
+    for done, (label, check) in enumerate(CHECK_TABLE):
+        if progress:
+            progress(done, len(CHECK_TABLE), label)
+        check(run)
+    if progress:
+        progress(len(CHECK_TABLE), len(CHECK_TABLE), "done")
+    found = sorted(
+        run.found, key=lambda v: (v.line, CHECKS.index(v.check) if v.check in CHECKS else 99)
+    )
+    return VerifyReport(
+        file=program.file,
+        blocks=run.m,
+        violations=tuple(found),
+        checks=_summaries(run),
+        cycle_time_s=run.total_s,
+        position_error=run.position_error,
+        axis_error=run.axis_error,
+        deviation=run.deviation,
+        velocity_use=run.velocity_use,
+    )
+
+
+def _summaries(run: _Run) -> tuple[CheckSummary, ...]:
+    """One :class:`CheckSummary` per name in :data:`CHECKS`."""
+    counts = dict.fromkeys(CHECKS, 0)
+    for v in run.found:
+        counts[v.check] = counts.get(v.check, 0) + 1
+    checks = []
+    for c in CHECKS:
+        wv, lv, unit = run.worst.get(c, (None, None, ""))
+        note = run.clearance_note if c == "clearance" else ""
+        checks.append(CheckSummary(c, counts.get(c, 0), wv, lv, unit, note))
+    return tuple(checks)
+
+
+# --------------------------------------------------------------------------- clearance
+
+
+def _job_matches(run: _Run, job: Job) -> None:
+    """The job file and robot are the ones the program header records."""
+    if getattr(job, "sha256", None) not in (None, run.program.header.get("job.sha256")):
+        msg = "the job file is not the one the program was made from"
+        run.found.append(Issue(2, "clearance", msg))
+    jr, pr = job.robot, run.program.robot
     same = (
         np.allclose(jr.lengths, pr.lengths)
         and np.allclose(jr.base, pr.base)
@@ -465,19 +573,35 @@ def _clearance(
         and np.allclose(jr.body_radius, pr.body_radius)
     )
     if not same:
-        found.append(Issue(2, "clearance", "the job's robot differs from the program header's"))
-    if not len(q):
-        return "no blocks"
+        run.found.append(Issue(2, "clearance", "the job's robot differs from the program header's"))
+
+
+def _touching(program: Program) -> np.ndarray:
+    """``(M,)`` bool: blocks where the tool is meant to touch the part (tip exempt)."""
+    b = program.blocks
     op_touch = np.array([bool(o.get("touching", True)) for o in program.operations])
     cut = np.isin(b.kind, list(ON_PASS_LETTERS)) & op_touch[np.clip(b.op, 0, len(op_touch) - 1)]
     # A move's blocks share the tip exemption of a touching point it starts or ends at: an
     # approach ends on the surface, so its last millimetres are inside the margin by design.
     move = b.kind == INTERPOLATED_MOVE
-    idx = np.arange(len(q))
+    idx = np.arange(len(b))
     prev_end = np.maximum.accumulate(np.where(~move, idx, 0))
-    next_end = np.minimum.accumulate(np.where(~move, idx, len(q) - 1)[::-1])[::-1]
-    touching = cut | (move & (cut[prev_end] | cut[next_end]))
-    m = len(q)
+    next_end = np.minimum.accumulate(np.where(~move, idx, len(b) - 1)[::-1])[::-1]
+    return cut | (move & (cut[prev_end] | cut[next_end]))
+
+
+def _clearance(run: _Run, job: Job) -> str:
+    """Body clearance at the blocks and at the midpoints between them (linear in ``w``), where
+    the blocks' own clearance does not already rule a violation out. Returns the summary note."""
+    conf = getattr(job, "confinement", None)
+    if conf is None or not hasattr(conf, "body_clearance"):
+        return "the job has no confinement with body_clearance: not checked"
+    _job_matches(run, job)
+    m, q, w = run.m, run.q, run.w
+    if not m:
+        return "no blocks"
+    pr = run.program.robot
+    touching = _touching(run.program)
     at_blocks = conf.body_clearance(pr, q, touching=touching)
     # Between two blocks no body point moves further than (arm length) x (sum over sections of
     # |delta w_k|) from either end (a section's rotation changes by at most |delta w_k|, and
@@ -488,30 +612,24 @@ def _clearance(
     reach = 0.5 * float(pr.lengths.sum()) * dw
     c_end = np.minimum(at_blocks.clearance[1:], at_blocks.clearance[:-1])
     same_touch = touching[1:] == touching[:-1]
-    need = ~(same_touch & (c_end - at_blocks.tolerance_mm > reach))
-    mid = np.flatnonzero(need)
+    mid = np.flatnonzero(~(same_touch & (c_end - at_blocks.tolerance_mm > reach)))
+    c_mid, sec_mid = np.zeros(0), np.zeros(0, int)
     if len(mid):
         mid_w = 0.5 * (w[mid + 1] + w[mid])
         between = conf.body_clearance(
             pr, kin.from_bending_vector(mid_w), touching=touching[mid + 1] & touching[mid]
         )
         c_mid, sec_mid = between.clearance, between.section
-    else:
-        c_mid, sec_mid = np.zeros(0), np.zeros(0, int)
     c = np.concatenate([at_blocks.clearance, c_mid])
     section = np.concatenate([at_blocks.section, sec_mid])
     owner = np.concatenate([np.arange(m), mid + 1])
-    bad = np.flatnonzero(c < 0)
-    for k in bad:
+    for k in np.flatnonzero(c < 0):
         where = "at this block" if k < m else "between this block and the one before"
-        found.append(
-            Issue(
-                int(b.line[owner[k]]) if len(b.line) else last,
-                "clearance",
-                f"arm body {_fmt(-c[k])} mm inside the keep-out margin {where} "
-                f"(section {int(section[k]) + 1})",
-            )
+        msg = (
+            f"arm body {_fmt(-c[k])} mm inside the keep-out margin {where} "
+            f"(section {int(section[k]) + 1})"
         )
+        run.found.append(Issue(int(run.blocks.line[owner[k]]), "clearance", msg))
     finite = c[np.isfinite(c)]
-    worst["clearance"] = (float(finite.min()) if len(finite) else None, 0.0, "mm")
+    run.worst["clearance"] = (float(finite.min()) if len(finite) else None, 0.0, "mm")
     return f"{m} blocks and {len(mid)} of {m - 1} midpoints computed"
