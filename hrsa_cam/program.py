@@ -15,10 +15,12 @@ from __future__ import annotations
 
 import hashlib
 import importlib.metadata
+import math
 import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -50,6 +52,9 @@ __all__ = [
 ]
 
 FORMAT_VERSION = 1
+#: Header tolerances when the trajectory's ``meta`` has none: position (mm) and axis (rad).
+DEFAULT_POSITION_MM = 0.01
+DEFAULT_AXIS_RAD = math.radians(0.5)
 MAX_LINE = 255
 INTERPOLATION = "linear-in-bending-vector"
 AXES = " ".join(f"{a}={j}" for a, j in zip(AXIS_LETTERS, JOINT_NAMES, strict=True))
@@ -120,7 +125,9 @@ def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", str(name)) or "_"
 
 
-def format_program(traj: Trajectory, rows: BlockRows, meta: dict) -> tuple[str, np.ndarray]:
+def format_program(
+    traj: Trajectory, rows: BlockRows, meta: dict[str, Any]
+) -> tuple[str, np.ndarray]:
     """The program text for placed blocks. Returns ``(text, q_blocks)``."""
     robot = traj.robot
     t = rows.cat("t")
@@ -155,8 +162,8 @@ def format_program(traj: Trajectory, rows: BlockRows, meta: dict) -> tuple[str, 
     h("robot.vel_limit_rad_s", _exact(robot.vel_limit))
     h("robot.acc_limit_rad_s2", _exact(robot.acc_limit))
     h("robot.jerk_limit_rad_s3", _exact(robot.jerk_limit))
-    h("tolerance.position_mm", repr(float(meta.get("position_mm", 0.01))))
-    h("tolerance.axis_rad", repr(float(meta.get("axis_rad", np.deg2rad(0.5)))))
+    h("tolerance.position_mm", repr(float(meta.get("position_mm", DEFAULT_POSITION_MM))))
+    h("tolerance.axis_rad", repr(float(meta.get("axis_rad", DEFAULT_AXIS_RAD))))
     h("tolerance.path_mm", repr(float(meta["path_mm"])))
     for k, o in enumerate(traj.operations):
         h(
@@ -240,7 +247,7 @@ def export_trajectory(
     if "path_mm" not in meta or not float(meta["path_mm"]) > 0:
         raise InputError("a path tolerance > 0 mm is needed to place blocks", where="path_mm")
     path_mm = float(meta["path_mm"])
-    axis_rad = float(meta.get("axis_rad", np.deg2rad(0.5)))
+    axis_rad = float(meta.get("axis_rad", DEFAULT_AXIS_RAD))
     if progress:
         progress(0, 2, "placing blocks")
     rows = place_blocks(traj, path_mm, axis_rad)
@@ -454,37 +461,77 @@ def parse_program(text: str, file: str | None = None) -> Program:
         lines.pop()
     if not lines or lines[0].strip() != "%":
         raise ProgramError("not an hrsa program: the first line is not '%'", file=file, line=1)
-    header: dict[str, str] = {}
-    header_line: dict[str, int] = {}
     issues: list[Issue] = []
+    header = _parse_header(lines, file, issues)
+    robot, tolerances = _parse_robot(header, file)
+    operations = _parse_operations(header, file)
+    body = _parse_body(lines, header.end, issues)
+    return Program(
+        file=file,
+        n_lines=len(lines),
+        header=header.values,
+        robot=robot,
+        tolerances=tolerances,
+        operations=operations,
+        blocks=body.blocks,
+        checksum_recorded=body.footer,
+        checksum_computed=body.computed,
+        issues=tuple(sorted(issues, key=lambda x: x.line)),
+    )
+
+
+@dataclass(frozen=True)
+class _Header:
+    """The header comments: ``values[key]``, the 1-based ``lines[key]`` it is on, and ``end``,
+    the 0-based index of the first line after the header."""
+
+    values: dict[str, str]
+    lines: dict[str, int]
+    end: int
+
+    def line(self, key: str) -> int:
+        """The line of ``key``, or the first line after the header if it is not there."""
+        return self.lines.get(key, self.end)
+
+
+def _parse_header(lines: list[str], file: str | None, issues: list[Issue]) -> _Header:
+    """The ``(hrsa key = value)`` comments after the opening ``%``: format, required keys and
+    the supported interpolation and axes; malformed comments are issues."""
+    values: dict[str, str] = {}
+    where: dict[str, int] = {}
     i = 1
     while i < len(lines) and lines[i].startswith("(hrsa ") and not _RE_FOOTER.fullmatch(lines[i]):
         m = _RE_HEADER.fullmatch(lines[i])
         if not m:
             issues.append(Issue(i + 1, "syntax", "malformed header comment"))
         else:
-            header[m.group(1)] = m.group(2).strip()
-            header_line[m.group(1)] = i + 1
+            values[m.group(1)] = m.group(2).strip()
+            where[m.group(1)] = i + 1
         i += 1
-    if header.get("format") != f"hrsa-program {FORMAT_VERSION}":
+    if values.get("format") != f"hrsa-program {FORMAT_VERSION}":
         raise ProgramError(
             f"not an hrsa program: no '(hrsa format = hrsa-program {FORMAT_VERSION})' header",
             file=file,
             line=2,
         )
-    missing = [k for k in _REQUIRED if k not in header]
+    missing = [k for k in _REQUIRED if k not in values]
     if missing:
         raise ProgramError(f"header key {missing[0]!r} is missing", file=file, line=i + 1)
     for key, want in (("interpolation", INTERPOLATION), ("axes", AXES)):
-        if key in header and header[key] != want:
+        if key in values and values[key] != want:
             raise ProgramError(
-                f"header {key}: only {want!r} is supported, got {header[key]!r}",
+                f"header {key}: only {want!r} is supported, got {values[key]!r}",
                 file=file,
-                line=header_line[key],
+                line=where[key],
             )
+    return _Header(values, where, i)
+
+
+def _parse_robot(header: _Header, file: str | None) -> tuple[Robot, dict[str, float]]:
+    """The robot and the tolerances the header records; checks the numeric header keys."""
 
     def get(key: str, n: int) -> np.ndarray:
-        return _floats(header, key, n, file, header_line.get(key, i))
+        return _floats(header.values, key, n, file, header.line(key))
 
     try:
         robot = Robot(
@@ -501,22 +548,28 @@ def parse_program(text: str, file: str | None = None) -> Program:
         tolerances["path_mm"] = float(get("tolerance.path_mm", 1)[0])
         for key in ("cycle_time_s", "feed_limited_time_s"):
             get(key, 1)
-        if not re.fullmatch(r"\d+", header["blocks"]):
+        if not re.fullmatch(r"\d+", header.values["blocks"]):
             raise ProgramError(
-                f"header blocks: expected a whole number, got {header['blocks']!r}",
+                f"header blocks: expected a whole number, got {header.values['blocks']!r}",
                 file=file,
-                line=header_line["blocks"],
+                line=header.lines["blocks"],
             )
     except ProgramError:
         raise
     except (KeyError, InputError) as exc:
-        raise ProgramError(f"header: {exc}", file=file, line=i) from None
+        raise ProgramError(f"header: {exc}", file=file, line=header.end) from None
+    return robot, tolerances
+
+
+def _parse_operations(header: _Header, file: str | None) -> tuple[dict[str, Any], ...]:
+    """``operation.0``, ``operation.1``, ... of the header: ``key=value`` fields, with
+    ``feed_mm_s``, ``position_mm`` (float), ``points`` (int) and ``touching`` (bool) parsed."""
     operations = []
-    for k in range(len(header)):
-        raw = header.get(f"operation.{k}")
+    for k in range(len(header.values)):
+        raw = header.values.get(f"operation.{k}")
         if raw is None:
             break
-        fields = dict(kv.split("=", 1) for kv in raw.split() if "=" in kv)
+        fields: dict[str, Any] = dict(kv.split("=", 1) for kv in raw.split() if "=" in kv)
         try:
             fields["feed_mm_s"] = float(fields["feed_mm_s"])
             fields["position_mm"] = float(fields["position_mm"])
@@ -527,21 +580,72 @@ def parse_program(text: str, file: str | None = None) -> Program:
                 f"header operation.{k}: expected name, type, strategy, feed_mm_s, "
                 "position_mm, points",
                 file=file,
-                line=header_line[f"operation.{k}"],
+                line=header.lines[f"operation.{k}"],
             ) from None
         operations.append(fields)
     if not operations:
-        raise ProgramError("header: no operation.0", file=file, line=i + 1)
+        raise ProgramError("header: no operation.0", file=file, line=header.end + 1)
+    return tuple(operations)
 
-    cols: dict[str, list] = {k: [] for k in ("line", "number", "code", "q", "dur", "target")}
-    setup_seen = end_seen = False
+
+@dataclass(frozen=True)
+class _Block:
+    """One parsed block line: N word, G code (0, 1, 4), joints ``(6,)`` rad, duration s, and
+    the target comment's fields as strings (``t o i k p p p a a a ta sr sr``, ``sr`` or None)."""
+
+    number: int
+    code: int
+    q: np.ndarray
+    duration: float
+    target: tuple[str | None, ...]
+
+
+def _parse_block(ln: str, lno: int, q_prev: np.ndarray, issues: list[Issue]) -> _Block | None:
+    """A ``G0``/``G1``/``G4`` block line, or None (with an issue) if it is not one."""
+    if len(ln) > MAX_LINE:
+        issues.append(Issue(lno, "syntax", f"longer than {MAX_LINE} characters"))
+    m = _RE_G1.fullmatch(ln)
+    if m:
+        g = m.groups()
+        code = int(g[1])
+        if (code == 1) != (g[8] is not None):
+            issues.append(Issue(lno, "syntax", "G1 needs an F word and G0 has none"))
+            return None
+        q = np.deg2rad(np.array([float(x) for x in g[2:8]]))
+        f = float(g[8]) if g[8] is not None else 0.0
+        if code == 1 and not f > 0:
+            issues.append(Issue(lno, "syntax", f"F must be > 0, got {g[8]}"))
+            return None
+        return _Block(int(g[0]), code, q, 60.0 / f if code == 1 else 0.0, g[9:])
+    m = _RE_G4.fullmatch(ln)
+    if not m:
+        shown = ln if len(ln) <= 60 else ln[:57] + "..."
+        issues.append(Issue(lno, "syntax", f"not a block of this format: {shown!r}"))
+        return None
+    g = m.groups()
+    return _Block(int(g[0]), 4, q_prev, float(g[1]), g[2:])
+
+
+@dataclass(frozen=True)
+class _Body:
+    """The blocks, the footer's recorded SHA-256 and the one computed from the text (or None
+    without a footer)."""
+
+    blocks: Blocks
+    footer: str | None
+    computed: str | None
+
+
+def _parse_body(lines: list[str], start: int, issues: list[Issue]) -> _Body:
+    """The lines from ``start`` (0-based) on: setup, blocks, ``M2``, footer, closing ``%``;
+    what is out of place or missing is an issue."""
+    blocks: list[tuple[int, _Block]] = []
+    setup_seen = end_seen = closed = False
     footer: str | None = None
-    footer_line = None
-    closed = False
+    footer_line: int | None = None
     q_prev = np.zeros(6)
-    for j in range(i, len(lines)):
-        ln = lines[j]
-        lno = j + 1
+    for j in range(start, len(lines)):
+        ln, lno = lines[j], j + 1
         if closed:
             issues.append(Issue(lno, "structure", "text after the closing '%'"))
             break
@@ -552,7 +656,7 @@ def parse_program(text: str, file: str | None = None) -> Program:
                 issues.append(Issue(lno, "structure", "expected the closing '%' after the footer"))
             continue
         if ln == "G21 G90 G93":
-            if setup_seen or cols["line"]:
+            if setup_seen or blocks:
                 issues.append(Issue(lno, "structure", "G21 G90 G93 again"))
             setup_seen = True
             continue
@@ -568,82 +672,63 @@ def parse_program(text: str, file: str | None = None) -> Program:
         if end_seen:
             issues.append(Issue(lno, "structure", "block after M2"))
             continue
-        if len(ln) > MAX_LINE:
-            issues.append(Issue(lno, "syntax", f"longer than {MAX_LINE} characters"))
-        m = _RE_G1.fullmatch(ln)
-        if m:
-            g = m.groups()
-            code = int(g[1])
-            if (code == 1) != (g[8] is not None):
-                issues.append(Issue(lno, "syntax", "G1 needs an F word and G0 has none"))
-                continue
-            q = np.deg2rad(np.array([float(x) for x in g[2:8]]))
-            f = float(g[8]) if g[8] is not None else 0.0
-            if code == 1 and not f > 0:
-                issues.append(Issue(lno, "syntax", f"F must be > 0, got {g[8]}"))
-                continue
-            dur, target = (60.0 / f if code == 1 else 0.0), g[9:]
-        else:
-            m = _RE_G4.fullmatch(ln)
-            if not m:
-                shown = ln if len(ln) <= 60 else ln[:57] + "..."
-                issues.append(Issue(lno, "syntax", f"not a block of this format: {shown!r}"))
-                continue
-            g = m.groups()
-            code, q, dur, target = 4, q_prev, float(g[1]), g[2:]
+        block = _parse_block(ln, lno, q_prev, issues)
+        if block is None:
+            continue
         if not setup_seen:
             issues.append(Issue(lno, "structure", "block before G21 G90 G93"))
             setup_seen = True
-        q_prev = q
-        cols["line"].append(lno)
-        cols["number"].append(int(g[0]))
-        cols["code"].append(code)
-        cols["q"].append(q)
-        cols["dur"].append(dur)
-        cols["target"].append(target)
-    last = len(lines)
-    if not end_seen:
-        issues.append(Issue(last, "truncated", "the file ends without M2"))
-    if footer is None:
-        issues.append(Issue(last, "truncated", "the file ends without the checksum footer"))
-    elif not closed:
-        issues.append(Issue(last, "truncated", "the file ends without the closing '%'"))
+        q_prev = block.q
+        blocks.append((lno, block))
+    _check_ending(len(lines), end_seen, footer is not None, closed, issues)
     computed = None
     if footer_line is not None:
         body = "\n".join(lines[: footer_line - 1]) + "\n"
         computed = hashlib.sha256(body.encode()).hexdigest()
-    n = len(cols["line"])
-    tg = cols["target"]
-    dur = np.array(cols["dur"], float)
-    blocks = Blocks(
-        line=np.array(cols["line"], int),
-        number=np.array(cols["number"], int),
-        code=np.array(cols["code"], np.int8),
-        q=np.array(cols["q"], float).reshape(n, 6),
+    return _Body(_blocks_from(blocks), footer, computed)
+
+
+def _check_ending(
+    last: int, end_seen: bool, has_footer: bool, closed: bool, issues: list[Issue]
+) -> None:
+    """Issues for a file that stops before its ``M2``, footer or closing ``%``."""
+    if not end_seen:
+        issues.append(Issue(last, "truncated", "the file ends without M2"))
+    if not has_footer:
+        issues.append(Issue(last, "truncated", "the file ends without the checksum footer"))
+    elif not closed:
+        issues.append(Issue(last, "truncated", "the file ends without the closing '%'"))
+
+
+def _blocks_from(parsed: list[tuple[int, _Block]]) -> Blocks:
+    """:class:`Blocks` of ``(line, block)`` pairs, their target fields parsed."""
+    n = len(parsed)
+    tg = [b.target for _, b in parsed]
+    dur = np.array([b.duration for _, b in parsed], float)
+
+    def num(x: str | None) -> float:
+        return float(x) if x is not None else math.nan
+
+    def whole(x: str | None) -> int:
+        return int(x) if x is not None else -1
+
+    return Blocks(
+        line=np.array([lno for lno, _ in parsed], int),
+        number=np.array([b.number for _, b in parsed], int),
+        code=np.array([b.code for _, b in parsed], np.int8),
+        q=np.array([b.q for _, b in parsed], float).reshape(n, 6),
         duration=dur,
         times=np.cumsum(dur),
-        recorded_t=np.array([float(x[0]) for x in tg]),
-        op=np.array([int(x[1]) for x in tg], int),
-        point=np.array([int(x[2]) for x in tg], int),
+        recorded_t=np.array([num(x[0]) for x in tg]),
+        op=np.array([whole(x[1]) for x in tg], int),
+        point=np.array([whole(x[2]) for x in tg], int),
         kind=np.array([x[3] for x in tg], dtype="<U1"),
-        target_pos=np.array([[float(v) for v in x[4:7]] for x in tg]).reshape(n, 3),
-        target_axis=np.array([[float(v) for v in x[7:10]] for x in tg]).reshape(n, 3),
-        axis_tol=np.deg2rad(np.array([float(x[10]) for x in tg])),
+        target_pos=np.array([[num(v) for v in x[4:7]] for x in tg]).reshape(n, 3),
+        target_axis=np.array([[num(v) for v in x[7:10]] for x in tg]).reshape(n, 3),
+        axis_tol=np.deg2rad(np.array([num(x[10]) for x in tg])),
         standoff_range=np.array(
-            [[np.nan, np.nan] if x[11] is None else [float(x[11]), float(x[12])] for x in tg]
+            [[np.nan, np.nan] if x[11] is None else [num(x[11]), num(x[12])] for x in tg]
         ).reshape(n, 2),
-    )
-    return Program(
-        file=file,
-        n_lines=len(lines),
-        header=header,
-        robot=robot,
-        tolerances=tolerances,
-        operations=tuple(operations),
-        blocks=blocks,
-        checksum_recorded=footer,
-        checksum_computed=computed,
-        issues=tuple(sorted(issues, key=lambda x: x.line)),
     )
 
 
