@@ -125,21 +125,11 @@ def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", str(name)) or "_"
 
 
-def format_program(
-    traj: Trajectory, rows: BlockRows, meta: dict[str, Any]
-) -> tuple[str, np.ndarray]:
-    """The program text for placed blocks. Returns ``(text, q_blocks)``."""
+def _header_lines(traj: Trajectory, n_blocks: int, meta: dict[str, Any]) -> list[str]:
+    """The ``(hrsa key = value)`` header comments: format, job, robot, tolerances, operations,
+    block count and cycle times."""
     robot = traj.robot
-    t = rows.cat("t")
-    w = rows.cat("w")
-    q = _fold(w)
-    op, point, kind = rows.cat("op"), rows.cat("point"), rows.cat("kind")
-    pos, axis, ax_tol = rows.cat("pos"), rows.cat("axis"), rows.cat("axis_tol")
-    axis = axis / np.linalg.norm(axis, axis=1, keepdims=True)
-    q_deg = np.rad2deg(q)
-    sr = rows.cat("sr")
-    sr_text = ["" if np.isnan(r[0]) else f" sr={_nums(r, POS_DECIMALS, ',')}" for r in sr]
-    lines = ["%"]
+    lines: list[str] = []
 
     def h(key: str, value: str) -> None:
         lines.append(f"(hrsa {key} = {value})")
@@ -172,11 +162,24 @@ def format_program(
             f"feed_mm_s={o.feed_mm_s!r} position_mm={o.position_tol_mm!r} points={len(o.q)} "
             f"touching={int(o.touching)}",
         )
-    h("blocks", str(len(t)))
+    h("blocks", str(n_blocks))
     h("cycle_time_s", _num(traj.duration, TIME_DECIMALS))
     h("feed_limited_time_s", _num(traj.feed_limited_time_s, TIME_DECIMALS))
-    lines.append("G21 G90 G93")
+    return lines
+
+
+def _block_lines(rows: BlockRows, q: np.ndarray) -> list[str]:
+    """One ``N.. G0/G1/G4`` line per placed block, with joints ``q (M, 6)`` rad (folded) and
+    its target comment."""
+    t = rows.cat("t")
+    op, point, kind = rows.cat("op"), rows.cat("point"), rows.cat("kind")
+    pos, axis, ax_tol = rows.cat("pos"), rows.cat("axis"), rows.cat("axis_tol")
+    axis = axis / np.linalg.norm(axis, axis=1, keepdims=True)
+    q_deg = np.rad2deg(q)
+    sr = rows.cat("sr")
+    sr_text = ["" if np.isnan(r[0]) else f" sr={_nums(r, POS_DECIMALS, ',')}" for r in sr]
     dur = np.diff(t, prepend=0.0)
+    lines = []
     for k in range(len(t)):
         target = (
             f"(t={_num(t[k], TIME_DECIMALS)} o={op[k]} i={point[k]} k={kind[k]} "
@@ -192,6 +195,22 @@ def format_program(
             lines.append(f"N{k + 1} G4 P{_num(dur[k], TIME_DECIMALS)} {target}")
         else:
             lines.append(f"N{k + 1} G1 {words} F{_num(60.0 / dur[k], F_DECIMALS)} {target}")
+    return lines
+
+
+def format_program(
+    traj: Trajectory, rows: BlockRows, meta: dict[str, Any]
+) -> tuple[str, np.ndarray]:
+    """The program text for placed blocks (:func:`hrsa_cam.blocks.place_blocks`).
+
+    Returns:
+        ``(text, q_blocks)``: the whole file, and the ``(M, 6)`` folded joints of the blocks.
+
+    Raises:
+        InputError: a line would be longer than ``MAX_LINE`` characters.
+    """
+    q = _fold(rows.cat("w"))
+    lines = ["%", *_header_lines(traj, len(q), meta), "G21 G90 G93", *_block_lines(rows, q)]
     lines.append("M2")
     body = "\n".join(lines) + "\n"
     digest = hashlib.sha256(body.encode()).hexdigest()

@@ -700,6 +700,7 @@ def _pass_segment(
         if np.all(ceiling >= feed):
             break  # nothing binds: the largest share (shortest ramps) is the best
     else:
+        assert profile is not None  # BUDGET_SHARES is not empty
         profile = _relax(robot, spline, profile, s_grid, feed, *best)
     knot_t = t_start + profile.time_at(s)
     knot_t[0], knot_t[-1] = t_start, t_start + profile.duration
@@ -725,6 +726,58 @@ def _move(
     )
 
 
+@dataclass(eq=False)
+class _Timeline:
+    """Segments under construction: the time ``t`` (s) and the bending vector ``w_now`` (rad)
+    reached so far, and the feed-limited time (s) of what is placed."""
+
+    robot: Robot
+    otg: ruckig.Ruckig
+    segments: list[Segment] = field(default_factory=list)
+    t: float = 0.0
+    feed_time: float = 0.0
+    w_now: np.ndarray | None = None
+
+    def add(self, seg: Segment, feed_time: float) -> None:
+        self.segments.append(seg)
+        self.feed_time += feed_time
+        self.t += seg.duration
+
+    def move_to(self, w: np.ndarray, op: int, point: int, kind: int) -> None:
+        """A rest-to-rest move to ``w (6,)`` if it is not where the timeline is."""
+        if self.w_now is not None and np.max(np.abs(w - self.w_now)) > 0.0:
+            seg = _move(self.robot, self.otg, self.w_now, w, self.t, op=op, point=point, kind=kind)
+            self.add(seg, seg.duration)
+
+
+def _time_operation(line: _Timeline, k: int, op: OperationPath) -> np.ndarray:
+    """Append operation ``k``'s segments to ``line``; returns ``(N,)`` its points' times, s."""
+    n = len(op.q)
+    times = np.zeros(n)
+    w_all = kin.to_bending_vector(op.q)
+    cut = op.kinds == PointKind.CUT
+    i = 0
+    while i < n:
+        j = i + 1
+        if cut[i]:
+            while j < n and cut[j] and op.passes[j] == op.passes[i]:
+                j += 1
+        line.move_to(w_all[i], k, i, int(op.kinds[i]))
+        if j - i >= 2:
+            seg = _pass_segment(line.robot, k, op, np.arange(i, j), line.t)
+            line.add(seg, seg.length_mm / op.feed_mm_s)
+            # Points dropped as duplicates take the time of the knot before them.
+            times[i:j] = seg.knot_times[np.searchsorted(seg.points, np.arange(i, j), "right") - 1]
+            line.w_now = w_all[seg.points[-1]]
+        else:
+            times[i] = line.t
+            line.w_now = w_all[i]
+            if op.kinds[i] == PointKind.INSPECT and op.dwell_s > 0:
+                line.add(DwellSegment(k, i, line.w_now, line.t, op.dwell_s), op.dwell_s)
+        i = j
+    return times
+
+
 def time_operations(
     robot: Robot,
     operations: Sequence[OperationPath],
@@ -747,59 +800,21 @@ def time_operations(
     """
     if not operations:
         raise InputError("no operations to time", where="operations")
-    otg = ruckig.Ruckig(6)
-    segments: list[Segment] = []
+    line = _Timeline(robot, ruckig.Ruckig(6))
     point_times: list[np.ndarray] = []
-    t = 0.0
-    feed_time = 0.0
-    w_now: np.ndarray | None = None
     total = sum(len(op.q) for op in operations)
     done = 0
     for k, op in enumerate(operations):
-        n = len(op.q)
-        times = np.zeros(n)
-        w_all = kin.to_bending_vector(op.q)
-        cut = op.kinds == PointKind.CUT
-        i = 0
-        while i < n:
-            j = i + 1
-            if cut[i]:
-                while j < n and cut[j] and op.passes[j] == op.passes[i]:
-                    j += 1
-            w_first = w_all[i]
-            if w_now is not None and np.max(np.abs(w_first - w_now)) > 0.0:
-                seg = _move(robot, otg, w_now, w_first, t, op=k, point=i, kind=int(op.kinds[i]))
-                segments.append(seg)
-                feed_time += seg.duration
-                t += seg.duration
-            if j - i >= 2:
-                seg = _pass_segment(robot, k, op, np.arange(i, j), t)
-                segments.append(seg)
-                # Points dropped as duplicates take the time of the knot before them.
-                times[i:j] = seg.knot_times[
-                    np.searchsorted(seg.points, np.arange(i, j), "right") - 1
-                ]
-                feed_time += seg.length_mm / op.feed_mm_s
-                t += seg.duration
-                w_now = w_all[seg.points[-1]]
-            else:
-                times[i] = t
-                w_now = w_all[i]
-                if op.kinds[i] == PointKind.INSPECT and op.dwell_s > 0:
-                    segments.append(DwellSegment(k, i, w_now, t, op.dwell_s))
-                    feed_time += op.dwell_s
-                    t += op.dwell_s
-            i = j
-        point_times.append(times)
-        done += n
+        point_times.append(_time_operation(line, k, op))
+        done += len(op.q)
         if progress is not None:
             progress(done, total, f"timing {op.name}")
     return Trajectory(
         robot=robot,
         operations=tuple(operations),
-        segments=tuple(segments),
+        segments=tuple(line.segments),
         point_times=tuple(point_times),
-        duration=float(t),
-        feed_limited_time_s=float(feed_time),
+        duration=float(line.t),
+        feed_limited_time_s=float(line.feed_time),
         meta=dict(meta or {}),
     )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable
 from pathlib import Path
 
 import typer
@@ -24,18 +25,15 @@ Example: `hrsa plan jobs/blade_raster.yaml -o out/`
 """
 
 
-def _ranges(idx) -> str:
+def _ranges(idx: Iterable[int]) -> str:
     """Compact index list: 0-3,7,9-10."""
-    out, start, prev = [], None, None
-    for i in [*idx, None]:
-        if start is None:
-            start = prev = i
-        elif i is not None and i == prev + 1:
-            prev = i
+    runs: list[list[int]] = []
+    for i in idx:
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
         else:
-            out.append(f"{start}" if start == prev else f"{start}-{prev}")
-            start = prev = i
-    return ",".join(out)
+            runs.append([i, i])
+    return ",".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs)
 
 
 def _table(summary: dict) -> None:
