@@ -7,8 +7,9 @@ in minutes (inverse time), each with its target in a trailing comment; ``G4`` dw
 a footer comment with the SHA-256 of everything before it; ``%``.
 
 The controller is to interpolate linearly in the bending vector ``w`` between blocks (tendon
-displacements are linear in ``w``). Blocks are placed so that under that model the tool tip
-stays within the path tolerance of the straight segment between consecutive block targets.
+displacements are linear in ``w``). :mod:`hrsa_cam.blocks` places the blocks so that under that
+model the tool tip stays within the path tolerance of the straight segment between consecutive
+block targets; this module formats them, writes the file and reads it back.
 """
 
 from __future__ import annotations

@@ -562,7 +562,7 @@ def _summaries(run: _Run) -> tuple[CheckSummary, ...]:
 
 def _job_matches(run: _Run, job: Job) -> None:
     """The job file and robot are the ones the program header records."""
-    if getattr(job, "sha256", None) not in (None, run.program.header.get("job.sha256")):
+    if job.sha256 != run.program.header.get("job.sha256"):
         msg = "the job file is not the one the program was made from"
         run.found.append(Issue(2, "clearance", msg))
     jr, pr = job.robot, run.program.robot
@@ -593,9 +593,7 @@ def _touching(program: Program) -> np.ndarray:
 def _clearance(run: _Run, job: Job) -> str:
     """Body clearance at the blocks and at the midpoints between them (linear in ``w``), where
     the blocks' own clearance does not already rule a violation out. Returns the summary note."""
-    conf = getattr(job, "confinement", None)
-    if conf is None or not hasattr(conf, "body_clearance"):
-        return "the job has no confinement with body_clearance: not checked"
+    conf = job.confinement
     _job_matches(run, job)
     m, q, w = run.m, run.q, run.w
     if not m:

@@ -4,16 +4,21 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from . import command, err, progress_bar
 
+if TYPE_CHECKING:
+    from ..job import Job
+    from ..verify import VerifyReport
+
 #: Violations printed in full before "... and N more" (``--json`` has them all).
 SHOWN_VIOLATIONS = 50
 
 
-def _table(report) -> None:
+def _table(report: VerifyReport) -> None:
     from rich.console import Console
     from rich.table import Table
 
@@ -34,7 +39,7 @@ def _table(report) -> None:
     Console(stderr=True, width=120).print(table)
 
 
-def _load_job(path: Path):
+def _load_job(path: Path) -> Job:
     from ..job import load_job
 
     job = load_job(path)
