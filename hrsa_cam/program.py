@@ -7,40 +7,33 @@ in minutes (inverse time), each with its target in a trailing comment; ``G4`` dw
 a footer comment with the SHA-256 of everything before it; ``%``.
 
 The controller is to interpolate linearly in the bending vector ``w`` between blocks (tendon
-displacements are linear in ``w``). Blocks are placed so that under that model the tool tip
-stays within the path tolerance of the straight segment between consecutive block targets.
+displacements are linear in ``w``). :mod:`hrsa_cam.blocks` places the blocks so that under that
+model the tool tip stays within the path tolerance of the straight segment between consecutive
+block targets; this module formats them, writes the file and reads it back.
 """
 
 from __future__ import annotations
 
 import hashlib
 import importlib.metadata
+import math
 import os
 import re
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from . import kinematics as kin
+from .blocks import CHORD_FRACTIONS, BlockRows, chord_deviation, place_blocks
 from .constants import AXIS_LETTERS, JOINT_NAMES
 from .exceptions import InputError, ProgramError
 from .io import atomic_write_text
+from .kinds import DWELL
+from .progress import ProgressFn
 from .robot import Robot
-from .timing import (
-    APPROACH,
-    CUT,
-    INSPECT,
-    LINK,
-    RETRACT,
-    DwellSegment,
-    MoveSegment,
-    PassSegment,
-    Trajectory,
-    trajectory_from_plan,
-)
+from .timing import Trajectory
 
 __all__ = [
     "CHORD_FRACTIONS",
@@ -60,16 +53,9 @@ __all__ = [
 ]
 
 FORMAT_VERSION = 1
-#: Longest time between blocks, s: keeps the timing law visible to the controller and to verify.
-MAX_BLOCK_S = 0.25
-#: Blocks closer in time than this are not split further, s (a path the spline cannot follow
-#: within tolerance is reported, not refined forever).
-MIN_BLOCK_S = 2e-3
-#: The writer splits a block until its chord deviation is under this fraction of the path
-#: tolerance, checked at ``WRITE_FRACTIONS``; verify checks at ``CHORD_FRACTIONS``.
-CHORD_SAFETY = 0.5
-WRITE_FRACTIONS = np.arange(1, 8) / 8.0
-CHORD_FRACTIONS = np.array([0.25, 0.5, 0.75])
+#: Header tolerances when the trajectory's ``meta`` has none: position (mm) and axis (rad).
+DEFAULT_POSITION_MM = 0.01
+DEFAULT_AXIS_RAD = math.radians(0.5)
 MAX_LINE = 255
 INTERPOLATION = "linear-in-bending-vector"
 AXES = " ".join(f"{a}={j}" for a, j in zip(AXIS_LETTERS, JOINT_NAMES, strict=True))
@@ -79,18 +65,6 @@ F_DECIMALS = 6
 POS_DECIMALS = 6
 DIR_DECIMALS = 9
 TIME_DECIMALS = 6
-
-#: Block kind letters in the target comment.
-KIND_LETTER = {CUT: "C", APPROACH: "A", RETRACT: "R", LINK: "L", INSPECT: "S"}
-_LETTERS = np.array([KIND_LETTER[k] for k in sorted(KIND_LETTER)])
-INTERPOLATED_PASS, INTERPOLATED_MOVE, DWELL = "I", "M", "D"
-#: Kinds whose target is a planned tool-path point (checked at the position tolerance); the
-#: others lie on the intended path between points (checked at the path tolerance).
-POINT_KINDS = frozenset("CARLSD")
-#: Kinds whose target is a point looked at from a standoff along the tool axis (``sr=``).
-AIM_KINDS = frozenset("SD")
-
-ProgressFn = Callable[[int, int, str], None]
 
 
 def _num(x: float, decimals: int) -> str:
@@ -117,216 +91,7 @@ def tool_version() -> str:
         return importlib.metadata.version("hrsa-cam")
 
 
-# --------------------------------------------------------------------------- geometry helpers
-
-
-def _tip_axis(robot: Robot, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    T = robot.base @ kin.forward_bending(w, robot.lengths) @ robot.tool
-    return T[..., :3, 3], T[..., :3, 2]
-
-
-def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance of points ``p (..., 3)`` from segments ``[a, b]``."""
-    ab = b - a
-    den = np.einsum("...i,...i->...", ab, ab)
-    f = np.where(den > 0, np.einsum("...i,...i->...", p - a, ab) / np.where(den > 0, den, 1), 0)
-    return np.linalg.norm(p - (a + np.clip(f, 0, 1)[..., None] * ab), axis=-1)
-
-
-def chord_deviation(
-    robot: Robot,
-    w0: np.ndarray,
-    w1: np.ndarray,
-    p0: np.ndarray,
-    p1: np.ndarray,
-    fractions: np.ndarray = CHORD_FRACTIONS,
-) -> np.ndarray:
-    """Tip deviation between blocks under linear-in-``w`` interpolation, mm.
-
-    Args:
-        w0, w1: ``(M, 6)`` bending vectors of consecutive blocks. p0, p1: ``(M, 3)`` their
-            target tip positions. fractions: interior fractions where the chord is evaluated.
-
-    Returns:
-        ``(M,)`` the largest distance of ``FK((1-f) w0 + f w1)`` from the segment ``[p0, p1]``.
-    """
-    f = np.asarray(fractions)[None, :, None]
-    w = (1.0 - f) * w0[:, None, :] + f * w1[:, None, :]
-    tip, _ = _tip_axis(robot, w)
-    d = _segment_distance(tip, p0[:, None, :], p1[:, None, :])
-    return d.max(axis=1) if d.shape[1] else np.zeros(len(w0))
-
-
-# --------------------------------------------------------------------------- block placement
-
-
-@dataclass
-class _Rows:
-    """Blocks under construction (list of arrays, concatenated at the end)."""
-
-    t: list = field(default_factory=list)
-    w: list = field(default_factory=list)
-    op: list = field(default_factory=list)
-    point: list = field(default_factory=list)
-    kind: list = field(default_factory=list)
-    pos: list = field(default_factory=list)
-    axis: list = field(default_factory=list)
-    axis_tol: list = field(default_factory=list)
-    tip: list = field(default_factory=list)
-    sr: list = field(default_factory=list)
-    dev: list = field(default_factory=list)  # chord deviation of the block ending here
-
-    def add(self, **kw: Any) -> None:
-        for k, v in kw.items():
-            getattr(self, k).append(v)
-
-    def cat(self, name: str) -> np.ndarray:
-        return np.concatenate(getattr(self, name))
-
-
-def _refine(
-    robot: Robot,
-    t: np.ndarray,
-    sample: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]],
-    w: np.ndarray,
-    pos: np.ndarray,
-    axis: np.ndarray,
-    is_knot: np.ndarray,
-    tol: float,
-) -> tuple[np.ndarray, ...]:
-    """Insert blocks at interval midpoints until every chord is within ``CHORD_SAFETY * tol``
-    and no block is longer than ``MAX_BLOCK_S``. ``sample(t) -> (w, pos, axis)`` gives the
-    trajectory and the intended path. Returns the refined arrays and each block's chord
-    deviation (of the interval ending at it; 0 for the first)."""
-    while True:
-        dev = chord_deviation(robot, w[:-1], w[1:], pos[:-1], pos[1:], WRITE_FRACTIONS)
-        dt = np.diff(t)
-        bad = ((dev > CHORD_SAFETY * tol) & (dt > 2 * MIN_BLOCK_S)) | (dt > MAX_BLOCK_S)
-        if not bad.any():
-            return t, w, pos, axis, is_knot, np.concatenate([[0.0], dev])
-        at = np.flatnonzero(bad)
-        tm = 0.5 * (t[at] + t[at + 1])
-        wm, pm, am = sample(tm)
-        t = np.insert(t, at + 1, tm)
-        w = np.insert(w, at + 1, wm, axis=0)
-        pos = np.insert(pos, at + 1, pm, axis=0)
-        axis = np.insert(axis, at + 1, am, axis=0)
-        is_knot = np.insert(is_knot, at + 1, False)
-
-
-def _blocks(traj: Trajectory, path_mm: float, axis_rad: float) -> _Rows:
-    """Blocks of every segment. ``pos`` is the recorded target; ``tip`` the tip position the
-    chord of a block is measured against (the target, or for an aim block its FK tip)."""
-    robot = traj.robot
-    rows = _Rows()
-    nan2 = np.full((1, 2), np.nan)
-
-    def point_row(op_k: int, i: int, w: np.ndarray, t: float, kind: str | None = None) -> None:
-        op = traj.operations[op_k]
-        letter = kind or KIND_LETTER.get(int(op.kinds[i]), "C")
-        aim = letter in AIM_KINDS
-        rows.add(
-            t=np.array([t]),
-            w=w[None],
-            op=np.array([op_k]),
-            point=np.array([i]),
-            kind=np.array([letter]),
-            pos=op.positions[i][None],
-            tip=_tip_axis(robot, w)[0][None] if aim else op.positions[i][None],
-            axis=op.axes[i][None],
-            axis_tol=op.axis_tol[i : i + 1],
-            sr=op.standoff_range[i][None] if aim else nan2,
-            dev=np.zeros(1),
-        )
-
-    op0 = traj.operations[0]
-    point_row(0, 0, kin.to_bending_vector(op0.q[0]), 0.0)
-    for seg in traj.segments:
-        w_prev, tip_prev, a_prev = rows.w[-1][-1], rows.tip[-1][-1], rows.axis[-1][-1]
-        if isinstance(seg, PassSegment):
-            op = traj.operations[seg.op]
-            t = seg.knot_times.copy()
-            w = seg.spline(seg.s)
-            w[0] = w_prev
-
-            def sample(tm: np.ndarray, seg: PassSegment = seg) -> tuple[np.ndarray, ...]:
-                # Between tool-path points the intended path is the smooth curve the pass
-                # follows at the feed (a polyline's corners cannot be taken without stopping).
-                wm = seg.spline(seg.s_at(tm))
-                pm, am = _tip_axis(robot, wm)
-                return wm, pm, am
-
-            t, w, pos, axis, knot, dev = _refine(
-                robot, t, sample, w, seg.positions, seg.axes, np.ones(len(t), bool), path_mm
-            )
-            # Interpolated blocks get the looser of the two neighbouring knots' axis tolerances.
-            knot_idx = np.cumsum(knot) - 1
-            tol_k = op.axis_tol[seg.points]
-            nxt = np.minimum(knot_idx + 1, len(tol_k) - 1)
-            ax_tol = np.where(knot, tol_k[knot_idx], np.maximum(tol_k[knot_idx], tol_k[nxt]))
-            kinds = _LETTERS[op.kinds[seg.points]]
-            kind = np.where(knot, kinds[knot_idx], INTERPOLATED_PASS)
-            point = np.where(knot, seg.points[knot_idx], -1)
-            sl = slice(1, None)
-            n = len(t) - 1
-            rows.add(
-                t=t[sl],
-                w=w[sl],
-                op=np.full(n, seg.op),
-                point=point[sl],
-                kind=kind[sl],
-                pos=pos[sl],
-                tip=pos[sl],
-                axis=axis[sl],
-                axis_tol=ax_tol[sl],
-                sr=np.full((n, 2), np.nan),
-                dev=dev[sl],
-            )
-        elif isinstance(seg, MoveSegment):
-            op = traj.operations[seg.op]
-            t = np.array([seg.t_start, seg.t_start + seg.duration])
-            letter = KIND_LETTER.get(seg.kind, "L")
-            aim = letter in AIM_KINDS
-            end_tip = _tip_axis(robot, seg.w_end)[0] if aim else op.positions[seg.point]
-
-            def sample(tm: np.ndarray, seg: MoveSegment = seg) -> tuple[np.ndarray, ...]:
-                wm = seg.evaluate(tm)[0]
-                pm, am = _tip_axis(robot, wm)
-                return wm, pm, am
-
-            t, w, pos, axis, knot, dev = _refine(
-                robot,
-                t,
-                sample,
-                np.stack([w_prev, seg.w_end]),
-                np.stack([tip_prev, end_tip]),
-                np.stack([a_prev, op.axes[seg.point]]),
-                np.ones(2, bool),
-                path_mm,
-            )
-            n = len(t) - 1
-            tip = pos[1:].copy()
-            pos = pos[1:].copy()
-            pos[-1] = op.positions[seg.point]
-            sr = np.full((n, 2), np.nan)
-            if aim:
-                sr[-1] = op.standoff_range[seg.point]
-            rows.add(
-                t=t[1:],
-                w=w[1:],
-                op=np.full(n, seg.op),
-                point=np.where(knot[1:], seg.point, -1),
-                kind=np.where(knot[1:], letter, INTERPOLATED_MOVE),
-                pos=pos,
-                tip=tip,
-                axis=axis[1:],
-                axis_tol=np.where(knot[1:], op.axis_tol[seg.point], axis_rad),
-                sr=sr,
-                dev=dev[1:],
-            )
-        elif isinstance(seg, DwellSegment):
-            point_row(seg.op, seg.point, seg.w, seg.t_start + seg.duration, DWELL)
-    return rows
+# --------------------------------------------------------------------------- the joints
 
 
 def _fold(w: np.ndarray) -> np.ndarray:
@@ -361,19 +126,11 @@ def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", str(name)) or "_"
 
 
-def format_program(traj: Trajectory, rows: _Rows, meta: dict) -> tuple[str, np.ndarray]:
-    """The program text for placed blocks. Returns ``(text, q_blocks)``."""
+def _header_lines(traj: Trajectory, n_blocks: int, meta: dict[str, Any]) -> list[str]:
+    """The ``(hrsa key = value)`` header comments: format, job, robot, tolerances, operations,
+    block count and cycle times."""
     robot = traj.robot
-    t = rows.cat("t")
-    w = rows.cat("w")
-    q = _fold(w)
-    op, point, kind = rows.cat("op"), rows.cat("point"), rows.cat("kind")
-    pos, axis, ax_tol = rows.cat("pos"), rows.cat("axis"), rows.cat("axis_tol")
-    axis = axis / np.linalg.norm(axis, axis=1, keepdims=True)
-    q_deg = np.rad2deg(q)
-    sr = rows.cat("sr")
-    sr_text = ["" if np.isnan(r[0]) else f" sr={_nums(r, POS_DECIMALS, ',')}" for r in sr]
-    lines = ["%"]
+    lines: list[str] = []
 
     def h(key: str, value: str) -> None:
         lines.append(f"(hrsa {key} = {value})")
@@ -396,8 +153,8 @@ def format_program(traj: Trajectory, rows: _Rows, meta: dict) -> tuple[str, np.n
     h("robot.vel_limit_rad_s", _exact(robot.vel_limit))
     h("robot.acc_limit_rad_s2", _exact(robot.acc_limit))
     h("robot.jerk_limit_rad_s3", _exact(robot.jerk_limit))
-    h("tolerance.position_mm", repr(float(meta.get("position_mm", 0.01))))
-    h("tolerance.axis_rad", repr(float(meta.get("axis_rad", np.deg2rad(0.5)))))
+    h("tolerance.position_mm", repr(float(meta.get("position_mm", DEFAULT_POSITION_MM))))
+    h("tolerance.axis_rad", repr(float(meta.get("axis_rad", DEFAULT_AXIS_RAD))))
     h("tolerance.path_mm", repr(float(meta["path_mm"])))
     for k, o in enumerate(traj.operations):
         h(
@@ -406,11 +163,24 @@ def format_program(traj: Trajectory, rows: _Rows, meta: dict) -> tuple[str, np.n
             f"feed_mm_s={o.feed_mm_s!r} position_mm={o.position_tol_mm!r} points={len(o.q)} "
             f"touching={int(o.touching)}",
         )
-    h("blocks", str(len(t)))
+    h("blocks", str(n_blocks))
     h("cycle_time_s", _num(traj.duration, TIME_DECIMALS))
     h("feed_limited_time_s", _num(traj.feed_limited_time_s, TIME_DECIMALS))
-    lines.append("G21 G90 G93")
+    return lines
+
+
+def _block_lines(rows: BlockRows, q: np.ndarray) -> list[str]:
+    """One ``N.. G0/G1/G4`` line per placed block, with joints ``q (M, 6)`` rad (folded) and
+    its target comment."""
+    t = rows.cat("t")
+    op, point, kind = rows.cat("op"), rows.cat("point"), rows.cat("kind")
+    pos, axis, ax_tol = rows.cat("pos"), rows.cat("axis"), rows.cat("axis_tol")
+    axis = axis / np.linalg.norm(axis, axis=1, keepdims=True)
+    q_deg = np.rad2deg(q)
+    sr = rows.cat("sr")
+    sr_text = ["" if np.isnan(r[0]) else f" sr={_nums(r, POS_DECIMALS, ',')}" for r in sr]
     dur = np.diff(t, prepend=0.0)
+    lines = []
     for k in range(len(t)):
         target = (
             f"(t={_num(t[k], TIME_DECIMALS)} o={op[k]} i={point[k]} k={kind[k]} "
@@ -426,6 +196,22 @@ def format_program(traj: Trajectory, rows: _Rows, meta: dict) -> tuple[str, np.n
             lines.append(f"N{k + 1} G4 P{_num(dur[k], TIME_DECIMALS)} {target}")
         else:
             lines.append(f"N{k + 1} G1 {words} F{_num(60.0 / dur[k], F_DECIMALS)} {target}")
+    return lines
+
+
+def format_program(
+    traj: Trajectory, rows: BlockRows, meta: dict[str, Any]
+) -> tuple[str, np.ndarray]:
+    """The program text for placed blocks (:func:`hrsa_cam.blocks.place_blocks`).
+
+    Returns:
+        ``(text, q_blocks)``: the whole file, and the ``(M, 6)`` folded joints of the blocks.
+
+    Raises:
+        InputError: a line would be longer than ``MAX_LINE`` characters.
+    """
+    q = _fold(rows.cat("w"))
+    lines = ["%", *_header_lines(traj, len(q), meta), "G21 G90 G93", *_block_lines(rows, q)]
     lines.append("M2")
     body = "\n".join(lines) + "\n"
     digest = hashlib.sha256(body.encode()).hexdigest()
@@ -481,10 +267,10 @@ def export_trajectory(
     if "path_mm" not in meta or not float(meta["path_mm"]) > 0:
         raise InputError("a path tolerance > 0 mm is needed to place blocks", where="path_mm")
     path_mm = float(meta["path_mm"])
-    axis_rad = float(meta.get("axis_rad", np.deg2rad(0.5)))
+    axis_rad = float(meta.get("axis_rad", DEFAULT_AXIS_RAD))
     if progress:
         progress(0, 2, "placing blocks")
-    rows = _blocks(traj, path_mm, axis_rad)
+    rows = place_blocks(traj, path_mm, axis_rad)
     text, _ = format_program(traj, rows, meta)
     if progress:
         progress(1, 2, "checking the text")
@@ -518,23 +304,19 @@ def export_trajectory(
 
 def write_program(
     path: str | os.PathLike,
-    plan_or_trajectory: Any,
+    traj: Trajectory,
     *,
     meta: dict | None = None,
     progress: ProgressFn | None = None,
 ) -> ExportResult:
-    """Time (if given a ``Plan``), place blocks and write the program atomically.
+    """Place blocks on a timed trajectory and write the program atomically.
 
     Args:
         path: the ``.ngc`` file.
-        plan_or_trajectory: a ``planner.Plan`` or a :class:`~hrsa_cam.timing.Trajectory`.
+        traj: the timed trajectory (:func:`hrsa_cam.pipeline.trajectory_from_plan` times a
+            plan).
         meta: header values overriding the trajectory's (see :func:`export_trajectory`).
     """
-    traj = (
-        plan_or_trajectory
-        if isinstance(plan_or_trajectory, Trajectory)
-        else trajectory_from_plan(plan_or_trajectory, progress=progress)
-    )
     result = export_trajectory(traj, meta=meta, progress=progress)
     atomic_write_text(path, result.text)
     return result
@@ -699,37 +481,77 @@ def parse_program(text: str, file: str | None = None) -> Program:
         lines.pop()
     if not lines or lines[0].strip() != "%":
         raise ProgramError("not an hrsa program: the first line is not '%'", file=file, line=1)
-    header: dict[str, str] = {}
-    header_line: dict[str, int] = {}
     issues: list[Issue] = []
+    header = _parse_header(lines, file, issues)
+    robot, tolerances = _parse_robot(header, file)
+    operations = _parse_operations(header, file)
+    body = _parse_body(lines, header.end, issues)
+    return Program(
+        file=file,
+        n_lines=len(lines),
+        header=header.values,
+        robot=robot,
+        tolerances=tolerances,
+        operations=operations,
+        blocks=body.blocks,
+        checksum_recorded=body.footer,
+        checksum_computed=body.computed,
+        issues=tuple(sorted(issues, key=lambda x: x.line)),
+    )
+
+
+@dataclass(frozen=True)
+class _Header:
+    """The header comments: ``values[key]``, the 1-based ``lines[key]`` it is on, and ``end``,
+    the 0-based index of the first line after the header."""
+
+    values: dict[str, str]
+    lines: dict[str, int]
+    end: int
+
+    def line(self, key: str) -> int:
+        """The line of ``key``, or the first line after the header if it is not there."""
+        return self.lines.get(key, self.end)
+
+
+def _parse_header(lines: list[str], file: str | None, issues: list[Issue]) -> _Header:
+    """The ``(hrsa key = value)`` comments after the opening ``%``: format, required keys and
+    the supported interpolation and axes; malformed comments are issues."""
+    values: dict[str, str] = {}
+    where: dict[str, int] = {}
     i = 1
     while i < len(lines) and lines[i].startswith("(hrsa ") and not _RE_FOOTER.fullmatch(lines[i]):
         m = _RE_HEADER.fullmatch(lines[i])
         if not m:
             issues.append(Issue(i + 1, "syntax", "malformed header comment"))
         else:
-            header[m.group(1)] = m.group(2).strip()
-            header_line[m.group(1)] = i + 1
+            values[m.group(1)] = m.group(2).strip()
+            where[m.group(1)] = i + 1
         i += 1
-    if header.get("format") != f"hrsa-program {FORMAT_VERSION}":
+    if values.get("format") != f"hrsa-program {FORMAT_VERSION}":
         raise ProgramError(
             f"not an hrsa program: no '(hrsa format = hrsa-program {FORMAT_VERSION})' header",
             file=file,
             line=2,
         )
-    missing = [k for k in _REQUIRED if k not in header]
+    missing = [k for k in _REQUIRED if k not in values]
     if missing:
         raise ProgramError(f"header key {missing[0]!r} is missing", file=file, line=i + 1)
     for key, want in (("interpolation", INTERPOLATION), ("axes", AXES)):
-        if key in header and header[key] != want:
+        if key in values and values[key] != want:
             raise ProgramError(
-                f"header {key}: only {want!r} is supported, got {header[key]!r}",
+                f"header {key}: only {want!r} is supported, got {values[key]!r}",
                 file=file,
-                line=header_line[key],
+                line=where[key],
             )
+    return _Header(values, where, i)
+
+
+def _parse_robot(header: _Header, file: str | None) -> tuple[Robot, dict[str, float]]:
+    """The robot and the tolerances the header records; checks the numeric header keys."""
 
     def get(key: str, n: int) -> np.ndarray:
-        return _floats(header, key, n, file, header_line.get(key, i))
+        return _floats(header.values, key, n, file, header.line(key))
 
     try:
         robot = Robot(
@@ -746,22 +568,28 @@ def parse_program(text: str, file: str | None = None) -> Program:
         tolerances["path_mm"] = float(get("tolerance.path_mm", 1)[0])
         for key in ("cycle_time_s", "feed_limited_time_s"):
             get(key, 1)
-        if not re.fullmatch(r"\d+", header["blocks"]):
+        if not re.fullmatch(r"\d+", header.values["blocks"]):
             raise ProgramError(
-                f"header blocks: expected a whole number, got {header['blocks']!r}",
+                f"header blocks: expected a whole number, got {header.values['blocks']!r}",
                 file=file,
-                line=header_line["blocks"],
+                line=header.lines["blocks"],
             )
     except ProgramError:
         raise
     except (KeyError, InputError) as exc:
-        raise ProgramError(f"header: {exc}", file=file, line=i) from None
+        raise ProgramError(f"header: {exc}", file=file, line=header.end) from None
+    return robot, tolerances
+
+
+def _parse_operations(header: _Header, file: str | None) -> tuple[dict[str, Any], ...]:
+    """``operation.0``, ``operation.1``, ... of the header: ``key=value`` fields, with
+    ``feed_mm_s``, ``position_mm`` (float), ``points`` (int) and ``touching`` (bool) parsed."""
     operations = []
-    for k in range(len(header)):
-        raw = header.get(f"operation.{k}")
+    for k in range(len(header.values)):
+        raw = header.values.get(f"operation.{k}")
         if raw is None:
             break
-        fields = dict(kv.split("=", 1) for kv in raw.split() if "=" in kv)
+        fields: dict[str, Any] = dict(kv.split("=", 1) for kv in raw.split() if "=" in kv)
         try:
             fields["feed_mm_s"] = float(fields["feed_mm_s"])
             fields["position_mm"] = float(fields["position_mm"])
@@ -772,21 +600,72 @@ def parse_program(text: str, file: str | None = None) -> Program:
                 f"header operation.{k}: expected name, type, strategy, feed_mm_s, "
                 "position_mm, points",
                 file=file,
-                line=header_line[f"operation.{k}"],
+                line=header.lines[f"operation.{k}"],
             ) from None
         operations.append(fields)
     if not operations:
-        raise ProgramError("header: no operation.0", file=file, line=i + 1)
+        raise ProgramError("header: no operation.0", file=file, line=header.end + 1)
+    return tuple(operations)
 
-    cols: dict[str, list] = {k: [] for k in ("line", "number", "code", "q", "dur", "target")}
-    setup_seen = end_seen = False
+
+@dataclass(frozen=True)
+class _Block:
+    """One parsed block line: N word, G code (0, 1, 4), joints ``(6,)`` rad, duration s, and
+    the target comment's fields as strings (``t o i k p p p a a a ta sr sr``, ``sr`` or None)."""
+
+    number: int
+    code: int
+    q: np.ndarray
+    duration: float
+    target: tuple[str | None, ...]
+
+
+def _parse_block(ln: str, lno: int, q_prev: np.ndarray, issues: list[Issue]) -> _Block | None:
+    """A ``G0``/``G1``/``G4`` block line, or None (with an issue) if it is not one."""
+    if len(ln) > MAX_LINE:
+        issues.append(Issue(lno, "syntax", f"longer than {MAX_LINE} characters"))
+    m = _RE_G1.fullmatch(ln)
+    if m:
+        g = m.groups()
+        code = int(g[1])
+        if (code == 1) != (g[8] is not None):
+            issues.append(Issue(lno, "syntax", "G1 needs an F word and G0 has none"))
+            return None
+        q = np.deg2rad(np.array([float(x) for x in g[2:8]]))
+        f = float(g[8]) if g[8] is not None else 0.0
+        if code == 1 and not f > 0:
+            issues.append(Issue(lno, "syntax", f"F must be > 0, got {g[8]}"))
+            return None
+        return _Block(int(g[0]), code, q, 60.0 / f if code == 1 else 0.0, g[9:])
+    m = _RE_G4.fullmatch(ln)
+    if not m:
+        shown = ln if len(ln) <= 60 else ln[:57] + "..."
+        issues.append(Issue(lno, "syntax", f"not a block of this format: {shown!r}"))
+        return None
+    g = m.groups()
+    return _Block(int(g[0]), 4, q_prev, float(g[1]), g[2:])
+
+
+@dataclass(frozen=True)
+class _Body:
+    """The blocks, the footer's recorded SHA-256 and the one computed from the text (or None
+    without a footer)."""
+
+    blocks: Blocks
+    footer: str | None
+    computed: str | None
+
+
+def _parse_body(lines: list[str], start: int, issues: list[Issue]) -> _Body:
+    """The lines from ``start`` (0-based) on: setup, blocks, ``M2``, footer, closing ``%``;
+    what is out of place or missing is an issue."""
+    blocks: list[tuple[int, _Block]] = []
+    setup_seen = end_seen = closed = False
     footer: str | None = None
-    footer_line = None
-    closed = False
+    footer_line: int | None = None
     q_prev = np.zeros(6)
-    for j in range(i, len(lines)):
-        ln = lines[j]
-        lno = j + 1
+    for j in range(start, len(lines)):
+        ln, lno = lines[j], j + 1
         if closed:
             issues.append(Issue(lno, "structure", "text after the closing '%'"))
             break
@@ -797,7 +676,7 @@ def parse_program(text: str, file: str | None = None) -> Program:
                 issues.append(Issue(lno, "structure", "expected the closing '%' after the footer"))
             continue
         if ln == "G21 G90 G93":
-            if setup_seen or cols["line"]:
+            if setup_seen or blocks:
                 issues.append(Issue(lno, "structure", "G21 G90 G93 again"))
             setup_seen = True
             continue
@@ -813,82 +692,63 @@ def parse_program(text: str, file: str | None = None) -> Program:
         if end_seen:
             issues.append(Issue(lno, "structure", "block after M2"))
             continue
-        if len(ln) > MAX_LINE:
-            issues.append(Issue(lno, "syntax", f"longer than {MAX_LINE} characters"))
-        m = _RE_G1.fullmatch(ln)
-        if m:
-            g = m.groups()
-            code = int(g[1])
-            if (code == 1) != (g[8] is not None):
-                issues.append(Issue(lno, "syntax", "G1 needs an F word and G0 has none"))
-                continue
-            q = np.deg2rad(np.array([float(x) for x in g[2:8]]))
-            f = float(g[8]) if g[8] is not None else 0.0
-            if code == 1 and not f > 0:
-                issues.append(Issue(lno, "syntax", f"F must be > 0, got {g[8]}"))
-                continue
-            dur, target = (60.0 / f if code == 1 else 0.0), g[9:]
-        else:
-            m = _RE_G4.fullmatch(ln)
-            if not m:
-                shown = ln if len(ln) <= 60 else ln[:57] + "..."
-                issues.append(Issue(lno, "syntax", f"not a block of this format: {shown!r}"))
-                continue
-            g = m.groups()
-            code, q, dur, target = 4, q_prev, float(g[1]), g[2:]
+        block = _parse_block(ln, lno, q_prev, issues)
+        if block is None:
+            continue
         if not setup_seen:
             issues.append(Issue(lno, "structure", "block before G21 G90 G93"))
             setup_seen = True
-        q_prev = q
-        cols["line"].append(lno)
-        cols["number"].append(int(g[0]))
-        cols["code"].append(code)
-        cols["q"].append(q)
-        cols["dur"].append(dur)
-        cols["target"].append(target)
-    last = len(lines)
-    if not end_seen:
-        issues.append(Issue(last, "truncated", "the file ends without M2"))
-    if footer is None:
-        issues.append(Issue(last, "truncated", "the file ends without the checksum footer"))
-    elif not closed:
-        issues.append(Issue(last, "truncated", "the file ends without the closing '%'"))
+        q_prev = block.q
+        blocks.append((lno, block))
+    _check_ending(len(lines), end_seen, footer is not None, closed, issues)
     computed = None
     if footer_line is not None:
         body = "\n".join(lines[: footer_line - 1]) + "\n"
         computed = hashlib.sha256(body.encode()).hexdigest()
-    n = len(cols["line"])
-    tg = cols["target"]
-    dur = np.array(cols["dur"], float)
-    blocks = Blocks(
-        line=np.array(cols["line"], int),
-        number=np.array(cols["number"], int),
-        code=np.array(cols["code"], np.int8),
-        q=np.array(cols["q"], float).reshape(n, 6),
+    return _Body(_blocks_from(blocks), footer, computed)
+
+
+def _check_ending(
+    last: int, end_seen: bool, has_footer: bool, closed: bool, issues: list[Issue]
+) -> None:
+    """Issues for a file that stops before its ``M2``, footer or closing ``%``."""
+    if not end_seen:
+        issues.append(Issue(last, "truncated", "the file ends without M2"))
+    if not has_footer:
+        issues.append(Issue(last, "truncated", "the file ends without the checksum footer"))
+    elif not closed:
+        issues.append(Issue(last, "truncated", "the file ends without the closing '%'"))
+
+
+def _blocks_from(parsed: list[tuple[int, _Block]]) -> Blocks:
+    """:class:`Blocks` of ``(line, block)`` pairs, their target fields parsed."""
+    n = len(parsed)
+    tg = [b.target for _, b in parsed]
+    dur = np.array([b.duration for _, b in parsed], float)
+
+    def num(x: str | None) -> float:
+        return float(x) if x is not None else math.nan
+
+    def whole(x: str | None) -> int:
+        return int(x) if x is not None else -1
+
+    return Blocks(
+        line=np.array([lno for lno, _ in parsed], int),
+        number=np.array([b.number for _, b in parsed], int),
+        code=np.array([b.code for _, b in parsed], np.int8),
+        q=np.array([b.q for _, b in parsed], float).reshape(n, 6),
         duration=dur,
         times=np.cumsum(dur),
-        recorded_t=np.array([float(x[0]) for x in tg]),
-        op=np.array([int(x[1]) for x in tg], int),
-        point=np.array([int(x[2]) for x in tg], int),
+        recorded_t=np.array([num(x[0]) for x in tg]),
+        op=np.array([whole(x[1]) for x in tg], int),
+        point=np.array([whole(x[2]) for x in tg], int),
         kind=np.array([x[3] for x in tg], dtype="<U1"),
-        target_pos=np.array([[float(v) for v in x[4:7]] for x in tg]).reshape(n, 3),
-        target_axis=np.array([[float(v) for v in x[7:10]] for x in tg]).reshape(n, 3),
-        axis_tol=np.deg2rad(np.array([float(x[10]) for x in tg])),
+        target_pos=np.array([[num(v) for v in x[4:7]] for x in tg]).reshape(n, 3),
+        target_axis=np.array([[num(v) for v in x[7:10]] for x in tg]).reshape(n, 3),
+        axis_tol=np.deg2rad(np.array([num(x[10]) for x in tg])),
         standoff_range=np.array(
-            [[np.nan, np.nan] if x[11] is None else [float(x[11]), float(x[12])] for x in tg]
+            [[np.nan, np.nan] if x[11] is None else [num(x[11]), num(x[12])] for x in tg]
         ).reshape(n, 2),
-    )
-    return Program(
-        file=file,
-        n_lines=len(lines),
-        header=header,
-        robot=robot,
-        tolerances=tolerances,
-        operations=tuple(operations),
-        blocks=blocks,
-        checksum_recorded=footer,
-        checksum_computed=computed,
-        issues=tuple(sorted(issues, key=lambda x: x.line)),
     )
 
 

@@ -26,16 +26,17 @@ Units: mm, rad, s. Nothing here writes files; :mod:`hrsa_cam.program` turns a
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 import ruckig
 from scipy.interpolate import CubicSpline
 
 from . import kinematics as kin
-from .exceptions import HrsaError, InputError, ShapeError
+from .exceptions import InputError, ShapeError, TimingError
+from .kinds import PointKind
+from .progress import ProgressFn
 from .robot import Robot
 
 __all__ = [
@@ -45,17 +46,12 @@ __all__ = [
     "OperationPath",
     "PassSegment",
     "Profile",
-    "TimingError",
     "Trajectory",
     "scurve_distance",
     "scurve_duration",
+    "scurve_reach",
     "time_operations",
-    "trajectory_from_plan",
 ]
-
-#: Point kinds, as in ``hrsa_cam.toolpath.PointKind`` (kept as ints so that timing does not
-#: depend on the tool-path module).
-CUT, APPROACH, RETRACT, LINK, INSPECT = 0, 1, 2, 3, 4
 
 #: Fraction of each joint limit the path speed ceiling may use; the rest absorbs the spline's
 #: variation between the grid points where the ceiling is evaluated.
@@ -78,13 +74,6 @@ MIN_SPEED_MM_S = 1e-6
 #: Consecutive targets closer than this are one point of the pass (mm).
 DUPLICATE_MM = 1e-9
 
-ProgressFn = Callable[[int, int, str], None]
-
-
-class TimingError(HrsaError):
-    """ruckig could not time a move (should not happen with valid limits)."""
-
-
 # --------------------------------------------------------------------------- inputs
 
 
@@ -96,7 +85,7 @@ class OperationPath:
         name: operation name. type: operation type (``raster``, ``contour``, ...).
         positions: ``(N, 3)`` tool-tip targets, part coordinates, mm.
         axes: ``(N, 3)`` unit tool-axis targets.
-        kinds: ``(N,)`` point kinds (``toolpath.PointKind`` values).
+        kinds: ``(N,)`` point kinds (:class:`hrsa_cam.kinds.PointKind` values).
         passes: ``(N,)`` pass index of each point.
         q: ``(N, 6)`` joint solutions, rad.
         axis_tol: ``(N,)`` allowed tool-axis error per point, rad.
@@ -146,17 +135,17 @@ class OperationPath:
                 raise InputError("must be finite", where=f"{self.name}.{name}")
             arr.setflags(write=False)
             set_(self, name, arr)
-        if np.any((self.kinds < CUT) | (self.kinds > INSPECT)):
+        if np.any((self.kinds < PointKind.CUT) | (self.kinds > PointKind.INSPECT)):
             raise InputError("point kinds must be 0..4 (PointKind)", where=f"{self.name}.kinds")
         if self.standoff_range is not None:
             sr = np.array(self.standoff_range, dtype=float)
-            if sr.shape != (n, 2) or np.any(~np.isfinite(sr[self.kinds == INSPECT])):
+            if sr.shape != (n, 2) or np.any(~np.isfinite(sr[self.kinds == PointKind.INSPECT])):
                 raise ShapeError(
                     f"expected ({n}, 2), got {sr.shape}", where=f"{self.name}.standoff"
                 )
             sr.setflags(write=False)
             set_(self, "standoff_range", sr)
-        elif np.any(self.kinds == INSPECT):
+        elif np.any(self.kinds == PointKind.INSPECT):
             raise InputError("inspect points need a standoff range", where=f"{self.name}.standoff")
         if not (np.isfinite(self.feed_mm_s) and self.feed_mm_s > 0):
             raise InputError(f"must be > 0 mm/s, got {self.feed_mm_s}", where=f"{self.name}.feed")
@@ -243,7 +232,7 @@ def _scurve_phases(v0: float, v1: float, acc: float, jerk: float) -> list[tuple[
     return out
 
 
-def _reach(v0: float, length: float, acc: float, jerk: float, vmax: float) -> float:
+def scurve_reach(v0: float, length: float, acc: float, jerk: float, vmax: float) -> float:
     """The highest speed ``<= vmax`` reachable from ``v0`` (up) within ``length``.
 
     Closed form: with the acceleration saturated (``dv >= acc^2/jerk``) the distance is a
@@ -378,10 +367,10 @@ def _pass_profile(
         if i == r - 1:
             break
         cap = min(caps[i], caps[i + 1])
-        b[i + 1] = cap if cap <= b[i] else _reach(b[i], lengths[i], acc, jerk, cap)
+        b[i + 1] = cap if cap <= b[i] else scurve_reach(b[i], lengths[i], acc, jerk, cap)
     for i in range(r - 1, -1, -1):  # backward: slow enough to stop in time
         if b[i] > b[i + 1]:
-            b[i] = _reach(b[i + 1], lengths[i], acc, jerk, b[i])
+            b[i] = scurve_reach(b[i + 1], lengths[i], acc, jerk, b[i])
     phases: list[tuple[float, float]] = []
     ba = np.array(b)
     peaks = _peaks(ba[:-1], ba[1:], np.array(lengths), np.array(caps), acc, jerk).tolist()
@@ -462,7 +451,7 @@ class MoveSegment:
     w_end: np.ndarray
     t_start: float
     duration: float
-    trajectory: Any
+    trajectory: ruckig.Trajectory
 
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         # ruckig evaluates one time per call; moves are short, so this loop is over few samples.
@@ -531,10 +520,6 @@ class Trajectory:
     meta: dict = field(default_factory=dict)
 
     @property
-    def cycle_time_s(self) -> float:
-        return self.duration
-
-    @property
     def segment_starts(self) -> np.ndarray:
         return np.array([seg.t_start for seg in self.segments])
 
@@ -549,11 +534,6 @@ class Trajectory:
             sel = idx == k
             w[sel], wd[sel], wdd[sel] = self.segments[k].evaluate(t[sel])
         return w, wd, wdd
-
-    def sample(self, step_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Times ``0, step, ...`` and the end, and ``w`` there: ``(M,)``, ``(M, 6)``."""
-        t = np.append(np.arange(0.0, self.duration, step_s), self.duration)
-        return t, self.evaluate(t)[0]
 
     def velocity_use(self) -> tuple[np.ndarray, ...]:
         """Per operation ``(N, 6)``: ``|w_dot| / vel_limit`` at each tool-path point."""
@@ -720,6 +700,7 @@ def _pass_segment(
         if np.all(ceiling >= feed):
             break  # nothing binds: the largest share (shortest ramps) is the best
     else:
+        assert profile is not None  # BUDGET_SHARES is not empty
         profile = _relax(robot, spline, profile, s_grid, feed, *best)
     knot_t = t_start + profile.time_at(s)
     knot_t[0], knot_t[-1] = t_start, t_start + profile.duration
@@ -745,6 +726,58 @@ def _move(
     )
 
 
+@dataclass(eq=False)
+class _Timeline:
+    """Segments under construction: the time ``t`` (s) and the bending vector ``w_now`` (rad)
+    reached so far, and the feed-limited time (s) of what is placed."""
+
+    robot: Robot
+    otg: ruckig.Ruckig
+    segments: list[Segment] = field(default_factory=list)
+    t: float = 0.0
+    feed_time: float = 0.0
+    w_now: np.ndarray | None = None
+
+    def add(self, seg: Segment, feed_time: float) -> None:
+        self.segments.append(seg)
+        self.feed_time += feed_time
+        self.t += seg.duration
+
+    def move_to(self, w: np.ndarray, op: int, point: int, kind: int) -> None:
+        """A rest-to-rest move to ``w (6,)`` if it is not where the timeline is."""
+        if self.w_now is not None and np.max(np.abs(w - self.w_now)) > 0.0:
+            seg = _move(self.robot, self.otg, self.w_now, w, self.t, op=op, point=point, kind=kind)
+            self.add(seg, seg.duration)
+
+
+def _time_operation(line: _Timeline, k: int, op: OperationPath) -> np.ndarray:
+    """Append operation ``k``'s segments to ``line``; returns ``(N,)`` its points' times, s."""
+    n = len(op.q)
+    times = np.zeros(n)
+    w_all = kin.to_bending_vector(op.q)
+    cut = op.kinds == PointKind.CUT
+    i = 0
+    while i < n:
+        j = i + 1
+        if cut[i]:
+            while j < n and cut[j] and op.passes[j] == op.passes[i]:
+                j += 1
+        line.move_to(w_all[i], k, i, int(op.kinds[i]))
+        if j - i >= 2:
+            seg = _pass_segment(line.robot, k, op, np.arange(i, j), line.t)
+            line.add(seg, seg.length_mm / op.feed_mm_s)
+            # Points dropped as duplicates take the time of the knot before them.
+            times[i:j] = seg.knot_times[np.searchsorted(seg.points, np.arange(i, j), "right") - 1]
+            line.w_now = w_all[seg.points[-1]]
+        else:
+            times[i] = line.t
+            line.w_now = w_all[i]
+            if op.kinds[i] == PointKind.INSPECT and op.dwell_s > 0:
+                line.add(DwellSegment(k, i, line.w_now, line.t, op.dwell_s), op.dwell_s)
+        i = j
+    return times
+
+
 def time_operations(
     robot: Robot,
     operations: Sequence[OperationPath],
@@ -767,101 +800,21 @@ def time_operations(
     """
     if not operations:
         raise InputError("no operations to time", where="operations")
-    otg = ruckig.Ruckig(6)
-    segments: list[Segment] = []
+    line = _Timeline(robot, ruckig.Ruckig(6))
     point_times: list[np.ndarray] = []
-    t = 0.0
-    feed_time = 0.0
-    w_now: np.ndarray | None = None
     total = sum(len(op.q) for op in operations)
     done = 0
     for k, op in enumerate(operations):
-        n = len(op.q)
-        times = np.zeros(n)
-        w_all = kin.to_bending_vector(op.q)
-        cut = op.kinds == CUT
-        i = 0
-        while i < n:
-            j = i + 1
-            if cut[i]:
-                while j < n and cut[j] and op.passes[j] == op.passes[i]:
-                    j += 1
-            w_first = w_all[i]
-            if w_now is not None and np.max(np.abs(w_first - w_now)) > 0.0:
-                seg = _move(robot, otg, w_now, w_first, t, op=k, point=i, kind=int(op.kinds[i]))
-                segments.append(seg)
-                feed_time += seg.duration
-                t += seg.duration
-            if j - i >= 2:
-                seg = _pass_segment(robot, k, op, np.arange(i, j), t)
-                segments.append(seg)
-                # Points dropped as duplicates take the time of the knot before them.
-                times[i:j] = seg.knot_times[
-                    np.searchsorted(seg.points, np.arange(i, j), "right") - 1
-                ]
-                feed_time += seg.length_mm / op.feed_mm_s
-                t += seg.duration
-                w_now = w_all[seg.points[-1]]
-            else:
-                times[i] = t
-                w_now = w_all[i]
-                if op.kinds[i] == INSPECT and op.dwell_s > 0:
-                    segments.append(DwellSegment(k, i, w_now, t, op.dwell_s))
-                    feed_time += op.dwell_s
-                    t += op.dwell_s
-            i = j
-        point_times.append(times)
-        done += n
+        point_times.append(_time_operation(line, k, op))
+        done += len(op.q)
         if progress is not None:
             progress(done, total, f"timing {op.name}")
     return Trajectory(
         robot=robot,
         operations=tuple(operations),
-        segments=tuple(segments),
+        segments=tuple(line.segments),
         point_times=tuple(point_times),
-        duration=float(t),
-        feed_limited_time_s=float(feed_time),
+        duration=float(line.t),
+        feed_limited_time_s=float(line.feed_time),
         meta=dict(meta or {}),
     )
-
-
-# --------------------------------------------------------------------------- plan adapter
-
-
-def trajectory_from_plan(plan: Any, *, progress: ProgressFn | None = None) -> Trajectory:
-    """Time a ``planner.Plan``: the one place that knows the planner's types.
-
-    Uses ``plan.job`` (robot, name, sha256, tolerances, feed) and, per operation,
-    ``toolpath`` (positions, axes, kinds, passes, axis_tol), ``q`` and ``strategy_dof``.
-    """
-    job = plan.job
-    ops = []
-    for spec, op in zip(job.operations, plan.operations, strict=True):
-        tol = getattr(op, "tolerances", None) or job.tolerances_for(spec)
-        tp = op.toolpath
-        ops.append(
-            OperationPath(
-                name=op.name,
-                type=op.type,
-                positions=tp.positions,
-                axes=tp.axes,
-                kinds=tp.kinds,
-                passes=tp.passes,
-                q=op.q,
-                axis_tol=tp.axis_tol,
-                position_tol_mm=tol.position_mm,
-                feed_mm_s=float(getattr(spec, "feed_mm_s", None) or job.feed_mm_s),
-                strategy=f"{op.strategy_dof}dof" if op.strategy_dof else "none",
-                dwell_s=float(getattr(spec, "dwell_s", 0.0) or 0.0),
-                standoff_range=tp.standoff_range,
-                touching=bool(np.any(tp.touching)),
-            )
-        )
-    meta = {
-        "job_name": job.name,
-        "job_sha256": job.sha256,
-        "position_mm": job.tolerances.position_mm,
-        "axis_rad": job.tolerances.axis_rad,
-        "path_mm": job.tolerances.path_mm,
-    }
-    return time_operations(job.robot, ops, meta=meta, progress=progress)
