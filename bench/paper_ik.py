@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from hrsa_cam import ik, ik_paper
+from hrsa_cam import ik
 from hrsa_cam import kinematics as kin
+from hrsa_cam.geometry import rotation_angle
+from hrsa_cam.ik import paper as ik_paper
 
 HALF = np.pi / 2
 S = 100.0
@@ -128,7 +130,7 @@ def eq38_tables() -> None:
             qq, it = ik_paper.resolved_rate(T, start, jacobian=jac, max_iter=100)
             F = kin.forward(qq)
             e = np.linalg.norm(F[:, :3, 3] - T[:, :3, 3], axis=1)
-            a = np.array([ik._rotation_angle(T[i, :3, :3], F[i, :3, :3]) for i in range(n)])
+            a = np.array([rotation_angle(T[i, :3, :3], F[i, :3, :3]) for i in range(n)])
             ok = (e <= 1e-6) & (a <= 1e-9)
             print(
                 f"{label:40s} {jac:>9s} {100 * ok.mean():7.1f}% {np.median(e):11.3e} "
@@ -183,7 +185,7 @@ def fig8() -> None:
     def report(label: str, q: np.ndarray) -> None:
         F = kin.forward(q)
         e = np.linalg.norm(F[:, :3, 3] - line[:, :3, 3], axis=1)
-        a = ik._rotation_angle(line[:, :3, :3], F[:, :3, :3])
+        a = rotation_angle(line[:, :3, :3], F[:, :3, :3])
         ok = (e <= 1e-6) & (a <= 1e-9)
         print(f"{label:52s} {1e3 * e.max():15.4f} {a.max():18.3e} {100 * ok.mean():6.1f}%")
 
@@ -194,9 +196,9 @@ def fig8() -> None:
         for k in range(1, len(s)):
             v = np.zeros(6)
             v[FIG8_AXIS] = s[k] - s[k - 1]
-            q[k] = q[k - 1] + ik_paper._solve_or_pinv(kin.jacobian(q[k - 1], method=jac), v)
+            q[k] = q[k - 1] + ik_paper.solve_or_pinv(kin.jacobian(q[k - 1], method=jac), v)
         report(f"Eq. 38 open loop (feed-forward), {jac} J", q)
-    rp = ik_paper.solve_path(line, q_start=q0)
+    rp = ik.solve_path(line, method="paper", q_start=q0, max_iter=100)
     report("Eq. 38 iterated to tolerance per point, paper J", rp.q)
     qe, _ = ik_paper.resolved_rate(line, q0, jacobian="exact")
     report("Eq. 38 iterated to tolerance per point, exact J", qe)

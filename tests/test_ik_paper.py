@@ -1,13 +1,14 @@
-"""The paper's IK (hrsa_cam.ik_paper): reproduces the paper where it holds, honest where not."""
+"""The paper's IK (hrsa_cam.ik.paper): reproduces the paper where it holds, honest where not."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from hrsa_cam import ik, ik_paper
+from hrsa_cam import ik
 from hrsa_cam import kinematics as kin
 from hrsa_cam.exceptions import InputError
+from hrsa_cam.ik import paper as ik_paper
 
 HALF = np.pi / 2
 S = 100.0

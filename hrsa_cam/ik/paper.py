@@ -11,8 +11,8 @@
   :func:`hrsa_cam.kinematics.jacobian` with ``method="paper"``), ``v_e`` the pose error and
   ``dt`` the halving of 1 (or 0) that minimises the error.
 
-Faithful, errors included: the paper's order of Eqs. 18/27 is corrected (NOTES.md: the
-distal target is ``inverse(T_held) @ x_ef``), and where the paper leaves a choice open it is
+Faithful, errors included: the paper's order of Eqs. 18/27 is corrected (docs/model-notes.md, the
+distal target: is ``inverse(T_held) @ x_ef``), and where the paper leaves a choice open it is
 stated below. The paper solves for the target pose; ``task`` only says how the result is judged
 (``"aim"`` is not a paper task). Every result gets honest errors from an independent FK and a
 ``success`` flag, like :func:`hrsa_cam.ik.solve`; a result outside tolerance has status
@@ -34,20 +34,24 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from . import ik
-from . import kinematics as kin
-from .constants import DEFAULT_ANGLE_TOL_RAD, DEFAULT_LENGTHS_MM, DEFAULT_POSITION_TOL_MM
-from .exceptions import InputError, ShapeError
+from .. import kinematics as kin
+from ..constants import DEFAULT_ANGLE_TOL_RAD, DEFAULT_LENGTHS_MM, DEFAULT_POSITION_TOL_MM
+from ..exceptions import InputError
+from ..geometry import rotvec
+from .problem import Problem, check_limits, make_result
+from .result import IKResult, IKStatus
 
 ArrayLike = np.typing.ArrayLike
 
 __all__ = [
     "PAPER_START",
     "TABLE_I",
+    "check_task",
     "four_dof",
     "kappa_eq36",
     "resolved_rate",
     "solve",
+    "solve_or_pinv",
     "solve_path",
     "two_dof",
 ]
@@ -124,7 +128,7 @@ def two_dof(P: ArrayLike, length: float) -> tuple[np.ndarray, np.ndarray]:
 
 def four_dof(
     T_rel: ArrayLike,
-    lengths: Sequence[float],
+    lengths: Sequence[float] | np.ndarray,
     c_values: Sequence[float] | None = None,
     kappa: str = "eq36",
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -179,12 +183,12 @@ def four_dof(
 def _pose_error(F: np.ndarray, T: np.ndarray) -> np.ndarray:
     """``(N, 6)``: position error (mm) and rotation vector of ``T_R F_R^T`` (rad)."""
     return np.concatenate(
-        [T[:, :3, 3] - F[:, :3, 3], ik._rotvec(T[:, :3, :3] @ np.swapaxes(F[:, :3, :3], -1, -2))],
+        [T[:, :3, 3] - F[:, :3, 3], rotvec(T[:, :3, :3] @ np.swapaxes(F[:, :3, :3], -1, -2))],
         axis=1,
     )
 
 
-def _solve_or_pinv(J: np.ndarray, e: np.ndarray) -> np.ndarray:
+def solve_or_pinv(J: np.ndarray, e: np.ndarray) -> np.ndarray:
     try:
         return np.linalg.solve(J, e[..., None])[..., 0]
     except np.linalg.LinAlgError:
@@ -198,7 +202,7 @@ def resolved_rate(
     *,
     lengths: ArrayLike = DEFAULT_LENGTHS_MM,
     joint_limits: ArrayLike | None = None,
-    jacobian: str = "paper",
+    jacobian: kin.JacobianMethod = "paper",
     max_iter: int = 100,
     position_tol: float = DEFAULT_POSITION_TOL_MM,
     angle_tol: float = DEFAULT_ANGLE_TOL_RAD,
@@ -216,7 +220,7 @@ def resolved_rate(
     """
     T = np.asarray(targets, dtype=float)
     L = kin.check_lengths(lengths)
-    lim = ik._check_limits(joint_limits)
+    lim = check_limits(joint_limits)
     q = np.array(np.broadcast_to(np.asarray(q0, dtype=float), (len(T), 6)))
     iters = np.zeros(len(T), np.int32)
     act = np.arange(len(T))
@@ -231,7 +235,7 @@ def resolved_rate(
             break
         iters[act] += 1
         with np.errstate(all="ignore"):
-            dq = _solve_or_pinv(kin.jacobian(q[act], L, method=jacobian), e)
+            dq = solve_or_pinv(kin.jacobian(q[act], L, method=jacobian), e)
         # A (numerically) singular J^-1 gives no usable step: the iteration is stuck there.
         dq[~np.all(np.isfinite(dq), axis=1)] = 0.0
         best = q[act]
@@ -246,38 +250,32 @@ def resolved_rate(
     return q, iters
 
 
-def _ee_targets(prob: ik._Problem) -> np.ndarray:
+def _ee_targets(prob: Problem) -> np.ndarray:
     """End-effector targets from the tool targets (the paper has no tool)."""
     return prob.targets @ np.linalg.inv(prob.tool)
 
 
-def solve(
-    targets: ArrayLike,
-    dof: int = 6,
-    *,
-    lengths: ArrayLike = DEFAULT_LENGTHS_MM,
-    hold: ArrayLike | None = None,
-    seed: ArrayLike | None = None,
-    task: str = "pose",
-    tool: ArrayLike | None = None,
-    joint_limits: ArrayLike | None = None,
-    position_tol: float = DEFAULT_POSITION_TOL_MM,
-    angle_tol: float = DEFAULT_ANGLE_TOL_RAD,
-    max_iter: int = 100,
-) -> ik.IKResult:
-    """The paper's method for ``dof``; the same signature and result as :func:`ik.solve`."""
+def check_task(task: str) -> None:
+    """The paper solves poses: ``"aim"`` is refused (before any other validation)."""
     if task == "aim":
         raise InputError(
             "the paper's methods solve poses; use method='exact' for aim", where="task"
         )
-    prob, batch, h = ik._setup(
-        targets, dof, lengths, hold, task, tool, joint_limits, position_tol, angle_tol, None
-    )
-    dof = int(dof)
+
+
+def solve(
+    prob: Problem,
+    batch: tuple[int, ...],
+    h: np.ndarray,
+    dof: int,
+    seed: ArrayLike | None,
+    max_iter: int,
+) -> IKResult:
+    """The paper's method for ``dof`` on a validated problem; the result as from
+    :func:`hrsa_cam.ik.solve` (which has the arguments)."""
     Tee = _ee_targets(prob)
     N = len(Tee)
     L = prob.lengths
-    q = np.broadcast_to(h, (N, 6)).copy()
     if dof == 6:
         start = PAPER_START if seed is None else kin.check_joints(seed, "seed")
         start = np.broadcast_to(start, (*batch, 6)).reshape(N, 6)
@@ -287,85 +285,70 @@ def solve(
             lengths=L,
             joint_limits=prob.limits,
             max_iter=max_iter,
-            position_tol=position_tol,
-            angle_tol=angle_tol,
+            position_tol=prob.position_tol,
+            angle_tol=prob.angle_tol,
         )
-        fail = ik.IKStatus.NOT_CONVERGED
+        fail = IKStatus.NOT_CONVERGED
     else:
-        nsec_held = (6 - dof) // 2
-        Th = np.eye(4)
-        for k in range(nsec_held):
-            Th = Th @ kin.section_transform(h[2 * k], h[2 * k + 1], L[k])
-        rel = np.linalg.inv(Th) @ Tee  # Eqs. 18/27 in the corrected order
-        if dof == 2:
-            qd, qb = two_dof(rel[:, :3, 3], L[2])
-            q[:, 4], q[:, 5] = qd, qb
-            iters = np.zeros(N, np.int32)
-        else:
-            q4, _c = four_dof(rel, L[1:])
-            q[:, 2:] = q4
-            iters = np.full(N, len(TABLE_I), np.int32)
-        q = np.clip(q, prob.limits[:, 0], prob.limits[:, 1])
-        q[:, : 6 - dof] = h[: 6 - dof]
-        fail = ik.IKStatus.APPROXIMATE
-    return ik._result(prob, q, np.full(N, fail, np.int8), iters, batch, dof, "paper")
+        q, iters = _closed_form(prob, Tee, h, dof)
+        fail = IKStatus.APPROXIMATE
+    return make_result(prob, q, np.full(N, fail, np.int8), iters, batch, dof, "paper")
+
+
+def _closed_form(
+    prob: Problem, Tee: np.ndarray, h: np.ndarray, dof: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Eqs. 21-26 (2 DoF) or 27-37 (4 DoF) for end-effector targets ``Tee (N, 4, 4)``:
+    ``(q (N, 6) clipped into the limits, held joints as ``h``, iterations (N,))``."""
+    N, L = len(Tee), prob.lengths
+    q = np.broadcast_to(h, (N, 6)).copy()
+    nsec_held = (6 - dof) // 2
+    Th = np.eye(4)
+    for k in range(nsec_held):
+        Th = Th @ kin.section_transform(h[2 * k], h[2 * k + 1], L[k])
+    rel = np.linalg.inv(Th) @ Tee  # Eqs. 18/27 in the corrected order
+    if dof == 2:
+        qd, qb = two_dof(rel[:, :3, 3], L[2])
+        q[:, 4], q[:, 5] = qd, qb
+        iters = np.zeros(N, np.int32)
+    else:
+        q4, _c = four_dof(rel, L[1:])
+        q[:, 2:] = q4
+        iters = np.full(N, len(TABLE_I), np.int32)
+    q = np.clip(q, prob.limits[:, 0], prob.limits[:, 1])
+    q[:, : 6 - dof] = h[: 6 - dof]
+    return q, iters
 
 
 def solve_path(
-    targets: ArrayLike,
-    dof: int = 6,
-    *,
-    lengths: ArrayLike = DEFAULT_LENGTHS_MM,
-    hold: ArrayLike | None = None,
-    task: str = "pose",
-    tool: ArrayLike | None = None,
-    joint_limits: ArrayLike | None = None,
-    position_tol: float = DEFAULT_POSITION_TOL_MM,
-    angle_tol: float = DEFAULT_ANGLE_TOL_RAD,
-    max_iter: int = 100,
-    q_start: ArrayLike | None = None,
-) -> ik.IKResult:
-    """The paper's methods along a path: at 6 DoF, Eq. 38 from point to point (each point's
-    iteration starts from the previous answer, from ``q_start`` or :data:`PAPER_START` at
-    first); at 2 and 4 DoF the closed forms, point by point."""
-    T = ik.check_targets(targets)
-    if T.ndim != 3:
-        raise ShapeError(f"expected (N, 4, 4) path targets, got {T.shape}", where="targets")
-    if int(dof) != 6:
-        return solve(
-            T,
-            dof,
-            lengths=lengths,
-            hold=hold,
-            task=task,
-            tool=tool,
-            joint_limits=joint_limits,
-            position_tol=position_tol,
-            angle_tol=angle_tol,
-            max_iter=max_iter,
-        )
-    if task == "aim":
-        raise InputError(
-            "the paper's methods solve poses; use method='exact' for aim", where="task"
-        )
-    prob, batch, _ = ik._setup(
-        T, dof, lengths, hold, task, tool, joint_limits, position_tol, angle_tol, None
-    )
+    prob: Problem,
+    batch: tuple[int, ...],
+    h: np.ndarray,
+    dof: int,
+    q_start: ArrayLike | None,
+    max_iter: int,
+) -> IKResult:
+    """The paper's methods along a validated ``(N,)`` path: at 6 DoF, Eq. 38 from point to
+    point (each point's iteration starts from the previous answer, from ``q_start`` or
+    :data:`PAPER_START` at first); at 2 and 4 DoF the closed forms, point by point."""
+    if dof != 6:
+        return solve(prob, batch, h, dof, None, max_iter)
     Tee = _ee_targets(prob)
-    q = np.zeros((len(T), 6))
-    iters = np.zeros(len(T), np.int32)
+    n = len(Tee)
+    q = np.zeros((n, 6))
+    iters = np.zeros(n, np.int32)
     prev = np.asarray(PAPER_START if q_start is None else kin.check_joints(q_start, "q_start"))
-    for i in range(len(T)):
+    for i in range(n):
         qi, it = resolved_rate(
             Tee[i : i + 1],
             prev,
             lengths=prob.lengths,
             joint_limits=prob.limits,
             max_iter=max_iter,
-            position_tol=position_tol,
-            angle_tol=angle_tol,
+            position_tol=prob.position_tol,
+            angle_tol=prob.angle_tol,
         )
         q[i], iters[i] = qi[0], it[0]
         prev = q[i]
-    fail = np.full(len(T), ik.IKStatus.NOT_CONVERGED, np.int8)
-    return ik._result(prob, q, fail, iters, batch, 6, "paper")
+    fail = np.full(n, IKStatus.NOT_CONVERGED, np.int8)
+    return make_result(prob, q, fail, iters, batch, 6, "paper")
