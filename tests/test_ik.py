@@ -418,3 +418,45 @@ def test_path_with_narrow_limits_through_straight_sections():
     assert res.success.all()
     assert np.all((res.q >= lim[:, 0]) & (res.q <= lim[:, 1]))
     np.testing.assert_allclose(res.w, kin.to_bending_vector(q), atol=1e-6)
+
+
+# --------------------------------------------------------------------------- task objects
+
+
+@pytest.mark.parametrize("name", ["pose", "axis", "position", "aim"])
+def test_task_jacobian_matches_finite_differences_of_its_residual(name):
+    """Each task's Jacobian is the negated derivative of its residual (model ``r - J dq``),
+    checked by central differences in joints: at a solution for pose, axis and position
+    (their rotation rows are the derivative there), anywhere in front of the tip for aim."""
+    from hrsa_cam.ik.tasks import TASKS
+
+    task = TASKS[name]
+    q = random_q(5, 21, LIM * 0.8)
+    F = kin.forward(q)
+    T = F.copy()
+    if name == "aim":
+        rng = np.random.default_rng(3)
+        T[:, :3, 3] = F[:, :3, 3] + 40.0 * F[:, :3, 2] + rng.normal(0.0, 8.0, (5, 3))
+    weights = (1.0, 100.0)
+    J = kin.jacobian(q)
+    got = task.jacobian(J[:, :3], J[:, 3:], F, T, weights)
+    assert got.shape == (5, task.rows, 6)
+    eps = 1e-6
+    fd = np.empty_like(got)
+    for i in range(6):
+        dq = np.zeros(6)
+        dq[i] = eps
+        rp = task.residual(kin.forward(q + dq), T, weights)[0]
+        rm = task.residual(kin.forward(q - dq), T, weights)[0]
+        fd[:, :, i] = -(rp - rm) / (2 * eps)
+    np.testing.assert_allclose(got, fd, atol=1e-5 * np.max(np.abs(fd)))
+
+
+def test_task_objects_report_their_rows_and_judge_position_alone():
+    """Rows are the equations each task imposes; position ignores the angle in success."""
+    from hrsa_cam.ik.tasks import TASKS
+
+    assert {n: t.rows for n, t in TASKS.items()} == {"pose": 6, "axis": 5, "position": 3, "aim": 2}
+    pos, ang = np.array([0.5, 0.5, 2.0]), np.array([0.0, 9.0, 0.0])
+    np.testing.assert_array_equal(TASKS["position"].within(pos, ang, 1.0, 1.0), [1, 1, 0])
+    np.testing.assert_array_equal(TASKS["pose"].within(pos, ang, 1.0, 1.0), [1, 0, 0])

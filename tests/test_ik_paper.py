@@ -47,7 +47,8 @@ def test_two_dof_taylor_error_grows_with_bend_to_about_7_mrad():
     errs = np.array(errs)
     assert np.all(np.diff(errs) > 0)
     assert errs[0] < 1e-7
-    assert 6e-3 < errs[-1] < 8e-3  # NOTES.md: about 7 mrad at pi/2
+    # docs/model-notes.md, Eq. 24's Taylor quartic: about 7 mrad at pi/2
+    assert 6e-3 < errs[-1] < 8e-3
 
 
 def test_px_zero_rule_is_taken_literally():
@@ -67,7 +68,8 @@ def test_px_zero_rule_is_taken_literally():
 def test_kappa_polynomial_follows_table_one_and_the_small_bend_limit():
     for c, k in ik_paper.TABLE_I:
         assert float(ik_paper.kappa_eq36(c)) == pytest.approx(k, abs=6e-4)
-    # Small in-plane bends: alpha -> qb2 (3 + c) / 4, so kappa -> 4 / (3 + c) (NOTES.md).
+    # Small in-plane bends: alpha -> qb2 (3 + c) / 4, so kappa -> 4 / (3 + c)
+    # (docs/model-notes.md, Table I's kappa).
     for c in (1.0, 0.5, -0.5):
         qb2 = 1e-3
         P = (kin.section_transform(0, qb2, S) @ kin.section_transform(0, c * qb2, S))[:3, 3]

@@ -29,8 +29,9 @@ from ..constants import DEFAULT_ANGLE_TOL_RAD, DEFAULT_LENGTHS_MM, DEFAULT_POSIT
 from ..exceptions import InputError, ShapeError
 from . import exact, paper, path
 from .exact import RESTART_RNG_SEED
-from .problem import RIGID_TOL, TaskName, check_targets, setup
+from .problem import RIGID_TOL, check_targets, setup
 from .result import IKResult, IKStatus
+from .tasks import TaskName
 
 ArrayLike = np.typing.ArrayLike
 Method = Literal["exact", "paper"]

@@ -28,6 +28,7 @@ from scipy.spatial import cKDTree
 from .. import kinematics as kin
 from .problem import Problem, disc_radius, finish, native_to_w
 from .result import IKResult
+from .tasks import TASKS
 
 __all__ = [
     "FIRST_ITER",
@@ -82,16 +83,6 @@ def _bend_equal(axis: np.ndarray, nsec: int) -> np.ndarray:
     return np.tile(one, (1, nsec))
 
 
-def _features(T: np.ndarray, task: str, scale: float) -> np.ndarray:
-    """Pose features ``(k, d)`` whose Euclidean distance mimics the weighted task error."""
-    p = T[:, :3, 3]
-    if task == "pose":
-        return np.concatenate([p, scale * T[:, :3, 2], scale * T[:, :3, 0]], axis=1)
-    if task == "axis":
-        return np.concatenate([p, scale * T[:, :3, 2]], axis=1)
-    return p
-
-
 @functools.lru_cache(maxsize=16)
 def _table(key: tuple) -> tuple[np.ndarray, cKDTree]:
     """Sampled free-chain configurations and a KD-tree of their tool-frame features."""
@@ -106,7 +97,7 @@ def _table(key: tuple) -> tuple[np.ndarray, cKDTree]:
     qf[:, free] = q
     wf = kin.to_bending_vector(qf)[:, free]
     T = _chain(wf, L[3 - nsec :]) @ tool
-    return wf, cKDTree(_features(T, task, float(np.mean(L))))
+    return wf, cKDTree(TASKS[task].features(T, float(np.mean(L))))
 
 
 _TABLE_JACOBIANS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
@@ -133,83 +124,76 @@ def _chain(wf: np.ndarray, lengths: np.ndarray) -> np.ndarray:
 
 def cold_starts(prob: Problem) -> list[Start]:
     """Deterministic starts, best first; each evaluated only for the targets still unsolved."""
-    T = prob.targets
+    task = prob.task
     nsec = prob.n // 2
-    # Targets relative to the held part's tip (NOTES.md: inverse(T_held) @ target); the free
-    # chain's map from there does not depend on the held joints.
+    # Targets relative to the held part's tip (docs/model-notes.md, the held sections:
+    # inverse(T_held) @ target); the free chain's map from there does not depend on the
+    # held joints.
     Th = _chain(prob.w_held[None, : 6 - prob.n], prob.lengths[: 3 - nsec])[0]
-    Thi = np.linalg.inv(Th)
-    rel = Thi @ T
+    rel = np.linalg.inv(Th) @ prob.targets
     rel_len = prob.lengths[3 - nsec :]
-    scale = float(np.mean(prob.lengths))
-    starts: list[Start] = []
-    if prob.task != "aim":
-        key = (
-            tuple(prob.lengths.tolist()),
-            prob.tool.tobytes(),
-            prob.limits.tobytes(),
-            nsec,
-            prob.task,
-        )
-        table_w, tree = _table(key)
-        cache: dict[str, np.ndarray] = {}
-
-        def neighbour(j: int) -> Start:
-            def start(idx: np.ndarray) -> np.ndarray:
-                if j == 0:
-                    _, nn = tree.query(_features(rel[idx], prob.task, scale), k=1, **_QUERY)
-                    cache["first"] = nn
-                    return table_w[nn]
-                if "nn" not in cache:
-                    # The further neighbours are only wanted for the few the first missed.
-                    _, nn = tree.query(
-                        _features(rel, prob.task, scale), k=_TABLE_NEIGHBOURS, **_QUERY
-                    )
-                    cache["nn"] = nn
-                return table_w[cache["nn"][idx, j]]
-
-            return start
-
-        first = neighbour(0)
-        if prob.n == 6 and prob.task in ("pose", "axis", "position"):
-            # With no held section the table's configurations are in the base frame: their
-            # frames and task Jacobians, computed once, spare the first evaluation of both.
-            def pre(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-                F_tab, J_tab = _table_jacobians(prob, key, table_w)
-                nn = cache["first"]
-                return F_tab[nn], J_tab[nn]
-
-            first.pre = pre  # type: ignore[attr-defined]
-        starts.append(first)
+    neighbours = _table_starts(prob, rel, nsec) if task.table_seeded else []
+    starts = neighbours[:1]
     Tee = rel @ np.linalg.inv(prob.tool)
-    if prob.task in ("pose", "axis"):
-        axis = Tee[:, :3, 2] if prob.task == "pose" else rel[:, :3, 2]
+    axis = task.bend_axis(rel, Tee)
+    if axis is not None:
         starts.append(lambda idx: _bend_equal(axis[idx], nsec))
-    p = rel[:, :3, 3] if prob.task == "aim" else Tee[:, :3, 3]
-    rho = np.hypot(p[:, 0], p[:, 1])
-    if prob.task == "aim":
-        # Point the tip axis from about mid-chain at the target.
-        theta = np.arctan2(rho, p[:, 2] - 0.5 * rel_len.sum())
-    else:
-        # One arc through the position (exact for one free section: NOTES.md).
-        theta = 2.0 * np.arctan2(rho, p[:, 2])
-    delta = np.arctan2(p[:, 1], p[:, 0])
-    axis2 = np.stack(
-        [np.sin(theta) * np.cos(delta), np.sin(theta) * np.sin(delta), np.cos(theta)], -1
-    )
+    axis2 = task.arc_axis(rel, Tee, float(rel_len.sum()))
 
     def arc(idx: np.ndarray) -> np.ndarray:
         return _bend_equal(axis2[idx], nsec)
 
-    if nsec == 1 and prob.task != "aim":
+    if nsec == 1 and task.reaches_point:
         # One free section: the arc through the position is the exact closed form on the
         # section's reachable set, so it goes first.
         starts.insert(0, arc)
     else:
         starts.append(arc)
-    if prob.task != "aim":
-        starts.extend(neighbour(j) for j in range(1, _TABLE_NEIGHBOURS))
+    starts.extend(neighbours[1:])
     return starts
+
+
+def _table_starts(prob: Problem, rel: np.ndarray, nsec: int) -> list[Start]:
+    """The nearest table configurations to the targets ``rel (N, 4, 4)`` (relative to the
+    held part's tip), nearest first: the first neighbour for all, the further ones queried
+    once, together, when first wanted."""
+    scale = float(np.mean(prob.lengths))
+    features = prob.task.features
+    key = (
+        tuple(prob.lengths.tolist()),
+        prob.tool.tobytes(),
+        prob.limits.tobytes(),
+        nsec,
+        prob.task.name,
+    )
+    table_w, tree = _table(key)
+    cache: dict[str, np.ndarray] = {}
+
+    def neighbour(j: int) -> Start:
+        def start(idx: np.ndarray) -> np.ndarray:
+            if j == 0:
+                _, nn = tree.query(features(rel[idx], scale), k=1, **_QUERY)
+                cache["first"] = nn
+                return table_w[nn]
+            if "nn" not in cache:
+                # The further neighbours are only wanted for the few the first missed.
+                _, nn = tree.query(features(rel, scale), k=_TABLE_NEIGHBOURS, **_QUERY)
+                cache["nn"] = nn
+            return table_w[cache["nn"][idx, j]]
+
+        return start
+
+    first = neighbour(0)
+    if prob.n == 6:
+        # With no held section the table's configurations are in the base frame: their
+        # frames and task Jacobians, computed once, spare the first evaluation of both.
+        def pre(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            F_tab, J_tab = _table_jacobians(prob, key, table_w)
+            nn = cache["first"]
+            return F_tab[nn], J_tab[nn]
+
+        first.pre = pre  # type: ignore[attr-defined]
+    return [first, *(neighbour(j) for j in range(1, _TABLE_NEIGHBOURS))]
 
 
 def _constant_start(x: np.ndarray) -> Start:

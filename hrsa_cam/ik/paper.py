@@ -11,12 +11,13 @@
   :func:`hrsa_cam.kinematics.jacobian` with ``method="paper"``), ``v_e`` the pose error and
   ``dt`` the halving of 1 (or 0) that minimises the error.
 
-Faithful, errors included: the paper's order of Eqs. 18/27 is corrected (docs/model-notes.md, the
-distal target: is ``inverse(T_held) @ x_ef``), and where the paper leaves a choice open it is
-stated below. The paper solves for the target pose; ``task`` only says how the result is judged
-(``"aim"`` is not a paper task). Every result gets honest errors from an independent FK and a
-``success`` flag, like :func:`hrsa_cam.ik.solve`; a result outside tolerance has status
-``APPROXIMATE`` (2 and 4 DoF) or ``NOT_CONVERGED`` (6 DoF).
+Faithful, errors included: the paper's order of Eqs. 18/27 is corrected (docs/model-notes.md,
+the order of Eqs. 18/27: the distal target is ``inverse(T_held) @ x_ef``), and where the
+paper leaves a choice open it is stated below. The paper solves for the target pose; ``task``
+only says how the result is judged (``"aim"`` is not a paper task). Every result gets honest
+errors from an independent FK and a ``success`` flag, like :func:`hrsa_cam.ik.solve`; a
+result outside tolerance has status ``APPROXIMATE`` (2 and 4 DoF) or ``NOT_CONVERGED``
+(6 DoF).
 
 Gaps filled (the paper is silent):
 

@@ -14,18 +14,16 @@ from __future__ import annotations
 import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
 from .. import kinematics as kin
 from ..constants import DEFAULT_JOINT_LIMITS_RAD
 from ..exceptions import InputError, NonFiniteError, NotRigidError, ShapeError
-from ..geometry import angle_between, rotation_angle, rotvec
 from .result import IKResult, IKStatus
+from .tasks import TASKS, Task
 
 ArrayLike = np.typing.ArrayLike
-TaskName = Literal["pose", "axis", "position", "aim"]
 
 __all__ = [
     "RIGID_TOL",
@@ -151,35 +149,6 @@ def _check_weights(weights: Sequence[float] | None, lengths: np.ndarray) -> tupl
     return wp, wa
 
 
-# --------------------------------------------------------------------------- errors (honest)
-
-
-def _task_errors(
-    F: np.ndarray, T: np.ndarray, task: str
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """True errors of achieved tool frames ``F`` against targets ``T``: (pos mm, angle rad,
-    standoff mm)."""
-    p, z = F[..., :3, 3], F[..., :3, 2]
-    pt = T[..., :3, 3]
-    d = pt - p
-    standoff = np.full(p.shape[:-1], np.nan)
-    if task == "pose":
-        return np.linalg.norm(d, axis=-1), rotation_angle(T[..., :3, :3], F[..., :3, :3]), standoff
-    if task in ("axis", "position"):
-        return np.linalg.norm(d, axis=-1), angle_between(z, T[..., :3, 2]), standoff
-    # aim
-    standoff = np.sum(d * z, axis=-1)
-    perp = np.linalg.norm(d - standoff[..., None] * z, axis=-1)
-    ang = np.where(np.all(d == 0.0, axis=-1), 0.0, angle_between(z, d))
-    return perp, ang, standoff
-
-
-def _judge(pos: np.ndarray, ang: np.ndarray, task: str, ptol: float, atol: float) -> np.ndarray:
-    if task == "position":
-        return pos <= ptol
-    return (pos <= ptol) & (ang <= atol)
-
-
 # --------------------------------------------------------------------------- the problem
 
 
@@ -188,7 +157,7 @@ class Problem:
     """A flat batch of targets and everything the iteration needs."""
 
     targets: np.ndarray  # (N, 4, 4) tool-frame targets
-    task: str
+    task: Task
     lengths: np.ndarray
     tool: np.ndarray  # (4, 4)
     limits: np.ndarray  # (6, 2)
@@ -208,7 +177,7 @@ class Problem:
 
     @property
     def m(self) -> int:
-        return {"pose": 6, "axis": 5, "position": 3, "aim": 2}[self.task]
+        return self.task.rows
 
     def full(self, xf: np.ndarray) -> np.ndarray:
         """Free coordinates ``(k, n)`` -> all six, in the iteration's coordinates."""
@@ -243,7 +212,7 @@ class Problem:
     def beyond_reach(self) -> np.ndarray:
         """``(N,)`` targets whose tool tip lies farther from the base than any configuration
         can put it (a chord is no longer than its arc): provably unreachable."""
-        if self.task == "aim":
+        if not self.task.reaches_point:
             return np.zeros(len(self.targets), bool)
         reach = float(np.sum(self.lengths)) + float(np.linalg.norm(self.tool[:3, 3]))
         return np.linalg.norm(self.targets[:, :3, 3], axis=-1) > reach * (1 + 1e-9)
@@ -254,40 +223,7 @@ class Problem:
 
     def residual(self, F: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Weighted residual ``r (k, m)`` and unweighted (pos, angle) errors for stopping."""
-        T = self.targets[idx]
-        wp, wa = self.weights
-        p, z = F[:, :3, 3], F[:, :3, 2]
-        d = T[:, :3, 3] - p
-        if self.task == "pose":
-            er = rotvec(T[:, :3, :3] @ np.swapaxes(F[:, :3, :3], -1, -2))
-            r = np.concatenate([wp * d, wa * er], axis=-1)
-            return r, np.linalg.norm(d, axis=-1), np.linalg.norm(er, axis=-1)
-        if self.task == "axis":
-            zt = T[:, :3, 2]
-            cr = np.cross(z, zt)
-            sn = np.linalg.norm(cr, axis=-1)
-            ang = np.arctan2(sn, np.sum(z * zt, axis=-1))
-            # Rotation vector taking z to zt; antiparallel axes: any perpendicular axis will do.
-            axis = np.where(sn[:, None] > 0, cr / np.where(sn > 0, sn, 1.0)[:, None], F[:, :3, 0])
-            er = ang[:, None] * axis
-            ex = np.sum(F[:, :3, 0] * er, axis=-1)
-            ey = np.sum(F[:, :3, 1] * er, axis=-1)
-            r = np.concatenate([wp * d, wa * ex[:, None], wa * ey[:, None]], axis=-1)
-            return r, np.linalg.norm(d, axis=-1), ang
-        if self.task == "position":
-            return wp * d, np.linalg.norm(d, axis=-1), np.zeros(len(idx))
-        # Aim: the rotation vector that takes the tool axis to the direction of the point.
-        # Its size is pi for a point straight behind the tip, so that is no solution.
-        dist = np.linalg.norm(d, axis=-1)
-        cr = np.cross(z, d)
-        sn = np.linalg.norm(cr, axis=-1)
-        ang = np.arctan2(sn, np.sum(z * d, axis=-1))
-        axis = np.where(sn[:, None] > 0, cr / np.where(sn > 0, sn, 1.0)[:, None], F[:, :3, 0])
-        er = ang[:, None] * axis
-        ex = np.sum(F[:, :3, 0] * er, axis=-1)
-        ey = np.sum(F[:, :3, 1] * er, axis=-1)
-        r = wa * np.stack([ex, ey], axis=-1)
-        return r, dist * np.sin(np.minimum(ang, np.pi / 2)) + (ang > np.pi / 2) * dist, ang
+        return self.task.residual(F, self.targets[idx], self.weights)
 
     def jacobian(self, wf: np.ndarray, F: np.ndarray, idx: np.ndarray) -> np.ndarray:
         """Weighted task Jacobian ``(k, m, n)`` of the residual's model (``r - J dw``)."""
@@ -298,67 +234,15 @@ class Problem:
         if self.n < 6:
             J = J[:, :, self.free]
         Jv, Jw = J[:, :3], J[:, 3:]
-        wp, wa = self.weights
         if np.any(self.tool[:3, 3] != 0):
             lever = F[:, :3, 3] - _ee_origin(F, self.tool)  # tool tip relative to the EE origin
             # v_tool = v_ee + omega x lever = v_ee - lever x omega
             Jv = Jv - np.cross(lever[:, :, None], Jw, axisa=1, axisb=1, axisc=1)
-        R = F[:, :3, :3]
-        # Pose and axis: the rotation rows are the residual's derivative at the solution
-        # (the turn omega itself). That is a better model far from it than the exact derivative
-        # (with the inverse SO(3) Jacobian factor): on 10,000 cold 6-DoF targets it took 7%
-        # (pose) and 28% (axis) fewer iterations.
-        if self.task == "pose":
-            return np.concatenate([wp * Jv, wa * Jw], axis=1)
-        if self.task == "position":
-            return wp * Jv
-        if self.task == "axis":
-            x, y = R[:, :, 0], R[:, :, 1]
-            jx = np.einsum("ki,kin->kn", x, Jw)[:, None]
-            jy = np.einsum("ki,kin->kn", y, Jw)[:, None]
-            return np.concatenate([wp * Jv, wa * jx, wa * jy], axis=1)
-        # Aim needs the exact derivative: the first-order one, valid near the solution only,
-        # gives no descent from a start that looks away from the point (17% of cold starts).
-        # Aim: r = f(theta) (-a_y, a_x) with a = R^T d/|d| the point's direction in the tool
-        # frame, theta its angle from z and f = theta / sin(theta) (the rotation vector that
-        # turns z onto it, in tool x-y). Its derivative: da = R^T ([d^] omega - P v / |d|)
-        # with P = I - d^ d^T; see :func:`_direction_rows` for the rest.
-        d = self.targets[idx, :3, 3] - F[:, :3, 3]
-        dist = np.maximum(np.linalg.norm(d, axis=-1), 1e-12)
-        dh = d / dist[:, None]
-        cross = np.cross(dh[:, :, None], Jw, axisa=1, axisb=1, axisc=1)
-        proj = Jv - dh[:, :, None] * np.einsum("ki,kin->kn", dh, Jv)[:, None, :]
-        A = np.swapaxes(R, -1, -2) @ (cross - proj / dist[:, None, None])
-        return wa * _direction_rows(R, dh, A)
+        return self.task.jacobian(Jv, Jw, F, self.targets[idx], self.weights)
 
     def converged(self, pos: np.ndarray, ang: np.ndarray) -> np.ndarray:
-        if self.task == "position":
-            return pos <= self.inner_pos
-        return (pos <= self.inner_pos) & (ang <= self.inner_ang)
-
-
-def _direction_rows(R: np.ndarray, dh: np.ndarray, A: np.ndarray) -> np.ndarray:
-    """Rows ``(k, 2, n)`` of ``-d r`` for ``r = f(theta) (-a_y, a_x)``, ``a = R^T dh``,
-    given ``A = da/dw (k, 3, n)``: ``df = g (a_z (a_x da_x + a_y da_y) - s^2 da_z)`` with
-    ``s = sin(theta)``, ``g = f'(theta) / s = (sin - theta cos) / sin^3`` (1/3 at 0)."""
-    a = np.einsum("kji,kj->ki", R, dh)
-    sn = np.hypot(a[:, 0], a[:, 1])
-    theta = np.arctan2(sn, a[:, 2])
-    # Pointing away (theta ~ pi) the map is singular: bound the factors there.
-    f = np.where(theta < np.pi / 2, 1.0 / np.sinc(theta / np.pi), theta / np.maximum(sn, 1e-3))
-    small = theta < 1e-2
-    th_s = np.where(small, 1.0, theta)
-    g = np.where(
-        small,
-        1.0 / 3.0 + (2.0 / 15.0) * theta**2,
-        (np.sin(th_s) - th_s * np.cos(th_s)) / np.maximum(np.sin(th_s), 1e-3) ** 3,
-    )
-    df = (g * a[:, 2])[:, None] * (a[:, 0, None] * A[:, 0] + a[:, 1, None] * A[:, 1]) - (g * sn**2)[
-        :, None
-    ] * A[:, 2]
-    j1 = df * a[:, 1, None] + f[:, None] * A[:, 1]
-    j2 = -df * a[:, 0, None] - f[:, None] * A[:, 0]
-    return np.stack([j1, j2], axis=1)
+        """The iteration's stopping test: the errors this far inside the tolerances."""
+        return self.task.within(pos, ang, self.inner_pos, self.inner_ang)
 
 
 def _ee_origin(F: np.ndarray, tool: np.ndarray) -> np.ndarray:
@@ -470,7 +354,7 @@ def setup(
             tolerances or weights (checked in that order).
     """
     dof = _check_dof(dof)
-    if task not in ("pose", "axis", "position", "aim"):
+    if not isinstance(task, str) or task not in TASKS:
         raise InputError(
             f"expected 'pose', 'axis', 'position' or 'aim', got {task!r}", where="task"
         )
@@ -488,7 +372,7 @@ def setup(
     coords = "w"
     prob = Problem(
         targets=T.reshape(-1, 4, 4),
-        task=task,
+        task=TASKS[task],
         lengths=L,
         tool=tl,
         limits=lim,
@@ -562,8 +446,8 @@ def make_result(
     ``q``; ``fail (N,)`` is the status where that check fails."""
     w = kin.to_bending_vector(q)
     F = kin.forward(q, prob.lengths) @ prob.tool
-    pos, ang, standoff = _task_errors(F, prob.targets, prob.task)
-    success = _judge(pos, ang, prob.task, prob.position_tol, prob.angle_tol)
+    pos, ang, standoff = prob.task.errors(F, prob.targets)
+    success = prob.task.within(pos, ang, prob.position_tol, prob.angle_tol)
     status = np.asarray(fail, np.int8).copy()
     status[success] = IKStatus.OK
     shape = tuple(batch)
@@ -576,7 +460,7 @@ def make_result(
         status=status.reshape(shape),
         iterations=np.asarray(iters, np.int32).reshape(shape),
         standoff=standoff.reshape(shape),
-        task=prob.task,
+        task=prob.task.name,
         dof=dof,
         method=method,
     )
