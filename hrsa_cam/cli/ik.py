@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import typer
@@ -64,7 +67,7 @@ def _load(path: Path) -> np.ndarray:
         except (OSError, ValueError) as exc:
             raise InputError(f"not a readable .npy array ({exc})", where=where) from None
         return _rows_to_poses(np.asarray(arr, dtype=float), where)
-    rows = []
+    rows: list[list[float]] = []
     with open(path, encoding="utf-8") as fh:
         for n, line in enumerate(fh, 1):
             text = line.split("#", 1)[0].strip()
@@ -122,83 +125,126 @@ def ik_cmd(
     `hrsa ik --pose "0 40 330" --task aim --json`,
     `hrsa ik --file poses.csv --dof 4 --hold-deg "10,20,0,0,0,0"`.
     """
+    targets = _targets(pose, file)
+    L = kin.check_lengths(_floats(lengths, "--lengths"))
+    hold = _hold(hold_deg)
+    ik.check_targets(targets)  # bad input fails before any work
+
+    def solve(T: np.ndarray) -> ik.IKResult:
+        # task and method are checked by ik.solve itself (an InputError naming them).
+        return ik.solve(
+            T,
+            dof,
+            lengths=L,
+            hold=hold,
+            task=cast(ik.TaskName, task),
+            method=cast(ik.Method, method),
+            position_tol=position_tol,
+            angle_tol=angle_tol,
+        )
+
+    out = _Solved.join(_solve_chunked(targets, solve))
+    if as_json:
+        head = {"dof": dof, "task": task, "method": method, "lengths_mm": L.tolist()}
+        typer.echo(json.dumps(_json_report(out, head, task == "aim"), indent=2, sort_keys=True))
+    else:
+        for line in _text_report(out, task == "aim"):
+            typer.echo(line)
+    if not np.all(out.ok):
+        err(f"{int((~out.ok).sum())} of {len(out.q)} targets not solved within tolerance")
+        raise typer.Exit(1)
+
+
+def _targets(pose: str | None, file: Path | None) -> np.ndarray:
+    """The targets ``(N, 4, 4)`` from ``--pose`` or ``--file`` (exactly one of them)."""
     if (pose is None) == (file is None):
         raise InputError("give exactly one of --pose or --file", where="ik")
     if pose is not None:
-        targets = _rows_to_poses(np.asarray([_floats(pose, "--pose")]), "--pose")
-    else:
-        targets = _load(file)
-    L = kin.check_lengths(_floats(lengths, "--lengths"))
-    hold = None
-    if hold_deg is not None:
-        h = _floats(hold_deg, "--hold-deg")
-        if len(h) != 6:
-            raise InputError(
-                f"expected 6 joint values in degrees, got {len(h)}", where="--hold-deg"
-            )
-        hold = np.deg2rad(h)
-    kw = dict(
-        lengths=L,
-        hold=hold,
-        task=task,
-        method=method,
-        position_tol=position_tol,
-        angle_tol=angle_tol,
-    )
-    ik.check_targets(targets)  # bad input fails before any work
-    if len(targets) <= _CHUNK:
-        res = [ik.solve(targets, dof, **kw)]
-    else:
-        from rich.console import Console
-        from rich.progress import Progress
+        return _rows_to_poses(np.asarray([_floats(pose, "--pose")]), "--pose")
+    assert file is not None
+    return _load(file)
 
-        res = []
-        # On stderr: stdout carries the results (and must stay clean for --json).
-        with Progress(transient=True, console=Console(stderr=True)) as bar:
-            job = bar.add_task("solving", total=len(targets))
-            for a in range(0, len(targets), _CHUNK):
-                res.append(ik.solve(targets[a : a + _CHUNK], dof, **kw))
-                bar.advance(job, len(res[-1].q))
-    q = np.concatenate([r.q for r in res])
-    pos = np.concatenate([r.position_error for r in res])
-    ang = np.concatenate([r.angle_error for r in res])
-    ok = np.concatenate([r.success for r in res])
-    status = np.concatenate([r.status for r in res])
-    standoff = np.concatenate([r.standoff for r in res])
-    names = [ik.IKStatus(int(s)).name for s in status]
-    if as_json:
-        out = {
-            "dof": dof,
-            "task": task,
-            "method": method,
-            "lengths_mm": L.tolist(),
-            "solved": int(ok.sum()),
-            "total": len(q),
-            "results": [
-                {
-                    "q_rad": q[i].tolist(),
-                    "q_deg": np.rad2deg(q[i]).tolist(),
-                    "position_error_mm": float(pos[i]),
-                    "angle_error_rad": float(ang[i]),
-                    "success": bool(ok[i]),
-                    "status": names[i],
-                    **({"standoff_mm": float(standoff[i])} if task == "aim" else {}),
-                }
-                for i in range(len(q))
-            ],
-        }
-        typer.echo(json.dumps(out, indent=2, sort_keys=True))
-    else:
-        typer.echo(
-            "#   ok  status             pos_err_mm   angle_err_rad  q_deg (qd1 qb1 qd2 qb2 qd3 qb3)"
+
+def _hold(hold_deg: str | None) -> np.ndarray | None:
+    """``--hold-deg``: six joints in degrees -> ``(6,)`` rad, or None."""
+    if hold_deg is None:
+        return None
+    h = _floats(hold_deg, "--hold-deg")
+    if len(h) != 6:
+        raise InputError(f"expected 6 joint values in degrees, got {len(h)}", where="--hold-deg")
+    return np.deg2rad(h)
+
+
+def _solve_chunked(
+    targets: np.ndarray, solve: Callable[[np.ndarray], ik.IKResult]
+) -> list[ik.IKResult]:
+    """All targets at once, or above :data:`_CHUNK` in chunks behind a progress bar."""
+    if len(targets) <= _CHUNK:
+        return [solve(targets)]
+    from rich.console import Console
+    from rich.progress import Progress
+
+    res = []
+    # On stderr: stdout carries the results (and must stay clean for --json).
+    with Progress(transient=True, console=Console(stderr=True)) as bar:
+        job = bar.add_task("solving", total=len(targets))
+        for a in range(0, len(targets), _CHUNK):
+            res.append(solve(targets[a : a + _CHUNK]))
+            bar.advance(job, len(res[-1].q))
+    return res
+
+
+@dataclass(frozen=True)
+class _Solved:
+    """The chunks' results joined: ``q (N, 6)`` rad, errors mm and rad, ``ok``, status names
+    and standoffs ``(N,)``."""
+
+    q: np.ndarray
+    pos: np.ndarray
+    ang: np.ndarray
+    ok: np.ndarray
+    names: list[str]
+    standoff: np.ndarray
+
+    @classmethod
+    def join(cls, res: list[ik.IKResult]) -> _Solved:
+        status = np.concatenate([r.status for r in res])
+        return cls(
+            q=np.concatenate([r.q for r in res]),
+            pos=np.concatenate([r.position_error for r in res]),
+            ang=np.concatenate([r.angle_error for r in res]),
+            ok=np.concatenate([r.success for r in res]),
+            names=[ik.IKStatus(int(s)).name for s in status],
+            standoff=np.concatenate([r.standoff for r in res]),
         )
-        for i in range(len(q)):
-            qs = " ".join(f"{x:12.7f}" for x in np.rad2deg(q[i]))
-            flag = "yes" if ok[i] else "NO"
-            extra = f"  standoff {standoff[i]:.6f} mm" if task == "aim" else ""
-            typer.echo(
-                f"{i:<4d}{flag:4s}{names[i]:18s} {pos[i]:11.3e}  {ang[i]:11.3e}  {qs}{extra}"
-            )
-    if not np.all(ok):
-        err(f"{int((~ok).sum())} of {len(q)} targets not solved within tolerance")
-        raise typer.Exit(1)
+
+
+def _json_report(out: _Solved, head: dict[str, object], aim: bool) -> dict[str, object]:
+    """The ``--json`` document: ``head``, the counts and one entry per target."""
+    results = [
+        {
+            "q_rad": out.q[i].tolist(),
+            "q_deg": np.rad2deg(out.q[i]).tolist(),
+            "position_error_mm": float(out.pos[i]),
+            "angle_error_rad": float(out.ang[i]),
+            "success": bool(out.ok[i]),
+            "status": out.names[i],
+            **({"standoff_mm": float(out.standoff[i])} if aim else {}),
+        }
+        for i in range(len(out.q))
+    ]
+    return {**head, "solved": int(out.ok.sum()), "total": len(out.q), "results": results}
+
+
+def _text_report(out: _Solved, aim: bool) -> list[str]:
+    """The text table: a header line and one line per target."""
+    lines = [
+        "#   ok  status             pos_err_mm   angle_err_rad  q_deg (qd1 qb1 qd2 qb2 qd3 qb3)"
+    ]
+    for i in range(len(out.q)):
+        qs = " ".join(f"{x:12.7f}" for x in np.rad2deg(out.q[i]))
+        flag = "yes" if out.ok[i] else "NO"
+        extra = f"  standoff {out.standoff[i]:.6f} mm" if aim else ""
+        pos, ang = out.pos[i], out.ang[i]
+        lines.append(f"{i:<4d}{flag:4s}{out.names[i]:18s} {pos:11.3e}  {ang:11.3e}  {qs}{extra}")
+    return lines
