@@ -239,7 +239,7 @@ def lm(
     native: bool = False,
     F0: np.ndarray | None = None,
     J0: np.ndarray | None = None,
-):
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Batched Levenberg-Marquardt from starts ``w0 (k, n)`` for targets ``idx (k,)``.
 
     ``w0`` are free bending vectors, or with ``native`` already the iteration's coordinates.
@@ -273,36 +273,7 @@ def lm(
             break
         Ja, ra, la = J[act], r[act], lam[act]
         dw = _step(Ja, ra, la)
-        if radius is not None:
-            # Sections on the limit circle whose step points outward: take the outward
-            # component out of their columns and solve again, so that the step slides along
-            # the limit instead of being projected back to where it started.
-            wa = w[act]
-            u, v = wa[:, 0::2], wa[:, 1::2]
-            th = np.hypot(u, v)
-            on = th >= radius * (1.0 - 1e-9)
-            nu, nv = u / np.where(on, th, 1.0), v / np.where(on, th, 1.0)
-            outward = on & (nu * dw[:, 0::2] + nv * dw[:, 1::2] > 0)
-            rows = np.flatnonzero(np.any(outward, axis=1))
-            if rows.size:
-                P = np.broadcast_to(np.eye(n), (rows.size, n, n)).copy()
-                for j in range(n // 2):
-                    o = outward[rows, j]
-                    a, b = nu[rows, j] * o, nv[rows, j] * o
-                    P[:, 2 * j, 2 * j] -= a * a
-                    P[:, 2 * j, 2 * j + 1] -= a * b
-                    P[:, 2 * j + 1, 2 * j] -= a * b
-                    P[:, 2 * j + 1, 2 * j + 1] -= b * b
-                dw[rows] = (P @ _step(Ja[rows] @ P, ra[rows], la[rows])[..., None])[..., 0]
-        elif prob.coords == "q":
-            # Joints on a bound whose step points outward: drop those columns and solve again.
-            wa = w[act]
-            lo, hi = prob.limits[prob.free, 0], prob.limits[prob.free, 1]
-            blocked = ((wa <= lo) & (dw < 0)) | ((wa >= hi) & (dw > 0))
-            rows = np.flatnonzero(np.any(blocked, axis=1))
-            if rows.size:
-                keep = (~blocked[rows]).astype(float)
-                dw[rows] = keep * _step(Ja[rows] * keep[:, None, :], ra[rows], la[rows])
+        dw = _limited_step(prob, w[act], dw, Ja, ra, la, radius)
         wa_before = w[act]
         wt = prob.project(wa_before + dw)
         Ft = prob.frame(wt)
@@ -329,6 +300,49 @@ def lm(
             J[need_j] = prob.jacobian(w[need_j], F[need_j], idx[need_j])
         act = act[~(conv[act] | stat[act])]
     return w, cost, conv, stat, iters
+
+
+def _limited_step(
+    prob: Problem,
+    wa: np.ndarray,
+    dw: np.ndarray,
+    Ja: np.ndarray,
+    ra: np.ndarray,
+    la: np.ndarray,
+    radius: np.ndarray | None,
+) -> np.ndarray:
+    """The steps ``dw (k, n)`` from ``wa (k, n)``, solved again where they push against a
+    joint limit (``Ja, ra, la``: the Jacobians, residuals and damping they came from)."""
+    n = dw.shape[1]
+    if radius is not None:
+        # Sections on the limit circle whose step points outward: take the outward
+        # component out of their columns and solve again, so that the step slides along
+        # the limit instead of being projected back to where it started.
+        u, v = wa[:, 0::2], wa[:, 1::2]
+        th = np.hypot(u, v)
+        on = th >= radius * (1.0 - 1e-9)
+        nu, nv = u / np.where(on, th, 1.0), v / np.where(on, th, 1.0)
+        outward = on & (nu * dw[:, 0::2] + nv * dw[:, 1::2] > 0)
+        rows = np.flatnonzero(np.any(outward, axis=1))
+        if rows.size:
+            P = np.broadcast_to(np.eye(n), (rows.size, n, n)).copy()
+            for j in range(n // 2):
+                o = outward[rows, j]
+                a, b = nu[rows, j] * o, nv[rows, j] * o
+                P[:, 2 * j, 2 * j] -= a * a
+                P[:, 2 * j, 2 * j + 1] -= a * b
+                P[:, 2 * j + 1, 2 * j] -= a * b
+                P[:, 2 * j + 1, 2 * j + 1] -= b * b
+            dw[rows] = (P @ _step(Ja[rows] @ P, ra[rows], la[rows])[..., None])[..., 0]
+    elif prob.coords == "q":
+        # Joints on a bound whose step points outward: drop those columns and solve again.
+        lo, hi = prob.limits[prob.free, 0], prob.limits[prob.free, 1]
+        blocked = ((wa <= lo) & (dw < 0)) | ((wa >= hi) & (dw > 0))
+        rows = np.flatnonzero(np.any(blocked, axis=1))
+        if rows.size:
+            keep = (~blocked[rows]).astype(float)
+            dw[rows] = keep * _step(Ja[rows] * keep[:, None, :], ra[rows], la[rows])
+    return dw
 
 
 def _settle(
@@ -388,11 +402,13 @@ def multistart(
         (starts[1:], first_iter),
         (rand, max_iter),
     ]
-    best_w = np.zeros((N, prob.n))
-    best_c = np.full(N, np.inf)
-    conv = np.zeros(N, bool)
-    stat = np.zeros(N, bool)
-    iters = np.zeros(N, np.int32)
+    best = _Best(
+        w=np.zeros((N, prob.n)),
+        cost=np.full(N, np.inf),
+        conv=np.zeros(N, bool),
+        stat=np.zeros(N, bool),
+        iters=np.zeros(N, np.int32),
+    )
     todo = np.arange(N)
     for g, (group, n_it) in enumerate(groups):
         if g == 2:
@@ -404,38 +420,55 @@ def multistart(
         # Bound the replicated batch; the blocks are independent.
         per = max(1, _GROUP_ROWS // len(group))
         for b0 in range(0, todo.size, per):
-            blk = todo[b0 : b0 + per]
-            x0 = np.concatenate([np.array(st(blk), dtype=float) for st in group])
-            pre = getattr(group[0], "pre", None) if len(group) == 1 else None
-            F0, J0 = pre(blk) if pre is not None else (None, None)
-            w, c, cv, sta, it = lm(prob, x0, np.tile(blk, len(group)), n_it, F0=F0, J0=J0)
-            S = len(group)
-            w, c = w.reshape(S, len(blk), -1), c.reshape(S, len(blk))
-            cv, sta, it = cv.reshape(S, -1), sta.reshape(S, -1), it.reshape(S, -1)
-            iters[blk] += it.sum(axis=0)
-            first = np.argmax(cv, axis=0)
-            anyc = cv[first, np.arange(len(blk))]
-            pick = np.where(anyc, first, np.argmin(c, axis=0))
-            col = np.arange(len(blk))
-            pc = c[pick, col]
-            take = anyc | (pc < best_c[blk])
-            tb = blk[take]
-            best_w[tb] = w[pick, col][take]
-            best_c[tb] = pc[take]
-            conv[tb] = anyc[take]
-            stat[tb] = sta[pick, col][take]
-        todo = todo[~conv[todo]]
+            _run_group(prob, group, n_it, todo[b0 : b0 + per], best)
+        todo = todo[~best.conv[todo]]
         if todo.size and prob.m <= prob.n:
             # Near a singular solution the Newton step can raise the error once before it
             # falls quadratically, and the damping then stalls a start just short of it: from
             # the best fits so far, a few undamped steps accepted unconditionally.
-            x, cv, it = _newton_rescue(prob, best_w[todo], todo)
-            iters[todo] += it
+            x, cv, it = _newton_rescue(prob, best.w[todo], todo)
+            best.iters[todo] += it
             got = todo[cv]
-            best_w[got], conv[got], stat[got] = x[cv], True, False
+            best.w[got], best.conv[got], best.stat[got] = x[cv], True, False
             todo = todo[~cv]
-    stat[prob.beyond_reach & ~conv] = True  # provably off the reachable set
-    return best_w, conv, stat, iters
+    best.stat[prob.beyond_reach & ~best.conv] = True  # provably off the reachable set
+    return best.w, best.conv, best.stat, best.iters
+
+
+@dataclasses.dataclass
+class _Best:
+    """Per target ``(N, ...)``: the best coordinates so far, their weighted cost, converged,
+    stationary, and the iterations spent over all starts (updated in place)."""
+
+    w: np.ndarray
+    cost: np.ndarray
+    conv: np.ndarray
+    stat: np.ndarray
+    iters: np.ndarray
+
+
+def _run_group(prob: Problem, group: list[Start], n_it: int, blk: np.ndarray, best: _Best) -> None:
+    """All starts of ``group`` for the targets ``blk``, as one replicated batch; a target
+    takes the first start that converged, else the lowest cost if lower than its best."""
+    x0 = np.concatenate([np.array(st(blk), dtype=float) for st in group])
+    pre = getattr(group[0], "pre", None) if len(group) == 1 else None
+    F0, J0 = pre(blk) if pre is not None else (None, None)
+    w, c, cv, sta, it = lm(prob, x0, np.tile(blk, len(group)), n_it, F0=F0, J0=J0)
+    S = len(group)
+    w, c = w.reshape(S, len(blk), -1), c.reshape(S, len(blk))
+    cv, sta, it = cv.reshape(S, -1), sta.reshape(S, -1), it.reshape(S, -1)
+    best.iters[blk] += it.sum(axis=0)
+    first = np.argmax(cv, axis=0)
+    anyc = cv[first, np.arange(len(blk))]
+    pick = np.where(anyc, first, np.argmin(c, axis=0))
+    col = np.arange(len(blk))
+    pc = c[pick, col]
+    take = anyc | (pc < best.cost[blk])
+    tb = blk[take]
+    best.w[tb] = w[pick, col][take]
+    best.cost[tb] = pc[take]
+    best.conv[tb] = anyc[take]
+    best.stat[tb] = sta[pick, col][take]
 
 
 def _newton_rescue(
