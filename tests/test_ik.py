@@ -343,9 +343,9 @@ def test_bad_inputs_raise_clear_input_errors():
 
 @pytest.fixture(scope="module")
 def cli():
-    from hrsa_cam.cli import _load_commands, app
+    import hrsa_cam.cli.ik  # noqa: F401  (importing a command module registers its commands)
+    from hrsa_cam.cli import app
 
-    _load_commands()
     return app
 
 
