@@ -35,3 +35,28 @@ DEFAULT_JERK_LIMIT: float = 50.0
 #: Joint names in the paper's order, and the RS274 axis letters that carry them.
 JOINT_NAMES: tuple[str, ...] = ("qd1", "qb1", "qd2", "qb2", "qd3", "qb3")
 AXIS_LETTERS: tuple[str, ...] = ("X", "Y", "Z", "A", "B", "C")
+
+# --------------------------------------------------------------------------- job-file defaults
+# What a job file gets for a key it leaves out (hrsa_cam.job). Named JOB_* so that they are not
+# taken for the library's own defaults above (the IK tolerance, for one, is 1e-6 mm).
+
+#: Clearance kept between the arm's body and any keep-out, mm.
+JOB_CLEARANCE_MM: float = 2.0
+#: Length of arm at the tool, measured back along the backbone, exempt from clearance where
+#: the tool is meant to touch the part, mm.
+JOB_TIP_EXEMPT_MM: float = 15.0
+#: Distance of approach, retract and link points from the surface, mm.
+JOB_SAFE_STANDOFF_MM: float = 20.0
+#: Tolerance on every planned tip position, mm.
+JOB_POSITION_TOL_MM: float = 0.01
+#: Tolerance on every planned tool-axis angle (the aim angle for inspection), deg (a YAML field).
+JOB_AXIS_TOL_DEG: float = 0.5
+#: Deviation allowed between the timed path and the planned one, mm.
+JOB_PATH_TOL_MM: float = 0.05
+#: Feed along cutting passes, mm/s.
+JOB_FEED_MM_S: float = 5.0
+#: Body radius of every section, mm (the robot's own default, one value).
+JOB_BODY_RADIUS_MM: float = DEFAULT_BODY_RADIUS_MM[0]
+
+#: One inch, mm (a part mesh with ``units: inch``).
+INCH_MM: float = 25.4

@@ -12,7 +12,6 @@ tree (``yaml.compose``), the key path from pydantic's error location.
 
 from __future__ import annotations
 
-import difflib
 import hashlib
 import math
 import os
@@ -34,16 +33,29 @@ from .constants import (
     DEFAULT_JERK_LIMIT,
     DEFAULT_LENGTHS_MM,
     DEFAULT_VEL_LIMIT,
+    INCH_MM,
+    JOB_AXIS_TOL_DEG,
+    JOB_BODY_RADIUS_MM,
+    JOB_CLEARANCE_MM,
+    JOB_FEED_MM_S,
+    JOB_PATH_TOL_MM,
+    JOB_POSITION_TOL_MM,
+    JOB_SAFE_STANDOFF_MM,
+    JOB_TIP_EXEMPT_MM,
     JOINT_LIMIT_RAD,
     JOINT_NAMES,
 )
 from .exceptions import InputError, JobError, MeshError
+from .geometry import frame_from_axis
+from .job_errors import job_error_from_validation, line_at, node_at, short_value, yaml_kind
 from .mesh import load_mesh, watertight_warning
 from .robot import Robot, tool_frame
 
 __all__ = [
+    "JOB_VERSION",
     "Job",
     "JobSpec",
+    "OperationSpec",
     "Tolerances",
     "job_json_schema",
     "load_job",
@@ -52,22 +64,6 @@ __all__ = [
 
 #: The job-file format version this module reads.
 JOB_VERSION = 1
-
-#: Default clearance between the arm's body and any keep-out, mm.
-DEFAULT_CLEARANCE_MM = 2.0
-#: Default length of arm at the tool, measured back along the backbone, exempt from clearance
-#: where the tool is meant to touch the part, mm.
-DEFAULT_TIP_EXEMPT_MM = 15.0
-#: Default distance of approach, retract and link points from the surface, mm.
-DEFAULT_SAFE_STANDOFF_MM = 20.0
-#: Default tolerances: tip position (mm), tool-axis angle (deg), path deviation for timing (mm).
-DEFAULT_POSITION_TOL_MM = 0.01
-DEFAULT_AXIS_TOL_DEG = 0.5
-DEFAULT_PATH_TOL_MM = 0.05
-#: Default feed along cutting passes, mm/s.
-DEFAULT_FEED_MM_S = 5.0
-
-_INCH_MM = 25.4
 
 # --------------------------------------------------------------------------- schema
 
@@ -117,20 +113,19 @@ class PoseSpec(_Model):
         return self
 
     def matrix(self) -> np.ndarray:
-        """``(4, 4)`` rigid transform, mm."""
+        """``(4, 4)`` rigid transform, mm.
+
+        With ``z_axis``, the x axis is ``x_axis`` (or the :func:`~hrsa_cam.geometry.reference_x`
+        rule) made orthogonal to z, as :func:`~hrsa_cam.geometry.frame_from_axis` does.
+        """
+        if self.z_axis is not None:
+            ref = None if self.x_axis is None else _unit(self.x_axis, "x_axis")
+            z = np.asarray(self.z_axis, dtype=float)
+            return frame_from_axis(z, np.asarray(self.position_mm, dtype=float), ref)
         T = np.eye(4)
         T[:3, 3] = self.position_mm
         if self.rpy_deg is not None:
             T[:3, :3] = Rotation.from_euler("xyz", self.rpy_deg, degrees=True).as_matrix()
-        elif self.z_axis is not None:
-            z = _unit(self.z_axis, "z_axis")
-            if self.x_axis is not None:
-                ref = _unit(self.x_axis, "x_axis")
-            else:
-                ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-            x = ref - z * (ref @ z)
-            x /= np.linalg.norm(x)
-            T[:3, 0], T[:3, 1], T[:3, 2] = x, np.cross(z, x), z
         return T
 
 
@@ -187,7 +182,7 @@ class RobotSpec(_Model):
     )
     base: PoseSpec = Field(default_factory=PoseSpec, description="stage-4 base in part coords")
     tool: ToolSpec = Field(default_factory=ToolSpec)
-    body_radius_mm: NonNegative | tuple[NonNegative, NonNegative, NonNegative] = 6.0
+    body_radius_mm: NonNegative | tuple[NonNegative, NonNegative, NonNegative] = JOB_BODY_RADIUS_MM
     limits: MotionLimitsSpec = Field(default_factory=MotionLimitsSpec)
 
 
@@ -208,7 +203,7 @@ class PartSpec(_Model):
     def factor(self) -> float:
         if self.scale is not None:
             return float(self.scale)
-        return _INCH_MM if self.units == "inch" else 1.0
+        return INCH_MM if self.units == "inch" else 1.0
 
 
 class BoxSpec(_Model):
@@ -252,8 +247,8 @@ KeepOutSpec = Annotated[
 class ConfinementSpec(_Model):
     """What the arm's body must stay out of, and the cap it puts on the strategy."""
 
-    clearance_mm: NonNegative = DEFAULT_CLEARANCE_MM
-    tip_exempt_mm: NonNegative = DEFAULT_TIP_EXEMPT_MM
+    clearance_mm: NonNegative = JOB_CLEARANCE_MM
+    tip_exempt_mm: NonNegative = JOB_TIP_EXEMPT_MM
     include_part: bool = Field(True, description="the part mesh is keep-out too")
     max_dof: Literal[2, 4, 6] = 6
     keep_out: tuple[KeepOutSpec, ...] = ()
@@ -262,11 +257,11 @@ class ConfinementSpec(_Model):
 class TolerancesSpec(_Model):
     """Tolerances every planned point must meet."""
 
-    position_mm: Positive = DEFAULT_POSITION_TOL_MM
+    position_mm: Positive = JOB_POSITION_TOL_MM
     axis_deg: Positive = Field(
-        DEFAULT_AXIS_TOL_DEG, description="tool-axis angle; the aim angle for inspect"
+        JOB_AXIS_TOL_DEG, description="tool-axis angle; the aim angle for inspect"
     )
-    path_mm: Positive = DEFAULT_PATH_TOL_MM
+    path_mm: Positive = JOB_PATH_TOL_MM
 
 
 class ToleranceOverride(_Model):
@@ -370,8 +365,12 @@ class ContourSpec(_Operation):
         return self
 
     def levels(self) -> np.ndarray:
+        """``(K,)`` plane offsets along ``plane_normal``, mm: the heights, or the stepdown
+        levels from ``from_mm`` toward ``to_mm`` (both ends included where they fall)."""
         if self.heights_mm is not None:
             return np.asarray(self.heights_mm, dtype=float)
+        # _levels guarantees all three with stepdown_mm.
+        assert self.from_mm is not None and self.to_mm is not None and self.stepdown_mm is not None
         lo, hi, step = float(self.from_mm), float(self.to_mm), float(self.stepdown_mm)
         n = math.floor(abs(hi - lo) / step + 1e-9) + 1
         return lo + np.sign(hi - lo) * step * np.arange(n)
@@ -442,8 +441,8 @@ class JobSpec(_Model):
     part: PartSpec | None = None
     confinement: ConfinementSpec = Field(default_factory=ConfinementSpec)
     tolerances: TolerancesSpec = Field(default_factory=TolerancesSpec)
-    feed_mm_s: Positive = DEFAULT_FEED_MM_S
-    safe_standoff_mm: Positive = DEFAULT_SAFE_STANDOFF_MM
+    feed_mm_s: Positive = JOB_FEED_MM_S
+    safe_standoff_mm: Positive = JOB_SAFE_STANDOFF_MM
     operations: tuple[OperationSpec, ...] = Field(min_length=1)
 
 
@@ -525,191 +524,7 @@ class Job:
         return np.deg2rad(np.asarray(op.hold_deg, dtype=float))
 
 
-# --------------------------------------------------------------------------- YAML + errors
-
-
-def _node_at(root: yaml.Node | None, loc: Sequence[Any]) -> tuple[yaml.Node | None, bool]:
-    """Follow a pydantic error location through the YAML node tree.
-
-    Returns the deepest node found and whether the whole path resolved. Discriminator tags that
-    pydantic inserts into the location (``operations.0.raster.stepover_mm``) are skipped.
-    """
-    node = root
-    for part in loc:
-        if isinstance(node, yaml.MappingNode):
-            for k, v in node.value:
-                if k.value == str(part):
-                    node = v
-                    break
-            else:
-                tags = {v.value for k, v in node.value if k.value == "type"}
-                if str(part) in tags:
-                    continue
-                return node, False
-        elif isinstance(node, yaml.SequenceNode) and isinstance(part, int):
-            if part >= len(node.value):
-                return node, False
-            node = node.value[part]
-        else:
-            return node, False
-    return node, True
-
-
-def _key_node(root: yaml.Node | None, loc: Sequence[Any]) -> yaml.Node | None:
-    """The key node of the last location element (for unknown keys)."""
-    parent, ok = _node_at(root, loc[:-1])
-    if ok and isinstance(parent, yaml.MappingNode):
-        for k, _ in parent.value:
-            if k.value == str(loc[-1]):
-                return k
-    return None
-
-
-def _all_field_names() -> set[str]:
-    names: set[str] = set()
-    stack: list[type[BaseModel]] = [JobSpec]
-    seen: set[type] = set()
-    while stack:
-        model = stack.pop()
-        if model in seen:
-            continue
-        seen.add(model)
-        for name, field in model.model_fields.items():
-            names.add(name)
-            for sub in _models_in(field.annotation):
-                stack.append(sub)
-    return names
-
-
-def _models_in(annotation: Any) -> list[type[BaseModel]]:
-    out: list[type[BaseModel]] = []
-    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-        return [annotation]
-    for arg in getattr(annotation, "__args__", ()) or ():
-        out.extend(_models_in(arg))
-    meta = getattr(annotation, "__metadata__", None)
-    if meta is not None:
-        out.extend(_models_in(getattr(annotation, "__origin__", None)))
-    return out
-
-
-def _short(value: Any) -> str:
-    if isinstance(value, dict):
-        return "a mapping"
-    if isinstance(value, list | tuple):
-        return "a list" if len(value) > 4 else repr(list(value))
-    text = repr(value)
-    return text if len(text) <= 40 else text[:37] + "..."
-
-
-def _describe(error: dict[str, Any]) -> str:
-    kind, ctx, got = error["type"], error.get("ctx", {}), error.get("input")
-    if kind == "extra_forbidden":
-        key = str(error["loc"][-1])
-        close = difflib.get_close_matches(key, sorted(_all_field_names()), n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        return f"unknown key{hint}"
-    if kind == "missing":
-        return "required key is missing"
-    bounds = {
-        "greater_than": ">",
-        "greater_than_equal": ">=",
-        "less_than": "<",
-        "less_than_equal": "<=",
-    }
-    if kind in bounds:
-        bound = next(iter(ctx.values()))
-        return f"must be {bounds[kind]} {bound:g}, got {_short(got)}"
-    if kind in ("model_type", "model_attributes_type", "dict_type"):
-        return f"expected a mapping, got {_yaml_kind(got)}"
-    if kind in ("tuple_type", "list_type"):
-        return f"expected a list, got {_yaml_kind(got)}"
-    if kind in ("too_short", "too_long"):
-        return f"{error['msg'][0].lower()}{error['msg'][1:]}"
-    if kind == "union_tag_invalid":
-        return f"unknown type {ctx.get('tag')!r}, expected one of {ctx.get('expected_tags')}"
-    if kind == "union_tag_not_found":
-        return "every item needs a 'type' key"
-    if kind == "literal_error":
-        return f"expected {ctx.get('expected')}, got {_short(got)}"
-    if kind in ("float_parsing", "float_type", "int_parsing", "int_type"):
-        return f"expected a number, got {_short(got)}"
-    if kind == "finite_number":
-        return f"must be finite, got {_short(got)}"
-    if kind == "value_error":
-        return str(ctx.get("error", error["msg"]))
-    if kind == "string_pattern_mismatch":
-        return f"must match {ctx.get('pattern')}, got {_short(got)}"
-    msg = error["msg"]
-    return f"{msg[0].lower()}{msg[1:]}, got {_short(got)}"
-
-
-def _yaml_kind(value: Any) -> str:
-    if isinstance(value, list | tuple):
-        return "a list"
-    if isinstance(value, dict):
-        return "a mapping"
-    if value is None:
-        return "nothing (null)"
-    return f"{type(value).__name__} {_short(value)}"
-
-
-def _clean_loc(root: yaml.Node | None, loc: Sequence[Any]) -> list[Any]:
-    """Drop discriminator tags and union member names from a pydantic location."""
-    out: list[Any] = []
-    node = root
-    for part in loc:
-        if isinstance(node, yaml.MappingNode):
-            match = [v for k, v in node.value if k.value == str(part)]
-            if match:
-                out.append(part)
-                node = match[0]
-                continue
-            tags = {v.value for k, v in node.value if k.value == "type"}
-            if str(part) in tags:
-                continue
-            if isinstance(part, str) and (not part.isidentifier() or part[:1].isupper()):
-                continue  # union branch labels such as "tuple[...]" or "JointRangeSpec"
-            out.append(part)
-            node = None
-        elif isinstance(node, yaml.SequenceNode) and isinstance(part, int):
-            out.append(part)
-            node = node.value[part] if part < len(node.value) else None
-        else:
-            if isinstance(part, str) and (not part.isidentifier() or part[:1].isupper()):
-                continue
-            out.append(part)
-            node = None
-    return out
-
-
-def _errors_to_job_error(exc: pydantic.ValidationError, root: yaml.Node, file: str) -> JobError:
-    located = []
-    errors = exc.errors()
-    locs = [tuple(e["loc"]) for e in errors]
-    for error in errors:
-        # A container's error caused by a bad item inside it is noise (an item that failed
-        # validation also makes the list look too short).
-        own = tuple(error["loc"])
-        if any(len(o) > len(own) and o[: len(own)] == own for o in locs):
-            continue
-        loc = _clean_loc(root, error["loc"])
-        if error["type"] == "extra_forbidden":
-            node = _key_node(root, loc)
-        else:
-            node, _ = _node_at(root, loc)
-        line = node.start_mark.line + 1 if node is not None else None
-        unknown = error["type"] == "extra_forbidden"
-        located.append((not unknown, line or 0, ".".join(str(p) for p in loc), _describe(error)))
-    # An unknown key first (a typo also makes the intended key "missing"), then by position in
-    # the file: what the user meets first when reading it.
-    located.sort(key=lambda t: (t[0], t[1]))
-    _, line, key, message = located[0]
-    # Unions report one error per branch; count the distinct places that are wrong.
-    extra = len({(ln, k) for _, ln, k, _ in located}) - 1
-    if extra > 0:
-        message += f" (and {extra} more {'error' if extra == 1 else 'errors'})"
-    return JobError(message, file=file, key=key or None, line=line or None)
+# --------------------------------------------------------------------------- parsing
 
 
 def parse_job(text: str, file: str = "<job>") -> tuple[JobSpec, yaml.Node]:
@@ -733,14 +548,14 @@ def parse_job(text: str, file: str = "<job>") -> tuple[JobSpec, yaml.Node]:
         raise JobError("the job file is empty", file=file)
     if not isinstance(data, dict):
         raise JobError(
-            f"expected a mapping of job keys at the top level, got {_yaml_kind(data)}",
+            f"expected a mapping of job keys at the top level, got {yaml_kind(data)}",
             file=file,
             line=root.start_mark.line + 1,
         )
     if "version" in data and data["version"] != JOB_VERSION:
-        node, _ = _node_at(root, ["version"])
+        node, _ = node_at(root, ["version"])
         raise JobError(
-            f"this hrsa-cam reads job version {JOB_VERSION}, got {_short(data['version'])}",
+            f"this hrsa-cam reads job version {JOB_VERSION}, got {short_value(data['version'])}",
             file=file,
             key="version",
             line=node.start_mark.line + 1 if node is not None else None,
@@ -748,7 +563,7 @@ def parse_job(text: str, file: str = "<job>") -> tuple[JobSpec, yaml.Node]:
     try:
         spec = JobSpec.model_validate(data)
     except pydantic.ValidationError as exc:
-        raise _errors_to_job_error(exc, root, file) from None
+        raise job_error_from_validation(exc, root, file, JobSpec) from None
     _cross_check(spec, root, file)
     return spec, root
 
@@ -763,7 +578,7 @@ def _cross_check(spec: JobSpec, root: yaml.Node, file: str) -> None:
                 f"operation names must be unique, {op.name!r} repeats",
                 file=file,
                 key=".".join(map(str, loc)),
-                line=_line(root, loc),
+                line=line_at(root, loc),
             )
         seen.add(op.name)
         cap = spec.confinement.max_dof
@@ -773,7 +588,7 @@ def _cross_check(spec: JobSpec, root: yaml.Node, file: str) -> None:
                 f"strategy {op.strategy} exceeds confinement.max_dof {cap}",
                 file=file,
                 key=".".join(map(str, loc)),
-                line=_line(root, loc),
+                line=line_at(root, loc),
             )
         needs_part = op.type != "path" or op.project
         if spec.part is None and needs_part:
@@ -781,13 +596,8 @@ def _cross_check(spec: JobSpec, root: yaml.Node, file: str) -> None:
                 f"a {op.type} operation needs the part mesh, and the job has no part section",
                 file=file,
                 key=f"operations.{i}",
-                line=_line(root, ["operations", i]),
+                line=line_at(root, ["operations", i]),
             )
-
-
-def _line(root: yaml.Node, loc: Sequence[Any]) -> int | None:
-    node, _ = _node_at(root, loc)
-    return node.start_mark.line + 1 if node is not None else None
 
 
 def _robot(spec: RobotSpec) -> Robot:
@@ -818,7 +628,10 @@ def _mesh(spec: PartSpec, base_dir: Path, file: str, root: yaml.Node, loc: list)
     except MeshError as exc:
         reason = str(exc).split(": ", 1)[-1]
         raise JobError(
-            f"{spec.mesh}: {reason}", file=file, key=".".join(map(str, loc)), line=_line(root, loc)
+            f"{spec.mesh}: {reason}",
+            file=file,
+            key=".".join(map(str, loc)),
+            line=line_at(root, loc),
         ) from None
 
 
@@ -885,7 +698,7 @@ def load_job(path: str | os.PathLike) -> Job:
     try:
         robot = _robot(spec.robot)
     except InputError as exc:
-        raise JobError(str(exc), file=file, key="robot", line=_line(root, ["robot"])) from None
+        raise JobError(str(exc), file=file, key="robot", line=line_at(root, ["robot"])) from None
     lo, hi = np.degrees(robot.joint_limits[:, 0]), np.degrees(robot.joint_limits[:, 1])
     for i, op in enumerate(spec.operations):
         hold = np.asarray(op.hold_deg, dtype=float)
@@ -898,7 +711,7 @@ def load_job(path: str | os.PathLike) -> Job:
                 f"[{lo[k]:g}, {hi[k]:g}] deg",
                 file=file,
                 key=".".join(map(str, loc)),
-                line=_line(root, loc),
+                line=line_at(root, loc),
             )
     confinement = _confinement(spec, part, base_dir, file, root, warn)
     return Job(
@@ -915,5 +728,5 @@ def load_job(path: str | os.PathLike) -> Job:
         feed_mm_s=float(spec.feed_mm_s),
         safe_standoff_mm=float(spec.safe_standoff_mm),
         warnings=tuple(warn),
-        op_lines=tuple(_line(root, ["operations", i]) for i in range(len(spec.operations))),
+        op_lines=tuple(line_at(root, ["operations", i]) for i in range(len(spec.operations))),
     )

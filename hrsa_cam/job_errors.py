@@ -1,0 +1,240 @@
+"""Where in a YAML job file an error is, and how to say it in one line.
+
+The job schema (:mod:`hrsa_cam.job`) is validated by pydantic, which names a bad value by its
+location in the data (``("operations", 0, "raster", "stepover_mm")``). This module maps such a
+location onto the YAML node tree (``yaml.compose``) to find the line, drops pydantic's union and
+discriminator labels from the key path, words each pydantic error type as a short message (with
+a "did you mean" for an unknown key) and builds the one :class:`~hrsa_cam.exceptions.JobError`
+the user sees: ``job.yaml:12: operations.0.stepover_mm: must be > 0, got -1``.
+
+It knows nothing of the schema itself: the callers pass the root model.
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Sequence
+from typing import Any
+
+import pydantic
+import yaml
+from pydantic import BaseModel
+from pydantic_core import ErrorDetails
+
+from .exceptions import JobError
+
+__all__ = [
+    "field_names",
+    "job_error_from_validation",
+    "line_at",
+    "node_at",
+    "short_value",
+    "yaml_kind",
+]
+
+#: Location parts, as a pydantic error or a key path gives them: keys and list indices.
+Loc = Sequence[Any]
+
+
+def node_at(root: yaml.Node | None, loc: Loc) -> tuple[yaml.Node | None, bool]:
+    """Follow a pydantic error location through the YAML node tree.
+
+    Returns the deepest node found and whether the whole path resolved. Discriminator tags that
+    pydantic inserts into the location (``operations.0.raster.stepover_mm``) are skipped.
+    """
+    node = root
+    for part in loc:
+        if isinstance(node, yaml.MappingNode):
+            for k, v in node.value:
+                if k.value == str(part):
+                    node = v
+                    break
+            else:
+                tags = {v.value for k, v in node.value if k.value == "type"}
+                if str(part) in tags:
+                    continue
+                return node, False
+        elif isinstance(node, yaml.SequenceNode) and isinstance(part, int):
+            if part >= len(node.value):
+                return node, False
+            node = node.value[part]
+        else:
+            return node, False
+    return node, True
+
+
+def line_at(root: yaml.Node | None, loc: Loc) -> int | None:
+    """The 1-based line of the node at ``loc`` (or of the deepest node on the way), or None."""
+    node, _ = node_at(root, loc)
+    return node.start_mark.line + 1 if node is not None else None
+
+
+def _key_node(root: yaml.Node | None, loc: Loc) -> yaml.Node | None:
+    """The key node of the last location element (for unknown keys)."""
+    parent, ok = node_at(root, loc[:-1])
+    if ok and isinstance(parent, yaml.MappingNode):
+        for k, _ in parent.value:
+            if k.value == str(loc[-1]):
+                return k
+    return None
+
+
+def field_names(model: type[BaseModel]) -> set[str]:
+    """Every field name of ``model`` and of the models nested in its fields."""
+    names: set[str] = set()
+    stack: list[type[BaseModel]] = [model]
+    seen: set[type] = set()
+    while stack:
+        current = stack.pop()
+        if current in seen:
+            continue
+        seen.add(current)
+        for name, field in current.model_fields.items():
+            names.add(name)
+            stack.extend(_models_in(field.annotation))
+    return names
+
+
+def _models_in(annotation: Any) -> list[type[BaseModel]]:
+    out: list[type[BaseModel]] = []
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    for arg in getattr(annotation, "__args__", ()) or ():
+        out.extend(_models_in(arg))
+    meta = getattr(annotation, "__metadata__", None)
+    if meta is not None:
+        out.extend(_models_in(getattr(annotation, "__origin__", None)))
+    return out
+
+
+def short_value(value: Any) -> str:
+    """A value as an error message quotes it: short lists literally, long text cut."""
+    if isinstance(value, dict):
+        return "a mapping"
+    if isinstance(value, list | tuple):
+        return "a list" if len(value) > 4 else repr(list(value))
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def yaml_kind(value: Any) -> str:
+    """What a YAML value is, in words ("a list", "a mapping", "int 3")."""
+    if isinstance(value, list | tuple):
+        return "a list"
+    if isinstance(value, dict):
+        return "a mapping"
+    if value is None:
+        return "nothing (null)"
+    return f"{type(value).__name__} {short_value(value)}"
+
+
+_BOUNDS = {
+    "greater_than": ">",
+    "greater_than_equal": ">=",
+    "less_than": "<",
+    "less_than_equal": "<=",
+}
+
+
+def _describe(error: ErrorDetails, names: set[str]) -> str:
+    """One pydantic error as a short message; ``names`` are the known keys (for hints)."""
+    kind, ctx, got = error["type"], error.get("ctx", {}), error.get("input")
+    if kind == "extra_forbidden":
+        key = str(error["loc"][-1])
+        close = difflib.get_close_matches(key, sorted(names), n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        return f"unknown key{hint}"
+    if kind == "missing":
+        return "required key is missing"
+    if kind in _BOUNDS:
+        bound = next(iter(ctx.values()))
+        return f"must be {_BOUNDS[kind]} {bound:g}, got {short_value(got)}"
+    if kind in ("model_type", "model_attributes_type", "dict_type"):
+        return f"expected a mapping, got {yaml_kind(got)}"
+    if kind in ("tuple_type", "list_type"):
+        return f"expected a list, got {yaml_kind(got)}"
+    if kind in ("too_short", "too_long"):
+        return f"{error['msg'][0].lower()}{error['msg'][1:]}"
+    if kind == "union_tag_invalid":
+        return f"unknown type {ctx.get('tag')!r}, expected one of {ctx.get('expected_tags')}"
+    if kind == "union_tag_not_found":
+        return "every item needs a 'type' key"
+    if kind == "literal_error":
+        return f"expected {ctx.get('expected')}, got {short_value(got)}"
+    if kind in ("float_parsing", "float_type", "int_parsing", "int_type"):
+        return f"expected a number, got {short_value(got)}"
+    if kind == "finite_number":
+        return f"must be finite, got {short_value(got)}"
+    if kind == "value_error":
+        return str(ctx.get("error", error["msg"]))
+    if kind == "string_pattern_mismatch":
+        return f"must match {ctx.get('pattern')}, got {short_value(got)}"
+    msg = error["msg"]
+    return f"{msg[0].lower()}{msg[1:]}, got {short_value(got)}"
+
+
+def _is_label(part: Any) -> bool:
+    """A union branch label pydantic puts in a location ("tuple[...]", "JointRangeSpec")."""
+    return isinstance(part, str) and (not part.isidentifier() or part[:1].isupper())
+
+
+def _clean_loc(root: yaml.Node | None, loc: Loc) -> list[Any]:
+    """Drop discriminator tags and union member names from a pydantic location."""
+    out: list[Any] = []
+    node = root
+    for part in loc:
+        if isinstance(node, yaml.MappingNode):
+            match = [v for k, v in node.value if k.value == str(part)]
+            if match:
+                out.append(part)
+                node = match[0]
+                continue
+            tags = {v.value for k, v in node.value if k.value == "type"}
+            if str(part) in tags or _is_label(part):
+                continue
+            out.append(part)
+            node = None
+        elif isinstance(node, yaml.SequenceNode) and isinstance(part, int):
+            out.append(part)
+            node = node.value[part] if part < len(node.value) else None
+        else:
+            if _is_label(part):
+                continue
+            out.append(part)
+            node = None
+    return out
+
+
+def job_error_from_validation(
+    exc: pydantic.ValidationError, root: yaml.Node, file: str, schema: type[BaseModel]
+) -> JobError:
+    """The one :class:`JobError` to report for a failed validation of ``schema``.
+
+    Of all the errors, an unknown key comes first (a typo also makes the intended key
+    "missing"), then the one met first reading the file; the message counts the other places
+    that are wrong.
+    """
+    names = field_names(schema)
+    located = []
+    errors = exc.errors()
+    locs = [tuple(e["loc"]) for e in errors]
+    for error in errors:
+        # A container's error caused by a bad item inside it is noise (an item that failed
+        # validation also makes the list look too short).
+        own = tuple(error["loc"])
+        if any(len(o) > len(own) and o[: len(own)] == own for o in locs):
+            continue
+        loc = _clean_loc(root, error["loc"])
+        unknown = error["type"] == "extra_forbidden"
+        node = _key_node(root, loc) if unknown else node_at(root, loc)[0]
+        line = node.start_mark.line + 1 if node is not None else None
+        located.append(
+            (not unknown, line or 0, ".".join(str(p) for p in loc), _describe(error, names))
+        )
+    located.sort(key=lambda t: (t[0], t[1]))
+    _, line, key, message = located[0]
+    # Unions report one error per branch; count the distinct places that are wrong.
+    extra = len({(ln, k) for _, ln, k, _ in located}) - 1
+    if extra > 0:
+        message += f" (and {extra} more {'error' if extra == 1 else 'errors'})"
+    return JobError(message, file=file, key=key or None, line=line or None)
