@@ -19,9 +19,8 @@ Conventions (docs/design.md):
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from enum import IntEnum
-from typing import Any
 
 import numpy as np
 import trimesh
@@ -30,6 +29,9 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .exceptions import InputError, JobError
+from .geometry import frame_from_axis, perp_basis, reference_x, unit_rows
+from .job import ContourSpec, InspectSpec, Job, OperationSpec, PathSpec, PointsSpec, RasterSpec
+from .kinds import PointKind
 from .mesh import surface_normals
 
 __all__ = [
@@ -46,16 +48,6 @@ __all__ = [
 #: spacing is taken for a typo (a 0.001 mm stepover) rather than planned for hours.
 MAX_POINTS: int = 1_000_000
 MAX_LEVELS: int = 10_000
-
-
-class PointKind(IntEnum):
-    """What a tool-path point is for."""
-
-    CUT = 0  # on the surface, in a pass, at the feed; timed without stops
-    APPROACH = 1  # from standoff to the first point of a pass
-    RETRACT = 2  # from the last point of a pass to standoff
-    LINK = 3  # between passes, at standoff (point-to-point in joint space)
-    INSPECT = 4  # an inspection station (dwell), aim + standoff
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,34 +96,13 @@ def pose_frames(positions: np.ndarray, axes: np.ndarray) -> np.ndarray:
     The x axis is part x made orthogonal to z (part y where z is within 25 deg of x), so the
     roll is deterministic; tasks that ignore roll ("axis", "aim") do not depend on it.
     """
-    z = _unit_rows(np.asarray(axes, dtype=float))
-    ref = np.where(np.abs(z[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-    x = _unit_rows(ref - z * np.einsum("ni,ni->n", ref, z)[:, None])
-    T = np.zeros((len(z), 4, 4))
-    T[:, :3, 0], T[:, :3, 1], T[:, :3, 2] = x, np.cross(z, x), z
-    T[:, :3, 3] = positions
-    T[:, 3, 3] = 1.0
-    return T
+    return frame_from_axis(np.asarray(axes, dtype=float), np.asarray(positions, dtype=float))
 
 
-def _unit_rows(v: np.ndarray) -> np.ndarray:
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    return v / np.where(n > 0, n, 1.0)
-
-
-def _unit(v: Any) -> np.ndarray:
+def _unit(v: Sequence[float] | np.ndarray) -> np.ndarray:
+    """``(3,)`` unit vector along a non-zero ``v`` (the schema rejects zero vectors)."""
     a = np.asarray(v, dtype=float)
     return a / np.linalg.norm(a)
-
-
-def _perp_basis(d: np.ndarray, angle: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Unit ``u, v`` spanning the plane normal to ``d``: ``u`` is part x projected (part y if
-    ``d`` is near x), rotated by ``angle`` about ``d``; ``v = d x u``."""
-    ref = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u0 = _unit(ref - d * (ref @ d))
-    v0 = np.cross(d, u0)
-    u = math.cos(angle) * u0 + math.sin(angle) * v0
-    return u, np.cross(d, u)
 
 
 def orient(
@@ -146,16 +117,17 @@ def orient(
     Returns:
         ``(N, 3)`` unit axes ``sin(lead) f + cos(lead) (cos(tilt) (-n) + sin(tilt) (n x f))``.
     """
-    n = _unit_rows(np.asarray(normals, dtype=float))
+    n = unit_rows(np.asarray(normals, dtype=float))
     f = np.asarray(feed, dtype=float)
     f = f - n * np.einsum("ni,ni->n", f, n)[:, None]
     bad = np.linalg.norm(f, axis=1) < 1e-9
     if np.any(bad):
-        ref = np.where(np.abs(n[bad, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+        # Any tangent will do: the roll reference of frame_from_axis, projected.
+        ref = reference_x(n[bad])
         f[bad] = ref - n[bad] * np.einsum("ni,ni->n", ref, n[bad])[:, None]
-    f = _unit_rows(f)
+    f = unit_rows(f)
     s = np.cross(n, f)
-    return _unit_rows(
+    return unit_rows(
         math.sin(lead) * f + math.cos(lead) * (math.cos(tilt) * -n + math.sin(tilt) * s)
     )
 
@@ -191,7 +163,7 @@ def _tangents(points: np.ndarray, passes: np.ndarray, fallback: np.ndarray) -> n
     t = ahead - behind
     lone = np.linalg.norm(t, axis=1) < 1e-12
     t[lone] = np.broadcast_to(fallback, points.shape)[lone]
-    return _unit_rows(t)
+    return unit_rows(t)
 
 
 # --------------------------------------------------------------------------- assembly
@@ -199,6 +171,8 @@ def _tangents(points: np.ndarray, passes: np.ndarray, fallback: np.ndarray) -> n
 
 @dataclass(frozen=True)
 class _Context:
+    """What the strategies need of an operation and its job, in internal units (mm, rad)."""
+
     mesh: trimesh.Trimesh | None
     ball_radius: float
     standoff: float
@@ -208,11 +182,20 @@ class _Context:
     fixed_axis: np.ndarray | None
     smooth: bool = True
 
+    @property
+    def part(self) -> trimesh.Trimesh:
+        """The part mesh; an :class:`InputError` if the job has none (``load_job`` rejects
+        such jobs for the operations that need it, so this guards direct callers)."""
+        if self.mesh is None:
+            raise InputError("this operation needs the part mesh, and the job has none")
+        return self.mesh
 
-def _context(op: Any, job: Any) -> _Context:
+
+def _context(op: OperationSpec, job: Job) -> _Context:
     tool = job.spec.robot.tool
     tol = job.tolerances_for(op)
-    fixed = None if op.axis.mode == "normal" else _unit(op.axis.direction)
+    direction = op.axis.direction  # set exactly when the mode is "fixed" (the schema's rule)
+    fixed = _unit(direction) if op.axis.mode == "fixed" and direction is not None else None
     return _Context(
         mesh=job.part,
         ball_radius=float(tool.radius_mm) if tool.type == "ball" else 0.0,
@@ -277,14 +260,14 @@ def _cut_path(
 
 def _project(ctx: _Context, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Closest surface points and their normals: ``(N, 3) -> (N, 3), (N, 3)``."""
-    closest, _, tri = trimesh.proximity.closest_point(ctx.mesh, points)
-    return closest, surface_normals(ctx.mesh, closest, tri, smooth=ctx.smooth)
+    closest, _, tri = trimesh.proximity.closest_point(ctx.part, points)
+    return closest, surface_normals(ctx.part, closest, tri, smooth=ctx.smooth)
 
 
 # --------------------------------------------------------------------------- strategies
 
 
-def _check_count(n: int, op: Any, what: str) -> None:
+def _check_count(n: int, op: OperationSpec, what: str) -> None:
     # A slip of a decimal point in a spacing must not fill the memory before anything is said.
     if n > MAX_POINTS:
         raise InputError(
@@ -293,8 +276,10 @@ def _check_count(n: int, op: Any, what: str) -> None:
         )
 
 
-def _levels(op: Any) -> np.ndarray:
+def _levels(op: ContourSpec) -> np.ndarray:
     if op.heights_mm is None:
+        # The schema guarantees from_mm and to_mm with stepdown_mm.
+        assert op.from_mm is not None and op.to_mm is not None and op.stepdown_mm is not None
         n = math.floor(abs(op.to_mm - op.from_mm) / op.stepdown_mm + 1e-9) + 1
         if n > MAX_LEVELS:
             raise InputError(
@@ -304,7 +289,7 @@ def _levels(op: Any) -> np.ndarray:
     return op.levels()
 
 
-def raster(op: Any, job: Any) -> ToolPath:
+def raster(op: RasterSpec, job: Job) -> ToolPath:
     """Zig-zag passes: a grid on the region's plane, cast along ``ray_direction`` onto the part.
 
     Passes run along the pattern direction (part x projected on the region plane, rotated by
@@ -313,10 +298,10 @@ def raster(op: Any, job: Any) -> ToolPath:
     or meet it from behind (a surface facing away from the arm).
     """
     ctx = _context(op, job)
-    mesh = ctx.mesh
+    mesh = ctx.part
     reg = op.region
     d = _unit(reg.ray_direction)
-    u, v = _perp_basis(d, math.radians(op.pattern_angle_deg))
+    u, v = perp_basis(d, math.radians(op.pattern_angle_deg))
     length, width = reg.size_mm
     n_along = max(1, math.ceil(length / op.sample_interval_mm - 1e-9)) + 1
     n_lines = math.floor(width / op.stepover_mm + 1e-9) + 1
@@ -382,9 +367,9 @@ def _chain_segments(segments: np.ndarray) -> list[np.ndarray]:
     ok = vid[:, 0] != vid[:, 1]
     n_v = int(vid.max()) + 1
     inc: list[list[int]] = [[] for _ in range(n_v)]
-    for e in np.flatnonzero(ok):
-        inc[vid[e, 0]].append(int(e))
-        inc[vid[e, 1]].append(int(e))
+    for edge in np.flatnonzero(ok).tolist():
+        inc[vid[edge, 0]].append(edge)
+        inc[vid[edge, 1]].append(edge)
     used = ~ok
     chains: list[np.ndarray] = []
     # Start open chains at their ends, then closed loops anywhere.
@@ -393,18 +378,20 @@ def _chain_segments(segments: np.ndarray) -> list[np.ndarray]:
         free = [e for e in inc[v0] if not used[e]]
         if not free:
             continue
-        chain, v, e = [], v0, free[0]
+        chain: list[tuple[int, bool]] = []
+        v: int = v0
+        e: int | None = free[0]
         while e is not None:
             used[e] = True
-            chain.append((e, vid[e, 0] == v))
-            v = vid[e, 1] if vid[e, 0] == v else vid[e, 0]
+            chain.append((e, bool(vid[e, 0] == v)))
+            v = int(vid[e, 1] if vid[e, 0] == v else vid[e, 0])
             nxt = [x for x in inc[v] if not used[x]]
             e = nxt[0] if nxt else None
         chains.append(np.array([(c if fwd else ~c) for c, fwd in chain], dtype=np.int64))
     return chains
 
 
-def contour(op: Any, job: Any) -> ToolPath:
+def contour(op: ContourSpec, job: Job) -> ToolPath:
     """Waterline loops: sections of the part by planes normal to ``plane_normal``.
 
     Each section curve is one pass, resampled at ``sample_interval_mm``, run ``ccw`` or ``cw``
@@ -412,7 +399,7 @@ def contour(op: Any, job: Any) -> ToolPath:
     direction (part x projected), so the output does not depend on trimesh's segment order.
     """
     ctx = _context(op, job)
-    mesh = ctx.mesh
+    mesh = ctx.part
     nz = _unit(op.plane_normal)
     levels = _levels(op)
     lines2d, to_3d, faces = trimesh.intersections.mesh_multiplane(
@@ -425,7 +412,7 @@ def contour(op: Any, job: Any) -> ToolPath:
         ).reshape(-1, 2, 3)
         for seg, T in zip(lines2d, to_3d, strict=True)
     ]
-    u, _ = _perp_basis(nz)
+    u, _ = perp_basis(nz)
     pts_all, faces_all, pass_all = [], [], []
     n_pass = n_total = 0
     for segs, fcs in zip(lines, faces, strict=True):
@@ -470,7 +457,7 @@ def contour(op: Any, job: Any) -> ToolPath:
     return _cut_path(ctx, pts, normals, passes, np.broadcast_to(u, pts.shape), touching=True)
 
 
-def points(op: Any, job: Any) -> ToolPath:
+def points(op: PointsSpec, job: Job) -> ToolPath:
     """Explicit spots, each its own pass: approach, the spot, retract.
 
     Spots are snapped to the closest surface point with ``project``. With no feed direction at a
@@ -493,7 +480,7 @@ def points(op: Any, job: Any) -> ToolPath:
     return tp
 
 
-def path(op: Any, job: Any) -> ToolPath:
+def path(op: PathSpec, job: Job) -> ToolPath:
     """An explicit polyline, resampled segment by segment (corners kept), one pass.
 
     With ``project: false`` it runs in free space (the paper's Fig. 8 line) with a fixed axis:
@@ -518,7 +505,7 @@ def path(op: Any, job: Any) -> ToolPath:
     return _cut_path(ctx, surface, normals, passes, np.asarray(feed0), op.project, op.approach)
 
 
-def inspect(op: Any, job: Any) -> ToolPath:
+def inspect(op: InspectSpec, job: Job) -> ToolPath:
     """Inspection stations: the tool axis must pass through each target, from a standoff in
     ``standoff_range_mm``. The nominal axis is ``-n`` (or the fixed direction)."""
     ctx = _context(op, job)
@@ -537,7 +524,7 @@ def inspect(op: Any, job: Any) -> ToolPath:
     lo, hi = op.standoff_range_mm
     return ToolPath(
         positions=surface,
-        axes=_unit_rows(axes),
+        axes=unit_rows(axes),
         kinds=np.full(n, PointKind.INSPECT, dtype=np.int8),
         passes=np.arange(n, dtype=np.int32),
         normals=normals,
@@ -547,16 +534,20 @@ def inspect(op: Any, job: Any) -> ToolPath:
     )
 
 
-_BUILDERS = {
-    "raster": raster,
-    "contour": contour,
-    "points": points,
-    "path": path,
-    "inspect": inspect,
-}
+def _dispatch(op: OperationSpec, job: Job) -> ToolPath:
+    """The strategy of the operation's type."""
+    if isinstance(op, RasterSpec):
+        return raster(op, job)
+    if isinstance(op, ContourSpec):
+        return contour(op, job)
+    if isinstance(op, PointsSpec):
+        return points(op, job)
+    if isinstance(op, PathSpec):
+        return path(op, job)
+    return inspect(op, job)
 
 
-def build(op: Any, job: Any) -> ToolPath:
+def build(op: OperationSpec, job: Job) -> ToolPath:
     """The tool path of one operation of ``job`` (a :class:`hrsa_cam.job.Job`).
 
     Raises:
@@ -564,7 +555,7 @@ def build(op: Any, job: Any) -> ToolPath:
             gives too many points), named by the job file, line and operation.
     """
     try:
-        return _BUILDERS[op.type](op, job)
+        return _dispatch(op, job)
     except JobError:
         raise
     except InputError as exc:
