@@ -26,8 +26,8 @@ failing points are the ones :attr:`Plan.unserved` lists.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -35,8 +35,11 @@ from . import ik
 from . import kinematics as kin
 from . import toolpath as tp_mod
 from .exceptions import InputError
-from .job import Job, Tolerances
-from .toolpath import PointKind, ToolPath
+from .geometry import angle_between
+from .job import Job, OperationSpec, Tolerances
+from .kinds import PointKind
+from .progress import ProgressFn
+from .toolpath import ToolPath
 
 __all__ = [
     "REASONS",
@@ -46,7 +49,8 @@ __all__ = [
     "plan_operation",
 ]
 
-Progress = Callable[[int, int, str], None]
+#: The IK tasks the planner asks for: tip and tool axis (cutting), or aim (inspection).
+SolveTask = Literal["axis", "aim"]
 
 #: Reasons a point rejects a strategy, in the order they are tested.
 REASONS: tuple[str, ...] = ("unreachable", "out_of_tolerance", "limit", "collision")
@@ -171,20 +175,18 @@ class _Attempt:
         return out
 
 
-def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Angle between row vectors, accurate for small and large angles, rad."""
-    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.einsum("ni,ni->n", a, b))
-
-
 def _solve(
     targets: np.ndarray,
     dof: int,
     job: Job,
     hold: np.ndarray,
+    *,
+    task: SolveTask,
+    position_tol: float,
+    angle_tol: float,
     continuation: bool = False,
     seed: np.ndarray | None = None,
     start: np.ndarray | None = None,
-    **kw,
 ) -> np.ndarray:
     """Joints ``(N, 6)`` for stage-frame tool targets ``(N, 4, 4)``.
 
@@ -193,35 +195,88 @@ def _solve(
     points stay on one branch. With ``seed (N, 6)`` each point starts from its own seed. With
     ``continuation`` (a strategy with fewer DoF than the task needs), the solve then runs on
     through :data:`UNDERACTUATED_WEIGHTS`, each stage seeded with the previous joints.
+    ``task``, ``position_tol`` (mm) and ``angle_tol`` (rad) go to the IK as they are.
     """
     robot = job.robot
-    common = dict(
-        lengths=robot.lengths, hold=hold, tool=robot.tool, joint_limits=robot.joint_limits
-    )
     if len(targets) == 0:
         return np.zeros((0, 6))
     first, *rest = UNDERACTUATED_WEIGHTS if continuation else (None,)
+
+    def run(
+        seed_q: np.ndarray, weights: tuple[float, float] | None, restarts: int | None
+    ) -> np.ndarray:
+        return ik.solve(
+            targets,
+            dof,
+            lengths=robot.lengths,
+            hold=hold,
+            seed=seed_q,
+            task=task,
+            tool=robot.tool,
+            joint_limits=robot.joint_limits,
+            position_tol=position_tol,
+            angle_tol=angle_tol,
+            restarts=restarts,
+            weights=weights,
+        ).q
+
     if seed is None:
-        q_start = hold if start is None else start
-        q = ik.solve_path(targets, dof, q_start=q_start, weights=first, **common, **kw).q
+        q = ik.solve_path(
+            targets,
+            dof,
+            lengths=robot.lengths,
+            hold=hold,
+            task=task,
+            tool=robot.tool,
+            joint_limits=robot.joint_limits,
+            position_tol=position_tol,
+            angle_tol=angle_tol,
+            weights=first,
+            q_start=hold if start is None else start,
+        ).q
     else:
-        q = ik.solve(targets, dof, seed=seed, weights=first, **common, **kw).q
+        q = run(seed, first, None)
     for weights in rest:
         # Local refinement from each point's own joints: no restarts, so no branch changes.
-        q = ik.solve(targets, dof, seed=q, weights=weights, restarts=0, **common, **kw).q
+        q = run(q, weights, 0)
     return q
 
 
 def _solve_cut_path(
-    tp: ToolPath, targets: np.ndarray, dof: int, job: Job, hold, start=None, **kw
+    tp: ToolPath,
+    targets: np.ndarray,
+    dof: int,
+    job: Job,
+    hold: np.ndarray,
+    tol: Tolerances,
+    start: np.ndarray | None = None,
 ) -> np.ndarray:
     """Cut points along the path first; then each approach/retract point from the joints of
-    the cut point it leads to or comes from (a short move off the surface, so a near start)."""
+    the cut point it leads to or comes from (a short move off the surface, so a near start).
+
+    Every point is an ``"axis"`` task at the operation's position tolerance and the path's
+    tightest axis tolerance; fewer than 6 DoF run the :data:`UNDERACTUATED_WEIGHTS`.
+    """
     cut = tp.kinds == PointKind.CUT
     q = np.zeros((len(tp), 6))
+    angle_tol = float(tp.axis_tol.min()) if len(tp) else tol.axis_rad
+
+    def solve(idx: np.ndarray | slice, **how: np.ndarray | None) -> np.ndarray:
+        return _solve(
+            targets[idx],
+            dof,
+            job,
+            hold,
+            task="axis",
+            position_tol=tol.position_mm,
+            angle_tol=angle_tol,
+            continuation=dof < 6,
+            **how,
+        )
+
     if not np.any(cut) or np.all(cut):
-        return _solve(targets, dof, job, hold, start=start, **kw)
-    q[cut] = _solve(targets[cut], dof, job, hold, start=start, **kw)
+        return solve(slice(None), start=start)
+    q[cut] = solve(cut, start=start)
     idx = np.flatnonzero(~cut)
     cut_idx = np.flatnonzero(cut)
     # The neighbouring cut point in the same pass: the next for approach, the previous else.
@@ -232,7 +287,7 @@ def _solve_cut_path(
     )
     same = tp.passes[nb] == tp.passes[idx]
     seeds = np.where(same[:, None], q[nb], hold)
-    q[idx] = _solve(targets[idx], dof, job, hold, seed=seeds, **kw)
+    q[idx] = solve(idx, seed=seeds)
     return q
 
 
@@ -240,7 +295,7 @@ def _judge_cut(tp: ToolPath, q: np.ndarray, job: Job, tol: Tolerances, dof: int)
     robot = job.robot
     F = robot.tool_pose(q)
     pos = np.linalg.norm(F[:, :3, 3] - tp.positions, axis=1)
-    ax = _angle(F[:, :3, 2], tp.axes)
+    ax = angle_between(F[:, :3, 2], tp.axes)
     far = pos > tol.position_mm
     off = ax > tp.axis_tol
     return _finish(tp, q, F, pos, ax, np.full(len(q), np.nan), far, off, job, dof)
@@ -252,19 +307,41 @@ def _aim_errors(F: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarr
     d = points - F[:, :3, 3]
     standoff = np.einsum("ni,ni->n", d, z)
     miss = np.linalg.norm(d - standoff[:, None] * z, axis=1)
-    return miss, _angle(z, d), standoff
+    return miss, angle_between(z, d), standoff
+
+
+def _standoff_range(tp: ToolPath) -> np.ndarray:
+    """``(N, 2)`` standoff range of an inspection tool path, mm."""
+    if tp.standoff_range is None:
+        raise InputError("an inspection tool path needs its standoff_range")
+    return tp.standoff_range
 
 
 def _judge_inspect(tp: ToolPath, q: np.ndarray, job: Job, dof: int) -> _Attempt:
     F = job.robot.tool_pose(q)
     miss, aim, standoff = _aim_errors(F, tp.positions)
-    lo, hi = tp.standoff_range[:, 0], tp.standoff_range[:, 1]
+    lo, hi = _standoff_range(tp)[:, 0], _standoff_range(tp)[:, 1]
     far = aim > tp.axis_tol
     off = (standoff < lo) | (standoff > hi)
     return _finish(tp, q, F, miss, aim, standoff, far, off, job, dof)
 
 
-def _finish(tp, q, F, pos, ax, standoff, far, off, job: Job, dof: int) -> _Attempt:
+def _finish(
+    tp: ToolPath,
+    q: np.ndarray,
+    F: np.ndarray,
+    pos: np.ndarray,
+    ax: np.ndarray,
+    standoff: np.ndarray,
+    far: np.ndarray,
+    off: np.ndarray,
+    job: Job,
+    dof: int,
+) -> _Attempt:
+    """Judge solved joints ``q (N, 6)`` with tool frames ``F (N, 4, 4)``: errors ``pos`` (mm)
+    and ``ax`` (rad), ``standoff`` (mm, NaN off inspection), and the first two reasons already
+    decided (``far``: unreachable, ``off``: out of tolerance, ``(N,)`` bool); limits and
+    clearance (at the points, then along the moves) are tested here."""
     robot = job.robot
     limit = ~robot.within_limits(q, tol=LIMIT_SLACK_RAD)
     reason = np.full(len(q), -1, dtype=np.int8)
@@ -345,27 +422,33 @@ def _fill_clearance(att: _Attempt, tp: ToolPath, job: Job) -> np.ndarray:
 
 
 def _attempt(
-    tp: ToolPath, op, job: Job, tol: Tolerances, dof: int, start: np.ndarray | None = None
+    tp: ToolPath,
+    op: OperationSpec,
+    job: Job,
+    tol: Tolerances,
+    dof: int,
+    start: np.ndarray | None = None,
 ) -> _Attempt:
     """Solve and judge every point of ``tp`` with ``dof`` moving joints, the path's solve
     starting from ``start`` (default: the operation's hold pose)."""
-    robot = job.robot
     hold = job.hold(op)
     if op.type != "inspect":
-        targets = robot.to_stage_frame(tp.poses())
-        q = _solve_cut_path(
-            tp,
-            targets,
-            dof,
-            job,
-            hold,
-            start=start,
-            task="axis",
-            position_tol=tol.position_mm,
-            angle_tol=float(tp.axis_tol.min()) if len(tp) else tol.axis_rad,
-            continuation=dof < 6,
-        )
+        targets = job.robot.to_stage_frame(tp.poses())
+        q = _solve_cut_path(tp, targets, dof, job, hold, tol, start=start)
         return _judge_cut(tp, q, job, tol, dof)
+    return _attempt_inspect(tp, job, hold, tol, dof, start)
+
+
+def _attempt_inspect(
+    tp: ToolPath,
+    job: Job,
+    hold: np.ndarray,
+    tol: Tolerances,
+    dof: int,
+    start: np.ndarray | None,
+) -> _Attempt:
+    """:func:`_attempt` for inspection stations."""
+    robot = job.robot
     # Inspection: first aim at each target; where that leaves the standoff out of range, put
     # the tip at mid-standoff on the nominal view axis and aim from there. Per point, keep the
     # first that passes (or the aim solution).
@@ -384,7 +467,8 @@ def _attempt(
     redo = ~first.ok
     if not np.any(redo):
         return first
-    mid = tp.standoff_range.mean(axis=1)
+    standoff_range = _standoff_range(tp)
+    mid = standoff_range.mean(axis=1)
     tips = tp.positions - mid[:, None] * tp.axes
     axis_targets = robot.to_stage_frame(tp_mod.pose_frames(tips[redo], tp.axes[redo]))
     q_axis = _solve(
@@ -393,7 +477,7 @@ def _attempt(
         job,
         hold,
         task="axis",
-        position_tol=float(np.ptp(tp.standoff_range[redo], axis=1).min()) / 2,
+        position_tol=float(np.ptp(standoff_range[redo], axis=1).min()) / 2,
         angle_tol=float(tp.axis_tol.min()),
         continuation=dof < 6,
     )
@@ -430,7 +514,9 @@ def _alternative_starts(hold: np.ndarray, dof: int) -> list[np.ndarray]:
     return out
 
 
-def _avoid_collisions(att: _Attempt, tp: ToolPath, op, job: Job, tol: Tolerances) -> _Attempt:
+def _avoid_collisions(
+    att: _Attempt, tp: ToolPath, op: OperationSpec, job: Job, tol: Tolerances
+) -> _Attempt:
     """If body collisions reject points, solve again from :func:`_alternative_starts` and keep
     the attempt that serves the most points (the first such on a tie)."""
     collision = REASONS.index("collision")
@@ -468,7 +554,8 @@ def _subpath(tp: ToolPath, idx: np.ndarray) -> ToolPath:
     )
 
 
-def _strategies(op, job: Job) -> tuple[int, ...]:
+def _strategies(op: OperationSpec, job: Job) -> tuple[int, ...]:
+    """The DoF to try for ``op``, in order: 2, 4, 6 up to the cap, or the forced one."""
     cap = job.max_dof
     if op.strategy == "auto":
         return tuple(d for d in (2, 4, 6) if d <= cap)
@@ -482,9 +569,9 @@ def _strategies(op, job: Job) -> tuple[int, ...]:
 
 def plan_operation(
     job: Job,
-    op,
+    op: OperationSpec,
     toolpath: ToolPath | None = None,
-    progress: Progress | None = None,
+    progress: ProgressFn | None = None,
     done: int = 0,
     total: int = 0,
 ) -> OperationPlan:
@@ -541,7 +628,7 @@ def plan_operation(
     )
 
 
-def plan_job(job: Job, progress: Progress | None = None) -> Plan:
+def plan_job(job: Job, progress: ProgressFn | None = None) -> Plan:
     """Plan every operation of ``job`` in order (see the module docstring).
 
     Args:
