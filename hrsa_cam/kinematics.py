@@ -21,7 +21,6 @@ catastrophically for tiny bends (NOTES.md). Everything here is evaluated in the 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
@@ -322,7 +321,7 @@ def _section_derivatives(w: np.ndarray, lengths: np.ndarray):
     """
     u, v = w[..., 0::2], w[..., 1::2]
     theta = np.hypot(u, v)
-    g, h, m, hp, gp = _g(theta), _h(theta), _m(theta), _hp(theta), _gp(theta)
+    h, m, hp, gp = _h(theta), _m(theta), _hp(theta), _gp(theta)
     omega = np.empty((*u.shape, 2, 3))
     omega[..., 0, 0] = -m * u * v
     omega[..., 0, 1] = 1.0 - m * v * v
@@ -338,7 +337,6 @@ def _section_derivatives(w: np.ndarray, lengths: np.ndarray):
     dp[..., 1, 1] = h + hp * v * v
     dp[..., 1, 2] = gp * v
     dp *= lengths[:, None, None]
-    del g
     return omega, dp
 
 
@@ -403,7 +401,7 @@ def _paper_jacobian(q: np.ndarray, lengths: np.ndarray) -> np.ndarray:
 
 def _literal_forward(q: np.ndarray, lengths: np.ndarray, radii: np.ndarray) -> np.ndarray:
     """Eq. 17 with Eqs. 3-5 literally, for given radii (held constant). Complex-safe."""
-    T = None
+    sections = []
     for k in range(3):
         qd, qb, r = q[..., 2 * k], q[..., 2 * k + 1], radii[..., k]
         b = np.where(r == 0, lengths[k], 0.0)
@@ -412,9 +410,10 @@ def _literal_forward(q: np.ndarray, lengths: np.ndarray, radii: np.ndarray) -> n
         t1 = np.stack([c, -s, z, r * c, s, c, z, r * s, z, z, o, z, z, z, z, o], -1)
         t2 = np.stack([C, z, S, -r * C, z, o, z, z, -S, z, C, r * S + b, z, z, z, o], -1)
         t3 = np.stack([c, s, z, z, -s, c, z, z, z, z, o, z, z, z, z, o], -1)
-        Tk = t1.reshape(*c.shape, 4, 4) @ t2.reshape(*c.shape, 4, 4) @ t3.reshape(*c.shape, 4, 4)
-        T = Tk if T is None else T @ Tk
-    return T
+        sections.append(
+            t1.reshape(*c.shape, 4, 4) @ t2.reshape(*c.shape, 4, 4) @ t3.reshape(*c.shape, 4, 4)
+        )
+    return sections[0] @ sections[1] @ sections[2]
 
 
 def _fixed_radius_jacobian(q: np.ndarray, lengths: np.ndarray) -> np.ndarray:
@@ -525,14 +524,6 @@ class TendonLayout:
     angles: tuple[tuple[float, ...], ...] = tuple(
         tuple(np.deg2rad([a + 40.0 * k for a in (0.0, 120.0, 240.0)]).tolist()) for k in range(3)
     )
-
-    @classmethod
-    def from_degrees(cls, radius: float, angles_deg: Sequence[Sequence[float]]) -> TendonLayout:
-        """A layout from angles in degrees, ``(3, m)``."""
-        a = np.asarray(angles_deg, dtype=float)
-        if a.ndim != 2 or a.shape[0] != 3:
-            raise ShapeError(f"expected (3, m) angles, got shape {a.shape}", where="angles_deg")
-        return cls(float(radius), tuple(map(tuple, np.deg2rad(a).tolist())))
 
 
 def tendon_displacements(w: ArrayLike, layout: TendonLayout | None = None) -> np.ndarray:

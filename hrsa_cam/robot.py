@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -17,6 +16,9 @@ from .constants import (
     DEFAULT_VEL_LIMIT,
 )
 from .exceptions import InputError, ShapeError
+from .geometry import frame_from_axis, invert_pose
+
+__all__ = ["Robot", "invert_pose", "tool_frame"]
 
 ArrayLike = np.typing.ArrayLike
 
@@ -46,26 +48,9 @@ def tool_frame(
     """
     p = _frozen(offset_mm, (3,), "tool.offset_mm")
     a = _frozen(axis, (3,), "tool.axis")
-    n = np.linalg.norm(a)
-    if n < 1e-12:
+    if np.linalg.norm(a) < 1e-12:
         raise InputError("tool axis must be a non-zero vector", where="tool.axis")
-    z = a / n
-    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = ref - z * (ref @ z)
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(z, x), z, p
-    return T
-
-
-def invert_pose(T: np.ndarray) -> np.ndarray:
-    """Inverse of rigid transforms ``(..., 4, 4)``."""
-    R = np.swapaxes(T[..., :3, :3], -1, -2)
-    out = np.zeros_like(T)
-    out[..., :3, :3] = R
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", R, T[..., :3, 3])
-    out[..., 3, 3] = 1.0
-    return out
+    return frame_from_axis(a, p)
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,15 +108,6 @@ class Robot:
             if np.any(arr <= 0):
                 raise InputError("must be > 0", where=name)
             set_(self, name, arr)
-
-    @classmethod
-    def from_lengths(cls, lengths: Sequence[float] = DEFAULT_LENGTHS_MM, **kwargs) -> Robot:
-        """A robot with the given section lengths (mm) and defaults for the rest."""
-        return cls(lengths=np.asarray(lengths, dtype=float), **kwargs)
-
-    def replace(self, **changes) -> Robot:
-        """A copy with some fields changed."""
-        return replace(self, **changes)
 
     # -- kinematics on top of :func:`hrsa_cam.kinematics.forward`
 
