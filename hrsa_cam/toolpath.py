@@ -28,7 +28,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .exceptions import InputError, JobError
+from .exceptions import InputError, JobError, ShapeError
 from .geometry import frame_from_axis, perp_basis, reference_x, unit_rows
 from .job import ContourSpec, InspectSpec, Job, OperationSpec, PathSpec, PointsSpec, RasterSpec
 from .kinds import PointKind
@@ -78,7 +78,10 @@ class ToolPath:
         n = len(self.positions)
         for name in ("axes", "kinds", "passes", "normals", "touching", "axis_tol"):
             if len(getattr(self, name)) != n:
-                raise ValueError(f"ToolPath.{name} has {len(getattr(self, name))} rows, not {n}")
+                rows = len(getattr(self, name))
+                raise ShapeError(
+                    f"has {rows} rows, not {n} like positions", where=f"ToolPath.{name}"
+                )
         for name in ("positions", "axes", "kinds", "passes", "normals", "touching", "axis_tol"):
             getattr(self, name).setflags(write=False)
 

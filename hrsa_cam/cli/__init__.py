@@ -1,8 +1,11 @@
 """The ``hrsa`` command line. Thin: every command calls the library and formats the result.
 
 Each topic registers its commands on :data:`app` from its own module (``kin``, ``ik``, ...).
-Errors: an :class:`~hrsa_cam.exceptions.InputError` becomes one line on stderr and exit 2;
-``--debug`` shows the traceback instead.
+
+Errors (:func:`guarded`): unusable input (an :class:`~hrsa_cam.exceptions.InputError`, an
+``OSError`` reading or writing a file, a file that is not UTF-8 text) becomes one line on
+stderr and exit 2. Anything else is a bug in hrsa-cam, not the user's fault: one
+``internal error: <type>: <message>`` line and exit 3. ``--debug`` adds the traceback.
 """
 
 from __future__ import annotations
@@ -10,12 +13,38 @@ from __future__ import annotations
 import contextlib
 import functools
 import sys
+import traceback
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import Any, NoReturn
 
 import typer
 
-from ..exceptions import HrsaError
+from ..exceptions import InputError
+
+__all__ = [
+    "EXIT_INPUT",
+    "EXIT_INTERNAL",
+    "app",
+    "command",
+    "err",
+    "guarded",
+    "load_commands",
+    "main",
+    "progress_bar",
+]
+
+#: Exit code of a command whose input is unusable (bad value, unreadable or unwritable file).
+EXIT_INPUT = 2
+#: Exit code of a command that failed by a bug of its own (an "internal error").
+EXIT_INTERNAL = 3
+
+#: Errors that mean the input cannot be used: the project's own, the file system's, and a
+#: file that does not decode as UTF-8 text.
+INPUT_ERRORS: tuple[type[Exception], ...] = (InputError, OSError, UnicodeDecodeError)
+
+#: typer's (click's) own control flow and usage errors, which typer reports itself.
+_CLICK_EXCEPTION = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
+_PASS_THROUGH: tuple[type[Exception], ...] = (typer.Exit, typer.Abort, _CLICK_EXCEPTION)
 
 app = typer.Typer(
     name="hrsa",
@@ -72,23 +101,41 @@ def progress_bar(label: str = "working", *, quiet: bool = False) -> Iterator:
         yield update
 
 
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
 def guarded(func: Callable[..., Any]) -> Callable[..., Any]:
-    """Run a command; turn unusable input into one line and exit 2 (traceback with --debug)."""
+    """Run a command with the CLI's error contract (module docstring).
+
+    :data:`INPUT_ERRORS` become ``error: <message>`` and exit :data:`EXIT_INPUT`; any other
+    exception becomes ``internal error: <type>: <message>`` and exit :data:`EXIT_INTERNAL`.
+    Both are one line on stderr; with ``--debug`` the traceback comes first. typer's own exits
+    and usage errors pass through untouched.
+    """
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return func(*args, **kwargs)
-        except typer.Exit:
+        except _PASS_THROUGH:
             raise
-        except (HrsaError, ValueError, OSError) as exc:
-            if _state["debug"]:
-                raise
-            msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            err(f"error: {msg}")
-            raise typer.Exit(2) from None
+        except INPUT_ERRORS as exc:
+            _fail(f"error: {_first_line(exc)}", EXIT_INPUT)
+        except Exception as exc:
+            hint = "" if _state["debug"] else "; rerun with --debug for the traceback"
+            _fail(f"internal error: {type(exc).__name__}: {_first_line(exc)}{hint}", EXIT_INTERNAL)
 
     return wrapper
+
+
+def _fail(message: str, code: int) -> NoReturn:
+    """Report the exception being handled (traceback only with --debug) and exit ``code``."""
+    if _state["debug"]:
+        traceback.print_exc(file=sys.stderr)
+    err(message)
+    raise typer.Exit(code) from None
 
 
 def command(*args: Any, **kwargs: Any) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
@@ -100,8 +147,9 @@ def command(*args: Any, **kwargs: Any) -> Callable[[Callable[..., Any]], Callabl
     return deco
 
 
-def _load_commands() -> None:
-    # Each topic module registers its commands on import; a missing one is a packaging bug.
+def load_commands() -> None:
+    """Import every topic module of this package, which registers its commands on :data:`app`
+    (idempotent). A missing one is a packaging bug."""
     import importlib
     import pkgutil
 
@@ -109,9 +157,13 @@ def _load_commands() -> None:
         importlib.import_module(f"{__name__}.{mod}")
 
 
+#: The old private name, kept until the tests of the other modules use :func:`load_commands`.
+_load_commands = load_commands
+
+
 def main() -> None:
     """Console entry point."""
-    _load_commands()
+    load_commands()
     # Negative numbers are values, not options (``hrsa fk -0.5 ...``).
     argv = sys.argv[1:]
     app(args=argv, prog_name="hrsa")
