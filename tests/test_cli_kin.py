@@ -1,4 +1,5 @@
-"""`hrsa fk` and `hrsa workspace` through the real entry point."""
+"""`hrsa fk` and `hrsa workspace`: in-process through the ``cli`` fixture, and once through the
+real entry point (negative numbers on a real command line)."""
 
 from __future__ import annotations
 
@@ -30,9 +31,9 @@ def test_fk_accepts_negative_values_and_prints_json():
     np.testing.assert_allclose(out["section_tips_mm"][2], kin.forward(np.array(q))[:3, 3])
 
 
-def test_fk_degrees_and_lengths():
-    r = hrsa("fk", "--degrees", "0", "90", "0", "0", "0", "0", "--lengths", "50,100,100", "--json")
-    assert r.returncode == 0, r.stderr
+def test_fk_degrees_and_lengths(cli):
+    r = cli("fk", "--degrees", "0", "90", "0", "0", "0", "0", "--lengths", "50,100,100", "--json")
+    assert r.exit_code == 0, r.stderr
     tip1 = json.loads(r.stdout)["section_tips_mm"][0]
     np.testing.assert_allclose(tip1, [100 / np.pi, 0, 100 / np.pi], atol=1e-12)
 
@@ -48,22 +49,22 @@ def test_fk_degrees_and_lengths():
         (("workspace", "--lengths", "100,-1,100"), "lengths"),
     ],
 )
-def test_bad_input_one_line_exit_2(args, needle):
-    r = hrsa(*args)
-    assert r.returncode == 2
+def test_bad_input_one_line_exit_2(cli, args, needle):
+    r = cli(*args)
+    assert r.exit_code == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], r.stderr
     assert "Traceback" not in r.stderr
 
 
-def test_debug_shows_traceback():
-    r = hrsa("--debug", "fk", "0", "0", "0", "0", "0", "nan")
-    assert r.returncode != 0 and "Traceback" in r.stderr
+def test_debug_shows_traceback(cli):
+    r = cli("--debug", "fk", "0", "0", "0", "0", "0", "nan")
+    assert r.exit_code == 2 and "Traceback" in r.stderr
 
 
-def test_workspace_extents_closed_form():
-    r = hrsa("workspace", "--json", "--samples", "3000")
-    assert r.returncode == 0, r.stderr
+def test_workspace_extents_closed_form(cli):
+    r = cli("workspace", "--json", "--samples", "3000")
+    assert r.exit_code == 0, r.stderr
     out = json.loads(r.stdout)
     assert out["max_height_mm"] == pytest.approx(300.0, abs=1e-9)  # all straight
     # Sections 1-2 bent 90 deg the same way, section 3 straight down.
@@ -74,12 +75,12 @@ def test_workspace_extents_closed_form():
     assert out["max_height_mm"] < 363.66
 
 
-def test_workspace_plot_is_written(tmp_path):
+def test_workspace_plot_is_written(cli, tmp_path):
     import matplotlib.image as mpimg
 
     out = tmp_path / "ws.png"
-    r = hrsa("workspace", "--samples", "2000", "--plot", str(out))
-    assert r.returncode == 0, r.stderr
+    r = cli("workspace", "--samples", "2000", "--plot", str(out))
+    assert r.exit_code == 0, r.stderr
     img = mpimg.imread(out)
     assert img.shape[0] > 100 and img.shape[1] > 100
     # The section-1 end points are drawn in red: some strongly red pixels exist.

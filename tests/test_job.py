@@ -7,6 +7,7 @@ import json
 import math
 import textwrap
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -15,10 +16,12 @@ import trimesh
 from hrsa_cam.exceptions import InputError, JobError
 from hrsa_cam.job import job_json_schema, load_job, parse_job
 
+if TYPE_CHECKING:
+    from conftest import JobFolder
+
 ROOT = Path(__file__).resolve().parents[1]
 JOBS = ROOT / "jobs"
 EXAMPLES = sorted(JOBS.glob("*.yaml"))
-MESHES = Path(__file__).resolve().parents[2] / "shared" / "meshes"
 
 MINIMAL = """\
 version: 1
@@ -37,11 +40,10 @@ operations:
 
 
 @pytest.fixture
-def box_dir(tmp_path: Path) -> Path:
-    (tmp_path / "box.stl").write_bytes(
-        trimesh.creation.box(extents=(40, 40, 10)).export(file_type="stl")
-    )
-    return tmp_path
+def box_dir(job_folder: JobFolder) -> Path:
+    """A job folder holding ``box.stl`` (40 x 40 x 10 mm, centred)."""
+    job_folder.mesh(trimesh.creation.box(extents=(40, 40, 10)), "box.stl")
+    return job_folder.root
 
 
 def write(d: Path, text: str, name: str = "job.yaml") -> Path:
@@ -114,9 +116,8 @@ def test_joint_limits_per_joint_and_tool(box_dir: Path):
     np.testing.assert_allclose(job.robot.tool[:3, 3], [0, 0, 25])
 
 
-@pytest.mark.skipif(not MESHES.is_dir(), reason="shared meshes not present")
-def test_inch_units_scale_the_part(tmp_path: Path):
-    mesh = MESHES / "idler_riser.STL"
+def test_inch_units_scale_the_part(tmp_path: Path, meshes: Path):
+    mesh = meshes / "idler_riser.STL"
     text = MINIMAL.replace("mesh: box.stl", f"mesh: {mesh}\n  units: inch")
     job = load_job(write(tmp_path, text))
     raw = trimesh.load_mesh(mesh)

@@ -13,8 +13,6 @@ from hypothesis import strategies as st
 from hrsa_cam.exceptions import InputError, MeshError
 from hrsa_cam.mesh import load_mesh, surface_normals, watertight_warning
 
-MESHES = Path(__file__).resolve().parents[2] / "shared" / "meshes"
-
 
 def test_missing_file(tmp_path: Path):
     with pytest.raises(MeshError, match="no such mesh file") as e:
@@ -69,10 +67,9 @@ def test_scale_then_pose(tmp_path: Path):
     np.testing.assert_allclose(m.bounds, [[5, -10, -15], [15, 10, 15]], atol=1e-9)
 
 
-@pytest.mark.skipif(not MESHES.is_dir(), reason="shared meshes not present")
 @pytest.mark.parametrize("name", ["plate_holes.STL", "featuretype.STL", "idler_riser.STL"])
-def test_real_meshes_load_watertight(name: str):
-    m = load_mesh(MESHES / name)
+def test_real_meshes_load_watertight(meshes: Path, name: str):
+    m = load_mesh(meshes / name)
     assert len(m.faces) > 1000 and m.is_watertight
     assert watertight_warning(m, name) is None
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -11,11 +12,14 @@ import yaml
 
 from hrsa_cam import kinematics as kin
 from hrsa_cam import planner
-from hrsa_cam.job import load_job
-from hrsa_cam.toolpath import PointKind, ToolPath
+from hrsa_cam.job import Job, load_job
+from hrsa_cam.kinds import PointKind
+from hrsa_cam.toolpath import ToolPath
+
+if TYPE_CHECKING:
+    from conftest import JobFolder
 
 ROOT = Path(__file__).resolve().parents[1]
-MESHES = Path(__file__).resolve().parents[2] / "shared" / "meshes"
 
 EXPECTED = {"blade_raster": 6, "bore_inspect": 2, "dome_contour": 4, "fig8_line": 6}
 
@@ -109,7 +113,7 @@ def test_cut_passes_are_continuous_in_joint_space(example_plans):
 # --------------------------------------------------------------------------- escalation
 
 
-def _free_space_job(tmp_path: Path, keep_out: list, max_dof: int = 6):
+def _free_space_job(folder: JobFolder, keep_out: list, max_dof: int = 6) -> Job:
     spec = {
         "version": 1,
         "name": "esc",
@@ -126,9 +130,7 @@ def _free_space_job(tmp_path: Path, keep_out: list, max_dof: int = 6):
             }
         ],
     }
-    p = tmp_path / "job.yaml"
-    p.write_text(yaml.safe_dump(spec))
-    return load_job(p)
+    return load_job(folder.job(spec))
 
 
 def _section3_targets() -> ToolPath:
@@ -153,14 +155,14 @@ def _section3_targets() -> ToolPath:
 BLOCK = {"type": "box", "center_mm": [-12, 0, 150], "size_mm": [10, 40, 40]}
 
 
-def test_two_dof_serves_in_free_space(tmp_path):
-    job = _free_space_job(tmp_path, [])
+def test_two_dof_serves_in_free_space(job_folder):
+    job = _free_space_job(job_folder, [])
     op = planner.plan_operation(job, job.operations[0], toolpath=_section3_targets())
     assert op.strategy_dof == 2 and op.rejected == {}
 
 
-def test_keep_out_forces_escalation(tmp_path):
-    job = _free_space_job(tmp_path, [BLOCK])
+def test_keep_out_forces_escalation(job_folder):
+    job = _free_space_job(job_folder, [BLOCK])
     tp = _section3_targets()
     op = planner.plan_operation(job, job.operations[0], toolpath=tp)
     # 2 and 4 DoF keep section 2 straight (held, or the only exact fit): they hit the box
@@ -175,8 +177,8 @@ def test_keep_out_forces_escalation(tmp_path):
     assert outside.min() >= 6 + 2 - 0.05  # body radius + clearance, less the sampling
 
 
-def test_keep_out_with_a_cap_reports_unserved(tmp_path):
-    job = _free_space_job(tmp_path, [BLOCK], max_dof=2)
+def test_keep_out_with_a_cap_reports_unserved(job_folder):
+    job = _free_space_job(job_folder, [BLOCK], max_dof=2)
     tp = _section3_targets()
     op = planner.plan_operation(job, job.operations[0], toolpath=tp)
     assert op.strategy_dof is None
@@ -187,19 +189,15 @@ def test_keep_out_with_a_cap_reports_unserved(tmp_path):
     assert op.position_error.max() < 0.01
 
 
-def test_unreachable_spot_is_listed(tmp_path):
-    (tmp_path / "box.stl").write_bytes(
-        trimesh.creation.box(extents=(40, 40, 10)).export(file_type="stl")
-    )
+def test_unreachable_spot_is_listed(job_folder):
+    job_folder.mesh(trimesh.creation.box(extents=(40, 40, 10)), "box.stl")
     spec = {
         "version": 1,
         "name": "far",
         "part": {"mesh": "box.stl", "pose": {"position_mm": [0, 0, 800]}},
         "operations": [{"name": "spot", "type": "points", "spots_mm": [[0, 0, 790]]}],
     }
-    p = tmp_path / "job.yaml"
-    p.write_text(yaml.safe_dump(spec))
-    job = load_job(p)
+    job = load_job(job_folder.job(spec, "job.yaml"))
     plan = planner.plan_job(job)
     assert not plan.within_tolerance
     assert plan.unserved == [("spot", 0), ("spot", 1), ("spot", 2)]
@@ -208,8 +206,8 @@ def test_unreachable_spot_is_listed(tmp_path):
     assert op.position_error.min() > 400  # 800 mm away, the arm is 300 long
 
 
-def test_progress_is_reported(tmp_path):
-    job = _free_space_job(tmp_path, [])
+def test_progress_is_reported(job_folder):
+    job = _free_space_job(job_folder, [])
     calls = []
     planner.plan_job(job, progress=lambda d, t, label: calls.append((d, t, label)))
     assert calls[0][0] == 0 and calls[-1][0] == calls[-1][1] and calls[-1][1] == 3
@@ -218,8 +216,7 @@ def test_progress_is_reported(tmp_path):
 # --------------------------------------------------------------------------- real meshes
 
 
-@pytest.mark.skipif(not MESHES.is_dir(), reason="shared meshes not present")
-def test_plan_on_the_holed_plate(tmp_path):
+def test_plan_on_the_holed_plate(job_folder, meshes):
     # The real plate (mm), under the arm's reach; a coarse raster over part of its underside.
     spec = {
         "version": 1,
@@ -228,7 +225,7 @@ def test_plan_on_the_holed_plate(tmp_path):
             "base": {"position_mm": [101.6, 152.4, -285], "rpy_deg": [0, 0, 0]},
             "tool": {"type": "ball", "radius_mm": 2},
         },
-        "part": {"mesh": str(MESHES / "plate_holes.STL"), "units": "mm"},
+        "part": {"mesh": str(meshes / "plate_holes.STL"), "units": "mm"},
         "confinement": {"clearance_mm": 1, "tip_exempt_mm": 12},
         "tolerances": {"position_mm": 0.01, "axis_deg": 0.5},
         "safe_standoff_mm": 8,
@@ -242,9 +239,7 @@ def test_plan_on_the_holed_plate(tmp_path):
             }
         ],
     }
-    p = tmp_path / "plate.yaml"
-    p.write_text(yaml.safe_dump(spec))
-    job = load_job(p)
+    job = load_job(job_folder.job(spec, "plate.yaml"))
     plan = planner.plan_job(job)
     op = plan.operations[0]
     # Whatever it decides, a point is ok exactly when the independent check says so ...
@@ -253,10 +248,9 @@ def test_plan_on_the_holed_plate(tmp_path):
     assert plan.within_tolerance, op.rejected
 
 
-@pytest.mark.skipif(not MESHES.is_dir(), reason="shared meshes not present")
-def test_inspect_on_the_idler_riser_in_inches(tmp_path):
+def test_inspect_on_the_idler_riser_in_inches(job_folder, meshes):
     # Look at three spots on the inch-unit riser from below with a camera.
-    raw = trimesh.load_mesh(MESHES / "idler_riser.STL")
+    raw = trimesh.load_mesh(meshes / "idler_riser.STL")
     c = raw.bounds.mean(axis=0) * 25.4
     spec = {
         "version": 1,
@@ -265,7 +259,7 @@ def test_inspect_on_the_idler_riser_in_inches(tmp_path):
             "base": {"position_mm": [float(c[0]), float(c[1]), -330.0]},
             "tool": {"type": "camera"},
         },
-        "part": {"mesh": str(MESHES / "idler_riser.STL"), "units": "inch"},
+        "part": {"mesh": str(meshes / "idler_riser.STL"), "units": "inch"},
         "confinement": {"tip_exempt_mm": 0},
         "tolerances": {"axis_deg": 0.5},
         "operations": [
@@ -280,9 +274,7 @@ def test_inspect_on_the_idler_riser_in_inches(tmp_path):
             }
         ],
     }
-    p = tmp_path / "riser.yaml"
-    p.write_text(yaml.safe_dump(spec))
-    job = load_job(p)
+    job = load_job(job_folder.job(spec, "riser.yaml"))
     plan = planner.plan_job(job)
     op = plan.operations[0]
     assert np.array_equal(op.ok, independent_check(job, op) & (op.clearance >= 0))
@@ -290,7 +282,7 @@ def test_inspect_on_the_idler_riser_in_inches(tmp_path):
     assert op.strategy_dof in (2, 4, 6)
 
 
-def test_a_link_move_through_a_keep_out_is_caught(tmp_path):
+def test_a_link_move_through_a_keep_out_is_caught(job_folder):
     # Two stations, section 3 bent one way, then the other: both poses are clear, but the
     # straight move between them in bending-vector space swings the tip through z = 300,
     # where a small box sits.
@@ -307,7 +299,7 @@ def test_a_link_move_through_a_keep_out_is_caught(tmp_path):
         axis_tol=np.full(2, np.radians(0.1)),
     )
     box = {"type": "box", "center_mm": [0, 0, 300], "size_mm": [10, 10, 10]}
-    job = _free_space_job(tmp_path, [box], max_dof=2)
+    job = _free_space_job(job_folder, [box], max_dof=2)
     op = planner.plan_operation(job, job.operations[0], toolpath=tp)
     direct = job.confinement.body_clearance(job.robot, op.q, tp.touching).clearance
     assert np.all(direct >= 0)  # each pose on its own is clear
@@ -316,12 +308,10 @@ def test_a_link_move_through_a_keep_out_is_caught(tmp_path):
     assert op.clearance[0] == pytest.approx(direct[0])
 
 
-def test_large_paths_screen_lower_strategies(tmp_path):
+def test_large_paths_screen_lower_strategies(job_folder):
     spec = yaml.safe_load((ROOT / "jobs" / "fig8_line.yaml").read_text())
     spec["operations"][0]["sample_interval_mm"] = 0.1  # 301 points
-    p = tmp_path / "fine.yaml"
-    p.write_text(yaml.safe_dump(spec))
-    job = load_job(p)
+    job = load_job(job_folder.job(spec, "fine.yaml"))
     op = planner.plan_job(job).operations[0]
     assert len(op.toolpath) == 301 and op.strategy_dof == 6
     for dof in (2, 4):
@@ -329,8 +319,8 @@ def test_large_paths_screen_lower_strategies(tmp_path):
     assert np.all(independent_check(job, op))
 
 
-def test_screening_does_not_reject_a_strategy_that_serves(tmp_path):
-    job = _free_space_job(tmp_path, [])
+def test_screening_does_not_reject_a_strategy_that_serves(job_folder):
+    job = _free_space_job(job_folder, [])
     q = np.zeros((300, 6))
     q[:, 4] = np.linspace(-0.6, 0.6, 300)
     q[:, 5] = 0.7
@@ -348,8 +338,7 @@ def test_screening_does_not_reject_a_strategy_that_serves(tmp_path):
     assert op.strategy_dof == 2 and np.all(independent_check(job, op))
 
 
-@pytest.mark.skipif(not MESHES.is_dir(), reason="shared meshes not present")
-def test_points_on_featuretype_from_above(tmp_path):
+def test_points_on_featuretype_from_above(job_folder, meshes):
     # The inch-unit part, the arm coming down from above (base z axis pointing down).
     spec = {
         "version": 1,
@@ -358,16 +347,14 @@ def test_points_on_featuretype_from_above(tmp_path):
             "base": {"position_mm": [0, 0, 34.925 + 290], "rpy_deg": [180, 0, 0]},
             "tool": {"type": "ball", "radius_mm": 2},
         },
-        "part": {"mesh": str(MESHES / "featuretype.STL"), "units": "inch"},
+        "part": {"mesh": str(meshes / "featuretype.STL"), "units": "inch"},
         "confinement": {"clearance_mm": 1, "tip_exempt_mm": 12},
         "safe_standoff_mm": 8,
         "operations": [
             {"name": "spots", "type": "points", "spots_mm": [[20, 10, 40], [-20, -5, 40]]}
         ],
     }
-    p = tmp_path / "ft.yaml"
-    p.write_text(yaml.safe_dump(spec))
-    job = load_job(p)
+    job = load_job(job_folder.job(spec, "ft.yaml"))
     plan = planner.plan_job(job)
     op = plan.operations[0]
     assert np.array_equal(op.ok, independent_check(job, op) & (op.clearance >= 0))

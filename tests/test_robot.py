@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from hrsa_cam import kinematics as kin
-from hrsa_cam.robot import Robot, invert_pose, tool_frame
+from hrsa_cam.geometry import invert_pose
+from hrsa_cam.robot import Robot, tool_frame
 
 
 def rot_x(a):

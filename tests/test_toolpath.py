@@ -3,35 +3,35 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
 import trimesh
-import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hrsa_cam import toolpath
-from hrsa_cam.job import load_job
-from hrsa_cam.toolpath import PointKind, orient, resample_polyline
+from hrsa_cam.job import Job, load_job
+from hrsa_cam.kinds import PointKind
+from hrsa_cam.toolpath import orient, resample_polyline
 
-MESHES = Path(__file__).resolve().parents[2] / "shared" / "meshes"
+if TYPE_CHECKING:
+    from conftest import JobFolder
 
 
-def make_job(tmp_path: Path, mesh: trimesh.Trimesh | None, op: dict, **top) -> object:
+def make_job(folder: JobFolder, mesh: trimesh.Trimesh | None, op: dict, **top) -> Job:
     spec = {"version": 1, "name": "t", "operations": [op], **top}
     if mesh is not None:
-        mesh_path = tmp_path / "part.stl"
-        mesh_path.write_bytes(mesh.export(file_type="stl"))
+        folder.mesh(mesh, "part.stl")
         spec.setdefault("part", {"mesh": "part.stl"})
-    p = tmp_path / "job.yaml"
-    p.write_text(yaml.safe_dump(spec, sort_keys=False))
-    return load_job(p)
+    return load_job(folder.job(spec))
 
 
-def build(tmp_path, mesh, op, **top):
-    job = make_job(tmp_path, mesh, op, **top)
+def build(
+    folder: JobFolder, mesh: trimesh.Trimesh | None, op: dict, **top
+) -> tuple[toolpath.ToolPath, Job]:
+    job = make_job(folder, mesh, op, **top)
     return toolpath.build(job.operations[0], job), job
 
 
@@ -103,8 +103,8 @@ def test_resample_keeps_ends_and_spacing():
 # --------------------------------------------------------------------------- raster
 
 
-def test_raster_on_a_flat_face(tmp_path):
-    tp, _ = build(tmp_path, BOX, raster_op())
+def test_raster_on_a_flat_face(job_folder):
+    tp, _ = build(job_folder, BOX, raster_op())
     cut = tp.kinds == PointKind.CUT
     # on the bottom face, normal -z, tool axis +z (into the part)
     np.testing.assert_allclose(tp.positions[cut, 2], -5.0, atol=1e-9)
@@ -125,9 +125,9 @@ def test_raster_on_a_flat_face(tmp_path):
         np.testing.assert_allclose(tp.positions[idx[-1]], tp.positions[idx[-2]] - [0, 0, 20])
 
 
-def test_raster_pattern_angle_and_ball_offset(tmp_path):
+def test_raster_pattern_angle_and_ball_offset(job_folder):
     tp, _ = build(
-        tmp_path,
+        job_folder,
         BOX,
         raster_op(pattern_angle_deg=90),
         robot={"tool": {"type": "ball", "radius_mm": 3}},
@@ -140,7 +140,7 @@ def test_raster_pattern_angle_and_ball_offset(tmp_path):
     assert np.ptp(first[:, 0]) < 1e-9 and np.ptp(first[:, 1]) > 0
 
 
-def test_raster_splits_passes_at_holes(tmp_path):
+def test_raster_splits_passes_at_holes(job_folder):
     # A plate with a through-hole: the grid line through the hole becomes two passes.
     plate = trimesh.creation.box(extents=(60, 40, 10)).subdivide().subdivide()
     # The half at x > 0, open along x = 0 (an edge line after subdividing): an open mesh.
@@ -148,17 +148,17 @@ def test_raster_splits_passes_at_holes(tmp_path):
     hole_free = plate.submesh([keep], append=True)
     assert not hole_free.is_watertight
     tp, job = build(
-        tmp_path, hole_free, raster_op(region={"center_mm": [0, 0, -50], "size_mm": [40, 20]})
+        job_folder, hole_free, raster_op(region={"center_mm": [0, 0, -50], "size_mm": [40, 20]})
     )
     cut = tp.kinds == PointKind.CUT
     assert np.all(tp.positions[cut, 0] >= -1e-9)  # nothing where the mesh is absent
     assert job.warnings and "not watertight" in job.warnings[0]
 
 
-def test_raster_on_a_sphere_is_on_the_surface(tmp_path):
+def test_raster_on_a_sphere_is_on_the_surface(job_folder):
     sphere = trimesh.creation.icosphere(subdivisions=4, radius=50)
     op = raster_op(region={"center_mm": [0, 0, -100], "size_mm": [40, 40]})
-    tp, _ = build(tmp_path, sphere, op, robot={"tool": {"type": "ball", "radius_mm": 2}})
+    tp, _ = build(job_folder, sphere, op, robot={"tool": {"type": "ball", "radius_mm": 2}})
     cut = tp.kinds == PointKind.CUT
     r = np.linalg.norm(tp.positions[cut], axis=1)
     # ball centres at 52 mm from the centre, up to the facets' sag (< 0.1 mm here)
@@ -167,15 +167,15 @@ def test_raster_on_a_sphere_is_on_the_surface(tmp_path):
     assert angle_deg(tp.axes[cut], -tp.positions[cut]).max() < 1.0
 
 
-def test_raster_missing_the_part_is_an_input_error(tmp_path):
+def test_raster_missing_the_part_is_an_input_error(job_folder):
     op = raster_op(region={"center_mm": [500, 0, -50], "size_mm": [10, 10]})
     with pytest.raises(ValueError, match="does not meet the part"):
-        build(tmp_path, BOX, op)
+        build(job_folder, BOX, op)
 
 
-def test_raster_is_deterministic(tmp_path):
-    a, _ = build(tmp_path, BOX, raster_op(pattern_angle_deg=30))
-    b, _ = build(tmp_path, BOX, raster_op(pattern_angle_deg=30))
+def test_raster_is_deterministic(job_folder):
+    a, _ = build(job_folder, BOX, raster_op(pattern_angle_deg=30))
+    b, _ = build(job_folder, BOX, raster_op(pattern_angle_deg=30))
     for name in ("positions", "axes", "kinds", "passes", "normals"):
         assert np.array_equal(getattr(a, name), getattr(b, name))
 
@@ -183,7 +183,7 @@ def test_raster_is_deterministic(tmp_path):
 # --------------------------------------------------------------------------- contour
 
 
-def test_contour_on_a_cylinder(tmp_path):
+def test_contour_on_a_cylinder(job_folder):
     cyl = trimesh.creation.cylinder(radius=30, height=40, sections=128)
     op = {
         "name": "c",
@@ -193,7 +193,7 @@ def test_contour_on_a_cylinder(tmp_path):
         "to_mm": 10,
         "sample_interval_mm": 3,
     }
-    tp, _ = build(tmp_path, cyl, op)
+    tp, _ = build(job_folder, cyl, op)
     cut = tp.kinds == PointKind.CUT
     assert tp.passes.max() == 4  # heights -10, -5, 0, 5, 10
     np.testing.assert_allclose(sorted(set(np.round(tp.positions[cut, 2], 9))), [-10, -5, 0, 5, 10])
@@ -210,7 +210,7 @@ def test_contour_on_a_cylinder(tmp_path):
         assert loop[0, 0] == pytest.approx(loop[:, 0].max())  # starts farthest along x
 
 
-def test_contour_cw_and_missing_planes(tmp_path):
+def test_contour_cw_and_missing_planes(job_folder):
     cyl = trimesh.creation.cylinder(radius=30, height=40, sections=64)
     op = {
         "name": "c",
@@ -219,22 +219,22 @@ def test_contour_cw_and_missing_planes(tmp_path):
         "sample_interval_mm": 3,
         "direction": "cw",
     }
-    tp, _ = build(tmp_path, cyl, op)
+    tp, _ = build(job_folder, cyl, op)
     loop = tp.positions[tp.kinds == PointKind.CUT]
     area = 0.5 * np.sum(loop[:-1, 0] * loop[1:, 1] - loop[1:, 0] * loop[:-1, 1])
     assert area < 0
     with pytest.raises(ValueError, match="meets the part"):
-        build(tmp_path, cyl, {**op, "heights_mm": [100]})
+        build(job_folder, cyl, {**op, "heights_mm": [100]})
 
 
 # --------------------------------------------------------------------------- points, path, inspect
 
 
-def test_points_snap_to_the_surface(tmp_path):
+def test_points_snap_to_the_surface(job_folder):
     sphere = trimesh.creation.icosphere(subdivisions=4, radius=50)
     spots = [[0, 0, -70], [60, 0, 0]]
     op = {"name": "p", "type": "points", "spots_mm": spots, "standoff_mm": 10}
-    tp, _ = build(tmp_path, sphere, op)
+    tp, _ = build(job_folder, sphere, op)
     assert tp.kinds.tolist() == [1, 0, 2, 1, 0, 2]
     cut = tp.positions[tp.kinds == 0]
     np.testing.assert_allclose(np.linalg.norm(cut, axis=1), 50, atol=0.1)
@@ -244,7 +244,7 @@ def test_points_snap_to_the_surface(tmp_path):
     assert angle_deg(tp.axes[1], -np.asarray(spots[0])) < 1.0
 
 
-def test_path_in_free_space_keeps_vertices(tmp_path):
+def test_path_in_free_space_keeps_vertices(job_folder):
     op = {
         "name": "line",
         "type": "path",
@@ -254,21 +254,21 @@ def test_path_in_free_space_keeps_vertices(tmp_path):
         "approach": False,
         "axis": {"mode": "fixed", "direction": [0, 0, 2]},
     }
-    tp, _ = build(tmp_path, None, op)
+    tp, _ = build(job_folder, None, op)
     assert (tp.kinds == 0).all() and not tp.touching.any()
     assert any(np.allclose(p, [30, 0, 200]) for p in tp.positions)  # the corner is kept
     np.testing.assert_allclose(tp.axes, [[0, 0, 1]] * len(tp))
     np.testing.assert_allclose(tp.normals, 0)
 
 
-def test_inspect_targets(tmp_path):
+def test_inspect_targets(job_folder):
     op = {
         "name": "i",
         "type": "inspect",
         "targets_mm": [[0, 0, -6], [10, 5, -5.5]],
         "standoff_range_mm": [20, 40],
     }
-    tp, _ = build(tmp_path, BOX, op)
+    tp, _ = build(job_folder, BOX, op)
     assert (tp.kinds == PointKind.INSPECT).all()
     np.testing.assert_allclose(tp.positions[:, 2], -5)  # snapped onto the bottom face
     np.testing.assert_allclose(tp.axes, [[0, 0, 1]] * 2, atol=1e-12)
@@ -278,15 +278,14 @@ def test_inspect_targets(tmp_path):
 # --------------------------------------------------------------------------- real meshes
 
 
-@pytest.mark.skipif(not MESHES.is_dir(), reason="shared meshes not present")
-def test_raster_on_the_holed_plate(tmp_path):
-    mesh = trimesh.load_mesh(MESHES / "plate_holes.STL")
+def test_raster_on_the_holed_plate(job_folder, meshes):
+    mesh = trimesh.load_mesh(meshes / "plate_holes.STL")
     op = raster_op(
         region={"center_mm": [101.6, 152.4, -50], "size_mm": [200, 300]},
         stepover_mm=10,
         sample_interval_mm=5,
     )
-    tp, job = build(tmp_path, mesh, op, part={"mesh": "part.stl", "units": "mm"})
+    tp, job = build(job_folder, mesh, op, part={"mesh": "part.stl", "units": "mm"})
     cut = tp.kinds == PointKind.CUT
     # every point lies on the mesh and faces the rays; most are on the bottom face (z = 0),
     # the rest on the features around the holes (chamfers, counterbores)
@@ -300,7 +299,7 @@ def test_raster_on_the_holed_plate(tmp_path):
     assert angle_deg(tp.normals[cut][bottom], [0, 0, -1]).max() < 1.0
     # With smoothing off, the flat face's normal is exact.
     flat, _ = build(
-        tmp_path,
+        job_folder,
         mesh,
         {**op, "axis": {"smooth_normals": False}},
         part={"mesh": "part.stl", "units": "mm"},
@@ -317,12 +316,11 @@ def test_raster_on_the_holed_plate(tmp_path):
     assert cut.sum() < grid
 
 
-@pytest.mark.skipif(not MESHES.is_dir(), reason="shared meshes not present")
-def test_contour_on_featuretype_in_inches(tmp_path):
-    mesh_path = MESHES / "featuretype.STL"
+def test_contour_on_featuretype_in_inches(job_folder, meshes):
+    mesh_path = meshes / "featuretype.STL"
     spec_part = {"mesh": str(mesh_path), "units": "inch"}
     op = {"name": "c", "type": "contour", "heights_mm": [10, 20], "sample_interval_mm": 2}
-    job = make_job(tmp_path, None, op, part=spec_part)
+    job = make_job(job_folder, None, op, part=spec_part)
     tp = toolpath.build(job.operations[0], job)
     cut = tp.kinds == PointKind.CUT
     np.testing.assert_allclose(sorted(set(np.round(tp.positions[cut, 2], 6))), [10, 20])
@@ -333,7 +331,7 @@ def test_contour_on_featuretype_in_inches(tmp_path):
     assert np.all(np.linalg.norm(tp.normals[cut, :2], axis=1) > 1e-6)
 
 
-def test_points_in_space_with_a_fixed_axis(tmp_path):
+def test_points_in_space_with_a_fixed_axis(job_folder):
     op = {
         "name": "p",
         "type": "points",
@@ -342,16 +340,16 @@ def test_points_in_space_with_a_fixed_axis(tmp_path):
         "standoff_mm": 20,
         "axis": {"mode": "fixed", "direction": [0, 0, 1]},
     }
-    tp, _ = build(tmp_path, BOX, op, robot={"tool": {"type": "ball", "radius_mm": 2}})
+    tp, _ = build(job_folder, BOX, op, robot={"tool": {"type": "ball", "radius_mm": 2}})
     # the ball touches the spot along the axis: its centre is 2 mm back, approach 20 more
     np.testing.assert_allclose(tp.positions, [[0, 0, 78], [0, 0, 98], [0, 0, 78]])
     np.testing.assert_allclose(tp.normals, 0)
     assert not tp.touching.any()
 
 
-def test_a_spacing_typo_is_an_input_error_not_a_hang(tmp_path):
+def test_a_spacing_typo_is_an_input_error_not_a_hang(job_folder):
     with pytest.raises(ValueError, match="stepover_mm"):
-        build(tmp_path, BOX, raster_op(stepover_mm=0.0001, sample_interval_mm=0.0001))
+        build(job_folder, BOX, raster_op(stepover_mm=0.0001, sample_interval_mm=0.0001))
     op = {
         "name": "c",
         "type": "contour",
@@ -361,4 +359,4 @@ def test_a_spacing_typo_is_an_input_error_not_a_hang(tmp_path):
         "sample_interval_mm": 1,
     }
     with pytest.raises(ValueError, match="stepdown_mm"):
-        build(tmp_path, BOX, op)
+        build(job_folder, BOX, op)
