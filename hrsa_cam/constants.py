@@ -27,7 +27,8 @@ DEFAULT_ANGLE_TOL_RAD: float = 1e-9
 DEFAULT_BODY_RADIUS_MM: tuple[float, float, float] = (6.0, 6.0, 6.0)
 
 #: Default limits on the bending-vector rates of each section, per component:
-#: rad/s, rad/s^2, rad/s^3. Tendon speeds are linear in these (NOTES.md).
+#: rad/s, rad/s^2, rad/s^3. Tendon speeds are linear in these
+#: (docs/model-notes.md#bending-vector).
 DEFAULT_VEL_LIMIT: float = 1.0
 DEFAULT_ACC_LIMIT: float = 5.0
 DEFAULT_JERK_LIMIT: float = 50.0

@@ -14,9 +14,10 @@ Conventions (the paper's, Secs. 2-3):
   ``(..., 6)`` ordered ``(u1, v1, u2, v2, u3, v3)``.
 
 Numerics: the literal Eqs. 3-5 translate by ``r`` and then by ``-r cos qb``, which cancel
-catastrophically for tiny bends (NOTES.md). Everything here is evaluated in the stable forms
-``r (1 - cos qb) = S qb h(qb)`` and ``r sin qb = S g(qb)`` with ``g(x) = sin(x)/x`` and
-``h(x) = (1 - cos x)/x^2``, both even and analytic, so there is no ``qb == 0`` branch.
+catastrophically for tiny bends (docs/model-notes.md#stable-forward). Everything here is
+evaluated in the stable forms ``r (1 - cos qb) = S qb h(qb)`` and ``r sin qb = S g(qb)`` with
+``g(x) = sin(x)/x`` and ``h(x) = (1 - cos x)/x^2``, both even and analytic, so there is no
+``qb == 0`` branch.
 """
 
 from __future__ import annotations
@@ -383,7 +384,8 @@ def _bending_chain(q: np.ndarray) -> np.ndarray:
 
 
 def _paper_jacobian(q: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """Eqs. 40-51 taken literally (with ``a_k`` the z axis of ``T_k^0``, see NOTES.md)."""
+    """Eqs. 40-51 taken literally, with ``a_k`` the z axis of ``T_k^0``
+    (docs/model-notes.md#equation-errata and #paper-jacobian)."""
     F = frames(q, lengths)
     P = F[..., 8, :3, 3]
     J = np.empty((*q.shape[:-1], 6, 6))

@@ -120,8 +120,9 @@ def literal_left_to_right(q, lengths=L):
 
 
 @pytest.mark.parametrize(("bend", "at_least_mm"), [(1e-12, 1e-3), (1e-14, 0.1), (1e-16, 10.0)])
-def test_literal_equations_fail_for_tiny_bends_as_the_notes_say(bend, at_least_mm):
-    # NOTES.md: middle section at 1e-12 -> ~0.03 mm off, 1e-14 -> ~3 mm, 1e-16 -> ~200 mm.
+def test_literal_equations_fail_for_tiny_bends(bend, at_least_mm):
+    # docs/model-notes.md#stable-forward: here 0.020 mm off at 1e-12, 0.57 mm at 1e-14, 84 mm
+    # at 1e-16, against an mpmath reference.
     q = np.array([0.3, 0.5, -0.2, bend, 0.4, 0.6])
     exact = mp_forward(q)
     assert np.linalg.norm(literal_left_to_right(q)[:3, 3] - exact[:3, 3]) > at_least_mm
@@ -245,7 +246,7 @@ def test_table_ii_paper_equals_fixed_radius_derivative_not_the_exact_one():
     assert np.max(np.abs(Jp - Jr)) < 1e-11 * scale  # Table II: agreement to rounding
     # The paper's bend columns are not the derivative of the inextensible model.
     assert np.max(np.abs(Jp[:, :3, 1::2] - Je[:, :3, 1::2])) > 100.0
-    # NOTES.md: direction-angle columns and all angular rows are exact.
+    # docs/model-notes.md#paper-jacobian: direction-angle columns and angular rows are exact.
     np.testing.assert_allclose(Jp[:, :, 0::2], Je[:, :, 0::2], atol=1e-7)
     np.testing.assert_allclose(Jp[:, 3:], Je[:, 3:], atol=1e-12)
 
