@@ -465,7 +465,10 @@ class Tolerances:
     path_mm: float
 
     @classmethod
-    def from_spec(cls, spec: TolerancesSpec, override: ToleranceOverride | None = None):
+    def from_spec(
+        cls, spec: TolerancesSpec, override: ToleranceOverride | None = None
+    ) -> Tolerances:
+        """Job-wide tolerances (degrees as written) with an operation's overrides, in mm and rad."""
         pos, ax = spec.position_mm, spec.axis_deg
         if override is not None:
             pos = override.position_mm if override.position_mm is not None else pos
@@ -622,7 +625,9 @@ def _robot(spec: RobotSpec) -> Robot:
     )
 
 
-def _mesh(spec: PartSpec, base_dir: Path, file: str, root: yaml.Node, loc: list) -> trimesh.Trimesh:
+def _mesh(
+    spec: PartSpec, base_dir: Path, file: str, root: yaml.Node, loc: list[str | int]
+) -> trimesh.Trimesh:
     try:
         return load_mesh(base_dir / spec.mesh, scale=spec.factor(), pose=spec.pose.matrix())
     except MeshError as exc:
@@ -654,7 +659,7 @@ def _confinement(
         elif isinstance(ko, BoreSpec):
             keep.append(conf.Bore(np.array(ko.p0_mm), np.array(ko.p1_mm), ko.radius_mm))
         else:
-            loc = ["confinement", "keep_out", i, "mesh"]
+            loc: list[str | int] = ["confinement", "keep_out", i, "mesh"]
             mesh = _mesh(ko, base_dir, file, root, loc)
             w = watertight_warning(mesh, f"{file}: confinement.keep_out.{i}.mesh")
             if w:

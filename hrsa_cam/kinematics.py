@@ -22,6 +22,7 @@ evaluated in the stable forms ``r (1 - cos qb) = S qb h(qb)`` and ``r sin qb = S
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
@@ -122,7 +123,10 @@ def _h(x: np.ndarray) -> np.ndarray:
     return 0.5 * np.sinc(x / (2 * np.pi)) ** 2
 
 
-def _series_or(closed, coeffs: np.ndarray, x: np.ndarray) -> np.ndarray:
+def _series_or(
+    closed: Callable[[np.ndarray], np.ndarray], coeffs: np.ndarray, x: np.ndarray
+) -> np.ndarray:
+    """``closed(|x|)``, or the even series ``coeffs`` in ``x^2`` where ``|x| < 1``."""
     x = np.abs(x)
     small = x < _SERIES_BELOW
     safe = np.where(small, 1.0, x)
@@ -313,7 +317,7 @@ def frames(q: ArrayLike, lengths: ArrayLike = DEFAULT_LENGTHS_MM) -> np.ndarray:
 # --------------------------------------------------------------------------- Jacobians
 
 
-def _section_derivatives(w: np.ndarray, lengths: np.ndarray):
+def _section_derivatives(w: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Local derivatives of each section w.r.t. its (u, v).
 
     Returns ``(omega, dp)``: ``(..., 3, 2, 3)`` each; ``omega[..., k, j]`` is the angular

@@ -20,6 +20,7 @@ from typing import Any, NoReturn
 import typer
 
 from ..exceptions import InputError
+from ..progress import ProgressFn
 
 __all__ = [
     "EXIT_INPUT",
@@ -72,7 +73,7 @@ def err(message: str) -> None:
 
 
 @contextlib.contextmanager
-def progress_bar(label: str = "working", *, quiet: bool = False) -> Iterator:
+def progress_bar(label: str = "working", *, quiet: bool = False) -> Iterator[ProgressFn]:
     """A transient rich progress bar on stderr (stdout carries results and must stay clean for
     ``--json``). Yields ``update(done, total, label)``, the library's progress callback.
 
