@@ -10,11 +10,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+import pydantic
 import pytest
 import trimesh
+import yaml
 
 from hrsa_cam.exceptions import InputError, JobError
 from hrsa_cam.job import job_json_schema, load_job, parse_job
+from hrsa_cam.job_errors import job_error_from_validation, line_at
 
 if TYPE_CHECKING:
     from conftest import JobFolder
@@ -232,7 +235,6 @@ def test_schema_forbids_unknown_keys_and_covers_every_example():
     known = set(schema["properties"])
     for d in defs.values():
         known |= set(d.get("properties", {}))
-    import yaml
 
     def keys(node):
         if isinstance(node, dict):
@@ -272,3 +274,23 @@ def test_inspect_rejects_lead(box_dir: Path):
     )
     e = error_of(write(box_dir, text))
     assert e.key == "operations.0" and "lead_deg" in str(e)
+
+
+def test_error_mapping_works_for_any_schema():
+    # job_errors knows nothing of the job schema: a small model of its own gets the same
+    # file:line: key: message, with the hint drawn from that model's keys.
+    class Inner(pydantic.BaseModel):
+        model_config = pydantic.ConfigDict(extra="forbid")
+        radius_mm: float = pydantic.Field(gt=0)
+
+    class Outer(pydantic.BaseModel):
+        model_config = pydantic.ConfigDict(extra="forbid")
+        items: list[Inner]
+
+    text = "items:\n  - radius_mm: 1\n  - radius_mm: 2\n    radus_mm: 3\n"
+    root = yaml.compose(text)
+    assert line_at(root, ["items", 1, "radius_mm"]) == 3
+    with pytest.raises(pydantic.ValidationError) as info:
+        Outer.model_validate(yaml.safe_load(text))
+    e = job_error_from_validation(info.value, root, "x.yaml", Outer)
+    assert str(e) == "x.yaml:4: items.1.radus_mm: unknown key; did you mean 'radius_mm'?"
