@@ -7,18 +7,24 @@ import json
 import math
 import textwrap
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+import pydantic
 import pytest
 import trimesh
+import yaml
 
 from hrsa_cam.exceptions import InputError, JobError
 from hrsa_cam.job import job_json_schema, load_job, parse_job
+from hrsa_cam.job_errors import job_error_from_validation, line_at
+
+if TYPE_CHECKING:
+    from conftest import JobFolder
 
 ROOT = Path(__file__).resolve().parents[1]
 JOBS = ROOT / "jobs"
 EXAMPLES = sorted(JOBS.glob("*.yaml"))
-MESHES = Path(__file__).resolve().parents[2] / "shared" / "meshes"
 
 MINIMAL = """\
 version: 1
@@ -37,11 +43,10 @@ operations:
 
 
 @pytest.fixture
-def box_dir(tmp_path: Path) -> Path:
-    (tmp_path / "box.stl").write_bytes(
-        trimesh.creation.box(extents=(40, 40, 10)).export(file_type="stl")
-    )
-    return tmp_path
+def box_dir(job_folder: JobFolder) -> Path:
+    """A job folder holding ``box.stl`` (40 x 40 x 10 mm, centred)."""
+    job_folder.mesh(trimesh.creation.box(extents=(40, 40, 10)), "box.stl")
+    return job_folder.root
 
 
 def write(d: Path, text: str, name: str = "job.yaml") -> Path:
@@ -114,9 +119,8 @@ def test_joint_limits_per_joint_and_tool(box_dir: Path):
     np.testing.assert_allclose(job.robot.tool[:3, 3], [0, 0, 25])
 
 
-@pytest.mark.skipif(not MESHES.is_dir(), reason="shared meshes not present")
-def test_inch_units_scale_the_part(tmp_path: Path):
-    mesh = MESHES / "idler_riser.STL"
+def test_inch_units_scale_the_part(tmp_path: Path, meshes: Path):
+    mesh = meshes / "idler_riser.STL"
     text = MINIMAL.replace("mesh: box.stl", f"mesh: {mesh}\n  units: inch")
     job = load_job(write(tmp_path, text))
     raw = trimesh.load_mesh(mesh)
@@ -231,7 +235,6 @@ def test_schema_forbids_unknown_keys_and_covers_every_example():
     known = set(schema["properties"])
     for d in defs.values():
         known |= set(d.get("properties", {}))
-    import yaml
 
     def keys(node):
         if isinstance(node, dict):
@@ -271,3 +274,23 @@ def test_inspect_rejects_lead(box_dir: Path):
     )
     e = error_of(write(box_dir, text))
     assert e.key == "operations.0" and "lead_deg" in str(e)
+
+
+def test_error_mapping_works_for_any_schema():
+    # job_errors knows nothing of the job schema: a small model of its own gets the same
+    # file:line: key: message, with the hint drawn from that model's keys.
+    class Inner(pydantic.BaseModel):
+        model_config = pydantic.ConfigDict(extra="forbid")
+        radius_mm: float = pydantic.Field(gt=0)
+
+    class Outer(pydantic.BaseModel):
+        model_config = pydantic.ConfigDict(extra="forbid")
+        items: list[Inner]
+
+    text = "items:\n  - radius_mm: 1\n  - radius_mm: 2\n    radus_mm: 3\n"
+    root = yaml.compose(text)
+    assert line_at(root, ["items", 1, "radius_mm"]) == 3
+    with pytest.raises(pydantic.ValidationError) as info:
+        Outer.model_validate(yaml.safe_load(text))
+    e = job_error_from_validation(info.value, root, "x.yaml", Outer)
+    assert str(e) == "x.yaml:4: items.1.radus_mm: unknown key; did you mean 'radius_mm'?"
