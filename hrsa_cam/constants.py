@@ -19,9 +19,10 @@ DEFAULT_JOINT_LIMITS_RAD: tuple[tuple[float, float], ...] = (
     (-JOINT_LIMIT_RAD, JOINT_LIMIT_RAD),
 ) * 6
 
-#: Default IK tolerances: tip position in mm, orientation (or tool-axis angle) in rad.
-DEFAULT_POSITION_TOL_MM: float = 1e-6
-DEFAULT_ANGLE_TOL_RAD: float = 1e-9
+#: IK success tolerances (the job tolerances are the JOB_* below): tip position in mm,
+#: orientation (or tool-axis angle) in rad.
+IK_POSITION_TOL_MM: float = 1e-6
+IK_ANGLE_TOL_RAD: float = 1e-9
 
 #: Default body radius of each section, mm (a 12 mm diameter last stage).
 DEFAULT_BODY_RADIUS_MM: tuple[float, float, float] = (6.0, 6.0, 6.0)

@@ -18,7 +18,7 @@ from .constants import (
 from .exceptions import InputError, ShapeError
 from .geometry import frame_from_axis, invert_pose
 
-__all__ = ["Robot", "invert_pose", "tool_frame"]
+__all__ = ["Robot", "tool_frame"]
 
 ArrayLike = np.typing.ArrayLike
 

@@ -35,7 +35,6 @@ from .kinds import PointKind
 from .mesh import surface_normals
 
 __all__ = [
-    "PointKind",
     "ToolPath",
     "build",
     "orient",

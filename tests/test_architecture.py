@@ -24,25 +24,8 @@ PACKAGE = ROOT / "hrsa_cam"
 #: The hard limit on a function's length, ``def`` line to last line, docstring included.
 MAX_FUNCTION_LINES = 100
 
-#: ``(file, violation)`` pairs skipped for now: the modules of the other branches of the
-#: architecture step (issue 13). To be emptied when those branches are merged.
-KNOWN_PENDING: set[tuple[str, str]] = {
-    ("hrsa_cam/ik.py", "cycle hrsa_cam.ik -> hrsa_cam.ik_paper -> hrsa_cam.ik"),
-    ("hrsa_cam/ik_paper.py", "private ik._Problem"),
-    ("hrsa_cam/ik_paper.py", "private ik._check_limits"),
-    ("hrsa_cam/ik_paper.py", "private ik._result"),
-    ("hrsa_cam/ik_paper.py", "private ik._rotvec"),
-    ("hrsa_cam/ik_paper.py", "private ik._setup"),
-    ("hrsa_cam/ik.py", "long solve_path"),
-    ("hrsa_cam/confinement.py", "long Confinement.body_clearance"),
-    ("hrsa_cam/program.py", "long parse_program"),
-    ("hrsa_cam/program.py", "long _blocks"),
-    ("hrsa_cam/verify.py", "long verify_program"),
-    ("hrsa_cam/cli/ik.py", "long ik_cmd"),
-    ("hrsa_cam/plots.py", "long plot_workspace"),
-    ("hrsa_cam/plots.py", "long render_preview"),
-    ("hrsa_cam/plots.py", "long render_preview_html"),
-}
+#: ``(file, violation)`` pairs skipped while a fix is under way elsewhere; empty on main.
+KNOWN_PENDING: set[tuple[str, str]] = set()
 
 
 @dataclass

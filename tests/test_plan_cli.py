@@ -13,13 +13,13 @@ import pytest
 import trimesh
 from typer.testing import CliRunner
 
-from hrsa_cam.cli import _load_commands, app
+from hrsa_cam.cli import app, load_commands
 from hrsa_cam.report import CSV_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
 FIG8 = ROOT / "jobs" / "fig8_line.yaml"
 
-_load_commands()
+load_commands()
 runner = CliRunner()
 
 JOB = """\

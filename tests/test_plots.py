@@ -286,9 +286,9 @@ def hrsa(*args: str):
 
     from typer.testing import CliRunner
 
-    from hrsa_cam.cli import _load_commands, app
+    from hrsa_cam.cli import app, load_commands
 
-    _load_commands()
+    load_commands()
     r = CliRunner().invoke(app, list(args))
     return SimpleNamespace(returncode=r.exit_code, stdout=r.stdout, stderr=r.stderr)
 

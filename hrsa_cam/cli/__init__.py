@@ -158,10 +158,6 @@ def load_commands() -> None:
         importlib.import_module(f"{__name__}.{mod}")
 
 
-#: The old private name, kept until the tests of the other modules use :func:`load_commands`.
-_load_commands = load_commands
-
-
 def main() -> None:
     """Console entry point."""
     load_commands()

@@ -25,7 +25,7 @@ from typing import Literal
 
 import numpy as np
 
-from ..constants import DEFAULT_ANGLE_TOL_RAD, DEFAULT_LENGTHS_MM, DEFAULT_POSITION_TOL_MM
+from ..constants import DEFAULT_LENGTHS_MM, IK_ANGLE_TOL_RAD, IK_POSITION_TOL_MM
 from ..exceptions import InputError, ShapeError
 from . import exact, paper, path
 from .exact import RESTART_RNG_SEED
@@ -70,8 +70,8 @@ def solve(
     method: Method = "exact",
     tool: ArrayLike | None = None,
     joint_limits: ArrayLike | None = None,
-    position_tol: float = DEFAULT_POSITION_TOL_MM,
-    angle_tol: float = DEFAULT_ANGLE_TOL_RAD,
+    position_tol: float = IK_POSITION_TOL_MM,
+    angle_tol: float = IK_ANGLE_TOL_RAD,
     max_iter: int = 60,
     restarts: int | None = None,
     weights: Sequence[float] | None = None,
@@ -128,8 +128,8 @@ def solve_path(
     method: Method = "exact",
     tool: ArrayLike | None = None,
     joint_limits: ArrayLike | None = None,
-    position_tol: float = DEFAULT_POSITION_TOL_MM,
-    angle_tol: float = DEFAULT_ANGLE_TOL_RAD,
+    position_tol: float = IK_POSITION_TOL_MM,
+    angle_tol: float = IK_ANGLE_TOL_RAD,
     max_iter: int = 60,
     restarts: int | None = None,
     weights: Sequence[float] | None = None,

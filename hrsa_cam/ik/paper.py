@@ -36,7 +36,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .. import kinematics as kin
-from ..constants import DEFAULT_ANGLE_TOL_RAD, DEFAULT_LENGTHS_MM, DEFAULT_POSITION_TOL_MM
+from ..constants import DEFAULT_LENGTHS_MM, IK_ANGLE_TOL_RAD, IK_POSITION_TOL_MM
 from ..exceptions import InputError
 from ..geometry import rotvec
 from .problem import Problem, check_limits, make_result
@@ -205,8 +205,8 @@ def resolved_rate(
     joint_limits: ArrayLike | None = None,
     jacobian: kin.JacobianMethod = "paper",
     max_iter: int = 100,
-    position_tol: float = DEFAULT_POSITION_TOL_MM,
-    angle_tol: float = DEFAULT_ANGLE_TOL_RAD,
+    position_tol: float = IK_POSITION_TOL_MM,
+    angle_tol: float = IK_ANGLE_TOL_RAD,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 38 iterated to a pose, batched: ``q += J^-1(q) e dt`` until the error is within
     tolerance (``e`` the position error and rotation vector, ``dt`` the best of 1, 1/2, ...
