@@ -944,10 +944,10 @@ def body_clearance(
 
     Where the body's end can touch (a block of a touching operation, the tip within ``body
     radius + exempt_margin_mm`` of the part), a backbone point is exempt from the part (never
-    from the keep-outs) only if its closest part point lies within ``tool radius +
-    exempt_margin_mm`` of the contact point, the part point closest to the tip: the body may
-    touch the part beside the contact, never through material elsewhere. Exempt points that
-    do not touch count as they are. Backbone points
+    from the keep-outs) only if it lies within ``reach + body radius`` of the tip and its
+    closest part point within ``reach`` of the contact point (the part point closest to the
+    tip), ``reach = tool radius + exempt_margin_mm``: the body at the tool may touch the part
+    beside the contact, never through material elsewhere. Backbone points
     are ``per_section`` per section; between them (spacing ``extra["backbone_mm"]``) and
     between samples the figure can be lower by at most half the spacing.
     """
@@ -959,7 +959,9 @@ def body_clearance(
     tip = samples.tip.reshape(-1, 3)
     exempt_sample = np.repeat(_touching_blocks(prog), n1)
     radius = np.repeat(prog.body_radius, per_section)
-    cap = float(prog.body_radius.max()) + scene.clearance_mm + 5.0
+    # exact distances (and closest points) wherever a point can be exempt or near the margin
+    rb = float(prog.body_radius.max())
+    cap = 2 * rb + scene.tool_radius + 2 * exempt_margin_mm + scene.clearance_mm + 5.0
     out = np.empty(len(w))
     for sl in _chunks(len(w), chunk):
         bb = backbone_points(w[sl], prog.lengths, per_section).reshape(-1, 3 * per_section, 3)
@@ -1010,8 +1012,9 @@ def _clearance_chunk(
             near = np.linalg.norm(cp[exempt] - contact[:, None], axis=-1)
             # NaN closest points (far from the part) compare False: never exempt
             free = (near <= reach) & (dt[:, None] <= float(radius.max()) + margin)
+            # ... and only the body at the tool: backbone within reach + body radius of the tip
+            free &= np.linalg.norm(bb[exempt] - tip[exempt][:, None], axis=-1) <= reach + radius
             sub = dp[exempt]
-            free &= sub < radius  # exempt only where it touches; the rest counts as it is
             sub[free] = np.inf
             dp[exempt] = sub
         d = np.minimum(d, dp.reshape(-1))

@@ -303,7 +303,9 @@ def test_backbone_through_a_wall_behind_the_contact_is_reported(tmp_path):
     smp = oracle.sample(prog, 16)
     ceiling = _ceiling(303.0)
     clear = oracle.body_clearance(prog, smp, _scene(ceiling))
-    assert clear.ok and clear.worst == pytest.approx(303.0 - 300.0 + 100 / 31 * 1 - 6, abs=1e-9)
+    # exempt: backbone points within 3 + 1 + 6 mm of the tip; the first that counts is 4
+    # spacings back: 303 - (300 - 400 / 31) - 6
+    assert clear.ok and clear.worst == pytest.approx(303.0 - 300.0 + 400 / 31 - 6, abs=1e-9)
     walled = trimesh.util.concatenate([ceiling, _plate(250.0)])
     clear = oracle.body_clearance(prog, smp, _scene(walled))
     z = np.concatenate([np.linspace(0, 100, 32) + 100 * k for k in range(3)])
