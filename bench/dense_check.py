@@ -22,7 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-import oracle  # type: ignore[import-not-found]  # noqa: E402
+import oracle  # noqa: E402  (mypy: MYPYPATH=tests)
 
 
 def plan(job: Path, out: Path) -> Path:
