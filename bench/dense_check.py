@@ -3,8 +3,10 @@
 Without arguments, every job in jobs/ is planned (``hrsa plan JOB -o TMP``) and its program
 checked; or give ``PROGRAM.ngc JOB.yaml`` pairs. Per program: blocks, samples, the worst chord
 deviation between cut points (declared interpolation and word-linear), the worst axis
-deviation beyond the allowed angle, the worst gouge (how much closer than allowed the tool's
-solid comes to the part), the minimum body clearance, and limit breaches.
+deviation, the worst gouge (how much closer than its radius the tool's solid comes to the
+part), the minimum body clearance, blocks with limit breaches, and the largest and median step
+of the bending vector per mm of tip between neighbouring cut points (a branch change shows as
+a largest step far above the median).
 
 Run: ``python bench/dense_check.py [--samples 16] [--json] [PROGRAM JOB ...]``.
 Exit 0 when every check holds, 1 when one fails, 2 on unusable input.
@@ -54,6 +56,8 @@ def figures(report: oracle.Report) -> dict[str, object]:
         out[f"axis_over_ta_deg.{mode}"] = c[f"axis.{mode}"].worst
         out[f"limit_breach_blocks.{mode}"] = c[f"limits.{mode}"].violations
     out["path_mm"] = prog.path_mm
+    out["w_step_deg_per_mm_max"] = c["chord.declared"].extra.get("w_step_deg_per_mm_max")
+    out["w_step_deg_per_mm_median"] = c["chord.declared"].extra.get("w_step_deg_per_mm_median")
     if "gouge" in c:
         out["gouge_too_close_mm"] = c["gouge"].worst
         out["gouge_mm"] = c["gouge"].limit
@@ -76,6 +80,8 @@ def _line(name: str, f: dict[str, object]) -> str:
         f"{g('axis_deg.word-linear'):>7s} | gouge mm {g('gouge_too_close_mm'):>8s} "
         f"(tol {g('gouge_mm')}) | clearance mm {g('clearance_min_mm'):>7s} | limit blocks "
         f"decl {g('limit_breach_blocks.declared')} word {g('limit_breach_blocks.word-linear')}"
+        f" | w step deg/mm max {g('w_step_deg_per_mm_max')} median "
+        f"{g('w_step_deg_per_mm_median')}"
     )
 
 

@@ -651,15 +651,24 @@ def chord_deviation(
     prog: Program, samples: Samples, pass_of: np.ndarray | None = None
 ) -> tuple[Check, Check]:
     """Tip distance from the chord and axis angle from the slerped axis, between consecutive
-    cut points (see :func:`chords`). Returns ``(position mm, axis deg)`` checks; the axis limit
-    is reported as 0 with ``extra["over_ta"]`` the worst ``angle - ta`` (deg), which must be
-    ``<= 0``.
+    cut points (see :func:`chords`). Returns ``(position mm, axis deg)`` checks; the axis
+    check's figure is ``angle - ta`` (deg), held to ``<= 0``. The position check's ``extra``
+    holds the step of the bending vector per mm of tip between the two cut points (deg/mm),
+    its largest value and its median: a branch change shows as a largest step far above the
+    median.
     """
     n1 = len(samples.s)
     dev = np.full((len(prog.code) - 1, n1), np.nan)
     ang = np.full_like(dev, np.nan)
     over = np.full_like(dev, np.nan)
-    for a, b in chords(prog, pass_of):
+    pairs = chords(prog, pass_of)
+    w_end = prog.space.to_bending(prog.words)
+    steps = [
+        math.degrees(float(np.linalg.norm(w_end[b] - w_end[a])))
+        / max(float(np.linalg.norm(prog.p[b] - prog.p[a])), 1e-9)
+        for a, b in pairs
+    ]
+    for a, b in pairs:
         pa, pb = prog.p[a], prog.p[b]
         tips = samples.tip[a:b]  # rows a..b-1 are blocks a+1..b
         d = pb - pa
@@ -680,6 +689,10 @@ def chord_deviation(
         dev,
         prog.path_mm,
         spacing_mm=_spacing(samples.tip, mask),
+        extra={
+            "w_step_deg_per_mm_max": max(steps, default=math.nan),
+            "w_step_deg_per_mm_median": float(np.median(steps)) if steps else math.nan,
+        },
     )
     worst_over = float(np.nanmax(over)) if mask.any() else math.nan
     axis = _result(

@@ -15,7 +15,7 @@ at z = 300 mm, so the parts hang overhead between z = 270 and 305 and are worked
 - :func:`qb_limit`: a tube wall where section 3 alone, at ``qb3 = 90`` deg (its limit),
   reaches: a pass whose IK points all sit on the limit.
 - :func:`sphere_cap`: a 3 mm sphere worked with a 0.5 mm ball on a 0.44 mm raster: the axis
-  turns up to 70 deg across 3 mm, inviting branch changes between neighbouring points.
+  turns up to 70 deg across 3 mm, and neighbouring points are solved on different branches.
 - :func:`wall_behind`: a ceiling worked with a tilted axis, and a thin rib that the
   backbone crosses 7 mm behind the ball centre, inside the legacy 15 mm tip exemption.
 """
@@ -184,10 +184,12 @@ operations:
 
 
 def sphere_cap(radius: float = 3.0) -> SceneJob:
-    """A sphere of ``radius`` with its lowest point at z = 280, a 0.5 mm ball on a 0.44 mm
-    raster over its lower cap."""
+    """A sphere of ``radius`` with its lowest point at z = 270, a 0.5 mm ball on a 0.44 mm
+    raster over its lower cap. (Measured with today's planner: the bending vector steps by up
+    to 238 deg per mm of tip between neighbouring cut points, against a median of 24: a
+    branch change.)"""
     mesh = trimesh.creation.icosphere(subdivisions=4, radius=radius)
-    mesh.apply_translation([0.0, 0.0, 280.0 + radius])
+    mesh.apply_translation([0.0, 0.0, 270.0 + radius])
     body = """robot:
   tool: {type: ball, radius_mm: 0.5}
   body_radius_mm: 1
@@ -198,7 +200,7 @@ safe_standoff_mm: 5
 operations:
   - name: cap
     type: raster
-    region: {center_mm: [0, 0, 270], size_mm: [3.5, 3.5], ray_direction: [0, 0, 1]}
+    region: {center_mm: [0, 0, 250], size_mm: [3.5, 3.5], ray_direction: [0, 0, 1]}
     stepover_mm: 0.44
     sample_interval_mm: 0.44
     axis: {mode: normal}

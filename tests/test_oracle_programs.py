@@ -52,9 +52,14 @@ KNOWN = {
     ("roof", "gouge"): "issue 9: across the crease the ball is 1.08 mm too close",
     ("roof", "chord.word-linear"): "issue 10: word-linear tip 6.17 mm off the chord",
     ("roof", "axis.word-linear"): "issue 10: word-linear axis 24.9 deg beyond ta",
-    ("sphere_cap", "chord.declared"): "issue 9: tip 0.072 mm from the chord (path_mm 0.02)",
-    ("sphere_cap", "chord.word-linear"): "issue 10: word-linear tip 87.1 mm off the chord",
-    ("sphere_cap", "axis.word-linear"): "issue 10: word-linear axis 73.1 deg beyond ta",
+    ("sphere_cap", "chord.declared"): "issue 9: a branch change: tip 13.9 mm off the chord",
+    ("sphere_cap", "axis.declared"): "issue 9: a branch change: axis 9.19 deg beyond ta",
+    ("sphere_cap", "limits.declared"): "issue 9: a branch change: joints 8.51 deg beyond limits",
+    ("sphere_cap", "gouge"): "issue 9: a branch change: ball 3.14 mm too close",
+    ("sphere_cap", "clearance"): "issue 9: a branch change: body 3.21 mm into the part",
+    ("sphere_cap", "chord.word-linear"): "issue 10: word-linear tip 199 mm off the chord",
+    ("sphere_cap", "axis.word-linear"): "issue 10: word-linear axis 79.6 deg beyond ta",
+    ("sphere_cap", "limits.word-linear"): "issue 9: the blocks' joints 8.51 deg beyond limits",
     ("wall_behind", "clearance"): "issue 9: backbone 1.04 mm into a rib 7 mm behind the ball",
 }
 
