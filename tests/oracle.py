@@ -417,6 +417,12 @@ def read_program(path: str | Path) -> Program:
     lines = _split_body(path.read_bytes(), path)
     header, first = _parse_header(lines, path)
     space = AxisSpace.from_header(header, path.name)
+    units = header.get("units", "")
+    if f"axis words {space.unit}" not in units:
+        raise OracleError(
+            f"{path.name}: units = {units}: expected 'axis words {space.unit}' for axes "
+            f"{header['axes']}"
+        )
     interp = _INTERPOLATIONS.get(header.get("interpolation", ""))
     if interp is None:
         raise OracleError(
@@ -749,7 +755,9 @@ class Scene:
         spec = job.spec
         tol = spec.tolerances
         gouge_mm = getattr(tol, "gouge_mm", None) or tol.path_mm
-        keep = tuple(_keep_out(ko, Path(job_path).parent) for ko in spec.confinement.keep_out)
+        keep = tuple(
+            keep_out_distance(ko, Path(job_path).parent) for ko in spec.confinement.keep_out
+        )
         pass_of, err = (None, math.nan) if prog is None else _toolpath_passes(prog, job)
         return cls(
             part=job.part,
@@ -782,7 +790,7 @@ def _toolpath_passes(prog: Program, job: Any) -> tuple[np.ndarray, float]:
     return pass_of, err
 
 
-def _keep_out(ko: Any, base_dir: Path) -> Any:
+def keep_out_distance(ko: Any, base_dir: Path) -> Any:
     """A signed-distance function of a keep-out spec (positive in free space), mm."""
     if ko.type == "box":
         from scipy.spatial.transform import Rotation

@@ -119,12 +119,15 @@ def write_program(
     path_mm: float = 0.05,
     extra_header: str = "",
     ta_deg: float = 0.5,
+    tool_offset_z: float = 0.0,
 ) -> Path:
     """A program in the documented format; each block's target is the FK of its words (the
     words are joints or bending vectors in degrees, by ``axes``)."""
     words = np.asarray(words, float)
     space = oracle.AxisSpace.from_header({"axes": axes}, "t")
-    T = oracle.forward(space.to_bending(words), L)
+    tool = np.eye(4)
+    tool[2, 3] = tool_offset_z
+    T = oracle.forward(space.to_bending(words), L) @ tool
     lo = np.deg2rad(np.broadcast_to(joint_lo_deg, (6,)))
     hi = np.deg2rad(np.broadcast_to(joint_hi_deg, (6,)))
     eye = np.eye(4)
@@ -133,11 +136,12 @@ def write_program(
         "(hrsa format = hrsa-program 1)",
         "(hrsa job.name = synthetic)",
         "(hrsa job.sha256 = none)",
+        f"(hrsa units = mm rad s; axis words {space.unit}; F inverse time 1/min)",
         f"(hrsa axes = {axes})",
         f"(hrsa interpolation = {interpolation})",
         "(hrsa robot.lengths_mm = 100.0 100.0 100.0)",
         *[f"(hrsa robot.base.row{r} = {' '.join(map(repr, eye[r].tolist()))})" for r in range(4)],
-        *[f"(hrsa robot.tool.row{r} = {' '.join(map(repr, eye[r].tolist()))})" for r in range(4)],
+        *[f"(hrsa robot.tool.row{r} = {' '.join(map(repr, tool[r].tolist()))})" for r in range(4)],
         f"(hrsa robot.joint_lo_rad = {' '.join(map(repr, lo.tolist()))})",
         f"(hrsa robot.joint_hi_rad = {' '.join(map(repr, hi.tolist()))})",
         "(hrsa robot.body_radius_mm = 6.0 6.0 6.0)",
@@ -194,6 +198,7 @@ def test_reader_round_trip(tmp_path):
         (lambda t: t.replace("X=qd1", "X=qq1"), "unknown declaration"),
         (lambda t: t.replace("linear-in-bending-vector", "spline"), "interpolation"),
         (lambda t: t.replace("\n", "\r\n"), "carriage return"),
+        (lambda t: t.replace("axis words deg", "axis words rad"), "units"),
         (lambda t: t.replace("Y20.000000", "Y20.000001"), "checksum"),
     ],
 )
@@ -332,3 +337,73 @@ def test_flat_end_rim_under_lead_enters_the_ceiling_by_r_sin_lead(tmp_path):
     g = oracle.gouge(prog, smp, _scene(_ceiling(tip_z), r, "flat"))
     # the rim is sampled: its deepest sample is within r (1 - cos(pi / m)) of r sin(lead)
     assert g.worst == pytest.approx(r * math.sin(lead), abs=1e-3) and not g.ok
+
+
+def test_shank_beside_a_wall_is_a_gouge_of_radius_minus_distance(tmp_path):
+    # A ball of radius 2 on a 20 mm shank (tool offset 20 along z): a straight arm puts the
+    # shank on x = 0 from z = 300 to 320. A box with its face at x = 1 for z in [305, 315]
+    # is 1 mm from the shank axis (2 - 1 = 1 mm too close) and 5.1 mm from the ball centre.
+    words = np.array([_joints_deg(), _joints_deg()])
+    prog = oracle.read_program(
+        write_program(tmp_path / "p.ngc", words, "CC", [0, 1], tool_offset_z=20.0)
+    )
+    smp = oracle.sample(prog, 16)
+    np.testing.assert_allclose(smp.tip[0, 0], [0, 0, 320], atol=1e-12)
+    wall = trimesh.creation.box(extents=(10, 10, 10), transform=_at(6.0, 0, 310.0))
+    g = oracle.gouge(prog, smp, _scene(wall, 2.0))
+    assert g.worst == pytest.approx(1.0, abs=1e-9) and not g.ok
+
+
+def test_declared_word_linear_interpolation_is_sampled_word_by_word(tmp_path):
+    words = np.array([_joints_deg(section3=(89, 60)), _joints_deg(section3=(-89, -60))])
+    path = write_program(
+        tmp_path / "p.ngc", words, "CC", [0, 1], interpolation="linear-in-axis-words"
+    )
+    prog = oracle.read_program(path)
+    a, b = oracle.sample(prog, 16, "declared"), oracle.sample(prog, 16, "word-linear")
+    np.testing.assert_allclose(a.tip, b.tip, atol=0)
+    np.testing.assert_allclose(a.tip[0, 8], [0, 0, 300], atol=1e-9)
+
+
+def test_bending_vector_step_per_tip_mm_shows_a_branch_change(tmp_path):
+    # Cut points where section 1 bends 0, 0.2, 0.4 deg, then the 4th is reached by bending
+    # section 3 instead (a jump of the solution): the steps are 0.2 deg of w per ~0.35 mm of
+    # tip, then 0.4 + 1 deg over a short tip step; the largest stands far above the median.
+    q = [
+        _joints_deg((0, 0)),
+        _joints_deg((0, 0.2)),
+        _joints_deg((0, 0.4)),
+        _joints_deg((0, 0), (0, 1.0)),
+    ]
+    prog = oracle.read_program(write_program(tmp_path / "p.ngc", np.array(q), "CCCC", [0, 1, 2, 3]))
+    pos, _ = oracle.chord_deviation(prog, oracle.sample(prog, 16))
+    w = np.degrees(oracle.joints_to_bending(np.deg2rad(q)))
+    tip = oracle.forward(oracle.joints_to_bending(np.deg2rad(q)), L)[:, :3, 3]
+    steps = np.linalg.norm(np.diff(w, axis=0), axis=1) / np.linalg.norm(
+        np.diff(tip, axis=0), axis=1
+    )
+    assert pos.extra["w_step_deg_per_mm_max"] == pytest.approx(steps.max(), rel=1e-4)
+    assert pos.extra["w_step_deg_per_mm_median"] == pytest.approx(np.median(steps), rel=1e-4)
+    assert steps.max() > 2 * np.median(steps)
+
+
+def test_keep_out_primitives_agree_with_hrsa_confinement():
+    from hrsa_cam import confinement as conf
+    from hrsa_cam.job import BoreSpec, BoxSpec, CylinderSpec
+
+    rng = np.random.default_rng(11)
+    pts = rng.uniform(-60, 60, (4000, 3))
+    box = BoxSpec(type="box", center_mm=(5, -3, 2), size_mm=(30, 20, 10), rpy_deg=(10, 20, 30))
+    cyl = CylinderSpec(type="cylinder", p0_mm=(0, 0, -20), p1_mm=(10, 5, 30), radius_mm=12)
+    bore = BoreSpec(type="bore", p0_mm=(0, 0, -30), p1_mm=(0, 5, 40), radius_mm=20)
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_euler("xyz", box.rpy_deg, degrees=True).as_matrix()
+    theirs = [
+        conf.Box(np.array(box.center_mm), np.array(box.size_mm), R),
+        conf.Cylinder(np.array(cyl.p0_mm), np.array(cyl.p1_mm), cyl.radius_mm),
+        conf.Bore(np.array(bore.p0_mm), np.array(bore.p1_mm), bore.radius_mm),
+    ]
+    for spec, ref in zip((box, cyl, bore), theirs, strict=True):
+        ours = oracle.keep_out_distance(spec, Path("."))
+        np.testing.assert_allclose(ours(pts), ref.signed_distance(pts), atol=1e-9)
