@@ -1000,7 +1000,7 @@ def body_clearance(
         "min",
         fig,
         0.0,
-        spacing_mm=_spacing(backbone_points(samples.w, prog.lengths, 2)[..., 1, 1, :]),
+        spacing_mm=_spacing(backbone_points(samples.w, prog.lengths, 2)[..., 1, :]),
         extra={
             "margin_mm": scene.clearance_mm,
             "backbone_mm": L,
