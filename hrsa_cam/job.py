@@ -177,6 +177,27 @@ class MotionLimitsSpec(_Model):
         return self
 
 
+#: Bounds of a calibration: a bend gain off by more, or a direction offset larger, is no
+#: calibration of a working arm but a wiring or a units mistake.
+CALIBRATION_GAIN_RANGE = (0.5, 2.0)
+CALIBRATION_OFFSET_MAX_DEG = 45.0
+Gain = Annotated[
+    float,
+    Field(ge=CALIBRATION_GAIN_RANGE[0], le=CALIBRATION_GAIN_RANGE[1], allow_inf_nan=False),
+]
+Offset = Annotated[
+    float,
+    Field(ge=-CALIBRATION_OFFSET_MAX_DEG, le=CALIBRATION_OFFSET_MAX_DEG, allow_inf_nan=False),
+]
+
+
+class CalibrationSpec(_Model):
+    """Per section: actual ``qb = bend_gain * qb_cmd``, actual ``qd = qd_cmd + offset``."""
+
+    bend_gain: tuple[Gain, Gain, Gain] = (1.0, 1.0, 1.0)
+    direction_offset_deg: tuple[Offset, Offset, Offset] = (0.0, 0.0, 0.0)
+
+
 class RobotSpec(_Model):
     """Stage 4 of the arm, where its base sits in part coordinates, and the tool."""
 
@@ -189,6 +210,9 @@ class RobotSpec(_Model):
     tool: ToolSpec = Field(default_factory=ToolSpec)
     body_radius_mm: NonNegative | tuple[NonNegative, NonNegative, NonNegative] = 6.0
     limits: MotionLimitsSpec = Field(default_factory=MotionLimitsSpec)
+    calibration: CalibrationSpec = Field(
+        default_factory=CalibrationSpec, description="from `hrsa calibrate` (default: ideal)"
+    )
 
 
 class PartSpec(_Model):
@@ -218,6 +242,7 @@ class BoxSpec(_Model):
     center_mm: Vec3
     size_mm: tuple[Positive, Positive, Positive]
     rpy_deg: Vec3 = (0.0, 0.0, 0.0)
+    with_part: bool = Field(False, description="moves with the part when `hrsa register` moves it")
 
 
 class CylinderSpec(_Model):
@@ -227,6 +252,7 @@ class CylinderSpec(_Model):
     p0_mm: Vec3
     p1_mm: Vec3
     radius_mm: Positive
+    with_part: bool = Field(False, description="moves with the part when `hrsa register` moves it")
 
 
 class BoreSpec(_Model):
@@ -236,12 +262,14 @@ class BoreSpec(_Model):
     p0_mm: Vec3
     p1_mm: Vec3
     radius_mm: Positive
+    with_part: bool = Field(False, description="moves with the part when `hrsa register` moves it")
 
 
 class MeshKeepOutSpec(PartSpec):
     """A keep-out mesh (a fixture, a neighbouring part)."""
 
     type: Literal["mesh"]
+    with_part: bool = Field(False, description="moves with the part when `hrsa register` moves it")
 
 
 KeepOutSpec = Annotated[
@@ -809,6 +837,8 @@ def _robot(spec: RobotSpec) -> Robot:
         vel_limit=np.deg2rad(np.broadcast_to(np.asarray(motion.vel_deg_s, float), (6,))),
         acc_limit=np.deg2rad(np.broadcast_to(np.asarray(motion.acc_deg_s2, float), (6,))),
         jerk_limit=np.deg2rad(np.broadcast_to(np.asarray(motion.jerk_deg_s3, float), (6,))),
+        bend_gain=np.asarray(spec.calibration.bend_gain, dtype=float),
+        direction_offset=np.deg2rad(np.asarray(spec.calibration.direction_offset_deg, float)),
     )
 
 

@@ -82,6 +82,14 @@ class Robot:
         vel_limit, acc_limit, jerk_limit: ``(6,)`` limits on the bending-vector components
             ``(u1, v1, u2, v2, u3, v3)``: rad/s, rad/s^2, rad/s^3. Tendon travel is linear in
             them, and, unlike ``qd`` rates, they stay finite through a straight section.
+        bend_gain: ``(3,)`` per section, actual ``qb = gain * qb_cmd`` (1: ideal), > 0.
+        direction_offset: ``(3,)`` per section, actual ``qd = qd_cmd + offset``, rad (0: ideal).
+
+    Calibration: the kinematic methods (:meth:`tool_pose`, :meth:`end_effector`, ...) take the
+    *actual* joints, so IK and planning solve the ideal model for them; a program carries the
+    *commanded* joints, :meth:`commanded_joints` of the actual ones (and
+    :meth:`commanded_tool_pose` is the FK of a commanded vector). In bending vectors the map is
+    linear per section, ``w_actual = gain R(offset) w_cmd`` (:meth:`calibration_matrix`).
     """
 
     lengths: np.ndarray = field(default_factory=lambda: np.array(DEFAULT_LENGTHS_MM))
@@ -92,6 +100,8 @@ class Robot:
     vel_limit: np.ndarray = field(default_factory=lambda: np.full(6, DEFAULT_VEL_LIMIT))
     acc_limit: np.ndarray = field(default_factory=lambda: np.full(6, DEFAULT_ACC_LIMIT))
     jerk_limit: np.ndarray = field(default_factory=lambda: np.full(6, DEFAULT_JERK_LIMIT))
+    bend_gain: np.ndarray = field(default_factory=lambda: np.ones(3))
+    direction_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -123,6 +133,11 @@ class Robot:
             if np.any(arr <= 0):
                 raise InputError("must be > 0", where=name)
             set_(self, name, arr)
+        gain = _frozen(self.bend_gain, (3,), "bend_gain")
+        if np.any(gain <= 0):
+            raise InputError("bend gains must be > 0", where="bend_gain")
+        set_(self, "bend_gain", gain)
+        set_(self, "direction_offset", _frozen(self.direction_offset, (3,), "direction_offset"))
 
     @classmethod
     def from_lengths(cls, lengths: Sequence[float] = DEFAULT_LENGTHS_MM, **kwargs) -> Robot:
@@ -156,3 +171,47 @@ class Robot:
         q = kin.check_joints(q)
         lo, hi = self.joint_limits[:, 0], self.joint_limits[:, 1]
         return np.all((q >= lo - tol) & (q <= hi + tol), axis=-1)
+
+    # -- calibration: commanded <-> actual joints
+
+    @property
+    def is_calibrated(self) -> bool:
+        """True unless the calibration is the identity (gains 1, offsets 0)."""
+        return bool(np.any(self.bend_gain != 1.0) or np.any(self.direction_offset != 0.0))
+
+    def calibration_matrix(self) -> np.ndarray:
+        """``(6, 6)`` block-diagonal ``M`` with ``w_actual = M @ w_cmd``: per section
+        ``gain * R(offset)``, ``R`` the 2-D rotation."""
+        M = np.zeros((6, 6))
+        c, s = np.cos(self.direction_offset), np.sin(self.direction_offset)
+        for k in range(3):
+            g = self.bend_gain[k]
+            M[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = g * np.array([[c[k], -s[k]], [s[k], c[k]]])
+        return M
+
+    def actual_bending(self, w_cmd: ArrayLike) -> np.ndarray:
+        """Commanded bending vectors ``(..., 6)`` -> the arm's actual ones, rad."""
+        return kin.check_joints(w_cmd, "w") @ self.calibration_matrix().T
+
+    def commanded_bending(self, w_actual: ArrayLike) -> np.ndarray:
+        """Actual bending vectors ``(..., 6)`` -> the commands that produce them, rad."""
+        return kin.check_joints(w_actual, "w") @ np.linalg.inv(self.calibration_matrix()).T
+
+    def actual_joints(self, q_cmd: ArrayLike) -> np.ndarray:
+        """Commanded joints ``(..., 6)`` -> actual: ``qd + offset``, ``gain * qb``, rad."""
+        q = kin.check_joints(q_cmd).copy()
+        q[..., 0::2] += self.direction_offset
+        q[..., 1::2] *= self.bend_gain
+        return q
+
+    def commanded_joints(self, q_actual: ArrayLike) -> np.ndarray:
+        """Actual joints ``(..., 6)`` -> the commanded joints, rad: the exact inverse of
+        :meth:`actual_joints` (``qd - offset``, ``qb / gain``)."""
+        q = kin.check_joints(q_actual).copy()
+        q[..., 0::2] -= self.direction_offset
+        q[..., 1::2] /= self.bend_gain
+        return q
+
+    def commanded_tool_pose(self, q_cmd: ArrayLike) -> np.ndarray:
+        """Tool frame in part coordinates of *commanded* joints ``(..., 6) -> (..., 4, 4)``."""
+        return self.tool_pose(self.actual_joints(q_cmd))
