@@ -11,9 +11,11 @@ dependencies) for one solver step is out of proportion. The step here is a few v
 on libigl's exact closest points (an AABB tree over the triangles, as the clearance uses).
 
 Each iteration: scan points into part coordinates, closest points and face normals on the
-mesh, keep the ``trim`` fraction with the smallest distances (and none beyond
-:data:`REJECT_SIGMAS` robust deviations), solve the linearised point-to-plane problem for a
-small twist about the inliers' centroid, compose. Degeneracy: the 6 x 6 normal matrix of the
+mesh, keep the ``trim`` fraction with the smallest distances, weight them by a Cauchy loss
+whose scale anneals from the spread of the distances down to three times the noise (a hard
+gate while far off would keep only the points that already fit, and lose the features that
+pull the part into place), solve the weighted, linearised point-to-plane problem for a small
+twist about the weighted centroid, compose. Degeneracy: the 6 x 6 normal matrix of the
 solution (rotations scaled by the points' radius of gyration) has an eigenvalue below
 :data:`DEGENERATE_RATIO` of the largest in every direction the surface does not fix (a
 cylinder's axis and the roll about it, a plane's in-plane motion).
@@ -53,8 +55,6 @@ DEGENERATE_RATIO = 1e-3
 #: Convergence: the last update turned less than this (rad) and moved less than this (mm).
 CONVERGED_RAD = 1e-6
 CONVERGED_MM = 1e-5
-#: Point-to-point iterations before the point-to-plane ones.
-COARSE_ITERATIONS = 0
 #: Per iteration, the robust scale shrinks at least by this factor.
 SCALE_DECAY = 0.8
 SCAN_SUFFIXES = (".ply", ".xyz", ".txt", ".csv", ".pts")
@@ -205,14 +205,20 @@ def _rows(x: np.ndarray, n: np.ndarray, c0: np.ndarray) -> np.ndarray:
 
 def _step(x: np.ndarray, near: np.ndarray, n: np.ndarray, w: np.ndarray) -> np.ndarray:
     """The rigid update ``(4, 4)`` in part coordinates that the weighted, linearised
-    point-to-plane problem asks for: ``x -> c0 + Exp(omega) (x - c0) + t``."""
+    point-to-plane problem asks for: ``x -> c0 + Exp(omega) (x - c0) + t``.
+
+    Rotations are scaled by the points' radius of gyration, and directions that
+    :func:`degeneracies` would call degenerate are left out of the update (a truncated
+    least-squares solve): the pose stays where it started along them instead of drifting."""
     c0 = (w @ x) / w.sum()
+    rho = max(float(np.sqrt(w @ np.sum((x - c0) ** 2, axis=1) / w.sum())), 1e-9)
     sw = np.sqrt(w)[:, None]
     A = _rows(x, n, c0) * sw
+    A[:, :3] /= rho
     b = -np.sum((x - near) * n, axis=1) * sw[:, 0]
-    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    sol, *_ = np.linalg.lstsq(A, b, rcond=math.sqrt(DEGENERATE_RATIO))
     U = np.eye(4)
-    U[:3, :3] = Rotation.from_rotvec(sol[:3]).as_matrix()
+    U[:3, :3] = Rotation.from_rotvec(sol[:3] / rho).as_matrix()
     U[:3, 3] = c0 + sol[3:] - U[:3, :3] @ c0
     return U
 
@@ -231,44 +237,17 @@ class _Icp:
     distance: np.ndarray
 
 
-def _kabsch(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """The rigid ``(4, 4)`` that best maps points ``x`` onto ``y`` (both ``(M, 3)``)."""
-    cx, cy = x.mean(axis=0), y.mean(axis=0)
-    U, _, Vt = np.linalg.svd((x - cx).T @ (y - cy))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    T = np.eye(4)
-    T[:3, :3] = Vt.T @ D @ U.T
-    T[:3, 3] = cy - T[:3, :3] @ cx
-    return T
-
-
-def _coarse(surface: Surface, scan: np.ndarray, inv: np.ndarray, trim: float, n: int) -> np.ndarray:
-    """Trimmed point-to-point iterations: a wider basin than point-to-plane (surfaces that
-    slide over each other still pull by their closest points), slow at the end. Returns the
-    updated inverse pose."""
-    for _ in range(n):
-        x = _apply(inv, scan)
-        d, near, _ = surface.closest(x)
-        keep = _trimmed(d, trim)
-        U = _kabsch(x[keep], near[keep])
-        inv = U @ inv
-        if np.linalg.norm(U[:3, 3]) < 1e-3 and abs(np.trace(U[:3, :3]) - 3) < 1e-8:
-            break
-    return inv
-
-
 def _icp(
     surface: Surface,
     scan: np.ndarray,
     pose: np.ndarray,
     trim: float,
     max_iterations: int,
-    coarse: int = 0,
     loose: float = 1.0,
 ) -> _Icp:
-    """Trimmed point-to-plane ICP from ``pose`` (part -> job), after ``coarse`` point-to-point
-    iterations. ``loose`` multiplies the convergence thresholds."""
-    inv = _coarse(surface, scan, invert_pose(pose), trim, coarse) if coarse else invert_pose(pose)
+    """Trimmed, robust point-to-plane ICP from ``pose`` (part -> job). ``loose`` multiplies
+    the convergence thresholds."""
+    inv = invert_pose(pose)
     it, scale = 0, math.inf
     while it < max_iterations:
         it += 1
@@ -426,7 +405,8 @@ class RegistrationResult:
     Attributes:
         pose: ``(4, 4)`` the part in the job frame (part coords -> job frame), mm.
         rms_mm: RMS distance of the inliers to the surface, mm.
-        inlier_fraction: share of the fitted (downsampled) points that are inliers.
+        inlier_fraction: share of the scan's points within :data:`REJECT_SIGMAS` robust
+            deviations of the registered surface.
         iterations: ICP iterations of the final fit.
         degenerate: the undetermined directions (empty when the fit is determined).
         fitted_points: how many points were fitted (after downsampling).
@@ -486,15 +466,19 @@ def register(
     if not 0.2 <= trim <= 1.0:
         raise InputError(f"expected a fraction in [0.2, 1], got {trim}", where="trim")
     surface = Surface.from_mesh(mesh)
-    pts, voxel = _fit_points(surface, np.asarray(scan, float), max_points)
+    scan = np.asarray(scan, dtype=float)
+    pts, voxel = _fit_points(surface, scan, max_points)
     start = np.asarray(initial_pose, dtype=float)
     if global_search:
         start = _global_start(surface, pts, start, trim)
-    fit = _icp(surface, pts, start, trim, max_iterations, coarse=COARSE_ITERATIONS)
+    fit = _icp(surface, pts, start, trim, max_iterations)
+    # Inliers over the whole scan (downsampling thins the surface, not the scattered outliers).
+    sigma = 1.4826 * float(np.median(fit.distance[_trimmed(fit.distance, trim)]))
+    d_all = surface.closest(_apply(invert_pose(fit.pose), scan))[0]
     return RegistrationResult(
         pose=fit.pose,
         rms_mm=fit.rms_mm,
-        inlier_fraction=float(np.mean(fit.inliers)),
+        inlier_fraction=float(np.mean(d_all <= max(REJECT_SIGMAS * sigma, 1e-9))),
         iterations=fit.iterations,
         degenerate=degeneracies(surface, pts, fit.pose, fit.inliers),
         fitted_points=len(pts),
