@@ -13,6 +13,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from .exceptions import JobError
 from .io import atomic_write_text
 from .job import Job
 from .planner import Plan, plan_job
@@ -47,7 +48,20 @@ def run_job(job: Job, *, progress: ProgressFn | None = None) -> JobResult:
     """Plan ``job``; if every point is served, time it and format its program (nothing written).
 
     ``progress(done, total, label)`` is called as the stages advance.
+
+    Raises:
+        JobError: the job's robot has bend gains or direction offsets (``robot.calibration``):
+            the planner solves for actual joints, and mapping them to the commanded joints a
+            program carries is not yet wired into the time law, the program and verify.
     """
+    if job.robot.is_calibrated:
+        raise JobError(
+            "bend gains and direction offsets are not yet applied by plan, time law, program "
+            "and verify; a program planned without them would miss on the real arm (set them "
+            "to 1 and 0 to plan with the calibrated lengths, base and tool alone)",
+            file=str(job.path),
+            key="robot.calibration",
+        )
     plan = plan_job(job, progress=progress)
     if not plan.within_tolerance:
         return JobResult(plan, None)
