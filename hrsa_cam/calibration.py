@@ -22,8 +22,9 @@ Method: :func:`scipy.optimize.least_squares` in scaled parameters (:data:`PARAM_
 the exact Jacobian (:func:`jacobians`, the chain rule through
 :func:`hrsa_cam.kinematics.bending_jacobian`), a robust ``soft_l1`` loss to find the outliers,
 then a plain fit on the inliers for the covariance ``s^2 (J^T J)^-1``. Parameters the
-measurements cannot separate (rank and conditioning of the column-normalised Jacobian) are named
-and held at the job's values instead of being fitted to noise. A deterministic hold-out (every
+measurements cannot separate (rank and conditioning of the column-normalised Jacobian, or a
+standard deviation larger than the parameter's scale) are named and held at the job's values
+instead of being fitted to noise. A deterministic hold-out (every
 5th row) is predicted by a fit to the rest: an honest prediction error.
 """
 
@@ -87,6 +88,9 @@ AXIS_WEIGHT_MM = 100.0
 #: A direction of the column-normalised Jacobian whose singular value is below this fraction of
 #: the largest is not determined by the measurements.
 RCOND = 1e-6
+#: A parameter whose standard deviation exceeds this many of its :data:`PARAM_SCALES` is no
+#: better known after the fit than before (1 mm, 0.6 deg, 1 % of gain): held, and named.
+POORLY_DETERMINED = 1.0
 #: A row whose residual exceeds this many robust standard deviations is an outlier.
 OUTLIER_SIGMAS = 5.5
 #: Every ``HOLDOUT_EVERY``-th row is held out (when there are at least ``HOLDOUT_MIN_ROWS``).
@@ -425,26 +429,42 @@ def _robust_sigma(r: np.ndarray) -> float:
 
 
 def _fit(nominal: Robot, m: Measurements, p0: np.ndarray, held: Sequence[int]) -> _Fit:
-    """Robust fit (outliers), then a plain fit on the inliers, then the covariance."""
+    """Fit with ``held`` (the gauge) and whatever the measurements cannot determine held at
+    ``p0``: a parameter found undetermined at the solution, or whose standard deviation
+    exceeds :data:`POORLY_DETERMINED` times its scale (the fit would return noise), is held
+    and the fit repeated."""
+    bad: list[int] = []
+    while True:
+        fit, more = _fit_once(nominal, m, p0, [*held, *bad])
+        if not more:
+            return _Fit(
+                fit.p, fit.cov, fit.inliers, fit.sigma, tuple(sorted({*bad, *fit.unidentifiable}))
+            )
+        bad += more
+
+
+def _fit_once(
+    nominal: Robot, m: Measurements, p0: np.ndarray, held: Sequence[int]
+) -> tuple[_Fit, list[int]]:
+    """Robust fit (outliers), then a plain fit on the inliers, then the covariance. Also
+    returns the parameters to hold and fit again without (empty when the fit stands)."""
     free = [i for i in range(N_PARAMS) if i not in held]
     J0 = _stacked_jacobian(p0, nominal, m).reshape(-1, N_PARAMS)
     bad = unidentifiable(J0, free)
     free = [i for i in free if i not in bad]
     p = _solve(nominal, m, p0, free, "soft_l1", 0.05)
     inl = np.ones(len(m), dtype=bool)
-    for _ in range(4):
+    for k in range(4):
         r = _residuals(p, nominal, m)
         sigma = _robust_sigma(r[inl])
         new = _row_norms(r) <= OUTLIER_SIGMAS * sigma * math.sqrt(r.shape[1])
-        if np.array_equal(new, inl) and _ > 0:
+        if np.array_equal(new, inl) and k > 0:
             break
         inl = new
         p = _solve(nominal, m.subset(inl), p, free, "linear", 1.0)
     sub = m.subset(inl)
     J = _stacked_jacobian(p, nominal, sub).reshape(-1, N_PARAMS)
     late = unidentifiable(J, free)
-    bad = sorted({*bad, *late})
-    free = [i for i in free if i not in late]
     r = _residuals(p, nominal, sub).ravel()
     dof = len(r) - len(free)
     # No redundancy: the fit interpolates, and its spread is unknown (not zero).
@@ -452,7 +472,13 @@ def _fit(nominal: Robot, m: Measurements, p0: np.ndarray, held: Sequence[int]) -
     cov = np.full((N_PARAMS, N_PARAMS), np.nan)
     Jf = J[:, free]
     cov[np.ix_(free, free)] = s2 * np.linalg.pinv(Jf.T @ Jf)
-    return _Fit(p, cov, inl, math.sqrt(s2), tuple(bad))
+    fit = _Fit(p, cov, inl, math.sqrt(s2), tuple(bad))
+    if late:
+        return fit, late
+    rel = np.sqrt(np.diag(cov))[free] / PARAM_SCALES[free]
+    if np.any(rel > POORLY_DETERMINED):
+        return fit, [free[int(np.nanargmax(rel))]]
+    return fit, []
 
 
 @dataclass(frozen=True, eq=False)

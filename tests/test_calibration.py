@@ -411,3 +411,21 @@ def test_planning_a_calibrated_job_is_refused_until_the_mapping_is_wired_in(tmp_
     (tmp_path / "c.yaml").write_text(yaml.safe_dump(job))
     with pytest.raises(InputError, match=r"robot.calibration: bend gains"):
         run_job(load_job(tmp_path / "c.yaml"))
+
+
+def test_barely_bent_poses_name_what_they_leave_to_noise_and_hold_it():
+    # With bends of at most 0.6 deg the arm is nearly straight: section lengths, the base's z
+    # and the tool's z offset all move the tip along the same axis, and only the small bends
+    # tell them apart, too weakly for some: those would come out as noise; they are named and
+    # held at the job's values instead.
+    nominal = _nominal()
+    truth = _truth(nominal, 31)
+    q = np.random.default_rng(32).uniform(-0.01, 0.01, (80, 6))
+    q[:, 0::2] = np.random.default_rng(33).uniform(-1.5, 1.5, (80, 3))
+    res = cal.calibrate(nominal, _measure(truth, nominal, q, 34))
+    assert set(res.unidentifiable) & {"length3", "tool.z"}
+    held = [cal.PARAM_NAMES.index(n) for n in res.unidentifiable]
+    np.testing.assert_array_equal(res.params[held], cal.robot_params(nominal)[held])
+    assert np.all(np.isnan(res.std[held]))
+    fitted = np.isfinite(res.std)
+    assert np.all(res.std[fitted] <= cal.PARAM_SCALES[fitted])
