@@ -48,6 +48,9 @@ __all__ = [
 
 #: Scans with more points than this are voxel-downsampled before the fit.
 MAX_FIT_POINTS = 20000
+#: When downsampling, voxels with fewer points than this share of the typical voxel are stray
+#: points in the volume, not surface (see :func:`voxel_downsample`).
+SPARSE_SHARE = 0.25
 #: Points further than this many robust standard deviations from the mesh are not inliers.
 REJECT_SIGMAS = 3.0
 #: An eigenvalue of the scaled normal matrix below this fraction of the largest: degenerate.
@@ -130,10 +133,15 @@ def _numeric(cells: list[str]) -> bool:
     return bool(cells)
 
 
-def voxel_downsample(points: np.ndarray, voxel_mm: float) -> np.ndarray:
+def voxel_downsample(points: np.ndarray, voxel_mm: float, min_share: float = 0.0) -> np.ndarray:
     """One point per occupied cube of side ``voxel_mm``: the one nearest the cube's mean, so
     that it stays on the measured surface (a mean cuts corners). ``(N, 3) -> (M, 3)``, in the
-    order of the cells' keys (deterministic)."""
+    order of the cells' keys (deterministic).
+
+    ``min_share``: drop cubes holding fewer points than this share of the typical cube (the
+    cube of the median point). Stray points scattered through the volume survive a plain
+    voxel filter one per cube while the surface is thinned, so their share grows with the
+    scan's density; a sparse cube is one of them."""
     if voxel_mm <= 0:
         return points
     idx = np.floor((points - points.min(axis=0)) / voxel_mm).astype(np.int64)
@@ -147,7 +155,11 @@ def voxel_downsample(points: np.ndarray, voxel_mm: float) -> np.ndarray:
     order = np.lexsort((d2, inv))  # by cell, nearest first
     first = np.ones(len(order), dtype=bool)
     first[1:] = inv[order][1:] != inv[order][:-1]
-    return points[order[first]]
+    rep = order[first]  # one per cell, cells in key order
+    if min_share > 0:
+        typical = float(np.median(counts[inv]))
+        rep = rep[counts >= min_share * typical]
+    return points[rep]
 
 
 # --------------------------------------------------------------------------- the surface
@@ -406,7 +418,7 @@ class RegistrationResult:
         pose: ``(4, 4)`` the part in the job frame (part coords -> job frame), mm.
         rms_mm: RMS distance of the inliers to the surface, mm.
         inlier_fraction: share of the scan's points within :data:`REJECT_SIGMAS` robust
-            deviations of the registered surface.
+            deviations of the registered surface (of every k-th point, at most ``max_points``).
         iterations: ICP iterations of the final fit.
         degenerate: the undetermined directions (empty when the fit is determined).
         fitted_points: how many points were fitted (after downsampling).
@@ -436,10 +448,10 @@ def _fit_points(surface: Surface, scan: np.ndarray, max_points: int) -> tuple[np
     if len(scan) <= max_points:
         return scan, 0.0
     voxel = math.sqrt(surface.area / max_points)
-    pts = voxel_downsample(scan, voxel)
+    pts = voxel_downsample(scan, voxel, SPARSE_SHARE)
     while len(pts) > max_points:
         voxel *= 1.25
-        pts = voxel_downsample(scan, voxel)
+        pts = voxel_downsample(scan, voxel, SPARSE_SHARE)
     return pts, voxel
 
 
@@ -472,9 +484,11 @@ def register(
     if global_search:
         start = _global_start(surface, pts, start, trim)
     fit = _icp(surface, pts, start, trim, max_iterations)
-    # Inliers over the whole scan (downsampling thins the surface, not the scattered outliers).
+    # Inliers over the scan (downsampling thins the surface, not the scattered outliers), on
+    # an even subsample of its points: far points are the slowest closest-point queries.
     sigma = 1.4826 * float(np.median(fit.distance[_trimmed(fit.distance, trim)]))
-    d_all = surface.closest(_apply(invert_pose(fit.pose), scan))[0]
+    sample = scan[:: max(1, len(scan) // max_points)]
+    d_all = surface.closest(_apply(invert_pose(fit.pose), sample))[0]
     return RegistrationResult(
         pose=fit.pose,
         rms_mm=fit.rms_mm,

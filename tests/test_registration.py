@@ -247,3 +247,16 @@ def test_cli_register_refuses_a_degenerate_fit(tmp_path: Path):
     assert r.exit_code == 0 and out.exists()
     r = CliRunner().invoke(app, ["register", str(tmp_path / "nope.xyz"), "--job", str(job)])
     assert r.exit_code == 2 and "no such scan file" in r.stderr
+
+
+def test_dense_scan_downsampling_drops_stray_points_in_the_volume():
+    # 200,000 points on a plane and 10,000 strays in a box around it: a plain voxel filter
+    # keeps one stray per voxel (most voxels), the sparse-voxel rule keeps the plane only.
+    rng = np.random.default_rng(14)
+    plane = np.column_stack([rng.uniform(0, 100, (200_000, 2)), np.zeros(200_000)])
+    stray = rng.uniform([0, 0, -50], [100, 100, 50], (10_000, 3))
+    pts = np.vstack([plane, stray])
+    plain = reg.voxel_downsample(pts, 5.0)
+    kept = reg.voxel_downsample(pts, 5.0, min_share=reg.SPARSE_SHARE)
+    assert np.mean(plain[:, 2] != 0) > 0.5
+    assert np.all(kept[:, 2] == 0) and len(kept) == 400
