@@ -147,7 +147,7 @@ class Measurements:
         """
         file = str(path)
         try:
-            text = Path(path).read_text(encoding="utf-8")
+            text = Path(path).read_text(encoding="utf-8-sig")  # a spreadsheet's BOM
         except FileNotFoundError:
             raise InputError("no such measurement file", where=file) from None
         except (OSError, UnicodeDecodeError) as exc:

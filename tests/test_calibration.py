@@ -370,6 +370,12 @@ def test_cli_calibrate_writes_a_robot_block_that_a_job_loads(tmp_path: Path):
     doc = json.loads(r.stdout)
     assert doc["unidentifiable"] == [] and doc["rms_after_mm"] < 0.05
     assert (tmp_path / "r.png").read_bytes()[:4] == b"\x89PNG"
+    first = out.read_bytes()
+    r = runner.invoke(
+        app,
+        ["calibrate", str(tmp_path / "m.csv"), "--job", str(tmp_path / "job.yaml"), "-o", str(out)],
+    )
+    assert r.exit_code == 0 and out.read_bytes() == first  # same input, same bytes
     job = yaml.safe_load(_JOB)
     job["robot"] = yaml.safe_load(out.read_text())["robot"]
     (tmp_path / "cal.yaml").write_text(yaml.safe_dump(job))

@@ -218,6 +218,9 @@ def test_cli_register_writes_a_job_on_the_real_part(tmp_path: Path):
     assert set(doc) == {"pose", "rms_mm", "inlier_fraction", "iterations", "degenerate"}
     pos, ang = _errors(mesh, truth, np.array(doc["pose"]))
     assert pos < 0.05 and ang < 0.05
+    first = out.read_bytes()
+    assert CliRunner().invoke(app, [*args, "-o", str(out)]).exit_code == 0
+    assert out.read_bytes() == first  # same input, same bytes
     loaded = load_job(out)  # a valid job, its mesh path made relative to out/
     moved = mesh.vertices @ truth[:3, :3].T + truth[:3, 3]
     gap = np.linalg.norm(moved[:, None] - loaded.part.vertices[None], axis=2).min(axis=1)
