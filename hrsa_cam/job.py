@@ -141,7 +141,9 @@ class ToolSpec(_Model):
 
     type: Literal["ball", "flat", "probe", "camera"] = "flat"
     radius_mm: NonNegative = Field(
-        0.0, description="ball radius (ball end: the tip target is the ball centre)"
+        0.0,
+        description="tip sphere radius of a ball end or a probe's stylus: the tip target is "
+        "the sphere's centre, surface + radius * n, the sphere touching the surface",
     )
     offset_mm: Vec3 = Field((0.0, 0.0, 0.0), description="tool tip in the end-effector frame")
     axis: Vec3 = Field((0.0, 0.0, 1.0), description="tool axis in the end-effector frame")
@@ -336,6 +338,20 @@ class RasterSpec(_Operation):
     sample_interval_mm: Positive
     pattern_angle_deg: Finite = 0.0
     zigzag: bool = True
+    holes: Literal["lift", "skip"] = Field(
+        "lift",
+        description="grid points over a hole are dropped (and counted in a warning); lift: "
+        "the pass retracts before the hole and re-approaches after it; skip: it runs on across",
+    )
+
+
+class LoopPointSpec(_Model):
+    """Choose, at each contour level, the innermost closed loop around a point."""
+
+    contains_mm: Vec3 = Field(description="projected onto each level's plane")
+
+
+LoopSelection = Literal["all", "outer", "inner"] | LoopPointSpec
 
 
 class ContourSpec(_Operation):
@@ -351,6 +367,11 @@ class ContourSpec(_Operation):
     to_mm: Finite | None = None
     sample_interval_mm: Positive
     direction: Literal["ccw", "cw"] = Field("ccw", description="about plane_normal")
+    loops: LoopSelection = Field(
+        "all",
+        description="which section loops to machine: all, outer (walls seen from outside), "
+        "inner (holes' walls, enclosed by an odd number of loops), or {contains_mm: [x, y, z]}",
+    )
 
     @model_validator(mode="after")
     def _levels(self) -> ContourSpec:
@@ -675,6 +696,49 @@ def _confinement(
     )
 
 
+def min_clearing_standoff(spec: JobSpec, robot: Robot) -> float:
+    """The least approach/retract standoff that could clear the part, mm.
+
+    At an approach point the tip target is ``p + r n`` (``r``: the tip sphere's radius for a
+    ball or a probe, else 0) and the arm's end is ``standoff + |tool offset|`` behind it along
+    the axis, so it is at most ``standoff + r + |offset|`` from the surface point ``p``. It must
+    be ``body radius of section 3 + clearance_mm`` from every kept-out surface: below
+    ``r3 + clearance_mm - r - |offset|`` every approach and retract collides, whatever the part.
+    """
+    tool = spec.robot.tool
+    sphere = float(tool.radius_mm) if tool.type in ("ball", "probe") else 0.0
+    offset = float(np.linalg.norm(robot.tool[:3, 3]))
+    return float(robot.body_radius[2]) + float(spec.confinement.clearance_mm) - sphere - offset
+
+
+def _standoff_warnings(spec: JobSpec, robot: Robot, file: str, root: yaml.Node) -> list[str]:
+    """Warnings for operations whose standoff can never clear the part (see
+    :func:`min_clearing_standoff`); only where the part is kept out and there are approaches."""
+    if spec.part is None or not spec.confinement.include_part:
+        return []
+    least = min_clearing_standoff(spec, robot)
+    out = []
+    for i, op in enumerate(spec.operations):
+        if op.type == "inspect" or (isinstance(op, PathSpec) and not op.approach):
+            continue
+        own = op.standoff_mm is not None
+        standoff = float(op.standoff_mm) if op.standoff_mm is not None else spec.safe_standoff_mm
+        if standoff >= least:
+            continue
+        loc: list[str | int] = ["operations", i, "standoff_mm"] if own else ["safe_standoff_mm"]
+        key = ".".join(map(str, loc))
+        node, found = node_at(root, loc)
+        line = node.start_mark.line + 1 if found and node is not None else None
+        at = f"{file}:{line}" if line else file
+        out.append(
+            f"warning: {at}: {key}: {standoff:g} mm can never clear for operation {op.name!r}: "
+            f"every approach and retract collides; at least {least:g} mm could work (body "
+            f"radius {float(robot.body_radius[2]):g} + clearance_mm "
+            f"{float(spec.confinement.clearance_mm):g} - tip sphere radius - tool offset)"
+        )
+    return out
+
+
 def load_job(path: str | os.PathLike) -> Job:
     """Read, validate and build a job: robot, part mesh (mm, part coords), confinement.
 
@@ -719,6 +783,7 @@ def load_job(path: str | os.PathLike) -> Job:
                 line=line_at(root, loc),
             )
     confinement = _confinement(spec, part, base_dir, file, root, warn)
+    warn += _standoff_warnings(spec, robot, file, root)
     return Job(
         name=spec.name,
         path=path,

@@ -116,6 +116,10 @@ class OperationPlan:
         tolerances: the operation's tolerances (job values with its overrides).
         standoff: ``(N,)`` mm along the tool axis to the target for inspect points, NaN else.
         reason: ``(N,)`` index into :data:`REASONS` of each point's first failure, -1 if ok.
+        pose_clearance: ``(N,)`` mm, the body clearance at the point's own joints.
+        move_clearance: ``(N,)`` mm, the clearance along the move that arrives at the point,
+            ``+inf`` where no move arrives (within a pass) or it was not sampled (an end
+            failed another check). ``clearance`` is the smaller of the two.
     """
 
     name: str
@@ -133,6 +137,8 @@ class OperationPlan:
     standoff: np.ndarray | None = None
     reason: np.ndarray | None = None
     dof_tried: tuple[int, ...] = field(default=())
+    pose_clearance: np.ndarray | None = None
+    move_clearance: np.ndarray | None = None
 
     @property
     def unserved(self) -> np.ndarray:
@@ -164,6 +170,8 @@ class _Attempt:
     standoff: np.ndarray
     clearance: np.ndarray
     reason: np.ndarray
+    pose_clearance: np.ndarray | None = None
+    move_clearance: np.ndarray | None = None
 
     @property
     def ok(self) -> np.ndarray:
@@ -358,9 +366,12 @@ def _finish(
     collide = need & ~(clearance >= 0.0)
     reason[collide] = REASONS.index("collision")
     move = _move_clearance(tp, q, reason, job)
-    clearance = np.fmin(clearance, move)
+    pose = clearance
+    # NaN (not computed yet) stays NaN, for _fill_clearance: fmin alone would turn it into the
+    # move's +inf, and an unserved point would report an infinite clearance.
+    clearance = np.where(np.isnan(pose), np.nan, np.fmin(pose, move))
     reason[(reason < 0) & (move < 0)] = REASONS.index("collision")
-    return _Attempt(dof, q, F, pos, ax, standoff, clearance, reason)
+    return _Attempt(dof, q, F, pos, ax, standoff, clearance, reason, pose, move)
 
 
 def _move_clearance(tp: ToolPath, q: np.ndarray, reason: np.ndarray, job: Job) -> np.ndarray:
@@ -609,6 +620,8 @@ def plan_operation(
     else:
         best = chosen
     rejected = {a.dof: a.counts() for a in tried if a is not chosen}
+    clearance = _fill_clearance(best, tp, job)
+    pose = best.pose_clearance if best.pose_clearance is not None else clearance
     return OperationPlan(
         name=op.name,
         type=op.type,
@@ -618,13 +631,15 @@ def plan_operation(
         achieved=best.achieved,
         position_error=best.position_error,
         axis_error=best.axis_error,
-        clearance=_fill_clearance(best, tp, job),
+        clearance=clearance,
         ok=best.ok,
         rejected=rejected,
         tolerances=tol,
         standoff=best.standoff,
         reason=best.reason,
         dof_tried=tuple(a.dof for a in tried),
+        pose_clearance=np.where(np.isnan(pose), clearance, pose),
+        move_clearance=best.move_clearance,
     )
 
 

@@ -11,10 +11,23 @@ min_clearance_mm, rejected}]``, and for the timed program ``cycle_time_s`` and
 keys (``sha256``, ``unserved``, ``warnings``, ``program``, per operation ``served`` and the
 tolerances) only add to those. ``min_clearance_mm`` is ``null`` when nothing is kept out.
 
-For ``inspect`` rows, ``target_*`` is the point looked at, ``position_error_mm`` its distance
-from the tool-axis line, ``axis_error_deg`` the aim angle, and ``standoff_mm`` the distance
-from the tip to the point along the axis. ``clearance_mm`` covers the point and the move that
-arrives at it; ``reason`` is the first failing check of a point that is not ``ok``.
+For ``inspect`` rows, ``target_*`` is the point looked at, ``position_error_mm`` the **aim
+miss**: its distance from the tool-axis line (the line of sight), ``axis_error_deg`` the aim
+angle, and ``standoff_mm`` the distance from the tip to the point along the axis. The tip may be
+anywhere within the standoff range, so ``position_mm`` does not apply to inspection: the aim
+angle (``axis_deg``) and the standoff range judge it, and the summary's ``tolerances`` of an
+inspect operation have ``position_mm: null``; ``hrsa verify`` judges aim blocks the same way.
+
+``clearance_mm`` is the smaller of ``pose_clearance_mm`` (at the point's joints) and
+``move_clearance_mm`` (along the move that arrives at it, named in ``arriving_move``: ``link``,
+``approach``, ``retract`` or ``station``); ``reason`` is the first failing check of a point that
+is not ``ok``, and a ``collision`` with a clear pose was caused by that move. Unserved points'
+figures are those of the best-effort joints.
+
+One vocabulary for what was not checked: an empty CSV cell, ``null`` in the summary and "not
+checked" in the table (a clearance with nothing kept out, a move that was not sampled); an
+operation no strategy serves has ``strategy_dof`` empty / ``null`` / "none", and its unserved
+points are counted the same way everywhere: ``points - served``.
 """
 
 from __future__ import annotations
@@ -70,7 +83,19 @@ CSV_COLUMNS: tuple[str, ...] = (
     "time_s",
     "block_deviation_mm",
     *(f"vel_use_{c}" for c in BENDING_NAMES),
+    "pose_clearance_mm",
+    "move_clearance_mm",
+    "arriving_move",
 )
+
+#: Names of the point-to-point move that arrives at a point, by the kinds of its two ends
+#: (``""``: none arrives, the point follows the previous one along a pass).
+MOVE_NAMES: dict[tuple[int, int], str] = {
+    (PointKind.RETRACT, PointKind.APPROACH): "link",
+    (PointKind.APPROACH, PointKind.CUT): "approach",
+    (PointKind.CUT, PointKind.RETRACT): "retract",
+    (PointKind.INSPECT, PointKind.INSPECT): "station",
+}
 
 _MM = "{:.6f}"  # 1 nm: far below any tolerance, stable across platforms
 _UNIT = "{:.9f}"
@@ -88,6 +113,28 @@ def _fmt(fmt: str, x: float) -> str:
     return out[1:] if out.startswith("-") and float(out) == 0.0 else out
 
 
+def arriving_moves(op: OperationPlan) -> list[str]:
+    """``(N,)`` the name of the move that arrives at each point (:data:`MOVE_NAMES`): ``link``
+    (retract to the next pass's approach), ``approach`` (onto the surface), ``retract``,
+    ``station`` (inspection to inspection); ``""`` at the first point and along a pass."""
+    tp = op.toolpath
+    k, p = tp.kinds.astype(int), tp.passes
+    out = [""] * len(k)
+    for i in range(1, len(k)):
+        pair = (int(k[i - 1]), int(k[i]))
+        if pair == (PointKind.CUT, PointKind.CUT):
+            out[i] = "" if p[i] == p[i - 1] else "link"
+        else:
+            out[i] = MOVE_NAMES.get(pair, "link")
+    return out
+
+
+def _clear(x: float) -> str:
+    """A clearance cell: mm to 3 decimals; empty when not checked (nothing kept out, no move
+    arrives, or not sampled): the summary's ``null`` and the table's "not checked"."""
+    return _fmt("{:.3f}", x) if math.isfinite(x) else ""
+
+
 def _rows(op: OperationPlan, timing: PointTiming | None = None) -> list[list[str]]:
     tp = op.toolpath
     n = len(tp)
@@ -95,6 +142,9 @@ def _rows(op: OperationPlan, timing: PointTiming | None = None) -> list[list[str
     reason = op.reason if op.reason is not None else np.where(op.ok, -1, 0)
     q_deg = np.degrees(op.q)
     strategy = "" if op.strategy_dof is None else str(op.strategy_dof)
+    pose = op.pose_clearance if op.pose_clearance is not None else op.clearance
+    move = op.move_clearance if op.move_clearance is not None else np.full(n, np.inf)
+    moves = arriving_moves(op)
     rows = []
     for i in range(n):
         p, a = tp.positions[i], tp.axes[i]
@@ -105,7 +155,7 @@ def _rows(op: OperationPlan, timing: PointTiming | None = None) -> list[list[str
         row += [
             _fmt(_MM, op.position_error[i]),
             _fmt(_DEG, math.degrees(op.axis_error[i])),
-            _fmt("{:.3f}", op.clearance[i]),
+            _clear(op.clearance[i]),
             _fmt(_MM, standoff[i]),
             strategy,
             "1" if op.ok[i] else "0",
@@ -117,6 +167,7 @@ def _rows(op: OperationPlan, timing: PointTiming | None = None) -> list[list[str
         else:
             row += [_fmt("{:.6f}", timing.time_s[i]), _fmt("{:.6f}", timing.deviation_mm[i])]
             row += [_fmt("{:.4f}", v) for v in timing.velocity_use[i]]
+        row += [_clear(pose[i]), _clear(move[i]), moves[i] if np.isfinite(move[i]) else ""]
         rows.append(row)
     return rows
 
@@ -150,6 +201,14 @@ def _num(x: float, digits: int = 6) -> float | None:
     return 0.0 if r == 0 else r
 
 
+def min_clearance(op: OperationPlan) -> float | None:
+    """The operation's least body clearance, mm (3 decimals), or None ("not checked") when no
+    point had anything to be kept out of. Unserved points count too: their clearance is that of
+    the best effort's joints."""
+    c = op.clearance[np.isfinite(op.clearance)]
+    return _num(float(c.min()), 3) if len(c) else None
+
+
 def summary(plan: Plan, export: ExportResult | None = None) -> dict[str, Any]:
     """The summary as a JSON-ready dict (see the module docstring for its fixed keys).
 
@@ -170,15 +229,18 @@ def summary(plan: Plan, export: ExportResult | None = None) -> dict[str, Any]:
                 "served": int(np.count_nonzero(op.ok)),
                 "max_position_error_mm": _num(op.position_error.max(), 9) if n else 0.0,
                 "max_axis_error_deg": _num(math.degrees(op.axis_error.max()), 9) if n else 0.0,
-                "min_clearance_mm": _num(op.clearance.min(), 3) if n else None,
+                "min_clearance_mm": min_clearance(op),
                 "rejected": {str(d): dict(c) for d, c in sorted(op.rejected.items())},
                 "tolerances": {
-                    "position_mm": _num(tol.position_mm, 9),
+                    # inspect: the tip may be anywhere in the standoff range along the line
+                    # of sight; position_mm does not apply (the aim angle judges the miss).
+                    "position_mm": None if op.type == "inspect" else _num(tol.position_mm, 9),
                     "axis_deg": _num(math.degrees(tol.axis_rad), 9),
                 }
                 if tol is not None
                 else None,
                 "dof_tried": list(op.dof_tried),
+                **({"toolpath": op.toolpath.notes} if op.toolpath.notes else {}),
             }
         )
     job = plan.job
@@ -189,7 +251,8 @@ def summary(plan: Plan, export: ExportResult | None = None) -> dict[str, Any]:
         "within_tolerance": bool(plan.within_tolerance),
         "operations": ops,
         "unserved": [{"operation": name, "index": i} for name, i in plan.unserved],
-        "warnings": list(job.warnings),
+        "warnings": list(job.warnings)
+        + [w for op in plan.operations for w in op.toolpath.warnings],
         "cycle_time_s": None if export is None else export.summary["cycle_time_s"],
         "feed_limited_time_s": None if export is None else export.summary["feed_limited_time_s"],
         "program": None if export is None else dict(sorted(export.summary.items())),

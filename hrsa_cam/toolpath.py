@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -48,6 +49,14 @@ __all__ = [
 MAX_POINTS: int = 1_000_000
 MAX_LEVELS: int = 10_000
 
+#: Tool types whose tip is a sphere of ``radius_mm``: a ball end, and a touch probe's stylus
+#: ball. Their tip target is the sphere's centre, ``surface point + radius * n``, so the sphere
+#: touches the surface at the point (a probe is offset like a ball, never pressed into it).
+SPHERE_TIPS: tuple[str, ...] = ("ball", "probe")
+
+#: Most grid lines of a raster listed one by one in its holes warning.
+MAX_LINES_LISTED: int = 8
+
 
 @dataclass(frozen=True, eq=False)
 class ToolPath:
@@ -62,6 +71,10 @@ class ToolPath:
         touching: ``(N,)`` bool, the tool touches the part (tip exempt from clearance).
         axis_tol: ``(N,)`` allowed tool-axis (or aim) angle error, rad.
         standoff_range: ``(N, 2)`` mm for inspect points, else None.
+        warnings: one-line warnings about the path (points dropped over holes, surfaces that
+            face away from the arm, projection onto an open mesh), for the summary and stderr.
+        notes: JSON-ready facts for the summary (a contour's loops per level, a raster's
+            dropped points), empty when there is nothing to say.
     """
 
     positions: np.ndarray
@@ -72,6 +85,8 @@ class ToolPath:
     touching: np.ndarray
     axis_tol: np.ndarray
     standoff_range: np.ndarray | None = None
+    warnings: tuple[str, ...] = ()
+    notes: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         n = len(self.positions)
@@ -183,6 +198,8 @@ class _Context:
     tilt: float
     fixed_axis: np.ndarray | None
     smooth: bool = True
+    base: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    where: str = "operation"
 
     @property
     def part(self) -> trimesh.Trimesh:
@@ -200,13 +217,15 @@ def _context(op: OperationSpec, job: Job) -> _Context:
     fixed = _unit(direction) if op.axis.mode == "fixed" and direction is not None else None
     return _Context(
         mesh=job.part,
-        ball_radius=float(tool.radius_mm) if tool.type == "ball" else 0.0,
+        ball_radius=float(tool.radius_mm) if tool.type in SPHERE_TIPS else 0.0,
         standoff=float(op.standoff_mm or job.safe_standoff_mm),
         axis_tol=tol.axis_rad,
         lead=math.radians(op.axis.lead_deg),
         tilt=math.radians(op.axis.tilt_deg),
         fixed_axis=fixed,
         smooth=bool(op.axis.smooth_normals),
+        base=np.asarray(job.robot.base[:3, 3], dtype=float),
+        where=f"{job.path}: operations.{op.name}",
     )
 
 
@@ -266,6 +285,48 @@ def _project(ctx: _Context, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return closest, surface_normals(ctx.part, closest, tri, smooth=ctx.smooth)
 
 
+def facing_away(base: np.ndarray, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """``(N,)`` bool: the outward normal at a surface point faces away from the arm's base.
+
+    ``n . (base - p) < 0`` for ``points``, ``normals`` ``(N, 3)`` and the base position ``(3,)``
+    (part coords, mm). Such a point is on the far side of the part as the arm sees it (a
+    reversed ray, a spot snapped onto an inner or back surface); zero normals are never away.
+    """
+    to_base = unit_rows(np.asarray(base, dtype=float) - points)
+    return np.einsum("ni,ni->n", normals, to_base) < -1e-9
+
+
+def _away_warning(ctx: _Context, points: np.ndarray, normals: np.ndarray, what: str) -> list[str]:
+    """A warning naming how many of ``points`` lie on surface facing away from the base."""
+    away = facing_away(ctx.base, points, normals)
+    if not np.any(away):
+        return []
+    first = int(np.flatnonzero(away)[0])
+    return [
+        f"warning: {ctx.where}: {int(away.sum())} of {len(points)} {what} lie on surface facing "
+        f"away from the arm's base (outward normal . (base - point) < 0; first: {what} {first}"
+        f" at {np.round(points[first], 3).tolist()} mm): the arm would have to reach round "
+        "the part; check the direction or the points"
+    ]
+
+
+def _open_mesh_warning(ctx: _Context) -> list[str]:
+    """A warning when points are projected onto a part mesh that is not watertight."""
+    if ctx.part.is_watertight:
+        return []
+    return [
+        f"warning: {ctx.where}: the part mesh is not watertight: points projected onto it may "
+        "land on an inner or open surface (a spout, a bore's far wall)"
+    ]
+
+
+def _projection_warnings(
+    ctx: _Context, surface: np.ndarray, normals: np.ndarray, what: str
+) -> tuple[str, ...]:
+    """Open-mesh and facing-away warnings for points projected onto the part."""
+    return tuple(_open_mesh_warning(ctx) + _away_warning(ctx, surface, normals, what))
+
+
 # --------------------------------------------------------------------------- strategies
 
 
@@ -291,17 +352,14 @@ def _levels(op: ContourSpec) -> np.ndarray:
     return op.levels()
 
 
-def raster(op: RasterSpec, job: Job) -> ToolPath:
-    """Zig-zag passes: a grid on the region's plane, cast along ``ray_direction`` onto the part.
+def _cast_grid(op: RasterSpec, ctx: _Context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The raster's grid on the region plane, cast from there along ``ray_direction``.
 
-    Passes run along the pattern direction (part x projected on the region plane, rotated by
-    ``pattern_angle_deg`` about the ray direction), ``stepover_mm`` apart, sampled at most
-    ``sample_interval_mm`` apart. A line is split into separate passes where rays miss the part
-    or meet it from behind (a surface facing away from the arm).
+    Returns ``(hit (L, A) bool, point (L*A, 3), normal (L*A, 3))`` for ``L`` grid lines of
+    ``A`` samples each, in zigzag order: ``hit`` where a ray meets a surface facing it (the
+    front of the part as seen from the region's centre plane).
     """
-    ctx = _context(op, job)
-    mesh = ctx.part
-    reg = op.region
+    mesh, reg = ctx.part, op.region
     d = _unit(reg.ray_direction)
     u, v = perp_basis(d, math.radians(op.pattern_angle_deg))
     length, width = reg.size_mm
@@ -315,15 +373,9 @@ def raster(op: RasterSpec, job: Job) -> ToolPath:
         S[1::2] = S[1::2, ::-1]
     off = np.broadcast_to(o[:, None], S.shape)
     center = np.asarray(reg.center_mm, dtype=float)
-    grid = center + S[..., None] * u + off[..., None] * v
-    # Start every ray outside the part's bounding sphere so the first hit is the outer skin.
-    sphere = mesh.bounding_sphere.primitive
-    back = (
-        float(np.linalg.norm(center - sphere.center))
-        + float(sphere.radius)
-        + math.hypot(length / 2, width / 2)
-    )
-    origins = grid.reshape(-1, 3) - (back + 1.0) * d
+    # Rays start on the region's plane through center_mm: surface behind that plane (as the
+    # ray runs) is not seen, so the centre chooses which skin is machined.
+    origins = (center + S[..., None] * u + off[..., None] * v).reshape(-1, 3)
     dirs = np.broadcast_to(d, origins.shape)
     loc, ray, tri = mesh.ray.intersects_location(origins, dirs, multiple_hits=False)
     hit = np.zeros(len(origins), dtype=bool)
@@ -334,20 +386,99 @@ def raster(op: RasterSpec, job: Job) -> ToolPath:
     normal = np.zeros_like(origins)
     normal[hit] = surface_normals(mesh, point[hit], face[hit], smooth=ctx.smooth)
     hit &= np.einsum("ni,i->n", normal, d) < -1e-6
-    if not np.any(hit):
+    return hit.reshape(n_lines, n_along), point, normal
+
+
+def _holes(hit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Grid points over holes: missed between two hits of the same line.
+
+    Args:
+        hit: ``(L, A)`` bool, ray hits per grid line.
+
+    Returns:
+        ``(gap (L, A) bool, holes (L,) int)``: the points in interior gaps, and how many gaps
+        (holes crossed) each line has. Misses before a line's first hit or after its last are
+        off the part's edge, not holes.
+    """
+    cols = np.arange(hit.shape[1])
+    any_hit = np.asarray(hit.any(axis=1))
+    first = np.argmax(hit, axis=1)
+    last = hit.shape[1] - 1 - np.argmax(hit[:, ::-1], axis=1)
+    inside = any_hit[:, None] & (cols >= first[:, None]) & (cols <= last[:, None])
+    gap = inside & ~hit
+    starts = gap & ~np.pad(gap, ((0, 0), (1, 0)))[:, :-1]
+    return gap, starts.sum(axis=1)
+
+
+def _holes_warning(op: RasterSpec, ctx: _Context, gap: np.ndarray, holes: np.ndarray) -> str:
+    """One line: the grid points dropped over holes, per grid line, and what was done."""
+    per_line = gap.sum(axis=1)
+    lines = np.flatnonzero(per_line)
+    listed = ", ".join(f"line {k}: {per_line[k]}" for k in lines[:MAX_LINES_LISTED])
+    more = (
+        f", ... ({len(lines) - MAX_LINES_LISTED} more lines)"
+        if len(lines) > MAX_LINES_LISTED
+        else ""
+    )
+    how = (
+        "holes: lift: the pass retracts before each hole and re-approaches after it"
+        if op.holes == "lift"
+        else "holes: skip: the pass runs on across each hole without lifting"
+    )
+    return (
+        f"warning: {ctx.where}: {int(per_line.sum())} of {gap.size} grid points fall over "
+        f"{int(holes.sum())} hole(s) (no surface facing the ray) and are dropped ({listed}"
+        f"{more}); {how}"
+    )
+
+
+def raster(op: RasterSpec, job: Job) -> ToolPath:
+    """Zig-zag passes: a grid on the region's plane, cast along ``ray_direction`` onto the part.
+
+    Rays start on the plane through ``center_mm`` (normal to the ray) and run along
+    ``ray_direction``: the first surface beyond that plane facing the ray is machined. Passes
+    run along the pattern direction (part x projected on the region plane, rotated by
+    ``pattern_angle_deg`` about the ray direction), ``stepover_mm`` apart, sampled at most
+    ``sample_interval_mm`` apart. Grid points over a hole (a miss, or a surface met from behind,
+    between two hits of a line) are dropped and counted in a warning; with ``holes: lift`` the
+    pass is split there (retract, re-approach), with ``holes: skip`` it runs on across.
+    """
+    ctx = _context(op, job)
+    hit2, point, normal = _cast_grid(op, ctx)
+    if not np.any(hit2):
         raise InputError(
-            "the raster region does not meet the part along ray_direction",
+            "the raster region does not meet the part along ray_direction (rays start on the "
+            "plane through region.center_mm, which must lie on the arm's side of the surface)",
             where=f"operations.{op.name}.region",
         )
-    # Passes: runs of consecutive hits within one grid line.
+    n_lines, n_along = hit2.shape
+    hit = hit2.ravel()
     line = np.repeat(np.arange(n_lines), n_along)
-    brk = np.r_[True, (line[1:] != line[:-1]) | ~hit[:-1]]
-    pass_id = np.cumsum(brk & hit) - 1
-    keep = hit
+    if op.holes == "lift":
+        # Passes: runs of consecutive hits within one grid line.
+        brk = np.r_[True, (line[1:] != line[:-1]) | ~hit[:-1]]
+        pass_id = np.cumsum(brk & hit) - 1
+    else:
+        pass_id = line
+    gap, holes = _holes(hit2)
+    warnings = [_holes_warning(op, ctx, gap, holes)] if np.any(gap) else []
+    d = _unit(op.region.ray_direction)
+    u, _ = perp_basis(d, math.radians(op.pattern_angle_deg))
     sign = np.where(np.arange(n_lines) % 2 == 1, -1.0, 1.0) if op.zigzag else np.ones(n_lines)
-    fallback = sign[line[keep]][:, None] * u
-    passes = np.unique(pass_id[keep], return_inverse=True)[1]
-    return _cut_path(ctx, point[keep], normal[keep], passes, fallback, touching=True)
+    fallback = sign[line[hit]][:, None] * u
+    passes = np.unique(pass_id[hit], return_inverse=True)[1]
+    warnings += _away_warning(ctx, point[hit], normal[hit], "cut points")
+    tp = _cut_path(ctx, point[hit], normal[hit], passes, fallback, touching=True)
+    notes = {
+        "grid_points": int(hit.size),
+        "cut_points": int(hit.sum()),
+        "dropped_over_holes": int(gap.sum()),
+        "dropped_off_edges": int(hit.size - hit.sum() - gap.sum()),
+        "holes_crossed": int(holes.sum()),
+        "holes": op.holes,
+        "passes": int(passes.max()) + 1,
+    }
+    return replace(tp, warnings=tuple(warnings), notes=notes)
 
 
 def _chain_segments(segments: np.ndarray) -> list[np.ndarray]:
@@ -393,70 +524,185 @@ def _chain_segments(segments: np.ndarray) -> list[np.ndarray]:
     return chains
 
 
-def contour(op: ContourSpec, job: Job) -> ToolPath:
-    """Waterline loops: sections of the part by planes normal to ``plane_normal``.
+@dataclass(frozen=True, eq=False)
+class _Loop:
+    """One section curve of a contour level: ``poly (K, 3)`` mm (closed: last == first),
+    ``faces (K-1,)`` the face each segment crosses, ``closed``, and ``depth``: how many closed
+    loops of the same level enclose it (even: an outer wall, odd: a hole's wall)."""
 
-    Each section curve is one pass, resampled at ``sample_interval_mm``, run ``ccw`` or ``cw``
-    about the plane normal, starting at its point farthest along the region's reference
-    direction (part x projected), so the output does not depend on trimesh's segment order.
-    """
-    ctx = _context(op, job)
-    mesh = ctx.part
-    nz = _unit(op.plane_normal)
-    levels = _levels(op)
+    poly: np.ndarray
+    faces: np.ndarray
+    closed: bool
+    depth: int = 0
+
+
+def _inside(poly2: np.ndarray, pts2: np.ndarray) -> np.ndarray:
+    """``(K,)`` bool: points ``(K, 2)`` inside the closed polygon ``(M, 2)`` (last == first),
+    by the even-odd crossing rule."""
+    a, b = poly2[:-1], poly2[1:]
+    x, y = pts2[:, :1], pts2[:, 1:]
+    straddle = (a[:, 1] > y) != (b[:, 1] > y)
+    dy = np.where(b[:, 1] == a[:, 1], 1.0, b[:, 1] - a[:, 1])
+    xc = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / dy
+    return np.count_nonzero(straddle & (x < xc), axis=1) % 2 == 1
+
+
+def _chain_loops(segs: np.ndarray, fcs: np.ndarray, scale: float) -> list[_Loop]:
+    """The section segments ``(E, 2, 3)`` of one level chained into loops (unoriented)."""
+    out = []
+    for chain in _chain_segments(segs):
+        fwd = chain >= 0
+        idx = np.where(fwd, chain, ~chain)
+        a = np.where(fwd[:, None], segs[idx, 0], segs[idx, 1])
+        b = np.where(fwd[:, None], segs[idx, 1], segs[idx, 0])
+        poly = np.vstack([a, b[-1:]])
+        closed = bool(np.linalg.norm(poly[0] - poly[-1]) < 1e-6 * max(1.0, scale))
+        out.append(_Loop(poly, np.asarray(fcs)[idx], closed))
+    return out
+
+
+def _nest(loops: list[_Loop], basis: np.ndarray) -> list[_Loop]:
+    """The loops with their nesting ``depth`` in the plane (``basis (3, 2)``: in-plane axes)."""
+    flat = [lp.poly @ basis for lp in loops]
+    out = []
+    for i, lp in enumerate(loops):
+        depth = sum(
+            bool(_inside(flat[j], flat[i][:1])[0])
+            for j, other in enumerate(loops)
+            if j != i and other.closed
+        )
+        out.append(replace(lp, depth=depth))
+    return out
+
+
+def _select(loops: list[_Loop], op: ContourSpec, basis: np.ndarray) -> list[_Loop]:
+    """The loops ``op.loops`` asks for: ``all``, ``outer`` (even depth), ``inner`` (odd), or
+    the innermost closed loop enclosing ``contains_mm`` (projected onto the level's plane)."""
+    sel = op.loops
+    if sel == "all":
+        return loops
+    if sel == "outer":
+        return [lp for lp in loops if lp.depth % 2 == 0]
+    if sel == "inner":
+        return [lp for lp in loops if lp.depth % 2 == 1]
+    p2 = np.asarray(sel.contains_mm, dtype=float)[None] @ basis
+    around = [lp for lp in loops if lp.closed and bool(_inside(lp.poly @ basis, p2)[0])]
+    return [max(around, key=lambda lp: lp.depth)] if around else []
+
+
+def _orient_loop(lp: _Loop, op: ContourSpec, nz: np.ndarray, u: np.ndarray) -> _Loop:
+    """Run ``ccw`` or ``cw`` about ``nz``; a closed loop starts at its point farthest along
+    ``u`` (so the output does not depend on trimesh's segment order)."""
+    poly, seg_faces = lp.poly, lp.faces
+    rel = poly - poly.mean(axis=0)
+    area = 0.5 * np.sum(np.cross(rel[:-1], rel[1:]) @ nz)
+    if (area > 0) != (op.direction == "ccw"):
+        poly, seg_faces = poly[::-1], seg_faces[::-1]
+    if lp.closed:
+        start = int(np.argmax(poly[:-1] @ u))
+        poly = np.vstack([np.roll(poly[:-1], -start, axis=0), poly[start : start + 1]])
+        seg_faces = np.roll(seg_faces, -start)
+    return replace(lp, poly=poly, faces=seg_faces)
+
+
+def _sections(
+    mesh: trimesh.Trimesh, nz: np.ndarray, levels: np.ndarray
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Plane sections at ``levels`` along ``nz``, lifted to part coordinates: per level the
+    ``(E, 2, 3)`` segments, and the ``(E,)`` faces they cross."""
     lines2d, to_3d, faces = trimesh.intersections.mesh_multiplane(
         mesh, plane_origin=np.zeros(3), plane_normal=nz, heights=levels
     )
-    # Sections come back in each plane's 2D frame; lift them to part coordinates.
     lines = [
         trimesh.transform_points(
             np.column_stack([np.asarray(seg).reshape(-1, 2), np.zeros(2 * len(seg))]), T
         ).reshape(-1, 2, 3)
         for seg, T in zip(lines2d, to_3d, strict=True)
     ]
-    u, _ = perp_basis(nz)
-    pts_all, faces_all, pass_all = [], [], []
-    n_pass = n_total = 0
-    for segs, fcs in zip(lines, faces, strict=True):
-        if len(segs) == 0:
-            continue
-        for chain in _chain_segments(np.asarray(segs)):
-            fwd = chain >= 0
-            idx = np.where(fwd, chain, ~chain)
-            a = np.where(fwd[:, None], segs[idx, 0], segs[idx, 1])
-            b = np.where(fwd[:, None], segs[idx, 1], segs[idx, 0])
-            poly = np.vstack([a, b[-1:]])
-            closed = np.linalg.norm(poly[0] - poly[-1]) < 1e-6 * max(1.0, mesh.scale)
-            # Signed area about nz decides the running direction.
-            rel = poly - poly.mean(axis=0)
-            area = 0.5 * np.sum(np.cross(rel[:-1], rel[1:]) @ nz)
-            want_ccw = op.direction == "ccw"
-            seg_faces = np.asarray(fcs)[idx]
-            if (area > 0) != want_ccw:
-                poly, seg_faces = poly[::-1], seg_faces[::-1]
-            if closed:
-                start = int(np.argmax(poly[:-1] @ u))
-                poly = np.vstack([np.roll(poly[:-1], -start, axis=0), poly[start : start + 1]])
-                seg_faces = np.roll(seg_faces, -start)
-            length = float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum())
-            n_total += math.ceil(length / op.sample_interval_mm) + 1
-            _check_count(n_total, op, "sample_interval_mm")
-            samples, seg = resample_polyline(poly, op.sample_interval_mm)
-            pts_all.append(samples)
-            faces_all.append(seg_faces[seg])
-            pass_all.append(np.full(len(samples), n_pass))
-            n_pass += 1
-    if not pts_all:
+    return lines, [np.asarray(f) for f in faces]
+
+
+def _contour_loops(op: ContourSpec, ctx: _Context) -> tuple[list[list[_Loop]], list[dict]]:
+    """Per level, the selected and oriented loops; and per level, how many it had."""
+    mesh = ctx.part
+    nz = _unit(op.plane_normal)
+    levels = _levels(op)
+    u, v = perp_basis(nz)
+    basis = np.column_stack([u, v])
+    lines, faces = _sections(mesh, nz, levels)
+    kept_all, counts = [], []
+    for h, segs, fcs in zip(levels, lines, faces, strict=True):
+        loops = _nest(_chain_loops(np.asarray(segs), fcs, mesh.scale), basis) if len(segs) else []
+        kept = [_orient_loop(lp, op, nz, u) for lp in _select(loops, op, basis)]
+        inner = sum(lp.depth % 2 for lp in loops)
+        counts.append(
+            {"height_mm": float(h), "loops": len(loops), "inner": inner, "kept": len(kept)}
+        )
+        kept_all.append(kept)
+    if not any(len(lp) for lp in kept_all):
         raise InputError(
             f"no contour plane at {levels.tolist()} mm along {list(op.plane_normal)} "
-            "meets the part",
+            + (
+                "meets the part"
+                if op.loops == "all" or not any(c["loops"] for c in counts)
+                else f"has a loop to machine with loops: {_loops_text(op)}"
+            ),
             where=f"operations.{op.name}",
         )
+    return kept_all, counts
+
+
+def _loops_text(op: ContourSpec) -> str:
+    """``op.loops`` as written."""
+    sel = op.loops
+    return sel if isinstance(sel, str) else f"{{contains_mm: {list(sel.contains_mm)}}}"
+
+
+def _contour_warning(op: ContourSpec, ctx: _Context, counts: list[dict]) -> list[str]:
+    """With ``loops: all``, a warning when loops inside others (holes' walls) are machined."""
+    inner = [c for c in counts if c["inner"] and op.loops == "all"]
+    if not inner:
+        return []
+    where = ", ".join(f"{c['height_mm']:g} mm: {c['loops']} ({c['inner']} inner)" for c in inner)
+    return [
+        f"warning: {ctx.where}: loops inside other loops (a bore's or a pocket's wall, worked "
+        f"from inside) are machined too, at {where}; loops: outer leaves them"
+    ]
+
+
+def contour(op: ContourSpec, job: Job) -> ToolPath:
+    """Waterline loops: sections of the part by planes normal to ``plane_normal``.
+
+    Each selected section curve (``loops``: all, outer, inner, or the one containing a point;
+    a loop is inner when an odd number of closed loops of its level enclose it) is one pass,
+    resampled at ``sample_interval_mm``, run ``ccw`` or ``cw`` about the plane normal, starting
+    at its point farthest along the region's reference direction (part x projected), so the
+    output does not depend on trimesh's segment order. The summary's notes list, per level,
+    how many loops it had and how many were kept.
+    """
+    ctx = _context(op, job)
+    mesh = ctx.part
+    nz = _unit(op.plane_normal)
+    u, _ = perp_basis(nz)
+    kept, counts = _contour_loops(op, ctx)
+    pts_all: list[np.ndarray] = []
+    faces_all: list[np.ndarray] = []
+    pass_all: list[np.ndarray] = []
+    n_total = 0
+    for lp in (lp for level in kept for lp in level):
+        length = float(np.linalg.norm(np.diff(lp.poly, axis=0), axis=1).sum())
+        n_total += math.ceil(length / op.sample_interval_mm) + 1
+        _check_count(n_total, op, "sample_interval_mm")
+        samples, seg = resample_polyline(lp.poly, op.sample_interval_mm)
+        pts_all.append(samples)
+        faces_all.append(lp.faces[seg])
+        pass_all.append(np.full(len(samples), len(pass_all)))
     pts = np.vstack(pts_all)
-    fcs = np.concatenate(faces_all)
-    normals = surface_normals(mesh, pts, fcs, smooth=ctx.smooth)
+    normals = surface_normals(mesh, pts, np.concatenate(faces_all), smooth=ctx.smooth)
     passes = np.concatenate(pass_all)
-    return _cut_path(ctx, pts, normals, passes, np.broadcast_to(u, pts.shape), touching=True)
+    tp = _cut_path(ctx, pts, normals, passes, np.broadcast_to(u, pts.shape), touching=True)
+    warnings = _contour_warning(op, ctx, counts) + _away_warning(ctx, pts, normals, "cut points")
+    return replace(tp, warnings=tuple(warnings), notes={"loops": _loops_text(op), "levels": counts})
 
 
 def points(op: PointsSpec, job: Job) -> ToolPath:
@@ -478,8 +724,8 @@ def points(op: PointsSpec, job: Job) -> ToolPath:
     tp = _cut_path(ctx, surface, normals, passes, np.array([1.0, 0.0, 0.0]), touching=op.project)
     if not op.project:
         # The axis stood in for the normal (for the ball offset); off the surface it is zero.
-        tp = replace(tp, normals=np.zeros_like(tp.normals))
-    return tp
+        return replace(tp, normals=np.zeros_like(tp.normals))
+    return replace(tp, warnings=_projection_warnings(ctx, surface, normals, "spots"))
 
 
 def path(op: PathSpec, job: Job) -> ToolPath:
@@ -504,7 +750,10 @@ def path(op: PathSpec, job: Job) -> ToolPath:
     passes = np.zeros(len(surface), dtype=np.int64)
     feed0 = _unit(poly[-1] - poly[0]) if np.linalg.norm(poly[-1] - poly[0]) > 0 else [1, 0, 0]
     # Off the surface the normals are zero, so a ball centre is not offset: tips are as given.
-    return _cut_path(ctx, surface, normals, passes, np.asarray(feed0), op.project, op.approach)
+    tp = _cut_path(ctx, surface, normals, passes, np.asarray(feed0), op.project, op.approach)
+    if not op.project:
+        return tp
+    return replace(tp, warnings=_projection_warnings(ctx, surface, normals, "path points"))
 
 
 def inspect(op: InspectSpec, job: Job) -> ToolPath:
@@ -533,6 +782,7 @@ def inspect(op: InspectSpec, job: Job) -> ToolPath:
         touching=np.zeros(n, dtype=bool),
         axis_tol=np.full(n, ctx.axis_tol),
         standoff_range=np.tile([float(lo), float(hi)], (n, 1)),
+        warnings=_projection_warnings(ctx, surface, normals, "targets") if op.project else (),
     )
 
 

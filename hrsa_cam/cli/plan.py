@@ -6,20 +6,29 @@ import json
 import math
 from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+import numpy as np
 import typer
 
 from . import command, err, progress_bar
+
+if TYPE_CHECKING:
+    from ..planner import OperationPlan
 
 _PLAN_HELP = """Plan a job: tool paths on the part, the fewest DoF (2, 4, 6) that serve each
 operation.
 
 Times the motion (jerk-limited, at the feed) and writes the joint program `OUTDIR/<job>.ngc`,
-`OUTDIR/<job>.report.csv` (one row per point) and `OUTDIR/<job>.summary.json`, and prints a
-summary table on stderr. Check the program with `hrsa verify OUTDIR/<job>.ngc --job JOB`.
+`OUTDIR/<job>.report.csv` (one row per point) and `OUTDIR/<job>.summary.json` (OUTDIR:
+`-o`, default `./out/`), says where they went, and prints a summary table on stderr. Check the
+program with `hrsa verify OUTDIR/<job>.ngc --job JOB`; preview it without planning again with
+`hrsa show OUTDIR/<job>.ngc --job JOB -o preview.png`.
 
 Exit 0: every point within tolerance; 1: planned, but some points are out of tolerance or
 unserved (listed on stderr; then no program is written); 2: unusable input.
+
+Without `-o` the files go to `./out/` (made if missing); the folder is printed.
 
 Example: `hrsa plan jobs/blade_raster.yaml -o out/`
 """
@@ -34,6 +43,30 @@ def _ranges(idx: Iterable[int]) -> str:
         else:
             runs.append([i, i])
     return ",".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs)
+
+
+#: Where ``hrsa plan`` writes without ``-o``: a plan takes seconds to minutes, so it is never
+#: thrown away; the folder is relative to the working directory and printed.
+DEFAULT_OUTDIR = Path("out")
+
+#: The words the table uses for what the summary holds as ``null``.
+NO_STRATEGY, NOT_CHECKED = "none", "not checked"
+
+
+def _outdir(outdir: Path) -> Path:
+    """The output folder, made if missing; an :class:`InputError` naming it if it cannot be."""
+    from ..exceptions import InputError
+
+    try:
+        outdir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise InputError(
+            f"cannot write there ({reason})", where=f"output folder {outdir}"
+        ) from None
+    if not outdir.is_dir():
+        raise InputError("is not a folder", where=f"output folder {outdir}")
+    return outdir
 
 
 def _table(summary: dict) -> None:
@@ -51,25 +84,38 @@ def _table(summary: dict) -> None:
             for d, counts in op["rejected"].items()
         )
         clear = op["min_clearance_mm"]
+        # inspect: the aim miss, judged by the aim angle, not position_mm (see the footnote).
+        mark = "*" if op["type"] == "inspect" else ""
         table.add_row(
             op["name"],
             op["type"],
-            "-" if op["strategy_dof"] is None else str(op["strategy_dof"]),
+            NO_STRATEGY if op["strategy_dof"] is None else str(op["strategy_dof"]),
             str(op["points"]),
             str(op["served"]),
-            f"{op['max_position_error_mm']:.4f}",
+            f"{op['max_position_error_mm']:.4f}{mark}",
             f"{op['max_axis_error_deg']:.3f}",
-            "none" if clear is None else f"{clear:.2f}",
+            NOT_CHECKED if clear is None else f"{clear:.2f}",
             rejected or "-",
         )
-    Console(stderr=True, width=160).print(table)
+    console = Console(stderr=True, width=160)
+    console.print(table)
+    if any(op["type"] == "inspect" for op in summary["operations"]):
+        console.print(
+            "* inspect: pos mm is the aim miss (the target's distance from the line of sight); "
+            "the aim angle (axis deg) and the standoff range judge it, not position_mm"
+        )
 
 
 @command("plan", help=_PLAN_HELP)
 def plan_cmd(
     job_file: Path = typer.Argument(..., help="The job YAML.", show_default=False),
     outdir: Path | None = typer.Option(
-        None, "-o", "--outdir", help="Write the program, report CSV and summary JSON here."
+        None,
+        "-o",
+        "--outdir",
+        help="Write the program, report CSV and summary JSON here (made if missing); "
+        "default ./out/.",
+        show_default=False,
     ),
     tendons: bool = typer.Option(
         False, "--tendons", help="Also write <job>.tendons.csv: the timed trajectory in tendons."
@@ -82,15 +128,23 @@ def plan_cmd(
     from ..report import summary
 
     job = load_job(job_file)
+    out = _outdir(DEFAULT_OUTDIR if outdir is None else outdir)
     for w in job.warnings:
         err(w)
     with progress_bar("planning", quiet=quiet) as update:
         result = run_job(job, progress=update)
     plan = result.plan
-    if outdir is not None:
-        paths = write_outputs(result, outdir, tendons=tendons)
-        if not quiet:
-            err("wrote " + ", ".join(str(p) for p in paths))
+    for w in (w for op in plan.operations for w in op.toolpath.warnings):
+        err(w)
+    try:
+        paths = write_outputs(result, out, tendons=tendons)
+    except OSError as exc:
+        from ..exceptions import InputError
+
+        reason = exc.strerror or type(exc).__name__
+        raise InputError(f"cannot write there ({reason})", where=f"output folder {out}") from None
+    if not quiet:
+        err(f"wrote {len(paths)} files to {out}/: " + ", ".join(p.name for p in paths))
     if as_json:
         typer.echo(result.summary_json(), nl=False)
     elif not quiet:
@@ -102,17 +156,46 @@ def plan_cmd(
                 f" (feed-limited {summ['feed_limited_time_s']:.3f} s)"
             )
     for op in plan.operations:
-        bad = op.unserved
-        if len(bad):
-            worst = op.position_error[bad].max()
-            err(
-                f"unserved: {op.name}: {len(bad)} of {len(op.toolpath)} points "
-                f"(index {_ranges(bad.tolist())}); worst position error {worst:.3f} mm, "
-                f"axis {math.degrees(op.axis_error[bad].max()):.3f} deg"
-            )
+        for line in _unserved_lines(op, job_file):
+            err(line)
     if not plan.within_tolerance:
         err("no program written: a program must serve every point")
         raise typer.Exit(1)
+
+
+def _unserved_lines(op: OperationPlan, job_file: Path) -> list[str]:
+    """What to say about an operation's unserved points: how many, the worst errors, the
+    collisions a move (not the pose) caused, and where to look when points are unreachable."""
+    from ..planner import REASONS
+    from ..report import arriving_moves
+
+    bad = op.unserved
+    if not len(bad):
+        return []
+    worst = op.position_error[bad].max()
+    lines = [
+        f"unserved: {op.name}: {len(bad)} of {len(op.toolpath)} points "
+        f"(index {_ranges(bad.tolist())}); worst position error {worst:.3f} mm, "
+        f"axis {math.degrees(op.axis_error[bad].max()):.3f} deg"
+    ]
+    reason = op.reason if op.reason is not None else np.zeros(len(op.ok), dtype=int)
+    pose = op.pose_clearance if op.pose_clearance is not None else op.clearance
+    move = op.move_clearance if op.move_clearance is not None else np.full(len(op.ok), np.inf)
+    by_move = np.flatnonzero((reason == REASONS.index("collision")) & (pose >= 0) & (move < 0))
+    if len(by_move):
+        names = arriving_moves(op)
+        k = int(by_move[np.argmin(move[by_move])])
+        lines.append(
+            f"unserved: {op.name}: {len(by_move)} collide only in the move arriving at them, not "
+            f"at their pose (worst: the {names[k] or 'point-to-point'} move into point {k}, "
+            f"{move[k]:.2f} mm; the pose itself clears by {pose[k]:.2f} mm)"
+        )
+    if np.any(reason[bad] == REASONS.index("unreachable")):
+        lines.append(
+            f"unserved: {op.name}: some points are unreachable: `hrsa reach {job_file}` shows "
+            "where the tip can be for this job's tool axes and how far each point is from it"
+        )
+    return lines
 
 
 @command("schema")
