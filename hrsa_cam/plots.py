@@ -44,6 +44,7 @@ __all__ = [
     "STYLE",
     "parse_size",
     "plot_program_errors",
+    "plot_reach",
     "plot_workspace",
     "render_preview",
     "render_preview_html",
@@ -255,6 +256,59 @@ def plot_workspace(
     return _write_png(fig, path)
 
 
+@dataclass(frozen=True, eq=False)
+class ReachPanel:
+    """One tool-axis group of ``hrsa reach``: the sampled band (``band_along``,
+    ``band_lateral`` ``(M,)`` mm: along the axis from the base, and from the base's line along
+    it) and the job's points in the same coordinates (``along``, ``lateral`` ``(K,)`` mm) with
+    ``reachable`` ``(K,)`` bool; ``label`` names the axis."""
+
+    label: str
+    band_along: np.ndarray
+    band_lateral: np.ndarray
+    along: np.ndarray
+    lateral: np.ndarray
+    reachable: np.ndarray
+
+
+def plot_reach(
+    panels: Sequence[ReachPanel],
+    path: str | os.PathLike,
+    size_px: Sequence[int] = (1400, 700),
+    title: str = "Where the tip can be",
+) -> tuple[int, int]:
+    """One panel per tool-axis group: the band of reachable tips (grey) and the job's points
+    (green: reachable, red: not), distance along the axis from the base against the distance
+    from the base's line along the axis. Returns the written image size, pixels."""
+    if not panels:
+        raise InputError("nothing to plot: no tool-axis groups", where="reach")
+    fig = _figure(size_px)
+    with _rc():
+        axs = fig.subplots(1, len(panels), squeeze=False)[0]
+        fig.subplots_adjust(left=0.06, right=0.98, bottom=0.12, top=0.86, wspace=0.25)
+        for k, (ax, p) in enumerate(zip(axs, panels, strict=True)):
+            ax.scatter(p.band_lateral, p.band_along, s=1.0, color="#b0b0b0", label="reachable tips")
+            for ok, colour, name in ((True, "#2ca02c", "reachable"), (False, "#d62728", "not")):
+                m = p.reachable == ok
+                if np.any(m):
+                    ax.scatter(
+                        p.lateral[m], p.along[m], s=12.0, color=colour, label=f"job points, {name}"
+                    )
+            ax.set_xlabel("sideways from the base's line, mm", fontsize="small")
+            if k == 0:
+                ax.set_ylabel("along the tool axis from the base, mm")
+            ax.set_title(p.label, fontsize="small")
+            ax.grid(True, color=STYLE["grid"])
+            ax.set_aspect("equal", adjustable="box")
+            if k == 0:
+                ax.legend(loc="lower left", fontsize="small", markerscale=2)
+        fig.suptitle(
+            f"{title}\ngrey: tips the arm reaches with its tool axis held along the panel's "
+            "axis; the job's points in the same coordinates"
+        )
+    return _write_png(fig, path)
+
+
 # --------------------------------------------------------------------------- PNG preview
 
 
@@ -380,6 +434,7 @@ def render_preview(
     size_px: Sequence[int] = (1600, 1200),
     color: str = "error",
     at: Sequence[int] | None = None,
+    view: tuple[float, float] | None = None,
 ) -> tuple[int, int]:
     """A shaded still of the part, the keep-outs, the tool path and the arm at chosen points.
 
@@ -388,6 +443,7 @@ def render_preview(
         path: the PNG to write. size_px: ``(width, height)``.
         color: ``"error"`` (position error, colour bar in mm) or ``"strategy"`` (DoF, legend).
         at: path-point indices at which to draw the arm; None: first, worst and last.
+        view: camera ``(elev, azim)`` deg (``preview.parse_view``); None: across the arm.
 
     Returns:
         The written image size, pixels.
@@ -399,7 +455,7 @@ def render_preview(
         # Fixed drawing order instead of mplot3d's per-collection depth sort, which hides a
         # path on the surface behind the part: part, keep-outs, arm, then the path on top.
         ax.computed_zorder = False
-        view = camera_view(data)
+        view = camera_view(data) if view is None else view
         cv = _Canvas(fig, ax, view, extent=[data.positions, data.robot.base[None, :3, 3]])
         for step in steps:
             _PNG_DRAW[type(step)](cv, step)
@@ -524,16 +580,28 @@ def _html_markers(go: Any, step: ErrorMarkers | StrategyMarkers, hover: np.ndarr
     )
 
 
+def _eye(view: tuple[float, float], distance: float = 2.0) -> dict[str, float]:
+    """plotly's camera eye for ``(elev, azim)`` deg, ``distance`` scene units out."""
+    e, a = np.radians(view)
+    return {
+        "x": round(float(distance * np.cos(e) * np.cos(a)), 6),
+        "y": round(float(distance * np.cos(e) * np.sin(a)), 6),
+        "z": round(float(distance * np.sin(e)), 6),
+    }
+
+
 def render_preview_html(
     data: PreviewData,
     path: str | os.PathLike,
     color: str = "error",
     at: Sequence[int] | None = None,
+    view: tuple[float, float] | None = None,
 ) -> None:
     """A self-contained interactive 3-D view (rotate, zoom, hover a point for its errors).
 
     plotly's JavaScript is embedded in the file (no CDN, works offline) and the element id is
-    fixed, so the same input gives the same bytes. Needs the ``html`` extra (plotly).
+    fixed, so the same input gives the same bytes. Needs the ``html`` extra (plotly). The
+    camera starts at ``view`` ``(elev, azim)`` deg (None: across the arm).
     """
     try:
         import plotly.graph_objects as go
@@ -548,6 +616,7 @@ def render_preview_html(
         title={"text": f"{data.title}: {len(data)} points"},
         scene={
             "aspectmode": "data",
+            "camera": {"eye": _eye(camera_view(data) if view is None else view)},
             "xaxis": {"title": {"text": "x, mm"}},
             "yaxis": {"title": {"text": "y, mm"}},
             "zaxis": {"title": {"text": "z, mm"}},

@@ -46,6 +46,7 @@ __all__ = [
     "draw_steps",
     "other_keep_outs",
     "parse_at",
+    "parse_view",
     "program_clearance",
     "program_series",
     "strategy_label",
@@ -356,27 +357,84 @@ def arm_backbones(data: PreviewData, idx: Sequence[int], n: int = 41) -> np.ndar
     return bb.points @ R.T + t
 
 
-def camera_view(data: PreviewData) -> tuple[float, float]:
-    """Camera ``(elev, azim)`` in degrees: from the side the tool works from (against the mean
-    tool axis) when the axes agree on one; else across the line from the arm's base to the part,
-    so that both are seen side by side."""
-    ax_ = data.axes[np.all(np.isfinite(data.axes), axis=1)]
-    c = -ax_.mean(axis=0) if len(ax_) else np.zeros(3)
-    n = float(np.linalg.norm(c))
+#: Named views, ``(elev, azim)`` in degrees (matplotlib's convention: the camera sits along
+#: ``(cos e cos a, cos e sin a, sin e)`` from the scene); ``across-arm`` and ``along-arm``
+#: depend on the job and are computed by :func:`camera_view`.
+NAMED_VIEWS: dict[str, tuple[float, float]] = {
+    "front": (0.0, -90.0),  # from -y, looking along +y
+    "side": (0.0, 0.0),  # from +x, looking along -x
+    "top": (90.0, -90.0),  # from +z, looking down
+    "iso": (30.0, -60.0),
+}
+#: The views :func:`parse_view` accepts by name (the default first).
+VIEW_NAMES: tuple[str, ...] = ("across-arm", "along-arm", *NAMED_VIEWS)
+#: Elevation of the across-arm view above the plane of the arm's line, deg.
+ACROSS_ARM_ELEV_DEG: float = 20.0
+
+
+def _arm_line(data: PreviewData) -> tuple[np.ndarray, np.ndarray]:
+    """``(base (3,), d (3,))``: the arm's base and the unit direction from it to the work (the
+    part's centre, or the path's mean point), part coords; ``d`` is +z if they coincide."""
     target = (
         np.asarray(data.part.bounds, float).mean(axis=0)
         if data.part is not None
         else np.nanmean(data.positions, axis=0)
     )
-    d = target - data.robot.base[:3, 3]
-    side = (
-        float(np.degrees(np.arctan2(d[1], d[0]))) - 60.0 if np.hypot(d[0], d[1]) > 1e-6 else -60.0
-    )
-    if n < 0.3:
-        return 22.0, side
-    elev = float(np.clip(np.degrees(np.arcsin(c[2] / n)), -35.0, 35.0))
-    azim = float(np.degrees(np.arctan2(c[1], c[0]))) if np.hypot(c[0], c[1]) > 0.2 * n else side
-    return elev, azim
+    base = np.asarray(data.robot.base[:3, 3], dtype=float)
+    d = target - base
+    n = float(np.linalg.norm(d))
+    return base, d / n if n > 1e-6 else np.array([0.0, 0.0, 1.0])
+
+
+def _elev_azim(c: np.ndarray) -> tuple[float, float]:
+    """Camera direction ``(3,)`` (from the scene towards the camera) -> ``(elev, azim)`` deg."""
+    c = c / np.linalg.norm(c)
+    elev = float(np.degrees(np.arcsin(np.clip(c[2], -1.0, 1.0))))
+    azim = float(np.degrees(np.arctan2(c[1], c[0]))) if np.hypot(c[0], c[1]) > 1e-9 else -90.0
+    return round(elev, 6) + 0.0, round(azim, 6) + 0.0
+
+
+def camera_view(data: PreviewData, view: str = "across-arm") -> tuple[float, float]:
+    """Camera ``(elev, azim)`` in degrees for a named view (:data:`VIEW_NAMES`).
+
+    ``across-arm`` (the default) looks at right angles to the line from the arm's base to the
+    part, from :data:`ACROSS_ARM_ELEV_DEG` above that line's horizontal side, so the arm's depth
+    into the part and its clearance are seen side-on; ``along-arm`` looks from behind the base
+    down that line (the view of a job whose tool axis runs along the arm, where depth is lost).
+    """
+    if view in NAMED_VIEWS:
+        return NAMED_VIEWS[view]
+    _, d = _arm_line(data)
+    if view == "along-arm":
+        return _elev_azim(-d)
+    if view != "across-arm":
+        raise InputError(f"expected one of {', '.join(VIEW_NAMES)}, got {view!r}", where="--view")
+    side = np.cross(d, [0.0, 0.0, 1.0])
+    if np.linalg.norm(side) < 0.2:  # the arm runs (nearly) vertically: look from -y
+        side = np.cross([1.0, 0.0, 0.0], d)
+    side /= np.linalg.norm(side)
+    up = np.cross(side, d)
+    up = up if up[2] >= 0 else -up
+    e = np.radians(ACROSS_ARM_ELEV_DEG)
+    return _elev_azim(np.cos(e) * side + np.sin(e) * up)
+
+
+def parse_view(text: str, data: PreviewData) -> tuple[float, float]:
+    """``--view``: a name of :data:`VIEW_NAMES`, or ``AZIMUTH,ELEVATION`` in degrees ->
+    camera ``(elev, azim)`` deg."""
+    t = str(text).strip().lower()
+    if t in VIEW_NAMES:
+        return camera_view(data, t)
+    try:
+        az, el = (float(x) for x in t.split(","))
+    except ValueError:
+        raise InputError(
+            f"expected {', '.join(VIEW_NAMES)} or AZIMUTH,ELEVATION in degrees, got {text!r}",
+            where="--view",
+        ) from None
+    if not (np.isfinite(az) and np.isfinite(el) and -90.0 <= el <= 90.0):
+        raise InputError(f"elevation must be -90..90 deg, got {text!r}", where="--view")
+    return el, az
 
 
 # --------------------------------------------------------------------------- draw steps

@@ -21,12 +21,21 @@ _SHOW_HELP = """Preview a job or a program before cutting: the part (shaded), th
 (translucent), the tool path coloured by position error or by strategy, and the arm's body at
 chosen points.
 
-A job (`.yaml`) is planned first; a program (`.ngc`) is checked by an independent FK, and
-`--job` adds its part, keep-outs and body clearance. Exit 0: written and every point passes
-(the planner's tolerance, limit and clearance tests; for a program, the independent check);
-1: written, but some points fail or are unserved; 2: unusable input.
+A job (`.yaml`) is planned first (seconds to a minute). A program (`.ngc`, such as the one
+`hrsa plan` wrote) is not planned again: it is checked by an independent FK, and `--job` adds
+its part, keep-outs and body clearance; so after `hrsa plan JOB -o out/`, preview with
+`hrsa show out/<job>.ngc --job JOB`. A plan with unserved points writes no program; show the
+job itself then.
 
-Example: `hrsa show jobs/blade_raster.yaml -o preview.png --html preview.html`
+`--view` sets the camera: `across-arm` (the default: at right angles to the line from the
+arm's base to the part, so depth and clearance can be judged), `along-arm`, `front`, `side`,
+`top`, `iso`, or `AZIMUTH,ELEVATION` in degrees.
+
+Exit 0: written and every point passes (the planner's tolerance, limit and clearance tests;
+for a program, the independent check); 1: written, but some points are unserved (a job) or fail
+the check (a program); 2: unusable input.
+
+Example: `hrsa show out/blade_raster.ngc --job jobs/blade_raster.yaml -o preview.png`
 """
 
 _REPORT_HELP = """Plot a program's position error, axis error, body clearance, tip speed against
@@ -69,6 +78,11 @@ def show_cmd(
         "comma-separated.",
     ),
     size: str = typer.Option("1600x1200", "--size", help="PNG size, WIDTHxHEIGHT pixels."),
+    view: str = typer.Option(
+        "across-arm",
+        "--view",
+        help="Camera: across-arm, along-arm, front, side, top, iso, or AZIMUTH,ELEVATION deg.",
+    ),
     job_file: Path | None = typer.Option(
         None, "--job", help="For a program: the job YAML, for its part, keep-outs, clearance."
     ),
@@ -85,21 +99,28 @@ def show_cmd(
     with progress_bar("starting", quiet=quiet) as update:
         data = _preview_data(source, job_file, update)
         idx = preview.parse_at(at, data)
+        camera = preview.parse_view(view, data)
         update(0, 1, "rendering")
         written: dict[str, dict[str, object]] = {}
         if output is not None:
-            w, h = plots.render_preview(data, output, size_px=size_px, color=color, at=idx)
+            w, h = plots.render_preview(
+                data, output, size_px=size_px, color=color, at=idx, view=camera
+            )
             written["png"] = {"path": str(output), "size_px": [w, h]}
         if html is not None:
-            plots.render_preview_html(data, html, color=color, at=idx)
+            plots.render_preview_html(data, html, color=color, at=idx, view=camera)
             written["html"] = {"path": str(html)}
-    failing = int(np.count_nonzero(~data.passed))
-    unserved = int(np.count_nonzero(data.strategy == 0)) if _is_job(source) else 0
+    # One vocabulary with `hrsa plan` and the summary: a job's points that are not ok are
+    # "unserved" (points - served); a program's blocks that fail the independent check are
+    # "failing". The other count is 0.
+    bad = int(np.count_nonzero(~data.passed))
+    unserved, failing = (bad, 0) if _is_job(source) else (0, bad)
     summary = {
         "source": str(source),
         "title": data.title,
         "points": len(data),
         "at": idx,
+        "view": {"elev_deg": camera[0], "azim_deg": camera[1]},
         "max_position_error_mm": float(np.nanmax(data.position_error)),
         "failing": failing,
         "unserved": unserved,
@@ -112,10 +133,12 @@ def show_cmd(
             if key in written:
                 typer.echo(written[key]["path"])
         if not quiet:
-            err(
-                f"{data.title}: {len(data)} points, arm at {','.join(map(str, idx))}; "
-                f"{failing} failing, {unserved} unserved"
+            what = (
+                f"unserved: {unserved} of {len(data)} points"
+                if _is_job(source)
+                else f"failing the check: {failing} of {len(data)} blocks"
             )
+            err(f"{data.title}: {len(data)} points, arm at {','.join(map(str, idx))}; {what}")
     if failing or unserved:
         raise typer.Exit(1)
 
