@@ -297,7 +297,10 @@ def facing_away(base: np.ndarray, points: np.ndarray, normals: np.ndarray) -> np
 
 
 def _away_warning(ctx: _Context, points: np.ndarray, normals: np.ndarray, what: str) -> list[str]:
-    """A warning naming how many of ``points`` lie on surface facing away from the base."""
+    """A warning naming how many of ``points`` lie on surface facing away from the base (none
+    when the base is inside a watertight part: then every outward normal faces away from it)."""
+    if ctx.mesh is not None and ctx.mesh.is_watertight and ctx.mesh.contains(ctx.base[None])[0]:
+        return []
     away = facing_away(ctx.base, points, normals)
     if not np.any(away):
         return []
@@ -701,7 +704,8 @@ def contour(op: ContourSpec, job: Job) -> ToolPath:
     normals = surface_normals(mesh, pts, np.concatenate(faces_all), smooth=ctx.smooth)
     passes = np.concatenate(pass_all)
     tp = _cut_path(ctx, pts, normals, passes, np.broadcast_to(u, pts.shape), touching=True)
-    warnings = _contour_warning(op, ctx, counts) + _away_warning(ctx, pts, normals, "cut points")
+    # No facing-away check here: a waterline runs round the part, half of it on the far side.
+    warnings = _contour_warning(op, ctx, counts)
     return replace(tp, warnings=tuple(warnings), notes={"loops": _loops_text(op), "levels": counts})
 
 
