@@ -7,8 +7,14 @@ Conventions (docs/design.md):
   (a rotation about the side direction), then ``tilt_deg`` rotates it about ``f``, positive
   toward the side ``s = n x f`` (left of the feed, seen from outside the part):
   ``a = sin(lead) f + cos(lead) (cos(tilt) (-n) + sin(tilt) s)``.
-- A ball end's tip target is the ball centre, ``surface point + radius * n``. Other tools put
-  the tip on the surface point.
+- A ball end's or a probe's tip target is its tip sphere's centre, ``surface point + radius *
+  n`` (the sphere touches the surface there, :data:`SPHERE_TIPS`). Other tools put the tip on
+  the surface point.
+- Raster rays start on the plane through ``region.center_mm`` and run along ``ray_direction``;
+  points over holes are dropped and counted (``holes: lift|skip``). Contours machine the
+  section loops ``loops`` selects. Tool paths carry one-line ``warnings`` (holes, inner loops,
+  surfaces facing away from the arm's base, projection onto an open mesh) and JSON ``notes``
+  for the summary.
 - Approach and retract points stand off by the safe standoff along ``-axis`` from the first and
   last point of each pass. The link between passes is a joint-space move from one retract point
   to the next approach point, both at standoff, so no separate LINK points are emitted.

@@ -510,3 +510,29 @@ def test_projection_onto_an_open_mesh_and_a_far_face_is_warned(job_folder):
     tp, _ = build(job_folder, BOX, op, robot=BELOW)
     (w,) = tp.warnings
     assert "1 of 2 spots" in w and "facing away" in w
+
+
+def test_raster_over_a_real_plate_with_holes(job_folder, meshes):
+    """A plate nobody here made: the points dropped over its holes are the grid points with no
+    material 0.1 mm above the underside (``contains``, no ray casting of ours; at mid-thickness
+    three more points are outside: blind holes from the top, which the underside covers)."""
+    import shutil
+
+    shutil.copy(meshes / "plate_holes.STL", job_folder.root / "plate.stl")
+    op = ring_raster(
+        region={"center_mm": [101.6, 152.4, -50], "size_mm": [180, 280]},
+        stepover_mm=7,
+        sample_interval_mm=3,
+    )
+    job = make_job(job_folder, None, op, part={"mesh": "plate.stl"}, robot=BELOW)
+    tp = toolpath.build(job.operations[0], job)
+    n_along = math.ceil(180 / 3) + 1
+    n_lines = math.floor(280 / 7) + 1
+    x, y = np.meshgrid(np.linspace(-90, 90, n_along), (np.arange(n_lines) - (n_lines - 1) / 2) * 7)
+    mid = np.column_stack([x.ravel() + 101.6, y.ravel() + 152.4, np.full(x.size, 0.1)])
+    solid = job.part.contains(mid)
+    assert tp.notes["grid_points"] == x.size
+    assert tp.notes["dropped_over_holes"] == int((~solid).sum()) > 0
+    assert tp.notes["cut_points"] == int(solid.sum())
+    np.testing.assert_allclose(tp.positions[cut_of(tp), 2], 0.0, atol=1e-6)  # the underside
+    assert "hole(s)" in tp.warnings[0]

@@ -152,7 +152,10 @@ def _preview_data(source: Path, job_file: Path | None, update: ProgressFn) -> Pr
             raise InputError("--job is for programs; the source is already a job")
         from ..planner import plan_job
 
-        return PreviewData.from_plan(plan_job(_load_job(source), progress=update))
+        plan = plan_job(_load_job(source), progress=update)
+        for w in (w for op in plan.operations for w in op.toolpath.warnings):
+            err(w)
+        return PreviewData.from_plan(plan)
     from ..program import read_program
     from ..verify import verify_program
 
