@@ -60,6 +60,10 @@ MAX_LEVELS: int = 10_000
 #: touches the surface at the point (a probe is offset like a ball, never pressed into it).
 SPHERE_TIPS: tuple[str, ...] = ("ball", "probe")
 
+#: Raster rays start this far behind the region's plane (mm), so that a centre placed on the
+#: surface itself still sees it.
+CAST_BACKOFF_MM: float = 0.01
+
 #: Most grid lines of a raster listed one by one in its holes warning.
 MAX_LINES_LISTED: int = 8
 
@@ -384,7 +388,7 @@ def _cast_grid(op: RasterSpec, ctx: _Context) -> tuple[np.ndarray, np.ndarray, n
     center = np.asarray(reg.center_mm, dtype=float)
     # Rays start on the region's plane through center_mm: surface behind that plane (as the
     # ray runs) is not seen, so the centre chooses which skin is machined.
-    origins = (center + S[..., None] * u + off[..., None] * v).reshape(-1, 3)
+    origins = (center - CAST_BACKOFF_MM * d + S[..., None] * u + off[..., None] * v).reshape(-1, 3)
     dirs = np.broadcast_to(d, origins.shape)
     loc, ray, tri = mesh.ray.intersects_location(origins, dirs, multiple_hits=False)
     hit = np.zeros(len(origins), dtype=bool)

@@ -182,6 +182,11 @@ def test_raster_casts_from_the_region_centre(job_folder):
     assert tp.warnings == ()
 
 
+def test_a_centre_on_the_surface_sees_it(job_folder):
+    tp, _ = build(job_folder, TWO_SLABS, slab_raster([0, 0, 30], [0, 0, 1]), robot=BELOW)
+    np.testing.assert_allclose(tp.positions[cut_of(tp), 2], 30.0, atol=1e-9)
+
+
 def test_a_reversed_ray_is_refused_naming_the_centre(job_folder):
     # Centre below the part, ray pointing away from it: nothing there (main rastered the top).
     with pytest.raises(JobError, match="center_mm"):
@@ -536,3 +541,15 @@ def test_raster_over_a_real_plate_with_holes(job_folder, meshes):
     assert tp.notes["cut_points"] == int(solid.sum())
     np.testing.assert_allclose(tp.positions[cut_of(tp), 2], 0.0, atol=1e-6)  # the underside
     assert "hole(s)" in tp.warnings[0]
+
+
+def test_tool_path_warnings_and_notes_reach_the_summary(dome_plan):
+    from hrsa_cam.planner import Plan
+
+    job, result = dome_plan
+    op = result.plan.operations[0]
+    tp = replace(op.toolpath, warnings=("warning: a hole",), notes={"holes": "lift"})
+    plan = Plan(job, [replace(op, toolpath=tp)], result.plan.within_tolerance)
+    summ = summary(plan)
+    assert summ["warnings"] == [*job.warnings, "warning: a hole"]
+    assert summ["operations"][0]["toolpath"] == {"holes": "lift"}
