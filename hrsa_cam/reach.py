@@ -236,10 +236,26 @@ def _distances(
     return dist, F[:, :3, 3]
 
 
-def job_reach(job: Job, samples: int = BAND_SAMPLES) -> tuple[list[AxisBand], list[OperationReach]]:
-    """Bands for the job's tool-axis groups and each operation's distances (module docstring)."""
+def _nearest_axis(reps: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """``(N,)`` index of the representative ``(G, 3)`` nearest in angle to each axis."""
+    return np.argmax(unit_rows(axes) @ unit_rows(reps).T, axis=1)
+
+
+def job_reach(
+    job: Job, samples: int = BAND_SAMPLES, axes: np.ndarray | None = None
+) -> tuple[list[AxisBand], list[OperationReach]]:
+    """Bands for the job's tool-axis groups and each operation's distances (module docstring).
+
+    ``axes (G, 3)`` (part coords), if given, are the bands' axes instead of the job's groups;
+    each point is then grouped with the nearest (its distance still uses its own axis).
+    """
     per_op = [_op_targets(job, k) for k in range(len(job.operations))]
-    reps, group = _group_axes(np.vstack([t.axes for t in per_op]))
+    all_axes = np.vstack([t.axes for t in per_op])
+    if axes is None:
+        reps, group = _group_axes(all_axes)
+    else:
+        reps = unit_rows(np.asarray(axes, dtype=float).reshape(-1, 3))
+        group = _nearest_axis(reps, all_axes)
     bands = [axis_band(job, a, samples) for a in reps]
     trees = [cKDTree(b.tips) if len(b.tips) else None for b in bands]
     out, start = [], 0

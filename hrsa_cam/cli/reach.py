@@ -25,6 +25,8 @@ that would bring the unreachable ones nearer.
 Nothing is planned or written but the picture. Exit 0: every point is reachable; 1: some are
 not; 2: unusable input.
 
+`--axis X,Y,Z` draws the band for that tool axis (part coordinates) instead.
+
 Example: `hrsa reach jobs/blade_raster.yaml --plot reach.png`
 """
 
@@ -93,11 +95,29 @@ def _panels(job: Job, bands: list[AxisBand], ops: list[OperationReach]) -> list[
     return out
 
 
+def _parse_axis(text: str) -> np.ndarray:
+    """``"0,0,1"`` -> ``(1, 3)`` non-zero direction."""
+    from ..exceptions import InputError
+
+    try:
+        v = np.array([float(x) for x in text.split(",")])
+    except ValueError:
+        v = np.zeros(0)
+    if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) < 1e-9:
+        raise InputError(f"expected X,Y,Z, a non-zero direction, got {text!r}", where="--axis")
+    return v[None]
+
+
 @command("reach", help=_REACH_HELP)
 def reach_cmd(
     job_file: Path = typer.Argument(..., help="The job YAML.", show_default=False),
     plot: Path | None = typer.Option(None, "--plot", help="Write the band picture (PNG) here."),
     size: str = typer.Option("1400x700", "--size", help="PNG size, WIDTHxHEIGHT pixels."),
+    axis: str | None = typer.Option(
+        None,
+        "--axis",
+        help="X,Y,Z: the band for this tool axis (part coords) instead of the job's axes.",
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print the figures as JSON."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
@@ -105,12 +125,13 @@ def reach_cmd(
     from ..job import load_job
 
     size_px = plots.parse_size(size)
+    axes = None if axis is None else _parse_axis(axis)
     job = load_job(job_file)
     for w in job.warnings:
         err(w)
     with progress_bar("sampling the reach", quiet=quiet) as update:
         update(0, 1, "sampling the reach")
-        bands, ops = reach.job_reach(job)
+        bands, ops = reach.job_reach(job, axes=axes)
         if plot is not None:
             update(0, 1, "plotting")
             plots.plot_reach(_panels(job, bands, ops), plot, size_px, title=f"{job.name}: reach")
