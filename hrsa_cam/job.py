@@ -696,6 +696,13 @@ def _confinement(
     )
 
 
+def _sphere_and_offset(spec: JobSpec, robot: Robot) -> tuple[float, float]:
+    """The tip sphere's radius (ball, probe; else 0) and the tool offset's length, mm."""
+    tool = spec.robot.tool
+    sphere = float(tool.radius_mm) if tool.type in ("ball", "probe") else 0.0
+    return sphere, float(np.linalg.norm(robot.tool[:3, 3]))
+
+
 def min_clearing_standoff(spec: JobSpec, robot: Robot) -> float:
     """The least approach/retract standoff that could clear the part, mm.
 
@@ -705,36 +712,40 @@ def min_clearing_standoff(spec: JobSpec, robot: Robot) -> float:
     be ``body radius of section 3 + clearance_mm`` from every kept-out surface: below
     ``r3 + clearance_mm - r - |offset|`` every approach and retract collides, whatever the part.
     """
-    tool = spec.robot.tool
-    sphere = float(tool.radius_mm) if tool.type in ("ball", "probe") else 0.0
-    offset = float(np.linalg.norm(robot.tool[:3, 3]))
+    sphere, offset = _sphere_and_offset(spec, robot)
     return float(robot.body_radius[2]) + float(spec.confinement.clearance_mm) - sphere - offset
 
 
 def _standoff_warnings(spec: JobSpec, robot: Robot, file: str, root: yaml.Node) -> list[str]:
-    """Warnings for operations whose standoff can never clear the part (see
-    :func:`min_clearing_standoff`); only where the part is kept out and there are approaches."""
+    """One warning per standoff key (the job's, or an operation's own) that can never clear
+    the part (see :func:`min_clearing_standoff`), naming the operations it fails; only where
+    the part is kept out and the operations have approaches."""
     if spec.part is None or not spec.confinement.include_part:
         return []
     least = min_clearing_standoff(spec, robot)
-    out = []
+    sphere, offset = _sphere_and_offset(spec, robot)
+    failing: dict[tuple[str | int, ...], tuple[float, list[str]]] = {}
     for i, op in enumerate(spec.operations):
         if op.type == "inspect" or (isinstance(op, PathSpec) and not op.approach):
             continue
         own = op.standoff_mm is not None
         standoff = float(op.standoff_mm) if op.standoff_mm is not None else spec.safe_standoff_mm
-        if standoff >= least:
-            continue
-        loc: list[str | int] = ["operations", i, "standoff_mm"] if own else ["safe_standoff_mm"]
-        key = ".".join(map(str, loc))
-        node, found = node_at(root, loc)
+        if standoff < least:
+            loc: tuple[str | int, ...] = (
+                ("operations", i, "standoff_mm") if own else ("safe_standoff_mm",)
+            )
+            failing.setdefault(loc, (standoff, []))[1].append(repr(op.name))
+    out = []
+    for loc, (standoff, names) in failing.items():
+        node, found = node_at(root, list(loc))
         line = node.start_mark.line + 1 if found and node is not None else None
         at = f"{file}:{line}" if line else file
         out.append(
-            f"warning: {at}: {key}: {standoff:g} mm can never clear for operation {op.name!r}: "
-            f"every approach and retract collides; at least {least:g} mm could work (body "
-            f"radius {float(robot.body_radius[2]):g} + clearance_mm "
-            f"{float(spec.confinement.clearance_mm):g} - tip sphere radius - tool offset)"
+            f"warning: {at}: {'.'.join(map(str, loc))}: {standoff:g} mm can never clear: every "
+            f"approach and retract of {', '.join(names)} collides; at least {least:g} mm could "
+            f"work (body radius {float(robot.body_radius[2]):g} + clearance_mm "
+            f"{float(spec.confinement.clearance_mm):g} - tip sphere radius {sphere:g} - tool "
+            f"offset {offset:g})"
         )
     return out
 

@@ -11,10 +11,11 @@ must the part be?" for the job as written.
   from the line through the base along ``a``. With the tool axis along the base z and three
   100 mm sections, only about 270-300 mm out is reachable: the band is thin.
 - :func:`job_reach`: the job's tool axes grouped (within :data:`GROUP_ANGLE_DEG`), a band per
-  group, and for every cutting or inspection point the distance from its tip target to the
-  nearest tip the arm reaches with that point's own axis: a 6-DoF solve that holds the axis
-  (least squares weighted :data:`AXIS_WEIGHT` per rad against 1 per mm), started from the
-  band's nearest sample. It is an upper bound of the true distance (a local optimum); 0 (within
+  group, and for every tool-path point (approach and retract too) the distance from its tip
+  target to the nearest tip the arm reaches with that point's own axis: a 6-DoF solve that
+  holds the axis (least squares weighted :data:`AXIS_WEIGHT` per rad against 1 per mm),
+  started from the band's nearest sample, and again with the solver's restarts where that
+  leaves it out of tolerance. It is an upper bound of the true distance (a local optimum); 0 (within
   the position tolerance) means reachable, with any strategy's 6 DoF, before limits of
   clearance. For ``inspect`` the tip target is the mid-standoff point on the line of sight.
 
@@ -36,7 +37,6 @@ from . import toolpath as tp_mod
 from .exceptions import InputError
 from .geometry import angle_between, unit_rows
 from .job import Job
-from .kinds import PointKind
 
 __all__ = ["AxisBand", "OperationReach", "axis_band", "job_reach"]
 
@@ -89,7 +89,7 @@ class OperationReach:
 
     Attributes:
         name: the operation. group: ``(K,)`` the axis group of each point.
-        index: ``(K,)`` the points' indices in the operation's tool path (cut or inspect).
+        index: ``(K,)`` the points' indices in the operation's tool path.
         targets: ``(K, 3)`` tip targets, part coords, mm.
         distance: ``(K,)`` mm from each target to the nearest reachable tip with its axis
             (an upper bound; NaN where the solve did not hold the axis).
@@ -174,7 +174,7 @@ def _group_axes(axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True, eq=False)
 class _Targets:
-    """One operation's cut or inspect points: tool-path ``index (K,)``, tip targets ``pos (K,
+    """One operation's tool-path points: ``index (K,)``, tip targets ``pos (K,
     3)`` (inspect: mid-standoff on the nominal line of sight), ``axes (K, 3)``, and for inspect
     the points looked at ``looked (K, 3)`` and the ``standoff_range (K, 2)``."""
 
@@ -188,7 +188,7 @@ class _Targets:
 def _op_targets(job: Job, k: int) -> _Targets:
     """The :class:`_Targets` of operation ``k``."""
     tp = tp_mod.build(job.operations[k], job)
-    idx = np.flatnonzero(np.isin(tp.kinds, [int(PointKind.CUT), int(PointKind.INSPECT)]))
+    idx = np.arange(len(tp))  # approach and retract points must be reached too
     pos, ax = tp.positions[idx], tp.axes[idx]
     if tp.standoff_range is None:
         return _Targets(idx, pos, ax)
@@ -213,10 +213,11 @@ def _aim_distances(job: Job, t: _Targets) -> tuple[np.ndarray, np.ndarray]:
     return np.hypot(miss, excess), F[:, :3, 3]
 
 
-def _distances(
-    job: Job, targets: np.ndarray, axes: np.ndarray, seeds: np.ndarray
+def _axis_solve(
+    job: Job, targets: np.ndarray, axes: np.ndarray, seeds: np.ndarray, restarts: int | None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``(distance (K,), nearest (K, 3))``: a 6-DoF solve per target that holds its axis."""
+    """One axis-holding 6-DoF solve: ``(distance (K,), tip (K, 3))``, NaN where the axis is
+    not held within the job's axis tolerance."""
     robot = job.robot
     T = robot.to_stage_frame(tp_mod.pose_frames(targets, axes))
     q = ik.solve(
@@ -227,13 +228,27 @@ def _distances(
         task="axis",
         tool=robot.tool,
         joint_limits=robot.joint_limits,
-        restarts=0,
+        restarts=restarts,
         weights=(1.0, AXIS_WEIGHT),
     ).q
     F = robot.tool_pose(q)
     held = angle_between(F[:, :3, 2], axes) <= job.tolerances.axis_rad
-    dist = np.where(held, np.linalg.norm(F[:, :3, 3] - targets, axis=1), np.nan)
-    return dist, F[:, :3, 3]
+    return np.where(held, np.linalg.norm(F[:, :3, 3] - targets, axis=1), np.nan), F[:, :3, 3]
+
+
+def _distances(
+    job: Job, targets: np.ndarray, axes: np.ndarray, seeds: np.ndarray, tol: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(distance (K,), nearest (K, 3))``: a 6-DoF solve per target that holds its axis, from
+    the band's nearest sample; targets left farther than ``tol`` are solved again with the
+    solver's restarts, and the nearer result kept."""
+    dist, tip = _axis_solve(job, targets, axes, seeds, 0)
+    again = np.flatnonzero(~(dist <= tol))
+    if len(again):
+        d2, t2 = _axis_solve(job, targets[again], axes[again], seeds[again], None)
+        better = ~(dist[again] <= d2)
+        dist[again[better]], tip[again[better]] = d2[better], t2[better]
+    return dist, tip
 
 
 def _nearest_axis(reps: np.ndarray, axes: np.ndarray) -> np.ndarray:
@@ -267,14 +282,14 @@ def job_reach(
             tree, m = trees[j], g == j
             if tree is not None:
                 seeds[m] = bands[j].q[tree.query(t.pos[m])[1]]
-        dist, nearest = _distances(job, t.pos, t.axes, seeds)
+        tol = job.tolerances_for(job.operations[k]).position_mm
+        dist, nearest = _distances(job, t.pos, t.axes, seeds, tol)
         if t.looked is not None:
             # Inspection: any line of sight through the target will do, not only the nominal.
             d_aim, tip_aim = _aim_distances(job, t)
             better = ~(dist <= d_aim)
             dist = np.where(better, d_aim, dist)
             nearest = np.where(better[:, None], tip_aim, nearest)
-        tol = job.tolerances_for(job.operations[k]).position_mm
         if t.standoff_range is not None:
             # Inspection: position_mm does not apply; the miss the aim tolerance allows does.
             tol = float(t.standoff_range.mean()) * math.tan(

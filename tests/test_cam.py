@@ -495,8 +495,11 @@ def test_reach_cli_prints_the_band_and_exits_1_when_a_point_is_out(cli: CliFn, j
     assert r.exit_code == 1, r.stderr
     out = json.loads(r.stdout)
     (o,) = out["operations"]
-    assert o["reachable"] == 0 and o["max_distance_mm"] == pytest.approx(100.0, abs=0.01)
-    np.testing.assert_allclose(o["shift_mm"], [0, 0, -100], atol=0.01)
+    # The straight arm's tip (300 mm up) is the nearest with the axis along +z: the spot is
+    # 100 mm beyond it, its approach and retract (20 mm below) 80 mm.
+    assert o["reachable"] == 0 and o["points"] == 3
+    assert o["max_distance_mm"] == pytest.approx(100.0, abs=0.01)
+    np.testing.assert_allclose(o["shift_mm"], [0, 0, -(100 + 80 + 80) / 3], atol=0.01)
     assert out["axes"][0]["rows"] and png.read_bytes()[:4] == b"\x89PNG"
     r = cli("reach", str(job.path), "--axis", "0,0,1", "--json", "-q")
     assert json.loads(r.stdout)["axes"][0]["axis"] == [0.0, 0.0, 1.0]
