@@ -560,3 +560,18 @@ def test_tool_path_warnings_and_notes_reach_the_summary(dome_plan):
     summ = summary(plan)
     assert summ["warnings"] == [*job.warnings, "warning: a hole"]
     assert summ["operations"][0]["toolpath"] == {"holes": "lift"}
+
+
+def test_plan_reports_the_holes_on_stderr_and_in_the_summary(cli: CliFn, job_folder):
+    ring = RING.copy()
+    ring.apply_translation([0, 0, 280])
+    op = ring_raster(region={"center_mm": [0, 0, 250], "size_mm": [32, 30]}, strategy=6)
+    path = make_job(job_folder, ring, op, robot={"tool": {"type": "ball", "radius_mm": 2}}).path
+    out = job_folder.root / "out"
+    r = cli("plan", str(path), "-o", str(out))
+    line = next(ln for ln in r.stderr.splitlines() if "hole(s)" in ln)
+    assert "operations.r" in line and "holes: lift" in line
+    summ = json.loads((out / "t.summary.json").read_text())
+    assert line in summ["warnings"]
+    r_grid, _ = _ring_grid()
+    assert summ["operations"][0]["toolpath"]["dropped_over_holes"] == int((r_grid < 5.5).sum())

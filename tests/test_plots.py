@@ -369,3 +369,33 @@ def test_show_cli_errors_are_one_line_exit_2(tmp_path):
         assert r.returncode == 2, (args, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
     assert not (tmp_path / "x.png").exists()
+
+
+def test_reach_plot_size_deterministic_and_coloured(tmp_path):
+    rng = np.random.default_rng(0)
+    band = rng.uniform(0, 100, (2, 500))
+    panel = plots.ReachPanel(
+        "axis",
+        band[0],
+        band[1],
+        np.array([10.0, 80.0]),
+        np.array([20.0, 90.0]),
+        np.array([True, False]),
+    )
+    a, b = tmp_path / "a.png", tmp_path / "b.png"
+    assert plots.plot_reach([panel, panel], a, size_px=(900, 500)) == (900, 500)
+    plots.plot_reach([panel, panel], b, size_px=(900, 500))
+    assert a.read_bytes() == b.read_bytes()
+    img = rgb(a)
+    assert count_shades(img, "#2ca02c") > 20 and count_shades(img, "#d62728") > 20
+    with pytest.raises(InputError):
+        plots.plot_reach([], a)
+
+
+def test_preview_view_moves_the_camera(tmp_path):
+    data = scene()
+    a, b = tmp_path / "a.png", tmp_path / "b.png"
+    plots.render_preview(data, a, size_px=(400, 300), view=(90.0, -90.0))
+    plots.render_preview(data, b, size_px=(400, 300), view=(0.0, 0.0))
+    assert a.read_bytes() != b.read_bytes()
+    assert plots._eye((90.0, 0.0)) == {"x": 0.0, "y": 0.0, "z": 2.0}
