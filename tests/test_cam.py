@@ -377,6 +377,8 @@ def test_nothing_kept_out_reads_not_checked_everywhere(cli: CliFn, tmp_path):
     table = rows((tmp_path / "fig8_line.report.csv").read_text())
     assert {row["clearance_mm"] for row in table} == {""}
     assert "not checked" in r.stderr
+    r = cli("report", str(tmp_path / "fig8_line.ngc"))
+    assert r.exit_code == 0 and "min clearance       not checked\n" in r.stdout
 
 
 def test_unserved_points_are_counted_alike_by_plan_and_show(cli: CliFn, job_folder):

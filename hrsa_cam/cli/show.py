@@ -217,7 +217,7 @@ def report_cmd(
         typer.echo(f"cycle time          {cycle_time_s:.3f} s")
         for label, key, fmt, unit in _REPORT_LINES:
             v = figures[key]
-            typer.echo(f"{label:<20}{'not checked' if v is None else format(v, fmt)}{unit}")
+            typer.echo(f"{label:<20}{'not checked' if v is None else format(v, fmt) + unit}")
         typer.echo(f"violations          {out['violations']}")
         if plot is not None and not quiet:
             err(f"wrote {plot}")
