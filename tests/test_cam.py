@@ -577,3 +577,11 @@ def test_plan_reports_the_holes_on_stderr_and_in_the_summary(cli: CliFn, job_fol
     assert line in summ["warnings"]
     r_grid, _ = _ring_grid()
     assert summ["operations"][0]["toolpath"]["dropped_over_holes"] == int((r_grid < 5.5).sum())
+
+
+def test_show_job_points_to_the_program_plan_wrote(cli: CliFn, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert cli("plan", str(FIG8), "-q").exit_code == 0
+    r = cli("show", str(FIG8), "-o", "p.png", "--size", "320x240")
+    assert r.exit_code == 0, r.stderr
+    assert f"`hrsa show out/fig8_line.ngc --job {FIG8}` shows it without planning again" in r.stderr

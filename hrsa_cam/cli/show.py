@@ -15,6 +15,7 @@ from ..progress import ProgressFn
 from . import command, err, progress_bar
 
 if TYPE_CHECKING:
+    from ..job import Job
     from ..preview import PreviewData
 
 _SHOW_HELP = """Preview a job or a program before cutting: the part (shaded), the keep-outs
@@ -48,7 +49,7 @@ Example: `hrsa report out/blade.ngc --job jobs/blade_raster.yaml --plot errors.p
 """
 
 
-def _load_job(path: Path):
+def _load_job(path: Path) -> Job:
     from ..job import load_job
 
     job = load_job(path)
@@ -143,6 +144,22 @@ def show_cmd(
         raise typer.Exit(1)
 
 
+#: Lines at the head of a program searched for the job's digest.
+_HEADER_LINES = 40
+
+
+def _planned_program(job: Job) -> Path | None:
+    """``./out/<job>.ngc`` if it exists and its header names this job file's sha256 (the
+    default output of `hrsa plan`), else None."""
+    path = Path("out") / f"{job.name}.ngc"
+    try:
+        with path.open(encoding="utf-8", errors="replace") as f:
+            head = [next(f, "") for _ in range(_HEADER_LINES)]
+    except OSError:
+        return None
+    return path if f"(hrsa job.sha256 = {job.sha256})\n" in head else None
+
+
 def _preview_data(source: Path, job_file: Path | None, update: ProgressFn) -> PreviewData:
     """A job planned, or a program checked (with the job's part, keep-outs and clearance)."""
     from ..preview import PreviewData
@@ -152,7 +169,14 @@ def _preview_data(source: Path, job_file: Path | None, update: ProgressFn) -> Pr
             raise InputError("--job is for programs; the source is already a job")
         from ..planner import plan_job
 
-        plan = plan_job(_load_job(source), progress=update)
+        job = _load_job(source)
+        done = _planned_program(job)
+        if done is not None:
+            err(
+                f"note: {done} was planned from this very job file; "
+                f"`hrsa show {done} --job {source}` shows it without planning again"
+            )
+        plan = plan_job(job, progress=update)
         for w in (w for op in plan.operations for w in op.toolpath.warnings):
             err(w)
         return PreviewData.from_plan(plan)
@@ -160,11 +184,11 @@ def _preview_data(source: Path, job_file: Path | None, update: ProgressFn) -> Pr
     from ..verify import verify_program
 
     program = read_program(source)
-    job = _load_job(job_file) if job_file is not None else None
+    its_job = _load_job(job_file) if job_file is not None else None
     update(0, 2, "checking")
-    report = verify_program(program, job)
-    update(1, 2, "clearance" if job is not None else "checking")
-    return PreviewData.from_program(program, report, job)
+    report = verify_program(program, its_job)
+    update(1, 2, "clearance" if its_job is not None else "checking")
+    return PreviewData.from_program(program, report, its_job)
 
 
 @command("report", help=_REPORT_HELP)
