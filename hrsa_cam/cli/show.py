@@ -111,9 +111,25 @@ def show_cmd(
         if html is not None:
             plots.render_preview_html(data, html, color=color, at=idx, view=camera)
             written["html"] = {"path": str(html)}
-    # One vocabulary with `hrsa plan` and the summary: a job's points that are not ok are
-    # "unserved" (points - served); a program's blocks that fail the independent check are
-    # "failing". The other count is 0.
+    _say(data, source, idx, camera, written, as_json=as_json, quiet=quiet)
+
+
+def _say(
+    data: PreviewData,
+    source: Path,
+    idx: list[int],
+    camera: tuple[float, float],
+    written: dict[str, dict[str, object]],
+    *,
+    as_json: bool,
+    quiet: bool,
+) -> None:
+    """What `hrsa show` prints, and its exit 1 when points are unserved or blocks failing.
+
+    One vocabulary with `hrsa plan` and the summary: a job's points that are not ok are
+    "unserved" (points - served); a program's blocks that fail the independent check are
+    "failing". The other count is 0.
+    """
     bad = int(np.count_nonzero(~data.passed))
     unserved, failing = (bad, 0) if _is_job(source) else (0, bad)
     summary = {
