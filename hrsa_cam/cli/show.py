@@ -15,18 +15,28 @@ from ..progress import ProgressFn
 from . import command, err, progress_bar
 
 if TYPE_CHECKING:
+    from ..job import Job
     from ..preview import PreviewData
 
 _SHOW_HELP = """Preview a job or a program before cutting: the part (shaded), the keep-outs
 (translucent), the tool path coloured by position error or by strategy, and the arm's body at
 chosen points.
 
-A job (`.yaml`) is planned first; a program (`.ngc`) is checked by an independent FK, and
-`--job` adds its part, keep-outs and body clearance. Exit 0: written and every point passes
-(the planner's tolerance, limit and clearance tests; for a program, the independent check);
-1: written, but some points fail or are unserved; 2: unusable input.
+A job (`.yaml`) is planned first (seconds to a minute). A program (`.ngc`, such as the one
+`hrsa plan` wrote) is not planned again: it is checked by an independent FK, and `--job` adds
+its part, keep-outs and body clearance; so after `hrsa plan JOB -o out/`, preview with
+`hrsa show out/<job>.ngc --job JOB`. A plan with unserved points writes no program; show the
+job itself then.
 
-Example: `hrsa show jobs/blade_raster.yaml -o preview.png --html preview.html`
+`--view` sets the camera: `across-arm` (the default: at right angles to the line from the
+arm's base to the part, so depth and clearance can be judged), `along-arm`, `front`, `side`,
+`top`, `iso`, or `AZIMUTH,ELEVATION` in degrees.
+
+Exit 0: written and every point passes (the planner's tolerance, limit and clearance tests;
+for a program, the independent check); 1: written, but some points are unserved (a job) or fail
+the check (a program); 2: unusable input.
+
+Example: `hrsa show out/blade_raster.ngc --job jobs/blade_raster.yaml -o preview.png`
 """
 
 _REPORT_HELP = """Plot a program's position error, axis error, body clearance, tip speed against
@@ -39,7 +49,7 @@ Example: `hrsa report out/blade.ngc --job jobs/blade_raster.yaml --plot errors.p
 """
 
 
-def _load_job(path: Path):
+def _load_job(path: Path) -> Job:
     from ..job import load_job
 
     job = load_job(path)
@@ -69,6 +79,11 @@ def show_cmd(
         "comma-separated.",
     ),
     size: str = typer.Option("1600x1200", "--size", help="PNG size, WIDTHxHEIGHT pixels."),
+    view: str = typer.Option(
+        "across-arm",
+        "--view",
+        help="Camera: across-arm, along-arm, front, side, top, iso, or AZIMUTH,ELEVATION deg.",
+    ),
     job_file: Path | None = typer.Option(
         None, "--job", help="For a program: the job YAML, for its part, keep-outs, clearance."
     ),
@@ -85,21 +100,44 @@ def show_cmd(
     with progress_bar("starting", quiet=quiet) as update:
         data = _preview_data(source, job_file, update)
         idx = preview.parse_at(at, data)
+        camera = preview.parse_view(view, data)
         update(0, 1, "rendering")
         written: dict[str, dict[str, object]] = {}
         if output is not None:
-            w, h = plots.render_preview(data, output, size_px=size_px, color=color, at=idx)
+            w, h = plots.render_preview(
+                data, output, size_px=size_px, color=color, at=idx, view=camera
+            )
             written["png"] = {"path": str(output), "size_px": [w, h]}
         if html is not None:
-            plots.render_preview_html(data, html, color=color, at=idx)
+            plots.render_preview_html(data, html, color=color, at=idx, view=camera)
             written["html"] = {"path": str(html)}
-    failing = int(np.count_nonzero(~data.passed))
-    unserved = int(np.count_nonzero(data.strategy == 0)) if _is_job(source) else 0
+    _say(data, source, idx, camera, written, as_json=as_json, quiet=quiet)
+
+
+def _say(
+    data: PreviewData,
+    source: Path,
+    idx: list[int],
+    camera: tuple[float, float],
+    written: dict[str, dict[str, object]],
+    *,
+    as_json: bool,
+    quiet: bool,
+) -> None:
+    """What `hrsa show` prints, and its exit 1 when points are unserved or blocks failing.
+
+    One vocabulary with `hrsa plan` and the summary: a job's points that are not ok are
+    "unserved" (points - served); a program's blocks that fail the independent check are
+    "failing". The other count is 0.
+    """
+    bad = int(np.count_nonzero(~data.passed))
+    unserved, failing = (bad, 0) if _is_job(source) else (0, bad)
     summary = {
         "source": str(source),
         "title": data.title,
         "points": len(data),
         "at": idx,
+        "view": {"elev_deg": camera[0], "azim_deg": camera[1]},
         "max_position_error_mm": float(np.nanmax(data.position_error)),
         "failing": failing,
         "unserved": unserved,
@@ -112,12 +150,30 @@ def show_cmd(
             if key in written:
                 typer.echo(written[key]["path"])
         if not quiet:
-            err(
-                f"{data.title}: {len(data)} points, arm at {','.join(map(str, idx))}; "
-                f"{failing} failing, {unserved} unserved"
+            what = (
+                f"unserved: {unserved} of {len(data)} points"
+                if _is_job(source)
+                else f"failing the check: {failing} of {len(data)} blocks"
             )
+            err(f"{data.title}: {len(data)} points, arm at {','.join(map(str, idx))}; {what}")
     if failing or unserved:
         raise typer.Exit(1)
+
+
+#: Lines at the head of a program searched for the job's digest.
+_HEADER_LINES = 40
+
+
+def _planned_program(job: Job) -> Path | None:
+    """``./out/<job>.ngc`` if it exists and its header names this job file's sha256 (the
+    default output of `hrsa plan`), else None."""
+    path = Path("out") / f"{job.name}.ngc"
+    try:
+        with path.open(encoding="utf-8", errors="replace") as f:
+            head = [next(f, "") for _ in range(_HEADER_LINES)]
+    except OSError:
+        return None
+    return path if f"(hrsa job.sha256 = {job.sha256})\n" in head else None
 
 
 def _preview_data(source: Path, job_file: Path | None, update: ProgressFn) -> PreviewData:
@@ -129,16 +185,26 @@ def _preview_data(source: Path, job_file: Path | None, update: ProgressFn) -> Pr
             raise InputError("--job is for programs; the source is already a job")
         from ..planner import plan_job
 
-        return PreviewData.from_plan(plan_job(_load_job(source), progress=update))
+        job = _load_job(source)
+        done = _planned_program(job)
+        if done is not None:
+            err(
+                f"note: {done} was planned from this very job file; "
+                f"`hrsa show {done} --job {source}` shows it without planning again"
+            )
+        plan = plan_job(job, progress=update)
+        for w in (w for op in plan.operations for w in op.toolpath.warnings):
+            err(w)
+        return PreviewData.from_plan(plan)
     from ..program import read_program
     from ..verify import verify_program
 
     program = read_program(source)
-    job = _load_job(job_file) if job_file is not None else None
+    its_job = _load_job(job_file) if job_file is not None else None
     update(0, 2, "checking")
-    report = verify_program(program, job)
-    update(1, 2, "clearance" if job is not None else "checking")
-    return PreviewData.from_program(program, report, job)
+    report = verify_program(program, its_job)
+    update(1, 2, "clearance" if its_job is not None else "checking")
+    return PreviewData.from_program(program, report, its_job)
 
 
 @command("report", help=_REPORT_HELP)
@@ -191,7 +257,7 @@ def report_cmd(
         typer.echo(f"cycle time          {cycle_time_s:.3f} s")
         for label, key, fmt, unit in _REPORT_LINES:
             v = figures[key]
-            typer.echo(f"{label:<20}{'not checked' if v is None else format(v, fmt)}{unit}")
+            typer.echo(f"{label:<20}{'not checked' if v is None else format(v, fmt) + unit}")
         typer.echo(f"violations          {out['violations']}")
         if plot is not None and not quiet:
             err(f"wrote {plot}")
