@@ -34,6 +34,7 @@ import ruckig
 from scipy.interpolate import CubicSpline
 
 from . import kinematics as kin
+from . import motion
 from .exceptions import InputError, ShapeError, TimingError
 from .kinds import PointKind
 from .progress import ProgressFn
@@ -71,8 +72,6 @@ LEVEL_RATIO = 0.9
 #: Floor of the path speed ceiling, mm/s (a pass whose joints would need less is absurd, not
 #: a reason to divide by zero).
 MIN_SPEED_MM_S = 1e-6
-#: Consecutive targets closer than this are one point of the pass (mm).
-DUPLICATE_MM = 1e-9
 
 # --------------------------------------------------------------------------- inputs
 
@@ -635,48 +634,16 @@ def _relax(
     return profile
 
 
-def _tip_rate(robot: Robot, spline: CubicSpline, s: np.ndarray) -> np.ndarray:
-    """``|d tip / ds|`` of the tool tip along ``w(s)``, ``(M,)`` (1 for unit-speed curves)."""
-    w, dw = spline(s), spline(s, 1)
-    J = kin.bending_jacobian(w, robot.lengths)
-    T = kin.forward_bending(w, robot.lengths)
-    lever = T[:, :3, :3] @ robot.tool[:3, 3]
-    v = np.einsum("mij,mj->mi", J[:, :3], dw)
-    om = np.einsum("mij,mj->mi", J[:, 3:], dw)
-    return np.linalg.norm(v + np.cross(om, lever), axis=1)
-
-
-def _curve_length(robot: Robot, spline: CubicSpline, s: np.ndarray) -> np.ndarray:
-    """Arc length of the tip's curve at the knots ``s``, mm (3-point Gauss-Legendre per
-    interval)."""
-    h = np.diff(s)
-    nodes = np.array([0.5 - math.sqrt(0.15), 0.5, 0.5 + math.sqrt(0.15)])
-    weights = np.array([5.0, 8.0, 5.0]) / 18.0
-    at = (s[:-1, None] + h[:, None] * nodes).ravel()
-    rate = _tip_rate(robot, spline, at).reshape(-1, 3)
-    # Strictly increasing even where the tip all but stops (the spline needs it).
-    return np.concatenate([[0.0], np.cumsum(np.maximum(h * (rate @ weights), 1e-6 * h))])
-
-
 def _pass_segment(
     robot: Robot, op_index: int, op: OperationPath, idx: np.ndarray, t_start: float
 ) -> PassSegment:
-    pos = op.positions[idx]
-    step = np.linalg.norm(np.diff(pos, axis=0), axis=1)
-    keep = np.concatenate([[True], step > DUPLICATE_MM])
-    idx, pos = idx[keep], pos[keep]
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos, axis=0), axis=1))])
-    w = kin.to_bending_vector(op.q[idx])
-    # The feed is the tip's speed along the curve it really follows, which is longer than the
-    # target polyline: re-parameterise by that curve's arc length (one fixed-point step leaves
-    # |d tip / ds| within ~1e-4 of 1; the rest is taken off the feed below).
-    s = _curve_length(robot, CubicSpline(s, w, axis=0), s)
-    spline = CubicSpline(s, w, axis=0)
+    curve = motion.pass_curve(robot, op.positions[idx], op.q[idx])
+    idx, pos, s, spline = idx[curve.points], op.positions[idx[curve.points]], curve.s, curve.spline
     frac = np.arange(CEILING_GRID) / CEILING_GRID + 0.5 / CEILING_GRID
     s_grid = np.concatenate([(s[:-1, None] + np.diff(s)[:, None] * frac).ravel(), s[-1:]])
     s_grid = np.concatenate([[0.0], s_grid])
     d1, d2, d3 = (np.abs(spline(s_grid, k)) for k in (1, 2, 3))
-    feed = op.feed_mm_s / max(1.0, float(_tip_rate(robot, spline, s_grid).max()))
+    feed = op.feed_mm_s / max(1.0, float(motion.tip_rate(robot, spline, s_grid).max()))
     vel, acc, jerk = (
         CEILING_SAFETY * lim for lim in (robot.vel_limit, robot.acc_limit, robot.jerk_limit)
     )
