@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -39,7 +40,11 @@ DUPLICATE_MM = 1e-9
 
 def tip_rate(robot: Robot, spline: CubicSpline, s: np.ndarray) -> np.ndarray:
     """``|d tip / ds|`` of the tool tip along ``w(s)``, ``(M,)`` (1 for unit-speed curves)."""
-    w, dw = spline(s), spline(s, 1)
+    return _tip_rate_w(robot, spline(s), spline(s, 1))
+
+
+def _tip_rate_w(robot: Robot, w: np.ndarray, dw: np.ndarray) -> np.ndarray:
+    """``|d tip / ds|`` at bending vectors ``w (M, 6)`` moving at ``dw (M, 6)`` per mm."""
     J = kin.bending_jacobian(w, robot.lengths)
     T = kin.forward_bending(w, robot.lengths)
     lever = T[:, :3, :3] @ robot.tool[:3, 3]
@@ -126,6 +131,40 @@ def pass_curve(robot: Robot, positions: np.ndarray, q: np.ndarray) -> PassCurve:
     return PassCurve(points=idx, s=s, spline=CubicSpline(s, w, axis=0))
 
 
+def pass_curves(
+    robot: Robot, positions: np.ndarray, q: np.ndarray, runs: list[np.ndarray]
+) -> list[PassCurve]:
+    """:func:`pass_curve` of each run of point indices (``(K,)``, K >= 2), with the tip-rate
+    evaluations of all runs in one batch: the same curves, bit for bit (the tests check it),
+    at a fraction of the cost for many short passes."""
+    nodes = np.array([0.5 - math.sqrt(0.15), 0.5, 0.5 + math.sqrt(0.15)])
+    weights = np.array([5.0, 8.0, 5.0]) / 18.0
+    parts = []
+    for run in runs:
+        pos = positions[run]
+        step = np.linalg.norm(np.diff(pos, axis=0), axis=1)
+        idx = np.flatnonzero(np.concatenate([[True], step > DUPLICATE_MM]))
+        pos = pos[idx]
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos, axis=0), axis=1))])
+        w = kin.to_bending_vector(q[run][idx])
+        h = np.diff(s)
+        at = (s[:-1, None] + h[:, None] * nodes).ravel()
+        first = CubicSpline(s, w, axis=0)
+        parts.append((idx, s, w, h, first(at), first(at, 1)))
+    if not parts:
+        return []
+    rates = _tip_rate_w(
+        robot, np.concatenate([p[4] for p in parts]), np.concatenate([p[5] for p in parts])
+    )
+    out, k = [], 0
+    for idx, s, w, h, w_at, _ in parts:
+        rate = rates[k : k + len(w_at)].reshape(-1, 3)
+        k += len(w_at)
+        s = np.concatenate([[0.0], np.cumsum(np.maximum(h * (rate @ weights), 1e-6 * h))])
+        out.append(PassCurve(points=idx, s=s, spline=CubicSpline(s, w, axis=0)))
+    return out
+
+
 def move_line(w0: np.ndarray, w1: np.ndarray, n: int) -> np.ndarray:
     """``n`` points evenly spread on the straight line in ``w`` from ``w0 (6,)`` to
     ``w1 (6,)``, both ends included (``n >= 2``): ``(n, 6)`` rad. The time law's
@@ -135,3 +174,390 @@ def move_line(w0: np.ndarray, w1: np.ndarray, n: int) -> np.ndarray:
     t = np.linspace(0.0, 1.0, n)[:, None]
     w0, w1 = np.asarray(w0, dtype=float), np.asarray(w1, dtype=float)
     return w0 + t * (w1 - w0)
+
+
+# --------------------------------------------------------------------------- judging the motion
+
+#: Samples per knot interval at which the pass curves are judged (the program's blocks are
+#: about one per point on rasters: the independent dense check samples 16 per block).
+JUDGE_SAMPLES = 16
+#: The gouge stand-in takes every GOUGE_STRIDE-th of those samples (its distance queries
+#: are the expensive part): 8 per interval.
+GOUGE_STRIDE = 2
+
+
+def pass_runs(kinds: np.ndarray, passes: np.ndarray) -> list[np.ndarray]:
+    """Index runs ``(K,)`` of consecutive CUT points of one pass with ``K >= 2``: the cutting
+    passes the time law times as splines (PointKind.CUT is 0)."""
+    cut = np.asarray(kinds) == 0
+    passes = np.asarray(passes)
+    n = len(cut)
+    same = np.zeros(max(n - 1, 0), dtype=bool)
+    if n > 1:
+        same = cut[:-1] & cut[1:] & (passes[:-1] == passes[1:])
+    # runs of True in `same`: interval i joins points i and i + 1
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], same.astype(np.int8), [0]])))
+    return [np.arange(a, b + 1) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+@dataclass(frozen=True, eq=False)
+class CurveSamples:
+    """Samples of the pass curves of an operation.
+
+    Attributes:
+        w: ``(M, 6)`` bending vectors, rad. start, end: ``(M,)`` operation indices of the two
+        points whose knot interval holds the sample. frac: ``(M,)`` fraction of the interval's
+        arc length.
+    """
+
+    w: np.ndarray
+    start: np.ndarray
+    end: np.ndarray
+    frac: np.ndarray
+
+
+def sample_runs(
+    robot: Robot, positions: np.ndarray, q: np.ndarray, runs: list[np.ndarray], per: int
+) -> CurveSamples:
+    """The pass curves of ``runs`` (see :func:`pass_runs`), ``per`` samples per interval (its
+    start included; each run's last knot too)."""
+    ws, starts, ends, fracs = [], [], [], []
+    for run, curve in zip(runs, pass_curves(robot, positions, q, runs), strict=True):
+        if len(curve.points) < 2:
+            continue
+        w, interval, frac = curve.sample(per)
+        knots = run[curve.points]
+        ws.append(w)
+        starts.append(knots[interval])
+        ends.append(knots[interval + 1])
+        fracs.append(frac)
+    if not ws:
+        z = np.zeros(0, dtype=np.intp)
+        return CurveSamples(np.zeros((0, 6)), z, z, np.zeros(0))
+    return CurveSamples(
+        np.concatenate(ws), np.concatenate(starts), np.concatenate(ends), np.concatenate(fracs)
+    )
+
+
+def _rotate(r: tuple[np.ndarray, ...], x: list[np.ndarray]) -> list[np.ndarray]:
+    """A section's rotation (its six distinct entries ``r00, r01, r02, r11, r12, r22``; the
+    matrix is symmetric but for the signs of ``r20, r21``) applied to vectors ``x``."""
+    r00, r01, r02, r11, r12, r22 = r
+    return [
+        r00 * x[0] + r01 * x[1] + r02 * x[2],
+        r01 * x[0] + r11 * x[1] + r12 * x[2],
+        -r02 * x[0] - r12 * x[1] + r22 * x[2],
+    ]
+
+
+def tip_and_axis(robot: Robot, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tool tip ``(M, 3)`` mm and tool axis ``(M, 3)`` in part coordinates of bending vectors
+    ``(M, 6)``: the section transforms of :func:`hrsa_cam.kinematics.section_bending_transform`
+    applied to the two vectors only, elementwise (no batched 4x4 products: ~10x faster on
+    the 10^5 samples a pass check takes). Equal to ``base @ forward_bending(w) @ tool`` to
+    rounding (the tests check it)."""
+    w = np.asarray(w, dtype=float)
+    p = [np.full(len(w), c) for c in robot.tool[:3, 3]]
+    z = [np.full(len(w), c) for c in robot.tool[:3, 2]]
+    for k in (2, 1, 0):
+        u, v = w[:, 2 * k], w[:, 2 * k + 1]
+        theta = np.hypot(u, v)
+        g, h = np.sinc(theta / np.pi), 0.5 * np.sinc(theta / (2 * np.pi)) ** 2
+        r = (1.0 - h * u * u, -h * u * v, g * u, 1.0 - h * v * v, g * v, np.cos(theta))
+        length = float(robot.lengths[k])
+        z, p = _rotate(r, z), _rotate(r, p)
+        p = [p[0] + length * h * u, p[1] + length * h * v, p[2] + length * g]
+    R, t = robot.base[:3, :3], robot.base[:3, 3]
+    return np.stack(p, axis=1) @ R.T + t, np.stack(z, axis=1) @ R.T
+
+
+def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Unit vectors on the great circles from ``a`` to ``b`` ``(M, 3)`` at ``t (M,)``."""
+    cos = np.clip(np.einsum("ij,ij->i", a, b), -1.0, 1.0)
+    om = np.arccos(cos)
+    sin = np.sin(om)
+    small = sin < 1e-9
+    safe = np.where(small, 1.0, sin)
+    ka = np.where(small, 1.0 - t, np.sin((1.0 - t) * om) / safe)
+    kb = np.where(small, t, np.sin(t * om) / safe)
+    out = ka[:, None] * a + kb[:, None] * b
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def chord_deviation(
+    tips: np.ndarray, a: np.ndarray, b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Distance ``(M,)`` mm of ``tips (M, 3)`` from the segments ``[a, b]`` ``(M, 3)`` and the
+    parameter ``(M,)`` in ``[0, 1]`` of the closest segment point."""
+    d = b - a
+    dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-300)
+    tau = np.clip(np.einsum("ij,ij->i", tips - a, d) / dd, 0.0, 1.0)
+    return np.linalg.norm(tips - (a + tau[:, None] * d), axis=1), tau
+
+
+def within_limits_w(robot: Robot, w: np.ndarray) -> np.ndarray:
+    """``(M,)`` bool: the bending vectors ``(M, 6)`` are joints within the robot's limits.
+
+    The folded joints (``qd`` in ``(-pi/2, pi/2]``) are the only representation within the
+    model's range, so this is exact. For a straight line in ``w`` it holds everywhere between
+    two ends that satisfy it when the ``qd`` limits are the full ``+-90`` deg: each section's
+    allowed set is then the disc ``|(u, v)| <= qb_max`` (convex).
+    """
+    return robot.within_limits(kin.from_bending_vector(w), tol=LIMIT_SLACK_RAD)
+
+
+def disc_only_limits(robot: Robot) -> bool:
+    """True when the limits are a disc per section in ``w`` (every ``qd`` range the full
+    ``[-90, 90]`` deg and every ``qb`` range symmetric): then they are convex in ``w``."""
+    lim = robot.joint_limits
+    qd, qb = lim[0::2], lim[1::2]
+    full = np.all(np.abs(np.abs(qd) - np.pi / 2) < 1e-9)
+    return bool(full and np.all(np.abs(qb[:, 0] + qb[:, 1]) < 1e-12))
+
+
+def body_travel_bound(robot: Robot, w: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
+    """Upper bound ``(M,)`` mm on how far any point of the backbone (and the tool tip) moves
+    between configurations ``w_ref`` and ``w`` ``(M, 6)``.
+
+    Section ``k``'s rotation vector is ``(-v_k, u_k, 0)``, so its base-to-tip rotation turns by
+    at most ``|dw_k|``, and its tip moves by at most ``S_k |dw_k|``: every point beyond the
+    section's base moves by at most ``|dw_k| L_k`` with ``L_k`` the length from that base to
+    the tool tip (the sections after it and the tool's offset). Summed over the sections
+    (first order in ``|dw|``; the second-order rest is below 1e-3 of it for the sub-degree
+    steps between neighbouring points).
+    """
+    lengths = np.asarray(robot.lengths, dtype=float)
+    reach = np.cumsum(lengths[::-1])[::-1] + float(np.linalg.norm(robot.tool[:3, 3]))
+    dw = np.asarray(w) - np.asarray(w_ref)
+    per = np.hypot(dw[:, 0::2], dw[:, 1::2])
+    return per @ reach
+
+
+class PartDistance:
+    """Distances of points to a part mesh, for the gouge of the tool's solid.
+
+    Unsigned distances come from a libigl AABB tree (exact point-triangle distances); the side
+    (winding number) is computed only for points nearer than ``reach``: on a path that starts
+    outside and is sampled at most ``reach`` apart, the first sample inside lies within
+    ``reach`` of the crossing (the distance is 1-Lipschitz), so it is signed; a sample
+    farther than ``reach`` whose predecessor is outside is outside. Past a sample found
+    inside, later ones may be read unsigned: the gouge is found, its depth may be understated.
+    """
+
+    def __init__(self, mesh: Any) -> None:
+        import igl
+
+        self._mesh = mesh
+        self._V = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
+        self._F = np.ascontiguousarray(mesh.faces, dtype=np.int64)
+        self._tree = igl.AABB()
+        self._tree.init(self._V, self._F)
+        self._signed = bool(mesh.is_watertight)
+
+    def distance(self, points: np.ndarray, reach: float) -> np.ndarray:
+        """Signed distance ``(M,)`` mm of ``points (M, 3)`` (negative inside), signed where the
+        unsigned distance is below ``reach``."""
+        import igl
+
+        p = np.ascontiguousarray(points, dtype=np.float64)
+        if len(p) == 0:
+            return np.zeros(0)
+        d2, _, _ = self._tree.squared_distance(self._V, self._F, p)
+        d = np.sqrt(d2)
+        near = np.flatnonzero((d < reach) & (d > 0))
+        if self._signed and len(near):
+            wn = igl.winding_number(self._V, self._F, p[near])
+            d[near[np.abs(wn) > 0.5]] *= -1.0
+        return d
+
+
+def ball_gouge_margin(
+    part: PartDistance, centres: np.ndarray, radius: float, spacing: float
+) -> np.ndarray:
+    """Gouge margin ``(M,)`` mm of a ball (or sphere-tipped probe) of ``radius`` centred at
+    ``centres (M, 3)``: the centre's signed distance from the part minus the radius (0 =
+    touching, negative = inside by that much). ``spacing``: the largest distance between
+    consecutive samples of a path that starts outside, for the side test (see
+    :class:`PartDistance`); 0 for points on their own: then the side is tested where the
+    centre is nearer than the radius (a tool-path point deeper inside than its radius,
+    which no surface offset makes, is not looked for).
+
+    A stand-in for the tool's full solid (``hrsa_cam.tool``): the shank is not included.
+    """
+    reach = spacing if spacing > 0 else radius
+    return part.distance(centres, reach + 1e-6) - radius
+
+
+#: Slack on the joint limits along the curves, rad: 1e-5 deg, ten times the resolution of the
+#: program's joint words (1e-6 deg); the spline through points on a limit may bulge past it
+#: by rounding-level amounts (5.6e-6 deg on a pass held at qb3 = 90 deg).
+LIMIT_SLACK_RAD = math.radians(1e-5)
+
+#: The checks along the motion, in the order a failing interval reports them.
+MOTION_CHECKS: tuple[str, ...] = ("limit", "chord", "axis", "gouge", "clearance")
+
+
+@dataclass(frozen=True, eq=False)
+class MotionJudgement:
+    """The pass curves of an operation judged against its tool path and part, per point ``i``
+    for the motion from ``i`` to the next point of its pass (NaN / inf where no interval
+    starts at ``i``).
+
+    Attributes:
+        chord: ``(N,)`` mm, largest tip distance from the chord ``[p_i, p_{i+1}]``.
+        axis: ``(N,)`` rad, largest angle of the tool axis from the axis slerped between the
+            two planned axes, at the parameter of the tip's projection onto the chord.
+        axis_over: ``(N,)`` rad, the largest ``angle - min(axis_tol_i, axis_tol_{i+1})``.
+        limit: ``(N,)`` bool, the curve leaves the joint limits.
+        gouge: ``(N,)`` mm, the tool's smallest margin from the part (``inf``: not judged).
+        clearance: ``(N,)`` mm, a lower bound of the body clearance along the interval
+            (``inf``: nothing kept out, or not judged).
+        fail: ``(N,)`` int8, index into :data:`MOTION_CHECKS` of the first failing check,
+            -1 if the interval is fine.
+        end: ``(N,)`` the index of the interval's other point (-1 where none).
+        chord_gouge: ``(N,)`` mm, where the gouge fails: the margin of the tool moved along
+            the chord itself (the tool path's polyline); below the allowance no refinement
+            of the curve can mend it. ``inf`` elsewhere.
+    """
+
+    chord: np.ndarray
+    axis: np.ndarray
+    axis_over: np.ndarray
+    limit: np.ndarray
+    gouge: np.ndarray
+    clearance: np.ndarray
+    fail: np.ndarray
+    end: np.ndarray
+    chord_gouge: np.ndarray
+
+
+@dataclass(frozen=True)
+class MotionSpec:
+    """What the pass curves are judged against (mm, rad).
+
+    Attributes:
+        chord_mm: the share of ``path_mm`` the curve may use off the chord.
+        gouge_mm: allowed penetration of the tool's solid (at the points and on the moves,
+            which the program commands exactly).
+        curve_gouge_mm: allowed penetration along the pass curves: ``gouge_mm`` less the
+            share of ``path_mm`` the program's blocks may deviate from the curve.
+        tool_radius: ball / sphere radius of the tool, mm; None: no gouge stand-in (flat end).
+        part: the part's distances, or None without a part.
+        confinement: the body's keep-outs (``hrsa_cam.confinement.Confinement``).
+    """
+
+    chord_mm: float
+    gouge_mm: float
+    curve_gouge_mm: float
+    tool_radius: float | None
+    part: PartDistance | None
+    confinement: Any
+
+
+def _per_point(n: int, at: np.ndarray, values: np.ndarray, how: str, fill: float) -> np.ndarray:
+    out = np.full(n, fill)
+    if len(at):
+        (np.fmax if how == "max" else np.fmin).at(out, at, values)
+    return out
+
+
+def judge_passes(
+    robot: Robot,
+    positions: np.ndarray,
+    axes: np.ndarray,
+    axis_tol: np.ndarray,
+    q: np.ndarray,
+    touching: np.ndarray,
+    runs: list[np.ndarray],
+    spec: MotionSpec,
+    point_clearance: np.ndarray,
+    judged: np.ndarray,
+) -> MotionJudgement:
+    """Judge the pass curves of ``runs`` (see :func:`pass_runs`) at :data:`JUDGE_SAMPLES`
+    samples per interval: chord and axis deviation, joint limits, gouge (the ball stand-in)
+    and the body clearance (bounded from ``point_clearance (N,)`` at the points by
+    :func:`body_travel_bound`, sampled with ``Confinement.body_clearance`` where the bound
+    does not clear). Gouge and clearance are judged only on intervals whose two ends are
+    ``judged (N,)`` (the points that passed every point check). Shapes: ``(N, 3)`` positions
+    and axes, ``(N,)`` axis_tol (rad) and touching, ``(N, 6)`` q."""
+    n = len(positions)
+    smp = sample_runs(robot, positions, q, runs, JUDGE_SAMPLES)
+    tips, zs = tip_and_axis(robot, smp.w)
+    a, b = positions[smp.start], positions[smp.end]
+    dev, tau = chord_deviation(tips, a, b)
+    ref = slerp(axes[smp.start], axes[smp.end], tau)
+    ang = np.arccos(np.clip(np.einsum("ij,ij->i", ref, zs), -1.0, 1.0))
+    over = ang - np.minimum(axis_tol[smp.start], axis_tol[smp.end])
+    bad_limit = ~within_limits_w(robot, smp.w)
+    both = judged[smp.start] & judged[smp.end]
+    gouge = np.full(len(smp.w), np.inf)
+    spacing = 0.0
+    if spec.part is not None and spec.tool_radius is not None and np.any(both):
+        # Every GOUGE_STRIDE-th sample (and each interval's end, the next one's start).
+        on = both & (np.arange(len(tips)) % GOUGE_STRIDE == 0)
+        step = np.linalg.norm(np.diff(tips, axis=0), axis=1)
+        spacing = GOUGE_STRIDE * float(step.max(initial=0.0))
+        gouge[on] = ball_gouge_margin(spec.part, tips[on], spec.tool_radius, spacing)
+    clear = _curve_clearance(robot, smp, q, touching, spec, point_clearance, both)
+    end = np.full(n, -1)
+    end[smp.start] = smp.end
+    out = {
+        "chord": _per_point(n, smp.start, dev, "max", np.nan),
+        "axis": _per_point(n, smp.start, ang, "max", np.nan),
+        "axis_over": _per_point(n, smp.start, over, "max", np.nan),
+        "limit": _per_point(n, smp.start, bad_limit.astype(float), "max", 0.0) > 0,
+        "gouge": _per_point(n, smp.start, gouge, "min", np.inf),
+        "clearance": _per_point(n, smp.start, clear, "min", np.inf),
+    }
+    failing = (
+        out["limit"],
+        out["chord"] > spec.chord_mm,
+        out["axis_over"] > 0,
+        out["gouge"] < -spec.curve_gouge_mm,
+        out["clearance"] < 0,
+    )
+    fail = np.full(n, -1, dtype=np.int8)
+    for i, bad in enumerate(failing):
+        fail[(fail < 0) & bad] = i
+    chord_gouge = np.full(len(smp.w), np.inf)
+    on = np.flatnonzero(np.isfinite(gouge) & (fail[smp.start] == MOTION_CHECKS.index("gouge")))
+    if len(on) and spec.part is not None and spec.tool_radius is not None:
+        at = a[on] + tau[on, None] * (b[on] - a[on])
+        chord_gouge[on] = ball_gouge_margin(spec.part, at, spec.tool_radius, spacing)
+    out["chord_gouge"] = _per_point(n, smp.start, chord_gouge, "min", np.inf)
+    return MotionJudgement(**out, fail=fail, end=end)
+
+
+def _curve_clearance(
+    robot: Robot,
+    smp: CurveSamples,
+    q: np.ndarray,
+    touching: np.ndarray,
+    spec: MotionSpec,
+    point_clearance: np.ndarray,
+    both: np.ndarray,
+) -> np.ndarray:
+    """Per sample ``(M,)`` mm: a lower bound of the body clearance near it (``inf`` where
+    not judged). From the two ends: ``c_end - body_travel_bound`` (the better of the two),
+    less half the travel to the next sample; where that is below 0, the clearance sampled
+    there (``body_clearance``, certified per configuration)."""
+    out = np.full(len(smp.w), np.inf)
+    if not getattr(spec.confinement, "keep_outs", ()) or not np.any(both):
+        return out
+    w_all = kin.to_bending_vector(q)
+    c0 = np.nan_to_num(point_clearance[smp.start], nan=-np.inf)
+    c1 = np.nan_to_num(point_clearance[smp.end], nan=-np.inf)
+    lb = np.maximum(
+        c0 - body_travel_bound(robot, smp.w, w_all[smp.start]),
+        c1 - body_travel_bound(robot, smp.w, w_all[smp.end]),
+    )
+    hop = np.append(body_travel_bound(robot, smp.w[1:], smp.w[:-1]), 0.0)
+    hop = np.maximum(hop, np.roll(hop, 1))
+    lb = lb - 0.5 * hop
+    out[both] = lb[both]
+    need = np.flatnonzero(both & (lb < 0))
+    if len(need):
+        qs = kin.from_bending_vector(smp.w[need], reference=q[smp.start[need]])
+        touch = touching[smp.start[need]] | touching[smp.end[need]]
+        out[need] = spec.confinement.body_clearance(robot, qs, touch).clearance
+    return out

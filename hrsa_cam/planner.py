@@ -27,13 +27,14 @@ failing points are the ones :attr:`Plan.unserved` lists.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
-from . import ik
+from . import ik, motion
 from . import kinematics as kin
 from . import toolpath as tp_mod
+from .blocks import CHORD_SAFETY
 from .exceptions import InputError
 from .geometry import angle_between
 from .job import Job, OperationSpec, Tolerances
@@ -53,7 +54,7 @@ __all__ = [
 SolveTask = Literal["axis", "aim"]
 
 #: Reasons a point rejects a strategy, in the order they are tested.
-REASONS: tuple[str, ...] = ("unreachable", "out_of_tolerance", "limit", "collision")
+REASONS: tuple[str, ...] = ("unreachable", "out_of_tolerance", "limit", "collision", "motion")
 
 #: Least-squares weights ``(per mm, per rad)`` for a strategy that cannot meet position and
 #: axis together, tried in turn, each solve started from the previous one's joints. The first
@@ -116,6 +117,15 @@ class OperationPlan:
         tolerances: the operation's tolerances (job values with its overrides).
         standoff: ``(N,)`` mm along the tool axis to the target for inspect points, NaN else.
         reason: ``(N,)`` index into :data:`REASONS` of each point's first failure, -1 if ok.
+        gouge_margin: ``(N,)`` mm, the tool's smallest margin from the part at the point and
+            along the motion to the next point (and the move arriving at it); ``inf`` where
+            not judged (no part, a flat end), None for inspection.
+        chord_deviation: ``(N,)`` mm, the largest tip distance from the chord to the next
+            point of the pass along the commanded curve; NaN off passes.
+        branch_switch, split, inserted: ``(N,)`` bool: the step to the next point changes
+            branch (unmended); the pass is split there (not done: reported instead); the
+            point was inserted on the chord by refinement (not in the job's tool path).
+        violations: one line per motion between points that could not be mended.
     """
 
     name: str
@@ -133,6 +143,12 @@ class OperationPlan:
     standoff: np.ndarray | None = None
     reason: np.ndarray | None = None
     dof_tried: tuple[int, ...] = field(default=())
+    gouge_margin: np.ndarray | None = None
+    chord_deviation: np.ndarray | None = None
+    branch_switch: np.ndarray | None = None
+    split: np.ndarray | None = None
+    inserted: np.ndarray | None = None
+    violations: tuple[str, ...] = ()
 
     @property
     def unserved(self) -> np.ndarray:
@@ -153,6 +169,11 @@ class Plan:
         """``(operation, index)`` of every point no strategy served."""
         return [(op.name, int(i)) for op in self.operations for i in op.unserved]
 
+    @property
+    def violations(self) -> list[str]:
+        """One line per motion between points that could not be mended, every operation."""
+        return [v for op in self.operations for v in op.violations]
+
 
 @dataclass(frozen=True, eq=False)
 class _Attempt:
@@ -164,6 +185,8 @@ class _Attempt:
     standoff: np.ndarray
     clearance: np.ndarray
     reason: np.ndarray
+    tp: ToolPath | None = None
+    extra: _MotionFacts | None = None
 
     @property
     def ok(self) -> np.ndarray:
@@ -187,6 +210,7 @@ def _solve(
     continuation: bool = False,
     seed: np.ndarray | None = None,
     start: np.ndarray | None = None,
+    restarts: int | None = None,
 ) -> np.ndarray:
     """Joints ``(N, 6)`` for stage-frame tool targets ``(N, 4, 4)``.
 
@@ -195,7 +219,8 @@ def _solve(
     points stay on one branch. With ``seed (N, 6)`` each point starts from its own seed. With
     ``continuation`` (a strategy with fewer DoF than the task needs), the solve then runs on
     through :data:`UNDERACTUATED_WEIGHTS`, each stage seeded with the previous joints.
-    ``task``, ``position_tol`` (mm) and ``angle_tol`` (rad) go to the IK as they are.
+    ``task``, ``position_tol`` (mm) and ``angle_tol`` (rad) go to the IK as they are;
+    ``restarts`` to the seeded solve (0: local, from the seed only).
     """
     robot = job.robot
     if len(targets) == 0:
@@ -235,7 +260,7 @@ def _solve(
             q_start=hold if start is None else start,
         ).q
     else:
-        q = run(seed, first, None)
+        q = run(seed, first, restarts)
     for weights in rest:
         # Local refinement from each point's own joints: no restarts, so no branch changes.
         q = run(q, weights, 0)
@@ -261,7 +286,7 @@ def _solve_cut_path(
     q = np.zeros((len(tp), 6))
     angle_tol = float(tp.axis_tol.min()) if len(tp) else tol.axis_rad
 
-    def solve(idx: np.ndarray | slice, **how: np.ndarray | None) -> np.ndarray:
+    def solve(idx: np.ndarray | slice, **how: Any) -> np.ndarray:
         return _solve(
             targets[idx],
             dof,
@@ -291,14 +316,16 @@ def _solve_cut_path(
     return q
 
 
-def _judge_cut(tp: ToolPath, q: np.ndarray, job: Job, tol: Tolerances, dof: int) -> _Attempt:
+def _judge_cut(
+    tp: ToolPath, q: np.ndarray, job: Job, tol: Tolerances, dof: int, moves: bool = True
+) -> _Attempt:
     robot = job.robot
     F = robot.tool_pose(q)
     pos = np.linalg.norm(F[:, :3, 3] - tp.positions, axis=1)
     ax = angle_between(F[:, :3, 2], tp.axes)
     far = pos > tol.position_mm
     off = ax > tp.axis_tol
-    return _finish(tp, q, F, pos, ax, np.full(len(q), np.nan), far, off, job, dof)
+    return _finish(tp, q, F, pos, ax, np.full(len(q), np.nan), far, off, job, dof, moves)
 
 
 def _aim_errors(F: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -337,6 +364,7 @@ def _finish(
     off: np.ndarray,
     job: Job,
     dof: int,
+    moves: bool = True,
 ) -> _Attempt:
     """Judge solved joints ``q (N, 6)`` with tool frames ``F (N, 4, 4)``: errors ``pos`` (mm)
     and ``ax`` (rad), ``standoff`` (mm, NaN off inspection), and the first two reasons already
@@ -357,6 +385,8 @@ def _finish(
         ).clearance
     collide = need & ~(clearance >= 0.0)
     reason[collide] = REASONS.index("collision")
+    if not moves:
+        return _Attempt(dof, q, F, pos, ax, standoff, clearance, reason)
     move = _move_clearance(tp, q, reason, job)
     clearance = np.fmin(clearance, move)
     reason[(reason < 0) & (move < 0)] = REASONS.index("collision")
@@ -489,6 +519,450 @@ def _attempt_inspect(
     return _judge_inspect(tp, q, job, dof)
 
 
+# --------------------------------------------------------------------------- the motion
+
+#: Rounds of mending the motion between points (re-solve on one branch, then refine).
+MEND_ROUNDS: int = 3
+#: Most points inserted into one interval in one round.
+MAX_INSERT: int = 8
+#: A joint step (bending vector per mm of tip) this many times the pass's median is a branch
+#: change, if it is also above :data:`JUMP_MIN_RAD_MM`.
+JUMP_FACTOR: float = 4.0
+JUMP_MIN_RAD_MM: float = 0.02
+JUMP_WINDOW: int = 7
+#: Points inserted per round into a point-to-point move that gouges (its bow in the tool's
+#: path falls with the square of the move's length).
+MOVE_INSERT: int = 3
+
+
+@dataclass(frozen=True, eq=False)
+class _MotionFacts:
+    """Per point: the motion to the next point of its pass, and how the path was mended.
+
+    chord: mm (NaN off passes); gouge: mm margin of the tool at the point and along that
+    motion (inf: not judged); branch_switch: the step to the next point changes branch;
+    inserted: the point was inserted on the chord by refinement; split: unused (no split);
+    violations: one line per interval that could not be mended.
+    """
+
+    chord: np.ndarray
+    gouge: np.ndarray
+    branch_switch: np.ndarray
+    inserted: np.ndarray
+    split: np.ndarray
+    violations: tuple[str, ...]
+
+
+def _motion_spec(job: Job, tol: Tolerances) -> motion.MotionSpec:
+    """What the operation's passes are judged against (see :class:`motion.MotionSpec`)."""
+    tool = job.spec.robot.tool
+    radius = (
+        float(tool.radius_mm) if tool.type in ("ball", "probe") and tool.radius_mm > 0 else None
+    )
+    gouge = float(getattr(job.spec.tolerances, "gouge_mm", None) or tol.path_mm)
+    return motion.MotionSpec(
+        chord_mm=(1.0 - CHORD_SAFETY) * tol.path_mm,
+        gouge_mm=gouge,
+        curve_gouge_mm=max(gouge - CHORD_SAFETY * tol.path_mm, 0.0),
+        tool_radius=radius,
+        part=motion.PartDistance(job.part) if job.part is not None else None,
+        confinement=job.confinement,
+    )
+
+
+def _branch_jumps(tp: ToolPath, q: np.ndarray, runs: list[np.ndarray]) -> np.ndarray:
+    """``(N,)`` bool: the step from point ``i`` to the next of its pass is a branch change:
+    its ``||dw|| / ||dp||`` (rad of bending vector per mm of tip) is :data:`JUMP_FACTOR`
+    times the median of the :data:`JUMP_WINDOW` steps around it and above
+    :data:`JUMP_MIN_RAD_MM` (a branch change is a spike; a stretch where the joints move fast
+    near a singular pose is not)."""
+    out = np.zeros(len(q), dtype=bool)
+    w = kin.to_bending_vector(q)
+    half = JUMP_WINDOW // 2
+    for run in runs:
+        dp = np.linalg.norm(np.diff(tp.positions[run], axis=0), axis=1)
+        dw = np.linalg.norm(np.diff(w[run], axis=0), axis=1)
+        ratio = dw / np.maximum(dp, 1e-9)
+        padded = np.pad(ratio, half, mode="edge")
+        local = np.median(np.lib.stride_tricks.sliding_window_view(padded, JUMP_WINDOW), axis=1)
+        out[run[:-1]] = (ratio > JUMP_FACTOR * local) & (ratio > JUMP_MIN_RAD_MM) & (dp > 0)
+    return out
+
+
+def _describe(
+    op_name: str,
+    i: int,
+    j: int,
+    check: int,
+    m: motion.MotionJudgement,
+    spec: motion.MotionSpec,
+    axis_tol: np.ndarray,
+) -> str:
+    """One line for an interval that could not be mended."""
+    what = motion.MOTION_CHECKS[check]
+    if what == "limit":
+        txt = "the motion leaves the joint limits"
+    elif what == "chord":
+        txt = f"tip {m.chord[i]:.3f} mm from the chord (allowed {spec.chord_mm:.3f} mm)"
+    elif what == "axis":
+        allowed = np.degrees(min(axis_tol[i], axis_tol[j]))
+        txt = (
+            f"tool axis {np.degrees(m.axis[i]):.3f} deg from the interpolated axis "
+            f"(allowed {allowed:.3f} deg)"
+        )
+    elif what == "gouge":
+        txt = f"tool {-m.gouge[i]:.3f} mm inside the part (allowed {spec.curve_gouge_mm:.3f} mm)"
+        if m.chord_gouge[i] < -spec.curve_gouge_mm:
+            txt += f"; the tool path's own chord {-m.chord_gouge[i]:.3f} mm"
+    else:
+        txt = f"body {-m.clearance[i]:.3f} mm into a keep-out"
+    return f"{op_name}: between points {i} and {j}: {txt}"
+
+
+def _solve_cuts(
+    targets: np.ndarray,
+    dof: int,
+    job: Job,
+    hold: np.ndarray,
+    tol: Tolerances,
+    angle_tol: float,
+    **how: Any,
+) -> np.ndarray:
+    """:func:`_solve` for cut targets at the operation's tolerances."""
+    return _solve(
+        targets,
+        dof,
+        job,
+        hold,
+        task="axis",
+        position_tol=tol.position_mm,
+        angle_tol=angle_tol,
+        continuation=dof < 6,
+        **how,
+    )
+
+
+def _with_points(att: _Attempt, idx: np.ndarray, sub: _Attempt) -> _Attempt:
+    """``att`` with the points ``idx`` replaced by those of ``sub`` (same order)."""
+    arrays = {}
+    for name in ("q", "achieved", "position_error", "axis_error", "standoff", "clearance"):
+        a = getattr(att, name).copy()
+        a[idx] = getattr(sub, name)
+        arrays[name] = a
+    reason = att.reason.copy()
+    reason[idx] = sub.reason
+    return _Attempt(att.dof, reason=reason, tp=att.tp, extra=att.extra, **arrays)
+
+
+def _inserted(att: _Attempt, at: np.ndarray, sub: _Attempt, tp: ToolPath) -> _Attempt:
+    """``att`` with ``sub``'s points inserted before the indices ``at`` (``np.insert``)."""
+    arrays = {
+        name: np.insert(getattr(att, name), at, getattr(sub, name), axis=0)
+        for name in ("q", "achieved", "position_error", "axis_error", "standoff", "clearance")
+    }
+    reason = np.insert(att.reason, at, sub.reason).astype(np.int8)
+    return _Attempt(att.dof, reason=reason, tp=tp, extra=att.extra, **arrays)
+
+
+def _resolve_branch(
+    att: _Attempt,
+    tp: ToolPath,
+    job: Job,
+    tol: Tolerances,
+    hold: np.ndarray,
+    run: np.ndarray,
+    i: int,
+) -> _Attempt | None:
+    """Re-solve the points of ``run`` after the branch change at point ``i`` from ``q[i]``
+    (forward), or those up to ``i`` from ``q[i + 1]`` backward; the first whose points all
+    pass and stay on one branch, or None."""
+    targets = job.robot.to_stage_frame(tp.poses())
+    angle_tol = float(tp.axis_tol.min())
+    k = int(np.searchsorted(run, i))
+    for idx, start in ((run[k + 1 :], att.q[run[k]]), (run[: k + 1][::-1], att.q[run[k + 1]])):
+        q = _solve_cuts(targets[idx], att.dof, job, hold, tol, angle_tol, start=start)
+        sub = _judge_cut(_subpath(tp, idx), q, job, tol, att.dof, moves=False)
+        if not np.all(sub.ok):
+            continue
+        trial = _with_points(att, idx, sub)
+        if not np.any(_branch_jumps(tp, trial.q, [run])):
+            return trial
+    return None
+
+
+def _refine_counts(
+    m: motion.MotionJudgement, bad: np.ndarray, spec: motion.MotionSpec
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Intervals ``(a, b, k)`` of the ``bad (N,)`` pass intervals: chord failures get
+    ``ceil(sqrt(chord / allowed)) - 1`` points (the deviation falls with the square of the
+    spacing), the others one, at most :data:`MAX_INSERT`."""
+    a = np.flatnonzero(bad)
+    chord = m.fail[a] == motion.MOTION_CHECKS.index("chord")
+    ratio = np.where(chord, np.nan_to_num(m.chord[a], nan=1.0) / spec.chord_mm, 1.0)
+    k = np.clip(np.ceil(np.sqrt(ratio)) - 1, 1, MAX_INSERT).astype(int)
+    return a, m.end[a], k
+
+
+def _refine(
+    att: _Attempt,
+    tp: ToolPath,
+    job: Job,
+    tol: Tolerances,
+    hold: np.ndarray,
+    intervals: tuple[np.ndarray, np.ndarray, np.ndarray],
+    inserted: np.ndarray,
+) -> tuple[_Attempt, ToolPath, np.ndarray]:
+    """Insert ``k`` points evenly on the chord of each interval ``(a, b, k)`` (positions
+    linear, axes slerped; the kind and pass of the interval's non-cut end, CUT inside a
+    pass), solve them locally from the bending vector interpolated between the two ends (no
+    restarts: no branch change), judge them, and return the attempt, tool path and
+    ``inserted`` mask with the new points in place (before ``b``)."""
+    ia, ib, k = intervals
+    owner = np.repeat(np.arange(len(ia)), k)
+    t = (np.arange(len(owner)) - np.repeat(np.cumsum(k) - k, k) + 1) / (k[owner] + 1)
+    a, b = ia[owner], ib[owner]
+    end = np.where(tp.kinds[b] != PointKind.CUT, b, a)
+    nrm = tp.normals[a] + t[:, None] * (tp.normals[b] - tp.normals[a])
+    norm = np.linalg.norm(nrm, axis=1, keepdims=True)
+    new = ToolPath(
+        positions=tp.positions[a] + t[:, None] * (tp.positions[b] - tp.positions[a]),
+        axes=motion.slerp(tp.axes[a], tp.axes[b], t),
+        kinds=tp.kinds[end],
+        passes=tp.passes[end],
+        normals=np.where(norm > 1e-12, nrm / np.maximum(norm, 1e-300), 0.0),
+        # as the moves' clearance: the tool may touch where either end touches
+        touching=tp.touching[a] | tp.touching[b],
+        axis_tol=np.minimum(tp.axis_tol[a], tp.axis_tol[b]),
+    )
+    w = kin.to_bending_vector(att.q)
+    seed = kin.from_bending_vector(w[a] + t[:, None] * (w[b] - w[a]), reference=att.q[a])
+    targets = job.robot.to_stage_frame(new.poses())
+    angle_tol = float(tp.axis_tol.min())
+    q = _solve_cuts(targets, att.dof, job, hold, tol, angle_tol, seed=seed, restarts=0)
+    sub = _judge_cut(new, q, job, tol, att.dof, moves=False)
+    fields = ("positions", "axes", "kinds", "passes", "normals", "touching", "axis_tol")
+    grown = ToolPath(**{f: np.insert(getattr(tp, f), b, getattr(new, f), axis=0) for f in fields})
+    return _inserted(att, b, sub, grown), grown, np.insert(inserted, b, True)
+
+
+def _move_gouge(
+    tp: ToolPath, q: np.ndarray, job: Job, spec: motion.MotionSpec, only: np.ndarray
+) -> np.ndarray:
+    """Gouge margin ``(N,)`` mm along the point-to-point moves (straight lines in ``w``),
+    charged to the point each move reaches; sampled at most ``gouge_mm`` of tip travel apart
+    (at least 16, at most 256 samples per move). Only the moves with an end in ``only (N,)``;
+    ``inf`` where no such move arrives."""
+    out = np.full(len(q), np.inf)
+    if spec.part is None or spec.tool_radius is None or len(q) < 2:
+        return out
+    cut = tp.kinds == PointKind.CUT
+    within = cut[:-1] & cut[1:] & (tp.passes[:-1] == tp.passes[1:])
+    moves = np.flatnonzero(~within & (only[:-1] | only[1:]))
+    if len(moves) == 0:
+        return out
+    w = kin.to_bending_vector(q)
+    travel = motion.body_travel_bound(job.robot, w[moves + 1], w[moves])
+    n = np.clip(np.ceil(travel / spec.gouge_mm), 16, 256).astype(int) + 1
+    which = np.repeat(np.arange(len(moves)), n)
+    t = (np.arange(len(which)) - np.repeat(np.cumsum(n) - n, n)) / (n[which] - 1)
+    ws = w[moves][which] + t[:, None] * (w[moves + 1] - w[moves])[which]
+    tips = motion.tip_and_axis(job.robot, ws)[0]
+    g = motion.ball_gouge_margin(spec.part, tips, spec.tool_radius, float((travel / (n - 1)).max()))
+    worst = np.full(len(moves), np.inf)
+    np.minimum.at(worst, which, g)
+    out[moves + 1] = worst
+    return out
+
+
+def _point_gouge(att: _Attempt, spec: motion.MotionSpec) -> np.ndarray:
+    """Gouge margin ``(N,)`` mm of the tool at the solved points (``inf``: not judged)."""
+    if spec.part is None or spec.tool_radius is None:
+        return np.full(len(att.q), np.inf)
+    return motion.ball_gouge_margin(spec.part, att.achieved[:, :3, 3], spec.tool_radius, 0.0)
+
+
+def _new_positions(at: np.ndarray, n_old: int) -> np.ndarray:
+    """Indices ``(n_old,)`` of the old points after ``np.insert`` before the indices ``at``."""
+    return np.arange(n_old) + np.searchsorted(np.sort(at), np.arange(n_old), side="right")
+
+
+def _remap_values(a: np.ndarray, at: np.ndarray, n: int, fill: float) -> np.ndarray:
+    """Per-point values ``a`` moved to a path of ``n`` points with new points before ``at``."""
+    out = np.full((n, *a.shape[1:]), fill, dtype=a.dtype)
+    out[_new_positions(at, len(a))] = a
+    return out
+
+
+def _remap(m: motion.MotionJudgement, at: np.ndarray, n: int) -> motion.MotionJudgement:
+    """A judgement moved to the path with new points before ``at`` (theirs unjudged)."""
+    pos = _new_positions(at, len(m.end))
+    end = _remap_values(m.end, at, n, -1)
+    end[end >= 0] = pos[end[end >= 0]]
+    return motion.MotionJudgement(
+        chord=_remap_values(m.chord, at, n, np.nan),
+        axis=_remap_values(m.axis, at, n, np.nan),
+        axis_over=_remap_values(m.axis_over, at, n, np.nan),
+        limit=_remap_values(m.limit, at, n, False),
+        gouge=_remap_values(m.gouge, at, n, np.inf),
+        clearance=_remap_values(m.clearance, at, n, np.inf),
+        fail=_remap_values(m.fail, at, n, -1),
+        end=end,
+        chord_gouge=_remap_values(m.chord_gouge, at, n, np.inf),
+    )
+
+
+def _rejudge(
+    m: motion.MotionJudgement | None,
+    att: _Attempt,
+    tp: ToolPath,
+    runs: list[np.ndarray],
+    dirty: np.ndarray,
+    job: Job,
+    spec: motion.MotionSpec,
+) -> motion.MotionJudgement:
+    """The judgement ``m`` with the passes that hold a ``dirty (N,)`` point judged again
+    (every pass when ``m`` is None): the cost follows what changed, not the path."""
+    todo = [r for r in runs if np.any(dirty[r])] if m is not None else runs
+    new = motion.judge_passes(
+        job.robot,
+        tp.positions,
+        tp.axes,
+        tp.axis_tol,
+        att.q,
+        tp.touching,
+        todo,
+        spec,
+        att.clearance,
+        att.ok,
+    )
+    if m is None:
+        return new
+    sel = np.concatenate(todo) if todo else np.zeros(0, dtype=np.intp)
+    parts = {}
+    names = ("chord", "axis", "axis_over", "limit", "gouge", "clearance", "fail", "end")
+    for name in (*names, "chord_gouge"):
+        a = getattr(m, name).copy()
+        a[sel] = getattr(new, name)[sel]
+        parts[name] = a
+    return motion.MotionJudgement(**parts)
+
+
+def _judge_motion(
+    att: _Attempt,
+    tp: ToolPath,
+    op: OperationSpec,
+    job: Job,
+    tol: Tolerances,
+    spec: motion.MotionSpec,
+) -> _Attempt:
+    """Judge the motion the program will command between the points of ``att`` (its pass
+    curves and moves, :mod:`hrsa_cam.motion`), mend what fails, and mark the rest.
+
+    A branch change inside a pass is re-solved from a neighbour (:func:`_resolve_branch`);
+    an interval whose curve leaves the limits, the chord, the axis, or gouges or collides is
+    refined (:func:`_refine`), in at most :data:`MEND_ROUNDS` rounds. Whatever is left fails
+    its interval's first point with the reason ``motion`` and a line in the violations.
+    """
+    hold = job.hold(op)
+    inserted = np.zeros(len(tp), dtype=bool)
+    dirty = np.ones(len(tp), dtype=bool)  # points whose motion is to be judged (again)
+    m: motion.MotionJudgement | None = None
+    move_g = np.full(len(tp), np.inf)
+    for rnd in range(MEND_ROUNDS + 1):
+        runs = motion.pass_runs(tp.kinds, tp.passes)
+        m = _rejudge(m, att, tp, runs, dirty, job, spec)
+        move_g = np.where(
+            dirty | np.roll(dirty, 1), _move_gouge(tp, att.q, job, spec, dirty), move_g
+        )
+        jumps = _branch_jumps(tp, att.q, runs)
+        ends_ok = (m.end >= 0) & att.ok & att.ok[np.maximum(m.end, 0)]
+        jumps &= ends_ok
+        bad = ends_ok & (m.fail >= 0) & ~jumps
+        mendable = bad & ~(m.chord_gouge < -spec.curve_gouge_mm)
+        move_bad = np.flatnonzero(
+            (move_g < -spec.gouge_mm) & att.ok & np.roll(att.ok, 1) & (np.arange(len(tp)) > 0)
+        )
+        if rnd == MEND_ROUNDS or not (np.any(jumps) or np.any(mendable) or len(move_bad)):
+            break
+        before = att.q
+        for run in runs:
+            at = np.flatnonzero(jumps[run[:-1]])
+            if len(at):
+                trial = _resolve_branch(att, tp, job, tol, hold, run, int(run[at[0]]))
+                if trial is not None:
+                    att = trial
+        if att.q is not before:
+            dirty = np.any(att.q != before, axis=1)
+            continue  # judge the re-solved passes before refining anything
+        a, b, k = _refine_counts(m, mendable, spec)
+        a = np.concatenate([a, move_bad - 1])
+        b = np.concatenate([b, move_bad])
+        k = np.concatenate([k, np.full(len(move_bad), MOVE_INSERT)])
+        if len(a) == 0:
+            break
+        order = np.argsort(b, kind="stable")
+        at_b = np.repeat(b[order], k[order])
+        att, tp, inserted = _refine(
+            att, tp, job, tol, hold, (a[order], b[order], k[order]), inserted
+        )
+        m, move_g = _remap(m, at_b, len(tp)), _remap_values(move_g, at_b, len(tp), np.inf)
+        dirty = np.insert(np.zeros(len(tp) - len(at_b), bool), at_b, True)
+    assert m is not None  # the loop runs at least once
+    return _mark_motion(att, tp, op, m, jumps, bad, move_g, inserted, spec)
+
+
+def _mark_motion(
+    att: _Attempt,
+    tp: ToolPath,
+    op: OperationSpec,
+    m: motion.MotionJudgement,
+    jumps: np.ndarray,
+    bad: np.ndarray,
+    move_g: np.ndarray,
+    inserted: np.ndarray,
+    spec: motion.MotionSpec,
+) -> _Attempt:
+    """The attempt with the unmended intervals' first points failed (reason ``motion``, one
+    line each in the violations), the gouge at the points and along the moves judged too,
+    and the facts for the report."""
+    point_g = _point_gouge(att, spec)
+    reason = att.reason.copy()
+    lines = []
+    motion_reason = np.int8(REASONS.index("motion"))
+    for i in np.flatnonzero(jumps | bad):
+        j = int(m.end[i])
+        if jumps[i]:
+            lines.append(f"{op.name}: between points {i} and {j}: the solutions change branch")
+        else:
+            lines.append(_describe(op.name, int(i), j, int(m.fail[i]), m, spec, tp.axis_tol))
+        reason[i] = motion_reason
+    for i in np.flatnonzero(att.ok & (np.fmin(point_g, move_g) < -spec.gouge_mm)):
+        g = float(min(point_g[i], move_g[i]))
+        where = "at point" if point_g[i] <= move_g[i] else "on the move to point"
+        lines.append(f"{op.name}: {where} {i}: tool {-g:.3f} mm inside the part")
+        reason[i] = motion_reason
+    facts = _MotionFacts(
+        chord=m.chord,
+        gouge=np.fmin(np.fmin(point_g, m.gouge), move_g),
+        branch_switch=jumps,
+        inserted=inserted,
+        split=np.zeros(len(tp), dtype=bool),
+        violations=tuple(lines),
+    )
+    return _Attempt(
+        att.dof,
+        att.q,
+        att.achieved,
+        att.position_error,
+        att.axis_error,
+        att.standoff,
+        att.clearance,
+        reason,
+        tp=tp,
+        extra=facts,
+    )
+
+
 def _alternative_starts(hold: np.ndarray, dof: int) -> list[np.ndarray]:
     """Deterministic starting poses that bend the free sections other than the last one.
 
@@ -583,6 +1057,7 @@ def plan_operation(
     chosen: _Attempt | None = None
     dofs = _strategies(op, job)
     full: list[_Attempt] = []
+    spec: motion.MotionSpec | None = None
     for k, dof in enumerate(dofs):
         if progress is not None:
             progress(done + k, total, f"{op.name}: {dof} DoF")
@@ -595,6 +1070,10 @@ def plan_operation(
                 continue
         att = _attempt(tp, op, job, tol, dof)
         att = _avoid_collisions(att, tp, op, job, tol)
+        if op.type != "inspect":
+            if spec is None:
+                spec = _motion_spec(job, tol)
+            att = _judge_motion(att, tp, op, job, tol, spec)
         tried.append(att)
         full.append(att)
         if np.all(att.ok):
@@ -609,6 +1088,8 @@ def plan_operation(
     else:
         best = chosen
     rejected = {a.dof: a.counts() for a in tried if a is not chosen}
+    tp = best.tp if best.tp is not None else tp
+    facts = best.extra
     return OperationPlan(
         name=op.name,
         type=op.type,
@@ -625,6 +1106,12 @@ def plan_operation(
         standoff=best.standoff,
         reason=best.reason,
         dof_tried=tuple(a.dof for a in tried),
+        gouge_margin=None if facts is None else facts.gouge,
+        chord_deviation=None if facts is None else facts.chord,
+        branch_switch=None if facts is None else facts.branch_switch,
+        split=None if facts is None else facts.split,
+        inserted=None if facts is None else facts.inserted,
+        violations=() if facts is None else facts.violations,
     )
 
 

@@ -15,6 +15,16 @@ For ``inspect`` rows, ``target_*`` is the point looked at, ``position_error_mm``
 from the tool-axis line, ``axis_error_deg`` the aim angle, and ``standoff_mm`` the distance
 from the tip to the point along the axis. ``clearance_mm`` covers the point and the move that
 arrives at it; ``reason`` is the first failing check of a point that is not ``ok``.
+
+The motion between points (:mod:`hrsa_cam.motion`): ``gouge_mm`` is the tool's smallest
+margin from the part at the point, along the curve to the next point and on the move arriving
+at it (negative: inside by that much; empty where not judged), ``chord_mm`` the largest
+distance of the commanded tip from the chord to the next point of the pass, ``branch_switch``
+whether the joints change branch on that step (left unmended), ``split`` whether the pass is
+split there, ``inserted`` whether the point was inserted on a chord by the planner's
+refinement (not a point of the job's own tool path). The summary counts them per operation
+(``min_gouge_mm``, ``max_chord_mm``, ``branch_switches``, ``splits``, ``inserted``) and lists
+the motions that could not be mended in ``violations``.
 """
 
 from __future__ import annotations
@@ -70,6 +80,11 @@ CSV_COLUMNS: tuple[str, ...] = (
     "time_s",
     "block_deviation_mm",
     *(f"vel_use_{c}" for c in BENDING_NAMES),
+    "gouge_mm",
+    "chord_mm",
+    "branch_switch",
+    "split",
+    "inserted",
 )
 
 _MM = "{:.6f}"  # 1 nm: far below any tolerance, stable across platforms
@@ -95,6 +110,7 @@ def _rows(op: OperationPlan, timing: PointTiming | None = None) -> list[list[str
     reason = op.reason if op.reason is not None else np.where(op.ok, -1, 0)
     q_deg = np.degrees(op.q)
     strategy = "" if op.strategy_dof is None else str(op.strategy_dof)
+    gouge, chord, flags = _motion_columns(op)
     rows = []
     for i in range(n):
         p, a = tp.positions[i], tp.axes[i]
@@ -117,8 +133,25 @@ def _rows(op: OperationPlan, timing: PointTiming | None = None) -> list[list[str
         else:
             row += [_fmt("{:.6f}", timing.time_s[i]), _fmt("{:.6f}", timing.deviation_mm[i])]
             row += [_fmt("{:.4f}", v) for v in timing.velocity_use[i]]
+        row += [_fmt(_MM, gouge[i]), _fmt(_MM, chord[i])]
+        row += ["1" if flags[k][i] else "0" for k in range(3)]
         rows.append(row)
     return rows
+
+
+def _motion_columns(op: OperationPlan) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """Per point: gouge margin (mm; NaN where not judged), chord deviation to the next point
+    (mm; NaN off passes) and the flags ``branch_switch, split, inserted``."""
+    n = len(op.toolpath)
+    nan, no = np.full(n, np.nan), np.zeros(n, dtype=bool)
+    gouge = (
+        nan
+        if op.gouge_margin is None
+        else np.where(np.isinf(op.gouge_margin), np.nan, op.gouge_margin)
+    )
+    chord = nan if op.chord_deviation is None else op.chord_deviation
+    flags = [no if f is None else f for f in (op.branch_switch, op.split, op.inserted)]
+    return gouge, chord, flags
 
 
 def csv_text(plan: Plan, export: ExportResult | None = None) -> str:
@@ -179,6 +212,7 @@ def summary(plan: Plan, export: ExportResult | None = None) -> dict[str, Any]:
                 if tol is not None
                 else None,
                 "dof_tried": list(op.dof_tried),
+                **_motion_summary(op),
             }
         )
     job = plan.job
@@ -189,10 +223,24 @@ def summary(plan: Plan, export: ExportResult | None = None) -> dict[str, Any]:
         "within_tolerance": bool(plan.within_tolerance),
         "operations": ops,
         "unserved": [{"operation": name, "index": i} for name, i in plan.unserved],
+        "violations": list(plan.violations),
         "warnings": list(job.warnings),
         "cycle_time_s": None if export is None else export.summary["cycle_time_s"],
         "feed_limited_time_s": None if export is None else export.summary["feed_limited_time_s"],
         "program": None if export is None else dict(sorted(export.summary.items())),
+    }
+
+
+def _motion_summary(op: OperationPlan) -> dict[str, Any]:
+    """Per operation: the motion between points (smallest gouge margin and largest chord
+    deviation, mm, ``None`` where not judged) and how the path was mended (counts)."""
+    gouge, chord, flags = _motion_columns(op)
+    return {
+        "min_gouge_mm": _num(float(np.nanmin(gouge))) if np.any(~np.isnan(gouge)) else None,
+        "max_chord_mm": _num(float(np.nanmax(chord))) if np.any(~np.isnan(chord)) else None,
+        "branch_switches": int(np.count_nonzero(flags[0])),
+        "splits": int(np.count_nonzero(flags[1])),
+        "inserted": int(np.count_nonzero(flags[2])),
     }
 
 

@@ -34,6 +34,8 @@ confinement:
 tolerances:
   position_mm: 0.01
   axis_deg: 0.5                      # job-wide; the contour below relaxes it
+  path_mm: 0.2                       # the dome's 10 mm facets leave the ball up to 0.08 mm
+                                     # closer than its radius between waterline points
 
 operations:
   - name: waterlines
@@ -43,7 +45,7 @@ operations:
     plane_normal: [0, 0, 1]          # horizontal planes ...
     heights_mm: [284, 285.5]         # ... at these heights above the part origin
     standoff_mm: 6                   # approach/retract standoff, closer than the default
-    sample_interval_mm: 5
+    sample_interval_mm: 2.5              # chords within path_mm of the 46 mm circles (sagitta 0.017 mm)
     direction: ccw                   # about plane_normal, seen from above
     tolerances:
       axis_deg: 15                   # the tilt this finishing pass tolerates

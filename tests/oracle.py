@@ -752,20 +752,42 @@ class Scene:
 
 
 def _toolpath_passes(prog: Program, job: Any) -> tuple[np.ndarray, float]:
+    """Per block the job's tool-path pass (``-1`` off the path), and the largest distance of a
+    point target from the job's tool path.
+
+    The program's point targets, in order, are matched to the job's tool-path points in order
+    (a target within 1e-6 mm of the next point is that point; repeated points may be skipped);
+    a target that is not is a point the planner inserted, and must lie on the chord between
+    the last matched point and the next one (its distance from that segment counts).
+    """
     from hrsa_cam import toolpath
 
     pass_of = np.full(len(prog.code), -1)
     err = 0.0
     for o, op in enumerate(job.operations):
         tp = toolpath.build(op, job)
-        sel = (prog.op == o) & (prog.point >= 0) & np.isin(prog.kind, list("CARL"))
-        idx = prog.point[sel]
-        if np.any(idx >= len(tp.positions)):
-            raise OracleError(f"{prog.path.name}: operation {o}: point index beyond its path")
-        err = max(
-            err, float(np.linalg.norm(prog.p[sel] - tp.positions[idx], axis=1).max(initial=0))
-        )
-        pass_of[sel] = tp.passes[idx] + 1_000_000 * o
+        sel = np.flatnonzero((prog.op == o) & (prog.point >= 0) & np.isin(prog.kind, list("CARL")))
+        pos, n, j = tp.positions, len(tp.positions), 0
+        for b in sel:
+            p = prog.p[b]
+            while (
+                0 < j < n - 1
+                and np.linalg.norm(pos[j] - pos[j - 1]) < 1e-9
+                and (np.linalg.norm(p - pos[j]) > 1e-6)
+            ):
+                j += 1  # a repeated point the program did not write
+            if j < n and np.linalg.norm(p - pos[j]) <= 1e-6:
+                err = max(err, float(np.linalg.norm(p - pos[j])))
+                pass_of[b] = tp.passes[j] + 1_000_000 * o
+                j += 1
+                continue
+            if j == 0 or j >= n:
+                raise OracleError(f"{prog.path.name}: operation {o}: a target off its tool path")
+            a, c = pos[j - 1], pos[j]
+            d = c - a
+            t = float(np.clip((p - a) @ d / max(float(d @ d), 1e-300), 0.0, 1.0))
+            err = max(err, float(np.linalg.norm(p - (a + t * d))))
+            pass_of[b] = tp.passes[j if prog.kind[b] != "C" else j - 1] + 1_000_000 * o
     return pass_of, err
 
 

@@ -33,28 +33,16 @@ CHECKS = [
     "limits.word-linear",
 ]
 
-# Measured on the programs of today's main (python bench/dense_check.py).
+# Measured on the programs of today's main (python bench/dense_check.py). Issue 9's planner
+# (the motion judged and mended, or reported) made the dome's chord and gouge pass, and the
+# groove, roof and sphere-cap plans exit 1 with their violations.
 KNOWN = {
-    ("dome_contour", "chord.declared"): "issue 9: tip 0.144 mm from the chord (path_mm 0.05)",
-    ("dome_contour", "gouge"): "issue 9: ball centre 0.138 mm closer than its radius",
     ("dome_contour", "chord.word-linear"): "issue 10: word-linear tip 50.6 mm off the chord",
     ("dome_contour", "axis.word-linear"): "issue 10: word-linear axis 21.0 deg beyond ta",
     ("blade_raster", "chord.word-linear"): "issue 10: word-linear tip 114.1 mm off the chord",
     ("blade_raster", "axis.word-linear"): "issue 10: word-linear axis 77.8 deg beyond ta",
     ("fig8_line", "axis.word-linear"): "issue 10: word-linear axis 0.0064 deg beyond 0.001",
     # issue 9's scenes
-    ("groove", "axis.declared"): "issue 9: axis 0.26 deg beyond ta between cut points",
-    ("groove", "gouge"): "issue 9: normal offset in a 2 mm channel: ball 1.27 mm too close",
-    ("groove", "chord.word-linear"): "issue 10: word-linear tip 0.516 mm off the chord",
-    ("groove", "axis.word-linear"): "issue 10: word-linear axis 1.92 deg beyond ta",
-    ("roof", "chord.declared"): "issue 9: across the crease the tip leaves the chord by 3.27 mm",
-    ("roof", "axis.declared"): "issue 9: across the crease the axis is 18.0 deg beyond ta",
-    ("roof", "gouge"): "issue 9: across the crease the ball is 1.08 mm too close",
-    ("roof", "chord.word-linear"): "issue 10: word-linear tip 6.17 mm off the chord",
-    ("roof", "axis.word-linear"): "issue 10: word-linear axis 24.9 deg beyond ta",
-    ("sphere_cap", "chord.declared"): "issue 9: tip 0.072 mm from the chord (path_mm 0.02)",
-    ("sphere_cap", "chord.word-linear"): "issue 10: word-linear tip 87.1 mm off the chord",
-    ("sphere_cap", "axis.word-linear"): "issue 10: word-linear axis 73.1 deg beyond ta",
     ("wall_behind", "clearance"): "issue 9: backbone 1.04 mm into a rib 7 mm behind the ball",
 }
 

@@ -69,7 +69,8 @@ def test_example_jobs_plan_within_tolerance(example_plans, name):
         for counts in op.rejected.values():
             assert set(counts) == {*planner.REASONS, "checked"}
             assert 0 < sum(counts[r] for r in planner.REASONS) <= counts["checked"]
-            assert counts["checked"] == len(op.toolpath)  # small jobs: no screening
+            # small jobs: no screening; the rejected ones judged the job's own points
+            assert counts["checked"] == len(op.toolpath) - np.count_nonzero(op.inserted)
 
 
 def test_examples_use_all_three_strategies():
@@ -134,9 +135,11 @@ def _free_space_job(folder: JobFolder, keep_out: list, max_dof: int = 6) -> Job:
 
 
 def _section3_targets() -> ToolPath:
-    """Tool poses that section 3 alone reaches exactly: FK with sections 1-2 straight."""
-    q = np.zeros((7, 6))
-    q[:, 4] = np.linspace(-0.3, 0.3, 7)
+    """Tool poses that section 3 alone reaches exactly: FK with sections 1-2 straight. The
+    points are 1.7 mm apart on a 34 mm circle: the chords between them stay within the path
+    tolerance's share of the arc the arm follows (sagitta 0.011 mm)."""
+    q = np.zeros((13, 6))
+    q[:, 4] = np.linspace(-0.3, 0.3, 13)
     q[:, 5] = 0.7
     T = kin.forward(q)
     n = len(q)

@@ -110,6 +110,10 @@ def plan_cmd(
                 f"(index {_ranges(bad.tolist())}); worst position error {worst:.3f} mm, "
                 f"axis {math.degrees(op.axis_error[bad].max()):.3f} deg"
             )
+    for v in plan.violations[:20]:
+        err(v)
+    if len(plan.violations) > 20:
+        err(f"... and {len(plan.violations) - 20} more (the summary JSON lists them all)")
     if not plan.within_tolerance:
         err("no program written: a program must serve every point")
         raise typer.Exit(1)
