@@ -35,6 +35,7 @@ from typing import NamedTuple, Union
 import igl
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 
 from . import kinematics as kin
 from .exceptions import InputError, MeshError, ShapeError
@@ -408,6 +409,7 @@ class MeshKeepOut(_Exact):
     mesh: trimesh.Trimesh
     signed: bool = field(init=False)
     _aabb: list[_Tree] = field(init=False, repr=False, default_factory=list)
+    _kd: list[cKDTree] = field(init=False, repr=False, default_factory=list)
 
     def __post_init__(self) -> None:
         if not isinstance(self.mesh, trimesh.Trimesh):
@@ -445,6 +447,21 @@ class MeshKeepOut(_Exact):
             # long as they agree; a mesh whose faces disagree is signed by ray parity instead.
             self._aabb.append(_Tree(tree, V, F, bool(self.mesh.is_winding_consistent)))
         return self._aabb[0]
+
+    def vertices_near(
+        self, centres: np.ndarray, radii: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The mesh vertices within ``radii (M,)`` mm of ``centres (M, 3)``: ``(owner (P,) int,
+        vertex (P, 3))``, owner = the index of the centre (a KD-tree, built once and kept)."""
+        if not self._kd:
+            self._kd.append(cKDTree(np.asarray(self.mesh.vertices, dtype=float)))
+        c = np.asarray(centres, dtype=float).reshape(-1, 3)
+        if len(c) == 0:
+            return np.zeros(0, np.intp), np.zeros((0, 3))
+        hits = self._kd[0].query_ball_point(c, np.asarray(radii, dtype=float), return_sorted=True)
+        counts = np.array([len(h) for h in hits], dtype=np.intp)
+        ids = np.concatenate([np.asarray(h, dtype=np.intp) for h in hits])
+        return np.repeat(np.arange(len(c)), counts), self._tree().V[ids]
 
     def _closest(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact closest points of ``(M, 3)`` points on the triangles: distance ``(M,)`` mm,

@@ -36,7 +36,7 @@ if TYPE_CHECKING:
     from .confinement import MeshKeepOut
     from .job import Job, ToolSpec
 
-__all__ = ["GOUGE_TOL_MM", "ToolKind", "ToolSolid"]
+__all__ = ["FAR_MM", "GOUGE_TOL_MM", "RING_SPACING_MM", "ToolKind", "ToolSolid"]
 
 ToolKind = Literal["ball", "flat", "bull", "probe", "camera"]
 _KINDS: tuple[str, ...] = ("ball", "flat", "bull", "probe", "camera")
@@ -44,6 +44,13 @@ _KINDS: tuple[str, ...] = ("ball", "flat", "bull", "probe", "camera")
 #: The branch and bound of the curve terms stops when every interval is proved within this of
 #: the best (attained) value, mm: a reported margin ``m`` has the true one in ``[m - tol, m]``.
 GOUGE_TOL_MM: float = 0.005
+
+#: Beyond this clearance of the end (the tip's distance minus the end's reach), mm, a flat or
+#: bull end reports that certified lower bound instead of refining its exact term.
+FAR_MM: float = 2.0
+
+#: Spacing of the rings that sample the shank's front band, mm.
+RING_SPACING_MM: float = 0.5
 
 _MAX_ROUNDS = 60
 
@@ -207,6 +214,37 @@ class ToolSolid:
         """True for the tools whose tip is a sphere about the tip target (ball, probe, camera)."""
         return self.kind in ("ball", "probe", "camera")
 
+    @property
+    def end_reach_mm(self) -> float:
+        """Farthest point of the tool's end (its sphere, disk or torus) from the tip target, mm."""
+        return self.radius_mm + (self.corner_radius_mm if self.kind == "bull" else 0.0)
+
+    @property
+    def bound_mm(self) -> float:
+        """How far below a reported margin the true one may be, mm, with the default tolerance:
+        the branch and bound's :data:`GOUGE_TOL_MM`, plus half the ring spacing where the
+        shank's front band is sampled by rings (see :meth:`gouge_margin`)."""
+        rings = self._rings()
+        return GOUGE_TOL_MM + (0.5 * float(np.diff(rings).max()) if len(rings) > 1 else 0.0)
+
+    def tip_offset(self, normals: np.ndarray, axes: np.ndarray) -> np.ndarray:
+        """How far along the outward normal the tip target lies above the surface point, mm
+        ``(N,)``, so that the solid touches the surface's tangent plane there.
+
+        ``normals, axes``: ``(N, 3)`` unit outward normals and tool axes (into the part). Ball,
+        probe, camera: the radius (the target is the sphere's centre). Flat: the lowest rim
+        point, ``r sin(theta)`` with ``theta`` the angle of the axis from ``-n``. Bull: the
+        lowest torus point, ``rc + (r - rc) sin(theta) - rc cos(theta)``.
+        """
+        n = np.asarray(normals, dtype=float)
+        a = np.asarray(axes, dtype=float)
+        if self.sphere_tip:
+            return np.full(len(n), self.radius_mm)
+        cos_t = np.clip(-np.einsum("ij,ij->i", n, a), -1.0, 1.0)
+        sin_t = np.sqrt(1.0 - cos_t**2)
+        rc = self.corner_radius_mm if self.kind == "bull" else 0.0
+        return rc + (self.radius_mm - rc) * sin_t - rc * cos_t
+
     def gouge_margin(
         self, frames: np.ndarray, part: MeshKeepOut, tol_mm: float = GOUGE_TOL_MM
     ) -> np.ndarray:
@@ -214,34 +252,116 @@ class ToolSolid:
 
         Args:
             frames: ``(M, 4, 4)`` tool frames in part coordinates (origin = tip target, z = tool
-                axis into the part). part: the part keep-out (``confinement.MeshKeepOut``; any
-                object with an exact ``signed_distance`` will do).
-            tol_mm: refinement tolerance of the curve terms (see below).
+                axis into the part). part: the part keep-out (``confinement.MeshKeepOut``).
+            tol_mm: the branch and bound's tolerance (below).
 
         Returns:
-            ``(M,)`` mm: 0 touching, negative = inside the part by that much.
+            ``(M,)`` mm: 0 touching, negative = inside the part by that much (see the module).
 
-        Bounds: the ball (probe, camera) term ``sdf(centre) - r`` is exact (libigl's exact
-        closest-point distance). The shank term is ``min over its axis of sdf - shank radius``
-        over the axis from the tip to the end effector, found by a Lipschitz branch and bound
-        that certifies the true minimum in ``[value - tol_mm, value]``.
+        Bounds (``m`` reported, ``t`` true, ``tol = tol_mm``):
+
+        - ball, probe, camera: ``sdf(centre) - r``, exact (libigl's closest points).
+        - flat rim, bull torus (its centre circle, minus the corner radius), shank (a capsule
+          on the axis from one shank radius behind the end to the end effector): certified by a
+          Lipschitz branch and bound over the curve, ``t in [m - tol, m]``.
+        - the end face (flat: the disk; bull: the disk inside the torus): where it is clear, its
+          distance from the part is the rim's or the height of a part vertex above the face
+          (exact: a closest pair with the face's interior ends at a vertex); a part vertex
+          behind the face within the face's radius and ``max(length, 2 r)`` of it is a gouge
+          as deep as the vertex lies behind the face (how far the tool must back off).
+        - the shank's front band (between the end and the capsule): rings every <= 0.5 mm,
+          each certified; between them ``t >= m - tol - spacing / 2`` (:attr:`bound_mm`).
+        - where the end is clear by more than ``FAR_MM`` (the tip's distance minus the end's
+          reach), that lower bound is reported instead of the exact end term.
+
+        A part feature wholly inside the tool (touching neither its surface nor a ring) is not
+        seen; a part wholly swallowed is below the tool's resolution of interest.
         """
         f = _check_frames(frames)
-        m = len(f)
-        if m == 0:
+        if len(f) == 0:
             return np.zeros(0)
-        out = _sdf(part, f[:, :3, 3]) - self.radius_mm
+        tip = _sdf(part, f[:, :3, 3])
+        out = tip - self.radius_mm if self.sphere_tip else self._end(f, part, tip, tol_mm)
+        out = np.minimum(out, self._band(f, part, tol_mm))
         return np.minimum(out, self._shank(f, part, tol_mm))
+
+    def _end(self, f: np.ndarray, part: MeshKeepOut, tip: np.ndarray, tol: float) -> np.ndarray:
+        """The flat or bull end's term per frame, mm (see :meth:`gouge_margin`)."""
+        out = tip - self.end_reach_mm  # every end point is within its reach of the tip
+        near = np.flatnonzero(out < FAR_MM)
+        if len(near) == 0:
+            return out
+        fn = f[near]
+        rc = self.corner_radius_mm if self.kind == "bull" else 0.0
+        a = self.radius_mm - rc
+        circle = _LocalCurve(-rc, -rc, a)
+        n0 = max(4, math.ceil(circle.speed / 1.0))
+        lip = np.full(len(fn), circle.speed)
+        edge = _curve_min(part, _Locate(fn, circle), len(fn), n0, lip, tol) - rc
+        face = self._face(fn, part, a, np.maximum(edge, 0.0))
+        out[near] = np.minimum(edge, face)
+        return out
+
+    def _face(self, f: np.ndarray, part: MeshKeepOut, a: float, cap: np.ndarray) -> np.ndarray:
+        """Signed height of the part vertices over the end disk of radius ``a`` (plane
+        ``z = 0``), per frame: the least ``z`` of a vertex with ``rho <= a`` and ``-depth <= z
+        <= cap`` (``+inf`` if none), mm."""
+        depth = max(self.length_mm, 2.0 * self.radius_mm)
+        z_mid = (cap - depth) / 2
+        half = (cap + depth) / 2
+        centre = f[:, :3, 3] + z_mid[:, None] * f[:, :3, 2]
+        owner, v = part.vertices_near(centre, np.hypot(a, half) + 1e-9)
+        out = np.full(len(f), np.inf)
+        if len(owner) == 0:
+            return out
+        local = np.einsum("pji,pj->pi", f[owner, :3, :3], v - f[owner, :3, 3])
+        rho = np.hypot(local[:, 0], local[:, 1])
+        z = local[:, 2]
+        ok = (rho <= a) & (z >= -depth) & (z <= cap[owner])
+        np.minimum.at(out, owner[ok], z[ok])
+        return out
+
+    def _shank_start(self) -> float:
+        """Where the shank cylinder begins behind the tip, mm: behind a bull's torus, at the
+        tip plane of a flat end and of a sphere."""
+        return self.corner_radius_mm if self.kind == "bull" else 0.0
+
+    def _rings(self) -> np.ndarray:
+        """Heights ``-z`` (mm behind the tip) of the rings sampling the shank's front band,
+        from its start to where the capsule covers it (none behind a sphere no narrower)."""
+        rs, L = self.shank_radius_mm, self.length_mm
+        if rs <= 0 or L <= 0 or (self.sphere_tip and rs <= self.radius_mm):
+            return np.zeros(0)
+        z0 = self._shank_start()
+        z1 = min(z0 + rs, L)
+        if z1 <= z0:
+            return np.zeros(0)
+        k = max(1, math.ceil((z1 - z0) / RING_SPACING_MM))
+        rings = np.linspace(z0, z1, k + 1)
+        if self.kind == "flat" and rs == self.radius_mm:
+            rings = rings[1:]  # the first ring is the rim, already in the end term
+        return rings
+
+    def _band(self, f: np.ndarray, part: MeshKeepOut, tol: float) -> np.ndarray:
+        """The rings of the shank's front band, each certified, mm per frame (+inf: none)."""
+        out = np.full(len(f), np.inf)
+        for zb in self._rings():
+            ring = _LocalCurve(-float(zb), -float(zb), self.shank_radius_mm)
+            n0 = max(4, math.ceil(ring.speed / 1.0))
+            lip = np.full(len(f), ring.speed)
+            out = np.minimum(out, _curve_min(part, _Locate(f, ring), len(f), n0, lip, tol))
+        return out
 
     def _shank(self, f: np.ndarray, part: MeshKeepOut, tol: float) -> np.ndarray:
         """The shank's capsule term per frame, mm (``+inf`` without a shank).
 
-        Its axis runs from ``z = -z0`` back to ``z = -length``; ``z0`` is 0 behind a ball (the
-        shank's front half-ball lies inside the tool ball when the shank is no wider), else the
-        shank radius, so the capsule's front stays behind the tool's end face.
+        Its axis runs from ``z = -z0`` back to ``z = -length``; ``z0`` is 0 behind a sphere (the
+        shank's front half-ball lies inside the tool's sphere when the shank is no wider), else
+        one shank radius behind the shank's start, so the capsule's front stays inside the
+        cylinder (the band in front of it is sampled by rings).
         """
         rs, L = self.shank_radius_mm, self.length_mm
-        z0 = 0.0 if (self.sphere_tip and rs <= self.radius_mm) else rs
+        z0 = 0.0 if (self.sphere_tip and rs <= self.radius_mm) else self._shank_start() + rs
         if rs <= 0 or z0 >= L:
             return np.full(len(f), np.inf)
         curve = _LocalCurve(-z0, -L)

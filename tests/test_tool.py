@@ -72,12 +72,12 @@ def test_shank_against_a_wall():
     np.testing.assert_allclose(
         ToolSolid("ball", radius_mm=3.0).gouge_margin(f, part), np.minimum(x, 5.0) - 3.0, atol=1e-6
     )
-    # Tilted 30 deg, the shank leaning away from the wall: its nearest axis point is
-    # (4 + 4 sin 30, 0, 5 + 4 cos 30), 6 mm from the wall (margin 2); the ball's margin is 1.
+    # Tilted 30 deg, the shank leaning away from the wall: the ball's margin is 1, the shank's
+    # front edge (a 4 mm ring in the ball's equator plane: the shank is wider) comes to
+    # x = 4 - 4 cos 30 from the wall.
     a = np.array([-math.sin(math.radians(30)), 0, -math.cos(math.radians(30))])
-    np.testing.assert_allclose(
-        tool.gouge_margin(frames([[4.0, 0, 5.0]], a), part), [1.0], atol=1e-6
-    )
+    m = tool.gouge_margin(frames([[4.0, 0, 5.0]], a), part)
+    np.testing.assert_allclose(m, [4.0 - 4.0 * math.cos(math.radians(30))], atol=GOUGE_TOL_MM)
     # Leaning toward the wall: the axis (4 - s/2, 0, 5 + s cos 30) enters the wall (x < 0,
     # z < 20); deepest where s/2 - 4 = 15 - s cos 30, margin -(that depth) - 4.
     c30 = math.cos(math.radians(30))
@@ -97,3 +97,87 @@ def test_validation():
     with pytest.raises(ShapeError):
         ToolSolid("ball", radius_mm=1.0).gouge_margin(np.eye(4), slab_below())
     assert ToolSolid("ball", 1.0).gouge_margin(np.zeros((0, 4, 4)), slab_below()).shape == (0,)
+
+
+def tilted(theta: float, about=(0.0, 1.0, 0.0)) -> np.ndarray:
+    """The axis -z turned by ``theta`` rad about ``about``."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(theta * np.asarray(about)).apply([0.0, 0.0, -1.0])
+
+
+@pytest.mark.parametrize("deg", [0.0, 3.0, 10.0, 25.0])
+def test_flat_tilted_on_a_plane_rim_depth_is_r_sin_tilt(deg):
+    part = slab_below()
+    flat = ToolSolid("flat", radius_mm=3.0)
+    t = math.radians(deg)
+    m = flat.gouge_margin(frames([[0.0, 0, 0]], tilted(t)), part)
+    assert -3.0 * math.sin(t) - 1e-9 <= m[0] <= -3.0 * math.sin(t) + GOUGE_TOL_MM
+    # Lifted by its tip offset along the normal, the lowest rim point touches.
+    lift = flat.tip_offset(np.array([[0.0, 0, 1]]), tilted(t)[None])
+    np.testing.assert_allclose(lift, [3.0 * math.sin(t)], atol=1e-12)
+    m = flat.gouge_margin(frames([[0.0, 0, lift[0]]], tilted(t)), part)
+    assert -GOUGE_TOL_MM <= m[0] <= GOUGE_TOL_MM
+    # Above the plane by h, untilted: h.
+    m = flat.gouge_margin(frames([[0.0, 0, 1.5]], [0, 0, -1]), part)
+    np.testing.assert_allclose(m, [1.5], atol=GOUGE_TOL_MM)
+
+
+@pytest.mark.parametrize("deg", [0.0, 10.0, 40.0])
+def test_bull_tilted_on_a_plane(deg):
+    part = slab_below()
+    bull = ToolSolid("bull", radius_mm=3.0, corner_radius_mm=1.0)
+    t = math.radians(deg)
+    depth = 1.0 + 2.0 * math.sin(t) - 1.0 * math.cos(t)  # lowest torus point below the tip
+    m = bull.gouge_margin(frames([[0.0, 0, 0]], tilted(t)), part)
+    assert -depth - 1e-9 <= m[0] <= -depth + GOUGE_TOL_MM
+    lift = bull.tip_offset(np.array([[0.0, 0, 1]]), tilted(t)[None])
+    np.testing.assert_allclose(lift, [depth], atol=1e-12)
+
+
+def test_flat_in_a_concave_corner_rim_enters_the_wall():
+    part = corner()
+    flat = ToolSolid("flat", radius_mm=3.0)
+    x = np.array([1.0, 2.0, 3.5])
+    m = flat.gouge_margin(frames(np.c_[x, 0 * x, 0 * x + 1.0], [0, 0, -1]), part)
+    want = np.minimum(1.0, x - 3.0)
+    assert np.all(m >= want - 1e-9) and np.all(m <= want + GOUGE_TOL_MM)
+
+
+def cube_corner_up() -> MeshKeepOut:
+    """A 10 mm cube standing on a corner: its top vertex at the origin, the diagonal along z."""
+    from scipy.spatial.transform import Rotation
+
+    cube = trimesh.creation.box(extents=(10.0, 10.0, 10.0))
+    d = np.ones(3) / math.sqrt(3.0)
+    R = Rotation.align_vectors([[0.0, 0.0, 1.0]], [d])[0].as_matrix()
+    T = np.eye(4)
+    T[:3, :3] = R
+    cube.apply_transform(T)
+    cube.apply_translation(-cube.vertices[np.argmax(cube.vertices[:, 2])])
+    return MeshKeepOut(cube)
+
+
+@pytest.mark.parametrize("h", [1.0, 0.2, -0.5])
+def test_flat_face_over_a_convex_corner(h):
+    # The apex meets the middle of the face: the rim (3 mm out, where the cube has fallen
+    # away by 3 tan 35.3 deg) is far, and the face's distance is the apex's height h; at
+    # h < 0 the apex pokes through the face by -h.
+    part = cube_corner_up()
+    flat = ToolSolid("flat", radius_mm=3.0)
+    m = flat.gouge_margin(frames([[0.0, 0, h]], [0, 0, -1]), part)
+    np.testing.assert_allclose(m, [h], atol=1e-9)
+    # Off to the side by 5 mm the apex is outside the disk: the rim's closest approach, against
+    # 20000 rim points.
+    m = flat.gouge_margin(frames([[5.0, 0, 1.0]], [0, 0, -1]), part)
+    a = np.linspace(0, 2 * np.pi, 20000)
+    dense = part.signed_distance(np.c_[5 + 3 * np.cos(a), 3 * np.sin(a), 0 * a + 1]).min()
+    assert dense - 1e-3 <= m[0] <= dense + GOUGE_TOL_MM
+
+
+def test_far_end_reports_a_lower_bound():
+    part = slab_below()
+    flat = ToolSolid("flat", radius_mm=3.0)
+    m = flat.gouge_margin(frames([[0.0, 0, 20.0]], tilted(0.3)), part)
+    # sdf(tip) - r: 17 <= true (20 - 3 sin 0.3 = 19.1).
+    np.testing.assert_allclose(m, [17.0], atol=1e-9)
