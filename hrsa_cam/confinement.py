@@ -448,6 +448,19 @@ class MeshKeepOut(_Exact):
             self._aabb.append(_Tree(tree, V, F, bool(self.mesh.is_winding_consistent)))
         return self._aabb[0]
 
+    def closest_points(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distance ``(M,)`` of ``(M, 3)`` points, mm, and their closest points on the
+        triangles ``(M, 3)`` (libigl's AABB tree; the sign as :meth:`signed_distance`)."""
+        flat = _points(points).reshape(-1, 3)
+        d, _, near = self._closest(flat)
+        if self.signed and len(flat):
+            off = d > 0
+            inside = np.zeros(len(flat), dtype=bool)
+            if off.any():
+                inside[off] = self._inside(flat[off])
+            d = np.where(inside, -d, d)
+        return d, near
+
     def vertices_near(
         self, centres: np.ndarray, radii: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:

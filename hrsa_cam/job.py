@@ -48,7 +48,7 @@ from .constants import (
 from .exceptions import InputError, JobError, MeshError
 from .geometry import frame_from_axis
 from .job_errors import job_error_from_validation, line_at, node_at, short_value, yaml_kind
-from .mesh import load_mesh, watertight_warning
+from .mesh import CREASE_ANGLE_DEG, load_mesh, watertight_warning
 from .robot import Robot, tool_frame
 
 __all__ = [
@@ -139,9 +139,15 @@ class JointRangeSpec(_Model):
 class ToolSpec(_Model):
     """The tool on the end effector. Its z axis points from the arm into the part."""
 
-    type: Literal["ball", "flat", "probe", "camera"] = "flat"
+    type: Literal["ball", "flat", "bull", "probe", "camera"] = "flat"
     radius_mm: NonNegative = Field(
-        0.0, description="ball radius (ball end: the tip target is the ball centre)"
+        0.0,
+        description="tool radius (ball end: the tip target is the ball centre; flat and bull: "
+        "the end's outer radius, the tip target the centre of the end face)",
+    )
+    corner_radius_mm: NonNegative = Field(0.0, description="bull end's corner radius")
+    shank_radius_mm: NonNegative | None = Field(
+        None, description="shank cylinder from the tip to the end effector; default radius_mm"
     )
     offset_mm: Vec3 = Field((0.0, 0.0, 0.0), description="tool tip in the end-effector frame")
     axis: Vec3 = Field((0.0, 0.0, 1.0), description="tool axis in the end-effector frame")
@@ -149,6 +155,12 @@ class ToolSpec(_Model):
     @model_validator(mode="after")
     def _axis(self) -> ToolSpec:
         _unit(self.axis, "axis")
+        if self.corner_radius_mm > 0 and self.type != "bull":
+            raise ValueError("corner_radius_mm is only for type bull")
+        if self.corner_radius_mm > self.radius_mm:
+            raise ValueError(
+                f"corner_radius_mm {self.corner_radius_mm} exceeds radius_mm {self.radius_mm}"
+            )
         return self
 
 
@@ -262,6 +274,10 @@ class TolerancesSpec(_Model):
         JOB_AXIS_TOL_DEG, description="tool-axis angle; the aim angle for inspect"
     )
     path_mm: Positive = JOB_PATH_TOL_MM
+    gouge_mm: Positive | None = Field(
+        None,
+        description="how far the tool's solid (tip and shank) may enter the part; default: path_mm",
+    )
 
 
 class ToleranceOverride(_Model):
@@ -281,6 +297,12 @@ class AxisSpec(_Model):
     smooth_normals: bool = Field(
         True,
         description="interpolate vertex normals across facets (false: the facet's own normal)",
+    )
+    crease_angle_deg: Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)] = Field(
+        CREASE_ANGLE_DEG,
+        description="smooth_normals averages only faces within this angle of each other; "
+        "an edge between faces farther apart is a crease, where the tool axis is blended "
+        "across it (transition points) within axis_deg",
     )
 
     @model_validator(mode="after")
@@ -458,11 +480,14 @@ def job_json_schema() -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class Tolerances:
-    """Tolerances in internal units: ``position_mm`` mm, ``axis_rad`` rad, ``path_mm`` mm."""
+    """Tolerances in internal units: ``position_mm`` mm, ``axis_rad`` rad, ``path_mm`` mm,
+    ``gouge_mm`` mm (how far the tool's solid may enter the part: a gouge is a
+    ``tool.ToolSolid.gouge_margin`` below ``-gouge_mm``; the job's ``path_mm`` if not given)."""
 
     position_mm: float
     axis_rad: float
     path_mm: float
+    gouge_mm: float = JOB_PATH_TOL_MM
 
     @classmethod
     def from_spec(
@@ -473,7 +498,8 @@ class Tolerances:
         if override is not None:
             pos = override.position_mm if override.position_mm is not None else pos
             ax = override.axis_deg if override.axis_deg is not None else ax
-        return cls(float(pos), math.radians(ax), float(spec.path_mm))
+        gouge = spec.path_mm if spec.gouge_mm is None else spec.gouge_mm
+        return cls(float(pos), math.radians(ax), float(spec.path_mm), float(gouge))
 
 
 @dataclass(frozen=True, eq=False)

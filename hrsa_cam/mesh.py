@@ -29,7 +29,8 @@ MESH_SUFFIXES: tuple[str, ...] = (".stl", ".obj", ".ply")
 #: Faces more than this angle apart meet at a crease (a machined edge) and are not smoothed
 #: together: smoothing across a 45 deg chamfer would tilt the tool on the flat face beside it.
 #: Adjacent facets of a smooth surface tessellated for machining differ by a few degrees. rad.
-CREASE_ANGLE_RAD: float = np.deg2rad(15.0)
+CREASE_ANGLE_DEG: float = 15.0
+CREASE_ANGLE_RAD: float = np.deg2rad(CREASE_ANGLE_DEG)
 
 #: Faces with less area than this fraction of the mean face area count as slivers, mm^2 / mm^2.
 _SLIVER_FRACTION = 1e-12
@@ -117,12 +118,18 @@ def watertight_warning(mesh: trimesh.Trimesh, where: str) -> str | None:
 
 
 def surface_normals(
-    mesh: trimesh.Trimesh, points: np.ndarray, faces: np.ndarray, *, smooth: bool = True
+    mesh: trimesh.Trimesh,
+    points: np.ndarray,
+    faces: np.ndarray,
+    *,
+    smooth: bool = True,
+    crease_angle_rad: float = CREASE_ANGLE_RAD,
 ) -> np.ndarray:
     """Outward unit normals at points on given faces: ``(N, 3), (N,) -> (N, 3)``.
 
     With ``smooth``, each corner of the face gets a normal averaged (area-weighted) over the
-    faces around that vertex that lie within ``CREASE_ANGLE_RAD`` of this face, and the three
+    faces around that vertex that lie within ``crease_angle_rad`` (default
+    ``CREASE_ANGLE_RAD``, 15 deg; the job's ``axis.crease_angle_deg``) of this face, and the three
     are interpolated with the point's barycentric coordinates. So the tool axis on a faceted
     curved surface turns gradually instead of jumping at every edge, while a flat face beside
     a machined edge (a chamfer, a hole) keeps its exact normal: the faces across the edge are
@@ -138,7 +145,7 @@ def surface_normals(
     valid = around >= 0
     safe = np.where(valid, around, 0)
     nbr_n = mesh.face_normals[safe]  # (N, 3, D, 3)
-    same_side = np.einsum("nvdi,ni->nvd", nbr_n, face_n) >= np.cos(CREASE_ANGLE_RAD)
+    same_side = np.einsum("nvdi,ni->nvd", nbr_n, face_n) >= np.cos(crease_angle_rad)
     w = np.where(valid & same_side, mesh.area_faces[safe], 0.0)
     corner = np.einsum("nvd,nvdi->nvi", w, nbr_n)
     n = np.einsum("nv,nvi->ni", bary, corner)

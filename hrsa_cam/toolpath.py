@@ -7,8 +7,21 @@ Conventions (docs/design.md):
   (a rotation about the side direction), then ``tilt_deg`` rotates it about ``f``, positive
   toward the side ``s = n x f`` (left of the feed, seen from outside the part):
   ``a = sin(lead) f + cos(lead) (cos(tilt) (-n) + sin(tilt) s)``.
-- A ball end's tip target is the ball centre, ``surface point + radius * n``. Other tools put
-  the tip on the surface point.
+- A ball end's tip target is the ball centre, ``surface point + radius * n``. A flat or bull
+  end's tip target is the centre of its end face, lifted along ``n`` by the tool's
+  ``tip_offset`` so that under lead and tilt its lowest rim (torus) point touches the surface's
+  tangent plane (``r sin(theta)`` for a flat end, ``theta`` the axis's angle from ``-n``).
+  Probes and cameras put the tip on the surface point.
+- Targets whose tool solid still enters the part (a ball's normal offset in a concave corner
+  tighter than the ball, a rim across a crease) by more than :data:`LIFT_BELOW_MM` are pushed
+  out until it touches: a ball along the direction from its closest part point (onto the
+  offset surface), other tools along ``n``.
+- Creases: ``smooth_normals`` averages only faces within ``axis.crease_angle_deg`` (default
+  15) of each other. Where consecutive cut points of a pass have normals or axes farther apart
+  than that, transition points are inserted between them: their surface points are the chord's
+  points projected onto the part, their axes blend (slerp) from one axis to the other in steps
+  of at most ``axis_deg``, their normals blend likewise, and their tips are offset and pushed
+  out as above.
 - Approach and retract points stand off by the safe standoff along ``-axis`` from the first and
   last point of each pass. The link between passes is a joint-space move from one retract point
   to the next approach point, both at standoff, so no separate LINK points are emitted.
@@ -28,11 +41,13 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from .confinement import MeshKeepOut
 from .exceptions import InputError, JobError, ShapeError
-from .geometry import frame_from_axis, perp_basis, reference_x, unit_rows
+from .geometry import angle_between, frame_from_axis, perp_basis, reference_x, unit_rows
 from .job import ContourSpec, InspectSpec, Job, OperationSpec, PathSpec, PointsSpec, RasterSpec
 from .kinds import PointKind
 from .mesh import surface_normals
+from .tool import ToolSolid
 
 __all__ = [
     "ToolPath",
@@ -47,6 +62,18 @@ __all__ = [
 #: spacing is taken for a typo (a 0.001 mm stepover) rather than planned for hours.
 MAX_POINTS: int = 1_000_000
 MAX_LEVELS: int = 10_000
+
+#: A target whose tool solid enters the part by more than this, mm, is pushed out (see the
+#: module text). Smaller overlaps are the facets' departure from the smoothed normals.
+LIFT_BELOW_MM: float = 0.01
+
+#: Most transition points inserted across one crease, and the largest normal step between
+#: them, rad.
+MAX_BLEND_POINTS: int = 90
+_BLEND_AXIS_STEP = math.radians(3.0)
+
+# A tool with no size (a direct caller's context without a job).
+_POINT_TOOL = ToolSolid("flat")
 
 
 @dataclass(frozen=True, eq=False)
@@ -183,6 +210,10 @@ class _Context:
     tilt: float
     fixed_axis: np.ndarray | None
     smooth: bool = True
+    tool: ToolSolid = _POINT_TOOL
+    crease: float = math.radians(15.0)
+    gouge: float = 0.05
+    keep_out: MeshKeepOut | None = None
 
     @property
     def part(self) -> trimesh.Trimesh:
@@ -207,7 +238,107 @@ def _context(op: OperationSpec, job: Job) -> _Context:
         tilt=math.radians(op.axis.tilt_deg),
         fixed_axis=fixed,
         smooth=bool(op.axis.smooth_normals),
+        tool=ToolSolid.from_job(job),
+        crease=math.radians(op.axis.crease_angle_deg),
+        gouge=tol.gouge_mm,
+        keep_out=None if job.part is None else MeshKeepOut(job.part),
     )
+
+
+def _slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Unit vectors ``(K, 3)`` a fraction ``t (K,)`` of the way along the great circle from the
+    unit rows ``a`` to ``b`` (straight blend where they coincide)."""
+    w = angle_between(a, b)[:, None]
+    tt = t[:, None]
+    s = np.sin(w)
+    small = s < 1e-9
+    wa = np.where(small, 1.0 - tt, np.sin((1.0 - tt) * w) / np.where(small, 1.0, s))
+    wb = np.where(small, tt, np.sin(tt * w) / np.where(small, 1.0, s))
+    return unit_rows(wa * a + wb * b)
+
+
+def _tip_offset(ctx: _Context, normals: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """Distance of each tip target above its surface point along the normal, mm ``(N,)``."""
+    if ctx.tool.kind in ("flat", "bull"):
+        return ctx.tool.tip_offset(normals, axes)
+    return np.full(len(normals), ctx.ball_radius)
+
+
+def _blend_creases(
+    ctx: _Context, surface: np.ndarray, normals: np.ndarray, axes: np.ndarray, passes: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Insert transition points between neighbours of a pass whose normals or axes differ by
+    more than the crease angle (see the module text): ``(surface, normals, axes, passes)``."""
+    n = len(surface)
+    if n < 2 or ctx.mesh is None:
+        return surface, normals, axes, passes
+    da = angle_between(axes[:-1], axes[1:])
+    dn = angle_between(normals[:-1], normals[1:])
+    crease = (passes[1:] == passes[:-1]) & ((da > ctx.crease) | (dn > ctx.crease))
+    if not crease.any():
+        return surface, normals, axes, passes
+    # Steps small enough that the chord between neighbouring offsets of a convex crease cuts
+    # in by at most gouge_mm (the sagitta of an arc of the tool's reach), and that the axis
+    # turns by at most max(axis_deg, _BLEND_AXIS_STEP) per step.
+    reach = max(ctx.tool.end_reach_mm, 1.0)
+    phi = 2.0 * math.acos(max(1.0 - ctx.gouge / reach, -1.0))
+    turn = np.maximum(dn / phi, da / max(ctx.axis_tol, _BLEND_AXIS_STEP))
+    k = np.where(crease, np.clip(np.ceil(turn) - 1, 1, MAX_BLEND_POINTS), 0).astype(np.intp)
+    counts = 1 + np.r_[k, 0]
+    src = np.repeat(np.arange(n), counts)
+    start = np.repeat(np.cumsum(counts) - counts, counts)
+    j = np.arange(len(src)) - start  # 0 at the original point, 1.. k at its transitions
+    t = j / np.repeat(counts, counts)
+    new = j > 0
+    i, i1, tn = src[new], src[new] + 1, t[new]
+    out_s, out_n, out_a = surface[src].copy(), normals[src].copy(), axes[src].copy()
+    # On the chord: in the cut's plane (a contour's level); where it cuts into a convex crease
+    # the tips are pushed out (``_lift``), at a concave one they stay off the surface.
+    out_s[new] = (1.0 - tn)[:, None] * surface[i] + tn[:, None] * surface[i1]
+    out_n[new] = _slerp(normals[i], normals[i1], tn)
+    out_a[new] = _slerp(axes[i], axes[i1], tn)
+    return out_s, out_n, out_a, passes[src]
+
+
+def _lift(
+    ctx: _Context,
+    tips: np.ndarray,
+    normals: np.ndarray,
+    axes: np.ndarray,
+    keep_plane: np.ndarray | None = None,
+) -> np.ndarray:
+    """Tips whose tool solid enters the part by more than :data:`LIFT_BELOW_MM`, pushed out
+    until it touches: a ball away from its closest part point (onto the offset surface), other
+    tools along the normal; with ``keep_plane`` (a contour's plane normal, ``(3,)``) within
+    their level. A few fixed-point steps; a target they do not clear is left where it was (the
+    planner's gouge check reports it)."""
+    part, tool = ctx.keep_out, ctx.tool
+    if part is None or len(tips) == 0:
+        return tips
+    out = tips.copy()
+    m = tool.gouge_margin(pose_frames(out, axes), part)
+    bad = np.flatnonzero(m < -LIFT_BELOW_MM)
+    m = m[bad]
+    for _ in range(8):
+        if len(bad) == 0:
+            break
+        if tool.sphere_tip:
+            d, near = part.closest_points(out[bad])
+            away = np.where(d < 0, -1.0, 1.0)[:, None] * unit_rows(out[bad] - near)
+        else:
+            away = normals[bad].copy()
+        if keep_plane is not None:
+            away -= np.outer(away @ keep_plane, keep_plane)
+        ok = np.linalg.norm(away, axis=1) > 1e-6
+        bad, m, away = bad[ok], m[ok], unit_rows(away[ok])
+        out[bad] -= m[:, None] * away
+        m = tool.gouge_margin(pose_frames(out[bad], axes[bad]), part)
+        keep = m < -LIFT_BELOW_MM / 10
+        bad, m = bad[keep], m[keep]
+    # Where pushing out did not converge (a closest face the push direction cannot leave), the
+    # target stays where it was: the planner's gouge check reports it.
+    out[bad] = tips[bad]
+    return out
 
 
 def _cut_path(
@@ -218,14 +349,20 @@ def _cut_path(
     feed_fallback: np.ndarray,
     touching: bool,
     approach: bool = True,
+    level_normal: np.ndarray | None = None,
 ) -> ToolPath:
-    """Cut points on the surface -> ToolPath with tip offsets, axes, approach and retract."""
+    """Cut points on the surface -> ToolPath with tip offsets, axes, approach and retract
+    (``level_normal``: a contour's plane normal, which transitions and lifts keep to)."""
     feed = _tangents(surface, passes, feed_fallback)
     if ctx.fixed_axis is not None:
         axes = np.broadcast_to(ctx.fixed_axis, surface.shape).copy()
     else:
         axes = orient(normals, feed, ctx.lead, ctx.tilt)
-    tips = surface + ctx.ball_radius * normals
+    if touching:
+        surface, normals, axes, passes = _blend_creases(ctx, surface, normals, axes, passes)
+    tips = surface + _tip_offset(ctx, normals, axes)[:, None] * normals
+    if touching:
+        tips = _lift(ctx, tips, normals, axes, level_normal)
     n = len(tips)
     kinds = np.full(n, PointKind.CUT, dtype=np.int8)
     touch = np.full(n, touching)
@@ -263,7 +400,14 @@ def _cut_path(
 def _project(ctx: _Context, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Closest surface points and their normals: ``(N, 3) -> (N, 3), (N, 3)``."""
     closest, _, tri = trimesh.proximity.closest_point(ctx.part, points)
-    return closest, surface_normals(ctx.part, closest, tri, smooth=ctx.smooth)
+    return closest, _normals(ctx, ctx.part, closest, tri)
+
+
+def _normals(
+    ctx: _Context, mesh: trimesh.Trimesh, pts: np.ndarray, faces: np.ndarray
+) -> np.ndarray:
+    """Outward normals at points on faces, smoothed as the operation says (its crease angle)."""
+    return surface_normals(mesh, pts, faces, smooth=ctx.smooth, crease_angle_rad=ctx.crease)
 
 
 # --------------------------------------------------------------------------- strategies
@@ -332,7 +476,7 @@ def raster(op: RasterSpec, job: Job) -> ToolPath:
     if len(ray):
         hit[ray], point[ray], face[ray] = True, loc, tri
     normal = np.zeros_like(origins)
-    normal[hit] = surface_normals(mesh, point[hit], face[hit], smooth=ctx.smooth)
+    normal[hit] = _normals(ctx, mesh, point[hit], face[hit])
     hit &= np.einsum("ni,i->n", normal, d) < -1e-6
     if not np.any(hit):
         raise InputError(
@@ -454,9 +598,10 @@ def contour(op: ContourSpec, job: Job) -> ToolPath:
         )
     pts = np.vstack(pts_all)
     fcs = np.concatenate(faces_all)
-    normals = surface_normals(mesh, pts, fcs, smooth=ctx.smooth)
+    normals = _normals(ctx, mesh, pts, fcs)
     passes = np.concatenate(pass_all)
-    return _cut_path(ctx, pts, normals, passes, np.broadcast_to(u, pts.shape), touching=True)
+    feed0 = np.broadcast_to(u, pts.shape)
+    return _cut_path(ctx, pts, normals, passes, feed0, touching=True, level_normal=nz)
 
 
 def points(op: PointsSpec, job: Job) -> ToolPath:

@@ -50,6 +50,28 @@ def raster_op(**kw) -> dict:
     return op
 
 
+def on_mesh_or_chord(tp: toolpath.ToolPath, mesh: trimesh.Trimesh) -> np.ndarray:
+    """``(N,)`` bool over the cut points: True where a point is on the mesh; asserts that every
+    other one (a crease transition) lies on the chord between the on-mesh points around it in
+    its pass (the tool-path polyline is unchanged by transitions), or, where that chord cut
+    into a convex crease, was pushed out of the part (these tests use a point tool)."""
+    cut = np.flatnonzero(tp.kinds == PointKind.CUT)
+    _, dist, _ = trimesh.proximity.closest_point(mesh, tp.positions[cut])
+    on = dist < 1e-6
+    sdf = -trimesh.proximity.signed_distance(mesh, tp.positions[cut])  # trimesh: + inside
+    for k in np.flatnonzero((~on) & (sdf < -toolpath.LIFT_BELOW_MM)):
+        lo, hi = k - 1, k + 1
+        while not on[lo]:
+            lo -= 1
+        while not on[hi]:
+            hi += 1
+        a, b, p = (tp.positions[cut[i]] for i in (lo, hi, k))
+        assert tp.passes[cut[lo]] == tp.passes[cut[k]] == tp.passes[cut[hi]]
+        t = np.dot(p - a, b - a) / np.dot(b - a, b - a)
+        assert 0 < t < 1 and np.linalg.norm(a + t * (b - a) - p) < 1e-6
+    return on
+
+
 def angle_deg(a, b):
     a = np.asarray(a) / np.linalg.norm(a, axis=-1, keepdims=True)
     b = np.asarray(b) / np.linalg.norm(b, axis=-1, keepdims=True)
@@ -287,13 +309,13 @@ def test_raster_on_the_holed_plate(job_folder, meshes):
     )
     tp, job = build(job_folder, mesh, op, part={"mesh": "part.stl", "units": "mm"})
     cut = tp.kinds == PointKind.CUT
-    # every point lies on the mesh and faces the rays; most are on the bottom face (z = 0),
-    # the rest on the features around the holes (chamfers, counterbores)
-    _, dist, _ = trimesh.proximity.closest_point(job.part, tp.positions[cut])
-    assert dist.max() < 1e-6
+    # every point lies on the mesh (or on the chord between two that do, across a crease) and
+    # faces the rays; most are on the bottom face (z = 0), the rest on the features around the
+    # holes (chamfers, counterbores)
+    on = on_mesh_or_chord(tp, job.part)
     assert np.all(tp.normals[cut, 2] < 0)
     bottom = np.abs(tp.positions[cut, 2]) < 1e-6
-    assert bottom.mean() > 0.8
+    assert bottom[on].mean() > 0.8
     # Smoothing blends the flat face into the first 7.5 deg facet of each hole's fillet: the
     # axis leans a little there, never by more than that facet's share.
     assert angle_deg(tp.normals[cut][bottom], [0, 0, -1]).max() < 1.0
@@ -313,7 +335,7 @@ def test_raster_on_the_holed_plate(job_folder, meshes):
     n_lines = 300 // 10 + 1
     assert tp.passes.max() + 1 > n_lines
     grid = 41 * n_lines
-    assert cut.sum() < grid
+    assert on.sum() < grid
 
 
 def test_contour_on_featuretype_in_inches(job_folder, meshes):
@@ -324,8 +346,7 @@ def test_contour_on_featuretype_in_inches(job_folder, meshes):
     tp = toolpath.build(job.operations[0], job)
     cut = tp.kinds == PointKind.CUT
     np.testing.assert_allclose(sorted(set(np.round(tp.positions[cut, 2], 6))), [10, 20])
-    _, dist, _ = trimesh.proximity.closest_point(job.part, tp.positions[cut])
-    assert dist.max() < 1e-6
+    on_mesh_or_chord(tp, job.part)
     # normals are unit and, on a waterline, never point straight along the plane normal
     np.testing.assert_allclose(np.linalg.norm(tp.normals[cut], axis=1), 1, atol=1e-12)
     assert np.all(np.linalg.norm(tp.normals[cut, :2], axis=1) > 1e-6)
@@ -360,3 +381,118 @@ def test_a_spacing_typo_is_an_input_error_not_a_hang(job_folder):
     }
     with pytest.raises(ValueError, match="stepdown_mm"):
         build(job_folder, BOX, op)
+
+
+# --------------------------------------------------------------------------- tool solid, creases
+
+
+def _slerp_rows(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
+    w = np.arccos(np.clip(np.sum(a * b, -1), -1, 1))[:, None]
+    s = np.where(np.sin(w) < 1e-12, 1.0, np.sin(w))
+    out = np.where(w < 1e-9, (1 - t) * a + t * b, (np.sin((1 - t) * w) * a + np.sin(t * w) * b) / s)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def dense_rim_margin(tp: toolpath.ToolPath, mesh: trimesh.Trimesh, r: float, n: int = 16):
+    """Least signed distance of a flat end's rim (720 points) and centre along the straight
+    segments between consecutive cut points, axes by slerp (n samples per segment), mm; and
+    the largest axis step, deg. Brute force, no tool-module code."""
+    from hrsa_cam.confinement import MeshKeepOut
+
+    cut = np.flatnonzero(tp.kinds == PointKind.CUT)
+    i = cut[:-1][(np.diff(cut) == 1) & (tp.passes[cut[1:]] == tp.passes[cut[:-1]])]
+    t = np.tile(np.linspace(0, 1, n + 1), len(i))[:, None]
+    a0, a1 = np.repeat(tp.axes[i], n + 1, 0), np.repeat(tp.axes[i + 1], n + 1, 0)
+    p = (1 - t) * np.repeat(tp.positions[i], n + 1, 0) + t * np.repeat(
+        tp.positions[i + 1], n + 1, 0
+    )
+    z = _slerp_rows(a0, a1, t)
+    ref = np.where(np.abs(z[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    x = np.cross(z, ref)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    y = np.cross(z, x)
+    phi = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    rim = p[:, None] + r * (
+        np.cos(phi)[None, :, None] * x[:, None] + np.sin(phi)[None, :, None] * y[:, None]
+    )
+    pts = np.concatenate([rim, p[:, None]], axis=1).reshape(-1, 3)
+    sdf = MeshKeepOut(mesh).signed_distance(pts)
+    return float(sdf.min()), float(angle_deg(tp.axes[i], tp.axes[i + 1]).max())
+
+
+@pytest.mark.parametrize(
+    ("tool", "lift"),
+    [
+        ({"type": "flat", "radius_mm": 3}, lambda c: 3 * math.sin(math.acos(c))),
+        (
+            {"type": "bull", "radius_mm": 3, "corner_radius_mm": 1},
+            lambda c: 1 + 2 * math.sin(math.acos(c)) - c,
+        ),
+        ({"type": "ball", "radius_mm": 3}, lambda c: 3.0),
+    ],
+)
+def test_end_offset_under_lead_and_tilt_on_a_plane(job_folder, tool, lift):
+    # BOX's bottom face z = -5, normal -z; the axis is lead 10 then tilt 5 from +z, so its angle
+    # from -n has cos = cos 10 cos 5; the tip target is the surface point lifted by the lowest
+    # rim (torus) point's depth: r sin(theta) for a flat end.
+    op = raster_op(axis={"mode": "normal", "lead_deg": 10, "tilt_deg": 5})
+    tp, _ = build(job_folder, BOX, op, robot={"tool": tool})
+    cut = tp.kinds == PointKind.CUT
+    c = math.cos(math.radians(10)) * math.cos(math.radians(5))
+    np.testing.assert_allclose(tp.positions[cut, 2], -5.0 - lift(c), atol=1e-9)
+
+
+def roof_job(folder: JobFolder, tool: str, crease_deg: float | None = None) -> Job:
+    import scenes
+
+    sc = scenes.roof()
+    y = sc.yaml.replace("tool: {type: ball, radius_mm: 2}", f"tool: {tool}")
+    if crease_deg is not None:
+        y = y.replace(
+            "axis: {mode: normal,", f"axis: {{crease_angle_deg: {crease_deg}, mode: normal,"
+        )
+    return load_job(scenes.SceneJob(sc.name, sc.mesh, y).write(folder.root / f"c{crease_deg}"))
+
+
+def test_flat_end_across_a_30_deg_crease_is_blended_without_gouging(job_folder):
+    # The roof: two planes 30 deg apart, raster across the ridge with lead 10 and tilt 5 and a
+    # 2 mm flat end. Without the rim offset and the crease blend the rim went 0.58 mm into the
+    # part along the straight segments (and the axis jumped 30 deg between neighbours).
+    job = roof_job(job_folder, "{type: flat, radius_mm: 2}")
+    tp = toolpath.build(job.operations[0], job)
+    low, step = dense_rim_margin(tp, job.part, 2.0)
+    gouge = job.tolerances.gouge_mm
+    assert gouge == job.tolerances.path_mm == 0.05  # the default
+    assert low >= -gouge
+    assert step <= 3.0 + 1e-6  # max(axis_deg, 3 deg) per step across the crease
+    # Transitions were inserted: more cut points than the raster's grid hits.
+    plain = roof_job(job_folder, "{type: flat, radius_mm: 2}", 180)
+    grid = toolpath.build(plain.operations[0], plain)
+    assert (tp.kinds == PointKind.CUT).sum() > (grid.kinds == PointKind.CUT).sum()
+
+
+def test_crease_angle_field_sets_where_normals_are_smoothed(job_folder):
+    jobs = {c: roof_job(job_folder, "{type: ball, radius_mm: 2}", c) for c in (None, 40, 180)}
+    assert jobs[None].operations[0].axis.crease_angle_deg == 15.0
+    tps = {c: toolpath.build(j.operations[0], j) for c, j in jobs.items()}
+    cuts = {c: (tp.kinds == PointKind.CUT).sum() for c, tp in tps.items()}
+    # At 15 deg the 30 deg ridge is a crease: transitions are inserted; at 40 it is smoothed
+    # (the ridge's vertex normals blend the two facets: some normals lie between the facet
+    # normals (+-sin 15, 0, -cos 15)) and no neighbours are a crease apart.
+    assert cuts[None] > cuts[40] == cuts[180]
+    n40 = tps[40].normals[tps[40].kinds == PointKind.CUT]
+    assert np.any(np.abs(n40[:, 0]) < math.sin(math.radians(15)) - 1e-3)
+
+
+def test_ball_in_a_channel_tighter_than_it_is_pushed_onto_the_offset_surface(job_folder):
+    # A 2 mm channel cut with a 3 mm ball: the normal offset puts the centre at the channel's
+    # axis, 1 mm from the surface (2 mm of gouge). Pushed out, every centre is 3 mm from it.
+    import scenes
+
+    sc = scenes.groove()
+    job = load_job(sc.write(job_folder.root))
+    tp = toolpath.build(job.operations[0], job)
+    cut = tp.kinds == PointKind.CUT
+    d = np.abs(trimesh.proximity.signed_distance(job.part, tp.positions[cut]))
+    assert d.min() >= 3.0 - toolpath.LIFT_BELOW_MM
+    assert d.max() <= 3.0 + 1e-6
