@@ -407,7 +407,8 @@ class MotionJudgement:
         chord: ``(N,)`` mm, largest tip distance from the chord ``[p_i, p_{i+1}]``.
         axis: ``(N,)`` rad, largest angle of the tool axis from the axis slerped between the
             two planned axes, at the parameter of the tip's projection onto the chord.
-        axis_over: ``(N,)`` rad, the largest ``angle - min(axis_tol_i, axis_tol_{i+1})``.
+        axis_over: ``(N,)`` rad, the largest ``angle - axis_share * min(axis_tol_i,
+            axis_tol_{i+1})``.
         limit: ``(N,)`` bool, the curve leaves the joint limits.
         gouge: ``(N,)`` mm, the tool's smallest margin from the part (``inf``: not judged).
         clearance: ``(N,)`` mm, a lower bound of the body clearance along the interval
@@ -441,6 +442,8 @@ class MotionSpec:
             which the program commands exactly).
         curve_gouge_mm: allowed penetration along the pass curves: ``gouge_mm`` less the
             share of ``path_mm`` the program's blocks may deviate from the curve.
+        axis_share: the share of the points' axis tolerance the curve may use off the
+            slerped axis (the blocks' interpolation takes the rest).
         tool_radius: ball / sphere radius of the tool, mm; None: no gouge stand-in (flat end).
         part: the part's distances, or None without a part.
         confinement: the body's keep-outs (``hrsa_cam.confinement.Confinement``).
@@ -449,6 +452,7 @@ class MotionSpec:
     chord_mm: float
     gouge_mm: float
     curve_gouge_mm: float
+    axis_share: float
     tool_radius: float | None
     part: PartDistance | None
     confinement: Any
@@ -487,14 +491,15 @@ def judge_passes(
     dev, tau = chord_deviation(tips, a, b)
     ref = slerp(axes[smp.start], axes[smp.end], tau)
     ang = np.arccos(np.clip(np.einsum("ij,ij->i", ref, zs), -1.0, 1.0))
-    over = ang - np.minimum(axis_tol[smp.start], axis_tol[smp.end])
+    over = ang - spec.axis_share * np.minimum(axis_tol[smp.start], axis_tol[smp.end])
     bad_limit = ~within_limits_w(robot, smp.w)
     both = judged[smp.start] & judged[smp.end]
     gouge = np.full(len(smp.w), np.inf)
     spacing = 0.0
     if spec.part is not None and spec.tool_radius is not None and np.any(both):
-        # Every GOUGE_STRIDE-th sample (and each interval's end, the next one's start).
-        on = both & (np.arange(len(tips)) % GOUGE_STRIDE == 0)
+        # Every GOUGE_STRIDE-th sample of each interval, its two points included.
+        k = np.rint(smp.frac * JUDGE_SAMPLES).astype(int)
+        on = both & (k % GOUGE_STRIDE == 0)
         step = np.linalg.norm(np.diff(tips, axis=0), axis=1)
         spacing = GOUGE_STRIDE * float(step.max(initial=0.0))
         gouge[on] = ball_gouge_margin(spec.part, tips[on], spec.tool_radius, spacing)

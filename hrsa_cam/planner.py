@@ -564,6 +564,9 @@ def _motion_spec(job: Job, tol: Tolerances) -> motion.MotionSpec:
         chord_mm=(1.0 - CHORD_SAFETY) * tol.path_mm,
         gouge_mm=gouge,
         curve_gouge_mm=max(gouge - CHORD_SAFETY * tol.path_mm, 0.0),
+        # The blocks place themselves by the tip's deviation only (blocks.py): the curve gets
+        # the whole axis tolerance (a share would refuse 4 DoF on the dome waterlines).
+        axis_share=1.0,
         tool_radius=radius,
         part=motion.PartDistance(job.part) if job.part is not None else None,
         confinement=job.confinement,
@@ -605,7 +608,7 @@ def _describe(
     elif what == "chord":
         txt = f"tip {m.chord[i]:.3f} mm from the chord (allowed {spec.chord_mm:.3f} mm)"
     elif what == "axis":
-        allowed = np.degrees(min(axis_tol[i], axis_tol[j]))
+        allowed = np.degrees(spec.axis_share * min(axis_tol[i], axis_tol[j]))
         txt = (
             f"tool axis {np.degrees(m.axis[i]):.3f} deg from the interpolated axis "
             f"(allowed {allowed:.3f} deg)"
@@ -749,8 +752,8 @@ def _move_gouge(
     tp: ToolPath, q: np.ndarray, job: Job, spec: motion.MotionSpec, only: np.ndarray
 ) -> np.ndarray:
     """Gouge margin ``(N,)`` mm along the point-to-point moves (straight lines in ``w``),
-    charged to the point each move reaches; sampled at most ``gouge_mm`` of tip travel apart
-    (at least 16, at most 256 samples per move). Only the moves with an end in ``only (N,)``;
+    charged to the point each move reaches; sampled at most ``2 gouge_mm`` of tip travel
+    apart (at least 16, at most 128 samples per move). Only the moves with an end in ``only (N,)``;
     ``inf`` where no such move arrives."""
     out = np.full(len(q), np.inf)
     if spec.part is None or spec.tool_radius is None or len(q) < 2:
@@ -762,7 +765,7 @@ def _move_gouge(
         return out
     w = kin.to_bending_vector(q)
     travel = motion.body_travel_bound(job.robot, w[moves + 1], w[moves])
-    n = np.clip(np.ceil(travel / spec.gouge_mm), 16, 256).astype(int) + 1
+    n = np.clip(np.ceil(travel / (2.0 * spec.gouge_mm)), 16, 128).astype(int) + 1
     which = np.repeat(np.arange(len(moves)), n)
     t = (np.arange(len(which)) - np.repeat(np.cumsum(n) - n, n)) / (n[which] - 1)
     ws = w[moves][which] + t[:, None] * (w[moves + 1] - w[moves])[which]
@@ -774,11 +777,19 @@ def _move_gouge(
     return out
 
 
-def _point_gouge(att: _Attempt, spec: motion.MotionSpec) -> np.ndarray:
-    """Gouge margin ``(N,)`` mm of the tool at the solved points (``inf``: not judged)."""
+def _point_gouge(att: _Attempt, spec: motion.MotionSpec, m: motion.MotionJudgement) -> np.ndarray:
+    """Gouge margin ``(N,)`` mm of the tool at the solved points that no judged pass interval
+    starts or ends at (those are samples of their curves already); ``inf`` elsewhere."""
+    out = np.full(len(att.q), np.inf)
     if spec.part is None or spec.tool_radius is None:
-        return np.full(len(att.q), np.inf)
-    return motion.ball_gouge_margin(spec.part, att.achieved[:, :3, 3], spec.tool_radius, 0.0)
+        return out
+    on_curve = np.isfinite(m.gouge)
+    on_curve[m.end[on_curve & (m.end >= 0)]] = True
+    todo = np.flatnonzero(~on_curve)
+    out[todo] = motion.ball_gouge_margin(
+        spec.part, att.achieved[todo, :3, 3], spec.tool_radius, 0.0
+    )
+    return out
 
 
 def _new_positions(at: np.ndarray, n_old: int) -> np.ndarray:
@@ -925,7 +936,7 @@ def _mark_motion(
     """The attempt with the unmended intervals' first points failed (reason ``motion``, one
     line each in the violations), the gouge at the points and along the moves judged too,
     and the facts for the report."""
-    point_g = _point_gouge(att, spec)
+    point_g = _point_gouge(att, spec, m)
     reason = att.reason.copy()
     lines = []
     motion_reason = np.int8(REASONS.index("motion"))

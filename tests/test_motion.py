@@ -5,11 +5,33 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import trimesh
 
 from hrsa_cam import kinematics as kin
 from hrsa_cam.exceptions import ShapeError
-from hrsa_cam.motion import move_line, pass_curve
-from hrsa_cam.robot import Robot
+from hrsa_cam.motion import (
+    PartDistance,
+    ball_gouge_margin,
+    body_travel_bound,
+    chord_deviation,
+    disc_only_limits,
+    move_line,
+    pass_curve,
+    pass_curves,
+    pass_runs,
+    slerp,
+    tip_and_axis,
+    within_limits_w,
+)
+from hrsa_cam.robot import Robot, tool_frame
+
+
+def _pose():
+    T = np.eye(4)
+    c, s = np.cos(0.4), np.sin(0.4)
+    T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    T[:3, 3] = (5.0, -3.0, 20.0)
+    return T
 
 
 def _joint_path(n=30):
@@ -45,3 +67,86 @@ def test_move_line_is_straight_and_checks_its_input():
         move_line(w0, w1, 1)
     with pytest.raises(ShapeError):
         pass_curve(Robot(), np.zeros((3, 2)), np.zeros((3, 6)))
+
+
+def test_batched_pass_curves_are_the_time_laws_curves_bit_for_bit():
+    robot = Robot()
+    q = np.concatenate([_joint_path(20), _joint_path(9)[::-1] + 0.05])
+    tips = robot.tool_pose(q)[:, :3, 3]
+    runs = [np.arange(20), np.arange(20, 29)]
+    for run, c in zip(runs, pass_curves(robot, tips, q, runs), strict=True):
+        one = pass_curve(robot, tips[run], q[run])
+        np.testing.assert_array_equal(c.s, one.s)
+        np.testing.assert_array_equal(c.spline.c, one.spline.c)
+
+
+def test_tip_and_axis_is_the_forward_kinematics():
+    robot = Robot(tool=tool_frame((1.0, -2.0, 30.0)), base=_pose())
+    w = np.random.default_rng(3).normal(0.0, 0.6, (500, 6))
+    w[0] = 0.0  # straight sections
+    tip, axis = tip_and_axis(robot, w)
+    F = robot.base @ kin.forward_bending(w, robot.lengths) @ robot.tool
+    np.testing.assert_allclose(tip, F[:, :3, 3], atol=1e-9)
+    np.testing.assert_allclose(axis, F[:, :3, 2], atol=1e-12)
+
+
+def test_body_travel_bound_holds_on_the_backbone():
+    # Every backbone point (and the tip) moves at most the bound, for small and large steps.
+    robot = Robot(tool=tool_frame((0.0, 0.0, 20.0)))
+    rng = np.random.default_rng(5)
+    w0 = rng.normal(0.0, 0.5, (300, 6))
+    for scale in (1e-3, 1e-2, 5e-2):
+        w1 = w0 + rng.normal(0.0, scale, w0.shape)
+        q0, q1 = kin.from_bending_vector(w0), kin.from_bending_vector(w1)
+        b0 = kin.backbone(q0, robot.lengths, 21).points.reshape(len(w0), -1, 3)
+        b1 = kin.backbone(q1, robot.lengths, 21).points.reshape(len(w0), -1, 3)
+        moved = np.linalg.norm(b1 - b0, axis=2).max(axis=1)
+        tips = [robot.tool_pose(q)[:, :3, 3] for q in (q0, q1)]
+        moved = np.maximum(moved, np.linalg.norm(tips[1] - tips[0], axis=1))
+        assert np.all(moved <= body_travel_bound(robot, w1, w0) * (1 + 1e-3) + 1e-12)
+
+
+def test_part_distance_matches_trimesh_and_finds_the_inside():
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
+    part = PartDistance(mesh)
+    rng = np.random.default_rng(2)
+    p = rng.normal(0.0, 8.0, (400, 3))
+    expect = -trimesh.proximity.signed_distance(mesh, p)  # trimesh: positive inside
+    np.testing.assert_allclose(part.distance(p, np.inf), expect, atol=1e-9)
+    # Signed only near the surface: outside points beyond reach read their (true) distance.
+    far = p[expect > 2.0]
+    np.testing.assert_allclose(part.distance(far, 1.0), expect[expect > 2.0], atol=1e-9)
+    # A ball at 1 mm from the surface of radius 3 is 2 mm in.
+    c = np.array([[0.0, 0.0, -11.0]])
+    g = ball_gouge_margin(part, c, 3.0, 0.0)
+    assert abs(g[0] - (np.linalg.norm(c) - 10.0 - 3.0)) < 0.1  # the facets are within 0.1
+
+
+def test_chord_slerp_and_runs_against_closed_forms():
+    a, b = np.array([[0.0, 0, 0]]), np.array([[10.0, 0, 0]])
+    d, t = chord_deviation(np.array([[4.0, 3.0, 0.0]]), a, b)
+    assert d[0] == pytest.approx(3.0) and t[0] == pytest.approx(0.4)
+    d, t = chord_deviation(np.array([[-4.0, 3.0, 0.0]]), a, b)
+    assert d[0] == pytest.approx(5.0) and t[0] == 0.0
+    x, z = np.array([[1.0, 0, 0]]), np.array([[0.0, 0, 1]])
+    mid = slerp(x, z, np.array([0.5]))
+    np.testing.assert_allclose(mid, [[np.sqrt(0.5), 0, np.sqrt(0.5)]], atol=1e-15)
+    kinds = np.array([1, 0, 0, 0, 2, 1, 0, 0, 2, 0], np.int8)
+    passes = np.array([0, 0, 0, 0, 0, 1, 1, 1, 1, 2])
+    runs = pass_runs(kinds, passes)
+    assert [r.tolist() for r in runs] == [[1, 2, 3], [6, 7]]
+
+
+def test_limits_in_w_are_the_disc_of_each_section():
+    robot = Robot()
+    assert disc_only_limits(robot)
+    edge = np.pi / 2
+    w = np.array(
+        [
+            [edge, 0, 0, 0, 0, 0],  # on the disc's edge
+            [edge * np.cos(1.0), edge * np.sin(1.0), 0, 0, 0, 0],
+            [edge * 1.001, 0, 0, 0, 0, 0],  # just beyond
+            [0, 0, 0, 0, edge * 0.8, -edge * 0.7],  # beyond, off the axes
+        ]
+    )
+    assert within_limits_w(robot, w).tolist() == [True, True, False, False]

@@ -43,14 +43,12 @@ KNOWN = {
     ("blade_raster", "axis.word-linear"): "issue 10: word-linear axis 77.8 deg beyond ta",
     ("fig8_line", "axis.word-linear"): "issue 10: word-linear axis 0.0064 deg beyond 0.001",
     # issue 9's scenes
-    ("sphere_cap", "chord.declared"): "issue 9: a branch change: tip 13.9 mm off the chord",
-    ("sphere_cap", "axis.declared"): "issue 9: a branch change: axis 9.19 deg beyond ta",
-    ("sphere_cap", "limits.declared"): "issue 9: a branch change: joints 8.51 deg beyond limits",
-    ("sphere_cap", "gouge"): "issue 9: a branch change: ball 3.14 mm too close",
-    ("sphere_cap", "clearance"): "issue 9: a branch change: body 3.21 mm into the part",
-    ("sphere_cap", "chord.word-linear"): "issue 10: word-linear tip 199 mm off the chord",
-    ("sphere_cap", "axis.word-linear"): "issue 10: word-linear axis 79.6 deg beyond ta",
-    ("sphere_cap", "limits.word-linear"): "issue 9: the blocks' joints 8.51 deg beyond limits",
+    (
+        "roof",
+        "axis.declared",
+    ): "blocks: the axis between blocks 0.030 deg beyond ta (not placed by it)",
+    ("roof", "chord.word-linear"): "issue 10: word-linear tip 6.60 mm off the chord",
+    ("roof", "axis.word-linear"): "issue 10: word-linear axis 6.91 deg beyond ta",
     ("wall_behind", "clearance"): "issue 9: backbone 1.04 mm into a rib 7 mm behind the ball",
 }
 

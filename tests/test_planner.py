@@ -365,3 +365,121 @@ def test_points_on_featuretype_from_above(job_folder, meshes):
     # the spots were snapped onto the top face (34.925 mm = 1.375 in), ball centre 2 mm above
     cut = op.toolpath.kinds == PointKind.CUT
     np.testing.assert_allclose(op.achieved[cut, 2, 3], 34.925 + 2, atol=0.01)
+
+
+# --------------------------------------------------------------------------- the motion (issue 9)
+
+
+def _trajectory_tips(job: Job, plan: planner.Plan, per_s: float = 2000.0):
+    """Per cutting pass of the timed program: the knots' targets and the tip sampled densely
+    in time along the time law's own trajectory (FK of its bending vectors, kinematics only)."""
+    from hrsa_cam.pipeline import trajectory_from_plan
+    from hrsa_cam.timing import PassSegment
+
+    traj = trajectory_from_plan(plan)
+    out = []
+    for seg in traj.segments:
+        if isinstance(seg, PassSegment):
+            t = seg.t_start + np.linspace(0.0, seg.duration, max(64, int(seg.duration * per_s)))
+            w = seg.evaluate(t)[0]
+            T = job.robot.base @ kin.forward_bending(w, job.robot.lengths) @ job.robot.tool
+            out.append((seg.positions, seg.s_at(t), seg.s, T[:, :3, 3], w))
+    return out
+
+
+def _chord_distance(targets, s_knots, s, tips) -> float:
+    """Largest distance of the tips from the chord between the two knots around them."""
+    i = np.clip(np.searchsorted(s_knots, s, side="right") - 1, 0, len(s_knots) - 2)
+    a, b = targets[i], targets[i + 1]
+    d = b - a
+    tau = np.clip(np.sum((tips - a) * d, axis=1) / np.sum(d * d, axis=1), 0, 1)
+    return float(np.linalg.norm(tips - (a + tau[:, None] * d), axis=1).max())
+
+
+def test_dome_waterlines_at_5mm_stay_near_their_chords_or_are_reported(job_folder):
+    # The example's first settings (5 mm sampling, path_mm 0.05): today the spline between
+    # waterline points leaves the chord by 0.144 mm and the plan says within tolerance.
+    spec = yaml.safe_load((ROOT / "jobs" / "dome_contour.yaml").read_text())
+    spec["part"]["mesh"] = str(ROOT / "jobs" / "dome.stl")
+    spec["tolerances"]["path_mm"] = 0.05
+    spec["operations"][0]["sample_interval_mm"] = 5
+    job = load_job(job_folder.job(spec))
+    plan = planner.plan_job(job)
+    if not plan.within_tolerance:
+        assert plan.violations and all(
+            "between points" in v or "point" in v for v in plan.violations
+        )
+        op = plan.operations[0]
+        assert set(op.reason[~op.ok].tolist()) == {planner.REASONS.index("motion")}
+        return
+    for targets, s, s_knots, tips, _ in _trajectory_tips(job, plan):
+        assert _chord_distance(targets, s_knots, s, tips) <= 0.5 * 0.05 + 1e-6
+
+
+def test_shipped_dome_program_follows_its_chords(example_plans):
+    job, plan = example_plans["dome_contour"]
+    path_mm = job.tolerances.path_mm
+    worst = max(
+        _chord_distance(t, sk, s, tips) for t, s, sk, tips, _ in _trajectory_tips(job, plan)
+    )
+    assert worst <= 0.5 * path_mm + 1e-6  # the other half is the blocks'
+    op = plan.operations[0]
+    assert np.nanmax(op.chord_deviation) == pytest.approx(worst, rel=0.05)
+
+
+def _limit_arc_targets(n: int = 5) -> ToolPath:
+    """Section 3 bent to its limit (qb3 = 90 deg), turning qd3 by 0.3 rad between points,
+    sections 1-2 straight: every point on the limit, the curve between them in the disc's
+    edge; the spline through them bulges past it."""
+    q = np.zeros((n, 6))
+    q[:, 4] = np.linspace(-0.6, 0.6, n)
+    q[:, 5] = np.pi / 2
+    T = kin.forward(q)
+    return ToolPath(
+        positions=T[:, :3, 3].copy(),
+        axes=T[:, :3, 2].copy(),
+        kinds=np.zeros(n, np.int8),
+        passes=np.zeros(n, np.int32),
+        normals=np.zeros((n, 3)),
+        touching=np.zeros(n, bool),
+        axis_tol=np.full(n, np.radians(0.1)),
+    )
+
+
+def test_pass_on_the_qb_limit_is_refined_or_reported(job_folder):
+    job = _free_space_job(job_folder, [])
+    tp = _limit_arc_targets()
+    op = planner.plan_operation(job, job.operations[0], toolpath=tp)
+    if op.strategy_dof is None:
+        assert any("joint limits" in v for v in op.violations)
+        return
+    plan = planner.Plan(job, [op], True)
+    slack = np.radians(1e-5)
+    for *_, w in _trajectory_tips(job, plan, per_s=20000.0):
+        q = kin.from_bending_vector(w)
+        assert np.all(np.abs(q[:, 1::2]) <= np.pi / 2 + slack), np.degrees(np.abs(q).max())
+
+
+def test_neighbours_on_different_branches_are_mended_or_reported():
+    # tests/scenes.py: a 3 mm sphere at z = 270 on a 0.44 mm raster, where today's planner
+    # solves neighbouring points on different branches (the spline between them dives 3 mm
+    # into the sphere) and calls the plan within tolerance.
+    import tempfile
+
+    import scenes
+
+    with tempfile.TemporaryDirectory() as d:
+        job = load_job(scenes.sphere_cap().write(d))
+        plan = planner.plan_job(job)
+    op = plan.operations[0]
+    if plan.within_tolerance:
+        for targets, s, s_knots, tips, _ in _trajectory_tips(job, plan):
+            assert _chord_distance(targets, s_knots, s, tips) <= 0.5 * job.tolerances.path_mm
+        assert not np.any(op.branch_switch)
+    else:
+        assert plan.violations
+        assert np.all(op.reason[~op.ok] >= 0)
+        # never a silent pass: every unmended step is a listed violation
+        assert len(plan.violations) >= np.count_nonzero(
+            op.reason == planner.REASONS.index("motion")
+        )
