@@ -371,6 +371,20 @@ class PartDistance:
         return d
 
 
+def gouge_margin(
+    spec: MotionSpec, robot: Robot, w: np.ndarray, tips: np.ndarray, spacing: float
+) -> np.ndarray:
+    """The tool's gouge margin ``(M,)`` mm at bending vectors ``w (M, 6)`` with tool tips
+    ``tips (M, 3)``: :func:`ball_gouge_margin` for a tool that is only a sphere, else the
+    tool solid's ``gouge_margin`` on the full frames; ``inf`` without a part or a tool."""
+    if spec.part is not None and spec.tool_radius is not None:
+        return ball_gouge_margin(spec.part, tips, spec.tool_radius, spacing)
+    if spec.tool is None or spec.part_keep_out is None or len(w) == 0:
+        return np.full(len(w), np.inf)
+    frames = robot.base @ kin.forward_bending(w, robot.lengths) @ robot.tool
+    return np.asarray(spec.tool.gouge_margin(frames, spec.part_keep_out), dtype=float)
+
+
 def ball_gouge_margin(
     part: PartDistance, centres: np.ndarray, radius: float, spacing: float
 ) -> np.ndarray:
@@ -444,8 +458,13 @@ class MotionSpec:
             share of ``path_mm`` the program's blocks may deviate from the curve.
         axis_share: the share of the points' axis tolerance the curve may use off the
             slerped axis (the blocks' interpolation takes the rest).
-        tool_radius: ball / sphere radius of the tool, mm; None: no gouge stand-in (flat end).
+        tool_radius: radius of a tool that is only a sphere about the tip target (ball,
+            probe or camera without a shank), mm: its margin is ``sdf(centre) - r``, taken
+            here with :class:`PartDistance`; None for the others.
         part: the part's distances, or None without a part.
+        tool, part_keep_out: the tool's solid (``hrsa_cam.tool.ToolSolid``) and the part
+            (``confinement.MeshKeepOut``): ``tool.gouge_margin`` judges the tools that are
+            not only a sphere (flat and bull ends, shanks). None: no gouge check.
         confinement: the body's keep-outs (``hrsa_cam.confinement.Confinement``).
     """
 
@@ -456,6 +475,8 @@ class MotionSpec:
     tool_radius: float | None
     part: PartDistance | None
     confinement: Any
+    tool: Any = None
+    part_keep_out: Any = None
 
 
 def _per_point(n: int, at: np.ndarray, values: np.ndarray, how: str, fill: float) -> np.ndarray:
@@ -496,13 +517,13 @@ def judge_passes(
     both = judged[smp.start] & judged[smp.end]
     gouge = np.full(len(smp.w), np.inf)
     spacing = 0.0
-    if spec.part is not None and spec.tool_radius is not None and np.any(both):
+    if (spec.tool_radius is not None or spec.tool is not None) and np.any(both):
         # Every GOUGE_STRIDE-th sample of each interval, its two points included.
         k = np.rint(smp.frac * JUDGE_SAMPLES).astype(int)
         on = both & (k % GOUGE_STRIDE == 0)
         step = np.linalg.norm(np.diff(tips, axis=0), axis=1)
         spacing = GOUGE_STRIDE * float(step.max(initial=0.0))
-        gouge[on] = ball_gouge_margin(spec.part, tips[on], spec.tool_radius, spacing)
+        gouge[on] = gouge_margin(spec, robot, smp.w[on], tips[on], spacing)
     clear = _curve_clearance(robot, smp, q, touching, spec, point_clearance, both)
     end = np.full(n, -1)
     end[smp.start] = smp.end

@@ -35,11 +35,13 @@ from . import ik, motion
 from . import kinematics as kin
 from . import toolpath as tp_mod
 from .blocks import CHORD_SAFETY
+from .confinement import MeshKeepOut
 from .exceptions import InputError
 from .geometry import angle_between
 from .job import Job, OperationSpec, Tolerances
 from .kinds import PointKind
 from .progress import ProgressFn
+from .tool import ToolSolid
 from .toolpath import ToolPath
 
 __all__ = [
@@ -555,10 +557,15 @@ class _MotionFacts:
 
 def _motion_spec(job: Job, tol: Tolerances) -> motion.MotionSpec:
     """What the operation's passes are judged against (see :class:`motion.MotionSpec`)."""
-    tool = job.spec.robot.tool
-    radius = (
-        float(tool.radius_mm) if tool.type in ("ball", "probe") and tool.radius_mm > 0 else None
+    tool = ToolSolid.from_job(job)
+    sphere_only = tool.sphere_tip and (tool.length_mm <= 0 or tool.shank_radius_mm <= 0)
+    radius = float(tool.radius_mm) if sphere_only and job.part is not None else None
+    part_keep_out = next(
+        (k for k in job.confinement.keep_outs if isinstance(k, MeshKeepOut) and k.mesh is job.part),
+        None,
     )
+    if part_keep_out is None and job.part is not None:
+        part_keep_out = MeshKeepOut(job.part)
     gouge = float(getattr(job.spec.tolerances, "gouge_mm", None) or tol.path_mm)
     return motion.MotionSpec(
         chord_mm=(1.0 - CHORD_SAFETY) * tol.path_mm,
@@ -570,6 +577,8 @@ def _motion_spec(job: Job, tol: Tolerances) -> motion.MotionSpec:
         tool_radius=radius,
         part=motion.PartDistance(job.part) if job.part is not None else None,
         confinement=job.confinement,
+        tool=tool if job.part is not None else None,
+        part_keep_out=part_keep_out,
     )
 
 
@@ -756,7 +765,7 @@ def _move_gouge(
     apart (at least 16, at most 128 samples per move). Only the moves with an end in ``only (N,)``;
     ``inf`` where no such move arrives."""
     out = np.full(len(q), np.inf)
-    if spec.part is None or spec.tool_radius is None or len(q) < 2:
+    if (spec.tool_radius is None and spec.tool is None) or len(q) < 2:
         return out
     cut = tp.kinds == PointKind.CUT
     within = cut[:-1] & cut[1:] & (tp.passes[:-1] == tp.passes[1:])
@@ -770,25 +779,24 @@ def _move_gouge(
     t = (np.arange(len(which)) - np.repeat(np.cumsum(n) - n, n)) / (n[which] - 1)
     ws = w[moves][which] + t[:, None] * (w[moves + 1] - w[moves])[which]
     tips = motion.tip_and_axis(job.robot, ws)[0]
-    g = motion.ball_gouge_margin(spec.part, tips, spec.tool_radius, float((travel / (n - 1)).max()))
+    g = motion.gouge_margin(spec, job.robot, ws, tips, float((travel / (n - 1)).max()))
     worst = np.full(len(moves), np.inf)
     np.minimum.at(worst, which, g)
     out[moves + 1] = worst
     return out
 
 
-def _point_gouge(att: _Attempt, spec: motion.MotionSpec, m: motion.MotionJudgement) -> np.ndarray:
+def _point_gouge(
+    att: _Attempt, job: Job, spec: motion.MotionSpec, m: motion.MotionJudgement
+) -> np.ndarray:
     """Gouge margin ``(N,)`` mm of the tool at the solved points that no judged pass interval
     starts or ends at (those are samples of their curves already); ``inf`` elsewhere."""
     out = np.full(len(att.q), np.inf)
-    if spec.part is None or spec.tool_radius is None:
-        return out
     on_curve = np.isfinite(m.gouge)
     on_curve[m.end[on_curve & (m.end >= 0)]] = True
     todo = np.flatnonzero(~on_curve)
-    out[todo] = motion.ball_gouge_margin(
-        spec.part, att.achieved[todo, :3, 3], spec.tool_radius, 0.0
-    )
+    w = kin.to_bending_vector(att.q[todo])
+    out[todo] = motion.gouge_margin(spec, job.robot, w, att.achieved[todo, :3, 3], 0.0)
     return out
 
 
@@ -919,13 +927,14 @@ def _judge_motion(
         m, move_g = _remap(m, at_b, len(tp)), _remap_values(move_g, at_b, len(tp), np.inf)
         dirty = np.insert(np.zeros(len(tp) - len(at_b), bool), at_b, True)
     assert m is not None  # the loop runs at least once
-    return _mark_motion(att, tp, op, m, jumps, bad, move_g, inserted, spec)
+    return _mark_motion(att, tp, op, job, m, jumps, bad, move_g, inserted, spec)
 
 
 def _mark_motion(
     att: _Attempt,
     tp: ToolPath,
     op: OperationSpec,
+    job: Job,
     m: motion.MotionJudgement,
     jumps: np.ndarray,
     bad: np.ndarray,
@@ -936,7 +945,7 @@ def _mark_motion(
     """The attempt with the unmended intervals' first points failed (reason ``motion``, one
     line each in the violations), the gouge at the points and along the moves judged too,
     and the facts for the report."""
-    point_g = _point_gouge(att, spec, m)
+    point_g = _point_gouge(att, job, spec, m)
     reason = att.reason.copy()
     lines = []
     motion_reason = np.int8(REASONS.index("motion"))
