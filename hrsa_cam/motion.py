@@ -181,6 +181,11 @@ def move_line(w0: np.ndarray, w1: np.ndarray, n: int) -> np.ndarray:
 #: Samples per knot interval at which the pass curves are judged (the program's blocks are
 #: about one per point on rasters: the independent dense check samples 16 per block).
 JUDGE_SAMPLES = 16
+#: Slack on the joint limits along the curves, rad: 1e-5 deg, ten times the resolution of the
+#: program's joint words (1e-6 deg); the spline through points on a limit may bulge past it
+#: by rounding-level amounts (5.6e-6 deg on a pass held at qb3 = 90 deg).
+LIMIT_SLACK_RAD = math.radians(1e-5)
+
 #: The gouge stand-in takes every GOUGE_STRIDE-th of those samples (its distance queries
 #: are the expensive part): 8 per interval.
 GOUGE_STRIDE = 2
@@ -401,11 +406,6 @@ def ball_gouge_margin(
     reach = spacing if spacing > 0 else radius
     return part.distance(centres, reach + 1e-6) - radius
 
-
-#: Slack on the joint limits along the curves, rad: 1e-5 deg, ten times the resolution of the
-#: program's joint words (1e-6 deg); the spline through points on a limit may bulge past it
-#: by rounding-level amounts (5.6e-6 deg on a pass held at qb3 = 90 deg).
-LIMIT_SLACK_RAD = math.radians(1e-5)
 
 #: The checks along the motion, in the order a failing interval reports them.
 MOTION_CHECKS: tuple[str, ...] = ("limit", "chord", "axis", "gouge", "clearance")

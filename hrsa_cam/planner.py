@@ -12,14 +12,26 @@ which **every** point
 - keeps the arm's body clear of the confinement (``Confinement.body_clearance``), at the point
   and along the rest-to-rest move that arrives at it (approach, retract, link and inspection
   moves are straight lines in bending-vector space in the time law; they are sampled there).
-  The move from one operation to the next is not checked here.
+  The move from one operation to the next is not checked here;
+- and, for the strategy that serves every point, whose **motion between the points** is
+  judged as the program will command it (:mod:`hrsa_cam.motion`): each cutting pass's spline
+  in the bending vector, sampled 16 per interval, keeps the tip within
+  ``(1 - CHORD_SAFETY) path_mm`` of the chord (the blocks use the rest), the axis within the
+  points' tolerance of the slerped axis, the joints in their limits, the tool's solid out of
+  the part (``gouge_mm``, less the blocks' share) and the body clear (a bound from the points,
+  sampled where it does not clear); the moves are checked for gouge. Branch changes are
+  re-solved from a neighbour, failing intervals refined with points on the chord (moves with
+  waypoints on the straight line); what cannot be mended fails with the reason ``motion``
+  and a line in :attr:`Plan.violations`. Passes are not split (a branch change that no
+  re-solve removes is reported).
 
 Fewer moving sections is stiffer; the held sections come from the operation's ``hold_deg``.
 
 Each rejected strategy records why, as counts of points by their first failing reason, in this
 order: ``unreachable`` (the tip, or for inspection the aim, cannot be brought within tolerance),
-``out_of_tolerance`` (the tip is there but the axis, or the standoff, is not), ``limit`` and
-``collision``. When no strategy serves every point, the operation keeps the strategy that served
+``out_of_tolerance`` (the tip is there but the axis, or the standoff, is not), ``limit``,
+``collision`` and ``motion`` (between this point and the next). When no strategy serves
+every point, the operation keeps the strategy that served
 the most points (the higher DoF on a tie) as its best effort, with ``strategy_dof = None``; its
 failing points are the ones :attr:`Plan.unserved` lists.
 """
