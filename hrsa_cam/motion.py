@@ -513,7 +513,12 @@ def judge_passes(
     ref = slerp(axes[smp.start], axes[smp.end], tau)
     ang = np.arccos(np.clip(np.einsum("ij,ij->i", ref, zs), -1.0, 1.0))
     over = ang - spec.axis_share * np.minimum(axis_tol[smp.start], axis_tol[smp.end])
-    bad_limit = ~within_limits_w(robot, smp.w)
+    if disc_only_limits(robot):  # the same test, without folding 10^5 joint sets
+        qb_max = robot.joint_limits[1::2, 1] + LIMIT_SLACK_RAD
+        theta = np.hypot(smp.w[:, 0::2], smp.w[:, 1::2])
+        bad_limit = np.any(theta > qb_max, axis=1)
+    else:
+        bad_limit = ~within_limits_w(robot, smp.w)
     both = judged[smp.start] & judged[smp.end]
     gouge = np.full(len(smp.w), np.inf)
     spacing = 0.0
