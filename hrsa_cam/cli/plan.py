@@ -158,6 +158,10 @@ def plan_cmd(
     for op in plan.operations:
         for line in _unserved_lines(op, job_file):
             err(line)
+    for v in plan.violations[:20]:
+        err(v)
+    if len(plan.violations) > 20:
+        err(f"... and {len(plan.violations) - 20} more (the summary JSON lists them all)")
     if not plan.within_tolerance:
         err("no program written: a program must serve every point")
         raise typer.Exit(1)
