@@ -1,0 +1,191 @@
+"""Benchmark (issue 11 item 4, measure only): where the plan time goes as the raster grows.
+
+Builds jobs/blade_raster.yaml with the raster made finer to about ``--points`` points, plans it
+(6 DoF forced by default, as bench/plan.py), and prints the time of each stage: job load, tool
+path, plan (split into IK solves, body clearance, and the rest), and, with ``--end-to-end``, the
+time law, the export and ``verify``. The peak memory is the process's ``ru_maxrss`` (always) and,
+with ``--tracemalloc``, the Python heap peak (slower). ``--profile FILE`` runs the plan under
+cProfile, writes the stats to FILE and prints the top functions by cumulative and own time.
+
+    python bench/scale.py --points 10000
+    python bench/scale.py --points 100000 --profile /tmp/plan100k.prof
+    python bench/scale.py --points 10000 --end-to-end --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import json
+import math
+import pstats
+import resource
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+JOB = ROOT / "jobs" / "blade_raster.yaml"
+
+
+def job_text(points: int, strategy: str) -> str:
+    """The blade raster job with a grid of about ``points`` points (the example's aspect)."""
+    spec = yaml.safe_load(JOB.read_text())
+    op = spec["operations"][0]
+    length, width = op["region"]["size_mm"]
+    ratio = op["stepover_mm"] / op["sample_interval_mm"]
+    n_lines = max(2, round(math.sqrt(points * width / (length * ratio))))
+    n_along = max(2, round(points / n_lines))
+    op["stepover_mm"] = width / (n_lines - 1)
+    op["sample_interval_mm"] = length / (n_along - 1)
+    op["strategy"] = strategy if strategy == "auto" else int(strategy)
+    spec["part"]["mesh"] = str(ROOT / "jobs" / spec["part"]["mesh"])
+    return yaml.safe_dump(spec, sort_keys=False)
+
+
+class _Timers:
+    """Wall time spent inside wrapped functions (outermost call only, so no double count)."""
+
+    def __init__(self) -> None:
+        self.total: dict[str, float] = {}
+        self.calls: dict[str, int] = {}
+        self.depth = 0
+
+    def wrap(self, name: str, fn: Any) -> Any:
+        def timed(*a: Any, **k: Any) -> Any:
+            self.depth += 1
+            s = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                self.depth -= 1
+                self.total[name] = self.total.get(name, 0.0) + time.perf_counter() - s
+                self.calls[name] = self.calls.get(name, 0) + 1
+
+        return timed
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def _plan(job: Any, op: Any, tp: Any, profile: str | None) -> tuple[Any, dict, dict]:
+    """Plan ``op`` with the IK and clearance calls timed (and profiled if asked)."""
+    from hrsa_cam import ik, planner
+
+    timers = _Timers()
+    conf_cls = type(job.confinement)
+    saved = (ik.solve, ik.solve_path, conf_cls.body_clearance)
+    ik.solve = timers.wrap("ik.solve", ik.solve)
+    ik.solve_path = timers.wrap("ik.solve_path", ik.solve_path)
+    conf_cls.body_clearance = timers.wrap("body_clearance", conf_cls.body_clearance)
+    prof = cProfile.Profile() if profile else None
+    try:
+        if prof is not None:
+            prof.enable()
+        plan = planner.plan_operation(job, op, toolpath=tp)
+        if prof is not None:
+            prof.disable()
+    finally:
+        ik.solve, ik.solve_path, conf_cls.body_clearance = saved
+    if prof is not None and profile:
+        prof.dump_stats(profile)
+    return plan, timers.total, timers.calls
+
+
+def _print_profile(path: str, top: int) -> None:
+    for key in ("cumulative", "tottime"):
+        buf = io.StringIO()
+        pstats.Stats(path, stream=buf).sort_stats(key).print_stats(top)
+        text = buf.getvalue()
+        start = text.find("   ncalls")
+        print(f"--- profile by {key} (top {top})")
+        print(text[start:].rstrip())
+
+
+def _end_to_end(job: Any, plan: Any, fig: dict) -> None:
+    from hrsa_cam.io import atomic_write_text
+    from hrsa_cam.pipeline import trajectory_from_plan
+    from hrsa_cam.planner import Plan
+    from hrsa_cam.program import export_trajectory, read_program
+    from hrsa_cam.verify import verify_program
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        traj = trajectory_from_plan(Plan(job, [plan], True))
+        t1 = time.perf_counter()
+        result = export_trajectory(traj)
+        out = Path(tmp) / "bench.ngc"
+        atomic_write_text(out, result.text)
+        t2 = time.perf_counter()
+        report = verify_program(read_program(out), job)
+        t3 = time.perf_counter()
+    fig.update(time_law_s=t1 - t0, export_s=t2 - t1, verify_job_s=t3 - t2, verify_ok=report.ok)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", type=int, default=10_000)
+    ap.add_argument("--strategy", default="6", choices=["auto", "2", "4", "6"])
+    ap.add_argument("--profile", default=None, help="write cProfile stats of the plan here")
+    ap.add_argument("--top", type=int, default=25, help="profile lines to print")
+    ap.add_argument("--end-to-end", action="store_true", help="also time law, export, verify")
+    ap.add_argument("--tracemalloc", action="store_true", help="Python heap peak (slower)")
+    ap.add_argument("--json", action="store_true", help="figures as JSON on stdout")
+    args = ap.parse_args()
+
+    from hrsa_cam import toolpath
+    from hrsa_cam.job import load_job
+
+    if args.tracemalloc:
+        tracemalloc.start()
+    fig: dict[str, Any] = {"points_asked": args.points, "strategy": args.strategy}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "scale.yaml"
+        path.write_text(job_text(args.points, args.strategy))
+        t0 = time.perf_counter()
+        job = load_job(path)
+        t1 = time.perf_counter()
+        op = job.operations[0]
+        tp = toolpath.build(op, job)
+        t2 = time.perf_counter()
+        plan, stages, calls = _plan(job, op, tp, args.profile)
+        t3 = time.perf_counter()
+    fig.update(
+        points=len(tp),
+        passes=len(set(tp.passes.tolist())),
+        load_s=t1 - t0,
+        toolpath_s=t2 - t1,
+        plan_s=t3 - t2,
+        ik_s=stages.get("ik.solve", 0.0) + stages.get("ik.solve_path", 0.0),
+        ik_calls=calls.get("ik.solve", 0) + calls.get("ik.solve_path", 0),
+        clearance_s=stages.get("body_clearance", 0.0),
+        clearance_calls=calls.get("body_clearance", 0),
+        served=int(plan.ok.sum()),
+        strategy_dof=plan.strategy_dof,
+        min_clearance_mm=float(plan.clearance.min()) if len(tp) else float("nan"),
+    )
+    fig["other_s"] = fig["plan_s"] - fig["ik_s"] - fig["clearance_s"]
+    if args.end_to_end and plan.ok.all():
+        _end_to_end(job, plan, fig)
+    fig["peak_rss_mb"] = _peak_rss_mb()
+    if args.tracemalloc:
+        fig["py_heap_peak_mb"] = tracemalloc.get_traced_memory()[1] / 2**20
+    if args.json:
+        print(json.dumps(fig, indent=1, sort_keys=True))
+    else:
+        for k, v in fig.items():
+            print(f"{k:18s} {v:.3f}" if isinstance(v, float) else f"{k:18s} {v}")
+    if args.profile and not args.json:
+        _print_profile(args.profile, args.top)
+    return 0 if plan.ok.all() else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

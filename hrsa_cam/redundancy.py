@@ -1,0 +1,1022 @@
+"""Using the arm's redundancy (issue 11): branches per point, chosen along whole passes;
+clearance gained from the free motion; repair of a failing point within a window of its pass.
+
+Building blocks the planner calls (it owns the order of strategies and the judging):
+
+- :func:`candidates`: ``K`` distinct IK solutions per target, ``(N, K, 6)``, with a validity
+  mask from an independent FK check, the joint limits and (given a confinement) the certified
+  body clearance. One batched :func:`hrsa_cam.ik.solve` over all starts; the starts are a
+  deterministic family in the bending vector, the default (cold) solve, the lower strategy's
+  solutions and any extra seeds (the neighbours' joints).
+- :func:`choose_along_pass`: one candidate per point by dynamic programming (Viterbi) over a
+  cost of motion in the bending vector between neighbours, a clearance barrier, the distance
+  from the bend limits, and a penalty for a branch switch (a step above ``switch_rad``, allowed
+  only where the caller will insert a checked link move). Vectorised over passes and over the
+  ``K x K`` transitions: the Python loop runs over the steps of the longest pass, each step
+  ``O(P K^2)`` numpy work for ``P`` passes, so the whole is linear in the points.
+- :func:`improve_clearance`: gradient steps along the task's null space (for ``"axis"`` at 6 DoF
+  the roll about the tool axis, 1-D; ``"position"`` 3-D) that raise a smooth minimum of the body
+  clearance and of the distance from the bend limits, each step re-projected onto the task by
+  Newton steps; kept only where the certified clearance rose and the FK check still passes.
+- :func:`repair_window`: a failing point re-solves only its window of ``+-window`` points in its
+  pass (candidates there, seeded from the window's ends, chosen by :func:`choose_along_pass`
+  with the ends fixed), so the repair's cost grows with the failures, not with the path.
+
+Frames: targets ``(N, 4, 4)`` are tool frames in the stage-4 base frame (what :mod:`hrsa_cam.ik`
+takes; ``Robot.to_stage_frame`` converts part coordinates); joints ``(..., 6)`` rad; mm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from . import ik
+from . import kinematics as kin
+from .confinement import Confinement
+from .constants import IK_ANGLE_TOL_RAD, IK_POSITION_TOL_MM
+from .exceptions import InputError, ShapeError
+from .geometry import angle_between, rotation_angle
+from .robot import Robot
+
+__all__ = [
+    "DISTINCT_RAD",
+    "FD_STEP_MM",
+    "FD_STEP_RAD",
+    "Candidates",
+    "ClearanceGain",
+    "PassChoice",
+    "PassCost",
+    "RepairResult",
+    "candidates",
+    "choose_along_pass",
+    "improve_clearance",
+    "repair_window",
+    "start_family",
+]
+
+RedundantTask = Literal["axis", "position", "pose"]
+
+#: Two solutions of one target are distinct when their bending vectors differ by more than
+#: this (max norm), rad. Smaller than any branch gap worth a choice, larger than the solver's
+#: settle noise (1e-6).
+DISTINCT_RAD: float = 0.05
+#: Bend of the family of starts, rad (as the planner's ALT_START_BEND_RAD).
+FAMILY_BEND_RAD: float = 0.35
+#: Central finite-difference step in the bending vector, rad. The tool frame and backbone are
+#: analytic in ``w`` (the stable sinc forms of :mod:`hrsa_cam.kinematics`): the truncation
+#: error is ``O(h^2 |d3p|) ~ 1e-12 * 300 mm`` and the rounding error ``eps * 300 mm / h ~ 6e-8``
+#: mm/rad, both far below anything the steps need.
+FD_STEP_RAD: float = 1e-6
+#: Central finite-difference step in space for the signed distance's gradient, mm. Signed
+#: distances are 1-Lipschitz and piecewise smooth (exact for boxes, bores, meshes): 1e-4 mm is
+#: far below the features (a mesh triangle, a box edge) and far above the rounding (1e-12 mm).
+FD_STEP_MM: float = 1e-4
+
+
+# --------------------------------------------------------------------------- task geometry
+
+
+def _free_cols(dof: int) -> np.ndarray:
+    if isinstance(dof, bool) or dof not in (2, 4, 6):
+        raise InputError(f"expected 2, 4 or 6, got {dof!r}", where="dof")
+    return np.arange(6 - dof, 6)
+
+
+def _tool_frames(robot: Robot, w: np.ndarray) -> np.ndarray:
+    """Tool frames ``(..., 4, 4)`` in the stage-4 base frame of bending vectors ``w``."""
+    return kin.forward_bending(w, robot.lengths) @ robot.tool
+
+
+def _task_errors(task: str, F: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position (mm) and angle (rad) errors of achieved frames ``F`` against targets ``T``."""
+    pos = np.linalg.norm(F[..., :3, 3] - T[..., :3, 3], axis=-1)
+    if task == "pose":
+        return pos, rotation_angle(T[..., :3, :3], F[..., :3, :3])
+    ang = angle_between(F[..., :3, 2], T[..., :3, 2])
+    return pos, np.zeros_like(pos) if task == "position" else ang
+
+
+def _within(task: str, pos: np.ndarray, ang: np.ndarray, ptol: float, atol: float) -> np.ndarray:
+    ok = pos <= ptol
+    return ok if task == "position" else ok & (ang <= atol)
+
+
+def _limit_margin(robot: Robot, q: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """Smallest distance of the free joints from their limits, rad, ``(...)``."""
+    lo, hi = robot.joint_limits[free, 0], robot.joint_limits[free, 1]
+    qf = q[..., free]
+    return np.min(np.minimum(qf - lo, hi - qf), axis=-1)
+
+
+# --------------------------------------------------------------------------- candidates
+
+
+@dataclass(frozen=True, eq=False)
+class Candidates:
+    """Distinct IK solutions per target.
+
+    Attributes:
+        q: ``(N, K, 6)`` joints, rad (unfilled slots repeat the slot 0 joints, invalid).
+        w: ``(N, K, 6)`` the same as bending vectors, rad.
+        valid: ``(N, K)`` bool: FK within tolerance, within the limits, and clear (``>= 0``)
+            when a confinement was given.
+        position_error: ``(N, K)`` mm, from an independent FK. angle_error: ``(N, K)`` rad.
+        clearance: ``(N, K)`` mm, certified body clearance (``inf`` without a confinement;
+            NaN where not computed: slots that failed the FK or limit check).
+        limit_margin: ``(N, K)`` rad, the free joints' smallest distance from their limits.
+        solved: targets handed to the IK (over all starts), for cost accounting.
+    """
+
+    q: np.ndarray
+    w: np.ndarray
+    valid: np.ndarray
+    position_error: np.ndarray
+    angle_error: np.ndarray
+    clearance: np.ndarray
+    limit_margin: np.ndarray
+    solved: int
+
+    @property
+    def any_valid(self) -> np.ndarray:
+        """``(N,)`` bool: some candidate of the target is valid."""
+        return np.any(self.valid, axis=1)
+
+
+def start_family(hold: np.ndarray, dof: int, bend: float = FAMILY_BEND_RAD) -> np.ndarray:
+    """Deterministic starts ``(S, 6)`` (joints) that bend the free sections but the last.
+
+    6 DoF: sections 1 and 2 bent by ``bend`` at azimuths 0, 90, 180, 270 deg, as a C (same
+    azimuth) and as an S (opposite), and all straight: 9. 4 DoF: section 2 at the four
+    azimuths, and straight: 5. 2 DoF: the hold pose alone. Held joints are ``hold``'s.
+    """
+    free = _free_cols(dof)
+    base_w = kin.to_bending_vector(np.asarray(hold, dtype=float))
+    rows = [base_w.copy()]
+    rows[0][free] = 0.0
+    if dof >= 4:
+        for az in np.deg2rad([0.0, 90.0, 180.0, 270.0]):
+            d = bend * np.array([np.cos(az), np.sin(az)])
+            shapes = [(d, -d), (d, d)] if dof == 6 else [(d, None)]
+            for s1, s2 in shapes:
+                w = base_w.copy()
+                w[free] = 0.0
+                w[6 - dof : 8 - dof] = s1
+                if s2 is not None:
+                    w[8 - dof : 10 - dof] = s2
+                rows.append(w)
+    return kin.from_bending_vector(np.array(rows))
+
+
+def candidates(
+    targets: np.ndarray,
+    dof: int,
+    robot: Robot,
+    *,
+    task: RedundantTask = "axis",
+    hold: np.ndarray | None = None,
+    position_tol: float = IK_POSITION_TOL_MM,
+    angle_tol: float = IK_ANGLE_TOL_RAD,
+    k: int = 6,
+    extra_seeds: np.ndarray | None = None,
+    lower: bool = True,
+    cold: bool = True,
+    confinement: Confinement | None = None,
+    touching: np.ndarray | None = None,
+) -> Candidates:
+    """Up to ``k`` distinct solutions per target (see the module docstring).
+
+    Args:
+        targets: ``(N, 4, 4)`` tool frames, stage-4 base frame, mm.
+        dof: 2, 4 or 6 moving joints; ``hold (6,)`` gives the held ones (zeros by default).
+        task: ``"axis"`` (tip and tool axis), ``"position"`` or ``"pose"``.
+        position_tol, angle_tol: the FK check's tolerances, mm and rad.
+        k: slots per target.
+        extra_seeds: ``(N, S, 6)`` joints to start from too (neighbours' solutions, the
+            current plan's), tried first, in order.
+        lower: also start from the solutions of the next lower strategy (6 -> 4: section 1
+            held straight), which are themselves solutions where they meet the task.
+        cold: also the default solve (no seed, the solver's own starts and restarts).
+        confinement: judge the body clearance (``touching (N,)``: tip exemption) too.
+
+    Returns:
+        :class:`Candidates`; valid slots come first, in start order, each distinct from the
+        earlier ones by more than :data:`DISTINCT_RAD`.
+    """
+    T = np.asarray(targets, dtype=float)
+    if T.ndim != 3 or T.shape[1:] != (4, 4):
+        raise ShapeError(f"expected (N, 4, 4), got {T.shape}", where="targets")
+    free = _free_cols(dof)
+    h = np.zeros(6) if hold is None else np.asarray(hold, dtype=float)
+    N = len(T)
+    seeds, solved = _seed_block(T, dof, robot, task, h, position_tol, angle_tol, extra_seeds, lower)
+    S = seeds.shape[1]
+    common = dict(
+        lengths=robot.lengths,
+        hold=h,
+        task=task,
+        tool=robot.tool,
+        joint_limits=robot.joint_limits,
+        position_tol=position_tol,
+        angle_tol=angle_tol,
+    )
+    q_all = np.empty((N, S + int(cold), 6))
+    if cold and N:
+        q_all[:, 0] = ik.solve(T, dof, restarts=2, **common).q  # type: ignore[arg-type]
+        solved += N
+    if N and S:
+        rep = np.repeat(T[:, None], S, axis=1).reshape(-1, 4, 4)
+        res = ik.solve(rep, dof, seed=seeds.reshape(-1, 6), restarts=0, **common)  # type: ignore[arg-type]
+        q_all[:, int(cold) :] = res.q.reshape(N, S, 6)
+        solved += N * S
+    return _judge_and_pick(
+        q_all, T, robot, task, free, position_tol, angle_tol, k, confinement, touching, solved
+    )
+
+
+def _seed_block(
+    T: np.ndarray,
+    dof: int,
+    robot: Robot,
+    task: str,
+    h: np.ndarray,
+    ptol: float,
+    atol: float,
+    extra: np.ndarray | None,
+    lower: bool,
+) -> tuple[np.ndarray, int]:
+    """Starts ``(N, S, 6)``: the extra seeds, the lower strategy's solutions, the family;
+    and the targets the lower strategy's solve took."""
+    N = len(T)
+    parts = []
+    solved = 0
+    if extra is not None:
+        e = np.asarray(extra, dtype=float)
+        if e.ndim != 3 or e.shape[0] != N or e.shape[2] != 6:
+            raise ShapeError(f"expected ({N}, S, 6), got {e.shape}", where="extra_seeds")
+        e = e.copy()
+        e[..., : 6 - dof] = h[: 6 - dof]
+        parts.append(e)
+    if lower and dof > 2 and N:
+        low = ik.solve(
+            T,
+            dof - 2,
+            lengths=robot.lengths,
+            hold=h,
+            task=task,  # type: ignore[arg-type]
+            tool=robot.tool,
+            joint_limits=robot.joint_limits,
+            position_tol=ptol,
+            angle_tol=atol,
+            restarts=0,
+        ).q
+        parts.append(low[:, None])
+        solved = N
+    fam = start_family(h, dof)
+    parts.append(np.broadcast_to(fam, (N, *fam.shape)))
+    return np.concatenate(parts, axis=1), solved
+
+
+def _judge_and_pick(
+    q_all: np.ndarray,
+    T: np.ndarray,
+    robot: Robot,
+    task: str,
+    free: np.ndarray,
+    ptol: float,
+    atol: float,
+    k: int,
+    confinement: Confinement | None,
+    touching: np.ndarray | None,
+    solved: int,
+) -> Candidates:
+    """Check every solution (independent FK, limits, clearance), then keep up to ``k``
+    distinct ones per target, valid first (start order within)."""
+    N, S = q_all.shape[:2]
+    w_all = kin.to_bending_vector(q_all)
+    F = kin.forward(q_all, robot.lengths) @ robot.tool
+    pos, ang = _task_errors(task, F, T[:, None])
+    ok = _within(task, pos, ang, ptol, atol) & robot.within_limits(q_all, tol=1e-12)
+    clear = np.full((N, S), np.inf if confinement is None else np.nan)
+    if confinement is not None and np.any(ok):
+        rows, cols = np.nonzero(ok)
+        touch = np.zeros(N, bool) if touching is None else np.asarray(touching, bool)
+        clear[rows, cols] = confinement.body_clearance(
+            robot, q_all[rows, cols], touch[rows]
+        ).clearance
+        ok = ok & (np.nan_to_num(clear, nan=-1.0) >= 0.0)
+    # Valid first, then start order: a stable sort on "not valid".
+    order = np.argsort(~ok, axis=1, kind="stable")
+    take = np.zeros((N, k), dtype=int)
+    count = np.zeros(N, dtype=int)
+    kept_w = np.full((N, k, 6), np.inf)
+    for j in range(S):
+        col = order[:, j]
+        wj = w_all[np.arange(N), col]
+        d = np.max(np.abs(kept_w - wj[:, None]), axis=2)  # (N, k), inf where empty
+        new = (count < k) & np.all(d > DISTINCT_RAD, axis=1)
+        rows = np.flatnonzero(new)
+        take[rows, count[rows]] = col[rows]
+        kept_w[rows, count[rows]] = wj[rows]
+        count[rows] += 1
+    filled = np.arange(k)[None, :] < count[:, None]
+    take = np.where(filled, take, take[:, :1])
+    r = np.arange(N)[:, None]
+    q = q_all[r, take]
+    return Candidates(
+        q=q,
+        w=w_all[r, take],
+        valid=ok[r, take] & filled,
+        position_error=pos[r, take],
+        angle_error=ang[r, take],
+        clearance=clear[r, take],
+        limit_margin=_limit_margin(robot, q, free),
+        solved=solved,
+    )
+
+
+# --------------------------------------------------------------------------- the pass DP
+
+
+@dataclass(frozen=True)
+class PassCost:
+    """Weights of :func:`choose_along_pass`'s cost (all terms dimensionless after weighting).
+
+    Attributes:
+        motion: per rad^2 of the bending-vector step between neighbours (squared norm).
+        clear_soft_mm: clearance below which the barrier charges; ``clearance`` per mm^2
+            below it: ``clearance * max(0, clear_soft_mm - c)^2``.
+        limit_soft_rad: limit margin below which ``limit`` per rad^2 is charged.
+        switch_rad: a step with max-norm above this is a branch switch.
+        switch: the penalty of one switch (where allowed).
+    """
+
+    motion: float = 1.0
+    clear_soft_mm: float = 3.0
+    clearance: float = 0.01
+    limit_soft_rad: float = 0.2
+    limit: float = 10.0
+    switch_rad: float = 0.2
+    switch: float = 100.0
+
+
+@dataclass(frozen=True, eq=False)
+class PassChoice:
+    """What :func:`choose_along_pass` chose.
+
+    Attributes:
+        index: ``(N,)`` chosen candidate per point, -1 where none is valid.
+        switch: ``(N,)`` bool, the step arriving at the point is a branch switch: the caller
+            must insert (and check) a link move there.
+        broken: ``(N,)`` bool, no allowed transition arrived: the chain restarts here (also a
+            place for a link, or a failure to report).
+        cost: ``(N,)`` the accumulated cost at each point along its pass.
+    """
+
+    index: np.ndarray
+    switch: np.ndarray
+    broken: np.ndarray
+    cost: np.ndarray
+
+
+def _runs(passes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start indices and lengths of the runs of equal consecutive ``passes`` values."""
+    n = len(passes)
+    starts = np.flatnonzero(np.r_[True, passes[1:] != passes[:-1]]) if n else np.zeros(0, int)
+    return starts, np.diff(np.r_[starts, n])
+
+
+def _unary(
+    valid: np.ndarray, clearance: np.ndarray | None, margin: np.ndarray | None, c: PassCost
+) -> np.ndarray:
+    u = np.where(valid, 0.0, np.inf)
+    if clearance is not None:
+        cl = np.nan_to_num(np.asarray(clearance, float), nan=-np.inf, posinf=1e9)
+        u = u + c.clearance * np.maximum(0.0, c.clear_soft_mm - cl) ** 2
+    if margin is not None:
+        u = u + c.limit * np.maximum(0.0, c.limit_soft_rad - np.asarray(margin, float)) ** 2
+    return np.where(valid, u, np.inf)
+
+
+def choose_along_pass(
+    w: np.ndarray,
+    valid: np.ndarray,
+    *,
+    clearance: np.ndarray | None = None,
+    limit_margin: np.ndarray | None = None,
+    passes: np.ndarray | None = None,
+    link_allowed: np.ndarray | None = None,
+    cost: PassCost | None = None,
+) -> PassChoice:
+    """One candidate per point, minimising the pass's total cost (Viterbi).
+
+    Args:
+        w: ``(N, K, 6)`` candidates' bending vectors, rad. valid: ``(N, K)``.
+        clearance: ``(N, K)`` mm (barrier), limit_margin: ``(N, K)`` rad; optional.
+        passes: ``(N,)`` pass index; runs of equal values are chained, runs are independent.
+            None: one pass.
+        link_allowed: ``(N,)`` bool, a branch switch may arrive at this point (the caller can
+            insert a checked link move before it). None: nowhere.
+        cost: the weights (:class:`PassCost`).
+
+    Returns:
+        :class:`PassChoice`.
+    """
+    c = cost or PassCost()
+    w = np.asarray(w, dtype=float)
+    N, K = w.shape[:2]
+    valid = np.asarray(valid, bool)
+    if valid.shape != (N, K):
+        raise ShapeError(f"expected ({N}, {K}), got {valid.shape}", where="valid")
+    p = np.zeros(N, int) if passes is None else np.asarray(passes)
+    allow = np.zeros(N, bool) if link_allowed is None else np.asarray(link_allowed, bool)
+    unary = _unary(valid, clearance, limit_margin, c)
+    starts, lens = _runs(p)
+    L = int(lens.max()) if N else 0
+    # Grid (P, L): pass r's t-th point is starts[r] + t; padding repeats the last point with
+    # zero cost and free transitions, which leaves the real optimum unchanged.
+    t = np.arange(L)
+    idx = starts[:, None] + np.minimum(t[None, :], lens[:, None] - 1)
+    pad = t[None, :] >= lens[:, None]
+    acc, back, sw, br = _viterbi(w[idx], unary[idx], allow[idx], pad, c)
+    return _backtrack(acc, back, sw, br, idx, pad, unary[idx], N)
+
+
+def _viterbi(
+    wg: np.ndarray, ug: np.ndarray, ag: np.ndarray, pad: np.ndarray, c: PassCost
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Forward pass on the ``(P, L, ...)`` grid: accumulated costs ``(P, L, K)``, back
+    pointers, whether the best arrival is a switch, and chain restarts ``(P, L)``."""
+    P, L, K = ug.shape
+    acc = np.empty((P, L, K))
+    back = np.zeros((P, L, K), dtype=np.int32)
+    sw = np.zeros((P, L, K), bool)
+    br = np.zeros((P, L), bool)
+    if L == 0:
+        return acc, back, sw, br
+    acc[:, 0] = ug[:, 0]
+    br[:, 0] = True
+    eye = np.eye(K, dtype=bool)
+    for s in range(1, L):
+        d = wg[:, s, None, :, :] - wg[:, s - 1, :, None, :]  # (P, Kprev, K, 6)
+        step2 = np.einsum("pjkc,pjkc->pjk", d, d)
+        jump = np.max(np.abs(d), axis=-1) > c.switch_rad
+        trans = c.motion * step2 + np.where(
+            jump, np.where(ag[:, s, None, None], c.switch, np.inf), 0.0
+        )
+        trans = np.where(pad[:, s, None, None], np.where(eye, 0.0, np.inf), trans)
+        tot = acc[:, s - 1, :, None] + trans  # (P, Kprev, K)
+        b = np.argmin(tot, axis=1)
+        best = np.take_along_axis(tot, b[:, None, :], axis=1)[:, 0]
+        u = np.where(pad[:, s, None], 0.0, ug[:, s])
+        dead = ~np.any(np.isfinite(best + u), axis=1) & ~pad[:, s]
+        # No allowed arrival: the chain restarts from this point's own costs.
+        best[dead] = 0.0
+        acc[:, s] = best + u
+        back[:, s] = b
+        sw[:, s] = np.take_along_axis(jump, b[:, None, :], axis=1)[:, 0]
+        br[:, s] = dead
+    return acc, back, sw, br
+
+
+def _backtrack(
+    acc: np.ndarray,
+    back: np.ndarray,
+    sw: np.ndarray,
+    br: np.ndarray,
+    idx: np.ndarray,
+    pad: np.ndarray,
+    ug: np.ndarray,
+    N: int,
+) -> PassChoice:
+    P, L = acc.shape[:2]
+    index = np.full(N, -1)
+    switch = np.zeros(N, bool)
+    broken = np.zeros(N, bool)
+    total = np.full(N, np.inf)
+    if L == 0:
+        return PassChoice(index, switch, broken, total)
+    rows = np.arange(P)
+    cur = np.argmin(acc[:, L - 1], axis=1)
+    choice = np.empty((P, L), dtype=int)
+    for s in range(L - 1, -1, -1):
+        if s < L - 1:
+            nxt = back[rows, s + 1, choice[:, s + 1]]
+            # Where the next point restarted the chain, this one ends its own sub-chain.
+            cur = np.where(br[:, s + 1], np.argmin(acc[:, s], axis=1), nxt)
+        choice[:, s] = cur
+    real = ~pad
+    pts = idx[real]
+    ch = choice[real]
+    ok = np.isfinite(ug[real][np.arange(len(ch)), ch])
+    index[pts] = np.where(ok, ch, -1)
+    swg = sw[rows[:, None], np.arange(L)[None, :], choice] & ~br
+    switch[pts] = swg[real]
+    broken[pts] = (br & (np.arange(L)[None, :] > 0))[real]
+    total[pts] = acc[rows[:, None], np.arange(L)[None, :], choice][real]
+    return PassChoice(index, switch, broken, total)
+
+
+# --------------------------------------------------------------------------- clearance
+
+
+@dataclass(frozen=True, eq=False)
+class ClearanceGain:
+    """What :func:`improve_clearance` did.
+
+    Attributes:
+        q: ``(N, 6)`` joints, rad: moved where it helped, else as given.
+        before, after: ``(N,)`` certified body clearance, mm (``Confinement.body_clearance``).
+        gained: ``(N,)`` ``after - before``, mm (0 where not moved).
+        limit_before, limit_after: ``(N,)`` rad, the free joints' distance from their limits.
+        moved: ``(N,)`` bool.
+        task_error: ``(N, 2)`` position (mm) and angle (rad) errors of ``q``, independent FK.
+    """
+
+    q: np.ndarray
+    before: np.ndarray
+    after: np.ndarray
+    gained: np.ndarray
+    limit_before: np.ndarray
+    limit_after: np.ndarray
+    moved: np.ndarray
+    task_error: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class _Soft:
+    """The smooth objective's set-up (see :func:`improve_clearance`)."""
+
+    robot: Robot
+    conf: Confinement
+    free: np.ndarray
+    touching: np.ndarray
+    samples: int
+    tau_mm: float
+    limit_mm_per_rad: float
+
+    def body(self, w: np.ndarray) -> np.ndarray:
+        """Backbone samples ``(M, 3 n, 3)`` in part coordinates of ``w (M, 6)``."""
+        q = kin.from_bending_vector(w)
+        pts = kin.backbone(q, self.robot.lengths, self.samples).points.reshape(len(w), -1, 3)
+        R, t = self.robot.base[:3, :3], self.robot.base[:3, 3]
+        return pts @ R.T + t
+
+    def offsets(self, rows: np.ndarray) -> np.ndarray:
+        """``(M, 3 n)`` body radius + margin, ``inf`` on the exempt tip samples."""
+        n = self.samples
+        off = np.repeat(self.robot.body_radius + self.conf.clearance_mm, n)
+        s = np.linspace(0.0, 1.0, n) * self.robot.lengths[2]
+        exempt = np.zeros(3 * n, bool)
+        exempt[2 * n :] = self.robot.lengths[2] - s < self.conf.tip_exempt_mm
+        out = np.broadcast_to(off, (len(rows), 3 * n)).copy()
+        out[self.touching[rows][:, None] & exempt[None, :]] = np.inf
+        return out
+
+    def terms(self, w: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Clearance terms ``(M, 3 n)`` mm and limit terms ``(M, nsec)`` mm."""
+        pts = self.body(w)
+        c = self.conf.signed_distance(pts) - self.offsets(rows)
+        lim = self.robot.joint_limits[1::2]
+        bend = np.minimum(-lim[:, 0], lim[:, 1])[self.free[1::2] // 2]
+        theta = np.hypot(w[:, self.free[0::2]], w[:, self.free[1::2]])
+        return c, self.limit_mm_per_rad * (bend - theta)
+
+    def value(self, w: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        c, lim = self.terms(w, rows)
+        return _softmin(c, self.tau_mm)[0] + _softmin(lim, self.tau_mm)[0]
+
+    def gradient(self, w: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """``(M, 6)`` gradient of :meth:`value` in ``w`` (zero in the held columns)."""
+        c, lim = self.terms(w, rows)
+        pc, pl = _softmin(c, self.tau_mm)[1], _softmin(lim, self.tau_mm)[1]
+        pts = self.body(w)
+        # Spatial gradient of the signed distance (central differences, FD_STEP_MM).
+        grad = np.empty_like(pts)
+        for a in range(3):
+            e = np.zeros(3)
+            e[a] = FD_STEP_MM
+            grad[..., a] = self.conf.signed_distance(pts + e) - self.conf.signed_distance(pts - e)
+        grad /= 2 * FD_STEP_MM
+        g = np.zeros_like(w)
+        for j in self.free:
+            e = np.zeros(6)
+            e[j] = FD_STEP_RAD
+            dp = (self.body(w + e) - self.body(w - e)) / (2 * FD_STEP_RAD)
+            g[:, j] = np.einsum("mi,mia,mia->m", pc, grad, dp)
+        u, v = w[:, self.free[0::2]], w[:, self.free[1::2]]
+        th = np.hypot(u, v)
+        safe = np.where(th > 0, th, 1.0)
+        g[:, self.free[0::2]] -= self.limit_mm_per_rad * pl * np.where(th > 0, u / safe, 0.0)
+        g[:, self.free[1::2]] -= self.limit_mm_per_rad * pl * np.where(th > 0, v / safe, 0.0)
+        return g
+
+
+def _softmin(v: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """Smooth minimum ``(M,)`` of rows ``v (M, J)`` (``-tau log sum exp(-v/tau)``, within
+    ``tau log J`` below the true minimum) and its weights ``(M, J)`` (summing to 1)."""
+    m = np.min(v, axis=1, keepdims=True)
+    empty = ~np.isfinite(m[:, 0])  # nothing to keep clear of: the term is 0, flat
+    m[empty] = 0.0
+    e = np.exp(-(v - m) / tau)
+    e[~np.isfinite(v)] = 0.0
+    s = e.sum(axis=1, keepdims=True)
+    s[empty] = 1.0
+    return np.where(empty, 0.0, m[:, 0] - tau * np.log(s[:, 0])), e / s
+
+
+def _task_jacobian(robot: Robot, w: np.ndarray, free: np.ndarray, task: str) -> np.ndarray:
+    """``(M, rows, n)`` Jacobian of the task's features (tip position; tool axis z, scaled by
+    the mean section length; for pose also x) in the free columns, central differences."""
+    scale = float(np.mean(robot.lengths))
+    cols = []
+    for j in free:
+        e = np.zeros(6)
+        e[j] = FD_STEP_RAD
+        cols.append(
+            (_features(robot, w + e, task, scale) - _features(robot, w - e, task, scale))
+            / (2 * FD_STEP_RAD)
+        )
+    return np.stack(cols, axis=-1)
+
+
+def _features(robot: Robot, w: np.ndarray, task: str, scale: float) -> np.ndarray:
+    F = _tool_frames(robot, w)
+    parts = [F[:, :3, 3]]
+    if task in ("axis", "pose"):
+        parts.append(scale * F[:, :3, 2])
+    if task == "pose":
+        parts.append(scale * F[:, :3, 0])
+    return np.concatenate(parts, axis=1)
+
+
+_TASK_RANK = {"position": 3, "axis": 5, "pose": 6}
+
+
+def _reproject(
+    robot: Robot, w: np.ndarray, T: np.ndarray, free: np.ndarray, task: str, steps: int = 3
+) -> np.ndarray:
+    """Newton (minimum-norm, Gauss-Newton on the features) steps back onto the task."""
+    scale = float(np.mean(robot.lengths))
+    tf = _target_features(T, task, scale)
+    y = w.copy()
+    for _ in range(steps):
+        r = tf - _features(robot, y, task, scale)
+        J = _task_jacobian(robot, y, free, task)
+        dy = np.einsum("mnr,mr->mn", np.linalg.pinv(J, rcond=1e-8), r)
+        y[:, free] += dy
+    return y
+
+
+def _target_features(T: np.ndarray, task: str, scale: float) -> np.ndarray:
+    parts = [T[:, :3, 3]]
+    if task in ("axis", "pose"):
+        parts.append(scale * T[:, :3, 2])
+    if task == "pose":
+        parts.append(scale * T[:, :3, 0])
+    return np.concatenate(parts, axis=1)
+
+
+def improve_clearance(
+    q: np.ndarray,
+    targets: np.ndarray,
+    robot: Robot,
+    confinement: Confinement,
+    *,
+    task: RedundantTask = "axis",
+    dof: int = 6,
+    position_tol: float = IK_POSITION_TOL_MM,
+    angle_tol: float = IK_ANGLE_TOL_RAD,
+    touching: np.ndarray | None = None,
+    steps: int = 40,
+    step_rad: float = 0.1,
+    tau_mm: float = 0.25,
+    limit_mm_per_rad: float = 20.0,
+    samples: int = 15,
+) -> ClearanceGain:
+    """Move each configuration along the task's null space to raise its clearance.
+
+    The objective is the sum of two smooth minima (:func:`_softmin`, ``tau_mm``): over the
+    body samples' clearances (``samples`` per section: signed distance minus body radius minus
+    the margin, tip samples exempt where ``touching``), and over the free sections' bend
+    margins times ``limit_mm_per_rad`` (20: 0.1 rad from the bend limit weighs like 2 mm of
+    clearance). A sum, not one minimum of both: a bend margin that the null space cannot
+    change (a roll leaves every section's bend angle as it is) must not stall the clearance. Its
+    gradient in the bending vector is the softmin weights times the signed distance's
+    spatial gradient times the body points' Jacobian (both central differences, see
+    :data:`FD_STEP_MM`, :data:`FD_STEP_RAD`) plus the limit terms'. Each step moves by up to
+    ``step_rad`` along the gradient's projection onto the null space of the task Jacobian
+    (rank 5 for ``"axis"``, 3 for ``"position"``, 6 for ``"pose"``: no freedom at 6 DoF), then
+    three Newton steps re-project onto the task; a step is kept if the objective rose, the FK
+    check passes and the joints stay within their limits (else the step is halved).
+    Finally a configuration keeps its moved joints only where the certified clearance
+    (:meth:`Confinement.body_clearance`) is higher than before.
+
+    Args:
+        q: ``(N, 6)`` solutions of ``targets (N, 4, 4)`` (stage-4 base frame), rad.
+        task, dof: the task solved and the moving joints (held ones never move).
+        position_tol, angle_tol: the task tolerances every kept configuration meets (FK).
+
+    Returns:
+        :class:`ClearanceGain`.
+    """
+    q0 = kin.check_joints(q)
+    T = np.asarray(targets, dtype=float)
+    if q0.ndim != 2 or T.shape != (len(q0), 4, 4):
+        raise ShapeError(f"expected q (N, 6) and targets (N, 4, 4), got {q0.shape}, {T.shape}")
+    free = _free_cols(dof)
+    N = len(q0)
+    touch = np.zeros(N, bool) if touching is None else np.asarray(touching, bool)
+    soft = _Soft(robot, confinement, free, touch, int(samples), float(tau_mm), limit_mm_per_rad)
+    w = kin.to_bending_vector(q0)
+    if N and len(free) > _TASK_RANK[task]:
+        w = _ascend(soft, w, T, free, task, position_tol, angle_tol, steps, step_rad)
+    return _keep_better(q0, w, T, robot, confinement, touch, free, task, position_tol, angle_tol)
+
+
+def _ascend(
+    soft: _Soft,
+    w: np.ndarray,
+    T: np.ndarray,
+    free: np.ndarray,
+    task: str,
+    ptol: float,
+    atol: float,
+    steps: int,
+    step_rad: float,
+) -> np.ndarray:
+    """Projected gradient ascent of ``soft.value`` on the task's solution set (per row)."""
+    rows = np.arange(len(w))
+    w = w.copy()
+    val = soft.value(w, rows)
+    alpha = np.full(len(w), step_rad)
+    direction = _null_direction(soft, w, rows, free, task)
+    act = rows[np.linalg.norm(direction, axis=1) > 0]
+    for _ in range(steps):
+        if act.size == 0:
+            break
+        # Both ways along the direction: at a stationary point of the objective (a body
+        # symmetric about a wall's normal) the gradient vanishes and the null vector probes.
+        trial, vt = _trial(
+            soft, w[act], act, T[act], alpha[act, None] * direction[act], free, task, ptol, atol
+        )
+        trial2, vt2 = _trial(
+            soft, w[act], act, T[act], -alpha[act, None] * direction[act], free, task, ptol, atol
+        )
+        second = vt2 > vt
+        trial[second], vt[second] = trial2[second], vt2[second]
+        better = vt > val[act]
+        acc, rej = act[better], act[~better]
+        w[acc], val[acc] = trial[better], vt[better]
+        alpha[acc] = np.minimum(alpha[acc] * 1.5, step_rad)
+        alpha[rej] *= 0.5
+        if acc.size:
+            direction[acc] = _null_direction(soft, w[acc], acc, free, task)
+        act = act[(alpha[act] > 1e-4) & (np.linalg.norm(direction[act], axis=1) > 0)]
+    return w
+
+
+def _trial(
+    soft: _Soft,
+    w: np.ndarray,
+    rows: np.ndarray,
+    T: np.ndarray,
+    step: np.ndarray,
+    free: np.ndarray,
+    task: str,
+    ptol: float,
+    atol: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``w + step`` re-projected onto the task, and its objective (``-inf`` where the FK
+    check or the joint limits fail)."""
+    robot = soft.robot
+    trial = w.copy()
+    trial[:, free] += step
+    trial = _reproject(robot, trial, T, free, task)
+    pos, ang = _task_errors(task, _tool_frames(robot, trial), T)
+    ok = _within(task, pos, ang, ptol, atol)
+    ok &= robot.within_limits(kin.from_bending_vector(trial), tol=1e-12)
+    return trial, np.where(ok, soft.value(trial, rows), -np.inf)
+
+
+def _null_direction(
+    soft: _Soft, w: np.ndarray, rows: np.ndarray, free: np.ndarray, task: str
+) -> np.ndarray:
+    """Unit ascent directions ``(M, n)`` in the free columns: the objective's gradient
+    projected onto the null space of the task Jacobian (0 where it vanishes)."""
+    g = soft.gradient(w, rows)[:, free]
+    J = _task_jacobian(soft.robot, w, free, task)
+    _, _, Vt = np.linalg.svd(J)
+    V = Vt[:, _TASK_RANK[task] :, :]  # (M, n - rank, n): the null space
+    gn = np.einsum("mkn,mk->mn", V, np.einsum("mkn,mn->mk", V, g))
+    norm = np.linalg.norm(gn, axis=1, keepdims=True)
+    # Where the projected gradient vanishes, the first null vector (probed both ways).
+    return np.where(norm > 1e-9, gn / np.where(norm > 0, norm, 1.0), V[:, 0, :])
+
+
+def _keep_better(
+    q0: np.ndarray,
+    w: np.ndarray,
+    T: np.ndarray,
+    robot: Robot,
+    conf: Confinement,
+    touch: np.ndarray,
+    free: np.ndarray,
+    task: str,
+    ptol: float,
+    atol: float,
+) -> ClearanceGain:
+    """Certified clearance before and after; keep the moved joints where it rose."""
+    q1 = kin.from_bending_vector(w, reference=q0)
+    q1[:, : 6 - len(free)] = q0[:, : 6 - len(free)]
+    both = np.concatenate([q0, q1])
+    c = conf.body_clearance(robot, both, np.r_[touch, touch]).clearance
+    before, after = c[: len(q0)], c[len(q0) :]
+    pos, ang = _task_errors(task, robot.tool_pose(q1), robot.base @ T)
+    ok = _within(task, pos, ang, ptol, atol) & robot.within_limits(q1, tol=1e-12)
+    moved = ok & (after > before)
+    q = np.where(moved[:, None], q1, q0)
+    p_f, a_f = _task_errors(task, robot.tool_pose(q), robot.base @ T)
+    return ClearanceGain(
+        q=q,
+        before=before,
+        after=np.where(moved, after, before),
+        gained=np.where(moved, after - before, 0.0),
+        limit_before=_limit_margin(robot, q0, free),
+        limit_after=_limit_margin(robot, q, free),
+        moved=moved,
+        task_error=np.stack([p_f, a_f], axis=1),
+    )
+
+
+# --------------------------------------------------------------------------- local repair
+
+
+@dataclass(frozen=True, eq=False)
+class RepairResult:
+    """What :func:`repair_window` did.
+
+    Attributes:
+        q: ``(N, 6)`` joints, rad: re-chosen inside the windows, untouched elsewhere.
+        ok: ``(N,)`` bool: ``ok`` as given outside the windows; inside, the chosen candidate
+            is valid and the window's chain joins its fixed ends without a branch switch.
+        windows: ``(W, 2)`` ``[start, stop)`` point ranges re-solved.
+        solved: targets handed to the IK (all starts), for cost accounting.
+    """
+
+    q: np.ndarray
+    ok: np.ndarray
+    windows: np.ndarray
+    solved: int
+
+
+def _windows(bad: np.ndarray, passes: np.ndarray, window: int) -> np.ndarray:
+    """``(W, 2)`` merged ``[start, stop)`` ranges of ``+-window`` points around each bad
+    point, clipped to its pass (a run of equal ``passes``)."""
+    starts, lens = _runs(passes)
+    run = np.searchsorted(starts, bad, side="right") - 1
+    lo = np.maximum(bad - window, starts[run])
+    hi = np.minimum(bad + window + 1, starts[run] + lens[run])
+    out: list[list[int]] = []
+    for a, b, r in zip(lo.tolist(), hi.tolist(), run.tolist(), strict=True):
+        if out and a <= out[-1][1] and r == out[-1][2]:
+            out[-1][1] = max(out[-1][1], b)
+        else:
+            out.append([a, b, r])
+    return np.array([[a, b] for a, b, _ in out], dtype=int).reshape(-1, 2)
+
+
+def repair_window(
+    targets: np.ndarray,
+    q: np.ndarray,
+    ok: np.ndarray,
+    dof: int,
+    robot: Robot,
+    *,
+    passes: np.ndarray | None = None,
+    window: int = 4,
+    task: RedundantTask = "axis",
+    hold: np.ndarray | None = None,
+    position_tol: float = IK_POSITION_TOL_MM,
+    angle_tol: float = IK_ANGLE_TOL_RAD,
+    confinement: Confinement | None = None,
+    touching: np.ndarray | None = None,
+    k: int = 6,
+    cost: PassCost | None = None,
+) -> RepairResult:
+    """Re-solve only the windows of the pass around the points that are not ``ok``.
+
+    Each window (``+-window`` points around a failure, merged, clipped to the pass) gets
+    :func:`candidates` seeded with the joints just outside its ends and its own current
+    joints; :func:`choose_along_pass` then picks one per point with the points just outside
+    the window fixed at their joints, so the repaired stretch joins the rest of the pass. The
+    IK work is ``O(failures * window * starts)``, independent of the path's length.
+
+    Args:
+        targets: ``(N, 4, 4)`` stage-frame tool frames. q: ``(N, 6)`` current joints.
+        ok: ``(N,)`` bool, the caller's verdict (it may include checks this module does not
+            make, e.g. moves); only the not-ok points open windows.
+        passes: ``(N,)`` pass per point (None: one pass). Other arguments as
+            :func:`candidates`; ``cost`` as :func:`choose_along_pass` (no switches allowed).
+
+    Returns:
+        :class:`RepairResult`; the caller re-judges the windows with its own checks.
+    """
+    T = np.asarray(targets, dtype=float)
+    q = kin.check_joints(q).copy()
+    ok = np.asarray(ok, bool).copy()
+    N = len(q)
+    p = np.zeros(N, int) if passes is None else np.asarray(passes)
+    bad = np.flatnonzero(~ok)
+    if bad.size == 0:
+        return RepairResult(q, ok, np.zeros((0, 2), int), 0)
+    win = _windows(bad, p, int(window))
+    pts = np.concatenate([np.arange(a, b) for a, b in win])
+    wid = np.repeat(np.arange(len(win)), win[:, 1] - win[:, 0])
+    left = np.maximum(win[:, 0] - 1, 0)[wid]
+    right = np.minimum(win[:, 1], N - 1)[wid]
+    seeds = np.stack([q[left], q[right], q[pts]], axis=1)
+    touch = None if touching is None else np.asarray(touching, bool)[pts]
+    cand = candidates(
+        T[pts],
+        dof,
+        robot,
+        task=task,
+        hold=hold,
+        position_tol=position_tol,
+        angle_tol=angle_tol,
+        k=k,
+        extra_seeds=seeds,
+        confinement=confinement,
+        touching=touch,
+    )
+    chosen, good = _choose_in_windows(cand, q, win, wid, p, cost)
+    q[pts[good]] = cand.q[good, chosen[good]]
+    ok[pts] = good
+    return RepairResult(q, ok, win, cand.solved)
+
+
+def _choose_in_windows(
+    cand: Candidates,
+    q: np.ndarray,
+    win: np.ndarray,
+    wid: np.ndarray,
+    passes: np.ndarray,
+    cost: PassCost | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The Viterbi choice within each window, chained to the fixed joints just outside it
+    (where those are in the same pass). Returns the chosen slot and its verdict per point."""
+    K = cand.w.shape[1]
+    N = len(q)
+    w_fixed = kin.to_bending_vector(q)
+    chains_w, chains_v, chains_c, chains_m, chains_id, inner = [], [], [], [], [], []
+    offset = 0
+    for j, (a, b) in enumerate(win.tolist()):
+        sel = slice(offset, offset + (b - a))
+        offset += b - a
+        ends = [e for e in (a - 1, b) if 0 <= e < N and passes[e] == passes[a]]
+        fixed_w = np.repeat(w_fixed[ends][:, None], K, axis=1)
+        fixed_v = np.zeros((len(ends), K), bool)
+        fixed_v[:, 0] = True
+        lead = [e for e in ends if e < a]
+        n_lead = len(lead)
+        body = (cand.w[sel], cand.valid[sel], cand.clearance[sel], cand.limit_margin[sel])
+        parts = [
+            (fixed_w[:n_lead], fixed_v[:n_lead]),
+            (body[0], body[1]),
+            (fixed_w[n_lead:], fixed_v[n_lead:]),
+        ]
+        chains_w.append(np.concatenate([x for x, _ in parts]))
+        chains_v.append(np.concatenate([v for _, v in parts]))
+        nf = len(ends)
+        chains_c.append(
+            np.concatenate(
+                [np.full((n_lead, K), np.inf), body[2], np.full((nf - n_lead, K), np.inf)]
+            )
+        )
+        chains_m.append(
+            np.concatenate(
+                [np.full((n_lead, K), np.inf), body[3], np.full((nf - n_lead, K), np.inf)]
+            )
+        )
+        chains_id.append(np.full(b - a + nf, j))
+        inner.append(
+            np.r_[np.zeros(n_lead, bool), np.ones(b - a, bool), np.zeros(nf - n_lead, bool)]
+        )
+    choice = choose_along_pass(
+        np.concatenate(chains_w),
+        np.concatenate(chains_v),
+        clearance=np.concatenate(chains_c),
+        limit_margin=np.concatenate(chains_m),
+        passes=np.concatenate(chains_id),
+        cost=cost,
+    )
+    inside = np.concatenate(inner)
+    idx = choice.index[inside]
+    # A chain that restarted inside a window did not join its ends: those points fail.
+    broken_win = np.zeros(len(win), bool)
+    np.logical_or.at(broken_win, np.concatenate(chains_id), choice.broken)
+    good = (idx >= 0) & ~broken_win[wid]
+    return np.maximum(idx, 0), good
