@@ -28,6 +28,7 @@ import tracemalloc
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -109,6 +110,86 @@ def _print_profile(path: str, top: int) -> None:
         print(text[start:].rstrip())
 
 
+def _redundant(job: Any, op: Any, tp: Any, window: int) -> dict[str, Any]:
+    """What a planner using hrsa_cam.redundancy would do at 6 DoF: one path solve, one
+    judgement (FK, limits, certified clearance at the points), then :func:`repair_window`
+    on the failures only, then :func:`improve_clearance` where the clearance is below 1 mm."""
+    from hrsa_cam import ik, redundancy
+    from hrsa_cam.geometry import angle_between
+
+    robot, conf = job.robot, job.confinement
+    tol = job.tolerances_for(op)
+    atol = float(tp.axis_tol.min())
+    targets = robot.to_stage_frame(tp.poses())
+    kw = dict(
+        lengths=robot.lengths,
+        tool=robot.tool,
+        joint_limits=robot.joint_limits,
+        position_tol=tol.position_mm,
+        angle_tol=atol,
+        task="axis",
+    )
+    t0 = time.perf_counter()
+    q = ik.solve_path(targets, 6, q_start=job.hold(op), **kw).q
+    t1 = time.perf_counter()
+
+    def judge(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        F = robot.tool_pose(q)
+        ok = np.linalg.norm(F[:, :3, 3] - tp.positions, axis=1) <= tol.position_mm
+        ok &= angle_between(F[:, :3, 2], tp.axes) <= tp.axis_tol
+        ok &= robot.within_limits(q)
+        c = conf.body_clearance(robot, q, tp.touching).clearance
+        return ok & (c >= 0), c
+
+    ok, c = judge(q)
+    t2 = time.perf_counter()
+    rep = redundancy.repair_window(
+        targets,
+        q,
+        ok,
+        6,
+        robot,
+        passes=tp.passes,
+        window=window,
+        position_tol=tol.position_mm,
+        angle_tol=atol,
+        confinement=conf,
+        touching=tp.touching,
+    )
+    t3 = time.perf_counter()
+    ok2, c2 = judge(rep.q)
+    t4 = time.perf_counter()
+    low = np.flatnonzero(ok2 & (c2 < 1.0))
+    gain = redundancy.improve_clearance(
+        rep.q[low],
+        targets[low],
+        robot,
+        conf,
+        position_tol=tol.position_mm,
+        angle_tol=atol,
+        touching=tp.touching[low],
+    )
+    t5 = time.perf_counter()
+    c3 = c2.copy()
+    c3[low] = gain.after
+    return {
+        "red_solve_path_s": t1 - t0,
+        "red_judge_s": t2 - t1,
+        "red_failed_first": int((~ok).sum()),
+        "red_min_clearance_first_mm": float(c.min()),
+        "red_repair_s": t3 - t2,
+        "red_repair_windows": len(rep.windows),
+        "red_repair_ik_targets": rep.solved,
+        "red_rejudge_s": t4 - t3,
+        "red_served": int(ok2.sum()),
+        "red_min_clearance_mm": float(c2[ok2].min()) if ok2.any() else float("nan"),
+        "red_improve_points": len(low),
+        "red_improve_s": t5 - t4,
+        "red_min_clearance_improved_mm": float(c3[ok2].min()) if ok2.any() else float("nan"),
+        "red_total_s": t5 - t0,
+    }
+
+
 def _end_to_end(job: Any, plan: Any, fig: dict) -> None:
     from hrsa_cam.io import atomic_write_text
     from hrsa_cam.pipeline import trajectory_from_plan
@@ -138,6 +219,13 @@ def main() -> int:
     ap.add_argument("--end-to-end", action="store_true", help="also time law, export, verify")
     ap.add_argument("--tracemalloc", action="store_true", help="Python heap peak (slower)")
     ap.add_argument("--json", action="store_true", help="figures as JSON on stdout")
+    ap.add_argument("--no-plan", action="store_true", help="skip the current planner")
+    ap.add_argument(
+        "--redundant",
+        action="store_true",
+        help="also one path solve + redundancy.repair_window + improve_clearance (6 DoF)",
+    )
+    ap.add_argument("--window", type=int, default=4, help="repair window, points each side")
     args = ap.parse_args()
 
     from hrsa_cam import toolpath
@@ -154,6 +242,13 @@ def main() -> int:
         t1 = time.perf_counter()
         op = job.operations[0]
         tp = toolpath.build(op, job)
+        t2 = time.perf_counter()
+        if args.redundant:
+            fig.update(_redundant(job, op, tp, args.window))
+        if args.no_plan:
+            fig.update(points=len(tp), peak_rss_mb=_peak_rss_mb())
+            print(json.dumps(fig, indent=1, sort_keys=True) if args.json else fig)
+            return 0
         t2 = time.perf_counter()
         plan, stages, calls = _plan(job, op, tp, args.profile)
         t3 = time.perf_counter()

@@ -50,10 +50,12 @@ __all__ = [
     "PassChoice",
     "PassCost",
     "RepairResult",
+    "ServedPath",
     "candidates",
     "choose_along_pass",
     "improve_clearance",
     "repair_window",
+    "serve_path",
     "start_family",
 ]
 
@@ -1020,3 +1022,102 @@ def _choose_in_windows(
     np.logical_or.at(broken_win, np.concatenate(chains_id), choice.broken)
     good = (idx >= 0) & ~broken_win[wid]
     return np.maximum(idx, 0), good
+
+
+# --------------------------------------------------------------------------- together
+
+
+@dataclass(frozen=True, eq=False)
+class ServedPath:
+    """What :func:`serve_path` chose.
+
+    Attributes:
+        q: ``(N, 6)`` joints, rad. ok: ``(N,)`` FK within tolerance, in limits, clear.
+        clearance: ``(N,)`` certified body clearance of ``q``, mm.
+        switch: ``(N,)`` a branch switch arrives here (insert a checked link).
+        gained: ``(N,)`` clearance gained by :func:`improve_clearance`, mm.
+        solved: targets handed to the IK.
+    """
+
+    q: np.ndarray
+    ok: np.ndarray
+    clearance: np.ndarray
+    switch: np.ndarray
+    gained: np.ndarray
+    solved: int
+
+
+def serve_path(
+    targets: np.ndarray,
+    dof: int,
+    robot: Robot,
+    confinement: Confinement,
+    *,
+    passes: np.ndarray | None = None,
+    link_allowed: np.ndarray | None = None,
+    task: RedundantTask = "axis",
+    hold: np.ndarray | None = None,
+    position_tol: float = IK_POSITION_TOL_MM,
+    angle_tol: float = IK_ANGLE_TOL_RAD,
+    touching: np.ndarray | None = None,
+    k: int = 8,
+    extra_seeds: np.ndarray | None = None,
+    cost: PassCost | None = None,
+) -> ServedPath:
+    """:func:`candidates`, then :func:`choose_along_pass`, then :func:`improve_clearance` on
+    the points whose chosen clearance is below ``cost.clear_soft_mm`` or that have no clear
+    candidate (from their FK-valid candidate with the best clearance, even if colliding).
+
+    Arguments as in those functions. The verdict ``ok`` is this module's own (FK, limits,
+    certified clearance at the point); the planner still judges the moves.
+    """
+    c = cost or PassCost()
+    T = np.asarray(targets, dtype=float)
+    N = len(T)
+    cand = candidates(
+        T,
+        dof,
+        robot,
+        task=task,
+        hold=hold,
+        position_tol=position_tol,
+        angle_tol=angle_tol,
+        k=k,
+        extra_seeds=extra_seeds,
+        confinement=confinement,
+        touching=touching,
+    )
+    choice = choose_along_pass(
+        cand.w,
+        cand.valid,
+        clearance=cand.clearance,
+        limit_margin=cand.limit_margin,
+        passes=passes,
+        link_allowed=link_allowed,
+        cost=c,
+    )
+    # Where nothing is clear: the FK-valid candidate (clearance computed) with the most.
+    fallback = np.argmax(np.nan_to_num(cand.clearance, nan=-np.inf), axis=1)
+    idx = np.where(choice.index >= 0, choice.index, fallback)
+    r = np.arange(N)
+    q = cand.q[r, idx]
+    clear = np.nan_to_num(cand.clearance[r, idx], nan=-np.inf)
+    fk_ok = np.isfinite(cand.clearance[r, idx])
+    low = np.flatnonzero(fk_ok & (clear < c.clear_soft_mm))
+    gained = np.zeros(N)
+    if low.size:
+        touch = None if touching is None else np.asarray(touching, bool)[low]
+        g = improve_clearance(
+            q[low],
+            T[low],
+            robot,
+            confinement,
+            task=task,
+            dof=dof,
+            position_tol=position_tol,
+            angle_tol=angle_tol,
+            touching=touch,
+        )
+        q[low], clear[low], gained[low] = g.q, g.after, g.gained
+    ok = fk_ok & (clear >= 0.0)
+    return ServedPath(q, ok, clear, choice.switch, gained, cand.solved)
