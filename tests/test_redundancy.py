@@ -235,3 +235,32 @@ def test_repair_window_cost_does_not_grow_with_the_path(n: int, monkeypatch) -> 
     # The repaired stretch joins its neighbours on their branch: small steps in w.
     w = kin.to_bending_vector(got.q)
     assert np.max(np.abs(np.diff(w[bad - 4 : bad + 5], axis=0))) < 0.05
+
+
+# --------------------------------------------------------------------------- the issue's channel
+
+
+def test_serve_path_threads_a_channel_at_6_dof() -> None:
+    # Issue 11's case, rebuilt on boxes: walls at x = +-10 mm around section 1 (z < 95 mm).
+    # The 4-DoF path (section 1 held straight) is clear by 10 - 6 - 0.5 = 3.5 mm, the most any
+    # configuration can have (the base sits centred); the default 6-DoF path solve bends
+    # section 1 into the walls. serve_path at 6 DoF must find the clear branch.
+    conf = Confinement(
+        (
+            Box.from_bounds([10, -200, -10], [100, 200, 95]),
+            Box.from_bounds([-100, -200, -10], [-10, 200, 95]),
+        ),
+        clearance_mm=0.5,
+    )
+    t = np.linspace(0, 1, 39)[:, None]
+    w = np.array([0, 0, 0.5, 0.3, -0.2, 0.4]) + t * np.array([0, 0, -0.9, 0.1, 0.5, -0.6])
+    T = kin.forward_bending(w, ROBOT.lengths) @ ROBOT.tool
+    default = ik.solve_path(T, 6, task="axis")
+    assert np.count_nonzero(conf.body_clearance(ROBOT, default.q).clearance < 0) > 10
+    got = rd.serve_path(T, 6, ROBOT, conf)
+    assert got.ok.all() and not got.switch.any()
+    pos, ang = _fk_errors(got.q, T)
+    assert pos.max() <= 0.01 and ang.max() <= np.deg2rad(0.5)
+    c = conf.body_clearance(ROBOT, got.q).clearance
+    assert c.min() >= 3.5 - 0.1 and c.max() <= 3.5 + 0.05
+    assert np.max(np.abs(np.diff(kin.to_bending_vector(got.q), axis=0))) < 0.1
