@@ -110,12 +110,15 @@ def _print_profile(path: str, top: int) -> None:
         print(text[start:].rstrip())
 
 
-def _redundant(job: Any, op: Any, tp: Any, window: int) -> dict[str, Any]:
+def _redundant(job: Any, op: Any, tp: Any, window: int, plant: int) -> dict[str, Any]:
     """What a planner using hrsa_cam.redundancy would do at 6 DoF: one path solve, one
     judgement (FK, limits, certified clearance at the points), then :func:`repair_window`
-    on the failures only, then :func:`improve_clearance` where the clearance is below 1 mm."""
+    on the failures only, then :func:`improve_clearance` where the clearance is below 1 mm.
+    ``plant`` evenly spread points get their joints spoiled (+0.3 rad) after the solve, as
+    planted failures for the repair to mend (the moves are not judged here)."""
     from hrsa_cam import ik, redundancy
     from hrsa_cam.geometry import angle_between
+    from hrsa_cam.kinds import PointKind
 
     robot, conf = job.robot, job.confinement
     tol = job.tolerances_for(op)
@@ -132,6 +135,8 @@ def _redundant(job: Any, op: Any, tp: Any, window: int) -> dict[str, Any]:
     t0 = time.perf_counter()
     q = ik.solve_path(targets, 6, q_start=job.hold(op), **kw).q
     t1 = time.perf_counter()
+    spoiled = np.linspace(0, len(q) - 1, plant + 2).astype(int)[1:-1] if plant else []
+    q[spoiled] += 0.3
 
     def judge(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         F = robot.tool_pose(q)
@@ -143,6 +148,9 @@ def _redundant(job: Any, op: Any, tp: Any, window: int) -> dict[str, Any]:
 
     ok, c = judge(q)
     t2 = time.perf_counter()
+    cut = tp.kinds == PointKind.CUT
+    # A jump in w is allowed where the planner checks a move anyway (not within a cut pass).
+    within = np.r_[False, cut[1:] & cut[:-1] & (tp.passes[1:] == tp.passes[:-1])]
     rep = redundancy.repair_window(
         targets,
         q,
@@ -150,6 +158,7 @@ def _redundant(job: Any, op: Any, tp: Any, window: int) -> dict[str, Any]:
         6,
         robot,
         passes=tp.passes,
+        link_allowed=~within,
         window=window,
         position_tol=tol.position_mm,
         angle_tol=atol,
@@ -226,6 +235,7 @@ def main() -> int:
         help="also one path solve + redundancy.repair_window + improve_clearance (6 DoF)",
     )
     ap.add_argument("--window", type=int, default=4, help="repair window, points each side")
+    ap.add_argument("--plant", type=int, default=0, help="planted failures for the repair")
     args = ap.parse_args()
 
     from hrsa_cam import toolpath
@@ -244,7 +254,7 @@ def main() -> int:
         tp = toolpath.build(op, job)
         t2 = time.perf_counter()
         if args.redundant:
-            fig.update(_redundant(job, op, tp, args.window))
+            fig.update(_redundant(job, op, tp, args.window, args.plant))
         if args.no_plan:
             fig.update(points=len(tp), peak_rss_mb=_peak_rss_mb())
             print(json.dumps(fig, indent=1, sort_keys=True) if args.json else fig)

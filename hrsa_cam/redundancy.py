@@ -898,6 +898,7 @@ def repair_window(
     robot: Robot,
     *,
     passes: np.ndarray | None = None,
+    link_allowed: np.ndarray | None = None,
     window: int = 4,
     task: RedundantTask = "axis",
     hold: np.ndarray | None = None,
@@ -920,8 +921,11 @@ def repair_window(
         targets: ``(N, 4, 4)`` stage-frame tool frames. q: ``(N, 6)`` current joints.
         ok: ``(N,)`` bool, the caller's verdict (it may include checks this module does not
             make, e.g. moves); only the not-ok points open windows.
-        passes: ``(N,)`` pass per point (None: one pass). Other arguments as
-            :func:`candidates`; ``cost`` as :func:`choose_along_pass` (no switches allowed).
+        passes: ``(N,)`` pass per point (None: one pass).
+        link_allowed: ``(N,)`` bool, a move that is checked anyway arrives at the point
+            (approach to cut, cut to retract, links): a jump in ``w`` is allowed there. None:
+            nowhere. Other arguments as :func:`candidates`, ``cost`` as
+            :func:`choose_along_pass`.
 
     Returns:
         :class:`RepairResult`; the caller re-judges the windows with its own checks.
@@ -954,7 +958,8 @@ def repair_window(
         confinement=confinement,
         touching=touch,
     )
-    chosen, good = _choose_in_windows(cand, q, win, wid, p, cost)
+    allow = np.zeros(N, bool) if link_allowed is None else np.asarray(link_allowed, bool)
+    chosen, good = _choose_in_windows(cand, q, win, wid, p, allow, cost)
     q[pts[good]] = cand.q[good, chosen[good]]
     ok[pts] = good
     return RepairResult(q, ok, win, cand.solved)
@@ -966,6 +971,7 @@ def _choose_in_windows(
     win: np.ndarray,
     wid: np.ndarray,
     passes: np.ndarray,
+    allow: np.ndarray,
     cost: PassCost | None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The Viterbi choice within each window, chained to the fixed joints just outside it
@@ -973,7 +979,7 @@ def _choose_in_windows(
     K = cand.w.shape[1]
     N = len(q)
     w_fixed = kin.to_bending_vector(q)
-    chains_w, chains_v, chains_c, chains_m, chains_id, inner = [], [], [], [], [], []
+    chains_w, chains_v, chains_c, chains_m, chains_id, inner, links = [], [], [], [], [], [], []
     offset = 0
     for j, (a, b) in enumerate(win.tolist()):
         sel = slice(offset, offset + (b - a))
@@ -1004,6 +1010,7 @@ def _choose_in_windows(
             )
         )
         chains_id.append(np.full(b - a + nf, j))
+        links.append(allow[np.r_[lead, np.arange(a, b), ends[n_lead:]].astype(int)])
         inner.append(
             np.r_[np.zeros(n_lead, bool), np.ones(b - a, bool), np.zeros(nf - n_lead, bool)]
         )
@@ -1013,6 +1020,7 @@ def _choose_in_windows(
         clearance=np.concatenate(chains_c),
         limit_margin=np.concatenate(chains_m),
         passes=np.concatenate(chains_id),
+        link_allowed=np.concatenate(links),
         cost=cost,
     )
     inside = np.concatenate(inner)
