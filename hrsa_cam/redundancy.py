@@ -45,6 +45,9 @@ __all__ = [
     "DISTINCT_RAD",
     "FD_STEP_MM",
     "FD_STEP_RAD",
+    "RESCUE_SEED",
+    "RESCUE_STARTS",
+    "RESCUE_TRIES",
     "Candidates",
     "ClearanceGain",
     "PassChoice",
@@ -67,6 +70,12 @@ RedundantTask = Literal["axis", "position", "pose"]
 DISTINCT_RAD: float = 0.05
 #: Bend of the family of starts, rad (as the planner's ALT_START_BEND_RAD).
 FAMILY_BEND_RAD: float = 0.35
+#: Pseudo-random starts of :func:`serve_path`'s rescue of the points nothing else served, and
+#: their fixed seed.
+RESCUE_STARTS: int = 64
+RESCUE_SEED: int = 20261215
+#: Solutions per rescued point the clearance ascent starts from (the clearest ones).
+RESCUE_TRIES: int = 3
 #: Central finite-difference step in the bending vector, rad. The tool frame and backbone are
 #: analytic in ``w`` (the stable sinc forms of :mod:`hrsa_cam.kinematics`): the truncation
 #: error is ``O(h^2 |d3p|) ~ 1e-12 * 300 mm`` and the rounding error ``eps * 300 mm / h ~ 6e-8``
@@ -1071,10 +1080,15 @@ def serve_path(
     k: int = 8,
     extra_seeds: np.ndarray | None = None,
     cost: PassCost | None = None,
+    rescue_starts: int = RESCUE_STARTS,
 ) -> ServedPath:
     """:func:`candidates`, then :func:`choose_along_pass`, then :func:`improve_clearance` on
     the points whose chosen clearance is below ``cost.clear_soft_mm`` or that have no clear
     candidate (from their FK-valid candidate with the best clearance, even if colliding).
+
+    Points still not served get a rescue: :func:`candidates` again from ``rescue_starts``
+    deterministic pseudo-random joints (:data:`RESCUE_SEED`), best clearance taken, then the
+    ascent; its cost is proportional to those points only.
 
     Arguments as in those functions. The verdict ``ok`` is this module's own (FK, limits,
     certified clearance at the point); the planner still judges the moves.
@@ -1128,4 +1142,70 @@ def serve_path(
         )
         q[low], clear[low], gained[low] = g.q, g.after, g.gained
     ok = fk_ok & (clear >= 0.0)
-    return ServedPath(q, ok, clear, choice.switch, gained, cand.solved)
+    solved = cand.solved
+    bad = np.flatnonzero(~ok)
+    if bad.size and rescue_starts > 0:
+        touch = None if touching is None else np.asarray(touching, bool)[bad]
+        how = dict(task=task, dof=dof, position_tol=position_tol, angle_tol=angle_tol)
+        qr, cr, gr, n = _rescue(T[bad], robot, confinement, hold, touch, k, rescue_starts, how)
+        solved += n
+        better = np.nan_to_num(cr, nan=-np.inf) > np.where(fk_ok[bad], clear[bad], -np.inf)
+        sel = bad[better]
+        q[sel], clear[sel], gained[sel], fk_ok[sel] = qr[better], cr[better], gr[better], True
+        ok = fk_ok & (clear >= 0.0)
+    return ServedPath(q, ok, clear, choice.switch, gained, solved)
+
+
+def _rescue(
+    T: np.ndarray,
+    robot: Robot,
+    conf: Confinement,
+    hold: np.ndarray | None,
+    touch: np.ndarray | None,
+    k: int,
+    starts: int,
+    how: dict,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Pseudo-random multistart for the points ``T (M, 4, 4)`` nothing else served: joints,
+    certified clearance (NaN where no FK-valid solution), clearance gained, IK targets."""
+    rng = np.random.default_rng(RESCUE_SEED)
+    lim = robot.joint_limits
+    seeds = rng.uniform(lim[:, 0], lim[:, 1], size=(starts, 6))
+    M = len(T)
+    cand = candidates(
+        T,
+        how["dof"],
+        robot,
+        task=how["task"],
+        hold=hold,
+        position_tol=how["position_tol"],
+        angle_tol=how["angle_tol"],
+        k=k,
+        extra_seeds=np.broadcast_to(seeds, (M, starts, 6)),
+        lower=False,
+        cold=False,
+        confinement=conf,
+        touching=touch,
+    )
+    # The ascent from the RESCUE_TRIES clearest FK-valid solutions of each point.
+    tries = min(RESCUE_TRIES, cand.q.shape[1])
+    order = np.argsort(-np.nan_to_num(cand.clearance, nan=-np.inf), axis=1)[:, :tries]
+    r = np.repeat(np.arange(M), tries)
+    q, clear = cand.q[r, order.ravel()], cand.clearance[r, order.ravel()]
+    gained = np.zeros(len(q))
+    fk = np.isfinite(clear)
+    low = np.flatnonzero(fk & (clear < 0.0))
+    if low.size:
+        g = improve_clearance(
+            q[low],
+            T[r[low]],
+            robot,
+            conf,
+            touching=None if touch is None else touch[r[low]],
+            **how,
+        )
+        q[low], clear[low], gained[low] = g.q, g.after, g.gained
+    best = np.argmax(np.nan_to_num(clear, nan=-np.inf).reshape(M, tries), axis=1)
+    at = np.arange(M) * tries + best
+    q, clear, gained = q[at], clear[at], gained[at]
+    return q, clear, gained, cand.solved

@@ -24,7 +24,7 @@ oracle = importlib.util.module_from_spec(_spec)
 sys.modules["planner_oracle"] = oracle
 _spec.loader.exec_module(oracle)
 
-#: Poses per scene: three scenes, 300 poses in all.
+#: Poses per scene: three scenes, 300 poses in all (about 15 s of CPU).
 POSES = 100
 REQUIRED = 0.999
 
@@ -54,8 +54,9 @@ def _rate(served: np.ndarray, brute: np.ndarray) -> float:
 
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 11: planner served 97.5 % of brute-force-feasible poses (120 poses, "
-    "bench/planner_oracle.py --poses 40); a collision is tried around only from 8 fixed starts",
+    reason="issue 11: planner served 95.3 % of brute-force-feasible poses (286 of 300 here; "
+    "95.8 % of 3000 with bench/planner_oracle.py --poses 1000): a collision is tried around "
+    "only from 8 fixed starts",
 )
 def test_planner_serves_what_brute_force_finds(scenes) -> None:
     served, feasible = 0, 0
