@@ -199,6 +199,39 @@ def _redundant(job: Any, op: Any, tp: Any, window: int, plant: int) -> dict[str,
     }
 
 
+def _improve(job: Any, plan: Any, below_mm: float) -> dict[str, Any]:
+    """:func:`hrsa_cam.redundancy.improve_clearance` on the planned points whose clearance is
+    within ``below_mm`` of the plan's minimum (cut points: axis task at 6 DoF)."""
+    from hrsa_cam import redundancy
+
+    tp, robot = plan.toolpath, job.robot
+    c = plan.clearance
+    low = np.flatnonzero(c <= c.min() + below_mm)
+    tol = plan.tolerances
+    t0 = time.perf_counter()
+    g = redundancy.improve_clearance(
+        plan.q[low],
+        robot.to_stage_frame(tp.poses()[low]),
+        robot,
+        job.confinement,
+        dof=plan.strategy_dof or 6,
+        position_tol=tol.position_mm,
+        angle_tol=float(tp.axis_tol.min()),
+        touching=tp.touching[low],
+    )
+    after = c.copy()
+    after[low] = g.after
+    return {
+        "improve_points": len(low),
+        "improve_s": time.perf_counter() - t0,
+        "min_clearance_before_mm": float(c.min()),
+        "min_clearance_after_mm": float(after.min()),
+        "improve_moved": int(g.moved.sum()),
+        "improve_max_gain_mm": float(g.gained.max()) if len(low) else 0.0,
+        "improve_max_task_error_mm": float(g.task_error[:, 0].max()) if len(low) else 0.0,
+    }
+
+
 def _end_to_end(job: Any, plan: Any, fig: dict) -> None:
     from hrsa_cam.io import atomic_write_text
     from hrsa_cam.pipeline import trajectory_from_plan
@@ -236,6 +269,14 @@ def main() -> int:
     )
     ap.add_argument("--window", type=int, default=4, help="repair window, points each side")
     ap.add_argument("--plant", type=int, default=0, help="planted failures for the repair")
+    ap.add_argument("--example", action="store_true", help="jobs/blade_raster.yaml unchanged")
+    ap.add_argument(
+        "--improve",
+        type=float,
+        default=None,
+        metavar="MM",
+        help="improve_clearance on the planned points within MM of the minimum clearance",
+    )
     args = ap.parse_args()
 
     from hrsa_cam import toolpath
@@ -246,7 +287,12 @@ def main() -> int:
     fig: dict[str, Any] = {"points_asked": args.points, "strategy": args.strategy}
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "scale.yaml"
-        path.write_text(job_text(args.points, args.strategy))
+        if args.example:
+            spec = yaml.safe_load(JOB.read_text())
+            spec["part"]["mesh"] = str(ROOT / "jobs" / spec["part"]["mesh"])
+            path.write_text(yaml.safe_dump(spec, sort_keys=False))
+        else:
+            path.write_text(job_text(args.points, args.strategy))
         t0 = time.perf_counter()
         job = load_job(path)
         t1 = time.perf_counter()
@@ -277,6 +323,8 @@ def main() -> int:
         min_clearance_mm=float(plan.clearance.min()) if len(tp) else float("nan"),
     )
     fig["other_s"] = fig["plan_s"] - fig["ik_s"] - fig["clearance_s"]
+    if args.improve is not None and len(tp):
+        fig.update(_improve(job, plan, args.improve))
     if args.end_to_end and plan.ok.all():
         _end_to_end(job, plan, fig)
     fig["peak_rss_mb"] = _peak_rss_mb()

@@ -43,7 +43,6 @@ from .robot import Robot
 
 __all__ = [
     "DISTINCT_RAD",
-    "FD_STEP_MM",
     "FD_STEP_RAD",
     "RESCUE_SEED",
     "RESCUE_STARTS",
@@ -70,6 +69,10 @@ RedundantTask = Literal["axis", "position", "pose"]
 DISTINCT_RAD: float = 0.05
 #: Bend of the family of starts, rad (as the planner's ALT_START_BEND_RAD).
 FAMILY_BEND_RAD: float = 0.35
+#: Softmin weights below this are left out of the gradient (they change it by less).
+_WEIGHT_FLOOR = 1e-4
+#: The ascent stops for a configuration whose accepted step raised the objective by less, mm.
+_ASCENT_FLAT_MM = 1e-3
 #: Pseudo-random starts of :func:`serve_path`'s rescue of the points nothing else served, and
 #: their fixed seed.
 RESCUE_STARTS: int = 64
@@ -81,10 +84,6 @@ RESCUE_TRIES: int = 3
 #: error is ``O(h^2 |d3p|) ~ 1e-12 * 300 mm`` and the rounding error ``eps * 300 mm / h ~ 6e-8``
 #: mm/rad, both far below anything the steps need.
 FD_STEP_RAD: float = 1e-6
-#: Central finite-difference step in space for the signed distance's gradient, mm. Signed
-#: distances are 1-Lipschitz and piecewise smooth (exact for boxes, bores, meshes): 1e-4 mm is
-#: far below the features (a mesh triangle, a box edge) and far above the rounding (1e-12 mm).
-FD_STEP_MM: float = 1e-4
 
 
 # --------------------------------------------------------------------------- task geometry
@@ -599,30 +598,44 @@ class _Soft:
         c, lim = self.terms(w, rows)
         return _softmin(c, self.tau_mm)[0] + _softmin(lim, self.tau_mm)[0]
 
-    def gradient(self, w: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """``(M, 6)`` gradient of :meth:`value` in ``w`` (zero in the held columns)."""
-        c, lim = self.terms(w, rows)
+    def null_gradient(
+        self,
+        w: np.ndarray,
+        rows: np.ndarray,
+        V: np.ndarray,
+        terms: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
+        """``(M, n)`` the gradient of :meth:`value` projected onto the null vectors
+        ``V (M, k, n)`` (orthonormal rows, in the free columns).
+
+        Per null vector ``v`` the clearance part is the softmin weights times the central
+        differences ``(c_i(w + h v) - c_i(w - h v)) / 2h`` (``h =`` :data:`FD_STEP_RAD`) of the
+        samples whose weight counts (``> _WEIGHT_FLOOR``): the body's Jacobian and the signed
+        distance's gradient in one, at two distance queries of those samples per vector. The
+        bend-limit part is analytic: ``-L (u, v) / |(u, v)|`` per free section. ``terms``:
+        :meth:`terms` at ``w`` if known.
+        """
+        c, lim = self.terms(w, rows) if terms is None else terms
         pc, pl = _softmin(c, self.tau_mm)[1], _softmin(lim, self.tau_mm)[1]
-        pts = self.body(w)
-        # Spatial gradient of the signed distance (central differences, FD_STEP_MM).
-        grad = np.empty_like(pts)
-        for a in range(3):
-            e = np.zeros(3)
-            e[a] = FD_STEP_MM
-            grad[..., a] = self.conf.signed_distance(pts + e) - self.conf.signed_distance(pts - e)
-        grad /= 2 * FD_STEP_MM
-        g = np.zeros_like(w)
-        for j in self.free:
-            e = np.zeros(6)
-            e[j] = FD_STEP_RAD
-            dp = (self.body(w + e) - self.body(w - e)) / (2 * FD_STEP_RAD)
-            g[:, j] = np.einsum("mi,mia,mia->m", pc, grad, dp)
+        hot = pc > _WEIGHT_FLOOR
+        off = self.offsets(rows)
+        g_lim = np.zeros((len(w), len(self.free)))
         u, v = w[:, self.free[0::2]], w[:, self.free[1::2]]
         th = np.hypot(u, v)
         safe = np.where(th > 0, th, 1.0)
-        g[:, self.free[0::2]] -= self.limit_mm_per_rad * pl * np.where(th > 0, u / safe, 0.0)
-        g[:, self.free[1::2]] -= self.limit_mm_per_rad * pl * np.where(th > 0, v / safe, 0.0)
-        return g
+        g_lim[:, 0::2] = -self.limit_mm_per_rad * pl * np.where(th > 0, u / safe, 0.0)
+        g_lim[:, 1::2] = -self.limit_mm_per_rad * pl * np.where(th > 0, v / safe, 0.0)
+        out = np.zeros((len(w), len(self.free)))
+        for k in range(V.shape[1]):
+            step = np.zeros_like(w)
+            step[:, self.free] = FD_STEP_RAD * V[:, k]
+            sd = [self.conf.signed_distance(self.body(w + sgn * step)[hot]) for sgn in (1, -1)]
+            dc = np.zeros_like(c)
+            dc[hot] = (sd[0] - sd[1]) / (2 * FD_STEP_RAD)
+            dc[~np.isfinite(off)] = 0.0
+            d_phi = np.sum(pc * dc, axis=1) + np.einsum("mn,mn->m", g_lim, V[:, k])
+            out += d_phi[:, None] * V[:, k]
+        return out
 
 
 def _softmin(v: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
@@ -705,7 +718,7 @@ def improve_clearance(
     step_rad: float = 0.1,
     tau_mm: float = 0.25,
     limit_mm_per_rad: float = 20.0,
-    samples: int = 15,
+    samples: int = 11,
 ) -> ClearanceGain:
     """Move each configuration along the task's null space to raise its clearance.
 
@@ -715,15 +728,15 @@ def improve_clearance(
     margins times ``limit_mm_per_rad`` (20: 0.1 rad from the bend limit weighs like 2 mm of
     clearance). A sum, not one minimum of both: a bend margin that the null space cannot
     change (a roll leaves every section's bend angle as it is) must not stall the clearance. Its
-    gradient in the bending vector is the softmin weights times the signed distance's
-    spatial gradient times the body points' Jacobian (both central differences, see
-    :data:`FD_STEP_MM`, :data:`FD_STEP_RAD`) plus the limit terms'. Each step moves by up to
-    ``step_rad`` along the gradient's projection onto the null space of the task Jacobian
-    (rank 5 for ``"axis"``, 3 for ``"position"``, 6 for ``"pose"``: no freedom at 6 DoF), then
-    three Newton steps re-project onto the task; a step is kept if the objective rose, the FK
-    check passes and the joints stay within their limits (else the step is halved).
-    Finally a configuration keeps its moved joints only where the certified clearance
-    (:meth:`Confinement.body_clearance`) is higher than before.
+    gradient along each null vector is the softmin weights times the central differences of
+    the samples' clearances along it (:meth:`_Soft.null_gradient`: the body Jacobian and the
+    signed distance's gradient in one, :data:`FD_STEP_RAD`) plus the limit terms'. Each step
+    moves by up to ``step_rad`` along the gradient's projection onto the null space of the
+    task Jacobian (rank 5 for ``"axis"``, 3 for ``"position"``, 6 for ``"pose"``: no freedom
+    at 6 DoF), then three Newton steps re-project onto the task; a step is kept if the
+    objective rose, the FK check passes and the joints stay within their limits (else the
+    step is halved). Finally a configuration keeps its moved joints only where the certified
+    clearance (:meth:`Confinement.body_clearance`) is higher than before.
 
     Args:
         q: ``(N, 6)`` solutions of ``targets (N, 4, 4)`` (stage-4 base frame), rad.
@@ -763,29 +776,38 @@ def _ascend(
     w = w.copy()
     val = soft.value(w, rows)
     alpha = np.full(len(w), step_rad)
-    direction = _null_direction(soft, w, rows, free, task)
+    direction, probe = _null_direction(soft, w, rows, free, task)
     act = rows[np.linalg.norm(direction, axis=1) > 0]
     for _ in range(steps):
         if act.size == 0:
             break
-        # Both ways along the direction: at a stationary point of the objective (a body
-        # symmetric about a wall's normal) the gradient vanishes and the null vector probes.
-        trial, vt = _trial(
+        trial, vt, (tc, tl) = _trial(
             soft, w[act], act, T[act], alpha[act, None] * direction[act], free, task, ptol, atol
         )
-        trial2, vt2 = _trial(
-            soft, w[act], act, T[act], -alpha[act, None] * direction[act], free, task, ptol, atol
-        )
-        second = vt2 > vt
-        trial[second], vt[second] = trial2[second], vt2[second]
+        # Where the gradient vanished (a body symmetric about a wall's normal: a stationary
+        # point) the direction is a null vector of unknown sign: probe the other way too.
+        pr = np.flatnonzero(probe[act])
+        if pr.size:
+            a = act[pr]
+            t2, v2, (c2, l2) = _trial(
+                soft, w[a], a, T[a], -alpha[a, None] * direction[a], free, task, ptol, atol
+            )
+            second = v2 > vt[pr]
+            trial[pr[second]], vt[pr[second]] = t2[second], v2[second]
+            tc[pr[second]], tl[pr[second]] = c2[second], l2[second]
         better = vt > val[act]
         acc, rej = act[better], act[~better]
+        old = val[act]
         w[acc], val[acc] = trial[better], vt[better]
         alpha[acc] = np.minimum(alpha[acc] * 1.5, step_rad)
         alpha[rej] *= 0.5
         if acc.size:
-            direction[acc] = _null_direction(soft, w[acc], acc, free, task)
-        act = act[(alpha[act] > 1e-4) & (np.linalg.norm(direction[act], axis=1) > 0)]
+            direction[acc], probe[acc] = _null_direction(
+                soft, w[acc], acc, free, task, (tc[better], tl[better])
+            )
+        flat = np.zeros(len(w), bool)
+        flat[acc] = (vt[better] - old[better]) < _ASCENT_FLAT_MM
+        act = act[(alpha[act] > 1e-3) & ~flat[act] & (np.linalg.norm(direction[act], axis=1) > 0)]
     return w
 
 
@@ -799,9 +821,9 @@ def _trial(
     task: str,
     ptol: float,
     atol: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """``w + step`` re-projected onto the task, and its objective (``-inf`` where the FK
-    check or the joint limits fail)."""
+) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """``w + step`` re-projected onto the task, its objective (``-inf`` where the FK check
+    or the joint limits fail) and its :meth:`_Soft.terms`."""
     robot = soft.robot
     trial = w.copy()
     trial[:, free] += step
@@ -809,22 +831,31 @@ def _trial(
     pos, ang = _task_errors(task, _tool_frames(robot, trial), T)
     ok = _within(task, pos, ang, ptol, atol)
     ok &= robot.within_limits(kin.from_bending_vector(trial), tol=1e-12)
-    return trial, np.where(ok, soft.value(trial, rows), -np.inf)
+    c, lim = soft.terms(trial, rows)
+    value = _softmin(c, soft.tau_mm)[0] + _softmin(lim, soft.tau_mm)[0]
+    return trial, np.where(ok, value, -np.inf), (c, lim)
 
 
 def _null_direction(
-    soft: _Soft, w: np.ndarray, rows: np.ndarray, free: np.ndarray, task: str
-) -> np.ndarray:
+    soft: _Soft,
+    w: np.ndarray,
+    rows: np.ndarray,
+    free: np.ndarray,
+    task: str,
+    terms: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Unit ascent directions ``(M, n)`` in the free columns: the objective's gradient
-    projected onto the null space of the task Jacobian (0 where it vanishes)."""
-    g = soft.gradient(w, rows)[:, free]
+    projected onto the null space of the task Jacobian; where that vanishes, the first null
+    vector, flagged ``(M,)`` as a probe (to be tried both ways)."""
     J = _task_jacobian(soft.robot, w, free, task)
     _, _, Vt = np.linalg.svd(J)
     V = Vt[:, _TASK_RANK[task] :, :]  # (M, n - rank, n): the null space
-    gn = np.einsum("mkn,mk->mn", V, np.einsum("mkn,mn->mk", V, g))
+    gn = soft.null_gradient(w, rows, V, terms)
     norm = np.linalg.norm(gn, axis=1, keepdims=True)
-    # Where the projected gradient vanishes, the first null vector (probed both ways).
-    return np.where(norm > 1e-9, gn / np.where(norm > 0, norm, 1.0), V[:, 0, :])
+    probe = norm[:, 0] <= 1e-9
+    return np.where(
+        probe[:, None], V[:, 0, :], gn / np.where(probe, 1.0, norm[:, 0])[:, None]
+    ), probe
 
 
 def _keep_better(
