@@ -264,3 +264,32 @@ def test_serve_path_threads_a_channel_at_6_dof() -> None:
     c = conf.body_clearance(ROBOT, got.q).clearance
     assert c.min() >= 3.5 - 0.1 and c.max() <= 3.5 + 0.05
     assert np.max(np.abs(np.diff(kin.to_bending_vector(got.q), axis=0))) < 0.1
+
+
+def test_candidates_at_4_dof_hold_section_1_bit_for_bit() -> None:
+    hold = np.array([0.3, 0.2, 0.0, 0.0, 0.0, 0.0])
+    rng = np.random.default_rng(4)
+    q = np.column_stack([np.tile(hold[:2], (15, 1)), rng.uniform(-1, 1, size=(15, 4))])
+    T = kin.forward(q, ROBOT.lengths) @ ROBOT.tool
+    c = rd.candidates(T, 4, ROBOT, hold=hold, k=4)
+    assert c.any_valid.all()
+    assert np.array_equal(c.q[..., :2], np.broadcast_to(hold[:2], c.q[..., :2].shape))
+
+
+def test_improve_clearance_never_loses_clearance_or_the_task() -> None:
+    # Random reachable axis targets beside a box: whatever moves, the certified clearance is
+    # not lower and the independent FK still meets the tolerances.
+    T, q = _targets(30, seed=12)
+    tips = (ROBOT.base @ T)[:, :3, 3]
+    mid = tips.mean(axis=0)
+    box = Box.from_bounds(mid + np.array([20, -60, -200]), mid + np.array([80, 60, 0]))
+    conf = Confinement((box,), clearance_mm=0.5)
+    got = rd.improve_clearance(q, T, ROBOT, conf, steps=10)
+    again = conf.body_clearance(ROBOT, got.q).clearance
+    assert np.all(again >= got.before - 1e-9)
+    assert np.allclose(again, got.after)
+    pos, ang = _fk_errors(got.q, T)
+    assert pos.max() <= 0.01 and ang.max() <= np.deg2rad(0.5)
+    assert np.all(ROBOT.within_limits(got.q))
+    assert np.all(got.gained[got.moved] > 0) and np.all(got.gained[~got.moved] == 0)
+    assert got.moved.sum() >= 10  # (21 of 30 when written, up to 25 mm gained)
