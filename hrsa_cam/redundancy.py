@@ -22,8 +22,20 @@ Building blocks the planner calls (it owns the order of strategies and the judgi
   pass (candidates there, seeded from the window's ends, chosen by :func:`choose_along_pass`
   with the ends fixed), so the repair's cost grows with the failures, not with the path.
 
+- :func:`serve_path`: the three above together (plus a rescue from pseudo-random starts for
+  the points nothing else served), as a planner would call them on a pass.
+
 Frames: targets ``(N, 4, 4)`` are tool frames in the stage-4 base frame (what :mod:`hrsa_cam.ik`
-takes; ``Robot.to_stage_frame`` converts part coordinates); joints ``(..., 6)`` rad; mm.
+takes; ``Robot.to_stage_frame`` converts part coordinates); joints ``(..., 6)`` rad; mm. Tasks:
+``"axis"``, ``"position"``, ``"pose"`` (not ``"aim"``).
+
+How the planner uses them (linear in the points): one path solve and one judgement per
+strategy as now; then, instead of re-solving the whole operation from other starts,
+:func:`repair_window` on the points that failed (``link_allowed`` where a checked move arrives
+anyway: not between two cut points of one pass), re-judging only the windows (and the moves
+at their ends), widening a window that did not mend a bounded number of times; a pass whose
+repair fails goes to :func:`serve_path`, whose ``switch`` marks where the pass must be split
+by a checked link move.
 """
 
 from __future__ import annotations
