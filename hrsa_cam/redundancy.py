@@ -10,7 +10,7 @@ Building blocks the planner calls (it owns the order of strategies and the judgi
   solutions and any extra seeds (the neighbours' joints).
 - :func:`choose_along_pass`: one candidate per point by dynamic programming (Viterbi) over a
   cost of motion in the bending vector between neighbours, a clearance barrier, the distance
-  from the bend limits, and a penalty for a branch switch (a step above ``switch_rad``, allowed
+  from the bend limits, and a penalty for a branch switch (a step over ``switch_rad``, allowed
   only where the caller will insert a checked link move). Vectorised over passes and over the
   ``K x K`` transitions: the Python loop runs over the steps of the longest pass, each step
   ``O(P K^2)`` numpy work for ``P`` passes, so the whole is linear in the points.
@@ -371,7 +371,7 @@ class PassCost:
         clear_soft_mm: clearance below which the barrier charges; ``clearance`` per mm^2
             below it: ``clearance * max(0, clear_soft_mm - c)^2``.
         limit_soft_rad: limit margin below which ``limit`` per rad^2 is charged.
-        switch_rad: a step with max-norm above this is a branch switch.
+        switch_rad: a step whose (2-)norm is above this is a branch switch, rad.
         switch: the penalty of one switch (where allowed).
     """
 
@@ -481,10 +481,14 @@ def _viterbi(
     acc[:, 0] = ug[:, 0]
     br[:, 0] = True
     eye = np.eye(K, dtype=bool)
+    sq = np.einsum("plkc,plkc->plk", wg, wg)
     for s in range(1, L):
-        d = wg[:, s, None, :, :] - wg[:, s - 1, :, None, :]  # (P, Kprev, K, 6)
-        step2 = np.einsum("pjkc,pjkc->pjk", d, d)
-        jump = np.max(np.abs(d), axis=-1) > c.switch_rad
+        # Squared steps (P, Kprev, K) from the Gram matrix, without the (P, K, K, 6) differences.
+        a, b = wg[:, s - 1], wg[:, s]
+        step2 = np.maximum(
+            sq[:, s - 1, :, None] + sq[:, s, None, :] - 2.0 * (a @ np.swapaxes(b, -1, -2)), 0.0
+        )
+        jump = step2 > c.switch_rad**2
         trans = c.motion * step2 + np.where(
             jump, np.where(ag[:, s, None, None], c.switch, np.inf), 0.0
         )

@@ -78,7 +78,7 @@ def _path_cost(w, unary, path, allow, cost: rd.PassCost) -> float:
     for t in range(1, len(path)):
         d = w[t, path[t]] - w[t - 1, path[t - 1]]
         total += cost.motion * float(d @ d) + unary[t, path[t]]
-        if np.max(np.abs(d)) > cost.switch_rad:
+        if np.linalg.norm(d) > cost.switch_rad:
             total += cost.switch if allow[t] else np.inf
     return total
 
