@@ -199,6 +199,38 @@ def _redundant(job: Any, op: Any, tp: Any, window: int, plant: int) -> dict[str,
     }
 
 
+def _serve(job: Any, op: Any, tp: Any) -> dict[str, Any]:
+    """:func:`hrsa_cam.redundancy.serve_path` over the whole raster at 6 DoF (branches per
+    point, the pass choice, the clearance ascent), timed."""
+    from hrsa_cam import redundancy
+    from hrsa_cam.kinds import PointKind
+
+    robot = job.robot
+    tol = job.tolerances_for(op)
+    cut = tp.kinds == PointKind.CUT
+    within = np.r_[False, cut[1:] & cut[:-1] & (tp.passes[1:] == tp.passes[:-1])]
+    t0 = time.perf_counter()
+    got = redundancy.serve_path(
+        robot.to_stage_frame(tp.poses()),
+        6,
+        robot,
+        job.confinement,
+        passes=tp.passes,
+        link_allowed=~within,
+        hold=job.hold(op),
+        position_tol=tol.position_mm,
+        angle_tol=float(tp.axis_tol.min()),
+        touching=tp.touching,
+    )
+    return {
+        "serve_s": time.perf_counter() - t0,
+        "serve_ok": int(got.ok.sum()),
+        "serve_switches": int(got.switch.sum()),
+        "serve_ik_targets": got.solved,
+        "serve_min_clearance_mm": float(got.clearance.min()),
+    }
+
+
 def _improve(job: Any, plan: Any, below_mm: float) -> dict[str, Any]:
     """:func:`hrsa_cam.redundancy.improve_clearance` on the planned points whose clearance is
     within ``below_mm`` of the plan's minimum (cut points: axis task at 6 DoF)."""
@@ -270,6 +302,7 @@ def main() -> int:
     ap.add_argument("--window", type=int, default=4, help="repair window, points each side")
     ap.add_argument("--plant", type=int, default=0, help="planted failures for the repair")
     ap.add_argument("--example", action="store_true", help="jobs/blade_raster.yaml unchanged")
+    ap.add_argument("--serve", action="store_true", help="redundancy.serve_path on the raster")
     ap.add_argument(
         "--improve",
         type=float,
@@ -301,6 +334,8 @@ def main() -> int:
         t2 = time.perf_counter()
         if args.redundant:
             fig.update(_redundant(job, op, tp, args.window, args.plant))
+        if args.serve:
+            fig.update(_serve(job, op, tp))
         if args.no_plan:
             fig.update(points=len(tp), peak_rss_mb=_peak_rss_mb())
             print(json.dumps(fig, indent=1, sort_keys=True) if args.json else fig)
