@@ -21,8 +21,16 @@ segment to the triangles (where a long stretch looks flat and few triangles are 
 
 Conventions (docs/design.md): the body of section ``k`` is its backbone swept with
 ``robot.body_radius[k]``; clearance = distance from the backbone to the keep-out minus that radius
-minus ``clearance_mm``, so ``>= 0`` means clear. The last ``tip_exempt_mm`` of arc length, measured
-back from the tip, is exempt where the tool is meant to touch.
+minus ``clearance_mm``, so ``>= 0`` means clear.
+
+Where the tool is meant to touch (the contact model, ``contact_reach_mm`` set; jobs set it to the
+tool radius plus :data:`EXEMPT_MARGIN_MM`): only the body at the contact may touch the part. A
+backbone point is exempt from a touched keep-out (the part) only if it lies on the last
+``min(tip_exempt_mm, contact_reach_mm + body radius)`` mm of arc (so within that distance of the
+tip) and its closest point on the part lies within ``contact_reach_mm`` of the contact point (the
+part point closest to the arm's end); material behind the contact, and every other keep-out, is
+checked. Without the contact model (``contact_reach_mm`` None, direct callers only) the whole last
+``tip_exempt_mm`` is exempt from every keep-out.
 """
 
 from __future__ import annotations
@@ -47,6 +55,8 @@ __all__ = [
     "CLEARANCE_REL_TOL",
     "CLEARANCE_TOL_MM",
     "COARSE_SPACING_MM",
+    "EXEMPT_MARGIN_MM",
+    "TAIL_SPACING_MM",
     "Bore",
     "Box",
     "ClearanceResult",
@@ -67,6 +77,16 @@ CLEARANCE_REL_TOL: float = 0.002
 #: branch and bound refines only where its bounds say the minimum may hide, and most of the arm
 #: is far from the part, where one exact query per 34 mm proves a whole stretch clear.
 COARSE_SPACING_MM: float = 34.0
+
+#: The contact model's margin beyond the tool radius, mm: the body within the tool radius plus
+#: this of the contact point may touch the part there.
+EXEMPT_MARGIN_MM: float = 1.0
+
+#: Spacing of the samples along the exempt tail of a touching configuration, mm of arc. There
+#: the exemption is decided per sample (by its closest part point), so the tail is sampled, not
+#: branched: between samples the clearance is at most half of this lower (1-Lipschitz), as
+#: close as :data:`CLEARANCE_TOL_MM` where the exemption does not change between them.
+TAIL_SPACING_MM: float = 2 * CLEARANCE_TOL_MM
 
 # Each surviving interval is split into this many.
 _SPLIT = 3
@@ -617,12 +637,20 @@ class Confinement:
     Attributes:
         keep_outs: tuple of :class:`Box`, :class:`Cylinder`, :class:`Bore`, :class:`MeshKeepOut`.
         clearance_mm: extra margin required beyond the body radius, mm (>= 0).
-        tip_exempt_mm: arc length from the tip back that may touch where the tool touches, mm.
+        tip_exempt_mm: the longest arc length from the tip back that may touch where the tool
+            touches, mm.
+        contact_reach_mm: the contact model (see the module text): the body may touch a
+            touched keep-out only where its closest point there is within this of the contact
+            point, mm. None: the legacy exemption of the whole tail from every keep-out.
+        touched: indices of the keep-outs the tool touches (the part) under the contact
+            model; None: every mesh keep-out.
     """
 
     keep_outs: tuple[KeepOut, ...] = ()
     clearance_mm: float = 0.0
     tip_exempt_mm: float = 0.0
+    contact_reach_mm: float | None = None
+    touched: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         kos = tuple(self.keep_outs)
@@ -639,6 +667,25 @@ class Confinement:
         object.__setattr__(
             self, "tip_exempt_mm", _positive(self.tip_exempt_mm, "tip_exempt_mm", allow_zero=True)
         )
+        if self.contact_reach_mm is not None:
+            reach = _positive(self.contact_reach_mm, "contact_reach_mm", allow_zero=True)
+            object.__setattr__(self, "contact_reach_mm", reach)
+        if self.touched is None:
+            touched = tuple(i for i, k in enumerate(kos) if isinstance(k, MeshKeepOut))
+        else:
+            touched = tuple(int(i) for i in self.touched)
+            if any(not 0 <= i < len(kos) for i in touched):
+                raise InputError(f"expected keep-out indices, got {touched}", where="touched")
+        object.__setattr__(self, "touched", touched)
+
+    def exempt_arc_mm(self, robot: Robot) -> float:
+        """Arc length from the tip back that may be exempt where the tool touches, mm: under
+        the contact model ``min(tip_exempt_mm, contact_reach_mm + last body radius, last
+        section length)``, else ``tip_exempt_mm``."""
+        if self.contact_reach_mm is None:
+            return self.tip_exempt_mm
+        reach = self.contact_reach_mm + float(robot.body_radius[2])
+        return min(self.tip_exempt_mm, reach, float(robot.lengths[2]))
 
     def signed_distance(self, points: ArrayLike) -> np.ndarray:
         """Min over the keep-outs of their signed distances, mm: ``(..., 3) -> (...)``.
@@ -675,8 +722,8 @@ class Confinement:
         Args:
             robot: lengths, base pose (stage-4 base in part coordinates) and body radii.
             q: ``(N, 6)`` joints, rad.
-            touching: ``(N,)`` bool, where the tool is meant to touch the part: there the last
-                ``tip_exempt_mm`` of arc length is left out. None: nowhere.
+            touching: ``(N,)`` bool, where the tool is meant to touch the part: there the body at
+                the contact is exempt (see the module text). None: nowhere.
             samples_per_section: points of the first, uniform grid per section, ends included.
                 None: enough for a spacing of at most :data:`COARSE_SPACING_MM` in the longest
                 section. The result does not depend on it beyond the tolerance.
@@ -684,7 +731,10 @@ class Confinement:
         Returns:
             A :class:`ClearanceResult`; its clearance lies in ``[true, true + tol]`` where
             ``true`` is the minimum over the continuous, non-exempt backbone and ``tol`` is
-            ``max(CLEARANCE_TOL_MM, CLEARANCE_REL_TOL * |clearance|)``.
+            ``max(CLEARANCE_TOL_MM, CLEARANCE_REL_TOL * |clearance|)``; the contact model's
+            exempt tail (at most ``contact_reach_mm`` + body radius of arc) is sampled every
+            :data:`TAIL_SPACING_MM` instead, so there ``true`` may be up to half that lower
+            (more only where the exemption changes between two samples).
 
         Method: signed distance is 1-Lipschitz and the backbone has unit speed in arc length, so
         on an interval of length ``h`` whose end values per keep-out are ``fa, fb`` that
@@ -876,6 +926,7 @@ class _ClearanceSearch:
         # Constant curvature per section: its bend angle over its length, 1/mm, same rows.
         self.kappa = np.hypot(self.w_sec[:, 0], self.w_sec[:, 1]) / np.tile(lengths, n_cfg)
         self.convex = np.array([isinstance(k, (Box, Cylinder)) for k in self.kos])
+        self.exempt = conf.exempt_arc_mm(robot)
         self.meshes = [(j, k) for j, k in enumerate(self.kos) if isinstance(k, MeshKeepOut)]
 
     def locate(self, cfg: np.ndarray, sec: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -933,7 +984,7 @@ class _ClearanceSearch:
     def _boundary(self) -> tuple[int, float]:
         """Exemption boundary: arc length ``s_b`` in section ``k_b``, the same for every
         configuration (``k_b = 3`` when nothing is exempt; the boundary lies past the tip)."""
-        lengths, E = self.lengths, self.conf.tip_exempt_mm
+        lengths, E = self.lengths, self.exempt
         tails = np.concatenate([np.cumsum(lengths[::-1])[::-1][1:], [0.0]])  # after section k
         if E > 0 and float(lengths.sum()) > E:
             k_b = int(np.nonzero(tails <= E)[0][0])
@@ -954,7 +1005,7 @@ class _ClearanceSearch:
         pts_g = grid_pts.reshape(*shape, 3)
         k_b, s_b = self._boundary()
         t_row = touch[:, None, None]
-        if float(self.lengths.sum()) <= self.conf.tip_exempt_mm:  # the whole arm is exempt
+        if float(self.lengths.sum()) <= self.exempt:  # the whole arm is exempt
             ok = ~np.broadcast_to(t_row, shape)
         else:
             ok = ~(t_row & ((sec_g > k_b) | ((sec_g == k_b) & (s_g > s_b))))
@@ -1059,6 +1110,35 @@ class _ClearanceSearch:
         self.absorb(new_cfg, new_sec, v_n.f.min(axis=-1), new_p)
         return iv.split(new_s, v_n)
 
+    def tail(self) -> None:
+        """The contact model's exempt tail of each touching configuration, sampled every
+        :data:`TAIL_SPACING_MM` (absorbed): every keep-out counts, but a touched one not at
+        samples whose closest point on it lies within ``contact_reach_mm`` of the contact
+        point (its closest point to the arm's end)."""
+        conf = self.conf
+        assert conf.contact_reach_mm is not None and conf.touched is not None
+        tc = np.flatnonzero(self.touch)
+        L3 = float(self.lengths[2])
+        k = max(1, math.ceil(self.exempt / TAIL_SPACING_MM - 1e-9))
+        s = np.linspace(L3 - self.exempt, L3, k + 1)
+        cfg = np.repeat(tc, k + 1)
+        sec = np.full(len(cfg), 2)
+        pts = self.locate(cfg, sec, np.tile(s, len(tc)))
+        v = self.values(pts, sec)
+        f = v.f.copy()
+        end = self.locate(tc, np.full(len(tc), 2), np.full(len(tc), L3))
+        row = np.repeat(np.arange(len(tc)), k + 1)
+        for j in conf.touched:
+            ko = self.kos[j]
+            if not isinstance(ko, MeshKeepOut):
+                continue
+            _, contact = ko.closest_points(end)
+            raw = np.abs(f[:, j] + self.offset[2])
+            near = pts - raw[:, None] * v.n[:, j]  # the closest point on the mesh
+            at_contact = np.linalg.norm(near - contact[row], axis=1) <= conf.contact_reach_mm
+            f[at_contact, j] = np.inf
+        self.absorb(cfg, sec, f.min(axis=1), pts)
+
     def run(self, n: int) -> ClearanceResult:
         """The search from a coarse grid of ``n`` samples per section."""
         iv = self.grid(n)
@@ -1069,6 +1149,8 @@ class _ClearanceSearch:
             iv = self.refine(iv[alive])
         else:  # pragma: no cover - the spacing shrinks geometrically; this cannot run out
             raise RuntimeError("clearance refinement did not converge")
+        if self.conf.contact_reach_mm is not None and self.exempt > 0 and self.touch.any():
+            self.tail()
         # Every interval is now bounded below by best - tol(best), so the true minimum is too.
         best = self.best
         finite = np.isfinite(best)

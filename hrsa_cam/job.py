@@ -691,13 +691,20 @@ def _confinement(
             if w:
                 warn.append(w)
             keep.append(conf.MeshKeepOut(mesh))
+    touched: tuple[int, ...] = ()
     if part is not None and cs.include_part:
         w = watertight_warning(part, f"{file}: part.mesh")
         if w:
             warn.append(w)
+        touched = (len(keep),)
         keep.append(conf.MeshKeepOut(part))
+    tool = spec.robot.tool
     return conf.Confinement(
-        keep_outs=tuple(keep), clearance_mm=cs.clearance_mm, tip_exempt_mm=cs.tip_exempt_mm
+        keep_outs=tuple(keep),
+        clearance_mm=cs.clearance_mm,
+        tip_exempt_mm=cs.tip_exempt_mm,
+        contact_reach_mm=float(tool.radius_mm) + conf.EXEMPT_MARGIN_MM,
+        touched=touched,
     )
 
 

@@ -308,21 +308,43 @@ def _lift(
     keep_plane: np.ndarray | None = None,
 ) -> np.ndarray:
     """Tips whose tool solid enters the part by more than :data:`LIFT_BELOW_MM`, pushed out
-    until it touches: a ball away from its closest part point (onto the offset surface), other
-    tools along the normal; with ``keep_plane`` (a contour's plane normal, ``(3,)``) within
-    their level. A few fixed-point steps; a target they do not clear is left where it was (the
-    planner's gouge check reports it)."""
+    until it touches: along the normal (each point on its own normal line, so a pass keeps its
+    order), then, for a ball the normal does not free (a wall beside the floor), away from its
+    closest part point (onto the offset surface); with ``keep_plane`` (a contour's plane
+    normal, ``(3,)``) within their level. A target these fixed-point steps do not clear is
+    left where it was (the planner's gouge check reports it)."""
     part, tool = ctx.keep_out, ctx.tool
     if part is None or len(tips) == 0:
         return tips
     out = tips.copy()
-    m = tool.gouge_margin(pose_frames(out, axes), part)
-    bad = np.flatnonzero(m < -LIFT_BELOW_MM)
-    m = m[bad]
+    bad = np.flatnonzero(tool.gouge_margin(pose_frames(out, axes), part) < -LIFT_BELOW_MM)
+    modes = ["normal", "closest"] if tool.sphere_tip else ["normal"]
+    for mode in modes:
+        m = tool.gouge_margin(pose_frames(out[bad], axes[bad]), part)
+        bad, m = _push(ctx, out, normals, axes, keep_plane, bad, m, mode)
+    out[bad] = tips[bad]
+    return out
+
+
+def _push(
+    ctx: _Context,
+    out: np.ndarray,
+    normals: np.ndarray,
+    axes: np.ndarray,
+    keep_plane: np.ndarray | None,
+    bad: np.ndarray,
+    m: np.ndarray,
+    mode: str,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Up to 8 steps of ``tip -= margin * direction`` on the rows ``bad`` of ``out`` (in
+    place), direction the normal or (``mode == "closest"``) away from the closest part point;
+    the rows still gouging and their margins."""
+    part, tool = ctx.keep_out, ctx.tool
+    assert part is not None
     for _ in range(8):
         if len(bad) == 0:
             break
-        if tool.sphere_tip:
+        if mode == "closest":
             d, near = part.closest_points(out[bad])
             away = np.where(d < 0, -1.0, 1.0)[:, None] * unit_rows(out[bad] - near)
         else:
@@ -335,10 +357,7 @@ def _lift(
         m = tool.gouge_margin(pose_frames(out[bad], axes[bad]), part)
         keep = m < -LIFT_BELOW_MM / 10
         bad, m = bad[keep], m[keep]
-    # Where pushing out did not converge (a closest face the push direction cannot leave), the
-    # target stays where it was: the planner's gouge check reports it.
-    out[bad] = tips[bad]
-    return out
+    return bad, m
 
 
 def _cut_path(

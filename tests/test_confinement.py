@@ -14,6 +14,7 @@ from hrsa_cam import kinematics as kin
 from hrsa_cam.confinement import (
     CLEARANCE_REL_TOL,
     CLEARANCE_TOL_MM,
+    TAIL_SPACING_MM,
     Bore,
     Box,
     Confinement,
@@ -630,3 +631,54 @@ def test_arc_beside_mesh_wall_parallel_to_its_chord_closed_form(theta, qd, gap, 
     res = Confinement((MeshKeepOut(wall),), clearance_mm=0.5).body_clearance(robot, q)
     true = gap - 6.0 - 0.5
     assert true - 1e-9 <= res.clearance[0] <= true + TOL
+
+
+# --------------------------------------------------------------------------- contact model
+
+
+def _slab(z0: float, z1: float, half: float = 50.0) -> trimesh.Trimesh:
+    T = np.eye(4)
+    T[2, 3] = (z0 + z1) / 2
+    return trimesh.creation.box(extents=(2 * half, 2 * half, z1 - z0), transform=T)
+
+
+def _contact(part: trimesh.Trimesh, *extra, tip_exempt: float = 15.0) -> Confinement:
+    # A job's confinement for a 3 mm ball: the part is the touched keep-out.
+    kos = (MeshKeepOut(part), *extra)
+    return Confinement(kos, tip_exempt_mm=tip_exempt, contact_reach_mm=3.0 + 1.0, touched=(0,))
+
+
+def test_contact_exempts_only_the_body_at_the_contact():
+    # Straight arm up to the ball centre at z = 300; the ball (r = 3) touches the part's face
+    # z = 303 at C = (0, 0, 303). Every backbone point's closest part point is C, so the last
+    # min(15, reach 4 + body 6) = 10 mm are exempt; 10 mm back the body clears by 3 + 10 - 6.
+    conf = _contact(_slab(303.0, 320.0))
+    res = conf.body_clearance(Robot(), np.zeros((2, 6)), touching=[True, False])
+    assert conf.exempt_arc_mm(Robot()) == 10.0
+    assert 7.0 <= res.clearance[0] <= 7.0 + TOL
+    np.testing.assert_allclose(res.clearance[1], 3.0 - 6.0, atol=1e-9)  # not touching
+
+
+def test_backbone_through_a_plate_behind_the_contact_is_a_collision():
+    # The same contact, and a 1 mm plate (z in [296, 297], part of the same part mesh) that
+    # the backbone crosses 3.5 mm behind the ball centre. The legacy exemption (the last 15 mm
+    # of arc, from everything) called this clear; the plate's closest points are 6 mm and more
+    # from the contact, beyond its reach (4 mm): the body is 0.5 mm + 6 mm inside the plate.
+    part = trimesh.util.concatenate([_slab(303.0, 320.0), _slab(296.0, 297.0)])
+    q = np.zeros((1, 6))
+    legacy = Confinement((MeshKeepOut(part),), tip_exempt_mm=15.0)
+    assert legacy.body_clearance(Robot(), q, touching=[True]).clearance[0] > 0  # the old bug
+    res = _contact(part).body_clearance(Robot(), q, touching=[True])
+    assert -6.5 <= res.clearance[0] <= -6.5 + TAIL_SPACING_MM / 2 + 1e-9
+    assert 296.0 <= res.point[0, 2] <= 297.0
+
+
+def test_other_keep_outs_are_never_exempt_at_the_contact():
+    # A fixture box 2 mm beside the body's end (x from 8): the body (radius 6) clears it by 2
+    # even where the part is exempt; 1 mm nearer, by 1.
+    for gap in (2.0, 1.0):
+        fixture = Box.from_bounds((6.0 + gap, -10.0, 295.0), (20.0, 10.0, 302.0))
+        res = _contact(_slab(303.0, 320.0), fixture).body_clearance(
+            Robot(), np.zeros((1, 6)), touching=[True]
+        )
+        assert gap <= res.clearance[0] <= gap + TOL

@@ -43,15 +43,15 @@ KNOWN = {
     ("blade_raster", "axis.word-linear"): "issue 10: word-linear axis 77.8 deg beyond ta",
     ("fig8_line", "axis.word-linear"): "issue 10: word-linear axis 0.0064 deg beyond 0.001",
     # issue 9's scenes
-    ("groove", "axis.declared"): "issue 9: axis 0.26 deg beyond ta between cut points",
-    ("groove", "gouge"): "issue 9: normal offset in a 2 mm channel: ball 1.27 mm too close",
-    ("groove", "chord.word-linear"): "issue 10: word-linear tip 0.516 mm off the chord",
-    ("groove", "axis.word-linear"): "issue 10: word-linear axis 1.92 deg beyond ta",
-    ("roof", "chord.declared"): "issue 9: across the crease the tip leaves the chord by 3.27 mm",
-    ("roof", "axis.declared"): "issue 9: across the crease the axis is 18.0 deg beyond ta",
-    ("roof", "gouge"): "issue 9: across the crease the ball is 1.08 mm too close",
-    ("roof", "chord.word-linear"): "issue 10: word-linear tip 6.17 mm off the chord",
-    ("roof", "axis.word-linear"): "issue 10: word-linear axis 24.9 deg beyond ta",
+    # groove: the toolpath now pushes the ball out of the channel (tool helper, wt-tool); what
+    # is left is the motion between the points (measured on wt-tool)
+    ("groove", "chord.declared"): "issue 9: tip 0.0626 mm from the chord between cut points",
+    ("groove", "axis.declared"): "issue 9: axis 0.63 deg beyond ta between cut points",
+    ("groove", "gouge"): "issue 9: between cut points the ball is 0.0885 mm too close",
+    ("groove", "chord.word-linear"): "issue 10: word-linear tip 1.57 mm off the chord",
+    ("groove", "axis.word-linear"): "issue 10: word-linear axis 2.38 deg beyond ta",
+    # roof and wall_behind: plan exits 1 on wt-tool (the contact model finds the body 0.02 mm
+    # into the far side of the crease, and 1.49 mm into the rib): honest, no program to judge
     ("sphere_cap", "chord.declared"): "issue 9: a branch change: tip 13.9 mm off the chord",
     ("sphere_cap", "axis.declared"): "issue 9: a branch change: axis 9.19 deg beyond ta",
     ("sphere_cap", "limits.declared"): "issue 9: a branch change: joints 8.51 deg beyond limits",
@@ -60,7 +60,6 @@ KNOWN = {
     ("sphere_cap", "chord.word-linear"): "issue 10: word-linear tip 199 mm off the chord",
     ("sphere_cap", "axis.word-linear"): "issue 10: word-linear axis 79.6 deg beyond ta",
     ("sphere_cap", "limits.word-linear"): "issue 9: the blocks' joints 8.51 deg beyond limits",
-    ("wall_behind", "clearance"): "issue 9: backbone 1.04 mm into a rib 7 mm behind the ball",
 }
 
 
