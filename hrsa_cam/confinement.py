@@ -56,6 +56,7 @@ __all__ = [
     "CLEARANCE_TOL_MM",
     "COARSE_SPACING_MM",
     "EXEMPT_MARGIN_MM",
+    "TAIL_COARSE_MM",
     "TAIL_SPACING_MM",
     "Bore",
     "Box",
@@ -82,11 +83,17 @@ COARSE_SPACING_MM: float = 34.0
 #: this of the contact point may touch the part there.
 EXEMPT_MARGIN_MM: float = 1.0
 
-#: Spacing of the samples along the exempt tail of a touching configuration, mm of arc. There
-#: the exemption is decided per sample (by its closest part point), so the tail is sampled, not
-#: branched: between samples the clearance is at most half of this lower (1-Lipschitz), as
-#: close as :data:`CLEARANCE_TOL_MM` where the exemption does not change between them.
+#: Finest spacing of the samples along the exempt tail of a touching configuration, mm of arc.
+#: There the exemption is decided per sample (by its closest part point): between two samples
+#: the clearance is at most half of this below the samples' (1-Lipschitz), which is
+#: :data:`CLEARANCE_TOL_MM`.
 TAIL_SPACING_MM: float = 2 * CLEARANCE_TOL_MM
+
+#: First spacing of the samples along the exempt tail, mm of arc (halved where needed, down
+#: to :data:`TAIL_SPACING_MM`). Between two exempt samples the exemption is taken to hold, so
+#: this is kept at the finest spacing: at 0.5 mm a 30 deg crease (tests/scenes.py roof) hid a
+#: 0.024 mm collision behind the contact.
+TAIL_COARSE_MM: float = TAIL_SPACING_MM
 
 # Each surviving interval is split into this many.
 _SPLIT = 3
@@ -481,6 +488,19 @@ class MeshKeepOut(_Exact):
             d = np.where(inside, -d, d)
         return d, near
 
+    def unsigned_closest(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Unsigned distance ``(M,)`` of ``(M, 3)`` points to the triangles, mm, and their
+        closest points ``(M, 3)`` (no side: cheaper than :meth:`closest_points`)."""
+        d, _, near = self._closest(_points(points).reshape(-1, 3))
+        return d, near
+
+    def sides(self, points: ArrayLike) -> np.ndarray:
+        """``(M,)``: -1 inside the (watertight) mesh, +1 outside (+1 for an open mesh)."""
+        p = _points(points).reshape(-1, 3)
+        if not self.signed:
+            return np.ones(len(p))
+        return np.where(self._inside(p), -1.0, 1.0)
+
     def vertices_near(
         self, centres: np.ndarray, radii: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -779,6 +799,30 @@ class Confinement:
 
 
 # --------------------------------------------------------------------------- clearance search
+
+
+def _chain_sides(
+    mesh: MeshKeepOut,
+    pts: np.ndarray,
+    d: np.ndarray,
+    spacing: float | np.ndarray,
+    first: np.ndarray | None,
+    side_left: np.ndarray | None,
+) -> np.ndarray:
+    """Sides (+-1) of samples along curves whose unsigned distances ``d`` are known (see
+    ``_ClearanceSearch._tail_values``): tested only within ``spacing`` of the surface and at
+    the starts of chains; the others inherit."""
+    test = d <= np.asarray(spacing) * (1 + 1e-9)
+    if first is not None:
+        test |= first
+    side = np.ones(len(d))
+    idx = np.flatnonzero(test & (d > 0))
+    if len(idx):
+        side[idx] = mesh.sides(pts[idx])
+    if side_left is not None:
+        return np.where(test, side, side_left)
+    last = np.maximum.accumulate(np.where(test, np.arange(len(d)), 0))
+    return side[last]
 
 
 @dataclass(frozen=True, eq=False)
@@ -1111,33 +1155,102 @@ class _ClearanceSearch:
         return iv.split(new_s, v_n)
 
     def tail(self) -> None:
-        """The contact model's exempt tail of each touching configuration, sampled every
-        :data:`TAIL_SPACING_MM` (absorbed): every keep-out counts, but a touched one not at
-        samples whose closest point on it lies within ``contact_reach_mm`` of the contact
-        point (its closest point to the arm's end)."""
-        conf = self.conf
-        assert conf.contact_reach_mm is not None and conf.touched is not None
+        """The contact model's exempt tail of each touching configuration (absorbed): every
+        keep-out counts, but a touched one not at points whose closest point on it lies within
+        ``contact_reach_mm`` of the contact point (its closest point to the arm's end).
+
+        Samples every :data:`TAIL_COARSE_MM` at most first; an interval is halved (down to
+        :data:`TAIL_SPACING_MM`) while its Lipschitz bound is below the best value minus the
+        tolerance, except against a touched keep-out between two samples that are both
+        exempt: there the exemption is taken to hold throughout (the one sampled assumption).
+        The side of a sample is tested (winding number) only within a spacing of the surface;
+        farther, it is its neighbour's (a chain crosses the surface only between two samples of
+        which one lies within their spacing of it).
+        """
         tc = np.flatnonzero(self.touch)
         L3 = float(self.lengths[2])
-        k = max(1, math.ceil(self.exempt / TAIL_SPACING_MM - 1e-9))
-        s = np.linspace(L3 - self.exempt, L3, k + 1)
+        k = max(1, math.ceil(self.exempt / TAIL_COARSE_MM - 1e-9))
+        h0 = self.exempt / k
+        s = np.tile(np.linspace(L3 - self.exempt, L3, k + 1), len(tc))
         cfg = np.repeat(tc, k + 1)
-        sec = np.full(len(cfg), 2)
-        pts = self.locate(cfg, sec, np.tile(s, len(tc)))
-        v = self.values(pts, sec)
-        f = v.f.copy()
         end = self.locate(tc, np.full(len(tc), 2), np.full(len(tc), L3))
-        row = np.repeat(np.arange(len(tc)), k + 1)
-        for j in conf.touched:
-            ko = self.kos[j]
-            if not isinstance(ko, MeshKeepOut):
+        touched = [j for j in self.conf.touched or () if isinstance(self.kos[j], MeshKeepOut)]
+        contact = {j: self.kos[j].closest_points(end)[1] for j in touched}  # type: ignore[union-attr]
+        row = np.full(self.n_cfg, -1)
+        row[tc] = np.arange(len(tc))
+        first = np.zeros(len(s), dtype=bool)
+        first[:: k + 1] = True
+        grid = self._tail_values(cfg, s, contact, row, h0, first, None)
+        per = [x.reshape(len(tc), k + 1) for x in (cfg, s, *grid)]
+        ia = [x[:, :-1].ravel() for x in per]
+        ib = [x[:, 1:].ravel() for x in per]
+        for _ in range(_MAX_ROUNDS):
+            c, sa, oa, ta, ea, side_a = ia
+            sb, ob, tb, eb = ib[1], ib[2], ib[3], ib[4]
+            h = sb - sa
+            u = self.best[c.astype(np.intp)]
+            need = u - _tol_of(u)
+            both = ea.astype(bool) & eb.astype(bool)
+            lower_t = np.where(both, np.inf, (ta + tb - h) / 2)
+            alive = (np.minimum((oa + ob - h) / 2, lower_t) < need) & (h > TAIL_SPACING_MM)
+            if not alive.any():
+                return
+            c, sa, sb = c[alive].astype(np.intp), sa[alive], sb[alive]
+            sm = (sa + sb) / 2
+            vm = self._tail_values(c, sm, contact, row, (sb - sa) / 2, None, side_a[alive])
+            a_ = [x[alive] for x in ia[2:]]
+            b_ = [x[alive] for x in ib[2:]]
+            ia = [np.concatenate([c, c]), np.concatenate([sa, sm])] + [
+                np.concatenate([x, m]) for x, m in zip(a_, vm, strict=True)
+            ]
+            ib = [np.concatenate([c, c]), np.concatenate([sm, sb])] + [
+                np.concatenate([m, y]) for m, y in zip(vm, b_, strict=True)
+            ]
+
+    def _tail_values(
+        self,
+        cfg: np.ndarray,
+        s: np.ndarray,
+        contact: dict[int, np.ndarray],
+        row: np.ndarray,
+        spacing: float | np.ndarray,
+        first: np.ndarray | None,
+        side_left: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """At arc lengths ``s`` of section 3 of configurations ``cfg`` (absorbing the values
+        the contact model counts): the clearance to the other keep-outs ``(M,)``, to the
+        touched ones ``(M,)`` (exact, mm), whether every touched one is exempt there ``(M,)``
+        bool, and the side of the first touched one (+-1).
+
+        Sides: tested where the unsigned distance is within ``spacing`` (to the left
+        neighbour), else inherited: ``side_left`` (the left neighbours' sides), or with
+        ``first`` (the grid: chains of equal length, ``first`` marks their starts) along the
+        chain from its last tested sample.
+        """
+        sec = np.full(len(cfg), 2)
+        pts = self.locate(cfg, sec, s)
+        off = float(self.offset[2])
+        other = np.full(len(pts), np.inf)
+        touched = np.full(len(pts), np.inf)
+        counted = np.full(len(pts), np.inf)
+        exempt = np.ones(len(pts), dtype=bool)
+        side0 = np.ones(len(pts))
+        for j, ko in enumerate(self.kos):
+            if j not in contact:
+                other = np.minimum(other, ko.signed_distance(pts) - off)
                 continue
-            _, contact = ko.closest_points(end)
-            raw = np.abs(f[:, j] + self.offset[2])
-            near = pts - raw[:, None] * v.n[:, j]  # the closest point on the mesh
-            at_contact = np.linalg.norm(near - contact[row], axis=1) <= conf.contact_reach_mm
-            f[at_contact, j] = np.inf
-        self.absorb(cfg, sec, f.min(axis=1), pts)
+            assert isinstance(ko, MeshKeepOut)
+            d, near = ko.unsigned_closest(pts)
+            side = _chain_sides(ko, pts, d, spacing, first, side_left)
+            if j == next(iter(contact)):
+                side0 = side
+            d = d * side
+            at = np.linalg.norm(near - contact[j][row[cfg]], axis=1) <= self.conf.contact_reach_mm
+            touched = np.minimum(touched, d - off)
+            counted = np.minimum(counted, np.where(at, np.inf, d - off))
+            exempt &= at
+        self.absorb(cfg, sec, np.minimum(other, counted), pts)
+        return other, touched, exempt, side0
 
     def run(self, n: int) -> ClearanceResult:
         """The search from a coarse grid of ``n`` samples per section."""
