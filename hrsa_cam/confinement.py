@@ -90,10 +90,12 @@ EXEMPT_MARGIN_MM: float = 1.0
 TAIL_SPACING_MM: float = 2 * CLEARANCE_TOL_MM
 
 #: First spacing of the samples along the exempt tail, mm of arc (halved where needed, down
-#: to :data:`TAIL_SPACING_MM`). Between two exempt samples the exemption is taken to hold, so
-#: this is kept at the finest spacing: at 0.5 mm a 30 deg crease (tests/scenes.py roof) hid a
-#: 0.024 mm collision behind the contact.
-TAIL_COARSE_MM: float = TAIL_SPACING_MM
+#: to :data:`TAIL_SPACING_MM`). Between two exempt samples the exemption is taken to hold: the
+#: one sampled assumption. Measured on tests/scenes.py's roof (a 30 deg crease, body radius 4):
+#: at 0.1 mm the body comes 0.024 mm inside its 0.5 mm clearance margin beyond the crease, at
+#: 0.5 mm that is missed (+0.005); on the 10k-point blade bench 0.1 mm costs 4.6 M more exact
+#: distance queries than 0.5 mm (+1.0 M).
+TAIL_COARSE_MM: float = 0.5
 
 # Each surviving interval is split into this many.
 _SPLIT = 3

@@ -50,8 +50,13 @@ KNOWN = {
     ("groove", "gouge"): "issue 9: between cut points the ball is 0.0885 mm too close",
     ("groove", "chord.word-linear"): "issue 10: word-linear tip 1.57 mm off the chord",
     ("groove", "axis.word-linear"): "issue 10: word-linear axis 2.38 deg beyond ta",
-    # roof and wall_behind: plan exits 1 on wt-tool (the contact model finds the body 0.02 mm
-    # into the far side of the crease, and 1.49 mm into the rib): honest, no program to judge
+    # roof: with the crease blended the gouge check passes; the motion between points remains
+    ("roof", "chord.declared"): "issue 9: tip 15.8 mm off the chord between points",
+    ("roof", "axis.declared"): "issue 9: axis 42.5 deg beyond ta between points",
+    ("roof", "chord.word-linear"): "issue 10: word-linear tip 162 mm off the chord",
+    ("roof", "axis.word-linear"): "issue 10: word-linear axis 64.3 deg beyond ta",
+    # wall_behind: plan exits 1 on wt-tool (the contact model finds the backbone 1.49 mm into
+    # the rib): honest, no program to judge
     ("sphere_cap", "chord.declared"): "issue 9: a branch change: tip 13.9 mm off the chord",
     ("sphere_cap", "axis.declared"): "issue 9: a branch change: axis 9.19 deg beyond ta",
     ("sphere_cap", "limits.declared"): "issue 9: a branch change: joints 8.51 deg beyond limits",

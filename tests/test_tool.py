@@ -181,3 +181,41 @@ def test_far_end_reports_a_lower_bound():
     m = flat.gouge_margin(frames([[0.0, 0, 20.0]], tilted(0.3)), part)
     # sdf(tip) - r: 17 <= true (20 - 3 sin 0.3 = 19.1).
     np.testing.assert_allclose(m, [17.0], atol=1e-9)
+
+
+def test_from_job_reads_the_tool_and_its_shank(job_folder):
+    from hrsa_cam.job import load_job
+
+    spec = {
+        "version": 1,
+        "name": "t",
+        "robot": {
+            "tool": {
+                "type": "bull",
+                "radius_mm": 2,
+                "corner_radius_mm": 0.5,
+                "shank_radius_mm": 1.5,
+                "offset_mm": [0, 0, 30],
+            }
+        },
+        "tolerances": {"path_mm": 0.02},
+        "operations": [
+            {
+                "name": "p",
+                "type": "path",
+                "points_mm": [[0, 0, 100], [1, 0, 100]],
+                "sample_interval_mm": 1,
+                "project": False,
+                "axis": {"mode": "fixed", "direction": [0, 0, 1]},
+            }
+        ],
+    }
+    job = load_job(job_folder.job(spec))
+    tool = ToolSolid.from_job(job)
+    assert tool == ToolSolid("bull", 2.0, 0.5, 1.5, 30.0)
+    assert job.tolerances.gouge_mm == 0.02  # default: path_mm
+    spec["robot"]["tool"] = {"type": "ball", "radius_mm": 3}
+    spec["tolerances"] = {"gouge_mm": 0.1}
+    job = load_job(job_folder.job(spec))
+    assert ToolSolid.from_job(job) == ToolSolid("ball", 3.0, 0.0, 3.0, 0.0)
+    assert job.tolerances.gouge_mm == 0.1
