@@ -21,8 +21,16 @@ segment to the triangles (where a long stretch looks flat and few triangles are 
 
 Conventions (docs/design.md): the body of section ``k`` is its backbone swept with
 ``robot.body_radius[k]``; clearance = distance from the backbone to the keep-out minus that radius
-minus ``clearance_mm``, so ``>= 0`` means clear. The last ``tip_exempt_mm`` of arc length, measured
-back from the tip, is exempt where the tool is meant to touch.
+minus ``clearance_mm``, so ``>= 0`` means clear.
+
+Where the tool is meant to touch (the contact model, ``contact_reach_mm`` set; jobs set it to the
+tool radius plus :data:`EXEMPT_MARGIN_MM`): only the body at the contact may touch the part. A
+backbone point is exempt from a touched keep-out (the part) only if it lies on the last
+``min(tip_exempt_mm, contact_reach_mm + body radius)`` mm of arc (so within that distance of the
+tip) and its closest point on the part lies within ``contact_reach_mm`` of the contact point (the
+part point closest to the arm's end); material behind the contact, and every other keep-out, is
+checked. Without the contact model (``contact_reach_mm`` None, direct callers only) the whole last
+``tip_exempt_mm`` is exempt from every keep-out.
 """
 
 from __future__ import annotations
@@ -47,6 +55,9 @@ __all__ = [
     "CLEARANCE_REL_TOL",
     "CLEARANCE_TOL_MM",
     "COARSE_SPACING_MM",
+    "EXEMPT_MARGIN_MM",
+    "TAIL_COARSE_MM",
+    "TAIL_SPACING_MM",
     "Bore",
     "Box",
     "ClearanceResult",
@@ -67,6 +78,24 @@ CLEARANCE_REL_TOL: float = 0.002
 #: branch and bound refines only where its bounds say the minimum may hide, and most of the arm
 #: is far from the part, where one exact query per 34 mm proves a whole stretch clear.
 COARSE_SPACING_MM: float = 34.0
+
+#: The contact model's margin beyond the tool radius, mm: the body within the tool radius plus
+#: this of the contact point may touch the part there.
+EXEMPT_MARGIN_MM: float = 1.0
+
+#: Finest spacing of the samples along the exempt tail of a touching configuration, mm of arc.
+#: There the exemption is decided per sample (by its closest part point): between two samples
+#: the clearance is at most half of this below the samples' (1-Lipschitz), which is
+#: :data:`CLEARANCE_TOL_MM`.
+TAIL_SPACING_MM: float = 2 * CLEARANCE_TOL_MM
+
+#: First spacing of the samples along the exempt tail, mm of arc (halved where needed, down
+#: to :data:`TAIL_SPACING_MM`). Between two exempt samples the exemption is taken to hold: the
+#: one sampled assumption. Measured on tests/scenes.py's roof (a 30 deg crease, body radius 4):
+#: at 0.1 mm the body comes 0.024 mm inside its 0.5 mm clearance margin beyond the crease, at
+#: 0.5 mm that is missed (+0.005); on the 10k-point blade bench 0.1 mm costs 4.6 M more exact
+#: distance queries than 0.5 mm (+1.0 M).
+TAIL_COARSE_MM: float = 0.5
 
 # Each surviving interval is split into this many.
 _SPLIT = 3
@@ -461,6 +490,19 @@ class MeshKeepOut(_Exact):
             d = np.where(inside, -d, d)
         return d, near
 
+    def unsigned_closest(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Unsigned distance ``(M,)`` of ``(M, 3)`` points to the triangles, mm, and their
+        closest points ``(M, 3)`` (no side: cheaper than :meth:`closest_points`)."""
+        d, _, near = self._closest(_points(points).reshape(-1, 3))
+        return d, near
+
+    def sides(self, points: ArrayLike) -> np.ndarray:
+        """``(M,)``: -1 inside the (watertight) mesh, +1 outside (+1 for an open mesh)."""
+        p = _points(points).reshape(-1, 3)
+        if not self.signed:
+            return np.ones(len(p))
+        return np.where(self._inside(p), -1.0, 1.0)
+
     def vertices_near(
         self, centres: np.ndarray, radii: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -617,12 +659,20 @@ class Confinement:
     Attributes:
         keep_outs: tuple of :class:`Box`, :class:`Cylinder`, :class:`Bore`, :class:`MeshKeepOut`.
         clearance_mm: extra margin required beyond the body radius, mm (>= 0).
-        tip_exempt_mm: arc length from the tip back that may touch where the tool touches, mm.
+        tip_exempt_mm: the longest arc length from the tip back that may touch where the tool
+            touches, mm.
+        contact_reach_mm: the contact model (see the module text): the body may touch a
+            touched keep-out only where its closest point there is within this of the contact
+            point, mm. None: the legacy exemption of the whole tail from every keep-out.
+        touched: indices of the keep-outs the tool touches (the part) under the contact
+            model; None: every mesh keep-out.
     """
 
     keep_outs: tuple[KeepOut, ...] = ()
     clearance_mm: float = 0.0
     tip_exempt_mm: float = 0.0
+    contact_reach_mm: float | None = None
+    touched: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         kos = tuple(self.keep_outs)
@@ -639,6 +689,25 @@ class Confinement:
         object.__setattr__(
             self, "tip_exempt_mm", _positive(self.tip_exempt_mm, "tip_exempt_mm", allow_zero=True)
         )
+        if self.contact_reach_mm is not None:
+            reach = _positive(self.contact_reach_mm, "contact_reach_mm", allow_zero=True)
+            object.__setattr__(self, "contact_reach_mm", reach)
+        if self.touched is None:
+            touched = tuple(i for i, k in enumerate(kos) if isinstance(k, MeshKeepOut))
+        else:
+            touched = tuple(int(i) for i in self.touched)
+            if any(not 0 <= i < len(kos) for i in touched):
+                raise InputError(f"expected keep-out indices, got {touched}", where="touched")
+        object.__setattr__(self, "touched", touched)
+
+    def exempt_arc_mm(self, robot: Robot) -> float:
+        """Arc length from the tip back that may be exempt where the tool touches, mm: under
+        the contact model ``min(tip_exempt_mm, contact_reach_mm + last body radius, last
+        section length)``, else ``tip_exempt_mm``."""
+        if self.contact_reach_mm is None:
+            return self.tip_exempt_mm
+        reach = self.contact_reach_mm + float(robot.body_radius[2])
+        return min(self.tip_exempt_mm, reach, float(robot.lengths[2]))
 
     def signed_distance(self, points: ArrayLike) -> np.ndarray:
         """Min over the keep-outs of their signed distances, mm: ``(..., 3) -> (...)``.
@@ -675,8 +744,8 @@ class Confinement:
         Args:
             robot: lengths, base pose (stage-4 base in part coordinates) and body radii.
             q: ``(N, 6)`` joints, rad.
-            touching: ``(N,)`` bool, where the tool is meant to touch the part: there the last
-                ``tip_exempt_mm`` of arc length is left out. None: nowhere.
+            touching: ``(N,)`` bool, where the tool is meant to touch the part: there the body at
+                the contact is exempt (see the module text). None: nowhere.
             samples_per_section: points of the first, uniform grid per section, ends included.
                 None: enough for a spacing of at most :data:`COARSE_SPACING_MM` in the longest
                 section. The result does not depend on it beyond the tolerance.
@@ -684,7 +753,10 @@ class Confinement:
         Returns:
             A :class:`ClearanceResult`; its clearance lies in ``[true, true + tol]`` where
             ``true`` is the minimum over the continuous, non-exempt backbone and ``tol`` is
-            ``max(CLEARANCE_TOL_MM, CLEARANCE_REL_TOL * |clearance|)``.
+            ``max(CLEARANCE_TOL_MM, CLEARANCE_REL_TOL * |clearance|)``; the contact model's
+            exempt tail (at most ``contact_reach_mm`` + body radius of arc) is sampled every
+            :data:`TAIL_SPACING_MM` instead, so there ``true`` may be up to half that lower
+            (more only where the exemption changes between two samples).
 
         Method: signed distance is 1-Lipschitz and the backbone has unit speed in arc length, so
         on an interval of length ``h`` whose end values per keep-out are ``fa, fb`` that
@@ -729,6 +801,30 @@ class Confinement:
 
 
 # --------------------------------------------------------------------------- clearance search
+
+
+def _chain_sides(
+    mesh: MeshKeepOut,
+    pts: np.ndarray,
+    d: np.ndarray,
+    spacing: float | np.ndarray,
+    first: np.ndarray | None,
+    side_left: np.ndarray | None,
+) -> np.ndarray:
+    """Sides (+-1) of samples along curves whose unsigned distances ``d`` are known (see
+    ``_ClearanceSearch._tail_values``): tested only within ``spacing`` of the surface and at
+    the starts of chains; the others inherit."""
+    test = d <= np.asarray(spacing) * (1 + 1e-9)
+    if first is not None:
+        test |= first
+    side = np.ones(len(d))
+    idx = np.flatnonzero(test & (d > 0))
+    if len(idx):
+        side[idx] = mesh.sides(pts[idx])
+    if side_left is not None:
+        return np.where(test, side, side_left)
+    last = np.maximum.accumulate(np.where(test, np.arange(len(d)), 0))
+    return side[last]
 
 
 @dataclass(frozen=True, eq=False)
@@ -876,6 +972,7 @@ class _ClearanceSearch:
         # Constant curvature per section: its bend angle over its length, 1/mm, same rows.
         self.kappa = np.hypot(self.w_sec[:, 0], self.w_sec[:, 1]) / np.tile(lengths, n_cfg)
         self.convex = np.array([isinstance(k, (Box, Cylinder)) for k in self.kos])
+        self.exempt = conf.exempt_arc_mm(robot)
         self.meshes = [(j, k) for j, k in enumerate(self.kos) if isinstance(k, MeshKeepOut)]
 
     def locate(self, cfg: np.ndarray, sec: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -933,7 +1030,7 @@ class _ClearanceSearch:
     def _boundary(self) -> tuple[int, float]:
         """Exemption boundary: arc length ``s_b`` in section ``k_b``, the same for every
         configuration (``k_b = 3`` when nothing is exempt; the boundary lies past the tip)."""
-        lengths, E = self.lengths, self.conf.tip_exempt_mm
+        lengths, E = self.lengths, self.exempt
         tails = np.concatenate([np.cumsum(lengths[::-1])[::-1][1:], [0.0]])  # after section k
         if E > 0 and float(lengths.sum()) > E:
             k_b = int(np.nonzero(tails <= E)[0][0])
@@ -954,7 +1051,7 @@ class _ClearanceSearch:
         pts_g = grid_pts.reshape(*shape, 3)
         k_b, s_b = self._boundary()
         t_row = touch[:, None, None]
-        if float(self.lengths.sum()) <= self.conf.tip_exempt_mm:  # the whole arm is exempt
+        if float(self.lengths.sum()) <= self.exempt:  # the whole arm is exempt
             ok = ~np.broadcast_to(t_row, shape)
         else:
             ok = ~(t_row & ((sec_g > k_b) | ((sec_g == k_b) & (s_g > s_b))))
@@ -1059,6 +1156,104 @@ class _ClearanceSearch:
         self.absorb(new_cfg, new_sec, v_n.f.min(axis=-1), new_p)
         return iv.split(new_s, v_n)
 
+    def tail(self) -> None:
+        """The contact model's exempt tail of each touching configuration (absorbed): every
+        keep-out counts, but a touched one not at points whose closest point on it lies within
+        ``contact_reach_mm`` of the contact point (its closest point to the arm's end).
+
+        Samples every :data:`TAIL_COARSE_MM` at most first; an interval is halved (down to
+        :data:`TAIL_SPACING_MM`) while its Lipschitz bound is below the best value minus the
+        tolerance, except against a touched keep-out between two samples that are both
+        exempt: there the exemption is taken to hold throughout (the one sampled assumption).
+        The side of a sample is tested (winding number) only within a spacing of the surface;
+        farther, it is its neighbour's (a chain crosses the surface only between two samples of
+        which one lies within their spacing of it).
+        """
+        tc = np.flatnonzero(self.touch)
+        L3 = float(self.lengths[2])
+        k = max(1, math.ceil(self.exempt / TAIL_COARSE_MM - 1e-9))
+        h0 = self.exempt / k
+        s = np.tile(np.linspace(L3 - self.exempt, L3, k + 1), len(tc))
+        cfg = np.repeat(tc, k + 1)
+        end = self.locate(tc, np.full(len(tc), 2), np.full(len(tc), L3))
+        touched = [j for j in self.conf.touched or () if isinstance(self.kos[j], MeshKeepOut)]
+        contact = {j: self.kos[j].closest_points(end)[1] for j in touched}  # type: ignore[union-attr]
+        row = np.full(self.n_cfg, -1)
+        row[tc] = np.arange(len(tc))
+        first = np.zeros(len(s), dtype=bool)
+        first[:: k + 1] = True
+        grid = self._tail_values(cfg, s, contact, row, h0, first, None)
+        per = [x.reshape(len(tc), k + 1) for x in (cfg, s, *grid)]
+        ia = [x[:, :-1].ravel() for x in per]
+        ib = [x[:, 1:].ravel() for x in per]
+        for _ in range(_MAX_ROUNDS):
+            c, sa, oa, ta, ea, side_a = ia
+            sb, ob, tb, eb = ib[1], ib[2], ib[3], ib[4]
+            h = sb - sa
+            u = self.best[c.astype(np.intp)]
+            need = u - _tol_of(u)
+            both = ea.astype(bool) & eb.astype(bool)
+            lower_t = np.where(both, np.inf, (ta + tb - h) / 2)
+            alive = (np.minimum((oa + ob - h) / 2, lower_t) < need) & (h > TAIL_SPACING_MM)
+            if not alive.any():
+                return
+            c, sa, sb = c[alive].astype(np.intp), sa[alive], sb[alive]
+            sm = (sa + sb) / 2
+            vm = self._tail_values(c, sm, contact, row, (sb - sa) / 2, None, side_a[alive])
+            a_ = [x[alive] for x in ia[2:]]
+            b_ = [x[alive] for x in ib[2:]]
+            ia = [np.concatenate([c, c]), np.concatenate([sa, sm])] + [
+                np.concatenate([x, m]) for x, m in zip(a_, vm, strict=True)
+            ]
+            ib = [np.concatenate([c, c]), np.concatenate([sm, sb])] + [
+                np.concatenate([m, y]) for m, y in zip(vm, b_, strict=True)
+            ]
+
+    def _tail_values(
+        self,
+        cfg: np.ndarray,
+        s: np.ndarray,
+        contact: dict[int, np.ndarray],
+        row: np.ndarray,
+        spacing: float | np.ndarray,
+        first: np.ndarray | None,
+        side_left: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """At arc lengths ``s`` of section 3 of configurations ``cfg`` (absorbing the values
+        the contact model counts): the clearance to the other keep-outs ``(M,)``, to the
+        touched ones ``(M,)`` (exact, mm), whether every touched one is exempt there ``(M,)``
+        bool, and the side of the first touched one (+-1).
+
+        Sides: tested where the unsigned distance is within ``spacing`` (to the left
+        neighbour), else inherited: ``side_left`` (the left neighbours' sides), or with
+        ``first`` (the grid: chains of equal length, ``first`` marks their starts) along the
+        chain from its last tested sample.
+        """
+        sec = np.full(len(cfg), 2)
+        pts = self.locate(cfg, sec, s)
+        off = float(self.offset[2])
+        other = np.full(len(pts), np.inf)
+        touched = np.full(len(pts), np.inf)
+        counted = np.full(len(pts), np.inf)
+        exempt = np.ones(len(pts), dtype=bool)
+        side0 = np.ones(len(pts))
+        for j, ko in enumerate(self.kos):
+            if j not in contact:
+                other = np.minimum(other, ko.signed_distance(pts) - off)
+                continue
+            assert isinstance(ko, MeshKeepOut)
+            d, near = ko.unsigned_closest(pts)
+            side = _chain_sides(ko, pts, d, spacing, first, side_left)
+            if j == next(iter(contact)):
+                side0 = side
+            d = d * side
+            at = np.linalg.norm(near - contact[j][row[cfg]], axis=1) <= self.conf.contact_reach_mm
+            touched = np.minimum(touched, d - off)
+            counted = np.minimum(counted, np.where(at, np.inf, d - off))
+            exempt &= at
+        self.absorb(cfg, sec, np.minimum(other, counted), pts)
+        return other, touched, exempt, side0
+
     def run(self, n: int) -> ClearanceResult:
         """The search from a coarse grid of ``n`` samples per section."""
         iv = self.grid(n)
@@ -1069,6 +1264,8 @@ class _ClearanceSearch:
             iv = self.refine(iv[alive])
         else:  # pragma: no cover - the spacing shrinks geometrically; this cannot run out
             raise RuntimeError("clearance refinement did not converge")
+        if self.conf.contact_reach_mm is not None and self.exempt > 0 and self.touch.any():
+            self.tail()
         # Every interval is now bounded below by best - tol(best), so the true minimum is too.
         best = self.best
         finite = np.isfinite(best)

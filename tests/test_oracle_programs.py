@@ -49,7 +49,6 @@ KNOWN = {
     ): "blocks: the axis between blocks 0.030 deg beyond ta (not placed by it)",
     ("roof", "chord.word-linear"): "issue 10: word-linear tip 6.60 mm off the chord",
     ("roof", "axis.word-linear"): "issue 10: word-linear axis 6.91 deg beyond ta",
-    ("wall_behind", "clearance"): "issue 9: backbone 1.04 mm into a rib 7 mm behind the ball",
 }
 
 
