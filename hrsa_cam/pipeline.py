@@ -1,14 +1,16 @@
 """The whole job: plan, time, export, in one call that a notebook or the CLI can use.
 
 ``run_job(job)`` plans every operation (:mod:`planner`), and if every point is served, times the
-motion (:mod:`timing`) and formats the RS274 program (:mod:`program`), all in memory.
-``write_outputs`` then writes the report, the summary, the program and, if asked, the tendon
-trajectory, each atomically. A plan with unserved points gets its report and summary but no
-program: a program that skips points is not one a controller should run.
+motion (:mod:`timing`), formats the RS274 program (:mod:`program`) and runs the independent
+check on it (:mod:`verify`, with the job), all in memory. ``write_outputs`` then writes the
+report, the summary, the program and, if asked, the tendon trajectory, each atomically. A plan
+with unserved points, or a program that verify rejects, gets its report and summary but no
+program: a program that skips points or that verify rejects is not one a controller should run.
 """
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,28 +20,50 @@ import numpy as np
 from .io import atomic_write_text
 from .job import Job
 from .planner import Plan, plan_job
-from .program import ExportResult, export_trajectory, write_tendons
+from .program import ExportResult, export_trajectory, job_meta, write_tendons
 from .progress import ProgressFn
-from .report import csv_text, summary_json
+from .report import csv_text, summary
 from .timing import OperationPath, Trajectory, time_operations
+from .verify import VerifyReport, verify_program
 
 __all__ = ["JobResult", "run_job", "trajectory_from_plan", "write_outputs"]
 
 
 @dataclass(frozen=True, eq=False)
 class JobResult:
-    """A planned and (if every point was served) timed and exported job."""
+    """A planned and (if every point was served) timed, exported and verified job.
+
+    Attributes:
+        plan: the plan. export: the program made from it (None if a point is unserved).
+        verification: verify's report on ``export`` (None without one).
+    """
 
     plan: Plan
     export: ExportResult | None
+    verification: VerifyReport | None = None
+
+    @property
+    def accepted(self) -> bool:
+        """There is a program and verify accepts it: the only program that is written."""
+        return self.export is not None and self.verification is not None and self.verification.ok
 
     @property
     def within_tolerance(self) -> bool:
-        return bool(self.plan.within_tolerance)
+        return bool(self.plan.within_tolerance) and self.accepted
 
     def summary_json(self) -> str:
-        """The summary JSON text (see :mod:`report`), with the program's timing figures."""
-        return summary_json(self.plan, self.export)
+        """The summary JSON text (see :mod:`report`), with the program's timing figures and
+        verify's verdict (``verify``: ``ok``, ``violations``, the first few)."""
+        data = summary(self.plan, self.export)
+        if self.verification is not None:
+            v = self.verification
+            data["verify"] = {
+                "ok": v.ok,
+                "violations": len(v.violations),
+                "first": v.first(5),
+            }
+            data["within_tolerance"] = bool(data["within_tolerance"]) and v.ok
+        return json.dumps(data, sort_keys=True, indent=2, allow_nan=False) + "\n"
 
     def report_csv(self) -> str:
         """The per-point CSV text, with time, deviation and velocity use per point."""
@@ -75,18 +99,13 @@ def trajectory_from_plan(plan: Plan, *, progress: ProgressFn | None = None) -> T
                 touching=bool(np.any(tp.touching)),
             )
         )
-    meta = {
-        "job_name": job.name,
-        "job_sha256": job.sha256,
-        "position_mm": job.tolerances.position_mm,
-        "axis_rad": job.tolerances.axis_rad,
-        "path_mm": job.tolerances.path_mm,
-    }
+    meta = job_meta(job)
     return time_operations(job.robot, ops, meta=meta, progress=progress)
 
 
-def run_job(job: Job, *, progress: ProgressFn | None = None) -> JobResult:
-    """Plan ``job``; if every point is served, time it and format its program (nothing written).
+def run_job(job: Job, *, axes: str = "bending", progress: ProgressFn | None = None) -> JobResult:
+    """Plan ``job``; if every point is served, time it, format its program with axis words
+    ``axes`` (``bending`` or ``tendons``) and verify it with the job (nothing written).
 
     ``progress(done, total, label)`` is called as the stages advance.
     """
@@ -94,7 +113,10 @@ def run_job(job: Job, *, progress: ProgressFn | None = None) -> JobResult:
     if not plan.within_tolerance:
         return JobResult(plan, None)
     traj = trajectory_from_plan(plan, progress=progress)
-    return JobResult(plan, export_trajectory(traj, progress=progress))
+    export = export_trajectory(traj, axes=axes, progress=progress)
+    toolpaths = [op.toolpath for op in plan.operations]
+    report = verify_program(export.program, job, toolpaths=toolpaths, progress=progress)
+    return JobResult(plan, export, report)
 
 
 def write_outputs(
@@ -110,7 +132,7 @@ def write_outputs(
     paths = [out / f"{name}.report.csv", out / f"{name}.summary.json"]
     atomic_write_text(paths[0], result.report_csv())
     atomic_write_text(paths[1], result.summary_json())
-    if result.export is not None:
+    if result.export is not None and result.accepted:
         ngc = out / f"{name}.ngc"
         atomic_write_text(ngc, result.export.text)
         paths.append(ngc)

@@ -1,15 +1,16 @@
-"""RS274NGC joint programs: blocks from a timed trajectory, the writer and a strict parser.
+"""RS274NGC programs: blocks from a timed trajectory, the writer and a strict parser.
 
 The format is documented in ``docs/program-format.md``. In short: ``%``; header comments
 ``(hrsa key = value)``; ``G21 G90 G93``; a ``G0`` to the start pose; one ``G1`` per timed point
-with axis words ``X Y Z A B C`` = ``qd1 qb1 qd2 qb2 qd3 qb3`` in degrees and ``F`` = 1/duration
-in minutes (inverse time), each with its target in a trailing comment; ``G4`` dwells; ``M2``;
-a footer comment with the SHA-256 of everything before it; ``%``.
+with axis words that are a linear image of the bending vector (:mod:`hrsa_cam.axes`: by default
+``X Y Z A B C = u1 v1 u2 v2 u3 v3`` in degrees) and ``F`` = 1/duration in minutes (inverse
+time), each with its target in a trailing comment; ``G4`` dwells; ``M2``; a footer comment with
+the SHA-256 of everything before it; ``%``.
 
-The controller is to interpolate linearly in the bending vector ``w`` between blocks (tendon
-displacements are linear in ``w``). :mod:`hrsa_cam.blocks` places the blocks so that under that
-model the tool tip stays within the path tolerance of the straight segment between consecutive
-block targets; this module formats them, writes the file and reads it back.
+A controller interpolates the words linearly between blocks, which is linear interpolation of
+the bending vector ``w``: exactly the model under which :mod:`hrsa_cam.blocks` places the blocks
+(the tip within the path tolerance of the straight segment between consecutive block targets).
+This module formats them, writes the file and reads it back.
 """
 
 from __future__ import annotations
@@ -21,19 +22,22 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import kinematics as kin
+from .axes import AxisSpace
 from .blocks import CHORD_FRACTIONS, BlockRows, chord_deviation, place_blocks
-from .constants import AXIS_LETTERS, JOINT_NAMES
 from .exceptions import InputError, ProgramError
 from .io import atomic_write_text
 from .kinds import DWELL
 from .progress import ProgressFn
 from .robot import Robot
-from .timing import Trajectory
+from .timing import OperationPath, Trajectory
+
+if TYPE_CHECKING:
+    from .job import Job
 
 __all__ = [
     "CHORD_FRACTIONS",
@@ -41,26 +45,31 @@ __all__ = [
     "Blocks",
     "ExportResult",
     "Issue",
+    "OperationHeader",
     "PointTiming",
     "Program",
     "chord_deviation",
     "export_trajectory",
     "format_program",
+    "job_meta",
     "parse_program",
     "read_program",
+    "robot_header",
+    "safe_name",
     "write_program",
     "write_tendons",
 ]
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 #: Header tolerances when the trajectory's ``meta`` has none: position (mm) and axis (rad).
 DEFAULT_POSITION_MM = 0.01
 DEFAULT_AXIS_RAD = math.radians(0.5)
 MAX_LINE = 255
-INTERPOLATION = "linear-in-bending-vector"
-AXES = " ".join(f"{a}={j}" for a, j in zip(AXIS_LETTERS, JOINT_NAMES, strict=True))
-#: Decimals: axis words (deg), F (1/min), positions (mm), axis components, times (s).
-AXIS_DECIMALS = 6
+#: What a G-code controller does between blocks: the words are linear in ``w``, so this is
+#: linear interpolation of the bending vector (and of the tendons).
+INTERPOLATION = "linear-in-axis-words"
+#: Decimals: F (1/min), positions (mm), axis components, times (s); the axis words' are the
+#: space's (:attr:`hrsa_cam.axes.AxisSpace.decimals`).
 F_DECIMALS = 6
 POS_DECIMALS = 6
 DIR_DECIMALS = 9
@@ -91,92 +100,128 @@ def tool_version() -> str:
         return importlib.metadata.version("hrsa-cam")
 
 
-# --------------------------------------------------------------------------- the joints
-
-
-def _fold(w: np.ndarray) -> np.ndarray:
-    """Joints of block bending vectors, folded, with ``qd`` carried through straight sections
-    and the ``+-90`` edge from the block before (the only places where it is ambiguous)."""
-    q = kin.from_bending_vector(w)
-    theta = np.hypot(w[:, 0::2], w[:, 1::2])
-
-    def carry_straight() -> None:
-        # A straight section keeps the last bent block's direction (0 before any).
-        idx = np.arange(len(q))[:, None]
-        last = np.maximum.accumulate(np.where(theta > 0, idx, -1), axis=0)
-        qd = q[:, 0::2]
-        q[:, 0::2] = np.where(
-            theta > 0, qd, np.where(last >= 0, qd[np.maximum(last, 0), np.arange(3)], 0.0)
-        )
-
-    carry_straight()
-    edge = np.isclose(np.abs(q[:, 0::2]), np.pi / 2, rtol=0, atol=1e-12) & (theta > 0)
-    rows = np.flatnonzero(edge.any(axis=1))
-    for k in rows[rows > 0]:  # rare: exactly on the edge, keep the previous block's side
-        q[k] = kin.from_bending_vector(w[k], reference=q[k - 1])
-    if len(rows):
-        carry_straight()
-    return q
-
-
 # --------------------------------------------------------------------------- the text
 
 
-def _safe(name: str) -> str:
+def safe_name(name: str) -> str:
+    """``name`` with every character outside ``[A-Za-z0-9_.-]`` replaced by ``_``."""
     return re.sub(r"[^A-Za-z0-9_.-]", "_", str(name)) or "_"
 
 
-def _header_lines(traj: Trajectory, n_blocks: int, meta: dict[str, Any]) -> list[str]:
-    """The ``(hrsa key = value)`` header comments: format, job, robot, tolerances, operations,
-    block count and cycle times."""
-    robot = traj.robot
-    lines: list[str] = []
+@dataclass(frozen=True)
+class OperationHeader:
+    """One operation's ``operation.K`` header fields: name, type, strategy (``2dof``, ``4dof``,
+    ``6dof``, ``none``), feed (mm/s), position tolerance (mm), tool-path points, whether its
+    cutting points touch the part, and the dwell at each inspection station (s)."""
 
-    def h(key: str, value: str) -> None:
-        lines.append(f"(hrsa {key} = {value})")
+    name: str
+    type: str
+    strategy: str
+    feed_mm_s: float
+    position_mm: float
+    points: int
+    touching: bool
+    dwell_s: float
 
-    h("format", f"hrsa-program {FORMAT_VERSION}")
-    h("job.name", _safe(meta.get("job_name", "unnamed")))
-    h("job.sha256", str(meta.get("job_sha256", "none")))
-    h("tool.version", tool_version())
-    h("units", "mm rad s; axis words deg; F inverse time 1/min")
-    h("axes", AXES)
-    h("interpolation", INTERPOLATION)
-    h("robot.lengths_mm", _exact(robot.lengths))
-    for r in range(4):
-        h(f"robot.base.row{r}", _exact(robot.base[r]))
-    for r in range(4):
-        h(f"robot.tool.row{r}", _exact(robot.tool[r]))
-    h("robot.joint_lo_rad", _exact(robot.joint_limits[:, 0]))
-    h("robot.joint_hi_rad", _exact(robot.joint_limits[:, 1]))
-    h("robot.body_radius_mm", _exact(robot.body_radius))
-    h("robot.vel_limit_rad_s", _exact(robot.vel_limit))
-    h("robot.acc_limit_rad_s2", _exact(robot.acc_limit))
-    h("robot.jerk_limit_rad_s3", _exact(robot.jerk_limit))
-    h("tolerance.position_mm", repr(float(meta.get("position_mm", DEFAULT_POSITION_MM))))
-    h("tolerance.axis_rad", repr(float(meta.get("axis_rad", DEFAULT_AXIS_RAD))))
-    h("tolerance.path_mm", repr(float(meta["path_mm"])))
-    for k, o in enumerate(traj.operations):
-        h(
-            f"operation.{k}",
-            f"name={_safe(o.name)} type={_safe(o.type)} strategy={_safe(o.strategy)} "
-            f"feed_mm_s={o.feed_mm_s!r} position_mm={o.position_tol_mm!r} points={len(o.q)} "
-            f"touching={int(o.touching)}",
+    @classmethod
+    def from_path(cls, o: OperationPath) -> OperationHeader:
+        return cls(
+            o.name,
+            o.type,
+            o.strategy,
+            float(o.feed_mm_s),
+            float(o.position_tol_mm),
+            len(o.q),
+            bool(o.touching),
+            float(o.dwell_s),
         )
-    h("blocks", str(n_blocks))
-    h("cycle_time_s", _num(traj.duration, TIME_DECIMALS))
-    h("feed_limited_time_s", _num(traj.feed_limited_time_s, TIME_DECIMALS))
-    return lines
+
+    def fields(self) -> dict[str, str]:
+        """The ``key=value`` fields, as written."""
+        return {
+            "name": safe_name(self.name),
+            "type": safe_name(self.type),
+            "strategy": safe_name(self.strategy),
+            "feed_mm_s": repr(self.feed_mm_s),
+            "position_mm": repr(self.position_mm),
+            "points": str(self.points),
+            "touching": str(int(self.touching)),
+            "dwell_s": repr(self.dwell_s),
+        }
+
+    def text(self) -> str:
+        return " ".join(f"{k}={v}" for k, v in self.fields().items())
 
 
-def _block_lines(rows: BlockRows, q: np.ndarray) -> list[str]:
-    """One ``N.. G0/G1/G4`` line per placed block, with joints ``q (M, 6)`` rad (folded) and
-    its target comment."""
+def job_meta(job: Job) -> dict[str, Any]:
+    """What the header records of a job beyond its robot: name, SHA-256, tolerances, tool."""
+    return {
+        "job_name": job.name,
+        "job_sha256": job.sha256,
+        "position_mm": job.tolerances.position_mm,
+        "axis_rad": job.tolerances.axis_rad,
+        "path_mm": job.tolerances.path_mm,
+        "tool_type": job.spec.robot.tool.type,
+        "tool_radius_mm": float(job.spec.robot.tool.radius_mm),
+    }
+
+
+def robot_header(robot: Robot, meta: dict[str, Any], space: AxisSpace) -> dict[str, str]:
+    """The header keys a job determines through its robot, tool and tolerances, as written
+    (``meta``: ``position_mm``, ``axis_rad``, ``path_mm``, ``tool_type``, ``tool_radius_mm``).
+    Rate limits are given on ``w`` (rad) and, as bounds, in the words' space (``axis.*``)."""
+    h = {"robot.lengths_mm": _exact(robot.lengths)}
+    h.update({f"robot.base.row{r}": _exact(robot.base[r]) for r in range(4)})
+    h.update({f"robot.tool.row{r}": _exact(robot.tool[r]) for r in range(4)})
+    h["robot.tool.type"] = safe_name(meta.get("tool_type", "unknown"))
+    h["robot.tool.radius_mm"] = repr(float(meta.get("tool_radius_mm", 0.0)))
+    h["robot.joint_lo_rad"] = _exact(robot.joint_limits[:, 0])
+    h["robot.joint_hi_rad"] = _exact(robot.joint_limits[:, 1])
+    h["robot.body_radius_mm"] = _exact(robot.body_radius)
+    h["robot.vel_limit_rad_s"] = _exact(robot.vel_limit)
+    h["robot.acc_limit_rad_s2"] = _exact(robot.acc_limit)
+    h["robot.jerk_limit_rad_s3"] = _exact(robot.jerk_limit)
+    h["axis.unit"] = space.unit
+    h["axis.vel_limit"] = _exact(space.word_limits(robot.vel_limit))
+    h["axis.acc_limit"] = _exact(space.word_limits(robot.acc_limit))
+    h["axis.jerk_limit"] = _exact(space.word_limits(robot.jerk_limit))
+    h.update(space.header())
+    h["tolerance.position_mm"] = repr(float(meta.get("position_mm", DEFAULT_POSITION_MM)))
+    h["tolerance.axis_rad"] = repr(float(meta.get("axis_rad", DEFAULT_AXIS_RAD)))
+    h["tolerance.path_mm"] = repr(float(meta["path_mm"]))
+    return h
+
+
+def _header_lines(
+    traj: Trajectory, n_blocks: int, meta: dict[str, Any], space: AxisSpace
+) -> list[str]:
+    """The ``(hrsa key = value)`` header comments: format, job, axes, robot, tolerances,
+    operations, block count and cycle times."""
+    h: dict[str, str] = {
+        "format": f"hrsa-program {FORMAT_VERSION}",
+        "job.name": safe_name(meta.get("job_name", "unnamed")),
+        "job.sha256": str(meta.get("job_sha256", "none")),
+        "tool.version": tool_version(),
+        "units": f"mm rad s; axis words {space.unit}; F inverse time 1/min",
+        "axes": space.declaration,
+        "interpolation": INTERPOLATION,
+    }
+    h.update(robot_header(traj.robot, meta, space))
+    for k, o in enumerate(traj.operations):
+        h[f"operation.{k}"] = OperationHeader.from_path(o).text()
+    h["blocks"] = str(n_blocks)
+    h["cycle_time_s"] = _num(traj.duration, TIME_DECIMALS)
+    h["feed_limited_time_s"] = _num(traj.feed_limited_time_s, TIME_DECIMALS)
+    return [f"(hrsa {k} = {v})" for k, v in h.items()]
+
+
+def _block_lines(rows: BlockRows, words: np.ndarray, space: AxisSpace) -> list[str]:
+    """One ``N.. G0/G1/G4`` line per placed block, with its axis ``words (M, n)`` and its target
+    comment."""
     t = rows.cat("t")
     op, point, kind = rows.cat("op"), rows.cat("point"), rows.cat("kind")
     pos, axis, ax_tol = rows.cat("pos"), rows.cat("axis"), rows.cat("axis_tol")
     axis = axis / np.linalg.norm(axis, axis=1, keepdims=True)
-    q_deg = np.rad2deg(q)
     sr = rows.cat("sr")
     sr_text = ["" if np.isnan(r[0]) else f" sr={_nums(r, POS_DECIMALS, ',')}" for r in sr]
     dur = np.diff(t, prepend=0.0)
@@ -187,31 +232,36 @@ def _block_lines(rows: BlockRows, q: np.ndarray) -> list[str]:
             f"p={_nums(pos[k], POS_DECIMALS, ',')} a={_nums(axis[k], DIR_DECIMALS, ',')} "
             f"ta={_num(np.rad2deg(ax_tol[k]), 6)}{sr_text[k]})"
         )
-        words = " ".join(
-            f"{a}{_num(v, AXIS_DECIMALS)}" for a, v in zip(AXIS_LETTERS, q_deg[k], strict=True)
+        text = " ".join(
+            f"{a}{_num(v, space.decimals)}" for a, v in zip(space.letters, words[k], strict=True)
         )
         if k == 0:
-            lines.append(f"N{k + 1} G0 {words} {target}")
+            lines.append(f"N{k + 1} G0 {text} {target}")
         elif kind[k] == DWELL:
             lines.append(f"N{k + 1} G4 P{_num(dur[k], TIME_DECIMALS)} {target}")
         else:
-            lines.append(f"N{k + 1} G1 {words} F{_num(60.0 / dur[k], F_DECIMALS)} {target}")
+            lines.append(f"N{k + 1} G1 {text} F{_num(60.0 / dur[k], F_DECIMALS)} {target}")
     return lines
 
 
 def format_program(
-    traj: Trajectory, rows: BlockRows, meta: dict[str, Any]
-) -> tuple[str, np.ndarray]:
-    """The program text for placed blocks (:func:`hrsa_cam.blocks.place_blocks`).
-
-    Returns:
-        ``(text, q_blocks)``: the whole file, and the ``(M, 6)`` folded joints of the blocks.
+    traj: Trajectory, rows: BlockRows, meta: dict[str, Any], space: AxisSpace | None = None
+) -> str:
+    """The program text for placed blocks (:func:`hrsa_cam.blocks.place_blocks`), with axis
+    words in ``space`` (default: the bending vector in degrees).
 
     Raises:
-        InputError: a line would be longer than ``MAX_LINE`` characters.
+        InputError: a line would be longer than ``MAX_LINE`` characters, or a number is not
+            finite.
     """
-    q = _fold(rows.cat("w"))
-    lines = ["%", *_header_lines(traj, len(q), meta), "G21 G90 G93", *_block_lines(rows, q)]
+    space = space or AxisSpace.bending()
+    w = rows.cat("w")
+    t = rows.cat("t")
+    if not (np.all(np.isfinite(w)) and np.all(np.isfinite(t))):
+        raise InputError("the timed trajectory has non-finite values", where="program")
+    # A dwell repeats the block before it: the words of a G4 are those of the previous block.
+    lines = ["%", *_header_lines(traj, len(w), meta, space), "G21 G90 G93"]
+    lines += _block_lines(rows, space.words(w), space)
     lines.append("M2")
     body = "\n".join(lines) + "\n"
     digest = hashlib.sha256(body.encode()).hexdigest()
@@ -221,7 +271,7 @@ def format_program(
         raise InputError(
             f"line {too_long[0]} would be longer than {MAX_LINE} characters", where="program"
         )
-    return text, q
+    return text
 
 
 # --------------------------------------------------------------------------- export
@@ -256,12 +306,17 @@ class ExportResult:
 
 
 def export_trajectory(
-    traj: Trajectory, *, meta: dict | None = None, progress: ProgressFn | None = None
+    traj: Trajectory,
+    *,
+    meta: dict | None = None,
+    axes: str = "bending",
+    progress: ProgressFn | None = None,
 ) -> ExportResult:
     """Place blocks on a timed trajectory and format the program (nothing is written).
 
     ``meta`` (default ``traj.meta``): ``job_name``, ``job_sha256``, ``position_mm``,
-    ``axis_rad``, ``path_mm`` (required).
+    ``axis_rad``, ``path_mm`` (required), ``tool_type``, ``tool_radius_mm``. ``axes``: the axis
+    words, ``bending`` or ``tendons`` (:mod:`hrsa_cam.axes`).
     """
     meta = {**traj.meta, **(meta or {})}
     if "path_mm" not in meta or not float(meta["path_mm"]) > 0:
@@ -271,7 +326,7 @@ def export_trajectory(
     if progress:
         progress(0, 2, "placing blocks")
     rows = place_blocks(traj, path_mm, axis_rad)
-    text, _ = format_program(traj, rows, meta)
+    text = format_program(traj, rows, meta, AxisSpace.named(axes))
     if progress:
         progress(1, 2, "checking the text")
     program = parse_program(text)
@@ -307,6 +362,7 @@ def write_program(
     traj: Trajectory,
     *,
     meta: dict | None = None,
+    axes: str = "bending",
     progress: ProgressFn | None = None,
 ) -> ExportResult:
     """Place blocks on a timed trajectory and write the program atomically.
@@ -317,7 +373,7 @@ def write_program(
             plan).
         meta: header values overriding the trajectory's (see :func:`export_trajectory`).
     """
-    result = export_trajectory(traj, meta=meta, progress=progress)
+    result = export_trajectory(traj, meta=meta, axes=axes, progress=progress)
     atomic_write_text(path, result.text)
     return result
 
@@ -330,7 +386,7 @@ def write_tendons(
     Columns ``t_s`` and ``s<k>_t<i>_mm`` (tendon ``i`` of section ``k``, length change from the
     straight pose, mm). Written atomically, fixed 6 decimals.
     """
-    w = kin.to_bending_vector(program.blocks.q)
+    w = program.blocks.w
     d = kin.tendon_displacements(w, layout)  # (M, 3, m)
     m = d.shape[-1]
     head = ["t_s"] + [f"s{k + 1}_t{i + 1}_mm" for k in range(3) for i in range(m)]
@@ -344,13 +400,10 @@ def write_tendons(
 # --------------------------------------------------------------------------- parsing
 
 _NUM = r"-?\d+\.\d+"
-_AX = r"-?\d+\.\d{6}"
 _TARGET = (
     rf"\(t=({_NUM}) o=(\d+) i=(-?\d+) k=([A-Z]) p=({_NUM}),({_NUM}),({_NUM}) "
     rf"a=({_NUM}),({_NUM}),({_NUM}) ta=({_NUM})(?: sr=({_NUM}),({_NUM}))?\)"
 )
-_AXES = rf"X({_AX}) Y({_AX}) Z({_AX}) A({_AX}) B({_AX}) C({_AX})"
-_RE_G1 = re.compile(rf"N(\d+) G([01]) {_AXES}(?: F({_NUM}))? {_TARGET}")
 _RE_G4 = re.compile(rf"N(\d+) G4 P({_NUM}) {_TARGET}")
 _RE_HEADER = re.compile(r"\(hrsa ([a-z0-9_.]+) = ([^()]*)\)")
 _RE_FOOTER = re.compile(r"\(hrsa body\.sha256 = ([0-9a-f]{64})\)")
@@ -360,6 +413,7 @@ _REQUIRED = (
     "job.sha256",
     "tool.version",
     "interpolation",
+    "axes",
     "robot.lengths_mm",
     "robot.joint_lo_rad",
     "robot.joint_hi_rad",
@@ -367,6 +421,12 @@ _REQUIRED = (
     "robot.vel_limit_rad_s",
     "robot.acc_limit_rad_s2",
     "robot.jerk_limit_rad_s3",
+    "robot.tool.type",
+    "robot.tool.radius_mm",
+    "axis.unit",
+    "axis.vel_limit",
+    "axis.acc_limit",
+    "axis.jerk_limit",
     "tolerance.position_mm",
     "tolerance.axis_rad",
     "tolerance.path_mm",
@@ -392,7 +452,11 @@ class Blocks:
     Attributes:
         line: ``(M,)`` 1-based line numbers. number: ``(M,)`` N words.
         code: ``(M,)`` 0 (G0), 1 (G1), 4 (G4 dwell).
-        q: ``(M, 6)`` joints, rad (a dwell repeats the block before).
+        words: ``(M, n)`` the axis words as written (a dwell repeats the block before).
+        w: ``(M, 6)`` the bending vector they stand for, rad. word_residual: ``(M,)`` how far
+            the words are from any bending vector's (word units; 0 unless tendon words).
+        q: ``(M, 6)`` joints of ``w``, rad, folded into ``[-pi/2, pi/2]`` (for the body's
+            geometry: either of a section's two joint representations is the same arc).
         duration: ``(M,)`` s (0 for the G0). times: ``(M,)`` cumulative durations, s.
         recorded_t: ``(M,)`` the ``t=`` of each target comment, s.
         op, point: ``(M,)`` operation and tool-path point the block serves (-1: interpolated).
@@ -404,6 +468,9 @@ class Blocks:
     line: np.ndarray
     number: np.ndarray
     code: np.ndarray
+    words: np.ndarray
+    w: np.ndarray
+    word_residual: np.ndarray
     q: np.ndarray
     duration: np.ndarray
     times: np.ndarray
@@ -427,10 +494,12 @@ class Program:
 
     Attributes:
         file: where it came from, or None. n_lines: lines in the file.
-        header: raw ``key -> value`` of the header comments.
+        header: raw ``key -> value`` of the header comments (the first of a repeated key).
+        header_lines: ``key -> `` its 1-based line.
+        space: the axis words (:class:`~hrsa_cam.axes.AxisSpace`).
         robot: the robot rebuilt from the header. tolerances: ``position_mm``, ``axis_rad``,
             ``path_mm``. operations: per operation, its header fields (strings; numbers parsed
-            for ``feed_mm_s``, ``position_mm``, ``points``).
+            for ``feed_mm_s``, ``position_mm``, ``points``, ``dwell_s``, ``touching``).
         blocks: :class:`Blocks`. checksum_recorded / checksum_computed: hex SHA-256 of the body.
         issues: syntax and structure problems, in line order.
     """
@@ -438,6 +507,8 @@ class Program:
     file: str | None
     n_lines: int
     header: dict[str, str]
+    header_lines: dict[str, int]
+    space: AxisSpace
     robot: Robot
     tolerances: dict[str, float]
     operations: tuple[dict, ...]
@@ -458,6 +529,10 @@ class Program:
     def feed_limited_time_s(self) -> float:
         return float(self.header["feed_limited_time_s"])
 
+    def header_floats(self, key: str) -> np.ndarray:
+        """The numbers of header ``key`` (checked when parsed)."""
+        return np.array([float(x) for x in self.header[key].split()])
+
 
 def _floats(header: dict[str, str], key: str, n: int, file: str | None, line: int) -> np.ndarray:
     try:
@@ -472,24 +547,35 @@ def _floats(header: dict[str, str], key: str, n: int, file: str | None, line: in
 def parse_program(text: str, file: str | None = None) -> Program:
     """Parse program text strictly (see ``docs/program-format.md``).
 
+    Line ends are ``\\n``; a ``\\r`` before one is an issue (and stays in the bytes the
+    checksum covers: the checksum is of the text exactly as given).
+
     Raises:
         ProgramError: not a program of this format (first line not ``%``, no ``hrsa format``
             header, a required header key missing or malformed).
     """
-    lines = text.split("\n")
-    if lines and lines[-1] == "":
-        lines.pop()
+    raw_lines = text.split("\n")
+    if raw_lines and raw_lines[-1] == "":
+        raw_lines.pop()
+    issues: list[Issue] = []
+    crlf = [j + 1 for j, ln in enumerate(raw_lines) if ln.endswith("\r")]
+    if crlf:
+        msg = f"{len(crlf)} lines end in CR LF; the format's line ends are LF"
+        issues.append(Issue(crlf[0], "structure", msg))
+    lines = [ln.removesuffix("\r") for ln in raw_lines]
     if not lines or lines[0].strip() != "%":
         raise ProgramError("not an hrsa program: the first line is not '%'", file=file, line=1)
-    issues: list[Issue] = []
     header = _parse_header(lines, file, issues)
+    space = _parse_space(header, file)
     robot, tolerances = _parse_robot(header, file)
     operations = _parse_operations(header, file)
-    body = _parse_body(lines, header.end, issues)
+    body = _parse_body(raw_lines, lines, header.end, space, issues)
     return Program(
         file=file,
         n_lines=len(lines),
         header=header.values,
+        header_lines=header.lines,
+        space=space,
         robot=robot,
         tolerances=tolerances,
         operations=operations,
@@ -516,7 +602,7 @@ class _Header:
 
 def _parse_header(lines: list[str], file: str | None, issues: list[Issue]) -> _Header:
     """The ``(hrsa key = value)`` comments after the opening ``%``: format, required keys and
-    the supported interpolation and axes; malformed comments are issues."""
+    the supported interpolation; malformed comments and repeated keys are issues."""
     values: dict[str, str] = {}
     where: dict[str, int] = {}
     i = 1
@@ -524,27 +610,47 @@ def _parse_header(lines: list[str], file: str | None, issues: list[Issue]) -> _H
         m = _RE_HEADER.fullmatch(lines[i])
         if not m:
             issues.append(Issue(i + 1, "syntax", "malformed header comment"))
+        elif m.group(1) in values:
+            msg = f"header key {m.group(1)} given again (first on line {where[m.group(1)]})"
+            issues.append(Issue(i + 1, "header", msg))
         else:
             values[m.group(1)] = m.group(2).strip()
             where[m.group(1)] = i + 1
         i += 1
     if values.get("format") != f"hrsa-program {FORMAT_VERSION}":
         raise ProgramError(
-            f"not an hrsa program: no '(hrsa format = hrsa-program {FORMAT_VERSION})' header",
+            f"not an hrsa program of format {FORMAT_VERSION}: no "
+            f"'(hrsa format = hrsa-program {FORMAT_VERSION})' header",
             file=file,
             line=2,
         )
     missing = [k for k in _REQUIRED if k not in values]
     if missing:
         raise ProgramError(f"header key {missing[0]!r} is missing", file=file, line=i + 1)
-    for key, want in (("interpolation", INTERPOLATION), ("axes", AXES)):
-        if key in values and values[key] != want:
-            raise ProgramError(
-                f"header {key}: only {want!r} is supported, got {values[key]!r}",
-                file=file,
-                line=where[key],
-            )
+    if values["interpolation"] != INTERPOLATION:
+        raise ProgramError(
+            f"header interpolation: only {INTERPOLATION!r} is supported, "
+            f"got {values['interpolation']!r}",
+            file=file,
+            line=where["interpolation"],
+        )
     return _Header(values, where, i)
+
+
+def _parse_space(header: _Header, file: str | None) -> AxisSpace:
+    """The axis words the header declares."""
+    try:
+        space = AxisSpace.from_header(header.values["axes"], header.values)
+    except InputError as exc:
+        raise ProgramError(str(exc), file=file, line=header.line("axes")) from None
+    if header.values["axis.unit"] != space.unit:
+        raise ProgramError(
+            f"header axis.unit: the {space.kind} words are in {space.unit}, "
+            f"got {header.values['axis.unit']!r}",
+            file=file,
+            line=header.line("axis.unit"),
+        )
+    return space
 
 
 def _parse_robot(header: _Header, file: str | None) -> tuple[Robot, dict[str, float]]:
@@ -566,7 +672,10 @@ def _parse_robot(header: _Header, file: str | None) -> tuple[Robot, dict[str, fl
         )
         tolerances = {k: float(get(f"tolerance.{k}", 1)[0]) for k in ("position_mm", "axis_rad")}
         tolerances["path_mm"] = float(get("tolerance.path_mm", 1)[0])
-        for key in ("cycle_time_s", "feed_limited_time_s"):
+        n_words = len(header.values["axes"].split())
+        for key in ("axis.vel_limit", "axis.acc_limit", "axis.jerk_limit"):
+            get(key, n_words)
+        for key in ("cycle_time_s", "feed_limited_time_s", "robot.tool.radius_mm"):
             get(key, 1)
         if not re.fullmatch(r"\d+", header.values["blocks"]):
             raise ProgramError(
@@ -581,9 +690,13 @@ def _parse_robot(header: _Header, file: str | None) -> tuple[Robot, dict[str, fl
     return robot, tolerances
 
 
+_OP_NUMBERS = {"feed_mm_s": float, "position_mm": float, "points": int, "dwell_s": float}
+
+
 def _parse_operations(header: _Header, file: str | None) -> tuple[dict[str, Any], ...]:
     """``operation.0``, ``operation.1``, ... of the header: ``key=value`` fields, with
-    ``feed_mm_s``, ``position_mm`` (float), ``points`` (int) and ``touching`` (bool) parsed."""
+    ``feed_mm_s``, ``position_mm``, ``dwell_s`` (float), ``points`` (int) and ``touching``
+    (bool) parsed."""
     operations = []
     for k in range(len(header.values)):
         raw = header.values.get(f"operation.{k}")
@@ -591,14 +704,17 @@ def _parse_operations(header: _Header, file: str | None) -> tuple[dict[str, Any]
             break
         fields: dict[str, Any] = dict(kv.split("=", 1) for kv in raw.split() if "=" in kv)
         try:
-            fields["feed_mm_s"] = float(fields["feed_mm_s"])
-            fields["position_mm"] = float(fields["position_mm"])
-            fields["points"] = int(fields["points"])
-            fields["touching"] = fields.get("touching", "1") == "1"
+            for key, kind in _OP_NUMBERS.items():
+                fields[key] = kind(fields[key])
+            if fields["touching"] not in ("0", "1"):
+                raise ValueError
+            fields["touching"] = fields["touching"] == "1"
+            if not all(math.isfinite(fields[key]) for key in _OP_NUMBERS):
+                raise ValueError
         except (KeyError, ValueError):
             raise ProgramError(
                 f"header operation.{k}: expected name, type, strategy, feed_mm_s, "
-                "position_mm, points",
+                "position_mm, points, touching (0 or 1), dwell_s",
                 file=file,
                 line=header.lines[f"operation.{k}"],
             ) from None
@@ -610,40 +726,61 @@ def _parse_operations(header: _Header, file: str | None) -> tuple[dict[str, Any]
 
 @dataclass(frozen=True)
 class _Block:
-    """One parsed block line: N word, G code (0, 1, 4), joints ``(6,)`` rad, duration s, and
+    """One parsed block line: N word, G code (0, 1, 4), axis words ``(n,)``, duration s, and
     the target comment's fields as strings (``t o i k p p p a a a ta sr sr``, ``sr`` or None)."""
 
     number: int
     code: int
-    q: np.ndarray
+    words: np.ndarray
     duration: float
     target: tuple[str | None, ...]
 
 
-def _parse_block(ln: str, lno: int, q_prev: np.ndarray, issues: list[Issue]) -> _Block | None:
+@dataclass(frozen=True)
+class _Grammar:
+    """The block regexes of one axis space."""
+
+    g01: re.Pattern[str]
+    g4: re.Pattern[str]
+
+    @classmethod
+    def of(cls, space: AxisSpace) -> _Grammar:
+        word = rf"-?\d+\.\d{{{space.decimals}}}"
+        words = " ".join(f"{a}({word})" for a in space.letters)
+        return cls(
+            re.compile(rf"N(\d+) G([01]) {words}(?: F({_NUM}))? {_TARGET}"),
+            re.compile(rf"N(\d+) G4 P({_NUM}) {_TARGET}"),
+        )
+
+
+def _parse_block(
+    ln: str, lno: int, prev: np.ndarray, grammar: _Grammar, issues: list[Issue]
+) -> _Block | None:
     """A ``G0``/``G1``/``G4`` block line, or None (with an issue) if it is not one."""
     if len(ln) > MAX_LINE:
         issues.append(Issue(lno, "syntax", f"longer than {MAX_LINE} characters"))
-    m = _RE_G1.fullmatch(ln)
+    m = grammar.g01.fullmatch(ln)
+    n = len(prev)
     if m:
         g = m.groups()
         code = int(g[1])
-        if (code == 1) != (g[8] is not None):
+        f_word = g[2 + n]
+        if (code == 1) != (f_word is not None):
             issues.append(Issue(lno, "syntax", "G1 needs an F word and G0 has none"))
             return None
-        q = np.deg2rad(np.array([float(x) for x in g[2:8]]))
-        f = float(g[8]) if g[8] is not None else 0.0
+        words = np.array([float(x) for x in g[2 : 2 + n]])
+        f = float(f_word) if f_word is not None else 0.0
         if code == 1 and not f > 0:
-            issues.append(Issue(lno, "syntax", f"F must be > 0, got {g[8]}"))
+            issues.append(Issue(lno, "syntax", f"F must be > 0, got {f_word}"))
             return None
-        return _Block(int(g[0]), code, q, 60.0 / f if code == 1 else 0.0, g[9:])
-    m = _RE_G4.fullmatch(ln)
+        return _Block(int(g[0]), code, words, 60.0 / f if code == 1 else 0.0, g[3 + n :])
+    m = grammar.g4.fullmatch(ln)
     if not m:
         shown = ln if len(ln) <= 60 else ln[:57] + "..."
         issues.append(Issue(lno, "syntax", f"not a block of this format: {shown!r}"))
         return None
     g = m.groups()
-    return _Block(int(g[0]), 4, q_prev, float(g[1]), g[2:])
+    return _Block(int(g[0]), 4, prev, float(g[1]), g[2:])
 
 
 @dataclass(frozen=True)
@@ -656,14 +793,18 @@ class _Body:
     computed: str | None
 
 
-def _parse_body(lines: list[str], start: int, issues: list[Issue]) -> _Body:
+def _parse_body(
+    raw_lines: list[str], lines: list[str], start: int, space: AxisSpace, issues: list[Issue]
+) -> _Body:
     """The lines from ``start`` (0-based) on: setup, blocks, ``M2``, footer, closing ``%``;
-    what is out of place or missing is an issue."""
+    what is out of place or missing is an issue. ``raw_lines`` are the lines as given (the
+    checksum covers them), ``lines`` the same without a trailing CR."""
     blocks: list[tuple[int, _Block]] = []
     setup_seen = end_seen = closed = False
     footer: str | None = None
     footer_line: int | None = None
-    q_prev = np.zeros(6)
+    prev = np.zeros(len(space.letters))
+    grammar = _Grammar.of(space)
     for j in range(start, len(lines)):
         ln, lno = lines[j], j + 1
         if closed:
@@ -692,20 +833,20 @@ def _parse_body(lines: list[str], start: int, issues: list[Issue]) -> _Body:
         if end_seen:
             issues.append(Issue(lno, "structure", "block after M2"))
             continue
-        block = _parse_block(ln, lno, q_prev, issues)
+        block = _parse_block(ln, lno, prev, grammar, issues)
         if block is None:
             continue
         if not setup_seen:
             issues.append(Issue(lno, "structure", "block before G21 G90 G93"))
             setup_seen = True
-        q_prev = block.q
+        prev = block.words
         blocks.append((lno, block))
     _check_ending(len(lines), end_seen, footer is not None, closed, issues)
     computed = None
     if footer_line is not None:
-        body = "\n".join(lines[: footer_line - 1]) + "\n"
+        body = "\n".join(raw_lines[: footer_line - 1]) + "\n"
         computed = hashlib.sha256(body.encode()).hexdigest()
-    return _Body(_blocks_from(blocks), footer, computed)
+    return _Body(_blocks_from(blocks, space), footer, computed)
 
 
 def _check_ending(
@@ -720,11 +861,13 @@ def _check_ending(
         issues.append(Issue(last, "truncated", "the file ends without the closing '%'"))
 
 
-def _blocks_from(parsed: list[tuple[int, _Block]]) -> Blocks:
+def _blocks_from(parsed: list[tuple[int, _Block]], space: AxisSpace) -> Blocks:
     """:class:`Blocks` of ``(line, block)`` pairs, their target fields parsed."""
     n = len(parsed)
     tg = [b.target for _, b in parsed]
     dur = np.array([b.duration for _, b in parsed], float)
+    words = np.array([b.words for _, b in parsed], float).reshape(n, len(space.letters))
+    w, resid = space.to_bending(words)
 
     def num(x: str | None) -> float:
         return float(x) if x is not None else math.nan
@@ -736,7 +879,10 @@ def _blocks_from(parsed: list[tuple[int, _Block]]) -> Blocks:
         line=np.array([lno for lno, _ in parsed], int),
         number=np.array([b.number for _, b in parsed], int),
         code=np.array([b.code for _, b in parsed], np.int8),
-        q=np.array([b.q for _, b in parsed], float).reshape(n, 6),
+        words=words,
+        w=w,
+        word_residual=resid,
+        q=kin.from_bending_vector(w) if n else np.zeros((0, 6)),
         duration=dur,
         times=np.cumsum(dur),
         recorded_t=np.array([num(x[0]) for x in tg]),
@@ -767,6 +913,4 @@ def read_program(path: str | os.PathLike) -> Program:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
         raise ProgramError("not a text file (not UTF-8)", file=str(p)) from None
-    if "\r" in text:
-        text = text.replace("\r\n", "\n")
     return parse_program(text, file=str(p))

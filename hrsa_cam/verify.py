@@ -1,58 +1,80 @@
 """Independent check of a program: everything is re-derived from the program text alone.
 
-Checks (each violation names its line):
+The motion between blocks is what a G-code controller does: each axis word linear in time
+over the block, which (the words being a linear image of the bending vector ``w``,
+:mod:`hrsa_cam.axes`) is linear interpolation of ``w``. The checks sample it at
+:data:`SAMPLES_PER_BLOCK` points per block and compare with the tool path (the cut targets in
+the block comments) and the robot's limits, never with FK of the program's own spline.
 
-- ``syntax``, ``structure``, ``truncated``: what the strict parser found.
-- ``checksum``: SHA-256 of the body against the footer.
-- ``order``: N words ``1..M`` in order, the G0 first, the ``t=`` of each target against the
-  block durations, operations and tool-path points in non-decreasing order, the block count and
-  cycle time against the header.
-- ``limits``: folded joints in ``[-90, 90]`` deg and within the recorded joint limits.
-- ``velocity``, ``acceleration``, ``jerk``: divided differences of ``w`` over the block times.
-  For a trajectory whose jerk is bounded (C2, piecewise-smooth third derivative) the k-th
-  divided difference times ``k!`` is a weighted average of the k-th derivative (Peano kernel
-  theorem; the kernel is a non-negative B-spline), so the estimates never exceed the true
-  maxima: a reported violation is real. The tolerance added is the exact worst-case effect of
-  the axis words' rounding on each difference, plus ``1e-6`` relative.
-- ``feed``: tip speed between consecutive blocks of a pass (chord over duration) at most the
-  operation's feed, plus 0.1 %.
-- ``position``, ``axis``: FK of every block against its target: tool-path points within their
-  operation's position tolerance, blocks between points within the path tolerance, the axis
-  within the block's ``ta``; plus :data:`QUANT_MM` / :data:`QUANT_AXIS_RAD` for rounding.
-- ``path``: tip deviation between consecutive blocks under linear-in-``w`` interpolation,
-  at :data:`hrsa_cam.blocks.CHORD_FRACTIONS`, from the segment between their targets.
-- ``clearance`` (with a job): the arm's body at every block and between blocks.
+Checks (each violation names its line; ``docs/program-format.md`` has the table with bounds):
+
+- ``syntax``, ``structure``, ``truncated``: what the strict parser found; ``checksum``: SHA-256
+  of the body as written against the footer.
+- ``header``: a repeated key; values that cannot be right (tolerances, limits, feeds, times,
+  geometry out of their physical ranges); word-space limits that do not follow from the robot's.
+- ``order``: N words ``1..M``, the G0 first, the ``t=`` of each target against the durations,
+  operations and points in order, every tool-path point of the header's count served, no block
+  longer than :data:`hrsa_cam.blocks.MAX_BLOCK_S`, dwells as long as their operation's, block
+  count and cycle time against the header.
+- ``words``: tendon words that no bending vector has.
+- ``limits``: every sample representable by joints within the recorded limits.
+- ``velocity``, ``acceleration``, ``jerk``: divided differences of ``w`` (and of the words)
+  over the block times (Peano kernel: the estimates never exceed the true maxima).
+- ``feed``: tip speed between consecutive blocks of a pass at most the operation's feed.
+- ``position``, ``axis``: FK of every tool-path-point block against its target.
+- ``chord``, ``chord_axis``: between consecutive cut points of a pass, every sample's tip within
+  the path tolerance of the chord between their targets, its axis within the smaller ``ta`` of
+  the axis slerped between the two planned axes.
+- with a job: ``job`` (every header value the job determines, and the point targets against
+  the job's tool path), ``gouge`` (the tool against the part) and ``clearance`` (the body).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import kinematics as kin
-from .blocks import CHORD_FRACTIONS, chord_deviation
-from .constants import JOINT_NAMES
+from .blocks import MAX_BLOCK_S, tip_axis
 from .geometry import angle_between, unit_rows
 from .kinds import AIM_LETTERS, INTERPOLATED_MOVE, ON_PASS_LETTERS, POINT_LETTERS
-from .program import Blocks, Issue, Program
+from .program import (
+    Blocks,
+    Issue,
+    OperationHeader,
+    Program,
+    job_meta,
+    robot_header,
+    safe_name,
+)
 from .progress import ProgressFn
 
 if TYPE_CHECKING:
     from .job import Job
+    from .toolpath import ToolPath
 
-__all__ = ["QUANT_AXIS_RAD", "QUANT_MM", "CheckSummary", "VerifyReport", "verify_program"]
+__all__ = [
+    "CHECKS",
+    "QUANT_AXIS_RAD",
+    "SAMPLES_PER_BLOCK",
+    "CheckSummary",
+    "VerifyReport",
+    "cut_chords",
+    "limit_excess",
+    "slerp",
+    "verify_program",
+]
 
-#: Rounding allowance on tip positions, mm: 6-decimal degrees are <= 8.7e-9 rad per joint,
-#: <= 2.3e-8 rad per bending-vector component, under 5e-5 mm at the tip of a 300 mm arm.
-QUANT_MM = 1e-4
+#: Interior-and-end samples per block of the word-linear motion (the block's start is the
+#: previous block's end).
+SAMPLES_PER_BLOCK = 16
 #: Rounding allowance on tool-axis angles, rad.
 QUANT_AXIS_RAD = 5e-7
-#: Largest rounding of a joint angle in an axis word, rad (half of the last decimal).
-QUANT_Q_RAD = math.radians(0.5e-6)
 #: Allowed difference between a block's ``t=`` and its start plus its duration, s.
 TIME_TOL_S = 2e-6
 #: Allowed excess of the tip speed over the feed along a pass (a chord is never longer than
@@ -60,13 +82,17 @@ TIME_TOL_S = 2e-6
 FEED_REL_TOL = 1e-3
 #: Relative slack on the rate limits (floating-point evaluation of the differences).
 RATE_REL_TOL = 1e-6
+#: Largest word residual of tendon words, in units of their rounding.
+WORD_RESIDUAL_QUANTS = 20.0
 
 CHECKS = (
     "syntax",
     "structure",
     "truncated",
     "checksum",
+    "header",
     "order",
+    "words",
     "limits",
     "velocity",
     "acceleration",
@@ -74,7 +100,10 @@ CHECKS = (
     "feed",
     "position",
     "axis",
-    "path",
+    "chord",
+    "chord_axis",
+    "job",
+    "gouge",
     "clearance",
 )
 
@@ -100,9 +129,10 @@ class VerifyReport:
         violations: every violation, in line order (:class:`~hrsa_cam.program.Issue`).
         checks: one :class:`CheckSummary` per check, in :data:`CHECKS` order.
         cycle_time_s: sum of the block durations, s.
-        position_error: ``(M,)`` mm, FK tip against each block's target.
-        axis_error: ``(M,)`` rad.
-        deviation: ``(M,)`` mm, chord deviation of the interval ending at each block.
+        position_error: ``(M,)`` mm, FK tip against each point block's target (0 elsewhere).
+        axis_error: ``(M,)`` rad (0 off point blocks).
+        deviation: ``(M,)`` mm, the largest sampled tip distance from the chord between the cut
+            points around the interval ending at each block (0 off passes).
         velocity_use: ``(M,)`` max over components of ``|dw/dt| / vel_limit`` of that interval.
     """
 
@@ -119,6 +149,10 @@ class VerifyReport:
     @property
     def ok(self) -> bool:
         return not self.violations
+
+    def first(self, n: int = 1) -> list[str]:
+        """The first ``n`` violations as ``line N: check: message``."""
+        return [f"line {v.line}: {v.check}: {v.message}" for v in self.violations[:n]]
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready, deterministic."""
@@ -152,58 +186,45 @@ def _fmt(x: float) -> str:
     return f"{x:.6g}"
 
 
-def _rates(
-    t: np.ndarray, w: np.ndarray, eps: np.ndarray
-) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Divided differences of orders 1..3 scaled by k!: ``(estimate (M-k, 6), rounding bound
-    (M-k, 6), index of the block each belongs to)``; the block is the last one of the stencil."""
-    out = []
-    dd, err = w, np.broadcast_to(eps[:, None], w.shape)
-    fact = 1.0
-    for k in (1, 2, 3):
-        span = (t[k:] - t[:-k])[:, None]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            dd = (dd[1:] - dd[:-1]) / span
-            err = (err[1:] + err[:-1]) / span
-        fact *= k
-        out.append((fact * dd, fact * err, np.arange(k, len(t))))
-    return out
-
-
 #: ``worst[check] = (worst value, its limit, unit)`` of the summary rows.
 Worst = dict[str, tuple[float | None, float | None, str]]
 
 
 @dataclass(eq=False)
 class _Run:
-    """What the checks share: the program, its blocks' joints, and what earlier checks derived.
+    """What the checks share: the program, its blocks' bending vectors, the dense samples of
+    the word-linear motion, and what earlier checks derived.
 
-    ``found`` collects the violations in the order the checks run; ``worst`` the summary values.
-    ``w`` ``(M, 6)`` rad; ``tip`` ``(M, 3)`` mm and ``chord_ref`` ``(M, 3)`` mm (the tip
-    positions the path check measures chords against) come from the target check.
+    ``found`` collects the violations in the order the checks run; ``worst`` the summary values;
+    ``notes`` the summary notes. ``w`` ``(M, 6)`` rad. ``ws`` ``(M-1, S, 6)``: the motion of
+    the interval ending at block ``j + 1`` at fractions ``frac`` ``(S,)`` (``S`` =
+    :data:`SAMPLES_PER_BLOCK` ``+ 1``, ends included). ``tip`` ``(M, 3)`` mm: FK of the blocks.
     """
 
     program: Program
     job: Job | None
-    q: np.ndarray
+    toolpaths: Sequence[ToolPath] | None
     w: np.ndarray
     found: list[Issue]
     worst: Worst = field(default_factory=dict)
+    notes: dict[str, str] = field(default_factory=dict)
     velocity_use: np.ndarray = field(default_factory=lambda: np.zeros(0))
     position_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
     axis_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
     deviation: np.ndarray = field(default_factory=lambda: np.zeros(0))
     tip: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    chord_ref: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    clearance_note: str = "no job given"
+    frac: np.ndarray = field(default_factory=lambda: np.linspace(0, 1, SAMPLES_PER_BLOCK + 1))
+    _ws: np.ndarray | None = None
 
     @classmethod
-    def from_program(cls, program: Program, job: Job | None) -> _Run:
+    def from_program(
+        cls, program: Program, job: Job | None, toolpaths: Sequence[ToolPath] | None
+    ) -> _Run:
         m = len(program.blocks)
-        q = program.blocks.q
-        w = kin.to_bending_vector(q) if m else np.zeros((0, 6))
-        run = cls(program, job, q, w, list(program.issues))
+        run = cls(program, job, toolpaths, program.blocks.w, list(program.issues))
         run.velocity_use, run.deviation = np.zeros(m), np.zeros(m)
+        run.position_error, run.axis_error = np.zeros(m), np.zeros(m)
+        run.tip = tip_axis(program.robot, run.w)[0] if m else np.zeros((0, 3))
         return run
 
     @property
@@ -215,6 +236,19 @@ class _Run:
         return len(self.program.blocks)
 
     @property
+    def ws(self) -> np.ndarray:
+        """``(M-1, S, 6)`` the word-linear motion between consecutive blocks (computed once)."""
+        if self._ws is None:
+            f = self.frac[None, :, None]
+            self._ws = (1 - f) * self.w[:-1, None, :] + f * self.w[1:, None, :]
+        return self._ws
+
+    @property
+    def quant_mm(self) -> float:
+        """The words' rounding on the tip, mm (:meth:`hrsa_cam.axes.AxisSpace.quant_mm`)."""
+        return self.program.space.quant_mm(float(self.program.robot.lengths.sum()))
+
+    @property
     def total_s(self) -> float:
         """Sum of the block durations, s."""
         return float(self.blocks.times[-1]) if self.m else 0.0
@@ -224,10 +258,97 @@ class _Run:
         """The line a whole-program issue is reported at: the last block's, or the file's end."""
         return int(self.blocks.line[-1]) if self.m else self.program.n_lines
 
+    def header_line(self, key: str) -> int:
+        return self.program.header_lines.get(key, 2)
+
     def flag(self, check: str, idx: np.ndarray, msgs: list[str]) -> None:
         """One issue per block index in ``idx``, at the block's line."""
         for k, msg in zip(idx, msgs, strict=True):
             self.found.append(Issue(int(self.blocks.line[k]), check, msg))
+
+    def flag_line(self, line: int, check: str, msg: str) -> None:
+        self.found.append(Issue(line, check, msg))
+
+
+# --------------------------------------------------------------------------- the header
+
+
+#: Physical ranges of header values (a 300 mm arm; nothing in a job needs more), as
+#: ``key: (lo, hi, lo_open)``; a value outside cannot have come from a job.
+HEADER_RANGES: dict[str, tuple[float, float, bool]] = {
+    "robot.lengths_mm": (0.0, 1e4, True),
+    "robot.body_radius_mm": (0.0, 1e3, False),
+    "robot.tool.radius_mm": (0.0, 1e3, False),
+    "robot.vel_limit_rad_s": (0.0, 1e3, True),
+    "robot.acc_limit_rad_s2": (0.0, 1e5, True),
+    "robot.jerk_limit_rad_s3": (0.0, 1e7, True),
+    "robot.joint_lo_rad": (-math.pi / 2, math.pi / 2, False),
+    "robot.joint_hi_rad": (-math.pi / 2, math.pi / 2, False),
+    "tolerance.position_mm": (0.0, 100.0, True),
+    "tolerance.axis_rad": (0.0, math.pi, True),
+    "tolerance.path_mm": (0.0, 100.0, True),
+    "cycle_time_s": (0.0, 1e8, False),
+    "feed_limited_time_s": (0.0, 1e8, False),
+}
+#: The same for the operation fields.
+OPERATION_RANGES: dict[str, tuple[float, float, bool]] = {
+    "feed_mm_s": (0.0, 1e4, True),
+    "position_mm": (0.0, 100.0, True),
+    "points": (1, 1e7, False),
+    "dwell_s": (0.0, 1e5, False),
+}
+
+
+def _out_of_range(x: np.ndarray, lo: float, hi: float, lo_open: bool) -> bool:
+    below = x <= lo if lo_open else x < lo
+    return bool(np.any(below | (x > hi) | ~np.isfinite(x)))
+
+
+def _range_text(lo: float, hi: float, lo_open: bool) -> str:
+    return f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
+
+
+def _check_header(run: _Run) -> None:
+    """Header values within their physical ranges, consistent with each other."""
+    p = run.program
+    for key, (lo, hi, lo_open) in HEADER_RANGES.items():
+        x = p.header_floats(key)
+        if _out_of_range(x, lo, hi, lo_open):
+            msg = f"header {key} = {p.header[key]}: outside {_range_text(lo, hi, lo_open)}"
+            run.flag_line(run.header_line(key), "header", msg)
+    for k, op in enumerate(p.operations):
+        for key, (lo, hi, lo_open) in OPERATION_RANGES.items():
+            if _out_of_range(np.array([op[key]], float), lo, hi, lo_open):
+                msg = (
+                    f"header operation.{k} {key}={op[key]}: outside {_range_text(lo, hi, lo_open)}"
+                )
+                run.flag_line(run.header_line(f"operation.{k}"), "header", msg)
+    lim = p.robot.joint_limits
+    if np.any(lim[:, 0] >= lim[:, 1]):
+        run.flag_line(run.header_line("robot.joint_lo_rad"), "header", "joint limits lo >= hi")
+    if p.feed_limited_time_s > p.cycle_time_s * (1 + 1e-6) + TIME_TOL_S:
+        msg = f"feed_limited_time_s {p.feed_limited_time_s} exceeds cycle_time_s {p.cycle_time_s}"
+        run.flag_line(run.header_line("feed_limited_time_s"), "header", msg)
+    _check_word_limits(run)
+
+
+def _check_word_limits(run: _Run) -> None:
+    """The word-space limits are the bounds that follow from the robot's limits on ``w``."""
+    p, space = run.program, run.program.space
+    for key, lim in (
+        ("axis.vel_limit", p.robot.vel_limit),
+        ("axis.acc_limit", p.robot.acc_limit),
+        ("axis.jerk_limit", p.robot.jerk_limit),
+    ):
+        want = space.word_limits(lim)
+        if not np.allclose(p.header_floats(key), want, rtol=1e-12, atol=0):
+            msg = (
+                f"header {key} does not follow from the robot's limits on w ({_fmt(want[0])}, ...)"
+            )
+            run.flag_line(run.header_line(key), "header", msg)
+
+
+# --------------------------------------------------------------------------- order
 
 
 def _check_checksum(run: _Run) -> None:
@@ -285,12 +406,55 @@ def _check_sequence(run: _Run) -> None:
     run.flag("order", off, [f"operation {b.op[k]} is not in the header" for k in off])
 
 
+def _check_durations(run: _Run) -> None:
+    """No motion block longer than the format's longest; dwells as long as their operation's."""
+    b, ops = run.blocks, run.program.operations
+    long = np.flatnonzero((b.code == 1) & (b.duration > MAX_BLOCK_S + TIME_TOL_S))
+    run.flag(
+        "order",
+        long,
+        [
+            f"block lasts {b.duration[k]:.6f} s, the format's longest is {MAX_BLOCK_S} s"
+            for k in long
+        ],
+    )
+    dwell_s = np.array([o["dwell_s"] for o in ops])[_op_index(run)]
+    bad = np.flatnonzero((b.code == 4) & (np.abs(b.duration - dwell_s) > TIME_TOL_S))
+    run.flag(
+        "order",
+        bad,
+        [f"dwell of {b.duration[k]:.6f} s, the operation's is {dwell_s[k]:g} s" for k in bad],
+    )
+
+
+def _check_points(run: _Run) -> None:
+    """Every operation's tool-path points ``0 .. points-1`` are served by a block."""
+    b = run.blocks
+    for k, op in enumerate(run.program.operations):
+        served = np.unique(b.point[(b.op == k) & (b.point >= 0)])
+        n = int(op["points"])
+        missing = np.setdiff1d(np.arange(n), served)
+        extra = served[served >= n]
+        line = run.header_line(f"operation.{k}")
+        if len(missing):
+            msg = (
+                f"operation {k}: {len(missing)} of its {n} tool-path points have no block "
+                f"(first: point {int(missing[0])})"
+            )
+            run.flag_line(line, "order", msg)
+        if len(extra):
+            msg = f"operation {k}: blocks serve point {int(extra[0])}, the header has {n} points"
+            run.flag_line(line, "order", msg)
+
+
 def _check_order(run: _Run) -> None:
-    """Numbers, times and order of the blocks; the block count and cycle time of the header."""
+    """Numbers, times and order of the blocks; points, block count and cycle time."""
     p, m = run.program, run.m
     _check_numbers(run)
     if m:
         _check_sequence(run)
+        _check_durations(run)
+    _check_points(run)
     if m != p.declared_blocks:
         msg = f"{m} blocks, the header declares {p.declared_blocks}"
         run.found.append(Issue(run.last_line, "order", msg))
@@ -300,26 +464,97 @@ def _check_order(run: _Run) -> None:
         run.found.append(Issue(run.last_line, "order", msg))
 
 
+def _check_words(run: _Run) -> None:
+    """Tendon words that are not the image of a bending vector (beyond their rounding)."""
+    space = run.program.space
+    lim = WORD_RESIDUAL_QUANTS * space.quant_word
+    bad = np.flatnonzero(run.blocks.word_residual > lim)
+    run.flag(
+        "words",
+        bad,
+        [
+            f"the {space.kind} words are {_fmt(run.blocks.word_residual[k])} {space.unit} "
+            "from any bending vector's"
+            for k in bad
+        ],
+    )
+    if space.kind != "bending" and run.m:
+        run.worst["words"] = (float(run.blocks.word_residual.max()), lim, space.unit)
+
+
+# --------------------------------------------------------------------------- limits and rates
+
+
+def limit_excess(w: np.ndarray, limits: np.ndarray) -> np.ndarray:
+    """How far bending vectors are from any joints within the limits, rad per section.
+
+    Args:
+        w: ``(..., 6)`` bending vectors. limits: ``(6, 2)`` joint limits ``(lo, hi)``, rad.
+
+    Returns:
+        ``(..., 3)``: per section the smaller over its two joint representations
+        ``(qd, |w|)`` and ``(qd -+ pi, -|w|)`` of the larger of ``|w| x`` (``qd`` outside its
+        range) and (``qb`` outside its range); ``<= 0`` inside (its margin). A straight
+        section has any ``qd``.
+    """
+    u, v = w[..., 0::2], w[..., 1::2]
+    theta = np.hypot(u, v)
+    qd = np.arctan2(v, u)
+    lo_d, hi_d, lo_b, hi_b = limits[0::2, 0], limits[0::2, 1], limits[1::2, 0], limits[1::2, 1]
+
+    def excess(qd_c: np.ndarray, qb_c: np.ndarray) -> np.ndarray:
+        e_d = theta * np.maximum(lo_d - qd_c, qd_c - hi_d)
+        e_b = np.maximum(lo_b - qb_c, qb_c - hi_b)
+        return np.maximum(e_d, e_b)
+
+    return np.minimum(excess(qd, theta), excess(qd - np.copysign(np.pi, qd), -theta))
+
+
 def _check_limits(run: _Run) -> None:
-    """Folded joints within ``[-90, 90]`` deg and the recorded joint limits."""
-    q, robot = run.q, run.program.robot
-    lo, hi = robot.joint_limits[:, 0], robot.joint_limits[:, 1]
-    qt = QUANT_Q_RAD * 1.01
-    over = (q < lo - qt) | (q > hi + qt) | (np.abs(q) > np.pi / 2 + qt)
-    rows = np.flatnonzero(over.any(axis=1))
+    """Every sample of the motion (and every block) representable within the joint limits."""
+    if not run.m:
+        run.worst["limits"] = (None, 0.0, "deg past (<0: margin)")
+        return
+    lim = run.program.robot.joint_limits
+    tol = 2.02 * float(run.program.space.quant_w.max())
+    at_block = limit_excess(run.w, lim).max(axis=1)
+    per = at_block.copy()
+    if run.m > 1:
+        per[1:] = np.maximum(per[1:], limit_excess(run.ws, lim).max(axis=(1, 2)))
+    rows = np.flatnonzero(per > tol)
     msgs = []
     for k in rows:
-        j = int(np.flatnonzero(over[k])[0])
-        msgs.append(
-            f"{JOINT_NAMES[j]} = {math.degrees(q[k, j]):.6f} deg outside "
-            f"[{math.degrees(lo[j]):.6f}, {math.degrees(hi[j]):.6f}] deg"
-        )
+        where = "at this block" if at_block[k] > tol else "between this block and the one before"
+        sec = int(np.argmax(limit_excess(run.w[k], lim))) if at_block[k] > tol else -1
+        sec_text = f" (section {sec + 1})" if sec >= 0 else ""
+        msgs.append(f"joint limits exceeded by {math.degrees(per[k]):.6g} deg {where}{sec_text}")
     run.flag("limits", rows, msgs)
-    if run.m:
-        excess = float(np.maximum(lo - q, q - hi).max())
-        run.worst["limits"] = (math.degrees(excess), 0.0, "deg past (<0: margin)")
-    else:
-        run.worst["limits"] = (None, 0.0, "deg past (<0: margin)")
+    run.worst["limits"] = (math.degrees(float(per.max())), 0.0, "deg past (<0: margin)")
+    if run.m > 1:
+        step = np.abs(np.diff(run.w, axis=0)).max() / SAMPLES_PER_BLOCK
+        run.notes["limits"] = (
+            f"{SAMPLES_PER_BLOCK} samples per block; |w| <= qb_max is convex (exact), the rest "
+            f"moves <= {math.degrees(step):.3g} deg between samples"
+        )
+
+
+def _rates(
+    t: np.ndarray, x: np.ndarray, eps: np.ndarray
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Divided differences of ``x (M, n)`` of orders 1..3 scaled by k!: ``(estimate (M-k, n),
+    rounding bound (M-k, n), index of the block each belongs to)``, from a rounding of at most
+    ``eps (n,)`` per value; the block is the last one of the stencil."""
+    out = []
+    dd, err = x, np.broadcast_to(eps[None, :], x.shape)
+    fact = 1.0
+    for k in (1, 2, 3):
+        span = (t[k:] - t[:-k])[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dd = (dd[1:] - dd[:-1]) / span
+            err = (err[1:] + err[:-1]) / span
+        fact *= k
+        out.append((fact * dd, fact * err, np.arange(k, len(t))))
+    return out
 
 
 def _check_rate(
@@ -328,14 +563,16 @@ def _check_rate(
     unit: str,
     lim: np.ndarray,
     rate: tuple[np.ndarray, np.ndarray, np.ndarray],
+    labels: Sequence[str],
 ) -> None:
-    """One rate (``name``: velocity, acceleration or jerk) against its limit ``lim (6,)``.
+    """One rate (``name``: velocity, acceleration or jerk) against its limit ``lim (n,)``.
 
-    ``rate`` is ``(estimate, rounding bound, block index)`` from :func:`_rates`.
+    ``rate`` is ``(estimate, rounding bound, block index)`` from :func:`_rates`; ``labels``
+    name the components.
     """
     est, err, at = rate
     if not len(at):
-        run.worst[name] = (None, None, unit)
+        run.worst.setdefault(name, (None, None, unit))
         return
     ok_dt = np.all(np.isfinite(est), axis=1)
     ratio = np.where(ok_dt[:, None], np.abs(est) / lim, 0.0)
@@ -344,43 +581,54 @@ def _check_rate(
     msgs = []
     for r in rows:
         j = int(np.argmax(np.where(bad[r], ratio[r], -1)))
-        msgs.append(
-            f"{name} of w{j + 1} ({'uv'[j % 2]}{j // 2 + 1}) is {_fmt(abs(est[r, j]))} "
-            f"{unit}, limit {_fmt(lim[j])}"
-        )
+        msgs.append(f"{name} of {labels[j]} is {_fmt(abs(est[r, j]))} {unit}, limit {_fmt(lim[j])}")
     run.flag(name, at[rows], msgs)
-    if name == "velocity":
-        zero = np.flatnonzero(~ok_dt)
-        run.flag("order", at[zero], ["zero duration"] * len(zero))
-        run.velocity_use[at] = ratio.max(axis=1)
-    # The true maximum is at least |estimate| - rounding bound: report that.
-    with np.errstate(invalid="ignore"):
-        floor = np.where(ok_dt[:, None], np.maximum(np.abs(est) - err, 0.0), 0.0)
-    at_max = np.unravel_index(np.argmax(floor / lim), floor.shape)
-    run.worst[name] = (float(floor[at_max]), float(lim[at_max[1]]), unit)
+    if unit.startswith("rad"):
+        if name == "velocity":
+            zero = np.flatnonzero(~ok_dt)
+            run.flag("order", at[zero], ["zero duration"] * len(zero))
+            run.velocity_use[at] = ratio.max(axis=1)
+        # The true maximum is at least |estimate| - rounding bound: report that.
+        with np.errstate(invalid="ignore"):
+            floor = np.where(ok_dt[:, None], np.maximum(np.abs(est) - err, 0.0), 0.0)
+        at_max = np.unravel_index(np.argmax(floor / lim), floor.shape)
+        run.worst[name] = (float(floor[at_max]), float(lim[at_max[1]]), unit)
 
 
 def _check_rates(run: _Run) -> None:
-    """Velocity, acceleration and jerk of ``w`` from divided differences over the block times."""
+    """Velocity, acceleration and jerk of ``w`` (and of tendon words) from divided differences
+    over the block times."""
     if run.m < 2:
         return
-    robot, q = run.program.robot, run.q
-    eps = QUANT_Q_RAD * (1.0 + np.max(np.abs(q[:, 1::2]), axis=1)) * 1.01
-    limits = (robot.vel_limit, robot.acc_limit, robot.jerk_limit)
+    p, robot, space = run.program, run.program.robot, run.program.space
     names = ("velocity", "acceleration", "jerk")
+    w_labels = [f"w{j + 1} ({'uv'[j % 2]}{j // 2 + 1})" for j in range(6)]
+    limits = (robot.vel_limit, robot.acc_limit, robot.jerk_limit)
     units = ("rad/s", "rad/s^2", "rad/s^3")
-    rates = _rates(run.blocks.times, run.w, eps)
+    rates = _rates(run.blocks.times, run.w, space.quant_w * 1.01)
     for rate, lim, name, unit in zip(rates, limits, names, units, strict=True):
-        _check_rate(run, name, unit, lim, rate)
+        _check_rate(run, name, unit, lim, rate, w_labels)
+    if space.kind == "bending":
+        return  # the words are w in degrees: the same check
+    eps = np.full(len(space.names), space.quant_word * 1.01)
+    rates = _rates(run.blocks.times, run.blocks.words, eps)
+    for rate, key, name, k in zip(rates, ("vel", "acc", "jerk"), names, (1, 2, 3), strict=True):
+        lim = p.header_floats(f"axis.{key}_limit")
+        _check_rate(run, name, f"{space.unit}/s^{k}", lim, rate, space.names)
+
+
+# --------------------------------------------------------------------------- targets
 
 
 def _check_targets(run: _Run) -> None:
-    """FK of every block against its target: tip position (or aim and standoff) and axis."""
+    """FK of every tool-path-point block against its target: tip position (or aim and
+    standoff) and axis. Blocks between points are judged by the chord check instead."""
     if not run.m:
         return
     b, p = run.blocks, run.program
-    T = p.robot.tool_pose(run.q)
+    T = p.robot.tool_pose(b.q)
     tip, ax = T[:, :3, 3], T[:, :3, 2]
+    is_point = np.isin(b.kind, list(POINT_LETTERS))
     aim = np.isin(b.kind, list(AIM_LETTERS))
     # Aim blocks look at their target from a standoff along the axis: check the aim angle
     # and the standoff range; the others put the tip on the target.
@@ -390,24 +638,24 @@ def _check_targets(run: _Run) -> None:
     pos_err = np.where(aim, miss, np.linalg.norm(d, axis=1))
     ax_err = angle_between(ax, unit_rows(np.where(aim[:, None], d, b.target_axis)))
     op_tol = np.array([o["position_mm"] for o in p.operations])
-    is_point = np.isin(b.kind, list(POINT_LETTERS))
-    pos_lim = np.where(is_point, op_tol[_op_index(run)], p.tolerances["path_mm"])
-    bad = np.flatnonzero(~aim & (pos_err > pos_lim + QUANT_MM))
+    pos_lim = op_tol[_op_index(run)]
+    bad = np.flatnonzero(is_point & ~aim & (pos_err > pos_lim + run.quant_mm))
     run.flag(
         "position",
         bad,
         [
-            f"tip {_fmt(pos_err[k])} mm from its target "
-            f"({'point' if is_point[k] else 'path'} tolerance {_fmt(pos_lim[k])} mm)"
+            f"tip {_fmt(pos_err[k])} mm from its target (tolerance {_fmt(pos_lim[k])} mm)"
             for k in bad
         ],
     )
     _check_standoff(run, aim, standoff)
-    _check_axis(run, aim, ax_err, np.linalg.norm(b.target_axis, axis=1))
-    k = int(np.argmax(np.where(aim, 0.0, pos_err / pos_lim)))
-    run.worst["position"] = (float(pos_err[k]), float(pos_lim[k]), "mm")
-    run.position_error, run.axis_error, run.tip = pos_err, ax_err, tip
-    run.chord_ref = np.where(aim[:, None], tip, b.target_pos)
+    _check_axis(run, is_point, aim, ax_err, np.linalg.norm(b.target_axis, axis=1))
+    judged = is_point & ~aim
+    if judged.any():
+        k = int(np.argmax(np.where(judged, pos_err / pos_lim, -np.inf)))
+        run.worst["position"] = (float(pos_err[k]), float(pos_lim[k]), "mm")
+    run.position_error = np.where(is_point, pos_err, 0.0)
+    run.axis_error = np.where(is_point, ax_err, 0.0)
 
 
 def _op_index(run: _Run) -> np.ndarray:
@@ -418,7 +666,8 @@ def _op_index(run: _Run) -> np.ndarray:
 def _check_standoff(run: _Run, aim: np.ndarray, standoff: np.ndarray) -> None:
     """Aim blocks: the tip's distance along the axis within the block's ``sr=`` range."""
     lo, hi = run.blocks.standoff_range[:, 0], run.blocks.standoff_range[:, 1]
-    bad = np.flatnonzero(aim & ~((standoff >= lo - QUANT_MM) & (standoff <= hi + QUANT_MM)))
+    q = run.quant_mm
+    bad = np.flatnonzero(aim & ~((standoff >= lo - q) & (standoff <= hi + q)))
     run.flag(
         "position",
         bad,
@@ -426,10 +675,12 @@ def _check_standoff(run: _Run, aim: np.ndarray, standoff: np.ndarray) -> None:
     )
 
 
-def _check_axis(run: _Run, aim: np.ndarray, ax_err: np.ndarray, n_ax: np.ndarray) -> None:
+def _check_axis(
+    run: _Run, is_point: np.ndarray, aim: np.ndarray, ax_err: np.ndarray, n_ax: np.ndarray
+) -> None:
     """The tool axis within the block's ``ta`` of its target axis (aim: line of sight)."""
     axis_tol = run.blocks.axis_tol
-    bad = np.flatnonzero((ax_err > axis_tol + QUANT_AXIS_RAD) | (n_ax < 0.5))
+    bad = np.flatnonzero(is_point & ((ax_err > axis_tol + QUANT_AXIS_RAD) | ~(n_ax >= 0.5)))
     run.flag(
         "axis",
         bad,
@@ -440,8 +691,9 @@ def _check_axis(run: _Run, aim: np.ndarray, ax_err: np.ndarray, n_ax: np.ndarray
             for k in bad
         ],
     )
-    k = int(np.argmax(ax_err / np.maximum(axis_tol, 1e-300)))
-    run.worst["axis"] = (math.degrees(ax_err[k]), math.degrees(axis_tol[k]), "deg")
+    if is_point.any():
+        k = int(np.argmax(np.where(is_point, ax_err / np.maximum(axis_tol, 1e-300), -np.inf)))
+        run.worst["axis"] = (math.degrees(ax_err[k]), math.degrees(axis_tol[k]), "deg")
 
 
 def _check_feed(run: _Run) -> None:
@@ -457,7 +709,7 @@ def _check_feed(run: _Run) -> None:
     feed = np.array([o["feed_mm_s"] for o in run.program.operations])[_op_index(run)[pair]]
     with np.errstate(divide="ignore", invalid="ignore"):
         speed = np.linalg.norm(tip[pair] - tip[pair - 1], axis=1) / b.duration[pair]
-    lim = feed * (1 + FEED_REL_TOL) + 2 * QUANT_MM / b.duration[pair]
+        lim = feed * (1 + FEED_REL_TOL) + 2 * run.quant_mm / b.duration[pair]
     over = np.flatnonzero(~(speed <= lim))
     run.flag(
         "feed",
@@ -468,60 +720,315 @@ def _check_feed(run: _Run) -> None:
     run.worst["feed"] = (float(speed[k]), float(feed[k]), "mm/s")
 
 
-def _check_path(run: _Run) -> None:
-    """Tip deviation between consecutive blocks under linear-in-``w`` interpolation."""
+# --------------------------------------------------------------------------- chords
+
+
+def cut_chords(kind: np.ndarray, op: np.ndarray) -> list[tuple[int, int]]:
+    """``(a, b)`` block indices of consecutive cut points of a pass: ``C`` blocks of one
+    operation with only ``I`` blocks between them."""
+    cuts = np.flatnonzero(kind == "C")
+    out = []
+    for a, b in itertools.pairwise(cuts):
+        if op[a] == op[b] and np.all(kind[a + 1 : b] == "I"):
+            out.append((int(a), int(b)))
+    return out
+
+
+def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Unit vectors ``(3,), (3,), t (...) -> (..., 3)`` on the great circle from ``a`` to ``b``."""
+    om = math.acos(float(np.clip(a @ b, -1.0, 1.0)))
+    if om < 1e-12:
+        return np.broadcast_to(a, (*t.shape, 3)).copy()
+    return (np.sin((1 - t) * om)[..., None] * a + np.sin(t * om)[..., None] * b) / math.sin(om)
+
+
+def _check_chords(run: _Run) -> None:
+    """Between consecutive cut points, the sampled tip within ``path_mm`` of their chord and
+    the axis within the smaller ``ta`` of the slerp between their planned axes."""
+    b = run.blocks
     if run.m < 2:
         return
-    w, ref, path_mm = run.w, run.chord_ref, run.program.tolerances["path_mm"]
-    deviation = run.deviation
-    deviation[1:] = chord_deviation(
-        run.program.robot, w[:-1], w[1:], ref[:-1], ref[1:], CHORD_FRACTIONS
-    )
-    bad = np.flatnonzero(deviation > path_mm + QUANT_MM)
+    path_mm = run.program.tolerances["path_mm"]
+    chords = cut_chords(b.kind, b.op)
+    dev = np.zeros(run.m)
+    over = np.full(run.m, -np.inf)
+    spacing = 0.0
+    for a, c in chords:
+        tip, ax = tip_axis(run.program.robot, run.ws[a:c])  # (c-a, S, 3): blocks a+1..c
+        pa, pc = b.target_pos[a], b.target_pos[c]
+        d = pc - pa
+        tau = np.clip(((tip - pa) @ d) / max(float(d @ d), 1e-300), 0.0, 1.0)
+        dev[a + 1 : c + 1] = np.linalg.norm(tip - (pa + tau[..., None] * d), axis=-1).max(axis=1)
+        ua, uc = unit_rows(b.target_axis[[a, c]])
+        ang = angle_between(ax, slerp(ua, uc, tau))
+        over[a + 1 : c + 1] = (ang - min(b.axis_tol[a], b.axis_tol[c])).max(axis=1)
+        spacing = max(spacing, float(np.linalg.norm(np.diff(tip, axis=1), axis=-1).max()))
+    run.deviation = dev
+    lim = path_mm + run.quant_mm
+    bad = np.flatnonzero(dev > lim)
     run.flag(
-        "path",
+        "chord",
         bad,
         [
-            f"tip leaves the path by {_fmt(deviation[k])} mm between this block and the one "
-            f"before (tolerance {_fmt(path_mm)} mm)"
+            f"tip {_fmt(dev[k])} mm from the chord between its cut points (path tolerance "
+            f"{_fmt(path_mm)} mm)"
             for k in bad
         ],
     )
-    run.worst["path"] = (float(deviation.max()), path_mm, "mm")
+    bad = np.flatnonzero(over > QUANT_AXIS_RAD)
+    run.flag(
+        "chord_axis",
+        bad,
+        [f"tool axis {math.degrees(over[k]):.6g} deg beyond ta from the slerped axis" for k in bad],
+    )
+    if chords:
+        run.worst["chord"] = (float(dev.max()), path_mm, "mm")
+        run.worst["chord_axis"] = (math.degrees(float(over.max())), 0.0, "deg past ta")
+        run.notes["chord"] = (
+            f"{len(chords)} chords, {SAMPLES_PER_BLOCK} samples per block; the tip moves "
+            f"<= {spacing:.3g} mm between samples"
+        )
+
+
+# --------------------------------------------------------------------------- with a job
+
+
+def _check_job(run: _Run) -> None:
+    """With a job: every header value it determines, and the point targets against its tool
+    path."""
+    if run.job is None:
+        return
+    job, p = run.job, run.program
+    if job.sha256 != p.header.get("job.sha256"):
+        msg = "the job file is not the one the program was made from (job.sha256)"
+        run.flag_line(run.header_line("job.sha256"), "job", msg)
+    want = {"job.name": safe_name(job.name), **robot_header(job.robot, job_meta(job), p.space)}
+    for key, value in want.items():
+        if p.header.get(key) != value:
+            msg = f"header {key} = {p.header.get(key)} but the job gives {value}"
+            run.flag_line(run.header_line(key), "job", msg)
+    toolpaths = run.toolpaths if run.toolpaths is not None else _build_toolpaths(job)
+    if len(toolpaths) != len(p.operations):
+        msg = f"{len(p.operations)} operations, the job has {len(toolpaths)}"
+        run.flag_line(run.header_line("operation.0"), "job", msg)
+    for k, (spec, tp) in enumerate(zip(job.operations, toolpaths, strict=False)):
+        if k < len(p.operations):
+            _compare_operation(run, k, spec, tp)
+
+
+def _build_toolpaths(job: Job) -> list[ToolPath]:
+    from .toolpath import build
+
+    return [build(op, job) for op in job.operations]
+
+
+def _compare_operation(run: _Run, k: int, spec: Any, tp: ToolPath) -> None:
+    """Operation ``k``'s header fields and its point blocks' targets against the job's."""
+    job, p = run.job, run.program
+    assert job is not None
+    line = run.header_line(f"operation.{k}")
+    want = OperationHeader(
+        spec.name,
+        spec.type,
+        "",
+        float(spec.feed_mm_s or job.feed_mm_s),
+        job.tolerances_for(spec).position_mm,
+        len(tp.positions),
+        bool(np.any(tp.touching)),
+        float(getattr(spec, "dwell_s", 0.0) or 0.0),
+    ).fields()
+    have = {key: str(v) for key, v in _raw_fields(p.header[f"operation.{k}"]).items()}
+    for key, value in want.items():
+        if key != "strategy" and have.get(key) != value:
+            msg = f"header operation.{k} {key}={have.get(key)} but the job gives {value}"
+            run.flag_line(line, "job", msg)
+    _compare_targets(run, k, tp)
+
+
+def _raw_fields(raw: str) -> dict[str, str]:
+    return dict(kv.split("=", 1) for kv in raw.split() if "=" in kv)
+
+
+def _compare_targets(run: _Run, k: int, tp: ToolPath) -> None:
+    """Point blocks of operation ``k``: ``p``, ``a``, ``ta``, ``sr`` as the job's tool path."""
+    b = run.blocks
+    idx = np.flatnonzero((b.op == k) & (b.point >= 0) & (b.point < len(tp.positions)))
+    if not len(idx):
+        return
+    i = b.point[idx]
+    bad_p = np.linalg.norm(b.target_pos[idx] - tp.positions[i], axis=1) > 1e-5
+    bad_a = angle_between(unit_rows(b.target_axis[idx]), tp.axes[i]) > 1e-7
+    bad_t = np.abs(b.axis_tol[idx] - tp.axis_tol[i]) > math.radians(1e-5)
+    bad = bad_p | bad_a | bad_t
+    if tp.standoff_range is not None:
+        sr = b.standoff_range[idx]
+        has = ~np.isnan(sr[:, 0])
+        bad |= has & (np.abs(sr - tp.standoff_range[i]).max(axis=1) > 1e-5)
+    rows = idx[bad]
+    run.flag(
+        "job",
+        rows,
+        [f"target of tool-path point {b.point[j]} is not the job's" for j in rows],
+    )
+
+
+def _part_keep_out(job: Job) -> Any:
+    """The part as a :class:`~hrsa_cam.confinement.MeshKeepOut` (None without a part)."""
+    from .confinement import MeshKeepOut
+
+    if job.part is None:
+        return None
+    for ko in job.confinement.keep_outs:
+        if isinstance(ko, MeshKeepOut) and ko.mesh is job.part:
+            return ko
+    return MeshKeepOut(job.part)
+
+
+def _gouge_margin(job: Job, robot: Any, w: np.ndarray) -> np.ndarray:
+    """``(N,)`` mm: the tool's clearance from the part at bending vectors ``w (N, 6)``.
+
+    TODO(issue 9): a stand-in until ``hrsa_cam.tool.ToolSolid.gouge_margin`` (branch wt-tool)
+    is merged. Ball, probe and camera: the tip target is the tip sphere's centre, which must
+    stay its radius from the surface; flat: the tip point (the end disk and the shank are not
+    modelled).
+    """
+    part = _part_keep_out(job)
+    if part is None:
+        return np.full(len(w), np.inf)
+    tip, _ = tip_axis(robot, w)
+    tool = job.spec.robot.tool
+    radius = float(tool.radius_mm) if tool.type != "flat" else 0.0
+    return np.asarray(part.signed_distance(tip), float) - radius
+
+
+def _check_gouge(run: _Run) -> None:
+    """With a job: the tool against the part along the whole motion (every sample)."""
+    if run.job is None or run.m < 1:
+        return
+    job = run.job
+    gouge_mm = float(getattr(job.tolerances, "gouge_mm", None) or job.tolerances.path_mm)
+    w = run.ws.reshape(-1, 6) if run.m > 1 else run.w
+    margin = _gouge_margin(job, run.program.robot, w)
+    if not np.isfinite(margin).any():
+        run.notes["gouge"] = "no part"
+        return
+    per = margin.reshape(run.m - 1, -1).min(axis=1) if run.m > 1 else margin
+    per_block = np.concatenate([[np.inf], per]) if run.m > 1 else per
+    bad = np.flatnonzero(per_block < -gouge_mm)
+    run.flag(
+        "gouge",
+        bad,
+        [
+            f"tool {_fmt(-per_block[k])} mm into the part (gouge tolerance {_fmt(gouge_mm)} mm)"
+            for k in bad
+        ],
+    )
+    run.worst["gouge"] = (float(per_block.min()), -gouge_mm, "mm margin")
+    run.notes["gouge"] = (
+        f"stand-in (TODO: tool.ToolSolid): tip sphere at {SAMPLES_PER_BLOCK} samples per block"
+    )
+
+
+def _touching(program: Program) -> np.ndarray:
+    """``(M,)`` bool: blocks where the tool is meant to touch the part (tip exempt)."""
+    b = program.blocks
+    op_touch = np.array([bool(o.get("touching", True)) for o in program.operations])
+    cut = np.isin(b.kind, list(ON_PASS_LETTERS)) & op_touch[np.clip(b.op, 0, len(op_touch) - 1)]
+    # A move's blocks share the tip exemption of a touching point it starts or ends at: an
+    # approach ends on the surface, so its last millimetres are inside the margin by design.
+    move = b.kind == INTERPOLATED_MOVE
+    idx = np.arange(len(b))
+    prev_end = np.maximum.accumulate(np.where(~move, idx, 0))
+    next_end = np.minimum.accumulate(np.where(~move, idx, len(b) - 1)[::-1])[::-1]
+    return cut | (move & (cut[prev_end] | cut[next_end]))
 
 
 def _check_clearance(run: _Run) -> None:
-    """With a job: the arm's body against its keep-outs, at and between the blocks."""
-    if run.job is not None:
-        run.clearance_note = _clearance(run, run.job)
+    """With a job: the arm's body at the blocks and at :data:`SAMPLES_PER_BLOCK` samples of
+    every interval the blocks' own clearance does not already rule out."""
+    if run.job is None or not run.m:
+        run.notes.setdefault("clearance", "no job given")
+        return
+    conf, pr, w = run.job.confinement, run.program.robot, run.w
+    touching = _touching(run.program)
+    at_blocks = conf.body_clearance(pr, run.blocks.q, touching=touching)
+    c_per = at_blocks.clearance.copy()
+    sec_per = at_blocks.section.copy()
+    n_dense = 0
+    if run.m > 1:
+        # Between two blocks no body point moves further than (arm length) x (sum over
+        # sections of |delta w_k|) from either end (a section's rotation changes by at most
+        # |delta w_k|, and every body point is within the arm length of the section it rides
+        # on). An interval whose ends clear the margin by more than that cannot enter it.
+        dw = np.linalg.norm(np.diff(w, axis=0).reshape(-1, 3, 2), axis=2).sum(axis=1)
+        reach = float(pr.lengths.sum()) * dw
+        c_end = np.minimum(at_blocks.clearance[1:], at_blocks.clearance[:-1])
+        same = touching[1:] == touching[:-1]
+        dense = np.flatnonzero(~(same & (c_end - at_blocks.tolerance_mm > reach)))
+        n_dense = len(dense)
+        if n_dense:
+            ws = run.ws[dense][:, 1:-1].reshape(-1, 6)
+            touch = np.repeat(touching[dense + 1] & touching[dense], SAMPLES_PER_BLOCK - 1)
+            between = conf.body_clearance(pr, kin.from_bending_vector(ws), touching=touch)
+            c = between.clearance.reshape(n_dense, -1)
+            j = np.argmin(c, axis=1)
+            better = c[np.arange(n_dense), j] < c_per[dense + 1]
+            c_per[dense + 1] = np.where(better, c[np.arange(n_dense), j], c_per[dense + 1])
+            sec = between.section.reshape(n_dense, -1)[np.arange(n_dense), j]
+            sec_per[dense + 1] = np.where(better, sec, sec_per[dense + 1])
+    bad = np.flatnonzero(c_per < 0)
+    run.flag(
+        "clearance",
+        bad,
+        [
+            f"arm body {_fmt(-c_per[k])} mm inside the keep-out margin at or before this block "
+            f"(section {int(sec_per[k]) + 1})"
+            for k in bad
+        ],
+    )
+    finite = c_per[np.isfinite(c_per)]
+    run.worst["clearance"] = (float(finite.min()) if len(finite) else None, 0.0, "mm")
+    run.notes["clearance"] = (
+        f"{run.m} blocks; {n_dense} of {max(run.m - 1, 0)} intervals sampled "
+        f"{SAMPLES_PER_BLOCK} times (the others cleared by the motion bound)"
+    )
 
 
 #: The checks in the order they run: ``(progress label, check)``. Each check appends its
 #: violations to the run (in block order) and may set its summary values.
 CHECK_TABLE: tuple[tuple[str, Callable[[_Run], None]], ...] = (
     ("checksum", _check_checksum),
+    ("header", _check_header),
     ("order", _check_order),
+    ("words", _check_words),
     ("limits", _check_limits),
     ("rates", _check_rates),
     ("fk", _check_targets),
     ("feed", _check_feed),
-    ("path", _check_path),
+    ("chords", _check_chords),
+    ("job", _check_job),
+    ("gouge", _check_gouge),
     ("clearance", _check_clearance),
 )
 
 
 def verify_program(
-    program: Program, job: Job | None = None, *, progress: ProgressFn | None = None
+    program: Program,
+    job: Job | None = None,
+    *,
+    toolpaths: Sequence[ToolPath] | None = None,
+    progress: ProgressFn | None = None,
 ) -> VerifyReport:
     """Check a parsed program; see the module docstring for what is checked.
 
     Args:
         program: from :func:`hrsa_cam.program.read_program`.
-        job: optional :class:`~hrsa_cam.job.Job`: adds the clearance check against its
-            keep-outs.
+        job: optional :class:`~hrsa_cam.job.Job`: adds the header and tool-path comparison,
+            the gouge and the clearance checks.
+        toolpaths: the job's tool paths, one per operation, if already built (else built).
         progress: optional ``progress(done, total, label)``.
     """
-    run = _Run.from_program(program, job)
+    run = _Run.from_program(program, job, toolpaths)
     for done, (label, check) in enumerate(CHECK_TABLE):
         if progress:
             progress(done, len(CHECK_TABLE), label)
@@ -552,82 +1059,5 @@ def _summaries(run: _Run) -> tuple[CheckSummary, ...]:
     checks = []
     for c in CHECKS:
         wv, lv, unit = run.worst.get(c, (None, None, ""))
-        note = run.clearance_note if c == "clearance" else ""
-        checks.append(CheckSummary(c, counts.get(c, 0), wv, lv, unit, note))
+        checks.append(CheckSummary(c, counts.get(c, 0), wv, lv, unit, run.notes.get(c, "")))
     return tuple(checks)
-
-
-# --------------------------------------------------------------------------- clearance
-
-
-def _job_matches(run: _Run, job: Job) -> None:
-    """The job file and robot are the ones the program header records."""
-    if job.sha256 != run.program.header.get("job.sha256"):
-        msg = "the job file is not the one the program was made from"
-        run.found.append(Issue(2, "clearance", msg))
-    jr, pr = job.robot, run.program.robot
-    same = (
-        np.allclose(jr.lengths, pr.lengths)
-        and np.allclose(jr.base, pr.base)
-        and np.allclose(jr.tool, pr.tool)
-        and np.allclose(jr.body_radius, pr.body_radius)
-    )
-    if not same:
-        run.found.append(Issue(2, "clearance", "the job's robot differs from the program header's"))
-
-
-def _touching(program: Program) -> np.ndarray:
-    """``(M,)`` bool: blocks where the tool is meant to touch the part (tip exempt)."""
-    b = program.blocks
-    op_touch = np.array([bool(o.get("touching", True)) for o in program.operations])
-    cut = np.isin(b.kind, list(ON_PASS_LETTERS)) & op_touch[np.clip(b.op, 0, len(op_touch) - 1)]
-    # A move's blocks share the tip exemption of a touching point it starts or ends at: an
-    # approach ends on the surface, so its last millimetres are inside the margin by design.
-    move = b.kind == INTERPOLATED_MOVE
-    idx = np.arange(len(b))
-    prev_end = np.maximum.accumulate(np.where(~move, idx, 0))
-    next_end = np.minimum.accumulate(np.where(~move, idx, len(b) - 1)[::-1])[::-1]
-    return cut | (move & (cut[prev_end] | cut[next_end]))
-
-
-def _clearance(run: _Run, job: Job) -> str:
-    """Body clearance at the blocks and at the midpoints between them (linear in ``w``), where
-    the blocks' own clearance does not already rule a violation out. Returns the summary note."""
-    conf = job.confinement
-    _job_matches(run, job)
-    m, q, w = run.m, run.q, run.w
-    if not m:
-        return "no blocks"
-    pr = run.program.robot
-    touching = _touching(run.program)
-    at_blocks = conf.body_clearance(pr, q, touching=touching)
-    # Between two blocks no body point moves further than (arm length) x (sum over sections of
-    # |delta w_k|) from either end (a section's rotation changes by at most |delta w_k|, and
-    # every body point is within the arm length of the section it rides on); half of that to the
-    # midpoint. A midpoint whose ends clear the margin by more than that (less the clearance
-    # tolerance) cannot be inside it: only the others are computed.
-    dw = np.linalg.norm(np.diff(w, axis=0).reshape(-1, 3, 2), axis=2).sum(axis=1)
-    reach = 0.5 * float(pr.lengths.sum()) * dw
-    c_end = np.minimum(at_blocks.clearance[1:], at_blocks.clearance[:-1])
-    same_touch = touching[1:] == touching[:-1]
-    mid = np.flatnonzero(~(same_touch & (c_end - at_blocks.tolerance_mm > reach)))
-    c_mid, sec_mid = np.zeros(0), np.zeros(0, int)
-    if len(mid):
-        mid_w = 0.5 * (w[mid + 1] + w[mid])
-        between = conf.body_clearance(
-            pr, kin.from_bending_vector(mid_w), touching=touching[mid + 1] & touching[mid]
-        )
-        c_mid, sec_mid = between.clearance, between.section
-    c = np.concatenate([at_blocks.clearance, c_mid])
-    section = np.concatenate([at_blocks.section, sec_mid])
-    owner = np.concatenate([np.arange(m), mid + 1])
-    for k in np.flatnonzero(c < 0):
-        where = "at this block" if k < m else "between this block and the one before"
-        msg = (
-            f"arm body {_fmt(-c[k])} mm inside the keep-out margin {where} "
-            f"(section {int(section[k]) + 1})"
-        )
-        run.found.append(Issue(int(run.blocks.line[owner[k]]), "clearance", msg))
-    finite = c[np.isfinite(c)]
-    run.worst["clearance"] = (float(finite.min()) if len(finite) else None, 0.0, "mm")
-    return f"{m} blocks and {len(mid)} of {m - 1} midpoints computed"

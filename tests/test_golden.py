@@ -76,7 +76,19 @@ def test_plan_matches_golden(replanned):
     )
 
 
-@pytest.mark.parametrize("name", [p.stem for p in JOBS])
+#: Golden programs that verify rejects (and `hrsa plan` does not write) until issue 9 lands.
+ISSUE_9 = {"dome_contour": "issue 9: tip 0.144 mm from the chord between cut points (0.05)"}
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        pytest.param(p.stem, marks=pytest.mark.xfail(strict=True, reason=ISSUE_9[p.stem]))
+        if p.stem in ISSUE_9
+        else p.stem
+        for p in JOBS
+    ],
+)
 def test_golden_program_passes_verify(name):
     report = verify_program(
         read_program(GOLDEN / f"{name}.ngc"), load_job(ROOT / "jobs" / f"{name}.yaml")

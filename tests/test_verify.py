@@ -12,6 +12,7 @@ import json
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,6 +26,7 @@ from hrsa_cam.robot import Robot
 from hrsa_cam.timing import OperationPath, time_operations
 from hrsa_cam.verify import verify_program
 
+ROOT = Path(__file__).resolve().parents[1]
 META = {"job_name": "synthetic", "job_sha256": "cd" * 32, "path_mm": 0.05, "axis_rad": 0.01}
 RATES = {"velocity", "acceleration", "jerk"}
 
@@ -35,6 +37,18 @@ def synthetic_op(robot, n, q0, name):
     kinds = np.full(n, PointKind.CUT, np.int8)
     kinds[0], kinds[-1] = PointKind.APPROACH, PointKind.RETRACT
     return OperationPath.from_joint_path(robot, q, name=name, kinds=kinds, feed_mm_s=10.0)
+
+
+@pytest.fixture(scope="module")
+def bore():
+    """The bore inspection example, planned and exported in memory: ``(job, program)``."""
+    from hrsa_cam.job import load_job
+    from hrsa_cam.pipeline import run_job
+
+    job = load_job(ROOT / "jobs" / "bore_inspect.yaml")
+    result = run_job(job)
+    assert result.accepted, result.verification.violations[:3]
+    return job, result.export.program
 
 
 @pytest.fixture(scope="module")
@@ -153,7 +167,7 @@ def test_cli_exit_codes_and_json(program, tmp_path):
     assert ok.returncode == 0, ok.stderr
     out = json.loads(ok.stdout)
     assert out["ok"] and out["violations"] == []
-    assert {c["name"] for c in out["checks"]} >= {"jerk", "position", "path", "order"}
+    assert {c["name"] for c in out["checks"]} >= {"jerk", "position", "chord", "order", "header"}
 
     lines = lines_of(program)
     k = cut_block_index(lines)
@@ -200,28 +214,28 @@ def test_standoff_outside_the_range_is_caught(tmp_path):
     assert any("standoff" in v.message for v in report.violations if v.line == k + 1)
 
 
-def test_clearance_with_a_job(program):
+def test_clearance_with_a_job(bore):
     """A keep-out box put where a move passes is found at that move's block; one far away is not;
     a job with another SHA-256 is named."""
-    from types import SimpleNamespace
+    import dataclasses
 
     from hrsa_cam.confinement import Box, Confinement
 
-    prog = parse_program(program.read_text())
+    job, prog = bore
     b = prog.blocks
-    k = int(np.flatnonzero(b.kind == "M")[len(np.flatnonzero(b.kind == "M")) // 2])
+    moves = np.flatnonzero(b.kind == "M")
+    k = int(moves[len(moves) // 2])
     tip = prog.robot.tool_pose(b.q[k])[:3, 3]
-    sha = prog.header["job.sha256"]
 
-    def job(center, sha256=sha):
+    def with_box(center, **kw):
         conf = Confinement(keep_outs=(Box.from_bounds(center - 1.0, center + 1.0),))
-        return SimpleNamespace(confinement=conf, robot=prog.robot, sha256=sha256)
+        return dataclasses.replace(job, confinement=conf, **kw)
 
-    report = verify_program(prog, job(tip))
+    report = verify_program(prog, with_box(tip))
     assert "clearance" in checks_at(report, int(b.line[k]))
-    far = verify_program(prog, job(tip + 5000.0))
+    far = verify_program(prog, with_box(tip + 5000.0))
     assert far.ok, far.violations[:3]
-    other = verify_program(prog, job(tip + 5000.0, sha256="00" * 32))
+    other = verify_program(prog, with_box(tip + 5000.0, sha256="00" * 32))
     assert any("not the one" in v.message for v in other.violations)
 
 
@@ -273,14 +287,19 @@ def test_mangled_files_never_crash_and_block_edits_are_caught(small_text, data):
 def test_joint_beyond_limits_and_foreign_interpolation(program):
     lines = lines_of(program)
     k = cut_block_index(lines)
+    # A = v2 in degrees: |w2| = hypot(u2, v2) > 90 deg is beyond qb2's limit.
     m = re.search(r" A(-?\d+\.\d{6})", lines[k])
     edited = lines[k].replace(m.group(0), " A90.500000")
     report = verify_program(parse_program(reseal([*lines[:k], edited, *lines[k + 1 :]])))
     assert "limits" in checks_at(report, k + 1)
     i = next(j for j, ln in enumerate(lines) if ln.startswith("(hrsa interpolation"))
-    other = [*lines[:i], "(hrsa interpolation = linear-in-joints)", *lines[i + 1 :]]
-    with pytest.raises(ProgramError, match="only 'linear-in-bending-vector'"):
+    other = [*lines[:i], "(hrsa interpolation = linear-in-bending-vector)", *lines[i + 1 :]]
+    with pytest.raises(ProgramError, match="only 'linear-in-axis-words'"):
         parse_program(reseal(other))
+    i = next(j for j, ln in enumerate(lines) if ln.startswith("(hrsa axes"))
+    joints = [*lines[:i], "(hrsa axes = X=qd1 Y=qb1 Z=qd2 A=qb2 B=qd3 C=qb3)", *lines[i + 1 :]]
+    with pytest.raises(ProgramError, match="axes"):
+        parse_program(reseal(joints))
 
 
 def test_faster_than_the_feed_is_caught(program):

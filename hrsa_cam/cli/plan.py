@@ -14,14 +14,18 @@ from . import command, err, progress_bar
 _PLAN_HELP = """Plan a job: tool paths on the part, the fewest DoF (2, 4, 6) that serve each
 operation.
 
-Times the motion (jerk-limited, at the feed) and writes the joint program `OUTDIR/<job>.ngc`,
-`OUTDIR/<job>.report.csv` (one row per point) and `OUTDIR/<job>.summary.json`, and prints a
-summary table on stderr. Check the program with `hrsa verify OUTDIR/<job>.ngc --job JOB`.
+Times the motion (jerk-limited, at the feed), runs `hrsa verify` (with the job) on the program
+in memory, and writes the program `OUTDIR/<job>.ngc`, `OUTDIR/<job>.report.csv` (one row per
+point) and `OUTDIR/<job>.summary.json`, and prints a summary table on stderr. The axis words
+are the bending vector `X Y Z A B C = u1 v1 u2 v2 u3 v3` in degrees, or with `--axes tendons`
+the nine tendon length changes `X Y Z A B C U V W` in mm: a controller's linear interpolation
+of either is the motion that was planned and verified.
 
-Exit 0: every point within tolerance; 1: planned, but some points are out of tolerance or
-unserved (listed on stderr; then no program is written); 2: unusable input.
+Exit 0: every point within tolerance and the program verified; 1: planned, but some points
+are out of tolerance or unserved, or verify rejects the program (listed on stderr; then no
+program is written); 2: unusable input.
 
-Example: `hrsa plan jobs/blade_raster.yaml -o out/`
+Examples: `hrsa plan jobs/blade_raster.yaml -o out/`, `hrsa plan JOB -o out/ --axes tendons`
 """
 
 
@@ -74,18 +78,25 @@ def plan_cmd(
     tendons: bool = typer.Option(
         False, "--tendons", help="Also write <job>.tendons.csv: the timed trajectory in tendons."
     ),
+    axes: str = typer.Option(
+        "bending", "--axes", help="Axis words: bending (u1..v3, deg) or tendons (9, mm)."
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print the summary JSON on stdout."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No table, no progress bar."),
 ) -> None:
+    from ..axes import AXIS_SPACES
+    from ..exceptions import InputError
     from ..job import load_job
     from ..pipeline import run_job, write_outputs
     from ..report import summary
 
+    if axes not in AXIS_SPACES:
+        raise InputError(f"--axes {axes!r}: expected one of {', '.join(AXIS_SPACES)}")
     job = load_job(job_file)
     for w in job.warnings:
         err(w)
     with progress_bar("planning", quiet=quiet) as update:
-        result = run_job(job, progress=update)
+        result = run_job(job, axes=axes, progress=update)
     plan = result.plan
     if outdir is not None:
         paths = write_outputs(result, outdir, tendons=tendons)
@@ -96,7 +107,7 @@ def plan_cmd(
     elif not quiet:
         summ = summary(plan, result.export)
         _table(summ)
-        if result.export is not None:
+        if result.accepted:
             err(
                 f"program: {summ['program']['blocks']} blocks, cycle {summ['cycle_time_s']:.3f} s"
                 f" (feed-limited {summ['feed_limited_time_s']:.3f} s)"
@@ -112,6 +123,13 @@ def plan_cmd(
             )
     if not plan.within_tolerance:
         err("no program written: a program must serve every point")
+        raise typer.Exit(1)
+    report = result.verification
+    if report is not None and not report.ok:
+        err(
+            f"no program written: verify rejects it ({len(report.violations)} violations; "
+            f"first: {report.first(1)[0]})"
+        )
         raise typer.Exit(1)
 
 
