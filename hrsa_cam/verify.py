@@ -82,6 +82,9 @@ TIME_TOL_S = 2e-6
 FEED_REL_TOL = 1e-3
 #: Relative slack on the rate limits (floating-point evaluation of the differences).
 RATE_REL_TOL = 1e-6
+#: Allowance on the joint limits, rad (1e-5 deg: 5e-5 mm at the tip of a 300 mm arm; the
+#: time law's spline may graze a limit it was fitted to by a few 1e-6 deg).
+LIMIT_TOL_RAD = math.radians(1e-5)
 #: Largest word residual of tendon words, in units of their rounding.
 WORD_RESIDUAL_QUANTS = 20.0
 
@@ -516,7 +519,7 @@ def _check_limits(run: _Run) -> None:
         run.worst["limits"] = (None, 0.0, "deg past (<0: margin)")
         return
     lim = run.program.robot.joint_limits
-    tol = 2.02 * float(run.program.space.quant_w.max())
+    tol = LIMIT_TOL_RAD + 2.02 * float(run.program.space.quant_w.max())
     at_block = limit_excess(run.w, lim).max(axis=1)
     per = at_block.copy()
     if run.m > 1:

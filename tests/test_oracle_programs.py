@@ -35,31 +35,7 @@ CHECKS = [
 
 # Measured on the programs of today's main (python bench/dense_check.py).
 KNOWN = {
-    ("dome_contour", "chord.declared"): "issue 9: tip 0.144 mm from the chord (path_mm 0.05)",
-    ("dome_contour", "gouge"): "issue 9: ball centre 0.138 mm closer than its radius",
-    ("dome_contour", "chord.word-linear"): "issue 10: word-linear tip 50.6 mm off the chord",
-    ("dome_contour", "axis.word-linear"): "issue 10: word-linear axis 21.0 deg beyond ta",
-    ("blade_raster", "chord.word-linear"): "issue 10: word-linear tip 114.1 mm off the chord",
-    ("blade_raster", "axis.word-linear"): "issue 10: word-linear axis 77.8 deg beyond ta",
-    ("fig8_line", "axis.word-linear"): "issue 10: word-linear axis 0.0064 deg beyond 0.001",
-    # issue 9's scenes
-    ("groove", "axis.declared"): "issue 9: axis 0.26 deg beyond ta between cut points",
-    ("groove", "gouge"): "issue 9: normal offset in a 2 mm channel: ball 1.27 mm too close",
-    ("groove", "chord.word-linear"): "issue 10: word-linear tip 0.516 mm off the chord",
-    ("groove", "axis.word-linear"): "issue 10: word-linear axis 1.92 deg beyond ta",
-    ("roof", "chord.declared"): "issue 9: across the crease the tip leaves the chord by 3.27 mm",
-    ("roof", "axis.declared"): "issue 9: across the crease the axis is 18.0 deg beyond ta",
-    ("roof", "gouge"): "issue 9: across the crease the ball is 1.08 mm too close",
-    ("roof", "chord.word-linear"): "issue 10: word-linear tip 6.17 mm off the chord",
-    ("roof", "axis.word-linear"): "issue 10: word-linear axis 24.9 deg beyond ta",
-    ("sphere_cap", "chord.declared"): "issue 9: a branch change: tip 13.9 mm off the chord",
-    ("sphere_cap", "axis.declared"): "issue 9: a branch change: axis 9.19 deg beyond ta",
-    ("sphere_cap", "limits.declared"): "issue 9: a branch change: joints 8.51 deg beyond limits",
-    ("sphere_cap", "gouge"): "issue 9: a branch change: ball 3.14 mm too close",
-    ("sphere_cap", "clearance"): "issue 9: a branch change: body 3.21 mm into the part",
-    ("sphere_cap", "chord.word-linear"): "issue 10: word-linear tip 199 mm off the chord",
-    ("sphere_cap", "axis.word-linear"): "issue 10: word-linear axis 79.6 deg beyond ta",
-    ("sphere_cap", "limits.word-linear"): "issue 9: the blocks' joints 8.51 deg beyond limits",
+    # issue 9's scenes (groove, roof and sphere_cap are refused by plan: SCENES_REFUSED)
     ("wall_behind", "clearance"): "issue 9: backbone 1.04 mm into a rib 7 mm behind the ball",
 }
 
@@ -75,15 +51,41 @@ def plan(job: Path, out: Path) -> subprocess.CompletedProcess:
     )
 
 
+#: Examples that plan refuses (exit 1, no program: its own verify rejects the motion) until
+#: issue 9's planner fixes land; the oracle measured the refused program at these figures.
+REFUSED = {
+    "dome_contour": "issue 9: tip 0.144 mm from the chord (path_mm 0.05), ball 0.138 mm too close",
+}
+
+
 @pytest.fixture(scope="module")
-def reports(tmp_path_factory) -> dict[str, oracle.Report]:
-    out: dict[str, oracle.Report] = {}
+def reports(tmp_path_factory) -> dict[str, oracle.Report | None]:
+    """Each example planned; its oracle report, or None when plan exited 1 honestly."""
+    out: dict[str, oracle.Report | None] = {}
     for job in JOBS:
         d = tmp_path_factory.mktemp(job.stem)
         res = plan(job, d)
-        assert res.returncode == 0, f"{job.name}: plan exited {res.returncode}: {res.stderr}"
-        out[job.stem] = oracle.check_program(d / f"{job.stem}.ngc", job, n=16)
+        assert res.returncode in (0, 1), f"{job.name}: plan exited {res.returncode}: {res.stderr}"
+        if res.returncode == 1:
+            assert not (d / f"{job.stem}.ngc").exists(), f"{job.name}: exit 1 with a program"
+            assert "no program written" in res.stderr
+            out[job.stem] = None
+        else:
+            out[job.stem] = oracle.check_program(d / f"{job.stem}.ngc", job, n=16)
     return out
+
+
+@pytest.mark.parametrize(
+    "job",
+    [
+        pytest.param(j.stem, marks=pytest.mark.xfail(strict=True, reason=REFUSED[j.stem]))
+        if j.stem in REFUSED
+        else j.stem
+        for j in JOBS
+    ],
+)
+def test_example_plan_writes_a_program(reports, job):
+    assert reports[job] is not None, f"{job}: plan refused to write its program"
 
 
 def _cases():
@@ -96,6 +98,8 @@ def _cases():
 
 @pytest.mark.parametrize(("job", "check"), list(_cases()))
 def test_example_program_passes_the_dense_check(reports, job, check):
+    if reports[job] is None:
+        return  # plan exited 1 and said so (see test_example_plan_writes_a_program)
     c = reports[job].checks[check]
     assert c.ok, f"{job}: {check}: {c.where} (limit {c.limit:g})"
 
@@ -103,6 +107,8 @@ def test_example_program_passes_the_dense_check(reports, job, check):
 @pytest.mark.parametrize("job", [j.stem for j in JOBS])
 def test_point_targets_are_the_jobs_tool_path(reports, job):
     # the blocks' point targets are written to 6 decimals
+    if reports[job] is None:
+        pytest.skip("plan refused to write the program")
     prog = reports[job].program
     scene = oracle.Scene.from_job(ROOT / "jobs" / f"{job}.yaml", prog)
     assert scene.toolpath_error_mm <= 1e-6
@@ -110,8 +116,11 @@ def test_point_targets_are_the_jobs_tool_path(reports, job):
 
 def test_every_example_job_is_judged_on_its_cut_points(reports):
     # the jobs with passes have chords to judge; the inspection job has none
-    judged = {k: not _nan(r.checks["chord.declared"].worst) for k, r in reports.items()}
-    assert judged == {j.stem: j.stem != "bore_inspect" for j in JOBS}
+    judged = {
+        k: not _nan(r.checks["chord.declared"].worst) for k, r in reports.items() if r is not None
+    }
+    want = {j.stem: j.stem != "bore_inspect" for j in JOBS if reports[j.stem] is not None}
+    assert judged == want
 
 
 def _nan(x: float) -> bool:
@@ -138,6 +147,28 @@ def scene_reports(tmp_path_factory) -> dict[str, oracle.Report | None]:
         else:
             out[name] = oracle.check_program(d / "out" / f"{name}.ngc", job, n=16)
     return out
+
+
+#: Scenes that plan refuses (exit 1, no program: its own verify rejects the motion) until
+#: issue 9's planner fixes land; the oracle's figures of the refused programs.
+SCENES_REFUSED = {
+    "groove": "issue 9: normal offset in a 2 mm channel: ball 1.27 mm too close",
+    "roof": "issue 9: across the crease the tip leaves the chord by 3.27 mm",
+    "sphere_cap": "issue 9: a branch change: tip 13.9 mm off the chord",
+}
+
+
+@pytest.mark.parametrize(
+    "scene",
+    [
+        pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=SCENES_REFUSED[n]))
+        if n in SCENES_REFUSED
+        else n
+        for n in scenes.ALL
+    ],
+)
+def test_scene_plan_writes_a_program(scene_reports, scene):
+    assert scene_reports[scene] is not None, f"{scene}: plan refused to write its program"
 
 
 def _scene_cases():
