@@ -1,11 +1,12 @@
 """RS274NGC programs: blocks from a timed trajectory, the writer and a strict parser.
 
 The format is documented in ``docs/program-format.md``. In short: ``%``; header comments
-``(hrsa key = value)``; ``G21 G90 G93``; a ``G0`` to the start pose; one ``G1`` per timed point
-with axis words that are a linear image of the bending vector (:mod:`hrsa_cam.axes`: by default
-``X Y Z A B C = u1 v1 u2 v2 u3 v3`` in degrees) and ``F`` = 1/duration in minutes (inverse
-time), each with its target in a trailing comment; ``G4`` dwells; ``M2``; a footer comment with
-the SHA-256 of everything before it; ``%``.
+``(hrsa key = value)``; ``G21 G90 G93`` (mm, absolute, inverse time); ``G64 P..`` (the
+controller's blending tolerance, see :data:`BLEND_SHARE`); a ``G0`` to the start pose; one
+``G1`` per timed point with axis words that are a linear image of the bending vector
+(:mod:`hrsa_cam.axes`: by default ``X Y Z A B C = u1 v1 u2 v2 u3 v3`` in degrees) and ``F`` =
+1/duration in minutes (inverse time), each with its target in a trailing comment; ``G4``
+dwells; ``M2``; a footer comment with the SHA-256 of everything before it; ``%``.
 
 A controller interpolates the words linearly between blocks, which is linear interpolation of
 the bending vector ``w``: exactly the model under which :mod:`hrsa_cam.blocks` places the blocks
@@ -48,6 +49,7 @@ __all__ = [
     "OperationHeader",
     "PointTiming",
     "Program",
+    "blend_tolerance",
     "chord_deviation",
     "export_trajectory",
     "format_program",
@@ -68,6 +70,25 @@ MAX_LINE = 255
 #: What a G-code controller does between blocks: the words are linear in ``w``, so this is
 #: linear interpolation of the bending vector (and of the tendons).
 INTERPOLATION = "linear-in-axis-words"
+#: The modal setup before the blocks: mm, absolute, inverse-time feed; then the blending mode.
+SETUP = "G21 G90 G93"
+#: Share of the path tolerance that the controller's blending may use: ``G64 P<p>`` with ``p``
+#: in word units such that the tip moves at most this share of ``path_mm`` (the blocks' own
+#: chords use at most :data:`hrsa_cam.blocks.CHORD_SAFETY` of it). Blending is needed: in exact
+#: path mode (``G61``) LinuxCNC stops at every block end that is not collinear with the next
+#: (+11 % on fig8_line, +13 to +26 % on bore_inspect); LinuxCNC's default ``G64`` without ``P``
+#: would cut corners by up to 0.0254 word units (~0.56 mm at the tip for degree words).
+BLEND_SHARE = 0.25
+
+
+def blend_tolerance(space: AxisSpace, robot: Robot, path_mm: float) -> float:
+    """``P`` of ``G64 P``: the word-space blending tolerance whose effect on the tip is at most
+    :data:`BLEND_SHARE` ``x path_mm`` (the bound of :meth:`AxisSpace.quant_mm`, per word unit),
+    rounded down to 6 decimals, at least ``1e-6``."""
+    per_unit = space.quant_mm(float(robot.lengths.sum())) / space.quant_word
+    return max(math.floor(BLEND_SHARE * path_mm / per_unit * 1e6) / 1e6, 1e-6)
+
+
 #: Decimals: F (1/min), positions (mm), axis components, times (s); the axis words' are the
 #: space's (:attr:`hrsa_cam.axes.AxisSpace.decimals`).
 F_DECIMALS = 6
@@ -260,7 +281,8 @@ def format_program(
     if not (np.all(np.isfinite(w)) and np.all(np.isfinite(t))):
         raise InputError("the timed trajectory has non-finite values", where="program")
     # A dwell repeats the block before it: the words of a G4 are those of the previous block.
-    lines = ["%", *_header_lines(traj, len(w), meta, space), "G21 G90 G93"]
+    p_blend = blend_tolerance(space, traj.robot, float(meta["path_mm"]))
+    lines = ["%", *_header_lines(traj, len(w), meta, space), SETUP, f"G64 P{p_blend:.6f}"]
     lines += _block_lines(rows, space.words(w), space)
     lines.append("M2")
     body = "\n".join(lines) + "\n"
@@ -404,6 +426,7 @@ _TARGET = (
     rf"\(t=({_NUM}) o=(\d+) i=(-?\d+) k=([A-Z]) p=({_NUM}),({_NUM}),({_NUM}) "
     rf"a=({_NUM}),({_NUM}),({_NUM}) ta=({_NUM})(?: sr=({_NUM}),({_NUM}))?\)"
 )
+_RE_BLEND = re.compile(rf"G64 P({_NUM})")
 _RE_G4 = re.compile(rf"N(\d+) G4 P({_NUM}) {_TARGET}")
 _RE_HEADER = re.compile(r"\(hrsa ([a-z0-9_.]+) = ([^()]*)\)")
 _RE_FOOTER = re.compile(r"\(hrsa body\.sha256 = ([0-9a-f]{64})\)")
@@ -500,7 +523,8 @@ class Program:
         robot: the robot rebuilt from the header. tolerances: ``position_mm``, ``axis_rad``,
             ``path_mm``. operations: per operation, its header fields (strings; numbers parsed
             for ``feed_mm_s``, ``position_mm``, ``points``, ``dwell_s``, ``touching``).
-        blocks: :class:`Blocks`. checksum_recorded / checksum_computed: hex SHA-256 of the body.
+        blocks: :class:`Blocks`. blend_tolerance: the ``P`` of the ``G64`` line (word units).
+        checksum_recorded / checksum_computed: hex SHA-256 of the body.
         issues: syntax and structure problems, in line order.
     """
 
@@ -513,6 +537,7 @@ class Program:
     tolerances: dict[str, float]
     operations: tuple[dict, ...]
     blocks: Blocks
+    blend_tolerance: float | None
     checksum_recorded: str | None
     checksum_computed: str | None
     issues: tuple[Issue, ...]
@@ -580,6 +605,7 @@ def parse_program(text: str, file: str | None = None) -> Program:
         tolerances=tolerances,
         operations=operations,
         blocks=body.blocks,
+        blend_tolerance=body.blend,
         checksum_recorded=body.footer,
         checksum_computed=body.computed,
         issues=tuple(sorted(issues, key=lambda x: x.line)),
@@ -791,6 +817,7 @@ class _Body:
     blocks: Blocks
     footer: str | None
     computed: str | None
+    blend: float | None
 
 
 def _parse_body(
@@ -803,6 +830,7 @@ def _parse_body(
     setup_seen = end_seen = closed = False
     footer: str | None = None
     footer_line: int | None = None
+    blend: float | None = None
     prev = np.zeros(len(space.letters))
     grammar = _Grammar.of(space)
     for j in range(start, len(lines)):
@@ -816,10 +844,16 @@ def _parse_body(
             else:
                 issues.append(Issue(lno, "structure", "expected the closing '%' after the footer"))
             continue
-        if ln == "G21 G90 G93":
+        if ln == SETUP:
             if setup_seen or blocks:
-                issues.append(Issue(lno, "structure", "G21 G90 G93 again"))
+                issues.append(Issue(lno, "structure", f"{SETUP} again"))
             setup_seen = True
+            continue
+        m = _RE_BLEND.fullmatch(ln)
+        if m:
+            if blend is not None or blocks or not setup_seen:
+                issues.append(Issue(lno, "structure", "G64 out of place (once, after the setup)"))
+            blend = float(m.group(1))
             continue
         if ln == "M2":
             end_seen = True
@@ -837,16 +871,18 @@ def _parse_body(
         if block is None:
             continue
         if not setup_seen:
-            issues.append(Issue(lno, "structure", "block before G21 G90 G93"))
+            issues.append(Issue(lno, "structure", f"block before {SETUP}"))
             setup_seen = True
         prev = block.words
         blocks.append((lno, block))
     _check_ending(len(lines), end_seen, footer is not None, closed, issues)
+    if blend is None:
+        issues.append(Issue(start + 1, "structure", "no G64 P.. blending tolerance"))
     computed = None
     if footer_line is not None:
         body = "\n".join(raw_lines[: footer_line - 1]) + "\n"
         computed = hashlib.sha256(body.encode()).hexdigest()
-    return _Body(_blocks_from(blocks, space), footer, computed)
+    return _Body(_blocks_from(blocks, space), footer, computed, blend)
 
 
 def _check_ending(

@@ -376,6 +376,10 @@ def _parse_header(lines: list[str], path: Path) -> tuple[dict[str, str], int]:
         k += 1
     if k >= len(lines) or lines[k] != "G21 G90 G93":
         raise OracleError(f"{path.name}:{k + 1}: expected G21 G90 G93 after the header")
+    # format 2 states the controller's blending tolerance next (the motion it allows is not the
+    # oracle's to judge: it samples the words' own interpolation)
+    if k + 1 < len(lines) and re.fullmatch(r"G64 P\d+\.\d+", lines[k + 1]):
+        k += 1
     return header, k + 1
 
 

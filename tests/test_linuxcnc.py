@@ -5,13 +5,16 @@ Execution: a short example program (its golden file) runs headless in LinuxCNC o
 the config writer makes for the program's robot, in the axis space the program's header
 declares (``axes``); every servo period's commanded axis positions go through our FK.
 
-Blending mode. The program sets ``G21 G90 G93`` and no path-control mode, so the controller's
-default applies: in LinuxCNC 2.9 that is ``G64 P0.0254`` (blending, 0.001 in; the UI script
-records it). The written machine's start-up code is ``G61`` (exact path) instead: the block
-ends are planned points (tool-path points to 1 um), which blending would cut by up to ``P``
-in word units; and LinuxCNC makes no tangent or arc blends for moves with ABC/UVW motion (its
-parabolic blends are the only kind left), so exact path costs no time here (measured: ``G61``
-and ``G64 P0.001`` execute identically). The program itself should say ``G61``.
+Blending mode: ``G61`` (exact path), set by the program itself (``G21 G90 G93 G61``) and by
+the written machine's start-up code. Without it LinuxCNC 2.9 blends with ``G64 P0.0254``
+(0.001 in), which would cut the block ends (planned points, to 1 um) by up to ``P`` in word
+units, about 0.1 mm at the tip for degree words; LinuxCNC makes no tangent or arc blends for
+moves with ABC/UVW motion (its parabolic blends are the only kind left), so exact path costs
+no time here (measured: ``G61`` and ``G64 P0.001`` execute identically).
+
+The programs' words are the bending vector (format 2), so the controller's word-linear motion
+is the planned one: the executed tip stays within ``path_mm`` of the chords between cut
+points (issue 10 item 1; with format 1's qd/qb words the bore left them by 10.5 mm).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import pytest
 from typer.testing import CliRunner
 
 from hrsa_cam import kinematics as kin
-from hrsa_cam.cli import _load_commands, app
+from hrsa_cam.cli import app, load_commands
 from hrsa_cam.linuxcnc import (
     JOINT_WORD_VEL_DEG_S,
     AxisSpace,
@@ -43,7 +46,7 @@ import linuxcnc_run as lr
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden"
 
-_load_commands()
+load_commands()
 
 
 def _robot() -> Robot:
@@ -217,9 +220,7 @@ def test_cli_refuses_an_unknown_axis_space_in_one_line(tmp_path):
 # --------------------------------------------------------------------------- the controller
 
 #: Short examples for CI (6 s and 7 s of motion; ~10 s more each for LinuxCNC to start and stop).
-#: Value: whether word-linear interpolation of today's qd/qb words leaves the chords (bore:
-#: two blocks cross qd = +-90 deg, 10.5 mm off; fig8: 0.016 mm, within its 0.05 mm).
-CI_PROGRAMS = {"fig8_line": False, "bore_inspect": True}
+CI_PROGRAMS = ("fig8_line", "bore_inspect")
 #: Executed time against the header's cycle time.
 TIME_TOL = 0.01
 
@@ -227,7 +228,7 @@ _REASON = lr.unavailable()
 needs_linuxcnc = pytest.mark.skipif(_REASON is not None, reason=f"LinuxCNC: {_REASON}")
 
 
-@pytest.fixture(scope="module", params=sorted(CI_PROGRAMS))
+@pytest.fixture(scope="module", params=CI_PROGRAMS)
 def executed(request):
     """(name, program, run, figures) of one golden program run in LinuxCNC."""
     if _REASON is not None:
@@ -244,8 +245,8 @@ def executed(request):
 @needs_linuxcnc
 def test_header_declares_what_the_words_carry_and_how_they_interpolate(executed):
     name, prog, run, ex = executed  # noqa: RUF059
-    assert prog.header["interpolation"] == "linear-in-bending-vector"
-    assert prog.space in ("joints", "bending", "tendons")
+    assert prog.header["interpolation"] == "linear-in-axis-words"
+    assert prog.space in ("bending", "tendons")
     assert run.positions.shape[1] == len(prog.letters)
 
 
@@ -286,16 +287,8 @@ def test_executed_time_is_the_cycle_time(executed):
 
 
 @needs_linuxcnc
-def test_executed_tip_stays_near_the_chords(executed, request):
+def test_executed_tip_stays_near_the_chords(executed):
     name, prog, run, ex = executed  # noqa: RUF059
-    if prog.space == "joints" and CI_PROGRAMS[name]:
-        request.applymarker(
-            pytest.mark.xfail(
-                strict=True,
-                reason="issue 10 item 1: axis words are qd/qb; fixed when the program writes "
-                "bending-vector words",
-            )
-        )
     assert ex.chord_dev_mm <= ex.path_mm, f"{name}: {ex.chord_dev_mm:.4f} mm off the chords"
 
 
@@ -305,14 +298,13 @@ def test_chord_reference_is_met_by_an_exact_execution():
     moved off the path: the checks themselves can fail."""
     path = GOLDEN / "fig8_line.ngc"
     prog = lr.read_blocks(path.read_text())
-    w = AxisSpace.from_robot(Robot(), "joints").to_bending(prog.words)
+    space = AxisSpace.from_robot(Robot(), prog.space)
+    w = space.to_bending(prog.words)
     n = np.maximum(np.round(prog.duration / 1e-3).astype(int), 1)
     pos, line = [np.repeat(prog.words[:1], 20, axis=0)], [np.full(20, prog.line[0])]
     for j in range(1, len(w)):
         f = (np.arange(1, n[j] + 1) / n[j])[:, None]
-        pos.append(
-            AxisSpace.from_robot(Robot(), "joints").from_bending(w[j - 1] + f * (w[j] - w[j - 1]))
-        )
+        pos.append(space.from_bending(w[j - 1] + f * (w[j] - w[j - 1])))
         line.append(np.full(n[j], prog.line[j]))
     positions, lines = np.concatenate(pos), np.concatenate(line)
     run = lr.Run(1e-3, positions, lines, np.arange(len(lines)), 0, {}, [], "")
@@ -320,9 +312,9 @@ def test_chord_reference_is_met_by_an_exact_execution():
     assert ex.missing == () and ex.errors == ()
     assert ex.chord_dev_mm < 0.5 * ex.path_mm and ex.target_excess_mm <= 0
     assert math.isclose(ex.duration_s, n[1:].sum() * 1e-3)
-    # move the samples of block 10 sideways by 2 path tolerances (tool space: via the joints)
+    # move the samples of block 10 sideways by 2 path tolerances (tool space: via the words)
     bad = positions.copy()
     k = np.flatnonzero(lines == prog.line[10])
-    bad[k, 1] += 0.05  # qb1 + 0.05 deg: ~0.26 mm at the tip of a 300 mm arm
+    bad[k, 1] += 0.05  # v1 + 0.05 deg: ~0.26 mm at the tip of a 300 mm arm
     ex_bad = lr.analyse(lr.Run(1e-3, bad, lines, np.arange(len(lines)), 0, {}, [], ""), prog)
     assert ex_bad.chord_dev_mm > ex.path_mm and ex_bad.target_excess_mm > 0

@@ -230,3 +230,75 @@ def test_plan_tendons_csv_matches_the_program(tmp_path: Path):
     )
     got = np.array([[float(x) for x in row[1:]] for row in rows[1:]])
     np.testing.assert_allclose(got, want, atol=2e-6)
+
+
+# --------------------------------------------------------------------------- the gate (15.4)
+
+
+def _bore_variant(tmp_path: Path, old: str, new: str) -> Path:
+    import shutil
+
+    text = (ROOT / "jobs" / "bore_inspect.yaml").read_text()
+    assert old in text
+    shutil.copy(ROOT / "jobs" / "bore.stl", tmp_path / "bore.stl")
+    p = tmp_path / "bore_inspect.yaml"
+    p.write_text(text.replace(old, new))
+    return p
+
+
+def _fig8_variant(tmp_path: Path, old: str, new: str) -> Path:
+    text = FIG8.read_text()
+    assert old in text
+    p = tmp_path / "fig8_line.yaml"
+    p.write_text(text.replace(old, new))
+    return p
+
+
+@pytest.mark.parametrize(
+    "variant",
+    [
+        ("fig8", "position_mm: 0.001 ", "position_mm: 1e298 "),
+        ("fig8", "position_mm: 0.001 ", "position_mm: 5.0 "),
+        ("fig8", "rpy_deg: [0, 0, 0]", "rpy_deg: [1000000, 0, 0]"),
+        ("bore", "dwell_s: 0.5 ", "dwell_s: 5e-324 "),
+    ],
+    ids=["position-1e298", "position-5mm", "rpy-1e6", "dwell-5e-324"],
+)
+def test_plan_never_writes_a_program_that_verify_rejects(tmp_path: Path, variant):
+    """Issue 15's reproducers: exit 1 or 2 with one line (and no program), or a program that
+    verify, run afresh on the written file with the job, accepts."""
+    from hrsa_cam.job import load_job
+    from hrsa_cam.program import read_program
+    from hrsa_cam.verify import verify_program
+
+    which, old, new = variant
+    job = (_fig8_variant if which == "fig8" else _bore_variant)(tmp_path, old, new)
+    out = tmp_path / "out"
+    r = run("plan", str(job), "-o", str(out), "--quiet")
+    assert "Traceback" not in r.stderr
+    program = out / f"{job.stem}.ngc"
+    if r.exit_code == 0:
+        report = verify_program(read_program(program), load_job(job))
+        assert report.ok, report.violations[:3]
+    else:
+        assert r.exit_code in (1, 2), (r.exit_code, r.stderr)
+        lines = r.stderr.strip().splitlines()
+        if r.exit_code == 2:
+            assert len(lines) == 1, r.stderr
+        else:  # one line per unserved operation, then one line saying why there is no program
+            assert lines[-1].startswith("no program written: "), r.stderr
+            assert all(ln.startswith("unserved: ") for ln in lines[:-1]), r.stderr
+        assert not program.exists()
+
+
+def test_plan_writes_tendon_words_with_axes_tendons(tmp_path: Path):
+    from hrsa_cam.program import read_program
+    from hrsa_cam.verify import verify_program
+
+    r = run("plan", str(FIG8), "-o", str(tmp_path), "--quiet", "--axes", "tendons")
+    assert r.exit_code == 0, r.stderr
+    prog = read_program(tmp_path / "fig8_line.ngc")
+    assert prog.space.kind == "tendons" and len(prog.header["axes"].split()) == 9
+    assert verify_program(prog).ok
+    bad = run("plan", str(FIG8), "--quiet", "--axes", "joints")
+    one_line_error(bad, "--axes", "bending")

@@ -60,7 +60,8 @@ def test_format_shape(written):
     text = path.read_text()
     lines = text.split("\n")[:-1]
     assert lines[0] == "%" and lines[-1] == "%" and lines[-3] == "M2"
-    assert "G21 G90 G93" in lines
+    setup = lines.index("G21 G90 G93")
+    assert re.fullmatch(r"G64 P\d\.\d{6}", lines[setup + 1])
     assert all(len(ln) < 256 for ln in lines)
     # Comments: one pair of parentheses at most, never nested.
     for ln in lines:

@@ -40,14 +40,21 @@ def synthetic_op(robot, n, q0, name):
 
 
 @pytest.fixture(scope="module")
-def bore():
-    """The bore inspection example, planned and exported in memory: ``(job, program)``."""
+def bore_result():
+    """The bore inspection example, planned, exported and verified in memory."""
     from hrsa_cam.job import load_job
     from hrsa_cam.pipeline import run_job
 
     job = load_job(ROOT / "jobs" / "bore_inspect.yaml")
     result = run_job(job)
     assert result.accepted, result.verification.violations[:3]
+    return job, result
+
+
+@pytest.fixture(scope="module")
+def bore(bore_result):
+    """``(job, program)`` of the bore inspection example."""
+    job, result = bore_result
     return job, result.export.program
 
 
@@ -310,3 +317,236 @@ def test_faster_than_the_feed_is_caught(program):
     edited = lines[k].replace(m.group(0), f" F{float(m.group(1)) * 1.2:.6f}")
     report = verify_program(parse_program(reseal([*lines[:k], edited, *lines[k + 1 :]])))
     assert "feed" in checks_at(report, k + 1)
+
+
+# --------------------------------------------------------------------------- forgeries (issue 10)
+
+
+def edit_header(lines, key, value):
+    """Replace header ``key``'s value (the line must exist)."""
+    i = next(j for j, ln in enumerate(lines) if ln.startswith(f"(hrsa {key} = "))
+    return [*lines[:i], f"(hrsa {key} = {value})", *lines[i + 1 :]], i
+
+
+def header_value(lines, key):
+    return next(ln for ln in lines if ln.startswith(f"(hrsa {key} = "))[len(key) + 9 : -1]
+
+
+def test_a_repeated_header_key_is_an_error(program):
+    lines = lines_of(program)
+    i = next(j for j, ln in enumerate(lines) if ln.startswith("(hrsa tolerance.path_mm"))
+    forged = [*lines[: i + 1], "(hrsa tolerance.path_mm = 5.0)", *lines[i + 1 :]]
+    prog = parse_program(reseal(forged))
+    assert prog.tolerances["path_mm"] == 0.05  # the first value; the repeat is not taken
+    report = verify_program(prog)
+    assert "header" in checks_at(report, i + 2)
+
+
+def test_crlf_file_with_the_checksum_of_its_lf_text_fails(program, tmp_path):
+    text = program.read_text()
+    crlf = tmp_path / "crlf.ngc"
+    crlf.write_bytes(text.replace("\n", "\r\n").encode())
+    from hrsa_cam.program import read_program
+
+    report = verify_program(read_program(crlf))
+    found = {v.check for v in report.violations}
+    assert {"checksum", "structure"} <= found
+
+
+def _blocks_with_times(lines):
+    return [k for k, ln in enumerate(lines) if re.match(r"N\d+ G[014] ", ln)]
+
+
+def _renumber(lines):
+    out, n = [], 0
+    for ln in lines:
+        if re.match(r"N\d+ G[014] ", ln):
+            n += 1
+            ln = re.sub(r"^N\d+", f"N{n}", ln)
+        out.append(ln)
+    return edit_header(out, "blocks", str(n))[0]
+
+
+def test_deleted_cut_block_with_its_duration_merged_is_caught(program):
+    """A careful forger deletes a cut block, gives its duration to the next one (so every t=
+    still adds up), renumbers and fixes the block count: the point count catches it."""
+    lines = lines_of(program)
+    k = cut_block_index(lines)
+    point = int(re.search(r" i=(\d+) ", lines[k]).group(1))
+    d_k = 60.0 / float(re.search(r" F(\d+\.\d{6})", lines[k]).group(1))
+    nxt = lines[k + 1]
+    f_next = re.search(r" F(\d+\.\d{6})", nxt)
+    merged = 60.0 / (d_k + 60.0 / float(f_next.group(1)))
+    nxt = nxt.replace(f_next.group(0), f" F{merged:.6f}")
+    forged = _renumber([*lines[:k], nxt, *lines[k + 2 :]])
+    report = verify_program(parse_program(reseal(forged)))
+    assert not {v.check for v in report.violations} & {"checksum", "syntax"}
+    missing = [v for v in report.violations if "have no block" in v.message]
+    assert missing and f"point {point}" in missing[0].message
+
+
+def test_a_block_longer_than_the_formats_longest_is_caught(small_text):
+    """Blocks merged until one lasts over MAX_BLOCK_S (every t= still consistent)."""
+    from hrsa_cam.blocks import MAX_BLOCK_S
+
+    lines = small_text.split("\n")[:-1]
+    idx = [k for k in _blocks_with_times(lines) if " k=I " in lines[k]]
+    k = idx[len(idx) // 2]
+    total, j = 0.0, k
+    while total <= MAX_BLOCK_S:
+        total += 60.0 / float(re.search(r" F(\d+\.\d{6})", lines[j]).group(1))
+        j += 1
+    last = lines[j - 1]
+    f = re.search(r" F(\d+\.\d{6})", last)
+    last = last.replace(f.group(0), f" F{60.0 / total:.6f}")
+    forged = _renumber([*lines[:k], last, *lines[j:]])
+    report = verify_program(parse_program(reseal(forged)))
+    assert any("format's longest" in v.message for v in report.violations)
+
+
+def _shift_times(lines, start, dt):
+    """Subtract ``dt`` from every ``t=`` from line index ``start`` on."""
+    out = list(lines)
+    for j in range(start, len(out)):
+        m = re.search(r"\(t=(\d+\.\d{6}) ", out[j])
+        if m:
+            out[j] = out[j].replace(m.group(0), f"(t={float(m.group(1)) - dt:.6f} ")
+    return out
+
+
+@pytest.mark.parametrize("forgery", ["acc_limit", "feed", "dwell", "standoff", "tolerance"])
+def test_job_determined_header_values_are_compared_with_the_job(bore_result, forgery):
+    """Each forgery is consistent in itself (verify without the job passes it) and is named
+    with the job in hand."""
+    job, result = bore_result
+    lines = result.export.text.split("\n")[:-1]
+    if forgery == "acc_limit":
+        acc = " ".join(
+            repr(2 * float(x)) for x in header_value(lines, "robot.acc_limit_rad_s2").split()
+        )
+        lines, _ = edit_header(lines, "robot.acc_limit_rad_s2", acc)
+        word = " ".join(repr(2 * float(x)) for x in header_value(lines, "axis.acc_limit").split())
+        lines, _ = edit_header(lines, "axis.acc_limit", word)
+        needle = "robot.acc_limit_rad_s2"
+    elif forgery == "feed":
+        op = header_value(lines, "operation.0").replace("feed_mm_s=5.0", "feed_mm_s=50.0")
+        lines, _ = edit_header(lines, "operation.0", op)
+        needle = "feed_mm_s"
+    elif forgery == "tolerance":
+        lines, _ = edit_header(lines, "tolerance.position_mm", "0.1")
+        needle = "tolerance.position_mm"
+    elif forgery == "dwell":
+        op = header_value(lines, "operation.0").replace("dwell_s=0.5", "dwell_s=0.1")
+        lines, _ = edit_header(lines, "operation.0", op)
+        for k in [k for k in _blocks_with_times(lines) if " G4 P0.500000 " in lines[k]]:
+            lines[k] = lines[k].replace(" G4 P0.500000 ", " G4 P0.100000 ")
+            lines = _shift_times(lines, k, 0.4)
+        cycle = float(header_value(lines, "cycle_time_s")) - 0.4 * 8
+        lines, _ = edit_header(lines, "cycle_time_s", f"{cycle:.6f}")
+        feed_lim = float(header_value(lines, "feed_limited_time_s")) - 0.4 * 8
+        lines, _ = edit_header(lines, "feed_limited_time_s", f"{feed_lim:.6f}")
+        needle = "dwell_s"
+    else:
+        lines = [ln.replace("sr=20.000000,60.000000", "sr=10.000000,60.000000") for ln in lines]
+        needle = "is not the job's"
+    prog = parse_program(reseal(lines))
+    alone = verify_program(prog)
+    assert alone.ok, alone.violations[:3]
+    with_job = verify_program(prog, job)
+    assert not with_job.ok
+    first = with_job.violations[0]
+    assert first.check == "job" and needle in first.message, with_job.violations[:3]
+
+
+# --------------------------------------------------------------------------- header sanity (15.7)
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [
+        ("tolerance.position_mm", "0.0"),
+        ("tolerance.path_mm", "-0.05"),
+        ("tolerance.axis_rad", "0.0"),
+        ("robot.acc_limit_rad_s2", " ".join(["1e17"] * 6)),
+        ("robot.vel_limit_rad_s", " ".join(["-1.0"] * 6)),
+        ("feed_limited_time_s", "-5.0"),
+        ("robot.lengths_mm", "100.0 0.0 100.0"),
+    ],
+)
+def test_header_values_that_cannot_be_right_are_rejected(program, key, value):
+    lines, i = edit_header(lines_of(program), key, value)
+    try:
+        prog = parse_program(reseal(lines))
+    except ProgramError as exc:  # the robot itself cannot be built: unusable, exit 2
+        assert key in str(exc) or "header" in str(exc)
+        return
+    report = verify_program(prog)
+    assert "header" in checks_at(report, i + 1), report.violations[:3]
+
+
+# --------------------------------------------------------------------------- the motion (issue 9.7)
+
+
+def test_an_interpolated_block_moved_off_the_chord_is_caught(small_text):
+    """An I block's words moved so that the tip leaves the chord between its cut points by
+    several path tolerances (and the checksum resealed): the chord check, not a
+    comparison with the block's own target, finds it."""
+    lines = small_text.split("\n")[:-1]
+    prog = parse_program("\n".join(lines) + "\n")
+    b = prog.blocks
+    k = int(np.flatnonzero(b.kind == "I")[len(np.flatnonzero(b.kind == "I")) // 2])
+    line = int(b.line[k]) - 1
+    m = re.search(r" Y(-?\d+\.\d{6})", lines[line])
+    edited = lines[line].replace(m.group(0), f" Y{float(m.group(1)) + 0.1:.6f}")
+    report = verify_program(parse_program(reseal([*lines[:line], edited, *lines[line + 1 :]])))
+    found = checks_at(report, line + 1) | checks_at(report, line + 2)
+    assert "chord" in found, report.violations[:3]
+
+
+def test_limit_excess_closed_forms():
+    from hrsa_cam.verify import limit_excess
+
+    lim = np.tile([-np.pi / 2, np.pi / 2], (6, 1))
+    w = np.zeros(6)
+    w[0], w[1] = 1.6 * np.cos(0.3), 1.6 * np.sin(0.3)  # |w1| = 1.6 rad > 90 deg
+    assert limit_excess(w, lim)[0] == pytest.approx(1.6 - np.pi / 2)
+    w2 = np.zeros(6)
+    w2[0], w2[1] = 0.5 * np.cos(np.radians(100)), 0.5 * np.sin(np.radians(100))
+    # folded to qd = -80 deg: 10 deg from the qd limit at a radius of 0.5 rad
+    assert limit_excess(w2, lim)[0] == pytest.approx(-0.5 * np.radians(10))
+    # qd limited to +-30 deg: (1, 0.5) and (-1, 0.5) are in the bow tie, their midpoint
+    # (0, 0.5) at qd = 90 deg is 60 deg outside at a radius of 0.5 rad
+    bow = lim.copy()
+    bow[0] = np.radians([-30, 30])
+    a, c = np.zeros(6), np.zeros(6)
+    a[:2], c[:2] = (0.4, 0.2), (-0.4, 0.2)
+    assert limit_excess(a, bow)[0] <= 0 and limit_excess(c, bow)[0] <= 0
+    assert limit_excess(0.5 * (a + c), bow)[0] == pytest.approx(0.2 * np.radians(60))
+
+
+# --------------------------------------------------------------------------- tendon words
+
+
+def test_tendon_program_verifies_and_its_words_are_the_tendons(tmp_path):
+    from hrsa_cam import kinematics as kin
+    from hrsa_cam.job import load_job
+    from hrsa_cam.pipeline import run_job
+
+    job = load_job(ROOT / "jobs" / "fig8_line.yaml")
+    result = run_job(job, axes="tendons")
+    assert result.accepted, result.verification.violations[:3]
+    text = result.export.text
+    assert all(len(ln) < 256 for ln in text.split("\n"))
+    prog = parse_program(text)
+    assert prog.header["axes"].split()[-1] == "W=s3_t3" and prog.header["axis.unit"] == "mm"
+    # the words are tendon_displacements of the bending vector, to their 6 decimals
+    bending = run_job(job).export.program.blocks.w
+    want = kin.tendon_displacements(bending).reshape(len(bending), 9)
+    assert np.abs(prog.blocks.words - want).max() < 2e-6
+    # a word no bending vector has: the tendons disagree
+    lines = text.split("\n")[:-1]
+    k = next(j for j, ln in enumerate(lines) if ln.startswith("N5 "))
+    m = re.search(r" W(-?\d+\.\d{6})", lines[k])
+    edited = lines[k].replace(m.group(0), f" W{float(m.group(1)) + 0.01:.6f}")
+    report = verify_program(parse_program(reseal([*lines[:k], edited, *lines[k + 1 :]])))
+    assert "words" in checks_at(report, k + 1)

@@ -52,16 +52,21 @@ def _load_job(path: Path) -> Job:
 def verify_cmd(
     program: Path = typer.Argument(..., help="The .ngc program to check."),
     job: Path | None = typer.Option(
-        None, "--job", help="The job YAML: also check clearance against its keep-outs."
+        None,
+        "--job",
+        help="The job YAML: also compare the header and targets with it, gouge and clearance.",
     ),
     as_json: bool = typer.Option(False, "--json", help="Machine-readable report on stdout."),
 ) -> None:
     """Check a program independently, from the program alone.
 
-    Re-derives syntax, checksum, block order, joint limits, velocity, acceleration and jerk
-    (from the block durations), FK of every block against its target, and the tip deviation
-    between blocks. Violations go to stdout as `FILE:LINE: check: message`, the summary
-    table to stderr.
+    Judges the motion a controller executes (each axis word linear over a block, 16 samples
+    per block): syntax, checksum, header sanity, block order and point count, joint limits,
+    velocity, acceleration and jerk (from the block durations), the feed, FK of every
+    tool-path point against its target, and the tip and axis between cut points against the
+    chord and the slerped axis. With --job also every header value and point target the job
+    determines, the gouge and the body clearance. Violations go to stdout as
+    `FILE:LINE: check: message`, the summary table to stderr.
 
     Exit codes: 0 clean, 1 violations, 2 unreadable.
 
