@@ -887,34 +887,23 @@ def _part_keep_out(job: Job) -> Any:
     return MeshKeepOut(job.part)
 
 
-def _gouge_margin(job: Job, robot: Any, w: np.ndarray) -> np.ndarray:
-    """``(N,)`` mm: the tool's clearance from the part at bending vectors ``w (N, 6)``.
-
-    TODO(issue 9): a stand-in until ``hrsa_cam.tool.ToolSolid.gouge_margin`` (branch wt-tool)
-    is merged. Ball, probe and camera: the tip target is the tip sphere's centre, which must
-    stay its radius from the surface; flat: the tip point (the end disk and the shank are not
-    modelled).
-    """
-    part = _part_keep_out(job)
-    if part is None:
-        return np.full(len(w), np.inf)
-    tip, _ = tip_axis(robot, w)
-    tool = job.spec.robot.tool
-    radius = float(tool.radius_mm) if tool.type != "flat" else 0.0
-    return np.asarray(part.signed_distance(tip), float) - radius
-
-
 def _check_gouge(run: _Run) -> None:
-    """With a job: the tool against the part along the whole motion (every sample)."""
+    """With a job: the tool's solid (:meth:`hrsa_cam.tool.ToolSolid.gouge_margin`: its end,
+    sphere, disk or torus, and the shank) against the part at every sample of every block."""
     if run.job is None or run.m < 1:
         return
+    from .tool import ToolSolid
+
     job = run.job
-    gouge_mm = float(getattr(job.tolerances, "gouge_mm", None) or job.tolerances.path_mm)
-    w = run.ws.reshape(-1, 6) if run.m > 1 else run.w
-    margin = _gouge_margin(job, run.program.robot, w)
-    if not np.isfinite(margin).any():
+    part = _part_keep_out(job)
+    if part is None:
         run.notes["gouge"] = "no part"
         return
+    gouge_mm = float(getattr(job.tolerances, "gouge_mm", None) or job.tolerances.path_mm)
+    solid = ToolSolid.from_job(job)
+    w = run.ws.reshape(-1, 6) if run.m > 1 else run.w
+    frames = run.program.robot.tool_pose(kin.from_bending_vector(w))
+    margin = np.asarray(solid.gouge_margin(frames, part), float)
     per = margin.reshape(run.m - 1, -1).min(axis=1) if run.m > 1 else margin
     per_block = np.concatenate([[np.inf], per]) if run.m > 1 else per
     bad = np.flatnonzero(per_block < -gouge_mm)
@@ -922,13 +911,15 @@ def _check_gouge(run: _Run) -> None:
         "gouge",
         bad,
         [
-            f"tool {_fmt(-per_block[k])} mm into the part (gouge tolerance {_fmt(gouge_mm)} mm)"
+            f"tool {_fmt(-per_block[k])} mm into the part at or before this block "
+            f"(gouge tolerance {_fmt(gouge_mm)} mm)"
             for k in bad
         ],
     )
     run.worst["gouge"] = (float(per_block.min()), -gouge_mm, "mm margin")
     run.notes["gouge"] = (
-        f"stand-in (TODO: tool.ToolSolid): tip sphere at {SAMPLES_PER_BLOCK} samples per block"
+        f"the {solid.kind} tool's solid at {SAMPLES_PER_BLOCK} samples per block; certified "
+        f"per sample within {solid.bound_mm:.3g} mm"
     )
 
 
