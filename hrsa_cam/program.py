@@ -182,6 +182,7 @@ def job_meta(job: Job) -> dict[str, Any]:
         "position_mm": job.tolerances.position_mm,
         "axis_rad": job.tolerances.axis_rad,
         "path_mm": job.tolerances.path_mm,
+        "gouge_mm": job.tolerances.gouge_mm,
         "tool_type": job.spec.robot.tool.type,
         "tool_radius_mm": float(job.spec.robot.tool.radius_mm),
     }
@@ -189,7 +190,8 @@ def job_meta(job: Job) -> dict[str, Any]:
 
 def robot_header(robot: Robot, meta: dict[str, Any], space: AxisSpace) -> dict[str, str]:
     """The header keys a job determines through its robot, tool and tolerances, as written
-    (``meta``: ``position_mm``, ``axis_rad``, ``path_mm``, ``tool_type``, ``tool_radius_mm``).
+    (``meta``: ``position_mm``, ``axis_rad``, ``path_mm``, ``gouge_mm`` (if known),
+    ``tool_type``, ``tool_radius_mm``).
     Rate limits are given on ``w`` (rad) and, as bounds, in the words' space (``axis.*``)."""
     h = {"robot.lengths_mm": _exact(robot.lengths)}
     h.update({f"robot.base.row{r}": _exact(robot.base[r]) for r in range(4)})
@@ -210,6 +212,8 @@ def robot_header(robot: Robot, meta: dict[str, Any], space: AxisSpace) -> dict[s
     h["tolerance.position_mm"] = repr(float(meta.get("position_mm", DEFAULT_POSITION_MM)))
     h["tolerance.axis_rad"] = repr(float(meta.get("axis_rad", DEFAULT_AXIS_RAD)))
     h["tolerance.path_mm"] = repr(float(meta["path_mm"]))
+    if "gouge_mm" in meta:
+        h["tolerance.gouge_mm"] = repr(float(meta["gouge_mm"]))
     return h
 
 
