@@ -22,6 +22,15 @@ connect real tendon drives). What the axis words carry is the *axis space*:
   :data:`JOINT_WORD_VEL_DEG_S` and :data:`JOINT_WORD_ACC_DEG_S2`, limits that do not bind,
   and the program's own time law is the only rate limit. Kept to run format-1 programs.
 
+Path control: the start-up code is ``G21 G90 G61`` (exact path). A program's block ends are
+planned points; blending (``G64 P``) may cut them by ``P`` in word units, and LinuxCNC makes
+no tangent or arc blends for moves with ABC/UVW motion, so exact path costs no time here.
+LinuxCNC ramps between blocks with the axis acceleration: where a program's blocks change
+velocity by close to ``acceleration x block duration`` (the first and last blocks of a
+rest-to-rest move), the controller with the robot's own limits takes longer than the block
+durations say. ``acc_factor`` raises the controller's limits; the program's time law, which
+keeps the robot's limits, then stays the only bound on the real rates.
+
 Units: the INI declares ``LINEAR_UNITS = mm`` and ``ANGULAR_UNITS = degree`` so that a word's
 number reaches the joint unchanged, whatever the letter (``X`` may carry degrees, ``A`` mm).
 """
@@ -271,7 +280,7 @@ class MachineConfig:
             extra_halfiles: HAL files loaded after ``hrsa.hal`` (a sampler, real drives).
             startup_code: the interpreter's ``RS274NGC_STARTUP_CODE``.
             acc_factor: the controller's acceleration limits are this times the robot's
-                (1: the robot's own; see :data:`ACC_FACTOR_NOTE`).
+                (1: the robot's own; see the module notes on blending).
         """
         if not acc_factor >= 1.0:
             raise InputError(f"must be >= 1, got {acc_factor}", where="acc_factor")
@@ -356,6 +365,12 @@ def _ini_text(
         f"KINEMATICS = trivkins coordinates={''.join(ax.letters)}",
         f"JOINTS = {n}",
     ]
+    return "\n".join(lines + _axis_sections(ax, acc)) + "\n"
+
+
+def _axis_sections(ax: AxisSpace, acc: np.ndarray) -> list[str]:
+    """``[AXIS_L]`` and ``[JOINT_i]`` for every axis: the same limits, homing in place."""
+    lines: list[str] = []
     for i, letter in enumerate(ax.letters):
         lim = [
             f"MIN_LIMIT = {_g(float(ax.lo[i]))}",
@@ -374,7 +389,7 @@ def _ini_text(
             "FERROR = 1.0",
             "MIN_FERROR = 1.0",
         ]
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def _hal_text(ax: AxisSpace) -> str:

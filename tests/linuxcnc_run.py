@@ -81,6 +81,25 @@ def drain():
             out["messages"].append(text)
 
 
+def procs():
+    """State and kernel wait channel of the controller's processes and threads."""
+    found = {}
+    for pid in os.listdir("/proc"):
+        try:
+            comm = open("/proc/%s/comm" % pid).read().strip()
+        except OSError:
+            continue
+        if comm in ("milltask", "io", "rtapi_app", "linuxcncsvr", "halsampler"):
+            for tid in os.listdir("/proc/%s/task" % pid):
+                try:
+                    st = open("/proc/%s/task/%s/stat" % (pid, tid)).read().split(")")[1].split()[0]
+                    wc = open("/proc/%s/task/%s/wchan" % (pid, tid)).read().strip()
+                except OSError:
+                    continue
+                found["%s/%s/%s" % (comm, pid, tid)] = "%s %s" % (st, wc)
+    return found
+
+
 def wait(pred, timeout, what):
     t0 = time.time()
     while time.time() - t0 < timeout:
@@ -123,6 +142,7 @@ def main():
             last, moved = now, time.time()
         elif time.time() - moved > STALL_S:
             out["stalled"] = True
+            out["stall_procs"] = procs()
             out["errors"].append(
                 "controller stalled for %.0f s at motion line %d, interpreter line %d"
                 " (interp_state %d, exec_state %d, queue %d, paused %d, delay_left %.3f)"
@@ -155,6 +175,14 @@ except Exception as exc:  # the harness reports it; LinuxCNC must still shut dow
 with open(os.environ["HRSA_REPORT"], "w") as fh:
     json.dump(out, fh)
 '''
+
+
+#: The task, run through a shell that records how it ended (a stall, so far, was always the
+#: task process gone, by SIGBUS, while motion ran on).
+TASK_WRAPPER = """#!/bin/sh
+milltask "$@"
+echo "milltask exit status $? at $(date +%s.%N)" > task-exit.txt
+"""
 
 
 class Busy(RuntimeError):
@@ -248,6 +276,10 @@ def _sampler_hal(n_axes: int, samples: Path) -> str:
 def _env(workdir: Path) -> dict[str, str]:
     env = dict(os.environ)
     env.pop("DISPLAY", None)  # no X: the launcher must not ask about a stale lock in a window
+    # The task maps the tool table from $HOME/.tool.mmap, and every `rs274` run (the golden
+    # tests) re-creates that file with O_TRUNC: the running task then dies of SIGBUS. A
+    # private HOME keeps the run's own file.
+    env["HOME"] = str(workdir)
     if os.geteuid() == 0 and "RTAPI_UID" not in env:
         nobody = pwd.getpwnam("nobody")
         fifo_dir = workdir / "rtapi"
@@ -285,17 +317,18 @@ def run_program(
     acc_factor: float = 1.0,
     workdir: str | os.PathLike | None = None,
     wait_s: float = 120.0,
-    retries: int = 2,
+    retries: int = 0,
 ) -> Run:
     """Run ``program`` on the machine :class:`~hrsa_cam.linuxcnc.MachineConfig` writes for
     ``robot`` in axis space ``space`` (with its default start-up code unless
     ``startup_code``), and return what was sampled. ``program_time_s`` bounds the wait (plus
     :data:`OVERHEAD_S`). ``workdir`` keeps the run's files there (else a temporary directory).
 
-    A run whose controller stalls (no progress for 5 s with the program unfinished: seen in
-    about one run in six of ``bore_inspect`` with LinuxCNC 2.9.0~pre1 on a loaded machine,
-    always around a ``G4`` dwell) is repeated up to ``retries`` times; the stalls are kept in
-    :attr:`Run.stalls`, the result is the last attempt's.
+    A run whose controller stalls (no progress for 5 s with the program unfinished) is an
+    error; with ``retries`` it is repeated, the stalls kept in :attr:`Run.stalls` and the
+    result the last attempt's. (Every stall seen was the task process killed by SIGBUS when
+    an ``rs274`` elsewhere truncated the shared ``$HOME/.tool.mmap``; runs now get their own
+    HOME.)
 
     Raises:
         Busy: another LinuxCNC instance (or harness run) kept the machine for ``wait_s``.
@@ -368,6 +401,11 @@ def _run_in(
     (work / "driver.py").write_text(DRIVER)
     (work / "driver.py").chmod(0o755)
     shutil.copyfile(program, work / "program.ngc")
+    (work / "task.sh").write_text(TASK_WRAPPER)
+    (work / "task.sh").chmod(0o755)
+    task_log = work / "task-exit.txt"
+    task_log.unlink(missing_ok=True)
+    config = replace(config, ini=config.ini.replace("TASK = milltask", "TASK = ./task.sh"))
     config.write(work)
     env = _env(work)
     timeout = program_time_s + OVERHEAD_S
@@ -385,6 +423,8 @@ def _run_in(
     if not report:
         errors.append("the UI script wrote no report")
     errors += report.get("errors", [])
+    if task_log.exists() and report.get("stalled"):
+        errors.append(f"the task process ended early: {task_log.read_text().strip()}")
     data, lost = _read_samples(samples, n)
     return Run(
         period_s=SERVO_PERIOD_NS * 1e-9,
@@ -763,3 +803,32 @@ def _station_excess(prog, run: Run, block) -> tuple[float, float]:
         lo, hi = prog.standoff[j]
         dist = max(dist, max(lo - along, along - hi) - ROUND_MM)
     return float(ang), float(dist)
+
+
+# --------------------------------------------------------------------------- a preview
+
+_RE_MOVE = re.compile(r"(N\d+ G[01]) X(\S+) Y(\S+) Z(\S+) A(\S+) B(\S+) C(\S+)( .*)")
+
+
+def rewrite_words(text: str, space: str) -> str:
+    """A format-1 program (``qd/qb`` words) with the same blocks in axis space ``space``:
+    ``bending`` (``u1..v3``, deg) or ``tendons`` (nine tendons, mm, default layout). Only the
+    ``axes`` header and the words change (the checksum is not renewed): a preview, for the
+    harness, of the words issue 10 item 1 makes the writer emit."""
+    from hrsa_cam import kinematics as kin
+    from hrsa_cam.linuxcnc import AxisSpace
+
+    ax = AxisSpace.from_robot(Robot(), space)
+    axes = " ".join(f"{a}={q}" for a, q in zip(ax.letters, ax.quantities, strict=True))
+    out = []
+    for line in text.split("\n"):
+        if line.startswith("(hrsa axes = "):
+            line = f"(hrsa axes = {axes})"
+        m = _RE_MOVE.match(line)
+        if m:
+            q = np.radians([float(m.group(i)) for i in range(2, 8)])
+            values = ax.from_bending(kin.to_bending_vector(q))
+            words = " ".join(f"{a}{v:.6f}" for a, v in zip(ax.letters, values, strict=True))
+            line = f"{m.group(1)} {words}{m.group(8)}"
+        out.append(line)
+    return "\n".join(out)
