@@ -1,9 +1,12 @@
 """Block placement: where the program's blocks go on a timed trajectory.
 
-The controller interpolates linearly in the bending vector ``w`` between blocks. Blocks are
-placed so that under that model the tool tip stays within the path tolerance of the straight
-segment between consecutive block targets: every tool-path point is a block, and intervals are
-split at their midpoints until each chord is within ``CHORD_SAFETY`` of the tolerance and no
+The controller moves every axis word linearly over a block, and the words are a fixed linear
+image of the bending vector (:mod:`hrsa_cam.axes`), so between blocks ``w`` moves linearly:
+:func:`chord_deviation`, which interpolates ``w`` linearly, is exactly the controller's motion
+(up to the words' rounding, :meth:`hrsa_cam.axes.AxisSpace.quant_mm`). Blocks are placed so
+that under that model the tool tip stays within the path tolerance of the straight segment
+between consecutive block targets: every tool-path point is a block, and intervals are split
+at their midpoints until each chord is within ``CHORD_SAFETY`` of the tolerance and no
 block lasts longer than ``MAX_BLOCK_S``.
 
 Units: mm, rad, s. :mod:`hrsa_cam.program` formats the placed blocks as text.

@@ -22,14 +22,17 @@ connect real tendon drives). What the axis words carry is the *axis space*:
   :data:`JOINT_WORD_VEL_DEG_S` and :data:`JOINT_WORD_ACC_DEG_S2`, limits that do not bind,
   and the program's own time law is the only rate limit. Kept to run format-1 programs.
 
-Path control: the start-up code is ``G21 G90 G61`` (exact path). A program's block ends are
-planned points; blending (``G64 P``) may cut them by ``P`` in word units, and LinuxCNC makes
-no tangent or arc blends for moves with ABC/UVW motion, so exact path costs no time here.
-LinuxCNC ramps between blocks with the axis acceleration: where a program's blocks change
-velocity by close to ``acceleration x block duration`` (the first and last blocks of a
-rest-to-rest move), the controller with the robot's own limits takes longer than the block
-durations say. ``acc_factor`` raises the controller's limits; the program's time law, which
-keeps the robot's limits, then stays the only bound on the real rates.
+Path control: the start-up code is ``G21 G90 G61`` (exact path); a format-2 program then sets
+its own blending, ``G64 P<p>`` with ``p`` a quarter of the path tolerance's worth of word units
+(``hrsa_cam.program.blend_tolerance``): in exact-path mode LinuxCNC stops at every block end
+that is not collinear with the next (+11 % on fig8_line). LinuxCNC ramps between blocks with
+the axis acceleration (trapezoids, not jerk-limited, half the acceleration inside a parabolic
+blend): where a program's blocks change velocity by close to ``acceleration x block
+duration`` (the first and last blocks of a rest-to-rest move), the controller with the robot's
+own limits takes longer than the block durations say (bore_inspect: +17 % at ``acc_factor``
+1, +1.2 % at 4, +0.67 % at 8). ``acc_factor`` raises the controller's limits
+(:data:`DEFAULT_ACC_FACTOR` for ``hrsa linuxcnc``); the program's time law, which keeps the
+robot's limits and which ``hrsa verify`` checks, then stays the only bound on the real rates.
 
 Units: the INI declares ``LINEAR_UNITS = mm`` and ``ANGULAR_UNITS = degree`` so that a word's
 number reaches the joint unchanged, whatever the letter (``X`` may carry degrees, ``A`` mm).
@@ -57,6 +60,10 @@ AxisSpaceName = Literal["bending", "tendons", "joints"]
 
 #: The axis spaces, the default first.
 SPACES: tuple[str, ...] = ("bending", "tendons", "joints")
+
+#: ``hrsa linuxcnc``'s controller acceleration limits, x the robot's: enough headroom for
+#: LinuxCNC's planner to execute the blocks in their durations (see the module notes).
+DEFAULT_ACC_FACTOR = 8.0
 
 #: Servo period of the written machine, ns (the program's rounding of times is 1 us).
 SERVO_PERIOD_NS = 1_000_000

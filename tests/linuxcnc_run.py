@@ -314,7 +314,7 @@ def run_program(
     space: str,
     program_time_s: float,
     startup_code: str | None = None,
-    acc_factor: float = 1.0,
+    acc_factor: float = 8.0,
     workdir: str | os.PathLike | None = None,
     wait_s: float = 120.0,
     retries: int = 0,

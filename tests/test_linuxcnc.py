@@ -5,12 +5,15 @@ Execution: a short example program (its golden file) runs headless in LinuxCNC o
 the config writer makes for the program's robot, in the axis space the program's header
 declares (``axes``); every servo period's commanded axis positions go through our FK.
 
-Blending mode: ``G61`` (exact path), set by the program itself (``G21 G90 G93 G61``) and by
-the written machine's start-up code. Without it LinuxCNC 2.9 blends with ``G64 P0.0254``
-(0.001 in), which would cut the block ends (planned points, to 1 um) by up to ``P`` in word
-units, about 0.1 mm at the tip for degree words; LinuxCNC makes no tangent or arc blends for
-moves with ABC/UVW motion (its parabolic blends are the only kind left), so exact path costs
-no time here (measured: ``G61`` and ``G64 P0.001`` execute identically).
+Blending mode: ``G64 P<p>``, set by the program itself after ``G21 G90 G93``, with ``p`` a
+quarter of the path tolerance's worth of word units (0.000562 deg for these programs). Exact
+path (``G61``, the machine's start-up code) makes LinuxCNC stop at every block end that is not
+collinear with the next (measured +11 % on fig8_line, +13 % on bore_inspect); LinuxCNC's
+default ``G64`` without ``P`` would blend by 0.0254 word units (~0.56 mm at the tip). The
+machine runs with 8 x the robot's acceleration (``acc_factor``, the ``hrsa linuxcnc``
+default): LinuxCNC's planner is not jerk-limited and uses half the acceleration inside a
+blend; with the robot's own limits bore_inspect took +17 %, at 8 x +0.67 %. The program's time
+law keeps the robot's limits (``hrsa verify`` checks them).
 
 The programs' words are the bending vector (format 2), so the controller's word-linear motion
 is the planned one: the executed tip stays within ``path_mm`` of the chords between cut
@@ -256,7 +259,7 @@ def test_no_controller_error_and_no_lost_sample(executed):
     assert ex.errors == (), "\n".join(ex.errors) + "\n" + run.log[-2000:]
     assert run.lost == 0
     assert np.all(np.diff(run.sample_numbers) == 1)
-    assert 610 in run.report["gcodes"]  # G61 exact path, from the machine's start-up code
+    assert 640 in run.report["gcodes"]  # G64 blending, set by the program
 
 
 @needs_linuxcnc

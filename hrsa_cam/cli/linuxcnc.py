@@ -22,9 +22,10 @@ def linuxcnc_cmd(
         "joints (qd1..qb3, deg: the words of format-1 programs).",
     ),
     acc_factor: float = typer.Option(
-        1.0,
+        8.0,
         "--acc-factor",
-        help="Controller acceleration limits = this x the robot's (>= 1; see the docs).",
+        help="Controller acceleration limits = this x the robot's (>= 1; the default lets "
+        "LinuxCNC's planner run the blocks in their durations; the program keeps the robot's).",
     ),
     as_json: bool = typer.Option(False, "--json", help="Print the axes and limits as JSON."),
 ) -> None:
@@ -36,7 +37,8 @@ def linuxcnc_cmd(
     loops each joint's command back as its feedback: connect real drives there. Load it with
     `linuxcnc DIR/hrsa.ini` and open the program.
 
-    Example: `hrsa linuxcnc jobs/blade_raster.yaml -o cnc --axes joints`
+    Example: `hrsa linuxcnc jobs/blade_raster.yaml -o cnc` (then `hrsa plan` writes bending
+    words for it; `--axes tendons` with `hrsa plan --axes tendons`)
     """
     from ..job import load_job
     from ..linuxcnc import SPACES, MachineConfig
