@@ -8,9 +8,10 @@ block targets, the largest miss of a tool-path point's target (and of the statio
 standoff), and any controller error. See ``tests/linuxcnc_run.py`` for how.
 
 Run: ``python bench/linuxcnc.py`` (needs LinuxCNC: ``apt-get install linuxcnc-uspace``; about
-9 s per program more than its own time, ~5 min for all four). ``--words bending`` (or
-``tendons``) first rewrites the words into that axis space, a preview of issue 10 item 1;
-``--acc-factor F`` raises the controller's acceleration limits to F x the robot's; ``--json``.
+9 s per program more than its own time, ~5 min for all four). ``--words tendons`` re-plans the
+example job with ``--axes tendons`` and runs that program instead of the golden (bending)
+one; ``--acc-factor F`` sets the controller's acceleration limits to F x the robot's (default
+``hrsa_cam.linuxcnc.DEFAULT_ACC_FACTOR``); ``--json``.
 """
 
 from __future__ import annotations
@@ -26,12 +27,19 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 import linuxcnc_run as lr  # noqa: E402
 
+from hrsa_cam.linuxcnc import DEFAULT_ACC_FACTOR  # noqa: E402
+
 
 def run_one(path: Path, words: str, acc_factor: float, startup: str | None) -> dict:
     """Run one golden program (its words rewritten into ``words`` unless ``"header"``)."""
     text = path.read_text()
-    if words != "header":
-        text = lr.rewrite_words(text, words)
+    if words == "tendons":
+        from hrsa_cam.job import load_job
+        from hrsa_cam.pipeline import run_job
+
+        result = run_job(load_job(ROOT / "jobs" / f"{path.stem}.yaml"), axes="tendons")
+        assert result.export is not None, f"{path.stem}: no program"
+        text = result.export.text
     with tempfile.TemporaryDirectory() as tmp:
         prog_path = Path(tmp) / path.name
         prog_path.write_text(text)
@@ -82,8 +90,8 @@ def _row(r: dict) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--programs", nargs="*", default=None, help="golden program names")
-    ap.add_argument("--words", choices=["header", "bending", "tendons"], default="header")
-    ap.add_argument("--acc-factor", type=float, default=1.0)
+    ap.add_argument("--words", choices=["header", "tendons"], default="header")
+    ap.add_argument("--acc-factor", type=float, default=DEFAULT_ACC_FACTOR)
     ap.add_argument("--startup", default=None, help="RS274NGC_STARTUP_CODE (default G21 G90 G61)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
