@@ -23,7 +23,7 @@ connect real tendon drives). What the axis words carry is the *axis space*:
   and the program's own time law is the only rate limit. Kept to run format-1 programs.
 
 Path control: the start-up code is ``G21 G90 G61`` (exact path); a format-2 program then sets
-its own blending, ``G64 P<p>`` with ``p`` a quarter of the path tolerance's worth of word units
+its own blending, ``G64 P<p>`` with ``p`` a quarter of its tightest tolerance in word units
 (``hrsa_cam.program.blend_tolerance``): in exact-path mode LinuxCNC stops at every block end
 that is not collinear with the next (+11 % on fig8_line). LinuxCNC ramps between blocks with
 the axis acceleration (trapezoids, not jerk-limited, half the acceleration inside a parabolic

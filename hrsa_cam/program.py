@@ -72,21 +72,22 @@ MAX_LINE = 255
 INTERPOLATION = "linear-in-axis-words"
 #: The modal setup before the blocks: mm, absolute, inverse-time feed; then the blending mode.
 SETUP = "G21 G90 G93"
-#: Share of the path tolerance that the controller's blending may use: ``G64 P<p>`` with ``p``
-#: in word units such that the tip moves at most this share of ``path_mm`` (the blocks' own
-#: chords use at most :data:`hrsa_cam.blocks.CHORD_SAFETY` of it). Blending is needed: in exact
+#: Share of the tightest tolerance that the controller's blending may use: ``G64 P<p>`` with
+#: ``p`` in word units such that the tip moves at most this share of the smaller of the path
+#: tolerance and every operation's position tolerance (the blocks' own chords use at most
+#: :data:`hrsa_cam.blocks.CHORD_SAFETY` of the path tolerance). Blending is needed: in exact
 #: path mode (``G61``) LinuxCNC stops at every block end that is not collinear with the next
 #: (+11 % on fig8_line, +13 to +26 % on bore_inspect); LinuxCNC's default ``G64`` without ``P``
 #: would cut corners by up to 0.0254 word units (~0.56 mm at the tip for degree words).
 BLEND_SHARE = 0.25
 
 
-def blend_tolerance(space: AxisSpace, robot: Robot, path_mm: float) -> float:
+def blend_tolerance(space: AxisSpace, robot: Robot, tolerance_mm: float) -> float:
     """``P`` of ``G64 P``: the word-space blending tolerance whose effect on the tip is at most
-    :data:`BLEND_SHARE` ``x path_mm`` (the bound of :meth:`AxisSpace.quant_mm`, per word unit),
-    rounded down to 6 decimals, at least ``1e-6``."""
+    :data:`BLEND_SHARE` ``x tolerance_mm`` (the bound of :meth:`AxisSpace.quant_mm`, per word
+    unit), rounded down to 6 decimals, at least ``1e-6``."""
     per_unit = space.quant_mm(float(robot.lengths.sum())) / space.quant_word
-    return max(math.floor(BLEND_SHARE * path_mm / per_unit * 1e6) / 1e6, 1e-6)
+    return max(math.floor(BLEND_SHARE * tolerance_mm / per_unit * 1e6) / 1e6, 1e-6)
 
 
 #: Decimals: F (1/min), positions (mm), axis components, times (s); the axis words' are the
@@ -285,7 +286,8 @@ def format_program(
     if not (np.all(np.isfinite(w)) and np.all(np.isfinite(t))):
         raise InputError("the timed trajectory has non-finite values", where="program")
     # A dwell repeats the block before it: the words of a G4 are those of the previous block.
-    p_blend = blend_tolerance(space, traj.robot, float(meta["path_mm"]))
+    tightest = min([float(meta["path_mm"]), *(float(o.position_tol_mm) for o in traj.operations)])
+    p_blend = blend_tolerance(space, traj.robot, tightest)
     lines = ["%", *_header_lines(traj, len(w), meta, space), SETUP, f"G64 P{p_blend:.6f}"]
     lines += _block_lines(rows, space.words(w), space)
     lines.append("M2")

@@ -6,14 +6,15 @@ the config writer makes for the program's robot, in the axis space the program's
 declares (``axes``); every servo period's commanded axis positions go through our FK.
 
 Blending mode: ``G64 P<p>``, set by the program itself after ``G21 G90 G93``, with ``p`` a
-quarter of the path tolerance's worth of word units (0.000562 deg for these programs). Exact
-path (``G61``, the machine's start-up code) makes LinuxCNC stop at every block end that is not
-collinear with the next (measured +11 % on fig8_line, +13 % on bore_inspect); LinuxCNC's
-default ``G64`` without ``P`` would blend by 0.0254 word units (~0.56 mm at the tip). The
-machine runs with 8 x the robot's acceleration (``acc_factor``, the ``hrsa linuxcnc``
-default): LinuxCNC's planner is not jerk-limited and uses half the acceleration inside a
-blend; with the robot's own limits bore_inspect took +17 %, at 8 x +0.67 %. The program's time
-law keeps the robot's limits (``hrsa verify`` checks them).
+quarter of the tightest tolerance (path, or any operation's position tolerance) in word units
+(0.000011 deg for fig8_line, 0.000112 deg for bore_inspect). Exact path (``G61``, the
+machine's start-up code) makes LinuxCNC stop at every block end that is not collinear with the
+next (measured +11 % on fig8_line, +13 % on bore_inspect); LinuxCNC's default ``G64`` without
+``P`` would blend by 0.0254 word units (~0.56 mm at the tip). The machine runs with 8 x the
+robot's acceleration (``acc_factor``, the ``hrsa linuxcnc`` default): LinuxCNC's planner is not
+jerk-limited and uses half the acceleration inside a blend; with the robot's own limits
+bore_inspect took +17 %, at 8 x +0.67 %. The program's time law keeps the robot's limits
+(``hrsa verify`` checks them).
 
 The programs' words are the bending vector (format 2), so the controller's word-linear motion
 is the planned one: the executed tip stays within ``path_mm`` of the chords between cut
