@@ -27,8 +27,9 @@ sys.path.insert(0, str(ROOT / "tests"))
 import oracle  # noqa: E402  (mypy: MYPYPATH=tests)
 
 
-def plan(job: Path, out: Path) -> Path:
-    """Plan one job with the CLI; the written program's path."""
+def plan(job: Path, out: Path) -> Path | None:
+    """Plan one job with the CLI; the written program's path (None if plan refused to write
+    one and exited 1, saying why on stderr: printed)."""
     code = "import sys; from hrsa_cam.cli import main; sys.argv[0] = 'hrsa'; main()"
     res = subprocess.run(
         [sys.executable, "-c", code, "plan", str(job), "-o", str(out)],
@@ -37,6 +38,9 @@ def plan(job: Path, out: Path) -> Path:
         check=False,
     )
     prog = out / f"{job.stem}.ngc"
+    if res.returncode == 1 and not prog.exists():
+        print(f"{job.stem}: refused by plan: {res.stderr.strip().splitlines()[-1]}")
+        return None
     if not prog.exists():
         raise oracle.OracleError(f"{job.name}: plan exited {res.returncode}, no program")
     return prog
@@ -97,12 +101,16 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, dict[str, object]] = {}
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            pairs = [(Path(p), Path(j)) for p, j in zip(*[iter(args.pairs)] * 2, strict=True)]
+            pairs: list[tuple[Path | None, Path]] = [
+                (Path(p), Path(j)) for p, j in zip(*[iter(args.pairs)] * 2, strict=True)
+            ]
             if not pairs:
                 pairs = [
                     (plan(j, Path(tmp) / j.stem), j) for j in sorted((ROOT / "jobs").glob("*.yaml"))
                 ]
             for prog, job in pairs:
+                if prog is None:
+                    continue
                 rep = oracle.check_program(prog, job, n=args.samples)
                 results[prog.stem] = figures(rep)
     except (oracle.OracleError, OSError) as exc:
