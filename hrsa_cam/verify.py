@@ -745,6 +745,19 @@ def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
     return (np.sin((1 - t) * om)[..., None] * a + np.sin(t * om)[..., None] * b) / math.sin(om)
 
 
+def _chord_of_intervals(chords: list[tuple[int, int]], m: int) -> tuple[np.ndarray, ...]:
+    """For the intervals inside chords: ``(interval j (block j + 1 ends it), chord start a,
+    chord end c)`` index arrays."""
+    if not chords:
+        empty = np.zeros(0, int)
+        return empty, empty, empty
+    a = np.array([x for x, _ in chords])
+    c = np.array([y for _, y in chords])
+    n = c - a
+    j = np.concatenate([np.arange(x, y) for x, y in chords])
+    return j, np.repeat(a, n), np.repeat(c, n)
+
+
 def _check_chords(run: _Run) -> None:
     """Between consecutive cut points, the sampled tip within ``path_mm`` of their chord and
     the axis within the smaller ``ta`` of the slerp between their planned axes."""
@@ -753,19 +766,21 @@ def _check_chords(run: _Run) -> None:
         return
     path_mm = run.program.tolerances["path_mm"]
     chords = cut_chords(b.kind, b.op)
+    j, a, c = _chord_of_intervals(chords, run.m)
     dev = np.zeros(run.m)
     over = np.full(run.m, -np.inf)
     spacing = 0.0
-    for a, c in chords:
-        tip, ax = tip_axis(run.program.robot, run.ws[a:c])  # (c-a, S, 3): blocks a+1..c
-        pa, pc = b.target_pos[a], b.target_pos[c]
-        d = pc - pa
-        tau = np.clip(((tip - pa) @ d) / max(float(d @ d), 1e-300), 0.0, 1.0)
-        dev[a + 1 : c + 1] = np.linalg.norm(tip - (pa + tau[..., None] * d), axis=-1).max(axis=1)
-        ua, uc = unit_rows(b.target_axis[[a, c]])
-        ang = angle_between(ax, slerp(ua, uc, tau))
-        over[a + 1 : c + 1] = (ang - min(b.axis_tol[a], b.axis_tol[c])).max(axis=1)
-        spacing = max(spacing, float(np.linalg.norm(np.diff(tip, axis=1), axis=-1).max()))
+    if len(j):
+        tip, ax = tip_axis(run.program.robot, run.ws[j])  # (J, S, 3)
+        pa, d = b.target_pos[a][:, None], (b.target_pos[c] - b.target_pos[a])[:, None]
+        den = np.maximum(np.einsum("jsi,jsi->js", d, d), 1e-300)
+        tau = np.clip(np.einsum("jsi,jsi->js", tip - pa, d) / den, 0.0, 1.0)
+        dev[j + 1] = np.linalg.norm(tip - (pa + tau[..., None] * d), axis=-1).max(axis=1)
+        ua, uc = unit_rows(b.target_axis[a]), unit_rows(b.target_axis[c])
+        ang = angle_between(ax, _slerp_rows(ua, uc, tau))
+        ta = np.minimum(b.axis_tol[a], b.axis_tol[c])
+        over[j + 1] = (ang - ta[:, None]).max(axis=1)
+        spacing = float(np.linalg.norm(np.diff(tip, axis=1), axis=-1).max())
     run.deviation = dev
     lim = path_mm + run.quant_mm
     bad = np.flatnonzero(dev > lim)
@@ -791,6 +806,17 @@ def _check_chords(run: _Run) -> None:
             f"{len(chords)} chords, {SAMPLES_PER_BLOCK} samples per block; the tip moves "
             f"<= {spacing:.3g} mm between samples"
         )
+
+
+def _slerp_rows(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Row-wise :func:`slerp`: unit ``a, b (J, 3)``, ``t (J, S)`` -> ``(J, S, 3)``."""
+    om = np.arccos(np.clip(np.einsum("ji,ji->j", a, b), -1.0, 1.0))[:, None]
+    small = om < 1e-12
+    s = np.where(small, 1.0, np.sin(om))
+    wa = np.where(small, 1.0 - t, np.sin((1 - t) * om) / s)
+    wb = np.where(small, t, np.sin(t * om) / s)
+    out = wa[..., None] * a[:, None] + wb[..., None] * b[:, None]
+    return unit_rows(out.reshape(-1, 3)).reshape(out.shape)
 
 
 # --------------------------------------------------------------------------- with a job
