@@ -142,8 +142,9 @@ class ToolSpec(_Model):
     type: Literal["ball", "flat", "bull", "probe", "camera"] = "flat"
     radius_mm: NonNegative = Field(
         0.0,
-        description="tool radius (ball end: the tip target is the ball centre; flat and bull: "
-        "the end's outer radius, the tip target the centre of the end face)",
+        description="tool radius: a ball end's or a probe's tip sphere (the tip target is the "
+        "sphere's centre, surface + radius * n, the sphere touching the surface); flat and bull: "
+        "the end's outer radius, the tip target the centre of the end face",
     )
     corner_radius_mm: NonNegative = Field(0.0, description="bull end's corner radius")
     shank_radius_mm: NonNegative | None = Field(
@@ -184,6 +185,27 @@ class MotionLimitsSpec(_Model):
         return self
 
 
+#: Bounds of a calibration: a bend gain off by more, or a direction offset larger, is no
+#: calibration of a working arm but a wiring or a units mistake.
+CALIBRATION_GAIN_RANGE = (0.5, 2.0)
+CALIBRATION_OFFSET_MAX_DEG = 45.0
+Gain = Annotated[
+    float,
+    Field(ge=CALIBRATION_GAIN_RANGE[0], le=CALIBRATION_GAIN_RANGE[1], allow_inf_nan=False),
+]
+Offset = Annotated[
+    float,
+    Field(ge=-CALIBRATION_OFFSET_MAX_DEG, le=CALIBRATION_OFFSET_MAX_DEG, allow_inf_nan=False),
+]
+
+
+class CalibrationSpec(_Model):
+    """Per section: actual ``qb = bend_gain * qb_cmd``, actual ``qd = qd_cmd + offset``."""
+
+    bend_gain: tuple[Gain, Gain, Gain] = (1.0, 1.0, 1.0)
+    direction_offset_deg: tuple[Offset, Offset, Offset] = (0.0, 0.0, 0.0)
+
+
 class RobotSpec(_Model):
     """Stage 4 of the arm, where its base sits in part coordinates, and the tool."""
 
@@ -196,6 +218,9 @@ class RobotSpec(_Model):
     tool: ToolSpec = Field(default_factory=ToolSpec)
     body_radius_mm: NonNegative | tuple[NonNegative, NonNegative, NonNegative] = JOB_BODY_RADIUS_MM
     limits: MotionLimitsSpec = Field(default_factory=MotionLimitsSpec)
+    calibration: CalibrationSpec = Field(
+        default_factory=CalibrationSpec, description="from `hrsa calibrate` (default: ideal)"
+    )
 
 
 class PartSpec(_Model):
@@ -225,6 +250,7 @@ class BoxSpec(_Model):
     center_mm: Vec3
     size_mm: tuple[Positive, Positive, Positive]
     rpy_deg: Vec3 = (0.0, 0.0, 0.0)
+    with_part: bool = Field(False, description="moves with the part when `hrsa register` moves it")
 
 
 class CylinderSpec(_Model):
@@ -234,6 +260,7 @@ class CylinderSpec(_Model):
     p0_mm: Vec3
     p1_mm: Vec3
     radius_mm: Positive
+    with_part: bool = Field(False, description="moves with the part when `hrsa register` moves it")
 
 
 class BoreSpec(_Model):
@@ -243,12 +270,14 @@ class BoreSpec(_Model):
     p0_mm: Vec3
     p1_mm: Vec3
     radius_mm: Positive
+    with_part: bool = Field(False, description="moves with the part when `hrsa register` moves it")
 
 
 class MeshKeepOutSpec(PartSpec):
     """A keep-out mesh (a fixture, a neighbouring part)."""
 
     type: Literal["mesh"]
+    with_part: bool = Field(False, description="moves with the part when `hrsa register` moves it")
 
 
 KeepOutSpec = Annotated[
@@ -358,6 +387,20 @@ class RasterSpec(_Operation):
     sample_interval_mm: Positive
     pattern_angle_deg: Finite = 0.0
     zigzag: bool = True
+    holes: Literal["lift", "skip"] = Field(
+        "lift",
+        description="grid points over a hole are dropped (and counted in a warning); lift: "
+        "the pass retracts before the hole and re-approaches after it; skip: it runs on across",
+    )
+
+
+class LoopPointSpec(_Model):
+    """Choose, at each contour level, the innermost closed loop around a point."""
+
+    contains_mm: Vec3 = Field(description="projected onto each level's plane")
+
+
+LoopSelection = Literal["all", "outer", "inner"] | LoopPointSpec
 
 
 class ContourSpec(_Operation):
@@ -373,6 +416,11 @@ class ContourSpec(_Operation):
     to_mm: Finite | None = None
     sample_interval_mm: Positive
     direction: Literal["ccw", "cw"] = Field("ccw", description="about plane_normal")
+    loops: LoopSelection = Field(
+        "all",
+        description="which section loops to machine: all, outer (walls seen from outside), "
+        "inner (holes' walls, enclosed by an odd number of loops), or {contains_mm: [x, y, z]}",
+    )
 
     @model_validator(mode="after")
     def _levels(self) -> ContourSpec:
@@ -648,6 +696,8 @@ def _robot(spec: RobotSpec) -> Robot:
         vel_limit=np.deg2rad(np.broadcast_to(np.asarray(motion.vel_deg_s, float), (6,))),
         acc_limit=np.deg2rad(np.broadcast_to(np.asarray(motion.acc_deg_s2, float), (6,))),
         jerk_limit=np.deg2rad(np.broadcast_to(np.asarray(motion.jerk_deg_s3, float), (6,))),
+        bend_gain=np.asarray(spec.calibration.bend_gain, dtype=float),
+        direction_offset=np.deg2rad(np.asarray(spec.calibration.direction_offset_deg, float)),
     )
 
 
@@ -701,6 +751,60 @@ def _confinement(
     )
 
 
+def _sphere_and_offset(spec: JobSpec, robot: Robot) -> tuple[float, float]:
+    """The tip sphere's radius (ball, probe; else 0) and the tool offset's length, mm."""
+    tool = spec.robot.tool
+    sphere = float(tool.radius_mm) if tool.type in ("ball", "probe") else 0.0
+    return sphere, float(np.linalg.norm(robot.tool[:3, 3]))
+
+
+def min_clearing_standoff(spec: JobSpec, robot: Robot) -> float:
+    """The least approach/retract standoff that could clear the part, mm.
+
+    At an approach point the tip target is ``p + r n`` (``r``: the tip sphere's radius for a
+    ball or a probe, else 0) and the arm's end is ``standoff + |tool offset|`` behind it along
+    the axis, so it is at most ``standoff + r + |offset|`` from the surface point ``p``. It must
+    be ``body radius of section 3 + clearance_mm`` from every kept-out surface: below
+    ``r3 + clearance_mm - r - |offset|`` every approach and retract collides, whatever the part.
+    """
+    sphere, offset = _sphere_and_offset(spec, robot)
+    return float(robot.body_radius[2]) + float(spec.confinement.clearance_mm) - sphere - offset
+
+
+def _standoff_warnings(spec: JobSpec, robot: Robot, file: str, root: yaml.Node) -> list[str]:
+    """One warning per standoff key (the job's, or an operation's own) that can never clear
+    the part (see :func:`min_clearing_standoff`), naming the operations it fails; only where
+    the part is kept out and the operations have approaches."""
+    if spec.part is None or not spec.confinement.include_part:
+        return []
+    least = min_clearing_standoff(spec, robot)
+    sphere, offset = _sphere_and_offset(spec, robot)
+    failing: dict[tuple[str | int, ...], tuple[float, list[str]]] = {}
+    for i, op in enumerate(spec.operations):
+        if op.type == "inspect" or (isinstance(op, PathSpec) and not op.approach):
+            continue
+        own = op.standoff_mm is not None
+        standoff = float(op.standoff_mm) if op.standoff_mm is not None else spec.safe_standoff_mm
+        if standoff < least:
+            loc: tuple[str | int, ...] = (
+                ("operations", i, "standoff_mm") if own else ("safe_standoff_mm",)
+            )
+            failing.setdefault(loc, (standoff, []))[1].append(repr(op.name))
+    out = []
+    for loc, (standoff, names) in failing.items():
+        node, found = node_at(root, list(loc))
+        line = node.start_mark.line + 1 if found and node is not None else None
+        at = f"{file}:{line}" if line else file
+        out.append(
+            f"warning: {at}: {'.'.join(map(str, loc))}: {standoff:g} mm can never clear: every "
+            f"approach and retract of {', '.join(names)} collides; at least {least:g} mm could "
+            f"work (body radius {float(robot.body_radius[2]):g} + clearance_mm "
+            f"{float(spec.confinement.clearance_mm):g} - tip sphere radius {sphere:g} - tool "
+            f"offset {offset:g})"
+        )
+    return out
+
+
 def load_job(path: str | os.PathLike) -> Job:
     """Read, validate and build a job: robot, part mesh (mm, part coords), confinement.
 
@@ -745,6 +849,7 @@ def load_job(path: str | os.PathLike) -> Job:
                 line=line_at(root, loc),
             )
     confinement = _confinement(spec, part, base_dir, file, root, warn)
+    warn += _standoff_warnings(spec, robot, file, root)
     return Job(
         name=spec.name,
         path=path,

@@ -76,8 +76,9 @@ def test_plan_matches_golden(replanned):
     )
 
 
-#: Golden programs that verify rejects (and `hrsa plan` does not write) until issue 9 lands.
-ISSUE_9 = {"dome_contour": "issue 9: tip 0.144 mm from the chord between cut points (0.05)"}
+#: Golden programs that verify rejects (and `hrsa plan` does not write): none since issue 9's
+#: planner (dome_contour was, 0.144 mm from the chord).
+ISSUE_9: dict[str, str] = {}
 
 
 @pytest.mark.parametrize(

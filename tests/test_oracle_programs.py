@@ -33,9 +33,11 @@ CHECKS = [
     "limits.word-linear",
 ]
 
-# Measured on the programs of today's main (python bench/dense_check.py).
+# Measured on the programs of today's main (python bench/dense_check.py). Issue 9's planner
+# (the motion judged and mended, or reported) made the dome's chord and gouge pass; format 2's
+# words (issue 10) made every word-linear case pass.
 KNOWN = {
-    # issue 9's scenes (groove, roof and sphere_cap are refused by plan: SCENES_REFUSED)
+    # issue 9's scenes (the ones plan refuses are in SCENES_REFUSED)
     ("wall_behind", "clearance"): "issue 9: backbone 1.04 mm into a rib 7 mm behind the ball",
 }
 
@@ -51,11 +53,9 @@ def plan(job: Path, out: Path) -> subprocess.CompletedProcess:
     )
 
 
-#: Examples that plan refuses (exit 1, no program: its own verify rejects the motion) until
-#: issue 9's planner fixes land; the oracle measured the refused program at these figures.
-REFUSED = {
-    "dome_contour": "issue 9: tip 0.144 mm from the chord (path_mm 0.05), ball 0.138 mm too close",
-}
+#: Examples that plan refuses (exit 1, no program: its own verify rejects the motion), with the
+#: oracle's figures of the refused program. None since issue 9's planner (dome_contour was).
+REFUSED: dict[str, str] = {}
 
 
 @pytest.fixture(scope="module")

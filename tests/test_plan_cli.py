@@ -285,9 +285,8 @@ def test_plan_never_writes_a_program_that_verify_rejects(tmp_path: Path, variant
         lines = r.stderr.strip().splitlines()
         if r.exit_code == 2:
             assert len(lines) == 1, r.stderr
-        else:  # one line per unserved operation, then one line saying why there is no program
+        else:  # what the plan found (capped), then one line saying why there is no program
             assert lines[-1].startswith("no program written: "), r.stderr
-            assert all(ln.startswith("unserved: ") for ln in lines[:-1]), r.stderr
         assert not program.exists()
 
 
