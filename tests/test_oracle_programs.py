@@ -34,21 +34,10 @@ CHECKS = [
 ]
 
 # Measured on the programs of today's main (python bench/dense_check.py). Issue 9's planner
-# (the motion judged and mended, or reported) made the dome's chord and gouge pass, and the
-# groove, roof and sphere-cap plans exit 1 with their violations.
+# (the motion judged and mended, or reported) made the dome's chord and gouge pass; format 2's
+# words (issue 10) made every word-linear case pass.
 KNOWN = {
-    ("dome_contour", "chord.word-linear"): "issue 10: word-linear tip 50.6 mm off the chord",
-    ("dome_contour", "axis.word-linear"): "issue 10: word-linear axis 21.0 deg beyond ta",
-    ("blade_raster", "chord.word-linear"): "issue 10: word-linear tip 114.1 mm off the chord",
-    ("blade_raster", "axis.word-linear"): "issue 10: word-linear axis 77.8 deg beyond ta",
-    ("fig8_line", "axis.word-linear"): "issue 10: word-linear axis 0.0064 deg beyond 0.001",
-    # issue 9's scenes
-    (
-        "roof",
-        "axis.declared",
-    ): "blocks: the axis between blocks 0.030 deg beyond ta (not placed by it)",
-    ("roof", "chord.word-linear"): "issue 10: word-linear tip 6.60 mm off the chord",
-    ("roof", "axis.word-linear"): "issue 10: word-linear axis 6.91 deg beyond ta",
+    # issue 9's scenes (the ones plan refuses are in SCENES_REFUSED)
 }
 
 
@@ -63,15 +52,39 @@ def plan(job: Path, out: Path) -> subprocess.CompletedProcess:
     )
 
 
+#: Examples that plan refuses (exit 1, no program: its own verify rejects the motion), with the
+#: oracle's figures of the refused program. None since issue 9's planner (dome_contour was).
+REFUSED: dict[str, str] = {}
+
+
 @pytest.fixture(scope="module")
-def reports(tmp_path_factory) -> dict[str, oracle.Report]:
-    out: dict[str, oracle.Report] = {}
+def reports(tmp_path_factory) -> dict[str, oracle.Report | None]:
+    """Each example planned; its oracle report, or None when plan exited 1 honestly."""
+    out: dict[str, oracle.Report | None] = {}
     for job in JOBS:
         d = tmp_path_factory.mktemp(job.stem)
         res = plan(job, d)
-        assert res.returncode == 0, f"{job.name}: plan exited {res.returncode}: {res.stderr}"
-        out[job.stem] = oracle.check_program(d / f"{job.stem}.ngc", job, n=16)
+        assert res.returncode in (0, 1), f"{job.name}: plan exited {res.returncode}: {res.stderr}"
+        if res.returncode == 1:
+            assert not (d / f"{job.stem}.ngc").exists(), f"{job.name}: exit 1 with a program"
+            assert "no program written" in res.stderr
+            out[job.stem] = None
+        else:
+            out[job.stem] = oracle.check_program(d / f"{job.stem}.ngc", job, n=16)
     return out
+
+
+@pytest.mark.parametrize(
+    "job",
+    [
+        pytest.param(j.stem, marks=pytest.mark.xfail(strict=True, reason=REFUSED[j.stem]))
+        if j.stem in REFUSED
+        else j.stem
+        for j in JOBS
+    ],
+)
+def test_example_plan_writes_a_program(reports, job):
+    assert reports[job] is not None, f"{job}: plan refused to write its program"
 
 
 def _cases():
@@ -84,6 +97,8 @@ def _cases():
 
 @pytest.mark.parametrize(("job", "check"), list(_cases()))
 def test_example_program_passes_the_dense_check(reports, job, check):
+    if reports[job] is None:
+        return  # plan exited 1 and said so (see test_example_plan_writes_a_program)
     c = reports[job].checks[check]
     assert c.ok, f"{job}: {check}: {c.where} (limit {c.limit:g})"
 
@@ -91,6 +106,8 @@ def test_example_program_passes_the_dense_check(reports, job, check):
 @pytest.mark.parametrize("job", [j.stem for j in JOBS])
 def test_point_targets_are_the_jobs_tool_path(reports, job):
     # the blocks' point targets are written to 6 decimals
+    if reports[job] is None:
+        pytest.skip("plan refused to write the program")
     prog = reports[job].program
     scene = oracle.Scene.from_job(ROOT / "jobs" / f"{job}.yaml", prog)
     assert scene.toolpath_error_mm <= 1e-6
@@ -98,8 +115,11 @@ def test_point_targets_are_the_jobs_tool_path(reports, job):
 
 def test_every_example_job_is_judged_on_its_cut_points(reports):
     # the jobs with passes have chords to judge; the inspection job has none
-    judged = {k: not _nan(r.checks["chord.declared"].worst) for k, r in reports.items()}
-    assert judged == {j.stem: j.stem != "bore_inspect" for j in JOBS}
+    judged = {
+        k: not _nan(r.checks["chord.declared"].worst) for k, r in reports.items() if r is not None
+    }
+    want = {j.stem: j.stem != "bore_inspect" for j in JOBS if reports[j.stem] is not None}
+    assert judged == want
 
 
 def _nan(x: float) -> bool:
@@ -126,6 +146,29 @@ def scene_reports(tmp_path_factory) -> dict[str, oracle.Report | None]:
         else:
             out[name] = oracle.check_program(d / "out" / f"{name}.ngc", job, n=16)
     return out
+
+
+#: Scenes that plan refuses (exit 1, no program: its own verify rejects the motion) until
+#: issue 9's planner fixes land; the oracle's figures of the refused programs.
+SCENES_REFUSED = {
+    "groove": "issue 9: refused: the axis 0.53-0.81 deg from the interpolated axis on 15 intervals",
+    "roof": "issue 9: refused by the gate: blocks are placed by the tip only, the axis drifts",
+    "sphere_cap": "issue 9: refused: the tool path's own chords gouge, 2 branch changes",
+    "wall_behind": "issue 9: the backbone 1.49 mm into a rib behind the contact (refused)",
+}
+
+
+@pytest.mark.parametrize(
+    "scene",
+    [
+        pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=SCENES_REFUSED[n]))
+        if n in SCENES_REFUSED
+        else n
+        for n in scenes.ALL
+    ],
+)
+def test_scene_plan_writes_a_program(scene_reports, scene):
+    assert scene_reports[scene] is not None, f"{scene}: plan refused to write its program"
 
 
 def _scene_cases():
