@@ -7,7 +7,9 @@ unknown keys, so a typo is an error and never silently ignored.
 
 Validation errors become one :class:`~hrsa_cam.exceptions.JobError` line such as
 ``job.yaml:12: operations.0.stepover_mm: must be > 0, got -1``: the line comes from the YAML node
-tree (``yaml.compose``), the key path from pydantic's error location.
+tree (:func:`~hrsa_cam.job_errors.load_yaml`: no aliases, no duplicate keys, bounded nesting),
+the key path from pydantic's error location. Every number has a range (:class:`Between`), stated
+in the message and in the JSON schema.
 """
 
 from __future__ import annotations
@@ -24,7 +26,15 @@ import numpy as np
 import pydantic
 import trimesh
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    GetCoreSchemaHandler,
+    GetJsonSchemaHandler,
+    model_validator,
+)
+from pydantic_core import core_schema
 from scipy.spatial.transform import Rotation
 
 from . import confinement as conf
@@ -47,16 +57,28 @@ from .constants import (
 )
 from .exceptions import InputError, JobError, MeshError
 from .geometry import frame_from_axis
-from .job_errors import job_error_from_validation, line_at, node_at, short_value, yaml_kind
+from .io import MAX_JOB_BYTES, read_limited
+from .job_errors import (
+    MAX_YAML_DEPTH,
+    job_error_from_validation,
+    line_at,
+    load_yaml,
+    node_at,
+    short_value,
+    yaml_kind,
+)
 from .mesh import load_mesh, watertight_warning
 from .robot import Robot, tool_frame
 
 __all__ = [
+    "DEFAULT_MAX_POINTS",
     "JOB_VERSION",
     "Job",
     "JobSpec",
     "OperationSpec",
     "Tolerances",
+    "check_budget",
+    "estimate_points",
     "job_json_schema",
     "load_job",
     "parse_job",
@@ -67,11 +89,107 @@ JOB_VERSION = 1
 
 # --------------------------------------------------------------------------- schema
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Vec3 = tuple[Finite, Finite, Finite]
-Range = tuple[Finite, Finite]
+
+def _num(x: float) -> str:
+    """A number as briefly as it can be written exactly: ``-1``, ``0.01``, ``5e-324``."""
+    text, exact = f"{x:g}", repr(x)
+    return text if float(text) == x and len(text) <= len(exact) else exact
+
+
+@dataclass(frozen=True)
+class Between:
+    """Schema metadata: a number must lie in ``[lo, hi]`` (or be 0 with ``or_zero``), in
+    ``unit``. Checked after pydantic's own type check; the range appears in the error message
+    (``must be between 0.01 and 1000 mm, got 5e-324``) and in the JSON schema
+    (``minimum``/``maximum``)."""
+
+    lo: float
+    hi: float
+    unit: str = ""
+    or_zero: bool = False
+
+    def __get_pydantic_core_schema__(
+        self, source: Any, handler: GetCoreSchemaHandler
+    ) -> core_schema.CoreSchema:
+        return core_schema.no_info_after_validator_function(self.check, handler(source))
+
+    def __get_pydantic_json_schema__(
+        self, schema: core_schema.CoreSchema, handler: GetJsonSchemaHandler
+    ) -> dict[str, Any]:
+        out = dict(handler(schema))
+        out.update(minimum=self.lo, maximum=self.hi)
+        return {"anyOf": [{"const": 0}, out]} if self.or_zero else out
+
+    def check(self, x: float) -> float:
+        """``x`` if it is in range, else a ValueError that states the range."""
+        if self.lo <= x <= self.hi or (self.or_zero and x == 0):
+            return x
+        zero = "0 or " if self.or_zero else ""
+        unit = f" {self.unit}" if self.unit else ""
+        raise ValueError(f"must be {zero}between {self.lo:g} and {self.hi:g}{unit}, got {_num(x)}")
+
+
+# Every number in a job is a real number (a YAML boolean or a quoted string is not one), finite,
+# and in a range that makes sense for an arm of about 300 mm working in a machine a few metres
+# across: nothing needs 1e308 or 5e-324, and such values overflow the geometry downstream. The
+# ranges are documented in jobs/README.md.
+Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+#: A position in part or base coordinates (anything within 10 m), mm.
+Coord = Annotated[Number, Between(-10_000.0, 10_000.0, "mm")]
+#: An offset on the tool, in the end-effector frame, mm.
+ToolOffset = Annotated[Number, Between(-1_000.0, 1_000.0, "mm")]
+#: A component of a direction (normalised where used; only the ratio matters).
+Component = Annotated[Number, Between(-1_000.0, 1_000.0)]
+#: An orientation angle (roll, pitch, yaw, pattern angle), deg.
+Angle = Annotated[Number, Between(-360.0, 360.0, "deg")]
+#: A joint angle (the model's range is +-90 deg), deg.
+JointDeg = Annotated[Number, Between(-90.0, 90.0, "deg")]
+#: Lead and tilt of the tool axis away from the normal, deg.
+LeanDeg = Annotated[Number, Between(-89.0, 89.0, "deg")]
+#: A section's arc length, mm.
+SectionLength = Annotated[Number, Between(1.0, 2_000.0, "mm")]
+#: A radius of the arm's body or of the tool, mm (0: a line, a point tool).
+BodyRadius = Annotated[Number, Between(0.0, 100.0, "mm")]
+#: A mesh's scale factor (1e-3 for micrometres, 1000 for metres).
+Scale = Annotated[Number, Between(1e-6, 1e6)]
+#: The size of a keep-out solid (box edge, cylinder or bore radius), mm.
+Size = Annotated[Number, Between(1e-3, 20_000.0, "mm")]
+#: A margin beyond the body (clearance), mm.
+Margin = Annotated[Number, Between(0.0, 100.0, "mm")]
+#: A length of arm (the exempt tip), mm.
+ArmLength = Annotated[Number, Between(0.0, 6_000.0, "mm")]
+#: A tolerance on a position or a path, mm.
+TolMM = Annotated[Number, Between(1e-6, 10.0, "mm")]
+#: A tolerance on an angle, deg.
+TolDeg = Annotated[Number, Between(1e-6, 90.0, "deg")]
+#: A spacing of tool-path points or passes (stepover, sample interval, stepdown), mm.
+Spacing = Annotated[Number, Between(0.01, 1_000.0, "mm")]
+#: The size of a raster region, mm.
+Extent = Annotated[Number, Between(0.01, 20_000.0, "mm")]
+#: A standoff from the surface, mm.
+Standoff = Annotated[Number, Between(0.01, 1_000.0, "mm")]
+#: A feed along a pass, mm/s. (The time law samples every few ms of motion: a slower feed or
+#: softer limits than these make hours of motion and gigabytes of samples.)
+Feed = Annotated[Number, Between(0.1, 1_000.0, "mm/s")]
+#: A dwell (0: none; the program states it to the microsecond, so 1 ms is the least), s.
+Dwell = Annotated[Number, Between(1e-3, 3_600.0, "s", or_zero=True)]
+#: Limits on the bending-vector rates, deg/s, deg/s^2, deg/s^3.
+VelDeg = Annotated[Number, Between(0.1, 1e4, "deg/s")]
+AccDeg = Annotated[Number, Between(1.0, 1e5, "deg/s^2")]
+JerkDeg = Annotated[Number, Between(1.0, 1e6, "deg/s^3")]
+
+#: A yes/no key: a YAML boolean only (1 or "yes" in quotes is no boolean).
+Flag = Annotated[bool, Field(strict=True)]
+
+Vec3 = tuple[Coord, Coord, Coord]
+Dir3 = tuple[Component, Component, Component]
+Rpy = tuple[Angle, Angle, Angle]
+Range = tuple[JointDeg, JointDeg]
+
+#: Longest job and operation name: they go into file names and program lines (255 at most).
+MAX_NAME_CHARS = 64
+#: Longest list of explicit points (spots, targets, polyline vertices) and of heights.
+MAX_LIST_ITEMS = 100_000
 
 
 class _Model(BaseModel):
@@ -90,11 +208,11 @@ class PoseSpec(_Model):
     """A rigid pose: a position and either roll-pitch-yaw or two axes."""
 
     position_mm: Vec3 = (0.0, 0.0, 0.0)
-    rpy_deg: Vec3 | None = Field(
+    rpy_deg: Rpy | None = Field(
         None, description="extrinsic rotations about x, then y, then z, deg"
     )
-    z_axis: Vec3 | None = Field(None, description="the frame's z axis in the parent frame")
-    x_axis: Vec3 | None = Field(
+    z_axis: Dir3 | None = Field(None, description="the frame's z axis in the parent frame")
+    x_axis: Dir3 | None = Field(
         None, description="a direction the frame's x axis leans toward (made orthogonal to z)"
     )
 
@@ -140,11 +258,13 @@ class ToolSpec(_Model):
     """The tool on the end effector. Its z axis points from the arm into the part."""
 
     type: Literal["ball", "flat", "probe", "camera"] = "flat"
-    radius_mm: NonNegative = Field(
+    radius_mm: BodyRadius = Field(
         0.0, description="ball radius (ball end: the tip target is the ball centre)"
     )
-    offset_mm: Vec3 = Field((0.0, 0.0, 0.0), description="tool tip in the end-effector frame")
-    axis: Vec3 = Field((0.0, 0.0, 1.0), description="tool axis in the end-effector frame")
+    offset_mm: tuple[ToolOffset, ToolOffset, ToolOffset] = Field(
+        (0.0, 0.0, 0.0), description="tool tip in the end-effector frame"
+    )
+    axis: Dir3 = Field((0.0, 0.0, 1.0), description="tool axis in the end-effector frame")
 
     @model_validator(mode="after")
     def _axis(self) -> ToolSpec:
@@ -159,9 +279,9 @@ def _deg(x: float) -> float:
 class MotionLimitsSpec(_Model):
     """Limits on each bending-vector component's rate (one value, or six)."""
 
-    vel_deg_s: Positive | tuple[Positive, ...] = _deg(DEFAULT_VEL_LIMIT)
-    acc_deg_s2: Positive | tuple[Positive, ...] = _deg(DEFAULT_ACC_LIMIT)
-    jerk_deg_s3: Positive | tuple[Positive, ...] = _deg(DEFAULT_JERK_LIMIT)
+    vel_deg_s: VelDeg | tuple[VelDeg, ...] = _deg(DEFAULT_VEL_LIMIT)
+    acc_deg_s2: AccDeg | tuple[AccDeg, ...] = _deg(DEFAULT_ACC_LIMIT)
+    jerk_deg_s3: JerkDeg | tuple[JerkDeg, ...] = _deg(DEFAULT_JERK_LIMIT)
 
     @model_validator(mode="after")
     def _six(self) -> MotionLimitsSpec:
@@ -175,23 +295,23 @@ class MotionLimitsSpec(_Model):
 class RobotSpec(_Model):
     """Stage 4 of the arm, where its base sits in part coordinates, and the tool."""
 
-    lengths_mm: tuple[Positive, Positive, Positive] = DEFAULT_LENGTHS_MM
+    lengths_mm: tuple[SectionLength, SectionLength, SectionLength] = DEFAULT_LENGTHS_MM
     joint_limits_deg: JointRangeSpec | tuple[Range, Range, Range, Range, Range, Range] = Field(
         default_factory=JointRangeSpec,
         description="{qd: [lo, hi], qb: [lo, hi]} or six [lo, hi] in joint order",
     )
     base: PoseSpec = Field(default_factory=PoseSpec, description="stage-4 base in part coords")
     tool: ToolSpec = Field(default_factory=ToolSpec)
-    body_radius_mm: NonNegative | tuple[NonNegative, NonNegative, NonNegative] = JOB_BODY_RADIUS_MM
+    body_radius_mm: BodyRadius | tuple[BodyRadius, BodyRadius, BodyRadius] = JOB_BODY_RADIUS_MM
     limits: MotionLimitsSpec = Field(default_factory=MotionLimitsSpec)
 
 
 class PartSpec(_Model):
     """The part: a mesh file (relative to the job file), its units and its pose."""
 
-    mesh: str
+    mesh: str = Field(min_length=1, max_length=4096)
     units: Literal["mm", "inch"] | None = None
-    scale: Positive | None = Field(None, description="factor instead of units")
+    scale: Scale | None = Field(None, description="factor instead of units")
     pose: PoseSpec = Field(default_factory=PoseSpec)
 
     @model_validator(mode="after")
@@ -211,8 +331,8 @@ class BoxSpec(_Model):
 
     type: Literal["box"]
     center_mm: Vec3
-    size_mm: tuple[Positive, Positive, Positive]
-    rpy_deg: Vec3 = (0.0, 0.0, 0.0)
+    size_mm: tuple[Size, Size, Size]
+    rpy_deg: Rpy = (0.0, 0.0, 0.0)
 
 
 class CylinderSpec(_Model):
@@ -221,7 +341,7 @@ class CylinderSpec(_Model):
     type: Literal["cylinder"]
     p0_mm: Vec3
     p1_mm: Vec3
-    radius_mm: Positive
+    radius_mm: Size
 
 
 class BoreSpec(_Model):
@@ -230,7 +350,7 @@ class BoreSpec(_Model):
     type: Literal["bore"]
     p0_mm: Vec3
     p1_mm: Vec3
-    radius_mm: Positive
+    radius_mm: Size
 
 
 class MeshKeepOutSpec(PartSpec):
@@ -247,38 +367,38 @@ KeepOutSpec = Annotated[
 class ConfinementSpec(_Model):
     """What the arm's body must stay out of, and the cap it puts on the strategy."""
 
-    clearance_mm: NonNegative = JOB_CLEARANCE_MM
-    tip_exempt_mm: NonNegative = JOB_TIP_EXEMPT_MM
-    include_part: bool = Field(True, description="the part mesh is keep-out too")
+    clearance_mm: Margin = JOB_CLEARANCE_MM
+    tip_exempt_mm: ArmLength = JOB_TIP_EXEMPT_MM
+    include_part: Flag = Field(True, description="the part mesh is keep-out too")
     max_dof: Literal[2, 4, 6] = 6
-    keep_out: tuple[KeepOutSpec, ...] = ()
+    keep_out: tuple[KeepOutSpec, ...] = Field((), max_length=1000)
 
 
 class TolerancesSpec(_Model):
     """Tolerances every planned point must meet."""
 
-    position_mm: Positive = JOB_POSITION_TOL_MM
-    axis_deg: Positive = Field(
+    position_mm: TolMM = JOB_POSITION_TOL_MM
+    axis_deg: TolDeg = Field(
         JOB_AXIS_TOL_DEG, description="tool-axis angle; the aim angle for inspect"
     )
-    path_mm: Positive = JOB_PATH_TOL_MM
+    path_mm: TolMM = JOB_PATH_TOL_MM
 
 
 class ToleranceOverride(_Model):
     """Per-operation tolerance overrides."""
 
-    position_mm: Positive | None = None
-    axis_deg: Positive | None = None
+    position_mm: TolMM | None = None
+    axis_deg: TolDeg | None = None
 
 
 class AxisSpec(_Model):
     """How the tool axis is set: from the surface normal with lead and tilt, or fixed."""
 
     mode: Literal["normal", "fixed"] = "normal"
-    lead_deg: Finite = Field(0.0, description="toward the feed direction, first")
-    tilt_deg: Finite = Field(0.0, description="sideways, about the feed direction, second")
-    direction: Vec3 | None = Field(None, description="fixed axis, part coords (mode: fixed)")
-    smooth_normals: bool = Field(
+    lead_deg: LeanDeg = Field(0.0, description="toward the feed direction, first")
+    tilt_deg: LeanDeg = Field(0.0, description="sideways, about the feed direction, second")
+    direction: Dir3 | None = Field(None, description="fixed axis, part coords (mode: fixed)")
+    smooth_normals: Flag = Field(
         True,
         description="interpolate vertex normals across facets (false: the facet's own normal)",
     )
@@ -295,29 +415,29 @@ class AxisSpec(_Model):
 
 
 Strategy = Literal["auto", 2, 4, 6]
-Hold = tuple[Finite, Finite, Finite, Finite, Finite, Finite]
+Hold = tuple[JointDeg, JointDeg, JointDeg, JointDeg, JointDeg, JointDeg]
 
 
 class _Operation(_Model):
-    name: str = Field(min_length=1)
+    name: str = Field(min_length=1, max_length=MAX_NAME_CHARS)
     strategy: Strategy = "auto"
     hold_deg: Hold = Field(
         (0.0,) * 6, description="joints of the held sections (and the 6-DoF start), deg"
     )
     tolerances: ToleranceOverride = Field(default_factory=ToleranceOverride)
     axis: AxisSpec = Field(default_factory=AxisSpec)
-    standoff_mm: Positive | None = Field(
+    standoff_mm: Standoff | None = Field(
         None, description="approach/retract standoff; the job's safe_standoff_mm if absent"
     )
-    feed_mm_s: Positive | None = Field(None, description="feed of this operation's passes")
+    feed_mm_s: Feed | None = Field(None, description="feed of this operation's passes")
 
 
 class RegionSpec(_Model):
     """A rectangle in a plane: grid points are projected along ray_direction onto the part."""
 
     center_mm: Vec3
-    size_mm: tuple[Positive, Positive] = Field(description="along the pattern direction, across it")
-    ray_direction: Vec3 = Field(
+    size_mm: tuple[Extent, Extent] = Field(description="along the pattern direction, across it")
+    ray_direction: Dir3 = Field(
         (0.0, 0.0, 1.0), description="from the arm into the part, part coords"
     )
 
@@ -332,24 +452,26 @@ class RasterSpec(_Operation):
 
     type: Literal["raster"]
     region: RegionSpec
-    stepover_mm: Positive
-    sample_interval_mm: Positive
-    pattern_angle_deg: Finite = 0.0
-    zigzag: bool = True
+    stepover_mm: Spacing
+    sample_interval_mm: Spacing
+    pattern_angle_deg: Angle = 0.0
+    zigzag: Flag = True
 
 
 class ContourSpec(_Operation):
     """Waterline loops: plane sections of the part at heights or by stepdown."""
 
     type: Literal["contour"]
-    plane_normal: Vec3 = (0.0, 0.0, 1.0)
-    heights_mm: tuple[Finite, ...] | None = Field(
-        None, description="plane offsets along plane_normal from the part origin"
+    plane_normal: Dir3 = (0.0, 0.0, 1.0)
+    heights_mm: tuple[Coord, ...] | None = Field(
+        None,
+        description="plane offsets along plane_normal from the part origin",
+        max_length=MAX_LIST_ITEMS,
     )
-    stepdown_mm: Positive | None = None
-    from_mm: Finite | None = None
-    to_mm: Finite | None = None
-    sample_interval_mm: Positive
+    stepdown_mm: Spacing | None = None
+    from_mm: Coord | None = None
+    to_mm: Coord | None = None
+    sample_interval_mm: Spacing
     direction: Literal["ccw", "cw"] = Field("ccw", description="about plane_normal")
 
     @model_validator(mode="after")
@@ -380,19 +502,19 @@ class PointsSpec(_Operation):
     """Explicit spots (a blend, a drilled hole), each with an approach and a retract."""
 
     type: Literal["points"]
-    spots_mm: tuple[Vec3, ...] = Field(min_length=1)
-    project: bool = Field(True, description="snap each spot to the closest surface point")
-    dwell_s: NonNegative = Field(0.0, description="time at each spot, s")
+    spots_mm: tuple[Vec3, ...] = Field(min_length=1, max_length=MAX_LIST_ITEMS)
+    project: Flag = Field(True, description="snap each spot to the closest surface point")
+    dwell_s: Dwell = Field(0.0, description="time at each spot, s")
 
 
 class PathSpec(_Operation):
     """An explicit polyline, resampled (the paper's Fig. 8 straight line)."""
 
     type: Literal["path"]
-    points_mm: tuple[Vec3, ...] = Field(min_length=2)
-    sample_interval_mm: Positive
-    project: bool = Field(False, description="snap the resampled points onto the surface")
-    approach: bool = Field(True, description="add approach and retract points")
+    points_mm: tuple[Vec3, ...] = Field(min_length=2, max_length=MAX_LIST_ITEMS)
+    sample_interval_mm: Spacing
+    project: Flag = Field(False, description="snap the resampled points onto the surface")
+    approach: Flag = Field(True, description="add approach and retract points")
 
     @model_validator(mode="after")
     def _axis_source(self) -> PathSpec:
@@ -405,10 +527,10 @@ class InspectSpec(_Operation):
     """Aim the tool axis (camera, probe) at target points from a standoff range."""
 
     type: Literal["inspect"]
-    targets_mm: tuple[Vec3, ...] = Field(min_length=1)
-    project: bool = Field(True, description="snap each target to the closest surface point")
-    standoff_range_mm: tuple[Positive, Positive]
-    dwell_s: NonNegative = Field(0.0, description="time at each station (exposure), s")
+    targets_mm: tuple[Vec3, ...] = Field(min_length=1, max_length=MAX_LIST_ITEMS)
+    project: Flag = Field(True, description="snap each target to the closest surface point")
+    standoff_range_mm: tuple[Standoff, Standoff]
+    dwell_s: Dwell = Field(0.0, description="time at each station (exposure), s")
 
     @model_validator(mode="after")
     def _range(self) -> InspectSpec:
@@ -436,14 +558,18 @@ class JobSpec(_Model):
     )
 
     version: Literal[1]
-    name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$", description="used in output file names")
+    name: str = Field(
+        pattern=r"^[A-Za-z0-9_.-]+$",
+        max_length=MAX_NAME_CHARS,
+        description="used in output file names",
+    )
     robot: RobotSpec = Field(default_factory=RobotSpec)
     part: PartSpec | None = None
     confinement: ConfinementSpec = Field(default_factory=ConfinementSpec)
     tolerances: TolerancesSpec = Field(default_factory=TolerancesSpec)
-    feed_mm_s: Positive = JOB_FEED_MM_S
-    safe_standoff_mm: Positive = JOB_SAFE_STANDOFF_MM
-    operations: tuple[OperationSpec, ...] = Field(min_length=1)
+    feed_mm_s: Feed = JOB_FEED_MM_S
+    safe_standoff_mm: Standoff = JOB_SAFE_STANDOFF_MM
+    operations: tuple[OperationSpec, ...] = Field(min_length=1, max_length=1000)
 
 
 def job_json_schema() -> dict[str, Any]:
@@ -537,8 +663,11 @@ def parse_job(text: str, file: str = "<job>") -> tuple[JobSpec, yaml.Node]:
         JobError: empty, malformed YAML, not a mapping, or a schema violation.
     """
     try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
+        data, root = load_yaml(text)
+    except RecursionError:  # a guard in load_yaml should make this unreachable
+        raise JobError(
+            f"malformed YAML: nested deeper than {MAX_YAML_DEPTH} levels", file=file
+        ) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
@@ -555,7 +684,8 @@ def parse_job(text: str, file: str = "<job>") -> tuple[JobSpec, yaml.Node]:
             file=file,
             line=root.start_mark.line + 1,
         )
-    if "version" in data and data["version"] != JOB_VERSION:
+    version = data.get("version")
+    if "version" in data and (type(version) is not int or version != JOB_VERSION):
         node, _ = node_at(root, ["version"])
         raise JobError(
             f"this hrsa-cam reads job version {JOB_VERSION}, got {short_value(data['version'])}",
@@ -685,11 +815,9 @@ def load_job(path: str | os.PathLike) -> Job:
     path = Path(path)
     file = str(path)
     try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise JobError("no such job file", file=file) from None
-    except OSError as exc:
-        raise JobError(f"cannot read the job file ({exc.strerror})", file=file) from None
+        raw = read_limited(path, MAX_JOB_BYTES, "job file")
+    except InputError as exc:
+        raise JobError(str(exc).split(": ", 1)[-1], file=file) from None
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
@@ -735,3 +863,64 @@ def load_job(path: str | os.PathLike) -> Job:
         warnings=tuple(warn),
         op_lines=tuple(line_at(root, ["operations", i]) for i in range(len(spec.operations))),
     )
+
+
+# --------------------------------------------------------------------------- the work ahead
+
+#: Tool-path points a plan may have without ``--max-points``: at a few hundred points a second
+#: (IK at up to 6 DoF, clearance, the time law), about five minutes of planning.
+DEFAULT_MAX_POINTS = 50_000
+
+
+def estimate_points(job: Job) -> tuple[int, ...]:
+    """The tool-path points each operation will have, estimated from its spacings and extent
+    before any is made (approach and retract points included), ``(len(operations),)``.
+
+    Exact for ``raster`` (before the misses are dropped), ``points``, ``inspect`` and ``path``
+    (up to the resampling); for ``contour`` each level is taken as a loop of pi times the part's
+    bounding-box diagonal.
+    """
+    diag = 0.0 if job.part is None else float(np.linalg.norm(job.part.extents))
+    return tuple(_estimate(op, diag) for op in job.operations)
+
+
+def _estimate(op: OperationSpec, diag_mm: float) -> int:
+    if isinstance(op, RasterSpec):
+        length, width = op.region.size_mm
+        n_along = math.ceil(length / op.sample_interval_mm) + 1
+        n_lines = math.floor(width / op.stepover_mm) + 1
+        return (n_along + 2) * n_lines
+    if isinstance(op, ContourSpec):
+        if op.heights_mm is not None:
+            levels = len(op.heights_mm)
+        else:
+            assert op.from_mm is not None and op.to_mm is not None and op.stepdown_mm is not None
+            levels = math.floor(abs(op.to_mm - op.from_mm) / op.stepdown_mm) + 1
+        return levels * (math.ceil(math.pi * diag_mm / op.sample_interval_mm) + 3)
+    if isinstance(op, PathSpec):
+        pts = np.asarray(op.points_mm, dtype=float)
+        length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+        return math.ceil(length / op.sample_interval_mm) + len(pts) + 2
+    if isinstance(op, PointsSpec):
+        return 3 * len(op.spots_mm)
+    return 3 * len(op.targets_mm)
+
+
+def check_budget(job: Job, max_points: int = DEFAULT_MAX_POINTS) -> tuple[int, ...]:
+    """:func:`estimate_points`, or a :class:`JobError` at the first operation over the budget.
+
+    Raises:
+        JobError: the job as a whole would have more than ``max_points`` points; the message
+            names the largest operation, the estimate and the option that raises the budget.
+    """
+    est = estimate_points(job)
+    total = sum(est)
+    if total > max_points:
+        i = int(np.argmax(est))
+        raise job.error(
+            job.operations[i],
+            f"about {total:,} tool-path points in the job ({est[i]:,} in {job.operations[i].name}"
+            f"), more than the budget of {max_points:,} (about 5 minutes of planning); coarser "
+            f"spacings, or --max-points {total} to plan it anyway",
+        )
+    return est

@@ -7,12 +7,18 @@ discriminator labels from the key path, words each pydantic error type as a shor
 a "did you mean" for an unknown key) and builds the one :class:`~hrsa_cam.exceptions.JobError`
 the user sees: ``job.yaml:12: operations.0.stepover_mm: must be > 0, got -1``.
 
+It also reads the YAML (:func:`load_yaml`) more strictly than ``yaml.safe_load``: an alias
+(``*name``, also in ``<<: *name``) is refused, so an alias bomb cannot expand a few lines into
+gigabytes; a key given twice in a mapping is an error instead of the last one winning; nesting
+deeper than :data:`MAX_YAML_DEPTH` is an error instead of a ``RecursionError``.
+
 It knows nothing of the schema itself: the callers pass the root model.
 """
 
 from __future__ import annotations
 
 import difflib
+import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -24,9 +30,11 @@ from pydantic_core import ErrorDetails
 from .exceptions import JobError
 
 __all__ = [
+    "MAX_YAML_DEPTH",
     "field_names",
     "job_error_from_validation",
     "line_at",
+    "load_yaml",
     "node_at",
     "short_value",
     "yaml_kind",
@@ -34,6 +42,80 @@ __all__ = [
 
 #: Location parts, as a pydantic error or a key path gives them: keys and list indices.
 Loc = Sequence[Any]
+
+#: Deepest nesting of mappings and lists a job file may have (a job needs about 6 levels; the
+#: YAML composer recurses and would overflow Python's stack near 500).
+MAX_YAML_DEPTH = 64
+
+
+class _Refused(yaml.YAMLError):
+    """A YAML construct the job format does not allow, at a mark."""
+
+    def __init__(self, problem: str, mark: Any) -> None:
+        super().__init__(problem)
+        self.problem, self.problem_mark = problem, mark
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """``SafeLoader`` without aliases, duplicate keys or unbounded nesting (module docstring),
+    reading ``1e-3`` as a number as YAML 1.2 does (YAML 1.1 wants ``1.0e-3``)."""
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
+        if self.check_event(yaml.AliasEvent):
+            raise _Refused(
+                "aliases (*name) are not allowed in a job file; write the value out",
+                self.peek_event().start_mark,
+            )
+        self._depth += 1
+        try:
+            if self._depth > MAX_YAML_DEPTH:
+                raise _Refused(
+                    f"nested deeper than {MAX_YAML_DEPTH} levels", self.peek_event().start_mark
+                )
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def compose_mapping_node(self, anchor: Any) -> yaml.MappingNode:
+        node = super().compose_mapping_node(anchor)
+        seen: set[str] = set()
+        for key, _ in node.value:
+            if not isinstance(key, yaml.ScalarNode):
+                raise _Refused("mapping keys must be plain names", key.start_mark)
+            if key.value in seen:
+                raise _Refused(
+                    f"key {short_value(key.value)} appears twice in this mapping", key.start_mark
+                )
+            seen.add(key.value)
+        return node
+
+
+_StrictLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def load_yaml(text: str) -> tuple[Any, yaml.Node | None]:
+    """Parse one YAML document strictly (module docstring): ``(data, node tree)``; both None
+    for an empty document.
+
+    Raises:
+        yaml.YAMLError: malformed YAML or a refused construct, with ``problem`` and
+            ``problem_mark`` set.
+    """
+    loader = _StrictLoader(text)
+    try:
+        node = loader.get_single_node()
+        data = loader.construct_document(node) if node is not None else None
+    finally:
+        loader.dispose()
+    return data, node
 
 
 def node_at(root: yaml.Node | None, loc: Loc) -> tuple[yaml.Node | None, bool]:
@@ -162,7 +244,11 @@ def _describe(error: ErrorDetails, names: set[str]) -> str:
     if kind == "literal_error":
         return f"expected {ctx.get('expected')}, got {short_value(got)}"
     if kind in ("float_parsing", "float_type", "int_parsing", "int_type"):
+        if isinstance(got, bool):
+            return f"expected a number, got the boolean {str(got).lower()}"
         return f"expected a number, got {short_value(got)}"
+    if kind == "bool_type":
+        return f"expected true or false, got {short_value(got)}"
     if kind == "finite_number":
         return f"must be finite, got {short_value(got)}"
     if kind == "value_error":

@@ -7,16 +7,19 @@ with no area or no extent, into a :class:`~hrsa_cam.exceptions.MeshError` naming
 
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
-from .exceptions import MeshError
+from .exceptions import InputError, MeshError
+from .io import MAX_MESH_BYTES, read_limited
 
 __all__ = [
     "MESH_SUFFIXES",
+    "bounding_ball",
     "load_mesh",
     "surface_normals",
     "transform_mesh",
@@ -53,28 +56,61 @@ def load_mesh(
             triangles have no area or no extent.
     """
     path = Path(path)
-    if not path.is_file():
-        raise MeshError("no such mesh file", where=str(path))
-    if path.suffix.lower() not in MESH_SUFFIXES:
+    where = _short(str(path))
+    suffix = path.suffix.lower()
+    if suffix not in MESH_SUFFIXES:
         raise MeshError(
-            f"expected a mesh file ({', '.join(MESH_SUFFIXES)}), got {path.suffix or 'no suffix'}",
-            where=str(path),
+            f"expected a mesh file ({', '.join(MESH_SUFFIXES)}), "
+            f"got {_short(suffix) or 'no suffix'}",
+            where=where,
         )
-    if path.stat().st_size == 0:
-        raise MeshError("the file is empty", where=str(path))
     if not np.isfinite(scale) or scale <= 0:
-        raise MeshError(f"scale must be > 0, got {scale}", where=str(path))
+        raise MeshError(f"scale must be > 0, got {scale}", where=where)
     try:
-        mesh = trimesh.load_mesh(str(path), process=True)
+        data = read_limited(path, MAX_MESH_BYTES, "mesh file")
+    except InputError as exc:
+        raise MeshError(str(exc).split(": ", 1)[-1], where=where) from None
+    if not data:
+        raise MeshError("the file is empty", where=where)
+    raw = _read(data, suffix[1:], where)
+    # Check the stored vertices before trimesh's processing, which drops faces with NaN or
+    # infinite corners without a word.
+    if not np.all(np.isfinite(raw.vertices)):
+        n = int(np.count_nonzero(~np.all(np.isfinite(raw.vertices), axis=1)))
+        raise MeshError(f"{n} of {len(raw.vertices)} vertices hold NaN or infinity", where=where)
+    mesh = trimesh.Trimesh(vertices=raw.vertices, faces=raw.faces, process=True)
+    if len(mesh.faces) == 0:
+        raise MeshError("holds no triangles: not a mesh file?", where=where)
+    return _checked(transform_mesh(mesh, scale=scale, pose=pose), where)
+
+
+def _read(data: bytes, file_type: str, where: str) -> trimesh.Trimesh:
+    """The triangles of a mesh file's bytes, unprocessed (every stored vertex and face)."""
+    try:
+        with np.errstate(all="ignore"):
+            mesh = trimesh.load_mesh(io.BytesIO(data), file_type=file_type, process=False)
     except Exception as exc:  # trimesh raises many kinds on garbage; all mean "not a mesh"
         reason = f"cannot be read as a mesh ({type(exc).__name__})"
-        raise MeshError(reason, where=str(path)) from exc
+        raise MeshError(reason, where=where) from exc
     if isinstance(mesh, trimesh.Scene):
         geoms = [g for g in mesh.geometry.values() if isinstance(g, trimesh.Trimesh)]
         mesh = trimesh.util.concatenate(geoms) if geoms else trimesh.Trimesh()
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise MeshError("holds no triangles: not a mesh file?", where=str(path))
-    return _checked(transform_mesh(mesh, scale=scale, pose=pose), str(path))
+        raise MeshError("holds no triangles: not a mesh file?", where=where)
+    return mesh
+
+
+def _short(text: str, limit: int = 120) -> str:
+    return text if len(text) <= limit else f"{text[: limit // 2]}...{text[-limit // 2 :]}"
+
+
+def bounding_ball(mesh: trimesh.Trimesh) -> tuple[np.ndarray, float]:
+    """A ball that holds every vertex: the centre of the bounding box ``(3,)`` mm and the
+    largest vertex distance from it, mm. Not the smallest ball (trimesh's ``bounding_sphere``,
+    whose convex hull fails on a flat part), but never smaller than the part."""
+    lo, hi = mesh.bounds
+    center = 0.5 * (lo + hi)
+    return center, float(np.linalg.norm(mesh.vertices - center, axis=1).max())
 
 
 def transform_mesh(

@@ -2,20 +2,24 @@
 
 ``run_job(job)`` plans every operation (:mod:`planner`), and if every point is served, times the
 motion (:mod:`timing`) and formats the RS274 program (:mod:`program`), all in memory.
-``write_outputs`` then writes the report, the summary, the program and, if asked, the tendon
-trajectory, each atomically. A plan with unserved points gets its report and summary but no
-program: a program that skips points is not one a controller should run.
+``write_outputs`` then writes the report, the summary, the program and, if asked, the
+tendon trajectory, as one set that is old or new as a whole. A plan with unserved points gets
+its report and summary but no program: a program that skips points is not one a controller
+should run (and an earlier program beside them becomes ``<job>.ngc.stale``).
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .io import atomic_write_text
+from .io import write_file_set
 from .job import Job
 from .planner import Plan, plan_job
 from .program import ExportResult, export_trajectory, write_tendons
@@ -98,23 +102,41 @@ def run_job(job: Job, *, progress: ProgressFn | None = None) -> JobResult:
 
 
 def write_outputs(
-    result: JobResult, outdir: str | os.PathLike, *, tendons: bool = False
+    result: JobResult,
+    outdir: str | os.PathLike,
+    *,
+    tendons: bool = False,
+    label: str | None = None,
 ) -> list[Path]:
     """Write ``<job>.report.csv``, ``<job>.summary.json`` and, when there is a program,
-    ``<job>.ngc`` (and ``<job>.tendons.csv`` with ``tendons``) into ``outdir``.
+    ``<job>.ngc`` (and ``<job>.tendons.csv`` with ``tendons``) into ``outdir``, as one set.
 
-    Each file is written atomically. Returns the paths written.
+    The set is old or new as a whole (:func:`hrsa_cam.io.write_file_set`: staged, journaled,
+    renamed with the summary last). The written summary carries ``outputs``, the manifest:
+    every file's name with its SHA-256, and null for a file this plan stands behind none of
+    (:func:`hrsa_cam.io.manifest_problems` checks a folder against it). A program or tendon
+    file of an earlier plan that this one does not replace (an unserved re-plan) is renamed to
+    ``<name>.stale``. ``label`` names the folder in errors (the CLI passes ``-o <dir>``).
+    Returns the paths written.
     """
-    out = Path(outdir)
     name = result.plan.job.name
-    paths = [out / f"{name}.report.csv", out / f"{name}.summary.json"]
-    atomic_write_text(paths[0], result.report_csv())
-    atomic_write_text(paths[1], result.summary_json())
+    names = {k: f"{name}.{k}" for k in ("ngc", "tendons.csv", "report.csv", "summary.json")}
+    files: dict[str, bytes] = {}
     if result.export is not None:
-        ngc = out / f"{name}.ngc"
-        atomic_write_text(ngc, result.export.text)
-        paths.append(ngc)
+        files[names["ngc"]] = result.export.text.encode()
         if tendons:
-            paths.append(out / f"{name}.tendons.csv")
-            write_tendons(paths[-1], result.export.program)
-    return paths
+            with tempfile.TemporaryDirectory() as tmp:
+                path = Path(tmp) / names["tendons.csv"]
+                write_tendons(path, result.export.program)
+                files[names["tendons.csv"]] = path.read_bytes()
+    files[names["report.csv"]] = result.report_csv().encode()
+    manifest: dict[str, str | None] = {
+        n: hashlib.sha256(files[n]).hexdigest() if n in files else None
+        for n in (names["ngc"], names["tendons.csv"], names["report.csv"])
+    }
+    summary = json.loads(result.summary_json())
+    summary["outputs"] = manifest
+    text = json.dumps(summary, sort_keys=True, indent=2, allow_nan=False) + "\n"
+    files[names["summary.json"]] = text.encode()
+    retire = tuple(n for n in (names["ngc"], names["tendons.csv"]) if n not in files)
+    return write_file_set(outdir, files, tag=name, retire=retire, label=label)

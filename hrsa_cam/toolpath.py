@@ -32,7 +32,7 @@ from .exceptions import InputError, JobError, ShapeError
 from .geometry import frame_from_axis, perp_basis, reference_x, unit_rows
 from .job import ContourSpec, InspectSpec, Job, OperationSpec, PathSpec, PointsSpec, RasterSpec
 from .kinds import PointKind
-from .mesh import surface_normals
+from .mesh import bounding_ball, surface_normals
 
 __all__ = [
     "ToolPath",
@@ -317,10 +317,10 @@ def raster(op: RasterSpec, job: Job) -> ToolPath:
     center = np.asarray(reg.center_mm, dtype=float)
     grid = center + S[..., None] * u + off[..., None] * v
     # Start every ray outside the part's bounding sphere so the first hit is the outer skin.
-    sphere = mesh.bounding_sphere.primitive
+    ball_center, ball_radius = bounding_ball(mesh)
     back = (
-        float(np.linalg.norm(center - sphere.center))
-        + float(sphere.radius)
+        float(np.linalg.norm(center - ball_center))
+        + ball_radius
         + math.hypot(length / 2, width / 2)
     )
     origins = grid.reshape(-1, 3) - (back + 1.0) * d

@@ -168,7 +168,8 @@ def test_unknown_key_is_an_error_with_a_hint(box_dir: Path):
 
 def test_negative_stepover(box_dir: Path):
     e = error_of(write(box_dir, MINIMAL.replace("stepover_mm: 2", "stepover_mm: -1")))
-    assert str(e) == f"{box_dir / 'job.yaml'}:11: operations.0.stepover_mm: must be > 0, got -1"
+    where = f"{box_dir / 'job.yaml'}:11: operations.0.stepover_mm"
+    assert str(e) == f"{where}: must be between 0.01 and 1000 mm, got -1"
 
 
 def test_missing_mesh(tmp_path: Path):
@@ -251,10 +252,10 @@ def test_schema_forbids_unknown_keys_and_covers_every_example():
 
 def test_hold_outside_the_joint_limits(box_dir: Path):
     text = MINIMAL.replace(
-        "    type: raster", "    type: raster\n    hold_deg: [0, 0, 0, 95, 0, 0]"
+        "    type: raster", "    type: raster\n    hold_deg: [0, 0, 0, 85, 0, 0]"
     ).replace("part:", "robot:\n  joint_limits_deg: {qd: [-90, 90], qb: [-80, 80]}\npart:")
     e = error_of(write(box_dir, text))
-    assert e.key == "operations.0.hold_deg" and "qb2" in str(e) and "95" in str(e)
+    assert e.key == "operations.0.hold_deg" and "qb2" in str(e) and "85" in str(e)
 
 
 def test_inspect_rejects_lead(box_dir: Path):

@@ -67,7 +67,10 @@ def one_line_error(result, *needles: str) -> str:
         ("", ("job.yaml", "empty")),
         (JOB.replace("part:\n  mesh: box.stl", "part:\n  - box.stl"), ("job.yaml:4", "part")),
         (JOB.replace("stepover_mm: 2", "stepovr_mm: 2"), ("job.yaml:11", "stepovr_mm", "unknown")),
-        (JOB.replace("stepover_mm: 2", "stepover_mm: -1"), ("job.yaml:11", "stepover_mm", "> 0")),
+        (
+            JOB.replace("stepover_mm: 2", "stepover_mm: -1"),
+            ("job.yaml:11", "stepover_mm", "between 0.01 and 1000 mm"),
+        ),
         (JOB.replace("box.stl", "absent.stl"), ("job.yaml:4", "part.mesh", "absent.stl")),
     ],
     ids=["malformed", "empty", "list-for-mapping", "unknown-key", "negative-stepover", "no-mesh"],

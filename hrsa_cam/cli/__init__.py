@@ -6,6 +6,7 @@ Errors (:func:`guarded`): unusable input (an :class:`~hrsa_cam.exceptions.InputE
 ``OSError`` reading or writing a file, a file that is not UTF-8 text) becomes one line on
 stderr and exit 2. Anything else is a bug in hrsa-cam, not the user's fault: one
 ``internal error: <type>: <message>`` line and exit 3. ``--debug`` adds the traceback.
+numpy's ``RuntimeWarning`` lines are silenced inside a command (``--debug`` shows them).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import contextlib
 import functools
 import sys
 import traceback
+import warnings
 from collections.abc import Callable, Iterator
 from typing import Any, NoReturn
 
@@ -119,7 +121,13 @@ def guarded(func: Callable[..., Any]) -> Callable[..., Any]:
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
-            return func(*args, **kwargs)
+            with warnings.catch_warnings():
+                if not _state["debug"]:
+                    # numpy's overflow/invalid-value warnings inside the libraries are no
+                    # message for the user: the result is checked, and an error says what
+                    # input was wrong. --debug shows them.
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                return func(*args, **kwargs)
         except _PASS_THROUGH:
             raise
         except INPUT_ERRORS as exc:

@@ -19,6 +19,8 @@ from . import command, err
 
 #: Above this many targets the solve runs in chunks behind a progress bar.
 _CHUNK = 2000
+#: Largest target coordinate, mm: the arm reaches about 300 mm; 1e308 overflows the solver.
+_MAX_COORD_MM = 1e6
 
 
 def _floats(text: str, name: str) -> list[float]:
@@ -42,6 +44,13 @@ def _rows_to_poses(rows: np.ndarray, where: str) -> np.ndarray:
     if not np.all(np.isfinite(rows)):
         bad = int(np.argwhere(~np.all(np.isfinite(rows), axis=1))[0, 0])
         raise InputError(f"row {bad + 1} holds NaN or inf", where=where)
+    if np.abs(rows).max(initial=0.0) > _MAX_COORD_MM:
+        bad = int(np.argwhere(np.abs(rows).max(axis=1) > _MAX_COORD_MM)[0, 0])
+        raise InputError(
+            f"row {bad + 1}: coordinates must be within +-{_MAX_COORD_MM:g} mm, got "
+            f"{rows[bad][np.argmax(np.abs(rows[bad]))]:g}",
+            where=where,
+        )
     if rows.shape[1] == 16:
         return rows.reshape(-1, 4, 4)
     if rows.shape[1] == 3:

@@ -76,19 +76,27 @@ def plan_cmd(
     ),
     as_json: bool = typer.Option(False, "--json", help="Print the summary JSON on stdout."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No table, no progress bar."),
+    max_points: int = typer.Option(
+        50_000, "--max-points", min=1, help="Refuse a job estimated to have more tool-path points."
+    ),
 ) -> None:
-    from ..job import load_job
+    from ..io import output_folder
+    from ..job import check_budget, load_job
     from ..pipeline import run_job, write_outputs
     from ..report import summary
 
     job = load_job(job_file)
+    check_budget(job, max_points)
+    label = f"-o {outdir}"
+    if outdir is not None:
+        output_folder(outdir, label)  # fail before the work, not after it
     for w in job.warnings:
         err(w)
     with progress_bar("planning", quiet=quiet) as update:
         result = run_job(job, progress=update)
     plan = result.plan
     if outdir is not None:
-        paths = write_outputs(result, outdir, tendons=tendons)
+        paths = write_outputs(result, outdir, tendons=tendons, label=label)
         if not quiet:
             err("wrote " + ", ".join(str(p) for p in paths))
     if as_json:
