@@ -78,7 +78,7 @@ def read_limited(path: str | os.PathLike[str], max_bytes: int, what: str) -> byt
         InputError: the file is missing, is no regular file, is larger than ``max_bytes``, or
             cannot be read; the message names the path and ``what``.
     """
-    where = _short_path(path)
+    where = short_path(path)
     try:
         # O_NONBLOCK: opening a FIFO for reading would otherwise wait for a writer.
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
@@ -103,8 +103,9 @@ def read_limited(path: str | os.PathLike[str], max_bytes: int, what: str) -> byt
     return data
 
 
-def _short_path(path: str | os.PathLike[str], limit: int = 120) -> str:
-    """A path as a message quotes it: cut in the middle beyond ``limit`` characters."""
+def short_path(path: str | os.PathLike[str], limit: int = 120) -> str:
+    """A path as a message quotes it: cut in the middle beyond ``limit`` characters (a
+    5,000-character name is no message)."""
     text = os.fspath(path)
     text = text if isinstance(text, str) else text.decode(errors="replace")
     return text if len(text) <= limit else f"{text[: limit // 2]}...{text[-limit // 2 :]}"
@@ -125,7 +126,7 @@ def output_folder(folder: str | os.PathLike[str], label: str | None = None) -> P
         InputError: it cannot be created, or is no folder.
     """
     out = Path(folder)
-    where = label or _short_path(out)
+    where = label or short_path(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except FileExistsError:
@@ -160,7 +161,7 @@ def write_file_set(
     Returns the paths written. Raises :class:`InputError` naming ``label`` (or the folder).
     """
     out = output_folder(folder, label)
-    where = label or _short_path(out)
+    where = label or short_path(out)
     try:
         recover_file_set(out, tag, (*files, *retire))
         stage = out / f".{tag}.staging"

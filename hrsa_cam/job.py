@@ -57,7 +57,7 @@ from .constants import (
 )
 from .exceptions import InputError, JobError, MeshError
 from .geometry import frame_from_axis
-from .io import MAX_JOB_BYTES, read_limited
+from .io import MAX_JOB_BYTES, read_limited, short_path
 from .job_errors import (
     MAX_YAML_DEPTH,
     job_error_from_validation,
@@ -813,7 +813,7 @@ def load_job(path: str | os.PathLike) -> Job:
             that cannot be loaded. The message is one line: ``file:line: key: what``.
     """
     path = Path(path)
-    file = str(path)
+    file = short_path(path)
     try:
         raw = read_limited(path, MAX_JOB_BYTES, "job file")
     except InputError as exc:
@@ -876,9 +876,9 @@ def estimate_points(job: Job) -> tuple[int, ...]:
     """The tool-path points each operation will have, estimated from its spacings and extent
     before any is made (approach and retract points included), ``(len(operations),)``.
 
-    Exact for ``raster`` (before the misses are dropped), ``points``, ``inspect`` and ``path``
-    (up to the resampling); for ``contour`` each level is taken as a loop of pi times the part's
-    bounding-box diagonal.
+    Exact for ``raster`` (before the misses are dropped), ``points`` and ``inspect``, and for
+    ``path`` up to its resampling; for ``contour`` each level is taken as a loop of pi times the
+    part's bounding-box diagonal (the dome example: 356 estimated, 123 made).
     """
     diag = 0.0 if job.part is None else float(np.linalg.norm(job.part.extents))
     return tuple(_estimate(op, diag) for op in job.operations)
@@ -887,8 +887,8 @@ def estimate_points(job: Job) -> tuple[int, ...]:
 def _estimate(op: OperationSpec, diag_mm: float) -> int:
     if isinstance(op, RasterSpec):
         length, width = op.region.size_mm
-        n_along = math.ceil(length / op.sample_interval_mm) + 1
-        n_lines = math.floor(width / op.stepover_mm) + 1
+        n_along = max(1, math.ceil(length / op.sample_interval_mm - 1e-9)) + 1
+        n_lines = math.floor(width / op.stepover_mm + 1e-9) + 1
         return (n_along + 2) * n_lines
     if isinstance(op, ContourSpec):
         if op.heights_mm is not None:
@@ -903,7 +903,7 @@ def _estimate(op: OperationSpec, diag_mm: float) -> int:
         return math.ceil(length / op.sample_interval_mm) + len(pts) + 2
     if isinstance(op, PointsSpec):
         return 3 * len(op.spots_mm)
-    return 3 * len(op.targets_mm)
+    return len(op.targets_mm)
 
 
 def check_budget(job: Job, max_points: int = DEFAULT_MAX_POINTS) -> tuple[int, ...]:

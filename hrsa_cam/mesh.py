@@ -15,7 +15,7 @@ import numpy as np
 import trimesh
 
 from .exceptions import InputError, MeshError
-from .io import MAX_MESH_BYTES, read_limited
+from .io import MAX_MESH_BYTES, read_limited, short_path
 
 __all__ = [
     "MESH_SUFFIXES",
@@ -56,12 +56,12 @@ def load_mesh(
             triangles have no area or no extent.
     """
     path = Path(path)
-    where = _short(str(path))
+    where = short_path(str(path))
     suffix = path.suffix.lower()
     if suffix not in MESH_SUFFIXES:
         raise MeshError(
             f"expected a mesh file ({', '.join(MESH_SUFFIXES)}), "
-            f"got {_short(suffix) or 'no suffix'}",
+            f"got {short_path(suffix) or 'no suffix'}",
             where=where,
         )
     if not np.isfinite(scale) or scale <= 0:
@@ -98,10 +98,6 @@ def _read(data: bytes, file_type: str, where: str) -> trimesh.Trimesh:
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise MeshError("holds no triangles: not a mesh file?", where=where)
     return mesh
-
-
-def _short(text: str, limit: int = 120) -> str:
-    return text if len(text) <= limit else f"{text[: limit // 2]}...{text[-limit // 2 :]}"
 
 
 def bounding_ball(mesh: trimesh.Trimesh) -> tuple[np.ndarray, float]:

@@ -130,6 +130,26 @@ def test_ik_pose_far_away_is_an_input_error(cli):
     one_line(r, 2, "--pose")
 
 
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (("--lengths", "1e308,100,100"), "--lengths"),
+        (("--hold-deg", "1e308,0,0,0,0,0"), "--hold-deg"),
+        (("--hold-deg", "nan,0,0,0,0,0"), "--hold-deg"),
+    ],
+)
+def test_ik_options_out_of_range(cli, args, needle):
+    one_line(cli("ik", "--pose", "100 0 250", "--task", "position", *args), 2, needle)
+
+
+def test_long_paths_are_cut_in_messages(cli, tmp_path):
+    line = one_line(cli("plan", str(tmp_path / ("j" * 5000 + ".yaml")), "-q"), 2, "too long")
+    assert len(line) < 300
+    r = cli("plan", str(JOBS / "fig8_line.yaml"), "-q", "-o", str(tmp_path / ("o" * 5000)))
+    line = one_line(r, 2, "-o ", "cannot create the output folder", "File name too long")
+    assert len(line) < 300
+
+
 def test_a_long_job_name_fails_at_load_time(cli, blade):
     mutate(blade, "name: blade_raster", "name: " + "n" * 10_000)
     line = one_line(cli("plan", str(blade), "-q"), 2, "name", "at most 64 characters")
@@ -349,3 +369,177 @@ def test_command_line_of_the_entry_point_is_clean(tmp_path):
         timeout=120,
     )
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+# --------------------------------------------------------------------------- item 6: output sets
+
+NAMES = ("j.ngc", "j.tendons.csv", "j.report.csv", "j.summary.json")
+
+
+class _FakeResult:
+    """What write_outputs reads of a JobResult: a version of each file, with or without a
+    program (an unserved plan has none)."""
+
+    def __init__(self, version: str, served: bool) -> None:
+        self.plan = type("P", (), {"job": type("J", (), {"name": "j"})()})()
+        self.export = type("E", (), {"text": f"program {version}\n"})() if served else None
+        self._v = version
+
+    def report_csv(self) -> str:
+        return f"report {self._v}\n"
+
+    def summary_json(self) -> str:
+        return json.dumps({"version": self._v, "within_tolerance": self.export is not None})
+
+
+def _visible(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in folder.iterdir() if not p.name.startswith(".")}
+
+
+def _reference(tmp: Path, *results: _FakeResult) -> dict[str, bytes]:
+    from hrsa_cam.pipeline import write_outputs
+
+    for r in results:
+        write_outputs(r, tmp)  # type: ignore[arg-type]
+    return _visible(tmp)
+
+
+def _killed_write(folder: Path, result: _FakeResult, k: int) -> bool:
+    """write_outputs in a forked child that SIGKILLs itself at its k-th file write or rename;
+    True if it was killed (False: it finished before the k-th)."""
+    import signal
+
+    from hrsa_cam import io as hio
+    from hrsa_cam.pipeline import write_outputs
+
+    pid = os.fork()
+    if pid == 0:  # the child: count the writes and renames, die at the k-th
+        try:
+            count = [0]
+
+            def hook(orig):
+                def f(*a, **kw):
+                    count[0] += 1
+                    if count[0] == k:
+                        os.kill(os.getpid(), signal.SIGKILL)
+                    return orig(*a, **kw)
+
+                return f
+
+            os.replace = hook(os.replace)  # type: ignore[assignment]
+            hio._write_synced = hook(hio._write_synced)  # type: ignore[attr-defined]
+            write_outputs(result, folder)  # type: ignore[arg-type]
+        finally:
+            os._exit(0)
+    _, status = os.waitpid(pid, 0)
+    return os.WIFSIGNALED(status)
+
+
+@pytest.mark.parametrize("served", [True, False], ids=["re-plan", "unserved-re-plan"])
+def test_a_kill_during_the_write_leaves_the_old_or_the_new_set(tmp_path, served):
+    from hrsa_cam.io import manifest_problems, recover_file_set
+
+    old_r, new_r = _FakeResult("1", True), _FakeResult("2", served)
+    old = _reference(tmp_path / "ref_old", old_r)
+    new = _reference(tmp_path / "ref_new", old_r, new_r)
+    assert old != new
+    kills = 0
+    for k in range(1, 30):
+        folder = tmp_path / f"k{k}"
+        _reference(folder, old_r)
+        if not _killed_write(folder, new_r, k):
+            break
+        kills += 1
+        seen = _visible(folder)
+        if seen not in (old, new):
+            # Mixed for the moment: the summary on disk must not vouch for it.
+            summary = json.loads(seen["j.summary.json"])
+            assert manifest_problems(folder, summary["outputs"]), (k, sorted(seen))
+        recover_file_set(folder, "j", NAMES)  # what the next run does first
+        assert _visible(folder) in (old, new), (k, sorted(_visible(folder)))
+        assert not [p.name for p in folder.iterdir() if p.name.startswith(".")]
+    assert kills >= 6  # four staged writes, the journal, and the renames were all hit
+
+
+def test_an_unserved_re_plan_retires_the_old_program(tmp_path):
+    from hrsa_cam.io import manifest_problems
+
+    _reference(tmp_path, _FakeResult("1", True), _FakeResult("2", False))
+    files = _visible(tmp_path)
+    assert "j.ngc" not in files and files["j.ngc.stale"] == b"program 1\n"
+    summary = json.loads(files["j.summary.json"])
+    assert summary["outputs"]["j.ngc"] is None and not summary["within_tolerance"]
+    assert manifest_problems(tmp_path, summary["outputs"]) == []
+    shutil.copy(tmp_path / "j.ngc.stale", tmp_path / "j.ngc")  # someone puts it back
+    assert manifest_problems(tmp_path, summary["outputs"]) == [
+        "j.ngc: present, but the latest plan wrote none (stale)"
+    ]
+    _reference(tmp_path, _FakeResult("3", True))  # served again: the stale copy goes
+    assert sorted(_visible(tmp_path)) == ["j.ngc", "j.report.csv", "j.summary.json"]
+
+
+def test_the_manifest_names_every_file_with_its_sha256(tmp_path):
+    import hashlib
+
+    files = _reference(tmp_path, _FakeResult("1", True))
+    outputs = json.loads(files["j.summary.json"])["outputs"]
+    assert outputs == {
+        "j.ngc": hashlib.sha256(files["j.ngc"]).hexdigest(),
+        "j.report.csv": hashlib.sha256(files["j.report.csv"]).hexdigest(),
+        "j.tendons.csv": None,
+    }
+    (tmp_path / "j.ngc").write_text("program edited\n")
+    from hrsa_cam.io import manifest_problems
+
+    assert manifest_problems(tmp_path, outputs) == [
+        "j.ngc: not the file the latest plan wrote (SHA-256 differs)"
+    ]
+
+
+def test_stale_temporaries_are_cleaned_at_the_next_run(tmp_path):
+    _reference(tmp_path, _FakeResult("1", True))
+    (tmp_path / ".j.ngc.k2x9.tmp").write_text("partial")
+    (tmp_path / ".j.staging").mkdir()
+    (tmp_path / ".j.staging" / "j.ngc").write_text("half")  # no journal: undone
+    (tmp_path / ".other.ngc.a.tmp").write_text("another job's")
+    _reference(tmp_path, _FakeResult("2", True))
+    hidden = sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("."))
+    assert hidden == [".other.ngc.a.tmp"]
+    assert (tmp_path / "j.ngc").read_text() == "program 2\n"
+
+
+# --------------------------------------------------------------------------- item 2: the budget
+
+
+@pytest.mark.parametrize("name", ["blade_raster", "bore_inspect", "dome_contour", "fig8_line"])
+def test_the_point_estimate_bounds_the_golden_plans(name):
+    """The golden summaries (tests/golden/) hold the points each operation really had."""
+    from hrsa_cam.job import estimate_points
+
+    est = estimate_points(load_job(JOBS / f"{name}.yaml"))
+    real = [
+        o["points"]
+        for o in json.loads((ROOT / "tests/golden" / f"{name}.summary.json").read_text())[
+            "operations"
+        ]
+    ]
+    assert all(r <= e <= 3 * r + 3 for e, r in zip(est, real, strict=True)), (est, real)
+
+
+def test_a_huge_job_is_refused_up_front_with_its_estimate(cli, blade):
+    mutate(blade, "stepover_mm: 6", "stepover_mm: 0.01")
+    mutate(blade, "sample_interval_mm: 4", "sample_interval_mm: 0.01")
+    line = one_line(cli("plan", str(blade), "-q"), 2, "operations.0", "--max-points")
+    # 6403 points a line (6401 samples, approach, retract) times 3601 lines
+    assert "about 23,057,203 tool-path points" in line and "budget of 50,000" in line
+    line = one_line(cli("plan", str(blade), "-q", "--max-points", "1000000"), 2)
+    assert "budget of 1,000,000" in line
+
+
+def test_max_points_lets_a_job_over_the_default_through(cli, blade):
+    from hrsa_cam.job import check_budget
+
+    job = load_job(blade)
+    assert check_budget(job, 133) == (133,)
+    with pytest.raises(JobError, match="about 133 tool-path points"):
+        check_budget(job, 132)

@@ -136,6 +136,8 @@ def ik_cmd(
     """
     targets = _targets(pose, file)
     L = kin.check_lengths(_floats(lengths, "--lengths"))
+    if L.max() > _MAX_COORD_MM:
+        raise InputError(f"section lengths must be at most {_MAX_COORD_MM:g} mm", where="--lengths")
     hold = _hold(hold_deg)
     ik.check_targets(targets)  # bad input fails before any work
 
@@ -181,6 +183,8 @@ def _hold(hold_deg: str | None) -> np.ndarray | None:
     h = _floats(hold_deg, "--hold-deg")
     if len(h) != 6:
         raise InputError(f"expected 6 joint values in degrees, got {len(h)}", where="--hold-deg")
+    if not all(abs(x) <= 90 for x in h):  # also NaN
+        raise InputError("joints must be within +-90 deg (the model's range)", where="--hold-deg")
     return np.deg2rad(h)
 
 

@@ -80,14 +80,14 @@ def plan_cmd(
         50_000, "--max-points", min=1, help="Refuse a job estimated to have more tool-path points."
     ),
 ) -> None:
-    from ..io import output_folder
+    from ..io import output_folder, short_path
     from ..job import check_budget, load_job
     from ..pipeline import run_job, write_outputs
     from ..report import summary
 
     job = load_job(job_file)
     check_budget(job, max_points)
-    label = f"-o {outdir}"
+    label = f"-o {short_path(outdir)}" if outdir is not None else "-o"
     if outdir is not None:
         output_folder(outdir, label)  # fail before the work, not after it
     for w in job.warnings:
