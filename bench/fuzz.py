@@ -7,6 +7,7 @@ internal error). A plan that exits 0 with a program is then checked with `hrsa v
 
     python bench/fuzz.py                 # 2000 cases, seed 0
     python bench/fuzz.py -n 200 --seed 3 --timeout 60 --show 20
+    python bench/fuzz.py --edges         # every number at both ends of its range
 
 Prints: cases, clean errors, ok (exit 0/1), crashes, hangs, wrongly accepted, programs verify
 rejected, per family; and the first few failing cases with their label and stderr.
@@ -82,6 +83,11 @@ def main_fuzz() -> int:
     ap.add_argument("--timeout", type=float, default=90.0, help="seconds per case")
     ap.add_argument("--show", type=int, default=10, help="failing cases to print")
     ap.add_argument("--no-verify", action="store_true", help="skip verify of programs")
+    ap.add_argument(
+        "--edges",
+        action="store_true",
+        help="instead of random cases: every number of every base job at both ends of its range",
+    )
     args = ap.parse_args()
     load_commands()
     # Import what the commands import lazily, once, here: each forked case then starts at once
@@ -100,8 +106,12 @@ def main_fuzz() -> int:
     with tempfile.TemporaryDirectory(prefix="hrsa-fuzz-") as tmp:
         folder = Path(tmp)
         fuzzing.write_meshes(folder)
-        for n in range(args.cases):
-            case = fuzzing.mutate(rng)
+        cases = (
+            list(fuzzing.edge_cases())
+            if args.edges
+            else [fuzzing.mutate(rng) for _ in range(args.cases)]
+        )
+        for n, case in enumerate(cases):
             (folder / "job.yaml").write_text(case.text)
             out = folder / "out"
             code, stderr, secs = run_case(
@@ -127,7 +137,9 @@ def main_fuzz() -> int:
             if (n + 1) % 100 == 0:
                 print(f"  {n + 1} cases, {time.monotonic() - t_start:.0f} s", file=sys.stderr)
     total = time.monotonic() - t_start
-    print(f"cases {args.cases} (seed {args.seed}), {total:.0f} s")
+    what = "range ends" if args.edges else f"seed {args.seed}"
+    n_cases = sum(v for k, v in counts.items() if k != "program rejected by verify")
+    print(f"cases {n_cases} ({what}), {total:.0f} s")
     for key in ("clean", "ok", "crash", "hang", "wrongly accepted", "program rejected by verify"):
         print(f"  {key:28s} {counts[key]}")
     print(f"  slowest case {slowest[0]:.1f} s ({slowest[1]})")

@@ -267,3 +267,27 @@ def manifest_problems(folder: str | os.PathLike[str], manifest: dict[str, str | 
         elif sha256_file(path) != sha:
             problems.append(f"{name}: not the file the latest plan wrote (SHA-256 differs)")
     return problems
+
+
+#: The key of the manifest in a summary JSON that :func:`hrsa_cam.pipeline.write_outputs`
+#: writes beside a program (``<job>.summary.json`` beside ``<job>.ngc``).
+MANIFEST_KEY = "outputs"
+
+
+def program_set_problems(program: str | os.PathLike[str]) -> list[str]:
+    """Whether the plan whose summary sits beside ``program`` stands behind it.
+
+    Reads ``<stem>.summary.json`` in the program's folder; if it holds a manifest
+    (:data:`MANIFEST_KEY`), returns :func:`manifest_problems` for the program's own entry (a
+    stale program: the latest plan wrote none, or another one). Returns ``[]`` when there is no
+    summary or no manifest (a program copied alone is judged by its contents only).
+    """
+    path = Path(program)
+    summary = path.with_name(f"{path.stem}.summary.json")
+    try:
+        manifest = json.loads(read_limited(summary, MAX_PROGRAM_BYTES, "summary")).get(MANIFEST_KEY)
+    except (InputError, ValueError, AttributeError):
+        return []
+    if not isinstance(manifest, dict) or path.name not in manifest:
+        return []
+    return manifest_problems(path.parent, {path.name: manifest[path.name]})

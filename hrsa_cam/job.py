@@ -672,7 +672,7 @@ def parse_job(text: str, file: str = "<job>") -> tuple[JobSpec, yaml.Node]:
         mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
         raise JobError(
-            f"malformed YAML: {problem}",
+            f"malformed YAML: {problem if len(problem) <= 200 else problem[:197] + '...'}",
             file=file,
             line=mark.line + 1 if mark is not None else None,
         ) from None

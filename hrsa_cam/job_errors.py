@@ -238,7 +238,8 @@ def _describe(error: ErrorDetails, names: set[str]) -> str:
     if kind in ("too_short", "too_long"):
         return f"{error['msg'][0].lower()}{error['msg'][1:]}"
     if kind == "union_tag_invalid":
-        return f"unknown type {ctx.get('tag')!r}, expected one of {ctx.get('expected_tags')}"
+        tag = short_value(ctx.get("tag"))
+        return f"unknown type {tag}, expected one of {ctx.get('expected_tags')}"
     if kind == "union_tag_not_found":
         return "every item needs a 'type' key"
     if kind == "literal_error":
@@ -291,6 +292,11 @@ def _clean_loc(root: yaml.Node | None, loc: Loc) -> list[Any]:
     return out
 
 
+def _short_key(loc: Loc, limit: int = 40) -> str:
+    """A dotted key path with every part cut to ``limit`` characters (a key can be 1,024)."""
+    return ".".join(p if len(p) <= limit else p[: limit - 3] + "..." for p in map(str, loc))
+
+
 def job_error_from_validation(
     exc: pydantic.ValidationError, root: yaml.Node, file: str, schema: type[BaseModel]
 ) -> JobError:
@@ -314,9 +320,7 @@ def job_error_from_validation(
         unknown = error["type"] == "extra_forbidden"
         node = _key_node(root, loc) if unknown else node_at(root, loc)[0]
         line = node.start_mark.line + 1 if node is not None else None
-        located.append(
-            (not unknown, line or 0, ".".join(str(p) for p in loc), _describe(error, names))
-        )
+        located.append((not unknown, line or 0, _short_key(loc), _describe(error, names)))
     located.sort(key=lambda t: (t[0], t[1]))
     _, line, key, message = located[0]
     # Unions report one error per branch; count the distinct places that are wrong.

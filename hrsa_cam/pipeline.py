@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import write_file_set
+from .io import MANIFEST_KEY, write_file_set
 from .job import Job
 from .planner import Plan, plan_job
 from .program import ExportResult, export_trajectory, write_tendons
@@ -135,7 +135,7 @@ def write_outputs(
         for n in (names["ngc"], names["tendons.csv"], names["report.csv"])
     }
     summary = json.loads(result.summary_json())
-    summary["outputs"] = manifest
+    summary[MANIFEST_KEY] = manifest
     text = json.dumps(summary, sort_keys=True, indent=2, allow_nan=False) + "\n"
     files[names["summary.json"]] = text.encode()
     retire = tuple(n for n in (names["ngc"], names["tendons.csv"]) if n not in files)

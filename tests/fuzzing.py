@@ -421,3 +421,29 @@ def judge(case: Case, exit_code: int | None, stderr: str) -> str:
     if exit_code in (0, 1):
         return "wrongly accepted" if case.must_fail else "ok"
     return "crash"
+
+
+def edge_cases() -> Iterator[Case]:
+    """Every number of every base job at the two ends of its range (read off the schema's
+    error message for 1e300): valid jobs at the extremes the ranges allow."""
+    import re
+
+    from hrsa_cam.exceptions import JobError
+    from hrsa_cam.job import parse_job
+
+    for kind in sorted(OPERATIONS):
+        base = base_job(kind)
+        for path in number_sites(base):
+            trial = copy.deepcopy(base)
+            put(trial, path, 1e300)
+            try:
+                parse_job(dump(trial), "edge.yaml")
+                continue
+            except JobError as exc:
+                m = re.search(r"between (\S+) and ([^\s,]+)", str(exc))
+            if m is None:
+                continue
+            for end in (float(m.group(1)), float(m.group(2))):
+                job = copy.deepcopy(base)
+                put(job, path, end)
+                yield Case(dump(job), "range-end", f"{kind}: {_dotted(path)} = {end:g}", False)

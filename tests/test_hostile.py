@@ -543,3 +543,35 @@ def test_max_points_lets_a_job_over_the_default_through(cli, blade):
     assert check_budget(job, 133) == (133,)
     with pytest.raises(JobError, match="about 133 tool-path points"):
         check_budget(job, 132)
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "version: 1\nname: a\nrobot: {" + "k" * 1000 + ": 1}\noperations: []\n",
+        "version: 1\nname: a\noperations:\n  - {name: o, type: " + "t" * 10_000 + "}\n",
+        "version: 1\nname: a\noperations: ['" + "q" * 10_000 + "']\n",
+        "version: 1\nname: '" + "q" * 10_000 + "'\noperations: []\n",
+    ],
+    ids=["long-key", "long-type", "long-item", "long-name"],
+)
+def test_no_message_quotes_a_whole_long_value(text):
+    with pytest.raises(JobError) as exc:
+        parse_job(text, "j.yaml")
+    assert len(str(exc.value)) < 300, str(exc.value)[:400]
+
+
+def test_a_program_beside_a_newer_summary_is_told_stale(tmp_path):
+    from hrsa_cam.io import program_set_problems
+
+    _reference(tmp_path, _FakeResult("1", True))
+    assert program_set_problems(tmp_path / "j.ngc") == []
+    _reference(tmp_path, _FakeResult("2", False))
+    shutil.copy(tmp_path / "j.ngc.stale", tmp_path / "j.ngc")
+    assert program_set_problems(tmp_path / "j.ngc") == [
+        "j.ngc: present, but the latest plan wrote none (stale)"
+    ]
+    alone = tmp_path / "copy" / "j.ngc"
+    alone.parent.mkdir()
+    shutil.copy(tmp_path / "j.ngc", alone)
+    assert program_set_problems(alone) == []  # no summary beside it: judged by its contents
