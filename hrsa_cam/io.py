@@ -61,10 +61,11 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
 
 
 #: Size caps of the files hrsa-cam reads whole, bytes. A job file is text a person writes
-#: (the largest example is 3 kB; 100,000 explicit spots are about 4 MB); a mesh of a few million
-#: triangles is about 250 MB of binary STL; a program of a million blocks is about 150 MB.
-MAX_JOB_BYTES: int = 8 * 2**20
-MAX_MESH_BYTES: int = 512 * 2**20
+#: (the largest example is 3 kB; the schema's 100,000 explicit spots are about 4 MB, which the
+#: YAML parser reads in about 20 s); a mesh of five million triangles is about 250 MB of binary
+#: STL; a program of a million blocks is about 150 MB.
+MAX_JOB_BYTES: int = 4 * 2**20
+MAX_MESH_BYTES: int = 256 * 2**20
 MAX_PROGRAM_BYTES: int = 256 * 2**20
 
 

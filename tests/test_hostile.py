@@ -575,3 +575,12 @@ def test_a_program_beside_a_newer_summary_is_told_stale(tmp_path):
     alone.parent.mkdir()
     shutil.copy(tmp_path / "j.ngc", alone)
     assert program_set_problems(alone) == []  # no summary beside it: judged by its contents
+
+
+def test_a_job_file_over_the_cap_is_refused_before_parsing(cli, tmp_path):
+    from hrsa_cam.io import MAX_JOB_BYTES
+
+    big = tmp_path / "big.yaml"
+    with open(big, "wb") as fh:
+        fh.truncate(MAX_JOB_BYTES + 1)  # sparse: no time or disk spent
+    one_line(cli("plan", str(big), "-q"), 2, "big.yaml", f"more than the cap of {MAX_JOB_BYTES}")
