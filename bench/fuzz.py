@@ -20,6 +20,7 @@ import collections
 import os
 import random
 import resource
+import shutil
 import signal
 import sys
 import tempfile
@@ -114,6 +115,9 @@ def main_fuzz() -> int:
         for n, case in enumerate(cases):
             (folder / "job.yaml").write_text(case.text)
             out = folder / "out"
+            # A fresh folder: a program left by an earlier case (another job name) is not this
+            # case's to verify.
+            shutil.rmtree(out, ignore_errors=True)
             code, stderr, secs = run_case(
                 ["plan", str(folder / "job.yaml"), "-q", "-o", str(out)], folder, args.timeout
             )
@@ -121,11 +125,14 @@ def main_fuzz() -> int:
             if secs > slowest[0]:
                 slowest = (secs, f"{case.family}: {case.label}")
             if verdict == "ok" and code == 0 and not args.no_verify:
-                vcode, vstderr, _ = run_case(
-                    ["verify", str(out / "fz.ngc"), "--job", str(folder / "job.yaml")],
-                    folder,
-                    args.timeout,
-                )
+                programs = sorted(out.glob("*.ngc"))
+                vcode, vstderr = 9, "exit 0 without a program"
+                if programs:
+                    vcode, vstderr, _ = run_case(
+                        ["verify", str(programs[0]), "--job", str(folder / "job.yaml")],
+                        folder,
+                        args.timeout,
+                    )
                 if vcode != 0:
                     counts["program rejected by verify"] += 1
                     by_family[case.family]["verify-rejected"] += 1
