@@ -57,22 +57,6 @@ DEFAULT_OUTDIR = Path("out")
 NO_STRATEGY, NOT_CHECKED = "none", "not checked"
 
 
-def _outdir(outdir: Path) -> Path:
-    """The output folder, made if missing; an :class:`InputError` naming it if it cannot be."""
-    from ..exceptions import InputError
-
-    try:
-        outdir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        reason = exc.strerror or type(exc).__name__
-        raise InputError(
-            f"cannot write there ({reason})", where=f"output folder {outdir}"
-        ) from None
-    if not outdir.is_dir():
-        raise InputError("is not a folder", where=f"output folder {outdir}")
-    return outdir
-
-
 def _table(summary: dict) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -129,17 +113,28 @@ def plan_cmd(
     ),
     as_json: bool = typer.Option(False, "--json", help="Print the summary JSON on stdout."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No table, no progress bar."),
+    max_points: int = typer.Option(
+        50_000, "--max-points", min=1, help="Refuse a job estimated to have more tool-path points."
+    ),
 ) -> None:
     from ..axes import AXIS_SPACES
     from ..exceptions import InputError
-    from ..job import load_job
+    from ..io import output_folder, short_path
+    from ..job import check_budget, load_job
     from ..pipeline import run_job, write_outputs
     from ..report import summary
 
     if axes not in AXIS_SPACES:
         raise InputError(f"--axes {axes!r}: expected one of {', '.join(AXIS_SPACES)}")
     job = load_job(job_file)
-    out = _outdir(DEFAULT_OUTDIR if outdir is None else outdir)
+    check_budget(job, max_points)
+    out_arg = DEFAULT_OUTDIR if outdir is None else outdir
+    label = (
+        f"-o {short_path(out_arg)}"
+        if outdir is not None
+        else f"output folder {short_path(out_arg)}"
+    )
+    out = output_folder(out_arg, label)  # fail before the work, not after it
     for w in job.warnings:
         err(w)
     with progress_bar("planning", quiet=quiet) as update:
@@ -147,13 +142,7 @@ def plan_cmd(
     plan = result.plan
     for w in (w for op in plan.operations for w in op.toolpath.warnings):
         err(w)
-    try:
-        paths = write_outputs(result, out, tendons=tendons)
-    except OSError as exc:
-        from ..exceptions import InputError
-
-        reason = exc.strerror or type(exc).__name__
-        raise InputError(f"cannot write there ({reason})", where=f"output folder {out}") from None
+    paths = write_outputs(result, out, tendons=tendons, label=label)
     if not quiet:
         err(f"wrote {len(paths)} files to {out}/: " + ", ".join(p.name for p in paths))
     if as_json:
