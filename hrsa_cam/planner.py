@@ -43,7 +43,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from . import ik, motion
+from . import ik, motion, redundancy
 from . import kinematics as kin
 from . import toolpath as tp_mod
 from .blocks import CHORD_SAFETY
@@ -1072,6 +1072,149 @@ def _avoid_collisions(
     return best
 
 
+#: Repair windows tried in turn on the points that still collide, points each side of a failure.
+REPAIR_WINDOWS: tuple[int, ...] = (4, 16, 64)
+
+
+def _within_pass(tp: ToolPath) -> np.ndarray:
+    """``(N,)`` bool: the step arriving at the point runs between two cut points of one pass
+    (no checked move arrives there, so no branch switch is allowed)."""
+    cut = tp.kinds == PointKind.CUT
+    return np.r_[False, cut[1:] & cut[:-1] & (tp.passes[1:] == tp.passes[:-1])]
+
+
+def _rejudge_windows(
+    att: _Attempt, tp: ToolPath, q: np.ndarray, win: np.ndarray, job: Job, tol: Tolerances
+) -> _Attempt:
+    """``att`` with the joints ``q`` taken in the windows ``win (W, 2)`` ``[start, stop)`` where
+    that serves no fewer points there: each window is judged with the point before it (so the
+    moves at both ends are checked) and the point after it (whose arriving move changed)."""
+    n = len(tp)
+    lo = np.maximum(win[:, 0] - 1, 0)
+    hi = np.minimum(win[:, 1] + 1, n)
+    idx = np.concatenate([np.arange(a, b) for a, b in zip(lo.tolist(), hi.tolist(), strict=True)])
+    wid = np.repeat(np.arange(len(win)), hi - lo)
+    sub = _judge_cut(_subpath(tp, idx), q[idx], job, tol, att.dof)
+    # The point before a window keeps its verdict (its arriving move is not in the sub-path);
+    # the point after it is taken unless it belongs to another window.
+    inside = np.zeros(n, bool)
+    for a, b in win.tolist():
+        inside[a:b] = True
+    keep = (idx >= win[wid, 0]) & ((idx < win[wid, 1]) | ~inside[idx])
+    new_ok = np.bincount(wid[keep], weights=sub.ok[keep], minlength=len(win))
+    old_ok = np.bincount(wid[keep], weights=att.ok[idx[keep]], minlength=len(win))
+    moved = np.bincount(wid, weights=np.any(q[idx] != att.q[idx], axis=1), minlength=len(win))
+    take = keep & ((new_ok >= old_ok) & (moved > 0))[wid]
+    if not np.any(take):
+        return att
+    sel = np.flatnonzero(take)
+    return _with_points(att, idx[sel], _take(sub, sel))
+
+
+def _take(att: _Attempt, sel: np.ndarray) -> _Attempt:
+    """The points ``sel`` of an attempt."""
+
+    def part(a: np.ndarray | None) -> np.ndarray | None:
+        return None if a is None else a[sel]
+
+    return _Attempt(
+        att.dof,
+        att.q[sel],
+        att.achieved[sel],
+        att.position_error[sel],
+        att.axis_error[sel],
+        att.standoff[sel],
+        att.clearance[sel],
+        att.reason[sel],
+        part(att.pose_clearance),
+        part(att.move_clearance),
+    )
+
+
+def _repair_collisions(
+    att: _Attempt, tp: ToolPath, op: OperationSpec, job: Job, tol: Tolerances
+) -> _Attempt:
+    """Mend the points that collide where they fail, at a cost that grows with the failures.
+
+    Cut operations: :func:`redundancy.repair_window` re-chooses the joints within
+    ``+-window`` points of each colliding point (widened through :data:`REPAIR_WINDOWS`), the
+    windows re-judged here with the moves at their ends; a pass that still collides is served
+    whole by :func:`redundancy.serve_path`, taken where it switches branch only where a checked
+    move arrives anyway (a switch inside a pass would need a split, not done). Inspection and
+    short paths that still collide then try the old whole-path re-solves from
+    :func:`_alternative_starts` (cheap there)."""
+    collision = REASONS.index("collision")
+    if op.type == "inspect" or att.dof < 4:
+        return _avoid_collisions(att, tp, op, job, tol)
+    if not np.any(att.reason == collision):
+        return att
+    targets = job.robot.to_stage_frame(tp.poses())
+    within = _within_pass(tp)
+    how: dict[str, Any] = dict(
+        hold=job.hold(op),
+        position_tol=tol.position_mm,
+        angle_tol=float(tp.axis_tol.min()),
+        confinement=job.confinement,
+        touching=tp.touching,
+    )
+    for window in REPAIR_WINDOWS:
+        bad = att.reason == collision
+        if not np.any(bad):
+            return att
+        rep = redundancy.repair_window(
+            targets,
+            att.q,
+            ~bad,
+            att.dof,
+            job.robot,
+            passes=tp.passes,
+            link_allowed=~within,
+            window=window,
+            **how,
+        )
+        att = _rejudge_windows(att, tp, rep.q, rep.windows, job, tol)
+    att = _serve_passes(att, tp, targets, within, job, tol, how)
+    if np.any(att.reason == collision) and len(tp) <= SCREEN_POINTS:
+        return _avoid_collisions(att, tp, op, job, tol)
+    return att
+
+
+def _serve_passes(
+    att: _Attempt,
+    tp: ToolPath,
+    targets: np.ndarray,
+    within: np.ndarray,
+    job: Job,
+    tol: Tolerances,
+    how: dict[str, Any],
+) -> _Attempt:
+    """The passes that still collide served whole by :func:`redundancy.serve_path` (seeded
+    with their current joints), each kept where it serves more points and switches branch
+    only where a checked move arrives."""
+    collision = REASONS.index("collision")
+    for p in np.unique(tp.passes[att.reason == collision]).tolist():
+        idx = np.flatnonzero(tp.passes == p)
+        served = redundancy.serve_path(
+            targets[idx],
+            att.dof,
+            job.robot,
+            how["confinement"],
+            link_allowed=~within[idx],
+            hold=how["hold"],
+            position_tol=how["position_tol"],
+            angle_tol=how["angle_tol"],
+            touching=how["touching"][idx],
+            extra_seeds=att.q[idx][:, None],
+        )
+        if np.any(served.switch & within[idx]):
+            continue
+        win = np.array([[idx[0], idx[-1] + 1]])
+        q = att.q.copy()
+        q[idx] = served.q
+        att = _rejudge_windows(att, tp, q, win, job, tol)
+    return att
+
+
 def _screen_indices(n: int) -> np.ndarray:
     """:data:`SCREEN_WINDOWS` evenly spread runs of consecutive points, :data:`SCREEN_POINTS`
     in all: dense enough that a path solve over them behaves as over the whole path."""
@@ -1135,7 +1278,7 @@ def plan_operation(
                 tried.append(screen)
                 continue
         att = _attempt(tp, op, job, tol, dof)
-        att = _avoid_collisions(att, tp, op, job, tol)
+        att = _repair_collisions(att, tp, op, job, tol)
         if op.type != "inspect":
             if spec is None:
                 spec = _motion_spec(job, tol)

@@ -52,12 +52,6 @@ def _rate(served: np.ndarray, brute: np.ndarray) -> float:
     return float((served & brute).sum() / max(int(brute.sum()), 1))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 11: planner served 95.3 % of brute-force-feasible poses (286 of 300 here; "
-    "95.8 % of 3000 with bench/planner_oracle.py --poses 1000): a collision is tried around "
-    "only from 8 fixed starts",
-)
 def test_planner_serves_what_brute_force_finds(scenes) -> None:
     served, feasible = 0, 0
     for scene, poses, brute in scenes.values():
