@@ -1108,6 +1108,18 @@ def _rejudge_windows(
     if not np.any(take):
         return att
     sel = np.flatnonzero(take)
+    trial = _with_points(att, idx[sel], _take(sub, sel))
+    # A window that leaves a branch change inside its pass (a step the motion judge would
+    # reject) is not taken: a switch there needs a checked link move.
+    runs = [r for r in motion.pass_runs(tp.kinds, tp.passes) if np.any(take[np.isin(idx, r)])]
+    jumps = _branch_jumps(tp, trial.q, runs)
+    jumped = np.bincount(
+        wid, weights=(jumps[idx] | jumps[np.maximum(idx - 1, 0)]), minlength=len(win)
+    )
+    take &= (jumped == 0)[wid]
+    if not np.any(take):
+        return att
+    sel = np.flatnonzero(take)
     return _with_points(att, idx[sel], _take(sub, sel))
 
 

@@ -483,3 +483,68 @@ def test_neighbours_on_different_branches_are_mended_or_reported():
         assert len(plan.violations) >= np.count_nonzero(
             op.reason == planner.REASONS.index("motion")
         )
+
+
+def test_channel_between_boxes_is_served_at_6_dof(job_folder):
+    # Issue 11's channel, on boxes: walls at x = +-10 mm around section 1 (z < 95 mm), the
+    # body 6 mm in radius, 0.5 mm clearance asked. The path is the FK of a line in the
+    # bending vector with section 1 straight, so the 4-DoF branch is clear by 3.5 mm; the
+    # default 6-DoF path solve bends section 1 into the walls. The planner, forced to 6 DoF,
+    # must serve every point, judged by an independent FK and the certified clearance.
+    walls = [
+        {"type": "box", "center_mm": [55, 0, 42.5], "size_mm": [90, 400, 105]},
+        {"type": "box", "center_mm": [-55, 0, 42.5], "size_mm": [90, 400, 105]},
+    ]
+    spec = {
+        "version": 1,
+        "name": "channel",
+        "robot": {"tool": {"type": "ball", "radius_mm": 3}, "body_radius_mm": 6},
+        "confinement": {
+            "clearance_mm": 0.5,
+            "tip_exempt_mm": 0,
+            "include_part": False,
+            "max_dof": 6,
+            "keep_out": walls,
+        },
+        "tolerances": {"position_mm": 0.01, "axis_deg": 0.5, "path_mm": 0.05},
+        "operations": [
+            {
+                "name": "channel",
+                "type": "path",
+                "strategy": 6,
+                "points_mm": [[0, 0, 250], [1, 0, 250]],
+                "sample_interval_mm": 1,
+                "project": False,
+                "approach": False,
+                "axis": {"mode": "fixed", "direction": [0, 0, 1]},
+            }
+        ],
+    }
+    job = load_job(job_folder.job(spec))
+    robot, conf = job.robot, job.confinement
+    t = np.linspace(0, 1, 39)[:, None]
+    w = np.array([0, 0, 0.5, 0.3, -0.2, 0.4]) + t * np.array([0, 0, -0.9, 0.1, 0.5, -0.6])
+    F = robot.tool_pose(kin.from_bending_vector(w))
+    n = len(F)
+    tp = ToolPath(
+        positions=F[:, :3, 3].copy(),
+        axes=F[:, :3, 2].copy(),
+        kinds=np.full(n, PointKind.CUT, np.int8),
+        passes=np.zeros(n, np.int32),
+        normals=np.zeros((n, 3)),
+        touching=np.zeros(n, bool),
+        axis_tol=np.full(n, np.radians(0.5)),
+    )
+    from hrsa_cam import ik
+
+    default = ik.solve_path(robot.to_stage_frame(tp.poses()), 6, task="axis")
+    assert np.count_nonzero(conf.body_clearance(robot, default.q).clearance < 0) > 10
+    op = job.operations[0]
+    plan = planner.plan_operation(job, op, toolpath=tp)
+    assert plan.strategy_dof == 6 and plan.ok.all(), plan.rejected
+    assert independent_check(job, plan).all()
+    clear = conf.body_clearance(robot, plan.q).clearance
+    assert clear.min() >= 0.0
+    on_pass = plan.toolpath.kinds == PointKind.CUT
+    steps = np.linalg.norm(np.diff(kin.to_bending_vector(plan.q)[on_pass], axis=0), axis=1)
+    assert steps.max() < 0.2
