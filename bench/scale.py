@@ -10,6 +10,7 @@ cProfile, writes the stats to FILE and prints the top functions by cumulative an
     python bench/scale.py --points 10000
     python bench/scale.py --points 100000 --profile /tmp/plan100k.prof
     python bench/scale.py --points 10000 --end-to-end --json
+    python bench/scale.py --points 100000 --compare 10000
 """
 
 from __future__ import annotations
@@ -231,6 +232,28 @@ def _serve(job: Any, op: Any, tp: Any) -> dict[str, Any]:
     }
 
 
+def _baseline(points: int, strategy: str) -> dict[str, Any]:
+    """Plan the raster at ``points`` (load, tool path, plan as below), for the time ratio."""
+    from hrsa_cam import toolpath
+    from hrsa_cam.job import load_job
+    from hrsa_cam.planner import plan_operation
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "base.yaml"
+        path.write_text(job_text(points, strategy))
+        job = load_job(path)
+    op = job.operations[0]
+    tp = toolpath.build(op, job)
+    t0 = time.perf_counter()
+    plan = plan_operation(job, op, toolpath=tp)
+    return {
+        "base_points": len(tp),
+        "base_plan_s": time.perf_counter() - t0,
+        "base_served": int(plan.ok.sum()),
+        "base_unserved": int((~plan.ok).sum()),
+    }
+
+
 def _improve(job: Any, plan: Any, below_mm: float) -> dict[str, Any]:
     """:func:`hrsa_cam.redundancy.improve_clearance` on the planned points whose clearance is
     within ``below_mm`` of the plan's minimum (cut points: axis task at 6 DoF)."""
@@ -304,6 +327,13 @@ def main() -> int:
     ap.add_argument("--example", action="store_true", help="jobs/blade_raster.yaml unchanged")
     ap.add_argument("--serve", action="store_true", help="redundancy.serve_path on the raster")
     ap.add_argument(
+        "--compare",
+        type=int,
+        default=0,
+        metavar="N",
+        help="first plan the raster at N points in the same run; print the time ratio",
+    )
+    ap.add_argument(
         "--improve",
         type=float,
         default=None,
@@ -318,6 +348,8 @@ def main() -> int:
     if args.tracemalloc:
         tracemalloc.start()
     fig: dict[str, Any] = {"points_asked": args.points, "strategy": args.strategy}
+    if args.compare:
+        fig.update(_baseline(args.compare, args.strategy))
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "scale.yaml"
         if args.example:
@@ -354,10 +386,13 @@ def main() -> int:
         clearance_s=stages.get("body_clearance", 0.0),
         clearance_calls=calls.get("body_clearance", 0),
         served=int(plan.ok.sum()),
+        unserved=int((~plan.ok).sum()),
         strategy_dof=plan.strategy_dof,
         min_clearance_mm=float(plan.clearance.min()) if len(tp) else float("nan"),
     )
     fig["other_s"] = fig["plan_s"] - fig["ik_s"] - fig["clearance_s"]
+    if args.compare:
+        fig["plan_ratio"] = fig["plan_s"] / fig["base_plan_s"]
     if args.improve is not None and len(tp):
         fig.update(_improve(job, plan, args.improve))
     if args.end_to_end and plan.ok.all():

@@ -25,6 +25,15 @@ which **every** point
   and a line in :attr:`Plan.violations`. Passes are not split (a branch change that no
   re-solve removes is reported).
 
+Points that collide are mended where they fail (:func:`_repair_collisions`, issue 11): the
+redundant strategies re-choose the joints in a window of the pass around each colliding point
+(:func:`redundancy.repair_window`, windows of 4, 16 and 64 points each side), each window judged
+again with the moves at its ends and kept only if it serves no fewer points and leaves no
+branch change in its pass; a pass that still collides is served whole by
+:func:`redundancy.serve_path` (kept where it needs no branch switch inside the pass). The cost
+grows with the failures, not with the path. Inspection, 2 DoF and paths of at most
+:data:`SCREEN_POINTS` that still collide then re-solve the whole path from fixed starts.
+
 Fewer moving sections is stiffer; the held sections come from the operation's ``hold_deg``.
 
 Each rejected strategy records why, as counts of points by their first failing reason, in this
@@ -1201,8 +1210,8 @@ def _serve_passes(
     how: dict[str, Any],
 ) -> _Attempt:
     """The passes that still collide served whole by :func:`redundancy.serve_path` (seeded
-    with their current joints), each kept where it serves more points and switches branch
-    only where a checked move arrives."""
+    with their current joints), each kept as :func:`_rejudge_windows` keeps a window, and only
+    if it switches branch where a checked move arrives."""
     collision = REASONS.index("collision")
     for p in np.unique(tp.passes[att.reason == collision]).tolist():
         idx = np.flatnonzero(tp.passes == p)
