@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from . import kinematics as kin
+from .constants import CHORD_SAFETY
 from .kinds import (
     AIM_LETTERS,
     DWELL,
@@ -34,7 +35,6 @@ from .timing import DwellSegment, MoveSegment, PassSegment, Trajectory
 
 __all__ = [
     "CHORD_FRACTIONS",
-    "CHORD_SAFETY",
     "MAX_BLOCK_S",
     "MIN_BLOCK_S",
     "WRITE_FRACTIONS",
@@ -49,9 +49,8 @@ MAX_BLOCK_S = 0.25
 #: Blocks closer in time than this are not split further, s (a path the spline cannot follow
 #: within tolerance is reported, not refined forever).
 MIN_BLOCK_S = 2e-3
-#: The writer splits a block until its chord deviation is under this fraction of the path
-#: tolerance, checked at ``WRITE_FRACTIONS``; verify checks at ``CHORD_FRACTIONS``.
-CHORD_SAFETY = 0.5
+# The writer splits a block until its chord deviation is under CHORD_SAFETY (constants) of the
+# path tolerance, checked at ``WRITE_FRACTIONS``; verify checks at ``CHORD_FRACTIONS``.
 WRITE_FRACTIONS = np.arange(1, 8) / 8.0
 CHORD_FRACTIONS = np.array([0.25, 0.5, 0.75])
 

@@ -62,3 +62,7 @@ JOB_BODY_RADIUS_MM: float = DEFAULT_BODY_RADIUS_MM[0]
 
 #: One inch, mm (a part mesh with ``units: inch``).
 INCH_MM: float = 25.4
+
+#: Share of the path tolerance that the program's block placement may use (the chord between
+#: blocks against the planned curve); the planner gives the curve the rest.
+CHORD_SAFETY: float = 0.5

@@ -55,8 +55,8 @@ import numpy as np
 from . import ik, motion, redundancy
 from . import kinematics as kin
 from . import toolpath as tp_mod
-from .blocks import CHORD_SAFETY
 from .confinement import MeshKeepOut
+from .constants import CHORD_SAFETY
 from .exceptions import InputError
 from .geometry import angle_between
 from .job import Job, OperationSpec, Tolerances

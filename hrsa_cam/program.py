@@ -75,7 +75,7 @@ SETUP = "G21 G90 G93"
 #: Share of the tightest tolerance that the controller's blending may use: ``G64 P<p>`` with
 #: ``p`` in word units such that the tip moves at most this share of the smaller of the path
 #: tolerance and every operation's position tolerance (the blocks' own chords use at most
-#: :data:`hrsa_cam.blocks.CHORD_SAFETY` of the path tolerance). Blending is needed: in exact
+#: :data:`hrsa_cam.constants.CHORD_SAFETY` of the path tolerance). Blending is needed: in exact
 #: path mode (``G61``) LinuxCNC stops at every block end that is not collinear with the next
 #: (+11 % on fig8_line, +13 to +26 % on bore_inspect); LinuxCNC's default ``G64`` without ``P``
 #: would cut corners by up to 0.0254 word units (~0.56 mm at the tip for degree words).
