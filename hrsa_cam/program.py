@@ -31,7 +31,7 @@ from . import kinematics as kin
 from .axes import AxisSpace
 from .blocks import CHORD_FRACTIONS, BlockRows, chord_deviation, place_blocks
 from .exceptions import InputError, ProgramError
-from .io import atomic_write_text
+from .io import MAX_PROGRAM_BYTES, atomic_write_text, read_limited
 from .kinds import DWELL
 from .progress import ProgressFn
 from .robot import Robot
@@ -948,9 +948,11 @@ def read_program(path: str | os.PathLike) -> Program:
     """
     p = Path(path)
     try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise ProgramError(f"cannot read: {exc.strerror or exc}", file=str(p)) from None
+        # Bounded, and refusing what is no regular file (a FIFO or /dev/zero would never end).
+        raw = read_limited(p, MAX_PROGRAM_BYTES, "program")
+    except InputError as exc:
+        message = str(exc).removeprefix(f"{exc.where}: ") if exc.where else str(exc)
+        raise ProgramError(message, file=str(p)) from None
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:

@@ -202,6 +202,15 @@ def test_special_files_are_refused_without_reading(cli, tmp_path):
     one_line(cli("plan", str(tmp_path), "-q"), 2)
 
 
+def test_verify_refuses_special_files_without_reading(cli, tmp_path):
+    # verify read a program whole: /dev/zero or a FIFO never ended (issue 15, item 2)
+    fifo = tmp_path / "prog.ngc"
+    os.mkfifo(fifo)
+    one_line(cli("verify", str(fifo)), 2, "prog.ngc", "not a regular file")
+    one_line(cli("verify", "/dev/zero"), 2, "/dev/zero", "not a regular file")
+    one_line(cli("verify", str(tmp_path / "missing.ngc")), 2, "missing.ngc", "no such program")
+
+
 def test_read_limited_caps_the_size(tmp_path):
     p = tmp_path / "big.yaml"
     p.write_bytes(b"x" * 1001)
