@@ -57,8 +57,9 @@ Sampler = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
 def tip_axis(robot: Robot, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Tool tip ``(..., 3)`` mm and tool axis ``(..., 3)`` of bending vectors ``w (..., 6)``."""
-    T = robot.base @ kin.forward_bending(w, robot.lengths) @ robot.tool
+    """Tool tip ``(..., 3)`` mm and tool axis ``(..., 3)`` of commanded bending vectors
+    ``w (..., 6)`` (the calibrated model's)."""
+    T = robot.base @ robot.commanded_forward_bending(w) @ robot.tool
     return T[..., :3, 3], T[..., :3, 2]
 
 

@@ -551,8 +551,9 @@ class Job:
         return Tolerances.from_spec(self.spec.tolerances, op.tolerances)
 
     def hold(self, op: OperationSpec) -> np.ndarray:
-        """``(6,)`` held joints of an operation, rad."""
-        return np.deg2rad(np.asarray(op.hold_deg, dtype=float))
+        """``(6,)`` held joints of an operation, rad: the arm's actual joints for the commanded
+        ``hold_deg`` (commanded, like the limits it is checked against)."""
+        return self.robot.actual_joints(np.deg2rad(np.asarray(op.hold_deg, dtype=float)))
 
 
 # --------------------------------------------------------------------------- parsing

@@ -40,8 +40,8 @@ DUPLICATE_MM = 1e-9
 def tip_rate(robot: Robot, spline: CubicSpline, s: np.ndarray) -> np.ndarray:
     """``|d tip / ds|`` of the tool tip along ``w(s)``, ``(M,)`` (1 for unit-speed curves)."""
     w, dw = spline(s), spline(s, 1)
-    J = kin.bending_jacobian(w, robot.lengths)
-    T = kin.forward_bending(w, robot.lengths)
+    J = robot.commanded_bending_jacobian(w)
+    T = robot.commanded_forward_bending(w)
     lever = T[:, :3, :3] @ robot.tool[:3, 3]
     v = np.einsum("mij,mj->mi", J[:, :3], dw)
     om = np.einsum("mij,mj->mi", J[:, 3:], dw)
@@ -102,7 +102,8 @@ def pass_curve(robot: Robot, positions: np.ndarray, q: np.ndarray) -> PassCurve:
     Args:
         robot: the robot (lengths and tool, for the tip's arc length).
         positions: ``(K, 3)`` tool-tip targets of the pass, mm (at least two distinct).
-        q: ``(K, 6)`` their joint solutions, rad.
+        q: ``(K, 6)`` their commanded joints, rad (``Robot.commanded_joints``; the tip's
+            geometry is the calibrated model's).
 
     Returns:
         The :class:`PassCurve`: ``w(s)`` through ``to_bending_vector(q)``, with ``s`` the arc

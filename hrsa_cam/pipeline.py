@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .exceptions import JobError
 from .io import atomic_write_text
 from .job import Job
 from .planner import Plan, plan_job
@@ -76,6 +75,7 @@ def trajectory_from_plan(plan: Plan, *, progress: ProgressFn | None = None) -> T
 
     Uses ``plan.job`` (robot, name, sha256, tolerances, feed) and, per operation, its tool path
     (positions, axes, kinds, passes, axis_tol, standoff range), ``q`` and ``strategy_dof``.
+    The planner's ``q`` are the arm's actual joints; the time law gets the commanded ones.
     """
     job = plan.job
     ops = []
@@ -90,7 +90,7 @@ def trajectory_from_plan(plan: Plan, *, progress: ProgressFn | None = None) -> T
                 axes=tp.axes,
                 kinds=tp.kinds,
                 passes=tp.passes,
-                q=op.q,
+                q=job.robot.commanded_joints(op.q),
                 axis_tol=tp.axis_tol,
                 position_tol_mm=tol.position_mm,
                 feed_mm_s=float(spec.feed_mm_s or job.feed_mm_s),
@@ -108,21 +108,10 @@ def run_job(job: Job, *, axes: str = "bending", progress: ProgressFn | None = No
     """Plan ``job``; if every point is served, time it, format its program with axis words
     ``axes`` (``bending`` or ``tendons``) and verify it with the job (nothing written).
 
-    ``progress(done, total, label)`` is called as the stages advance.
-
-    Raises:
-        JobError: the job's robot has bend gains or direction offsets (``robot.calibration``):
-            the planner solves for actual joints, and mapping them to the commanded joints a
-            program carries is not yet wired into the time law, the program and verify.
+    ``progress(done, total, label)`` is called as the stages advance. A calibrated robot
+    (``robot.calibration``) is planned in its actual joints and the program carries the
+    commanded ones (see :class:`~hrsa_cam.robot.Robot`).
     """
-    if job.robot.is_calibrated:
-        raise JobError(
-            "bend gains and direction offsets are not yet applied by plan, time law, program "
-            "and verify; a program planned without them would miss on the real arm (set them "
-            "to 1 and 0 to plan with the calibrated lengths, base and tool alone)",
-            file=str(job.path),
-            key="robot.calibration",
-        )
     plan = plan_job(job, progress=progress)
     if not plan.within_tolerance:
         return JobResult(plan, None)

@@ -8,7 +8,8 @@ which **every** point
   (``Robot.tool_pose``), never from the solver's own residual: tip position and tool axis for
   cutting points; for inspection, the aim angle (tool axis to the target) and the standoff
   range;
-- stays within the joint limits;
+- stays within the joint limits (on the commanded joints, which the controller limits; the IK
+  solves the actual joints within ``Robot.actual_joint_limits``);
 - keeps the arm's body clear of the confinement (``Confinement.body_clearance``), at the point
   and along the rest-to-rest move that arrives at it (approach, retract, link and inspection
   moves are straight lines in bending-vector space in the time law; they are sampled there).
@@ -102,7 +103,8 @@ class OperationPlan:
         name, type: the operation's name and type.
         toolpath: its :class:`~hrsa_cam.toolpath.ToolPath`.
         strategy_dof: 2, 4 or 6; None if no strategy served every point.
-        q: ``(N, 6)`` joints, rad: the chosen strategy's (or the best effort's).
+        q: ``(N, 6)`` the arm's actual joints, rad: the chosen strategy's (or the best
+            effort's). A program carries ``Robot.commanded_joints(q)``.
         achieved: ``(N, 4, 4)`` tool poses from an independent FK of ``q``, part coords.
         position_error: ``(N,)`` mm: tip to target; for inspect, the target's distance from the
             tool-axis line.
@@ -213,7 +215,7 @@ def _solve(
             seed=seed_q,
             task=task,
             tool=robot.tool,
-            joint_limits=robot.joint_limits,
+            joint_limits=robot.actual_joint_limits,
             position_tol=position_tol,
             angle_tol=angle_tol,
             restarts=restarts,
@@ -228,7 +230,7 @@ def _solve(
             hold=hold,
             task=task,
             tool=robot.tool,
-            joint_limits=robot.joint_limits,
+            joint_limits=robot.actual_joint_limits,
             position_tol=position_tol,
             angle_tol=angle_tol,
             weights=first,
@@ -343,7 +345,7 @@ def _finish(
     decided (``far``: unreachable, ``off``: out of tolerance, ``(N,)`` bool); limits and
     clearance (at the points, then along the moves) are tested here."""
     robot = job.robot
-    limit = ~robot.within_limits(q, tol=LIMIT_SLACK_RAD)
+    limit = ~robot.within_limits(robot.commanded_joints(q), tol=LIMIT_SLACK_RAD)
     reason = np.full(len(q), -1, dtype=np.int8)
     for i, bad in enumerate((far, off, limit)):
         reason = np.where((reason < 0) & bad, i, reason).astype(np.int8)

@@ -82,7 +82,7 @@ class PreviewData:
         strategy: ``(K,)`` int DoF of the strategy that serves the point, 0 for none.
         operation: ``(K,)`` int index into ``operation_names``. point: ``(K,)`` int index of
             the point within its operation (-1 for interpolated program blocks).
-        q: ``(K, 6)`` joints, rad.
+        q: ``(K, 6)`` the arm's actual joints, rad (a program's commanded ones, mapped).
         marked: ``(K,)`` bool: points drawn with a marker (cutting and inspection points;
             approach, retract and link points are only part of the path line).
         position_tol_mm: the position tolerance, mm, marked on the colour bar.
@@ -199,7 +199,7 @@ class PreviewData:
             )
             or ("program",),
             point=np.asarray(b.point, dtype=int),
-            q=np.asarray(b.q, dtype=float),
+            q=program.robot.actual_joints(np.asarray(b.q, dtype=float)),
             marked=np.isin(b.kind, _MARKED_LETTERS),
             position_tol_mm=float(program.tolerances.get("position_mm", float("nan"))),
             ok=~np.isin(b.line, [v.line for v in report.violations]),
@@ -239,7 +239,8 @@ def program_clearance(program: Program, job: Job) -> np.ndarray:
     prev_end = np.maximum.accumulate(np.where(~move, idx, 0))
     next_end = np.minimum.accumulate(np.where(~move, idx, m - 1)[::-1])[::-1]
     touching = cut | (move & (cut[prev_end] | cut[next_end]))
-    return job.confinement.body_clearance(program.robot, b.q, touching=touching).clearance
+    q = program.robot.actual_joints(b.q)
+    return job.confinement.body_clearance(program.robot, q, touching=touching).clearance
 
 
 def program_series(
@@ -256,7 +257,7 @@ def program_series(
     if report is None:
         report = verify_program(program, None)
     robot = program.robot
-    tip = robot.tool_pose(b.q)[:, :3, 3]
+    tip = robot.commanded_tool_pose(b.q)[:, :3, 3]
     dur = np.asarray(b.duration, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
         step = np.linalg.norm(np.diff(tip, axis=0), axis=1)

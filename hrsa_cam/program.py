@@ -40,6 +40,7 @@ if TYPE_CHECKING:
     from .job import Job
 
 __all__ = [
+    "CALIBRATION_KEYS",
     "CHORD_FRACTIONS",
     "FORMAT_VERSION",
     "Blocks",
@@ -166,6 +167,11 @@ def job_meta(job: Job) -> dict[str, Any]:
     }
 
 
+#: The header keys of the arm's calibration (``Robot.bend_gain``, ``Robot.direction_offset``),
+#: written only when it is not the identity, read as the identity when absent.
+CALIBRATION_KEYS = ("robot.bend_gain", "robot.direction_offset_rad")
+
+
 def robot_header(robot: Robot, meta: dict[str, Any], space: AxisSpace) -> dict[str, str]:
     """The header keys a job determines through its robot, tool and tolerances, as written
     (``meta``: ``position_mm``, ``axis_rad``, ``path_mm``, ``tool_type``, ``tool_radius_mm``).
@@ -181,6 +187,9 @@ def robot_header(robot: Robot, meta: dict[str, Any], space: AxisSpace) -> dict[s
     h["robot.vel_limit_rad_s"] = _exact(robot.vel_limit)
     h["robot.acc_limit_rad_s2"] = _exact(robot.acc_limit)
     h["robot.jerk_limit_rad_s3"] = _exact(robot.jerk_limit)
+    if robot.is_calibrated:  # written only when calibrated: identity programs do not change
+        h[CALIBRATION_KEYS[0]] = _exact(robot.bend_gain)
+        h[CALIBRATION_KEYS[1]] = _exact(robot.direction_offset)
     h["axis.unit"] = space.unit
     h["axis.vel_limit"] = _exact(space.word_limits(robot.vel_limit))
     h["axis.acc_limit"] = _exact(space.word_limits(robot.acc_limit))
@@ -659,6 +668,7 @@ def _parse_robot(header: _Header, file: str | None) -> tuple[Robot, dict[str, fl
     def get(key: str, n: int) -> np.ndarray:
         return _floats(header.values, key, n, file, header.line(key))
 
+    gain_key, offset_key = CALIBRATION_KEYS
     try:
         robot = Robot(
             lengths=get("robot.lengths_mm", 3),
@@ -669,6 +679,8 @@ def _parse_robot(header: _Header, file: str | None) -> tuple[Robot, dict[str, fl
             vel_limit=get("robot.vel_limit_rad_s", 6),
             acc_limit=get("robot.acc_limit_rad_s2", 6),
             jerk_limit=get("robot.jerk_limit_rad_s3", 6),
+            bend_gain=get(gain_key, 3) if gain_key in header.values else np.ones(3),
+            direction_offset=(get(offset_key, 3) if offset_key in header.values else np.zeros(3)),
         )
         tolerances = {k: float(get(f"tolerance.{k}", 1)[0]) for k in ("position_mm", "axis_rad")}
         tolerances["path_mm"] = float(get("tolerance.path_mm", 1)[0])

@@ -191,3 +191,37 @@ class Robot:
     def commanded_tool_pose(self, q_cmd: ArrayLike) -> np.ndarray:
         """Tool frame in part coordinates of *commanded* joints ``(..., 6) -> (..., 4, 4)``."""
         return self.tool_pose(self.actual_joints(q_cmd))
+
+    # -- the calibrated model of commanded motion: what programs, the time law, verify and
+    # the previews use. With the identity calibration each equals the ideal-model call
+    # (:mod:`hrsa_cam.kinematics`) bit for bit, so uncalibrated outputs do not change.
+
+    @property
+    def actual_joint_limits(self) -> np.ndarray:
+        """``(6, 2)`` box of *actual* joints, rad, whose commanded joints all lie within
+        :attr:`joint_limits` (the limits the controller enforces, on commanded joints):
+        ``qd`` limits shifted by the offset, ``qb`` limits scaled by the gain, both clipped
+        to the model's ``[-pi/2, pi/2]``. The IK solves within it."""
+        if not self.is_calibrated:
+            return self.joint_limits
+        lim = self.joint_limits.copy()
+        lim[0::2] += self.direction_offset[:, None]
+        lim[1::2] *= self.bend_gain[:, None]
+        return np.clip(lim, -np.pi / 2, np.pi / 2)
+
+    def commanded_forward_bending(self, w_cmd: ArrayLike) -> np.ndarray:
+        """End-effector pose in the stage-4 base frame of *commanded* bending vectors:
+        ``(..., 6) -> (..., 4, 4)``, mm (:func:`hrsa_cam.kinematics.forward_bending` of the
+        actual ones)."""
+        if not self.is_calibrated:
+            return kin.forward_bending(w_cmd, self.lengths)
+        return kin.forward_bending(self.actual_bending(w_cmd), self.lengths)
+
+    def commanded_bending_jacobian(self, w_cmd: ArrayLike) -> np.ndarray:
+        """Jacobian of :meth:`commanded_forward_bending` w.r.t. the commanded bending vector:
+        ``(..., 6) -> (..., 6, 6)``, ``J(M w) M`` (rows as in
+        :func:`hrsa_cam.kinematics.bending_jacobian`)."""
+        if not self.is_calibrated:
+            return kin.bending_jacobian(w_cmd, self.lengths)
+        M = self.calibration_matrix()
+        return kin.bending_jacobian(self.actual_bending(w_cmd), self.lengths) @ M

@@ -19,6 +19,9 @@ smooth through a straight section and across the ``qd = +-pi/2`` edge, and where
 - Every junction is at rest with zero acceleration, so position, velocity and acceleration are
   continuous everywhere.
 
+Joints and ``w`` here are the *commanded* ones (what the drives get, so the limits bind them);
+the tip's geometry comes from the calibrated model (``Robot.commanded_*``).
+
 Units: mm, rad, s. Nothing here writes files; :mod:`hrsa_cam.program` turns a
 :class:`Trajectory` into blocks.
 """
@@ -86,7 +89,7 @@ class OperationPath:
         axes: ``(N, 3)`` unit tool-axis targets.
         kinds: ``(N,)`` point kinds (:class:`hrsa_cam.kinds.PointKind` values).
         passes: ``(N,)`` pass index of each point.
-        q: ``(N, 6)`` joint solutions, rad.
+        q: ``(N, 6)`` commanded joint solutions, rad (``Robot.commanded_joints`` of the IK's).
         axis_tol: ``(N,)`` allowed tool-axis error per point, rad.
         position_tol_mm: allowed tip position error at the points, mm.
         feed_mm_s: tool-tip speed along cutting passes, mm/s.
@@ -168,7 +171,7 @@ class OperationPath:
     ) -> OperationPath:
         """An operation whose targets are the FK of the given joints (all CUT, one pass)."""
         q = kin.check_joints(q)
-        T = robot.tool_pose(q)
+        T = robot.commanded_tool_pose(q)
         n = len(q)
         return cls(
             name=name,
@@ -557,7 +560,7 @@ class Trajectory:
             [self.segments[k].evaluate(tt)[0] for k, tt in zip(np.unique(seg_idx), ts, strict=True)]
         )
         q = kin.from_bending_vector(w)
-        tip = (self.robot.base @ kin.forward_bending(w, self.robot.lengths) @ self.robot.tool)[
+        tip = (self.robot.base @ self.robot.commanded_forward_bending(w) @ self.robot.tool)[
             :, :3, 3
         ]
         return MoveSamples(t, w, q, tip, seg_idx)

@@ -44,6 +44,7 @@ from .blocks import MAX_BLOCK_S, tip_axis
 from .geometry import angle_between, unit_rows
 from .kinds import AIM_LETTERS, INTERPOLATED_MOVE, ON_PASS_LETTERS, POINT_LETTERS
 from .program import (
+    CALIBRATION_KEYS,
     Blocks,
     Issue,
     OperationHeader,
@@ -629,7 +630,7 @@ def _check_targets(run: _Run) -> None:
     if not run.m:
         return
     b, p = run.blocks, run.program
-    T = p.robot.tool_pose(b.q)
+    T = p.robot.commanded_tool_pose(b.q)
     tip, ax = T[:, :3, 3], T[:, :3, 2]
     is_point = np.isin(b.kind, list(POINT_LETTERS))
     aim = np.isin(b.kind, list(AIM_LETTERS))
@@ -810,6 +811,9 @@ def _check_job(run: _Run) -> None:
         if p.header.get(key) != value:
             msg = f"header {key} = {p.header.get(key)} but the job gives {value}"
             run.flag_line(run.header_line(key), "job", msg)
+    for key in sorted(set(CALIBRATION_KEYS) & set(p.header) - set(want)):
+        msg = f"header {key} = {p.header[key]} but the job's robot has no calibration"
+        run.flag_line(run.header_line(key), "job", msg)
     toolpaths = run.toolpaths if run.toolpaths is not None else _build_toolpaths(job)
     if len(toolpaths) != len(p.operations):
         msg = f"{len(p.operations)} operations, the job has {len(toolpaths)}"
@@ -954,7 +958,7 @@ def _check_clearance(run: _Run) -> None:
         return
     conf, pr, w = run.job.confinement, run.program.robot, run.w
     touching = _touching(run.program)
-    at_blocks = conf.body_clearance(pr, run.blocks.q, touching=touching)
+    at_blocks = conf.body_clearance(pr, pr.actual_joints(run.blocks.q), touching=touching)
     c_per = at_blocks.clearance.copy()
     sec_per = at_blocks.section.copy()
     n_dense = 0
@@ -963,7 +967,7 @@ def _check_clearance(run: _Run) -> None:
         # sections of |delta w_k|) from either end (a section's rotation changes by at most
         # |delta w_k|, and every body point is within the arm length of the section it rides
         # on). An interval whose ends clear the margin by more than that cannot enter it.
-        dw = np.linalg.norm(np.diff(w, axis=0).reshape(-1, 3, 2), axis=2).sum(axis=1)
+        dw = np.linalg.norm(np.diff(pr.actual_bending(w), axis=0).reshape(-1, 3, 2), axis=2).sum(1)
         reach = float(pr.lengths.sum()) * dw
         c_end = np.minimum(at_blocks.clearance[1:], at_blocks.clearance[:-1])
         same = touching[1:] == touching[:-1]
@@ -972,7 +976,8 @@ def _check_clearance(run: _Run) -> None:
         if n_dense:
             ws = run.ws[dense][:, 1:-1].reshape(-1, 6)
             touch = np.repeat(touching[dense + 1] & touching[dense], SAMPLES_PER_BLOCK - 1)
-            between = conf.body_clearance(pr, kin.from_bending_vector(ws), touching=touch)
+            q_actual = kin.from_bending_vector(pr.actual_bending(ws))
+            between = conf.body_clearance(pr, q_actual, touching=touch)
             c = between.clearance.reshape(n_dense, -1)
             j = np.argmin(c, axis=1)
             better = c[np.arange(n_dense), j] < c_per[dense + 1]

@@ -408,18 +408,6 @@ def test_cli_calibrate_exit_codes(tmp_path: Path):
     assert lines[0] == ",".join(cal.JOINT_COLUMNS) and len(lines) == 21
 
 
-def test_planning_a_calibrated_job_is_refused_until_the_mapping_is_wired_in(tmp_path: Path):
-    # Until plan/time law/program/verify map actual to commanded joints, a program planned for
-    # a calibrated arm would carry actual joints: refused rather than silently wrong.
-    from hrsa_cam.pipeline import run_job
-
-    job = yaml.safe_load(_JOB)
-    job["robot"]["calibration"] = {"bend_gain": [1.01, 1, 1], "direction_offset_deg": [0, 0, 0]}
-    (tmp_path / "c.yaml").write_text(yaml.safe_dump(job))
-    with pytest.raises(InputError, match=r"robot.calibration: bend gains"):
-        run_job(load_job(tmp_path / "c.yaml"))
-
-
 def test_barely_bent_poses_name_what_they_leave_to_noise_and_hold_it():
     # With bends of at most 0.6 deg the arm is nearly straight: section lengths, the base's z
     # and the tool's z offset all move the tip along the same axis, and only the small bends
