@@ -19,8 +19,10 @@ import numpy as np
 import oracle
 import pytest
 import yaml
+from scipy.spatial.transform import Rotation
 
 from hrsa_cam import kinematics as kin
+from hrsa_cam.geometry import unit_rows
 from hrsa_cam.job import load_job
 from hrsa_cam.pipeline import JobResult, run_job
 from hrsa_cam.program import CALIBRATION_KEYS, parse_program
@@ -239,3 +241,73 @@ def test_verify_with_job_compares_the_calibration(fig8):
         msgs = [v.message for v in report.violations if v.check == "job"]
         assert any(CALIBRATION_KEYS[0] in m for m in msgs), msgs
         assert any(CALIBRATION_KEYS[1] in m for m in msgs), msgs
+
+
+def _with_box(job: Path, normal: np.ndarray, c: float, name: str) -> Path:
+    """The job with a keep-out box filling ``normal . x >= c`` around the arm (no margin)."""
+    spec = yaml.safe_load(job.read_text())
+    R = Rotation.align_vectors([normal], [[1.0, 0.0, 0.0]])[0]  # the box's x along the normal
+    spec["confinement"] = {
+        "clearance_mm": 0.0,
+        "keep_out": [
+            {
+                "type": "box",
+                "center_mm": [float(v) for v in (c + 1000.0) * normal],
+                "size_mm": [2000.0, 2000.0, 2000.0],
+                "rpy_deg": [float(a) for a in R.as_euler("xyz", degrees=True)],
+            }
+        ],
+    }
+    path = job.with_name(name)
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    return path
+
+
+def test_verify_clears_the_true_arms_body_not_the_ideal_one(fig8):
+    # The true arm's body (oracle backbone of the hand-mapped words, every block and 16
+    # samples between) against the ideal model's reading of the same words: in the directions
+    # where their reach differs most, a box face between them collides with one body only.
+    job, result, ngc = fig8["cal"]
+    assert result.export is not None
+    true, ideal = on_true_arm(ngc), oracle.read_program(ngc)
+    radius = float(load_job(job).robot.body_radius.max())
+
+    def extent(prog: oracle.Program) -> np.ndarray:
+        w = oracle.sample(prog, 16, "word-linear").w
+        pts = oracle.backbone_points(w, prog.lengths) @ prog.base[:3, :3].T + prog.base[:3, 3]
+        return pts.reshape(-1, 3)
+
+    normals = unit_rows(np.random.default_rng(5).standard_normal((400, 3)))
+    e_true = (extent(true) @ normals.T).max(axis=0)
+    e_ideal = (extent(ideal) @ normals.T).max(axis=0)
+    gap = e_true - e_ideal
+    assert gap.max() > 1.0 and gap.min() < -1.0  # the bodies part by a millimetre or more
+    for k, collides in ((int(np.argmax(gap)), True), (int(np.argmin(gap)), False)):
+        # The face 0.25 mm inside (or outside) the true body's reach, beyond the ideal one's.
+        c = e_true[k] + radius + (-0.25 if collides else 0.25)
+        boxed = _with_box(job, normals[k], float(c), f"box{k}.yaml")
+        report = verify_program(result.export.program, load_job(boxed))
+        assert ("clearance" in {v.check for v in report.violations}) == collides, (k, gap[k])
+
+
+def test_joint_limits_bind_the_commanded_joints(fig8, tmp_path):
+    # The drives limit the commanded joints. Section 2's gain is 0.98, so a qb2 limit between
+    # the unlimited plan's actual and commanded peaks binds only if the commands are limited.
+    _, free, _ = fig8["cal"]
+    assert free.export is not None
+    w = free.export.program.blocks.w
+    peak_cmd = math.degrees(float(np.hypot(w[:, 2], w[:, 3]).max()))
+    limit = peak_cmd - 0.5
+    assert GAIN[1] * peak_cmd < limit  # the actual peak is within it
+    job = _job_copy(tmp_path, "fig8_line", True)
+    spec = yaml.safe_load(job.read_text())
+    spec["robot"]["joint_limits_deg"] = [[-90, 90]] * 3 + [[-90, limit]] + [[-90, 90]] * 2
+    job.write_text(yaml.safe_dump(spec, sort_keys=False))
+    result = run_job(load_job(job))
+    assert result.plan.within_tolerance and result.export is not None
+    q = np.concatenate([op.q for op in result.plan.operations])
+    assert math.degrees(float(np.abs(q[:, 3]).max())) / GAIN[1] <= limit + 1e-6  # by hand
+    ngc = tmp_path / "limited.ngc"
+    ngc.write_text(result.export.text)
+    report = oracle.check_program(ngc, modes=("word-linear",))
+    assert report.checks["limits.word-linear"].ok, report.checks["limits.word-linear"].where
