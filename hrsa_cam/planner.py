@@ -345,7 +345,7 @@ def _finish(
     decided (``far``: unreachable, ``off``: out of tolerance, ``(N,)`` bool); limits and
     clearance (at the points, then along the moves) are tested here."""
     robot = job.robot
-    limit = ~robot.within_limits(robot.commanded_joints(q), tol=LIMIT_SLACK_RAD)
+    limit = ~robot.commanded_within_limits(q, tol=LIMIT_SLACK_RAD)
     reason = np.full(len(q), -1, dtype=np.int8)
     for i, bad in enumerate((far, off, limit)):
         reason = np.where((reason < 0) & bad, i, reason).astype(np.int8)

@@ -198,16 +198,38 @@ class Robot:
 
     @property
     def actual_joint_limits(self) -> np.ndarray:
-        """``(6, 2)`` box of *actual* joints, rad, whose commanded joints all lie within
-        :attr:`joint_limits` (the limits the controller enforces, on commanded joints):
-        ``qd`` limits shifted by the offset, ``qb`` limits scaled by the gain, both clipped
-        to the model's ``[-pi/2, pi/2]``. The IK solves within it."""
+        """``(6, 2)`` box of *actual* joints, rad, for the IK to solve in. The limits are the
+        drives', on the commanded joints: ``qb`` limits scale by the gain (clipped to the
+        model's ``[-pi/2, pi/2]``); a ``qd`` range that is the whole ``[-pi/2, pi/2]`` (with
+        signed ``qb``, every direction) stays whole, a narrower one shifts by the offset
+        (clipped), so its commands stay in range. The box is exact but near ``qd = +-pi/2``
+        with unequal ``qb`` limits; :meth:`commanded_within_limits` is the exact test."""
         if not self.is_calibrated:
             return self.joint_limits
         lim = self.joint_limits.copy()
-        lim[0::2] += self.direction_offset[:, None]
+        whole = (lim[0::2, 0] <= -np.pi / 2 + 1e-12) & (lim[0::2, 1] >= np.pi / 2 - 1e-12)
+        lim[0::2] += np.where(whole, 0.0, self.direction_offset)[:, None]
         lim[1::2] *= self.bend_gain[:, None]
         return np.clip(lim, -np.pi / 2, np.pi / 2)
+
+    def commanded_within_limits(self, q_actual: ArrayLike, tol: float = 0.0) -> np.ndarray:
+        """``(..., 6)`` *actual* joints -> ``(...)`` bool: their command is within the joint
+        limits (plus ``tol`` rad), as the program's bending vector is: some joints of the
+        commanded arc, ``(qd, qb)`` or ``(qd -+ pi, -qb)``, lie within them (a straight
+        section has any ``qd``). Identity calibration: :meth:`within_limits`."""
+        if not self.is_calibrated:
+            return self.within_limits(q_actual, tol)
+        q = kin.from_bending_vector(self.commanded_bending(kin.to_bending_vector(q_actual)))
+        flipped = q.copy()
+        flipped[..., 0::2] -= np.copysign(np.pi, q[..., 0::2])
+        flipped[..., 1::2] *= -1.0
+        lo, hi = self.joint_limits[:, 0] - tol, self.joint_limits[:, 1] + tol
+        straight = q[..., 1::2] == 0.0
+        ok = []
+        for x in (q, flipped):
+            inside = (x >= lo) & (x <= hi)
+            ok.append((inside[..., 0::2] | straight) & inside[..., 1::2])
+        return np.all(ok[0] | ok[1], axis=-1)
 
     def commanded_forward_bending(self, w_cmd: ArrayLike) -> np.ndarray:
         """End-effector pose in the stage-4 base frame of *commanded* bending vectors:

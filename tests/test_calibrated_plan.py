@@ -27,7 +27,7 @@ from hrsa_cam.job import load_job
 from hrsa_cam.pipeline import JobResult, run_job
 from hrsa_cam.program import CALIBRATION_KEYS, parse_program
 from hrsa_cam.robot import Robot, tool_frame
-from hrsa_cam.verify import verify_program
+from hrsa_cam.verify import limit_excess, verify_program
 
 JOBS = Path(__file__).resolve().parents[1] / "jobs"
 #: The true arm: bend gains and direction offsets (deg) of a few per cent and degrees.
@@ -95,6 +95,28 @@ def test_actual_joint_limits_keep_the_commands_within_the_drives_limits():
     # The box is the whole image where it lies inside the model's range (no slack lost).
     np.testing.assert_allclose(box[1::2], lim[1::2] * np.array(GAIN)[:, None])
     np.testing.assert_allclose(box[0::2], lim[0::2] + np.radians(OFFSET_DEG)[:, None])
+
+
+def test_a_whole_direction_range_stays_whole():
+    # qd in [-90, 90] with signed qb is every direction: turning it by an offset changes
+    # nothing, and cutting the box by the offset would leave a sliver of directions no joints
+    # could reach (the IK would have to jump across it).
+    robot = calibrated_robot()
+    np.testing.assert_array_equal(robot.actual_joint_limits[0::2], robot.joint_limits[0::2])
+
+
+def test_commanded_within_limits_is_verifys_test_of_the_commanded_arc():
+    lim = np.radians(np.array([[-90, 90], [-70, 60], [-90, 90], [-50, 80], [-60, 85], [-90, 90]]))
+    robot = dataclasses.replace(calibrated_robot(), joint_limits=lim)
+    q = np.random.default_rng(6).uniform(-np.pi / 2, np.pi / 2, (20000, 6))
+    w_cmd = true_bending(
+        kin.to_bending_vector(q), 1 / np.array(GAIN), -np.array(OFFSET_DEG)
+    )  # inverse map, by hand
+    excess = limit_excess(w_cmd, lim).max(axis=-1)
+    clear = np.abs(excess) > 1e-9
+    got = robot.commanded_within_limits(q)
+    np.testing.assert_array_equal(got[clear], excess[clear] <= 0)
+    assert 0.2 < got.mean() < 0.8
 
 
 def test_identity_calibration_is_the_ideal_model_bit_for_bit():
