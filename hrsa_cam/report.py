@@ -30,6 +30,7 @@ from .constants import JOINT_NAMES
 from .kinds import PointKind
 from .planner import REASONS, OperationPlan, Plan
 from .program import ExportResult, PointTiming
+from .robot import Robot
 
 __all__ = [
     "CSV_COLUMNS",
@@ -88,12 +89,12 @@ def _fmt(fmt: str, x: float) -> str:
     return out[1:] if out.startswith("-") and float(out) == 0.0 else out
 
 
-def _rows(op: OperationPlan, timing: PointTiming | None = None) -> list[list[str]]:
+def _rows(op: OperationPlan, timing: PointTiming | None, robot: Robot) -> list[list[str]]:
     tp = op.toolpath
     n = len(tp)
     standoff = op.standoff if op.standoff is not None else np.full(n, np.nan)
     reason = op.reason if op.reason is not None else np.where(op.ok, -1, 0)
-    q_deg = np.degrees(op.q)
+    q_deg = np.degrees(robot.commanded_joints(op.q))
     strategy = "" if op.strategy_dof is None else str(op.strategy_dof)
     rows = []
     for i in range(n):
@@ -127,13 +128,14 @@ def csv_text(plan: Plan, export: ExportResult | None = None) -> str:
     With the program's ``export``, each row also has the time the point is reached, the largest
     tip deviation between blocks from it to the next point (linear-in-bending-vector
     interpolation, against the intended path), and the velocity use ``|w_dot| / limit`` of each
-    bending-vector component there. Without it those cells are empty.
+    bending-vector component there. Without it those cells are empty. The joint columns are
+    the commanded joints (the program's; the planner's actual ones on a calibrated arm differ).
     """
     buf = io.StringIO()
     buf.write(",".join(CSV_COLUMNS) + "\n")
     timings = export.points if export is not None else (None,) * len(plan.operations)
     for op, timing in zip(plan.operations, timings, strict=True):
-        for row in _rows(op, timing):
+        for row in _rows(op, timing, plan.job.robot):
             buf.write(",".join(_csv_cell(c) for c in row) + "\n")
     return buf.getvalue()
 
