@@ -77,7 +77,7 @@ def test_plan_matches_golden(replanned):
 
 
 #: Golden programs that verify rejects (and `hrsa plan` does not write) until issue 9 lands.
-ISSUE_9 = {"dome_contour": "issue 9: tip 0.144 mm from the chord between cut points (0.05)"}
+ISSUE_9: dict[str, str] = {}  # dome_contour passes with the motion judged (wt-motion)
 
 
 @pytest.mark.parametrize(

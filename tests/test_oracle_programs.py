@@ -33,7 +33,9 @@ CHECKS = [
     "limits.word-linear",
 ]
 
-# Measured on the programs of today's main (python bench/dense_check.py).
+# Measured on the programs of today's main (python bench/dense_check.py). Issue 9's planner
+# (the motion judged and mended, or reported) made the dome's chord and gouge pass, and the
+# groove, roof and sphere-cap plans exit 1 with their violations.
 KNOWN = {
     # issue 9's scenes (groove, roof and sphere_cap are refused by plan: SCENES_REFUSED)
     ("wall_behind", "clearance"): "issue 9: backbone 1.04 mm into a rib 7 mm behind the ball",
@@ -53,9 +55,7 @@ def plan(job: Path, out: Path) -> subprocess.CompletedProcess:
 
 #: Examples that plan refuses (exit 1, no program: its own verify rejects the motion) until
 #: issue 9's planner fixes land; the oracle measured the refused program at these figures.
-REFUSED = {
-    "dome_contour": "issue 9: tip 0.144 mm from the chord (path_mm 0.05), ball 0.138 mm too close",
-}
+REFUSED: dict[str, str] = {}  # dome_contour is planned within tolerance with wt-motion
 
 
 @pytest.fixture(scope="module")

@@ -289,7 +289,7 @@ def test_example_limits_at_1ms_and_path(example):
 
 
 #: Example programs that verify rejects until issue 9 (the planner judges the motion) lands.
-ISSUE_9 = {"dome_contour": "issue 9: tip 0.144 mm from the chord between cut points (0.05)"}
+ISSUE_9: dict[str, str] = {}  # dome_contour passes with the motion judged (wt-motion)
 
 
 def test_example_programs_verify_and_parse(example, request):
