@@ -9,7 +9,9 @@ Two kinds of motion exist (see :mod:`hrsa_cam.timing`):
   (:func:`move_line`).
 
 The time law and the planner both build the curves here, so that the planner judges exactly
-the curve the program will command. Units: mm and radians.
+the curve the program will command. Units: mm and radians. Joints and bending vectors here are
+the commanded ones (the program's); the arm's geometry is the calibrated model's (``Robot``:
+``commanded_forward_bending``, ``actual_bending``, ``actual_joints``).
 """
 
 from __future__ import annotations
@@ -260,9 +262,10 @@ def tip_and_axis(robot: Robot, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Tool tip ``(M, 3)`` mm and tool axis ``(M, 3)`` in part coordinates of bending vectors
     ``(M, 6)``: the section transforms of :func:`hrsa_cam.kinematics.section_bending_transform`
     applied to the two vectors only, elementwise (no batched 4x4 products: ~10x faster on
-    the 10^5 samples a pass check takes). Equal to ``base @ forward_bending(w) @ tool`` to
+    the 10^5 samples a pass check takes). Equal to
+    ``base @ robot.commanded_forward_bending(w) @ tool`` to
     rounding (the tests check it)."""
-    w = np.asarray(w, dtype=float)
+    w = robot.actual_bending(w) if robot.is_calibrated else np.asarray(w, dtype=float)
     p = [np.full(len(w), c) for c in robot.tool[:3, 3]]
     z = [np.full(len(w), c) for c in robot.tool[:3, 2]]
     for k in (2, 1, 0):
@@ -335,7 +338,7 @@ def body_travel_bound(robot: Robot, w: np.ndarray, w_ref: np.ndarray) -> np.ndar
     lengths = np.asarray(robot.lengths, dtype=float)
     reach = np.cumsum(lengths[::-1])[::-1] + float(np.linalg.norm(robot.tool[:3, 3]))
     dw = np.asarray(w) - np.asarray(w_ref)
-    per = np.hypot(dw[:, 0::2], dw[:, 1::2])
+    per = np.hypot(dw[:, 0::2], dw[:, 1::2]) * robot.bend_gain  # |M_k dw_k| = g_k |dw_k|
     return per @ reach
 
 
@@ -387,7 +390,7 @@ def gouge_margin(
         return ball_gouge_margin(spec.part, tips, spec.tool_radius, spacing)
     if spec.tool is None or spec.part_keep_out is None or len(w) == 0:
         return np.full(len(w), np.inf)
-    frames = robot.base @ kin.forward_bending(w, robot.lengths) @ robot.tool
+    frames = robot.base @ robot.commanded_forward_bending(w) @ robot.tool
     return np.asarray(spec.tool.gouge_margin(frames, spec.part_keep_out), dtype=float)
 
 
@@ -591,5 +594,5 @@ def _curve_clearance(
     if len(need):
         qs = kin.from_bending_vector(smp.w[need], reference=q[smp.start[need]])
         touch = touching[smp.start[need]] | touching[smp.end[need]]
-        out[need] = spec.confinement.body_clearance(robot, qs, touch).clearance
+        out[need] = spec.confinement.body_clearance(robot, robot.actual_joints(qs), touch).clearance
     return out

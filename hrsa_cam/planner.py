@@ -786,7 +786,7 @@ def _move_gouge(
     moves = np.flatnonzero(~within & (only[:-1] | only[1:]))
     if len(moves) == 0:
         return out
-    w = kin.to_bending_vector(q)
+    w = kin.to_bending_vector(job.robot.commanded_joints(q))  # motion's w are commanded
     travel = motion.body_travel_bound(job.robot, w[moves + 1], w[moves])
     n = np.clip(np.ceil(travel / (2.0 * spec.gouge_mm)), 16, 128).astype(int) + 1
     which = np.repeat(np.arange(len(moves)), n)
@@ -809,7 +809,7 @@ def _point_gouge(
     on_curve = np.isfinite(m.gouge)
     on_curve[m.end[on_curve & (m.end >= 0)]] = True
     todo = np.flatnonzero(~on_curve)
-    w = kin.to_bending_vector(att.q[todo])
+    w = kin.to_bending_vector(job.robot.commanded_joints(att.q[todo]))
     out[todo] = motion.gouge_margin(spec, job.robot, w, att.achieved[todo, :3, 3], 0.0)
     return out
 
@@ -861,7 +861,7 @@ def _rejudge(
         tp.positions,
         tp.axes,
         tp.axis_tol,
-        att.q,
+        job.robot.commanded_joints(att.q),
         tp.touching,
         todo,
         spec,

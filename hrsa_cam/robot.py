@@ -174,8 +174,11 @@ class Robot:
         return kin.check_joints(w_actual, "w") @ np.linalg.inv(self.calibration_matrix()).T
 
     def actual_joints(self, q_cmd: ArrayLike) -> np.ndarray:
-        """Commanded joints ``(..., 6)`` -> actual: ``qd + offset``, ``gain * qb``, rad."""
+        """Commanded joints ``(..., 6)`` -> actual: ``qd + offset``, ``gain * qb``, rad (a copy;
+        with the identity calibration, equal bit for bit, zeros' signs too)."""
         q = kin.check_joints(q_cmd).copy()
+        if not self.is_calibrated:
+            return q
         q[..., 0::2] += self.direction_offset
         q[..., 1::2] *= self.bend_gain
         return q

@@ -906,7 +906,7 @@ def _check_gouge(run: _Run) -> None:
     gouge_mm = float(getattr(job.tolerances, "gouge_mm", None) or job.tolerances.path_mm)
     solid = ToolSolid.from_job(job)
     w = run.ws.reshape(-1, 6) if run.m > 1 else run.w
-    frames = run.program.robot.tool_pose(kin.from_bending_vector(w))
+    frames = run.program.robot.commanded_tool_pose(kin.from_bending_vector(w))
     margin = np.asarray(solid.gouge_margin(frames, part), float)
     per = margin.reshape(run.m - 1, -1).min(axis=1) if run.m > 1 else margin
     per_block = np.concatenate([[np.inf], per]) if run.m > 1 else per

@@ -22,6 +22,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from hrsa_cam import kinematics as kin
+from hrsa_cam import motion
 from hrsa_cam.geometry import unit_rows
 from hrsa_cam.job import load_job
 from hrsa_cam.pipeline import JobResult, run_job
@@ -117,6 +118,27 @@ def test_commanded_within_limits_is_verifys_test_of_the_commanded_arc():
     got = robot.commanded_within_limits(q)
     np.testing.assert_array_equal(got[clear], excess[clear] <= 0)
     assert 0.2 < got.mean() < 0.8
+
+
+def test_motion_judges_commanded_curves_on_the_true_arm():
+    # motion.py works in commanded bending vectors: its elementwise FK and its travel bound
+    # are the true arm's (hand-mapped words through the ideal model).
+    robot = calibrated_robot()
+    rng = np.random.default_rng(7)
+    w = rng.uniform(-1.0, 1.0, (40, 6))
+    T = robot.base @ kin.forward_bending(true_bending(w), robot.lengths) @ robot.tool
+    tip, axis = motion.tip_and_axis(robot, w)
+    np.testing.assert_allclose(tip, T[:, :3, 3], atol=1e-9)
+    np.testing.assert_allclose(axis, T[:, :3, 2], atol=1e-12)
+    w2 = w + rng.normal(0.0, 1e-3, w.shape)
+    bound = motion.body_travel_bound(robot, w2, w)
+    pts = [
+        kin.backbone(kin.from_bending_vector(true_bending(x)), robot.lengths, 9).points
+        for x in (w, w2)
+    ]
+    moved = np.linalg.norm(pts[1] - pts[0], axis=-1).reshape(len(w), -1).max(axis=1)
+    tips = np.linalg.norm(motion.tip_and_axis(robot, w2)[0] - tip, axis=1)
+    assert np.all(np.maximum(moved, tips) <= bound * (1 + 1e-3))
 
 
 def test_identity_calibration_is_the_ideal_model_bit_for_bit():
