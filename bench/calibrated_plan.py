@@ -10,7 +10,7 @@ motion. Prints one row per job and model; ``--plot FILE.png`` draws the true arm
 the cutting blocks of each.
 
     python bench/calibrated_plan.py
-    python bench/calibrated_plan.py fig8_line blade_raster --plot calibrated.png
+    python bench/calibrated_plan.py fig8_line --plot calibrated.png
 """
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ def run(tmp: Path, name: str, calibrated: bool) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("jobs", nargs="*", default=["fig8_line", "blade_raster"])
+    ap.add_argument("jobs", nargs="*", default=["fig8_line", "blade_raster", "dome_contour"])
     ap.add_argument("--plot", type=Path, help="PNG of the true arm's tip error per cut block")
     args = ap.parse_args()
     rows = []
