@@ -26,6 +26,7 @@ from hrsa_cam import motion
 from hrsa_cam.geometry import unit_rows
 from hrsa_cam.job import load_job
 from hrsa_cam.pipeline import JobResult, run_job
+from hrsa_cam.preview import PreviewData, arm_backbones
 from hrsa_cam.program import CALIBRATION_KEYS, parse_program
 from hrsa_cam.robot import Robot, tool_frame
 from hrsa_cam.verify import limit_excess, verify_program
@@ -355,3 +356,23 @@ def test_joint_limits_bind_the_commanded_joints(fig8, tmp_path):
     ngc.write_text(result.export.text)
     report = oracle.check_program(ngc, modes=("word-linear",))
     assert report.checks["limits.word-linear"].ok, report.checks["limits.word-linear"].where
+
+
+def test_verify_cli_with_the_job_the_program_was_made_for(fig8, cli):
+    cal_job, _, cal_ngc = fig8["cal"]
+    ideal_job, _, _ = fig8["ideal"]
+    assert cli("verify", str(cal_ngc), "--job", str(cal_job)).exit_code == 0
+    r = cli("verify", str(cal_ngc), "--job", str(ideal_job))
+    assert r.exit_code == 1 and CALIBRATION_KEYS[0] in r.stdout + r.stderr
+
+
+def test_preview_draws_the_true_arm(fig8):
+    _, result, ngc = fig8["cal"]
+    assert result.export is not None
+    data = PreviewData.from_program(result.export.program)
+    idx = [0, len(data) // 2, len(data) - 1]
+    drawn = arm_backbones(data, idx, n=32)
+    true = on_true_arm(ngc)
+    w = true.space.to_bending(true.words[idx])
+    want = oracle.backbone_points(w, true.lengths) @ true.base[:3, :3].T + true.base[:3, 3]
+    np.testing.assert_allclose(drawn, want, atol=1e-9)
