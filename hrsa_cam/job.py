@@ -579,7 +579,7 @@ class Job:
     def hold(self, op: OperationSpec) -> np.ndarray:
         """``(6,)`` held joints of an operation, rad: the arm's actual joints for the commanded
         ``hold_deg`` (commanded, like the limits it is checked against)."""
-        return self.robot.actual_joints(np.deg2rad(np.asarray(op.hold_deg, dtype=float)))
+        return self.robot.actual_joints_in_range(np.deg2rad(np.asarray(op.hold_deg, dtype=float)))
 
 
 # --------------------------------------------------------------------------- parsing

@@ -183,6 +183,15 @@ class Robot:
         q[..., 1::2] *= self.bend_gain
         return q
 
+    def actual_joints_in_range(self, q_cmd: ArrayLike) -> np.ndarray:
+        """:meth:`actual_joints` folded into the model's range (``qd + offset`` past
+        ``+-pi/2`` is the same arc as ``qd + offset -+ pi`` with ``-qb``), rad: what the IK can
+        hold. Identity calibration: ``q_cmd`` itself, bit for bit."""
+        q = self.actual_joints(q_cmd)
+        if not self.is_calibrated:
+            return q
+        return kin.from_bending_vector(kin.to_bending_vector(q), reference=q)
+
     def commanded_joints(self, q_actual: ArrayLike) -> np.ndarray:
         """Actual joints ``(..., 6)`` -> the commanded joints, rad: the exact inverse of
         :meth:`actual_joints` (``qd - offset``, ``qb / gain``)."""

@@ -142,6 +142,18 @@ def test_motion_judges_commanded_curves_on_the_true_arm():
     assert np.all(np.maximum(moved, tips) <= bound * (1 + 1e-3))
 
 
+def test_a_held_pose_near_the_direction_edge_is_folded_into_the_ik_box():
+    robot = calibrated_robot()
+    q_cmd = np.radians([89.5, 30.0, -89.5, 20.0, 10.0, -40.0])  # offsets 1.5, -1, 1 deg
+    q = robot.actual_joints_in_range(q_cmd)
+    box = robot.actual_joint_limits
+    assert np.all((q >= box[:, 0]) & (q <= box[:, 1]))
+    np.testing.assert_allclose(
+        kin.to_bending_vector(q), true_bending(kin.to_bending_vector(q_cmd)), atol=1e-15
+    )
+    np.testing.assert_allclose(np.degrees(q[:2]), [89.5 + 1.5 - 180.0, -30.0 * GAIN[0]])
+
+
 def test_identity_calibration_is_the_ideal_model_bit_for_bit():
     robot = Robot(tool=tool_frame([0, 0, 12], [0, 0, 1]))
     w = np.random.default_rng(4).uniform(-1.0, 1.0, (30, 6))
@@ -149,6 +161,7 @@ def test_identity_calibration_is_the_ideal_model_bit_for_bit():
     assert np.array_equal(robot.commanded_bending_jacobian(w), kin.bending_jacobian(w))
     q = kin.from_bending_vector(w)
     assert np.array_equal(robot.commanded_joints(q), q)
+    assert np.array_equal(robot.actual_joints_in_range(q), q)
     assert robot.actual_joint_limits is robot.joint_limits
 
 
