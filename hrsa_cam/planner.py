@@ -133,6 +133,10 @@ class OperationPlan:
         tolerances: the operation's tolerances (job values with its overrides).
         standoff: ``(N,)`` mm along the tool axis to the target for inspect points, NaN else.
         reason: ``(N,)`` index into :data:`REASONS` of each point's first failure, -1 if ok.
+        pose_clearance: ``(N,)`` mm, the body clearance at the point's own joints.
+        move_clearance: ``(N,)`` mm, the clearance along the move that arrives at the point,
+            ``+inf`` where no move arrives (within a pass) or it was not sampled (an end
+            failed another check). ``clearance`` is the smaller of the two.
         gouge_margin: ``(N,)`` mm, the tool's smallest margin from the part at the point and
             along the motion to the next point (and the move arriving at it); ``inf`` where
             not judged (no part, a flat end), None for inspection.
@@ -159,6 +163,8 @@ class OperationPlan:
     standoff: np.ndarray | None = None
     reason: np.ndarray | None = None
     dof_tried: tuple[int, ...] = field(default=())
+    pose_clearance: np.ndarray | None = None
+    move_clearance: np.ndarray | None = None
     gouge_margin: np.ndarray | None = None
     chord_deviation: np.ndarray | None = None
     branch_switch: np.ndarray | None = None
@@ -201,6 +207,8 @@ class _Attempt:
     standoff: np.ndarray
     clearance: np.ndarray
     reason: np.ndarray
+    pose_clearance: np.ndarray | None = None
+    move_clearance: np.ndarray | None = None
     tp: ToolPath | None = None
     extra: _MotionFacts | None = None
 
@@ -404,9 +412,12 @@ def _finish(
     if not moves:
         return _Attempt(dof, q, F, pos, ax, standoff, clearance, reason)
     move = _move_clearance(tp, q, reason, job)
-    clearance = np.fmin(clearance, move)
+    pose = clearance
+    # NaN (not computed yet) stays NaN, for _fill_clearance: fmin alone would turn it into the
+    # move's +inf, and an unserved point would report an infinite clearance.
+    clearance = np.where(np.isnan(pose), np.nan, np.fmin(pose, move))
     reason[(reason < 0) & (move < 0)] = REASONS.index("collision")
-    return _Attempt(dof, q, F, pos, ax, standoff, clearance, reason)
+    return _Attempt(dof, q, F, pos, ax, standoff, clearance, reason, pose, move)
 
 
 def _move_clearance(tp: ToolPath, q: np.ndarray, reason: np.ndarray, job: Job) -> np.ndarray:
@@ -677,7 +688,26 @@ def _with_points(att: _Attempt, idx: np.ndarray, sub: _Attempt) -> _Attempt:
         arrays[name] = a
     reason = att.reason.copy()
     reason[idx] = sub.reason
+    for name, a_sub in _split_clearances(att, sub):
+        a = getattr(att, name).copy()
+        a[idx] = a_sub
+        arrays[name] = a
     return _Attempt(att.dof, reason=reason, tp=att.tp, extra=att.extra, **arrays)
+
+
+def _split_clearances(att: _Attempt, sub: _Attempt) -> list[tuple[str, np.ndarray]]:
+    """``sub``'s pose and move clearances for the ones ``att`` carries: its own, or (a sub-attempt
+    that sampled no moves) its clearance at the pose and no arriving move (``+inf``)."""
+    out = []
+    if att.pose_clearance is not None:
+        out.append(("pose_clearance", _or(sub.pose_clearance, sub.clearance)))
+    if att.move_clearance is not None:
+        out.append(("move_clearance", _or(sub.move_clearance, np.full(len(sub.q), np.inf))))
+    return out
+
+
+def _or(a: np.ndarray | None, default: np.ndarray) -> np.ndarray:
+    return default if a is None else a
 
 
 def _inserted(att: _Attempt, at: np.ndarray, sub: _Attempt, tp: ToolPath) -> _Attempt:
@@ -687,6 +717,8 @@ def _inserted(att: _Attempt, at: np.ndarray, sub: _Attempt, tp: ToolPath) -> _At
         for name in ("q", "achieved", "position_error", "axis_error", "standoff", "clearance")
     }
     reason = np.insert(att.reason, at, sub.reason).astype(np.int8)
+    for name, a_sub in _split_clearances(att, sub):
+        arrays[name] = np.insert(getattr(att, name), at, a_sub, axis=0)
     return _Attempt(att.dof, reason=reason, tp=tp, extra=att.extra, **arrays)
 
 
@@ -992,6 +1024,8 @@ def _mark_motion(
         att.standoff,
         att.clearance,
         reason,
+        att.pose_clearance,
+        att.move_clearance,
         tp=tp,
         extra=facts,
     )
@@ -1124,6 +1158,8 @@ def plan_operation(
     rejected = {a.dof: a.counts() for a in tried if a is not chosen}
     tp = best.tp if best.tp is not None else tp
     facts = best.extra
+    clearance = _fill_clearance(best, tp, job)
+    pose = best.pose_clearance if best.pose_clearance is not None else clearance
     return OperationPlan(
         name=op.name,
         type=op.type,
@@ -1133,13 +1169,15 @@ def plan_operation(
         achieved=best.achieved,
         position_error=best.position_error,
         axis_error=best.axis_error,
-        clearance=_fill_clearance(best, tp, job),
+        clearance=clearance,
         ok=best.ok,
         rejected=rejected,
         tolerances=tol,
         standoff=best.standoff,
         reason=best.reason,
         dof_tried=tuple(a.dof for a in tried),
+        pose_clearance=np.where(np.isnan(pose), clearance, pose),
+        move_clearance=best.move_clearance,
         gouge_margin=None if facts is None else facts.gouge,
         chord_deviation=None if facts is None else facts.chord,
         branch_switch=None if facts is None else facts.branch_switch,

@@ -288,8 +288,8 @@ def test_example_limits_at_1ms_and_path(example):
             assert err.max() <= op.tolerances.position_mm
 
 
-#: Example programs that verify rejects until issue 9 (the planner judges the motion) lands.
-ISSUE_9: dict[str, str] = {}  # dome_contour passes with the motion judged (wt-motion)
+#: Example programs that verify rejects: none since issue 9's planner (dome_contour was).
+ISSUE_9: dict[str, str] = {}
 
 
 def test_example_programs_verify_and_parse(example, request):
