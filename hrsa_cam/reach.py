@@ -140,13 +140,13 @@ def axis_band(job: Job, axis: np.ndarray, samples: int = BAND_SAMPLES, seed: int
         )
     a = unit_rows(np.asarray(axis, dtype=float)[None])[0]
     a_stage = robot.base[:3, :3].T @ a
-    lim = robot.joint_limits
+    lim = robot.actual_joint_limits  # actual joints; the limits bind the commanded ones
     rng = np.random.default_rng(seed)
     q = np.zeros((int(samples), 6))
     q[:, :4] = rng.uniform(lim[:4, 0], lim[:4, 1], size=(int(samples), 4))
     R2 = kin.frames(q, robot.lengths)[:, 5, :3, :3]  # the tip frame of section 2
     q[:, 4], q[:, 5] = _section3(R2, a_stage)
-    ok = robot.within_limits(q, tol=1e-12)
+    ok = robot.commanded_within_limits(q, tol=1e-12)
     q = q[ok]
     tips = robot.tool_pose(q)[:, :3, 3]
     rel = tips - robot.base[:3, 3]
@@ -203,7 +203,12 @@ def _aim_distances(job: Job, t: _Targets) -> tuple[np.ndarray, np.ndarray]:
     robot = job.robot
     T = robot.to_stage_frame(tp_mod.pose_frames(t.looked, t.axes))
     q = ik.solve(
-        T, 6, lengths=robot.lengths, task="aim", tool=robot.tool, joint_limits=robot.joint_limits
+        T,
+        6,
+        lengths=robot.lengths,
+        task="aim",
+        tool=robot.tool,
+        joint_limits=robot.actual_joint_limits,
     ).q
     F = robot.tool_pose(q)
     z, d = F[:, :3, 2], t.looked - F[:, :3, 3]
@@ -227,7 +232,7 @@ def _axis_solve(
         seed=seeds,
         task="axis",
         tool=robot.tool,
-        joint_limits=robot.joint_limits,
+        joint_limits=robot.actual_joint_limits,
         restarts=restarts,
         weights=(1.0, AXIS_WEIGHT),
     ).q
