@@ -38,7 +38,6 @@ CHECKS = [
 # words (issue 10) made every word-linear case pass.
 KNOWN = {
     # issue 9's scenes (the ones plan refuses are in SCENES_REFUSED)
-    ("wall_behind", "clearance"): "issue 9: backbone 1.04 mm into a rib 7 mm behind the ball",
 }
 
 
@@ -152,9 +151,10 @@ def scene_reports(tmp_path_factory) -> dict[str, oracle.Report | None]:
 #: Scenes that plan refuses (exit 1, no program: its own verify rejects the motion) until
 #: issue 9's planner fixes land; the oracle's figures of the refused programs.
 SCENES_REFUSED = {
-    "groove": "issue 9: normal offset in a 2 mm channel: ball 1.27 mm too close",
-    "roof": "issue 9: across the crease the tip leaves the chord by 3.27 mm",
-    "sphere_cap": "issue 9: a branch change: tip 13.9 mm off the chord",
+    "groove": "issue 9: refused: the axis 0.53-0.81 deg from the interpolated axis on 15 intervals",
+    "roof": "issue 9: refused by the gate: blocks are placed by the tip only, the axis drifts",
+    "sphere_cap": "issue 9: refused: the tool path's own chords gouge, 2 branch changes",
+    "wall_behind": "issue 9: the backbone 1.49 mm into a rib behind the contact (refused)",
 }
 
 
