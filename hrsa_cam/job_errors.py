@@ -7,12 +7,18 @@ discriminator labels from the key path, words each pydantic error type as a shor
 a "did you mean" for an unknown key) and builds the one :class:`~hrsa_cam.exceptions.JobError`
 the user sees: ``job.yaml:12: operations.0.stepover_mm: must be > 0, got -1``.
 
+It also reads the YAML (:func:`load_yaml`) more strictly than ``yaml.safe_load``: an alias
+(``*name``, also in ``<<: *name``) is refused, so an alias bomb cannot expand a few lines into
+gigabytes; a key given twice in a mapping is an error instead of the last one winning; nesting
+deeper than :data:`MAX_YAML_DEPTH` is an error instead of a ``RecursionError``.
+
 It knows nothing of the schema itself: the callers pass the root model.
 """
 
 from __future__ import annotations
 
 import difflib
+import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -24,9 +30,11 @@ from pydantic_core import ErrorDetails
 from .exceptions import JobError
 
 __all__ = [
+    "MAX_YAML_DEPTH",
     "field_names",
     "job_error_from_validation",
     "line_at",
+    "load_yaml",
     "node_at",
     "short_value",
     "yaml_kind",
@@ -34,6 +42,80 @@ __all__ = [
 
 #: Location parts, as a pydantic error or a key path gives them: keys and list indices.
 Loc = Sequence[Any]
+
+#: Deepest nesting of mappings and lists a job file may have (a job needs about 6 levels; the
+#: YAML composer recurses and would overflow Python's stack near 500).
+MAX_YAML_DEPTH = 64
+
+
+class _Refused(yaml.YAMLError):
+    """A YAML construct the job format does not allow, at a mark."""
+
+    def __init__(self, problem: str, mark: Any) -> None:
+        super().__init__(problem)
+        self.problem, self.problem_mark = problem, mark
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """``SafeLoader`` without aliases, duplicate keys or unbounded nesting (module docstring),
+    reading ``1e-3`` as a number as YAML 1.2 does (YAML 1.1 wants ``1.0e-3``)."""
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
+        if self.check_event(yaml.AliasEvent):
+            raise _Refused(
+                "aliases (*name) are not allowed in a job file; write the value out",
+                self.peek_event().start_mark,
+            )
+        self._depth += 1
+        try:
+            if self._depth > MAX_YAML_DEPTH:
+                raise _Refused(
+                    f"nested deeper than {MAX_YAML_DEPTH} levels", self.peek_event().start_mark
+                )
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def compose_mapping_node(self, anchor: Any) -> yaml.MappingNode:
+        node = super().compose_mapping_node(anchor)
+        seen: set[str] = set()
+        for key, _ in node.value:
+            if not isinstance(key, yaml.ScalarNode):
+                raise _Refused("mapping keys must be plain names", key.start_mark)
+            if key.value in seen:
+                raise _Refused(
+                    f"key {short_value(key.value)} appears twice in this mapping", key.start_mark
+                )
+            seen.add(key.value)
+        return node
+
+
+_StrictLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def load_yaml(text: str) -> tuple[Any, yaml.Node | None]:
+    """Parse one YAML document strictly (module docstring): ``(data, node tree)``; both None
+    for an empty document.
+
+    Raises:
+        yaml.YAMLError: malformed YAML or a refused construct, with ``problem`` and
+            ``problem_mark`` set.
+    """
+    loader = _StrictLoader(text)
+    try:
+        node = loader.get_single_node()
+        data = loader.construct_document(node) if node is not None else None
+    finally:
+        loader.dispose()
+    return data, node
 
 
 def node_at(root: yaml.Node | None, loc: Loc) -> tuple[yaml.Node | None, bool]:
@@ -156,13 +238,18 @@ def _describe(error: ErrorDetails, names: set[str]) -> str:
     if kind in ("too_short", "too_long"):
         return f"{error['msg'][0].lower()}{error['msg'][1:]}"
     if kind == "union_tag_invalid":
-        return f"unknown type {ctx.get('tag')!r}, expected one of {ctx.get('expected_tags')}"
+        tag = short_value(ctx.get("tag"))
+        return f"unknown type {tag}, expected one of {ctx.get('expected_tags')}"
     if kind == "union_tag_not_found":
         return "every item needs a 'type' key"
     if kind == "literal_error":
         return f"expected {ctx.get('expected')}, got {short_value(got)}"
     if kind in ("float_parsing", "float_type", "int_parsing", "int_type"):
+        if isinstance(got, bool):
+            return f"expected a number, got the boolean {str(got).lower()}"
         return f"expected a number, got {short_value(got)}"
+    if kind == "bool_type":
+        return f"expected true or false, got {short_value(got)}"
     if kind == "finite_number":
         return f"must be finite, got {short_value(got)}"
     if kind == "value_error":
@@ -205,6 +292,11 @@ def _clean_loc(root: yaml.Node | None, loc: Loc) -> list[Any]:
     return out
 
 
+def _short_key(loc: Loc, limit: int = 40) -> str:
+    """A dotted key path with every part cut to ``limit`` characters (a key can be 1,024)."""
+    return ".".join(p if len(p) <= limit else p[: limit - 3] + "..." for p in map(str, loc))
+
+
 def job_error_from_validation(
     exc: pydantic.ValidationError, root: yaml.Node, file: str, schema: type[BaseModel]
 ) -> JobError:
@@ -228,9 +320,7 @@ def job_error_from_validation(
         unknown = error["type"] == "extra_forbidden"
         node = _key_node(root, loc) if unknown else node_at(root, loc)[0]
         line = node.start_mark.line + 1 if node is not None else None
-        located.append(
-            (not unknown, line or 0, ".".join(str(p) for p in loc), _describe(error, names))
-        )
+        located.append((not unknown, line or 0, _short_key(loc), _describe(error, names)))
     located.sort(key=lambda t: (t[0], t[1]))
     _, line, key, message = located[0]
     # Unions report one error per branch; count the distinct places that are wrong.

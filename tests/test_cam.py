@@ -363,7 +363,8 @@ def test_an_unusable_output_folder_is_named(cli: CliFn, tmp_path, where):
     r = cli("plan", str(FIG8), "-o", where)
     assert r.exit_code == 2
     (line,) = r.stderr.strip().splitlines()
-    assert line.startswith(f"error: output folder {where}: ") and "Errno" not in line
+    assert line.startswith(f"error: -o {where}: ") and "output folder" in line
+    assert "Errno" not in line
 
 
 # --------------------------------------------------------------------------- 9. one vocabulary
