@@ -128,7 +128,7 @@ def _within(task: str, pos: np.ndarray, ang: np.ndarray, ptol: float, atol: floa
 
 def _limit_margin(robot: Robot, q: np.ndarray, free: np.ndarray) -> np.ndarray:
     """Smallest distance of the free joints from their limits, rad, ``(...)``."""
-    lo, hi = robot.joint_limits[free, 0], robot.joint_limits[free, 1]
+    lo, hi = robot.actual_joint_limits[free, 0], robot.actual_joint_limits[free, 1]
     qf = q[..., free]
     return np.min(np.minimum(qf - lo, hi - qf), axis=-1)
 
@@ -240,7 +240,7 @@ def candidates(
         hold=h,
         task=task,
         tool=robot.tool,
-        joint_limits=robot.joint_limits,
+        joint_limits=robot.actual_joint_limits,
         position_tol=position_tol,
         angle_tol=angle_tol,
     )
@@ -289,7 +289,7 @@ def _seed_block(
             hold=h,
             task=task,  # type: ignore[arg-type]
             tool=robot.tool,
-            joint_limits=robot.joint_limits,
+            joint_limits=robot.actual_joint_limits,
             position_tol=ptol,
             angle_tol=atol,
             restarts=0,
@@ -320,7 +320,7 @@ def _judge_and_pick(
     w_all = kin.to_bending_vector(q_all)
     F = kin.forward(q_all, robot.lengths) @ robot.tool
     pos, ang = _task_errors(task, F, T[:, None])
-    ok = _within(task, pos, ang, ptol, atol) & robot.within_limits(q_all, tol=1e-12)
+    ok = _within(task, pos, ang, ptol, atol) & robot.commanded_within_limits(q_all, tol=1e-12)
     clear = np.full((N, S), np.inf if confinement is None else np.nan)
     if confinement is not None and np.any(ok):
         rows, cols = np.nonzero(ok)
@@ -605,7 +605,7 @@ class _Soft:
         """Clearance terms ``(M, 3 n)`` mm and limit terms ``(M, nsec)`` mm."""
         pts = self.body(w)
         c = self.conf.signed_distance(pts) - self.offsets(rows)
-        lim = self.robot.joint_limits[1::2]
+        lim = self.robot.actual_joint_limits[1::2]
         bend = np.minimum(-lim[:, 0], lim[:, 1])[self.free[1::2] // 2]
         theta = np.hypot(w[:, self.free[0::2]], w[:, self.free[1::2]])
         return c, self.limit_mm_per_rad * (bend - theta)
@@ -846,7 +846,7 @@ def _trial(
     trial = _reproject(robot, trial, T, free, task)
     pos, ang = _task_errors(task, _tool_frames(robot, trial), T)
     ok = _within(task, pos, ang, ptol, atol)
-    ok &= robot.within_limits(kin.from_bending_vector(trial), tol=1e-12)
+    ok &= robot.commanded_within_limits(kin.from_bending_vector(trial), tol=1e-12)
     c, lim = soft.terms(trial, rows)
     value = _softmin(c, soft.tau_mm)[0] + _softmin(lim, soft.tau_mm)[0]
     return trial, np.where(ok, value, -np.inf), (c, lim)
@@ -893,7 +893,7 @@ def _keep_better(
     c = conf.body_clearance(robot, both, np.r_[touch, touch]).clearance
     before, after = c[: len(q0)], c[len(q0) :]
     pos, ang = _task_errors(task, robot.tool_pose(q1), robot.base @ T)
-    ok = _within(task, pos, ang, ptol, atol) & robot.within_limits(q1, tol=1e-12)
+    ok = _within(task, pos, ang, ptol, atol) & robot.commanded_within_limits(q1, tol=1e-12)
     moved = ok & (after > before)
     q = np.where(moved[:, None], q1, q0)
     p_f, a_f = _task_errors(task, robot.tool_pose(q), robot.base @ T)
@@ -1216,7 +1216,7 @@ def _rescue(
     """Pseudo-random multistart for the points ``T (M, 4, 4)`` nothing else served: joints,
     certified clearance (NaN where no FK-valid solution), clearance gained, IK targets."""
     rng = np.random.default_rng(RESCUE_SEED)
-    lim = robot.joint_limits
+    lim = robot.actual_joint_limits
     seeds = rng.uniform(lim[:, 0], lim[:, 1], size=(starts, 6))
     M = len(T)
     cand = candidates(

@@ -359,7 +359,8 @@ def test_joint_limits_bind_the_commanded_joints(fig8, tmp_path):
     assert GAIN[1] * peak_cmd < limit  # the actual peak is within it
     job = _job_copy(tmp_path, "fig8_line", True)
     spec = yaml.safe_load(job.read_text())
-    spec["robot"]["joint_limits_deg"] = [[-90, 90]] * 3 + [[-90, limit]] + [[-90, 90]] * 2
+    spec["robot"]["joint_limits_deg"] = [[-90, 90] for _ in range(6)]  # no YAML aliases
+    spec["robot"]["joint_limits_deg"][3] = [-90, limit]
     job.write_text(yaml.safe_dump(spec, sort_keys=False))
     result = run_job(load_job(job))
     assert result.plan.within_tolerance and result.export is not None
