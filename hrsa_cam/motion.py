@@ -9,7 +9,9 @@ Two kinds of motion exist (see :mod:`hrsa_cam.timing`):
   (:func:`move_line`).
 
 The time law and the planner both build the curves here, so that the planner judges exactly
-the curve the program will command. Units: mm and radians.
+the curve the program will command. Units: mm and radians. Joints and bending vectors here are
+the commanded ones (the program's); the arm's geometry is the calibrated model's (``Robot``:
+``commanded_forward_bending``, ``actual_bending``, ``actual_joints``).
 """
 
 from __future__ import annotations
@@ -45,8 +47,8 @@ def tip_rate(robot: Robot, spline: CubicSpline, s: np.ndarray) -> np.ndarray:
 
 def _tip_rate_w(robot: Robot, w: np.ndarray, dw: np.ndarray) -> np.ndarray:
     """``|d tip / ds|`` at bending vectors ``w (M, 6)`` moving at ``dw (M, 6)`` per mm."""
-    J = kin.bending_jacobian(w, robot.lengths)
-    T = kin.forward_bending(w, robot.lengths)
+    J = robot.commanded_bending_jacobian(w)
+    T = robot.commanded_forward_bending(w)
     lever = T[:, :3, :3] @ robot.tool[:3, 3]
     v = np.einsum("mij,mj->mi", J[:, :3], dw)
     om = np.einsum("mij,mj->mi", J[:, 3:], dw)
@@ -107,7 +109,8 @@ def pass_curve(robot: Robot, positions: np.ndarray, q: np.ndarray) -> PassCurve:
     Args:
         robot: the robot (lengths and tool, for the tip's arc length).
         positions: ``(K, 3)`` tool-tip targets of the pass, mm (at least two distinct).
-        q: ``(K, 6)`` their joint solutions, rad.
+        q: ``(K, 6)`` their commanded joints, rad (``Robot.commanded_joints``; the tip's
+            geometry is the calibrated model's).
 
     Returns:
         The :class:`PassCurve`: ``w(s)`` through ``to_bending_vector(q)``, with ``s`` the arc
@@ -259,9 +262,10 @@ def tip_and_axis(robot: Robot, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Tool tip ``(M, 3)`` mm and tool axis ``(M, 3)`` in part coordinates of bending vectors
     ``(M, 6)``: the section transforms of :func:`hrsa_cam.kinematics.section_bending_transform`
     applied to the two vectors only, elementwise (no batched 4x4 products: ~10x faster on
-    the 10^5 samples a pass check takes). Equal to ``base @ forward_bending(w) @ tool`` to
+    the 10^5 samples a pass check takes). Equal to
+    ``base @ robot.commanded_forward_bending(w) @ tool`` to
     rounding (the tests check it)."""
-    w = np.asarray(w, dtype=float)
+    w = robot.actual_bending(w) if robot.is_calibrated else np.asarray(w, dtype=float)
     p = [np.full(len(w), c) for c in robot.tool[:3, 3]]
     z = [np.full(len(w), c) for c in robot.tool[:3, 2]]
     for k in (2, 1, 0):
@@ -334,7 +338,7 @@ def body_travel_bound(robot: Robot, w: np.ndarray, w_ref: np.ndarray) -> np.ndar
     lengths = np.asarray(robot.lengths, dtype=float)
     reach = np.cumsum(lengths[::-1])[::-1] + float(np.linalg.norm(robot.tool[:3, 3]))
     dw = np.asarray(w) - np.asarray(w_ref)
-    per = np.hypot(dw[:, 0::2], dw[:, 1::2])
+    per = np.hypot(dw[:, 0::2], dw[:, 1::2]) * robot.bend_gain  # |M_k dw_k| = g_k |dw_k|
     return per @ reach
 
 
@@ -386,7 +390,7 @@ def gouge_margin(
         return ball_gouge_margin(spec.part, tips, spec.tool_radius, spacing)
     if spec.tool is None or spec.part_keep_out is None or len(w) == 0:
         return np.full(len(w), np.inf)
-    frames = robot.base @ kin.forward_bending(w, robot.lengths) @ robot.tool
+    frames = robot.base @ robot.commanded_forward_bending(w) @ robot.tool
     return np.asarray(spec.tool.gouge_margin(frames, spec.part_keep_out), dtype=float)
 
 
@@ -590,5 +594,5 @@ def _curve_clearance(
     if len(need):
         qs = kin.from_bending_vector(smp.w[need], reference=q[smp.start[need]])
         touch = touching[smp.start[need]] | touching[smp.end[need]]
-        out[need] = spec.confinement.body_clearance(robot, qs, touch).clearance
+        out[need] = spec.confinement.body_clearance(robot, robot.actual_joints(qs), touch).clearance
     return out

@@ -174,11 +174,23 @@ class Robot:
         return kin.check_joints(w_actual, "w") @ np.linalg.inv(self.calibration_matrix()).T
 
     def actual_joints(self, q_cmd: ArrayLike) -> np.ndarray:
-        """Commanded joints ``(..., 6)`` -> actual: ``qd + offset``, ``gain * qb``, rad."""
+        """Commanded joints ``(..., 6)`` -> actual: ``qd + offset``, ``gain * qb``, rad (a copy;
+        with the identity calibration, equal bit for bit, zeros' signs too)."""
         q = kin.check_joints(q_cmd).copy()
+        if not self.is_calibrated:
+            return q
         q[..., 0::2] += self.direction_offset
         q[..., 1::2] *= self.bend_gain
         return q
+
+    def actual_joints_in_range(self, q_cmd: ArrayLike) -> np.ndarray:
+        """:meth:`actual_joints` folded into the model's range (``qd + offset`` past
+        ``+-pi/2`` is the same arc as ``qd + offset -+ pi`` with ``-qb``), rad: what the IK can
+        hold. Identity calibration: ``q_cmd`` itself, bit for bit."""
+        q = self.actual_joints(q_cmd)
+        if not self.is_calibrated:
+            return q
+        return kin.from_bending_vector(kin.to_bending_vector(q), reference=q)
 
     def commanded_joints(self, q_actual: ArrayLike) -> np.ndarray:
         """Actual joints ``(..., 6)`` -> the commanded joints, rad: the exact inverse of
@@ -191,3 +203,59 @@ class Robot:
     def commanded_tool_pose(self, q_cmd: ArrayLike) -> np.ndarray:
         """Tool frame in part coordinates of *commanded* joints ``(..., 6) -> (..., 4, 4)``."""
         return self.tool_pose(self.actual_joints(q_cmd))
+
+    # -- the calibrated model of commanded motion: what programs, the time law, verify and
+    # the previews use. With the identity calibration each equals the ideal-model call
+    # (:mod:`hrsa_cam.kinematics`) bit for bit, so uncalibrated outputs do not change.
+
+    @property
+    def actual_joint_limits(self) -> np.ndarray:
+        """``(6, 2)`` box of *actual* joints, rad, for the IK to solve in. The limits are the
+        drives', on the commanded joints: ``qb`` limits scale by the gain (clipped to the
+        model's ``[-pi/2, pi/2]``); a ``qd`` range that is the whole ``[-pi/2, pi/2]`` (with
+        signed ``qb``, every direction) stays whole, a narrower one shifts by the offset
+        (clipped), so its commands stay in range. The box is exact but near ``qd = +-pi/2``
+        with unequal ``qb`` limits; :meth:`commanded_within_limits` is the exact test."""
+        if not self.is_calibrated:
+            return self.joint_limits
+        lim = self.joint_limits.copy()
+        whole = (lim[0::2, 0] <= -np.pi / 2 + 1e-12) & (lim[0::2, 1] >= np.pi / 2 - 1e-12)
+        lim[0::2] += np.where(whole, 0.0, self.direction_offset)[:, None]
+        lim[1::2] *= self.bend_gain[:, None]
+        return np.clip(lim, -np.pi / 2, np.pi / 2)
+
+    def commanded_within_limits(self, q_actual: ArrayLike, tol: float = 0.0) -> np.ndarray:
+        """``(..., 6)`` *actual* joints -> ``(...)`` bool: their command is within the joint
+        limits (plus ``tol`` rad), as the program's bending vector is: some joints of the
+        commanded arc, ``(qd, qb)`` or ``(qd -+ pi, -qb)``, lie within them (a straight
+        section has any ``qd``). Identity calibration: :meth:`within_limits`."""
+        if not self.is_calibrated:
+            return self.within_limits(q_actual, tol)
+        q = kin.from_bending_vector(self.commanded_bending(kin.to_bending_vector(q_actual)))
+        flipped = q.copy()
+        flipped[..., 0::2] -= np.copysign(np.pi, q[..., 0::2])
+        flipped[..., 1::2] *= -1.0
+        lo, hi = self.joint_limits[:, 0] - tol, self.joint_limits[:, 1] + tol
+        straight = q[..., 1::2] == 0.0
+        ok = []
+        for x in (q, flipped):
+            inside = (x >= lo) & (x <= hi)
+            ok.append((inside[..., 0::2] | straight) & inside[..., 1::2])
+        return np.all(ok[0] | ok[1], axis=-1)
+
+    def commanded_forward_bending(self, w_cmd: ArrayLike) -> np.ndarray:
+        """End-effector pose in the stage-4 base frame of *commanded* bending vectors:
+        ``(..., 6) -> (..., 4, 4)``, mm (:func:`hrsa_cam.kinematics.forward_bending` of the
+        actual ones)."""
+        if not self.is_calibrated:
+            return kin.forward_bending(w_cmd, self.lengths)
+        return kin.forward_bending(self.actual_bending(w_cmd), self.lengths)
+
+    def commanded_bending_jacobian(self, w_cmd: ArrayLike) -> np.ndarray:
+        """Jacobian of :meth:`commanded_forward_bending` w.r.t. the commanded bending vector:
+        ``(..., 6) -> (..., 6, 6)``, ``J(M w) M`` (rows as in
+        :func:`hrsa_cam.kinematics.bending_jacobian`)."""
+        if not self.is_calibrated:
+            return kin.bending_jacobian(w_cmd, self.lengths)
+        M = self.calibration_matrix()
+        return kin.bending_jacobian(self.actual_bending(w_cmd), self.lengths) @ M
