@@ -219,7 +219,7 @@ def test_not_a_program(tmp_path):
     binary.write_bytes(bytes(range(256)))
     with pytest.raises(ProgramError, match=r"b\.ngc"):
         read_program(binary)
-    with pytest.raises(ProgramError, match="missing.ngc: no such program"):
+    with pytest.raises(ProgramError, match=r"missing\.ngc: no such program"):
         read_program(tmp_path / "missing.ngc")
 
 
