@@ -792,7 +792,7 @@ def _refine(
     new = ToolPath(
         positions=tp.positions[a] + t[:, None] * (tp.positions[b] - tp.positions[a]),
         axes=motion.slerp(tp.axes[a], tp.axes[b], t),
-        kinds=tp.kinds[end],
+        kinds=_waypoint_kinds(tp, a, b),
         passes=tp.passes[end],
         normals=np.where(norm > 1e-12, nrm / np.maximum(norm, 1e-300), 0.0),
         # as the moves' clearance: the tool may touch where either end touches
@@ -808,6 +808,18 @@ def _refine(
     fields = ("positions", "axes", "kinds", "passes", "normals", "touching", "axis_tol")
     grown = ToolPath(**{f: np.insert(getattr(tp, f), b, getattr(new, f), axis=0) for f in fields})
     return _inserted(att, b, sub, grown), grown, np.insert(inserted, b, True)
+
+
+def _waypoint_kinds(tp: ToolPath, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Kinds ``(K,)`` of points inserted between points ``a (K,)`` and ``b (K,)``: CUT inside
+    a pass, the kind of the non-cut end on a retract or approach (RETRACT, APPROACH), LINK on a
+    link (a retract to an approach). verify reads the body's contact exemption from these
+    kinds (:func:`hrsa_cam.verify._touching`): an approach's waypoints are exempt as the
+    approach is, a link's are not."""
+    ka, kb = tp.kinds[a], tp.kinds[b]
+    cut = np.int8(PointKind.CUT)
+    link = (ka != kb) & (ka != cut) & (kb != cut)
+    return np.where(link, np.int8(PointKind.LINK), np.where(kb != cut, kb, ka)).astype(np.int8)
 
 
 def _move_gouge(

@@ -26,7 +26,11 @@ Checks (each violation names its line; ``docs/program-format.md`` has the table 
   the path tolerance of the chord between their targets, its axis within the smaller ``ta`` of
   the axis slerped between the two planned axes.
 - with a job: ``job`` (every header value the job determines, and the point targets against
-  the job's tool path), ``gouge`` (the tool against the part) and ``clearance`` (the body).
+  the job's tool path; a point the job does not have must be a planner's waypoint on the chord
+  between two of the job's), ``gouge`` (the tool's solid at most ``gouge_mm`` into the part,
+  everywhere: passes and moves alike) and ``clearance`` (the body; its contact exemption only
+  at touching cut points and on the retracts and approaches that leave or reach them, waypoints
+  included, never on a link: the planner's rule, :func:`_touching`).
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ import numpy as np
 from . import kinematics as kin
 from .blocks import MAX_BLOCK_S, tip_axis
 from .geometry import angle_between, unit_rows
-from .kinds import AIM_LETTERS, INTERPOLATED_MOVE, ON_PASS_LETTERS, POINT_LETTERS
+from .kinds import AIM_LETTERS, ON_PASS_LETTERS, POINT_LETTERS
 from .program import (
     Blocks,
     Issue,
@@ -867,7 +871,11 @@ def _compare_operation(run: _Run, k: int, spec: Any, tp: ToolPath) -> None:
         float(getattr(spec, "dwell_s", 0.0) or 0.0),
     ).fields()
     have = {key: str(v) for key, v in _raw_fields(p.header[f"operation.{k}"]).items()}
+    # more points than the job's: the planner's waypoints, each checked in _compare_targets
+    more = have.get("points", "").isdigit() and int(have["points"]) > len(tp.positions)
     for key, value in want.items():
+        if key == "points" and more:
+            continue
         if key != "strategy" and have.get(key) != value:
             msg = f"header operation.{k} {key}={have.get(key)} but the job gives {value}"
             run.flag_line(line, "job", msg)
@@ -879,26 +887,97 @@ def _raw_fields(raw: str) -> dict[str, str]:
 
 
 def _compare_targets(run: _Run, k: int, tp: ToolPath) -> None:
-    """Point blocks of operation ``k``: ``p``, ``a``, ``ta``, ``sr`` as the job's tool path."""
+    """Point blocks of operation ``k``: ``p``, ``a``, ``ta``, ``sr`` as the job's tool path.
+
+    The program may hold more points than the job's tool path: the waypoints the planner
+    inserts to mend the motion (hrsa_cam.planner: a pass refined, a retract kept off the
+    part). A point that is not the job's next one is taken for a waypoint only if its target
+    lies on the chord between the job's two points around it (position within 1e-5 mm of the
+    segment, axis on the arc between the two axes within 1e-7 rad, ``ta`` their smaller);
+    every job point must still appear, in order.
+    """
     b = run.blocks
-    idx = np.flatnonzero((b.op == k) & (b.point >= 0) & (b.point < len(tp.positions)))
-    if not len(idx):
+    blk = np.flatnonzero((b.op == k) & (b.point >= 0))
+    if not len(blk):
         return
-    i = b.point[idx]
-    bad_p = np.linalg.norm(b.target_pos[idx] - tp.positions[i], axis=1) > 1e-5
-    bad_a = angle_between(unit_rows(b.target_axis[idx]), tp.axes[i]) > 1e-7
-    bad_t = np.abs(b.axis_tol[idx] - tp.axis_tol[i]) > math.radians(1e-5)
-    bad = bad_p | bad_a | bad_t
-    if tp.standoff_range is not None:
-        sr = b.standoff_range[idx]
-        has = ~np.isnan(sr[:, 0])
-        bad |= has & (np.abs(sr - tp.standoff_range[i]).max(axis=1) > 1e-5)
-    rows = idx[bad]
+    # one row per program point (a dwell repeats its station's point): its first block
+    points, first = np.unique(b.point[blk], return_index=True)
+    idx = blk[first]
+    job_of = _align_points(b, idx, tp)
+    at = np.searchsorted(points, b.point[blk])
+    mapped = job_of[at] >= 0
+    bad = np.zeros(len(blk), dtype=bool)
+    rows_m = blk[mapped]
+    bad[mapped] = ~_same_targets(b, rows_m, tp, job_of[at][mapped])
+    bad[~mapped] = job_of[at][~mapped] == -1  # -2: a waypoint on the chord
+    rows = blk[bad]
     run.flag(
         "job",
         rows,
         [f"target of tool-path point {b.point[j]} is not the job's" for j in rows],
     )
+    waypoints = int(np.sum(job_of == -2))
+    if len(idx) - waypoints != len(tp.positions):
+        msg = (
+            f"{len(idx)} tool-path points ({waypoints} waypoints), the job has {len(tp.positions)}"
+        )
+        run.flag("job", blk[-1:], [msg])
+
+
+def _align_points(b: Any, idx: np.ndarray, tp: ToolPath) -> np.ndarray:
+    """``(len(idx),)`` the job's tool-path point each program point ``idx`` (rows of its first
+    block) carries, ``-2`` for a waypoint on the chord between two job points, ``-1`` for a
+    target that is neither (see :func:`_compare_targets`)."""
+    n = len(tp.positions)
+    extra = len(idx) - n
+    ax = unit_rows(b.target_axis[idx])
+    job_of = np.full(len(idx), -1)
+    off, i = 0, 0
+    while i < len(idx):  # one vectorised comparison per waypoint found (few: mends only)
+        j = np.arange(i, len(idx)) - off
+        ok = (j < n) & _same_targets(b, idx[i:], tp, np.clip(j, 0, n - 1))
+        miss = np.flatnonzero(~ok)
+        stop = len(ok) if not len(miss) else int(miss[0])
+        job_of[i : i + stop] = j[:stop]
+        i += stop
+        if i == len(idx):
+            break
+        ja = i - off - 1
+        if (
+            off < extra
+            and 0 <= ja < n - 1
+            and _on_chord(b.target_pos[idx[i]], ax[i], float(b.axis_tol[idx[i]]), tp, ja)
+        ):
+            off += 1  # a waypoint between job points ja and ja + 1
+            job_of[i] = -2
+        i += 1
+    return job_of
+
+
+def _same_targets(b: Any, rows: np.ndarray, tp: ToolPath, i: np.ndarray) -> np.ndarray:
+    """``(len(rows),)`` bool: blocks ``rows`` carry the job's targets of tool-path points ``i``."""
+    # written as "not over" so that a NaN (a field the block does not carry) is no mismatch
+    same = ~(np.linalg.norm(b.target_pos[rows] - tp.positions[i], axis=1) > 1e-5)
+    same &= ~(angle_between(unit_rows(b.target_axis[rows]), tp.axes[i]) > 1e-7)
+    same &= ~(np.abs(b.axis_tol[rows] - tp.axis_tol[i]) > math.radians(1e-5))
+    if tp.standoff_range is not None:
+        sr = b.standoff_range[rows]
+        has = ~np.isnan(sr[:, 0])
+        same &= ~(has & (np.abs(sr - tp.standoff_range[i]).max(axis=1) > 1e-5))
+    return same
+
+
+def _on_chord(p: np.ndarray, a: np.ndarray, ta: float, tp: ToolPath, j: int) -> bool:
+    """The target ``p (3,)``, axis ``a (3,)``, ``ta`` rad lies strictly between the job's
+    tool-path points ``j`` and ``j + 1`` (a planner waypoint; see :func:`_compare_targets`)."""
+    p0, p1 = tp.positions[j], tp.positions[j + 1]
+    d = p1 - p0
+    t = float(np.dot(p - p0, d) / max(float(np.dot(d, d)), 1e-300))
+    on_line = float(np.linalg.norm(p0 + t * d - p)) <= 1e-5 and 0.0 < t < 1.0
+    a0, a1 = tp.axes[j : j + 2]
+    gap = float(angle_between(a0, a) + angle_between(a, a1) - angle_between(a0, a1))
+    ta_ok = abs(ta - float(min(tp.axis_tol[j], tp.axis_tol[j + 1]))) <= math.radians(1e-5)
+    return on_line and gap <= 1e-7 and ta_ok
 
 
 def _part_keep_out(job: Job) -> Any:
@@ -949,18 +1028,47 @@ def _check_gouge(run: _Run) -> None:
     )
 
 
-def _touching(program: Program) -> np.ndarray:
-    """``(M,)`` bool: blocks where the tool is meant to touch the part (tip exempt)."""
+def _touching(program: Program) -> tuple[np.ndarray, np.ndarray]:
+    """Where the body's contact exemption applies: ``(M,)`` per block and ``(M - 1,)`` per
+    interval between blocks (the one rule the planner judges by, :mod:`hrsa_cam.planner`).
+
+    A touching configuration is a cut point of a touching operation, or a waypoint the
+    planner put into a retract or approach (an ``R`` block followed by another ``R`` of the
+    same retract, an ``A`` preceded by another ``A`` of the same approach; link waypoints are
+    ``L``). A point-to-point move between two point blocks is judged with the exemption
+    where either end touches: it leaves or reaches the surface there. The approach's first
+    and the retract's last point (at standoff) and the links between passes are not exempt.
+    """
     b = program.blocks
     op_touch = np.array([bool(o.get("touching", True)) for o in program.operations])
-    cut = np.isin(b.kind, list(ON_PASS_LETTERS)) & op_touch[np.clip(b.op, 0, len(op_touch) - 1)]
-    # A move's blocks share the tip exemption of a touching point it starts or ends at: an
-    # approach ends on the surface, so its last millimetres are inside the margin by design.
-    move = b.kind == INTERPOLATED_MOVE
-    idx = np.arange(len(b))
-    prev_end = np.maximum.accumulate(np.where(~move, idx, 0))
-    next_end = np.minimum.accumulate(np.where(~move, idx, len(b) - 1)[::-1])[::-1]
-    return cut | (move & (cut[prev_end] | cut[next_end]))
+    op_ok = op_touch[np.clip(b.op, 0, len(op_touch) - 1)]
+    on_pass = np.isin(b.kind, list(ON_PASS_LETTERS)) & op_ok
+    pts = np.flatnonzero(np.isin(b.kind, list(POINT_LETTERS)) | on_pass)
+    if not len(pts):
+        return on_pass, on_pass[1:] & on_pass[:-1]
+    k, op = b.kind[pts], b.op[pts]
+    t = on_pass[pts].copy()
+    same_next = np.r_[op[1:] == op[:-1], False]
+    same_prev = np.r_[False, op[1:] == op[:-1]]
+    r_way = (k == "R") & np.r_[k[1:] == "R", False] & same_next
+    a_way = (k == "A") & np.r_[False, k[:-1] == "A"] & same_prev
+    for _ in range(len(pts)):
+        grown = t | (r_way & np.r_[False, t[:-1]] & same_prev)
+        grown |= a_way & np.r_[grown[1:], False] & same_next
+        if np.array_equal(grown, t):
+            break
+        t = grown
+    touch_pt = np.zeros(len(b.kind), dtype=bool)
+    touch_pt[pts] = t
+    idx = np.arange(len(b.kind))
+    is_pt = np.zeros(len(b.kind), dtype=bool)
+    is_pt[pts] = True
+    prev_pt = np.maximum.accumulate(np.where(is_pt, idx, 0))
+    next_pt = np.minimum.accumulate(np.where(is_pt, idx, len(b.kind) - 1)[::-1])[::-1]
+    seg = touch_pt[prev_pt] | touch_pt[next_pt]  # per block: its move's exemption
+    interval = touch_pt[prev_pt[:-1]] | touch_pt[next_pt[1:]]
+    blocks = np.where(is_pt, touch_pt, seg) | on_pass
+    return blocks, interval | (on_pass[1:] & on_pass[:-1])
 
 
 def _check_clearance(run: _Run) -> None:
@@ -970,7 +1078,7 @@ def _check_clearance(run: _Run) -> None:
         run.notes.setdefault("clearance", "no job given")
         return
     conf, pr, w = run.job.confinement, run.program.robot, run.w
-    touching = _touching(run.program)
+    touching, across = _touching(run.program)
     at_blocks = conf.body_clearance(pr, run.blocks.q, touching=touching)
     c_per = at_blocks.clearance.copy()
     sec_per = at_blocks.section.copy()
@@ -983,12 +1091,12 @@ def _check_clearance(run: _Run) -> None:
         dw = np.linalg.norm(np.diff(w, axis=0).reshape(-1, 3, 2), axis=2).sum(axis=1)
         reach = float(pr.lengths.sum()) * dw
         c_end = np.minimum(at_blocks.clearance[1:], at_blocks.clearance[:-1])
-        same = touching[1:] == touching[:-1]
+        same = (touching[1:] == across) & (touching[:-1] == across)
         dense = np.flatnonzero(~(same & (c_end - at_blocks.tolerance_mm > reach)))
         n_dense = len(dense)
         if n_dense:
             ws = run.ws[dense][:, 1:-1].reshape(-1, 6)
-            touch = np.repeat(touching[dense + 1] & touching[dense], SAMPLES_PER_BLOCK - 1)
+            touch = np.repeat(across[dense], SAMPLES_PER_BLOCK - 1)
             between = conf.body_clearance(pr, kin.from_bending_vector(ws), touching=touch)
             c = between.clearance.reshape(n_dense, -1)
             j = np.argmin(c, axis=1)
