@@ -936,6 +936,9 @@ def _align_points(b: Any, idx: np.ndarray, tp: ToolPath) -> np.ndarray:
     while i < len(idx):  # one vectorised comparison per waypoint found (few: mends only)
         j = np.arange(i, len(idx)) - off
         ok = (j < n) & _same_targets(b, idx[i:], tp, np.clip(j, 0, n - 1))
+        if off >= extra:  # no waypoint left to find: the rest is compared as it stands
+            job_of[i:] = np.where(ok, j, -1)
+            break
         miss = np.flatnonzero(~ok)
         stop = len(ok) if not len(miss) else int(miss[0])
         job_of[i : i + stop] = j[:stop]

@@ -133,3 +133,21 @@ def test_verify_and_program_agree(band):
 
     report = verify_program(read_program(ngc), load_job(job))
     assert report.ok, report.violations[:3]
+
+
+def test_a_waypoint_off_the_chord_is_not_the_jobs(band):
+    """verify --job takes a point the job lacks for a waypoint only on the chord between two
+    of the job's points: moved 0.1 mm off it, the block is flagged."""
+    job, ngc, res = band
+    assert res.exit_code == 0, res.output
+    from hrsa_cam.job import load_job
+
+    program = read_program(ngc)
+    b = program.blocks
+    pts = np.flatnonzero(b.point >= 0)
+    rr = pts[:-1][(b.kind[pts[:-1]] == "R") & (b.kind[pts[1:]] == "R")]
+    row = int(rr[0])
+    b.target_pos[row] += np.array([0.1, 0.0, 0.0])
+    report = verify_program(program, load_job(job))
+    lines = {v.line for v in report.violations if v.check == "job"}
+    assert int(b.line[row]) in lines
