@@ -24,7 +24,8 @@ ROOT = Path(__file__).resolve().parents[1]
 JOB = ROOT / "jobs" / "blade_raster.yaml"
 
 
-def _job_text(points: int, strategy: str) -> str:
+def job_text(points: int, strategy: str) -> str:
+    """The blade raster job with a grid of about ``points`` points (the example's aspect)."""
     spec = yaml.safe_load(JOB.read_text())
     op = spec["operations"][0]
     length, width = op["region"]["size_mm"]
@@ -50,7 +51,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.yaml"
-        path.write_text(_job_text(args.points, args.strategy))
+        path.write_text(job_text(args.points, args.strategy))
         t0 = time.perf_counter()
         job = load_job(path)
         t1 = time.perf_counter()

@@ -19,7 +19,6 @@ import argparse
 import cProfile
 import io
 import json
-import math
 import pstats
 import resource
 import sys
@@ -31,24 +30,10 @@ from typing import Any
 
 import numpy as np
 import yaml
+from plan import job_text  # the same finer blade raster as bench/plan.py (bench/ is on sys.path)
 
 ROOT = Path(__file__).resolve().parents[1]
 JOB = ROOT / "jobs" / "blade_raster.yaml"
-
-
-def job_text(points: int, strategy: str) -> str:
-    """The blade raster job with a grid of about ``points`` points (the example's aspect)."""
-    spec = yaml.safe_load(JOB.read_text())
-    op = spec["operations"][0]
-    length, width = op["region"]["size_mm"]
-    ratio = op["stepover_mm"] / op["sample_interval_mm"]
-    n_lines = max(2, round(math.sqrt(points * width / (length * ratio))))
-    n_along = max(2, round(points / n_lines))
-    op["stepover_mm"] = width / (n_lines - 1)
-    op["sample_interval_mm"] = length / (n_along - 1)
-    op["strategy"] = strategy if strategy == "auto" else int(strategy)
-    spec["part"]["mesh"] = str(ROOT / "jobs" / spec["part"]["mesh"])
-    return yaml.safe_dump(spec, sort_keys=False)
 
 
 class _Timers:

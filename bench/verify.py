@@ -70,7 +70,7 @@ def planned_blade(points: int):
     spec.loader.exec_module(bench_plan)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.yaml"
-        path.write_text(bench_plan._job_text(points, "6"))
+        path.write_text(bench_plan.job_text(points, "6"))
         job = load_job(path)
         t0 = time.perf_counter()
         plan = plan_job(job)
