@@ -460,3 +460,18 @@ def test_task_objects_report_their_rows_and_judge_position_alone():
     pos, ang = np.array([0.5, 0.5, 2.0]), np.array([0.0, 9.0, 0.0])
     np.testing.assert_array_equal(TASKS["position"].within(pos, ang, 1.0, 1.0), [1, 1, 0])
     np.testing.assert_array_equal(TASKS["pose"].within(pos, ang, 1.0, 1.0), [1, 0, 0])
+
+
+def test_asymmetric_narrow_limits_never_leave_a_nan_iterate():
+    # Found in the architecture step: a singular step in joint coordinates (the narrow-limit
+    # retry) made a NaN iterate, which surfaced as NonFiniteError, an *input* error.
+    lim = np.array([[-1.2, 1.4], [-0.3, 1.1]] * 3)
+    T = kin.forward(np.random.default_rng(7).uniform(-np.pi / 2, np.pi / 2, (300, 6)))[176:177]
+    for task, dof in (("axis", 6), ("position", 4), ("position", 6), ("aim", 4)):
+        res = ik.solve(T, dof, task=task, joint_limits=lim)
+        assert np.all(np.isfinite(res.q))
+        assert np.all((res.q >= lim[:, 0] - 1e-12) & (res.q <= lim[:, 1] + 1e-12))
+        # whatever it claims is true by an independent FK
+        err = np.linalg.norm(kin.forward(res.q)[..., :3, 3] - T[..., :3, 3], axis=-1)
+        ok = res.status == ik.IKStatus.OK
+        assert np.all(err[ok] <= 1e-6)

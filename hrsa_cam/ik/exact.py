@@ -220,6 +220,14 @@ def _step(J: np.ndarray, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
     """
     m, n = J.shape[-2:]
     JT = np.swapaxes(J, -1, -2)
+    # A singular system gives a non-finite step, which lm rejects: no warning for it.
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        return _damped_solve(J, JT, r, lam, m, n)
+
+
+def _damped_solve(
+    J: np.ndarray, JT: np.ndarray, r: np.ndarray, lam: np.ndarray, m: int, n: int
+) -> np.ndarray:
     if m >= n:
         H = JT @ J
         scale = np.trace(H, axis1=-2, axis2=-1) / n + 1e-300
@@ -274,6 +282,9 @@ def lm(
         Ja, ra, la = J[act], r[act], lam[act]
         dw = _step(Ja, ra, la)
         dw = _limited_step(prob, w[act], dw, Ja, ra, la, radius)
+        # A singular system (in joint coordinates, a straight section's qd columns are zero)
+        # gives no step: a rejected one, so the damping rises, never a NaN iterate.
+        dw[~np.all(np.isfinite(dw), axis=-1)] = 0.0
         wa_before = w[act]
         wt = prob.project(wa_before + dw)
         Ft = prob.frame(wt)
