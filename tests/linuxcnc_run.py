@@ -756,11 +756,28 @@ def _windows(block: np.ndarray, j: int, pad: int = 5) -> slice:
     return slice(max(int(idx[0]) - pad, 0), stop)
 
 
+def _junction(block: np.ndarray, j: int, pad: int = 5) -> slice:
+    """Samples of blocks ``j`` and ``j + 1`` (padded): where the tip passes block ``j``'s
+    target. Both blocks, not only up to where ``motion.program-line`` turns to ``j + 1``: that
+    line leads the samples (~2 servo periods, and inside a blend it names the faster block), so
+    at speed the target is passed several samples after the line has turned (fig. 50 mm/s: 4.5
+    samples, 0.2 mm of tip travel)."""
+    idx = np.flatnonzero(block == j)
+    if len(idx) == 0:
+        return slice(0, 0)
+    nxt = np.flatnonzero(block == j + 1)
+    stop = int(nxt[-1]) + pad + 1 if len(nxt) else len(block)
+    return slice(max(int(idx[0]) - pad, 0), min(stop, len(block)))
+
+
 def _target_misses(prog, tips, block, verts) -> tuple[float, float, int]:
+    """Largest distance of a tool-path target from the executed tip's path (the polyline
+    through the samples of the two blocks that meet there), that minus its tolerance, and the
+    number of targets."""
     tol = prog.position_tol() + ROUND_MM
     miss, excess, count = 0.0, -np.inf, 0
     for j in np.flatnonzero(np.isin(prog.kind, list(TIP_POINT_KINDS))):
-        win = _windows(block, int(j))
+        win = _junction(block, int(j))
         if j == 0 or win.stop <= win.start:  # the G0's end: see _start_excess
             continue
         d = _point_to_polyline(verts[j], tips[win])

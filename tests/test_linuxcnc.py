@@ -296,12 +296,9 @@ def test_executed_tip_stays_near_the_chords(executed):
     assert ex.chord_dev_mm <= ex.path_mm, f"{name}: {ex.chord_dev_mm:.4f} mm off the chords"
 
 
-def test_chord_reference_is_met_by_an_exact_execution():
-    """The chord and target checks pass for samples that follow the program's own model
-    (linear in the bending vector, every block's end reached), and catch a tip that is
-    moved off the path: the checks themselves can fail."""
-    path = GOLDEN / "fig8_line.ngc"
-    prog = lr.read_blocks(path.read_text())
+def _exact_samples(prog: lr.ProgramBlocks) -> tuple[np.ndarray, np.ndarray]:
+    """Samples every 1 ms of the program's own model (linear in the bending vector, each
+    block's end reached), with the line of the block being run: ``(S, n)``, ``(S,)``."""
     space = AxisSpace.from_robot(Robot(), prog.space)
     w = space.to_bending(prog.words)
     n = np.maximum(np.round(prog.duration / 1e-3).astype(int), 1)
@@ -310,7 +307,33 @@ def test_chord_reference_is_met_by_an_exact_execution():
         f = (np.arange(1, n[j] + 1) / n[j])[:, None]
         pos.append(space.from_bending(w[j - 1] + f * (w[j] - w[j - 1])))
         line.append(np.full(n[j], prog.line[j]))
-    positions, lines = np.concatenate(pos), np.concatenate(line)
+    return np.concatenate(pos), np.concatenate(line)
+
+
+def test_a_target_passed_after_the_line_has_turned_is_passed():
+    """``motion.program-line`` leads the samples (2 servo periods, more inside a blend, where
+    it names the faster block): a target reached 8 samples after the line turned is still
+    found on the executed path (before, the search stopped 5 samples after the turn and
+    reported the last sample's distance: on a dome contour at 50 mm/s, 0.026 mm where the
+    controller passed within 0.004 mm)."""
+    prog = lr.read_blocks((GOLDEN / "dome_contour.ngc").read_text())
+    positions, lines = _exact_samples(prog)
+    lead = 8
+    led = np.concatenate([lines[lead:], np.full(lead, lines[-1])])
+    run = lr.Run(1e-3, positions, led, np.arange(len(led)), 0, {}, [], "")
+    ex = lr.analyse(run, prog)
+    assert ex.cut_targets > 200
+    assert ex.target_miss_mm < 1e-4, ex.target_miss_mm
+
+
+def test_chord_reference_is_met_by_an_exact_execution():
+    """The chord and target checks pass for samples that follow the program's own model
+    (linear in the bending vector, every block's end reached), and catch a tip that is
+    moved off the path: the checks themselves can fail."""
+    path = GOLDEN / "fig8_line.ngc"
+    prog = lr.read_blocks(path.read_text())
+    positions, lines = _exact_samples(prog)
+    n = np.maximum(np.round(prog.duration / 1e-3).astype(int), 1)
     run = lr.Run(1e-3, positions, lines, np.arange(len(lines)), 0, {}, [], "")
     ex = lr.analyse(run, prog)
     assert ex.missing == () and ex.errors == ()
