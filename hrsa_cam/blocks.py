@@ -9,6 +9,15 @@ between consecutive block targets: every tool-path point is a block, and interva
 at their midpoints until each chord is within ``CHORD_SAFETY`` of the tolerance and no
 block lasts longer than ``MAX_BLOCK_S``.
 
+Junctions between segments are rest points of the time law and corners of the path (a pass
+ends, a retract leaves along the normal, a link turns sideways, an approach comes in). A
+blending controller does not stop there: LinuxCNC 2.9's ``G64 P`` bounds only the X Y Z part
+of a blend (its planner ignores A B C U V W for the tolerance and for tangency), and its
+parabolic blend may take up to half of the block before a junction and the whole block after
+it. So the first and last interval of every segment are split further until each moves the tip
+by at most ``REST_BLOCK_SHARE`` of the tightest tolerance: whatever the controller's blend
+there, it stays within ``1.5 * REST_BLOCK_SHARE`` (a quarter) of it.
+
 Units: mm, rad, s. :mod:`hrsa_cam.program` formats the placed blocks as text.
 """
 
@@ -34,11 +43,15 @@ from .robot import Robot
 from .timing import DwellSegment, MoveSegment, PassSegment, Trajectory
 
 __all__ = [
+    "BLEND_CUT_SHARE",
     "CHORD_FRACTIONS",
+    "CONTROLLER_ACC_FACTOR",
     "MAX_BLOCK_S",
     "MIN_BLOCK_S",
+    "REST_BLOCK_SHARE",
     "WRITE_FRACTIONS",
     "BlockRows",
+    "blend_cut",
     "chord_deviation",
     "place_blocks",
     "tip_axis",
@@ -54,6 +67,20 @@ MIN_BLOCK_S = 2e-3
 WRITE_FRACTIONS = np.arange(1, 8) / 8.0
 CHORD_FRACTIONS = np.array([0.25, 0.5, 0.75])
 
+#: Largest tip travel of a block at a segment's end (a rest point), as a share of the tightest
+#: of the path tolerance and the operations' position tolerances: a controller's blend that
+#: takes at most half of the block before the junction and all of the block after keeps
+#: ``1.5 x`` this share (see the module docstring; LinuxCNC measured in
+#: ``tests/test_linuxcnc.py``).
+REST_BLOCK_SHARE = 1.0 / 6.0
+
+#: The controller's acceleration limits, x the robot's (``hrsa linuxcnc`` writes this machine:
+#: :data:`hrsa_cam.linuxcnc.DEFAULT_ACC_FACTOR`): sets how long its blends last.
+CONTROLLER_ACC_FACTOR = 8.0
+#: Largest corner cut of the controller's blend at a junction inside a segment, as a share of
+#: the tightest tolerance (estimated by :func:`blend_cut`).
+BLEND_CUT_SHARE = 0.25
+
 #: ``sample(t) -> (w, tip, axis)``: the trajectory at times ``t (K,)`` and the intended path.
 Sampler = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
@@ -65,12 +92,17 @@ def tip_axis(robot: Robot, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return T[..., :3, 3], T[..., :3, 2]
 
 
-def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance of points ``p (..., 3)`` from segments ``[a, b]``."""
+def _nearest_on_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The points of segments ``[a, b]`` nearest to points ``p`` (``(..., d)`` each)."""
     ab = b - a
     den = np.einsum("...i,...i->...", ab, ab)
     f = np.where(den > 0, np.einsum("...i,...i->...", p - a, ab) / np.where(den > 0, den, 1), 0)
-    return np.linalg.norm(p - (a + np.clip(f, 0, 1)[..., None] * ab), axis=-1)
+    return a + np.clip(f, 0, 1)[..., None] * ab
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance of points ``p (..., 3)`` from segments ``[a, b]``."""
+    return np.linalg.norm(p - _nearest_on_segment(p, a, b), axis=-1)
 
 
 def chord_deviation(
@@ -95,6 +127,35 @@ def chord_deviation(
     tip, _ = tip_axis(robot, w)
     d = _segment_distance(tip, p0[:, None, :], p1[:, None, :])
     return d.max(axis=1) if d.shape[1] else np.zeros(len(w0))
+
+
+def blend_cut(robot: Robot, t: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Estimated corner cut of a parabolic blend at each interior junction of blocks at times
+    ``t (K,)`` s and bending vectors ``w (K, 6)`` rad: ``(K - 2,)`` tip distance, mm.
+
+    The model is LinuxCNC 2.9's parabolic blend (``tp.c``), whose ``G64 P`` tolerance bounds
+    only the X Y Z part of the motion: the block before a junction decelerates to rest with half
+    the controller's acceleration while the next accelerates, over ``T = 2 max_i |w'_i| / a_i``
+    (``a = CONTROLLER_ACC_FACTOR x acc_limit``), at most either block's duration; the path
+    passes the corner at about ``c = T / 8 (w'_b - w'_a)`` from it in ``w``; the cut is the
+    tip distance between ``FK(w_k + c)`` and ``FK`` of the nearest point of the two chords in
+    ``w`` (a speed change along a straight line in ``w`` cuts nothing). Measured against
+    LinuxCNC (``tests/test_linuxcnc.py``): the cut targets miss by 0.95 to 1.3 x this.
+    """
+    if len(t) < 3:
+        return np.zeros(0)
+    dt = np.diff(t)
+    v = np.diff(w, axis=0) / dt[:, None]
+    acc = CONTROLLER_ACC_FACTOR * robot.acc_limit
+    ramp = 2.0 * np.max(np.abs(v) / acc, axis=1)  # (K-1,) each block's stop time
+    T = np.minimum.reduce([np.maximum(ramp[:-1], ramp[1:]), dt[:-1], dt[1:]])
+    cut = (T / 8.0)[:, None] * (v[1:] - v[:-1])
+    p = w[1:-1] + cut
+    qa, qb = _nearest_on_segment(p, w[:-2], w[1:-1]), _nearest_on_segment(p, w[1:-1], w[2:])
+    da, db = np.linalg.norm(p - qa, axis=1), np.linalg.norm(p - qb, axis=1)
+    q = np.where((da <= db)[:, None], qa, qb)
+    tips = tip_axis(robot, np.concatenate([p, q]))[0]
+    return np.linalg.norm(tips[: len(p)] - tips[len(p) :], axis=1)
 
 
 @dataclass
@@ -137,15 +198,25 @@ def _refine(
     axis: np.ndarray,
     is_knot: np.ndarray,
     tol: float,
+    end_mm: float,
 ) -> tuple[np.ndarray, ...]:
-    """Insert blocks at interval midpoints until every chord is within ``CHORD_SAFETY * tol``
-    and no block is longer than ``MAX_BLOCK_S``. ``sample(t) -> (w, pos, axis)`` gives the
-    trajectory and the intended path. Returns the refined arrays and each block's chord
-    deviation (of the interval ending at it; 0 for the first)."""
+    """Insert blocks at interval midpoints until every chord is within ``CHORD_SAFETY * tol``,
+    no block is longer than ``MAX_BLOCK_S``, and the first and last block (the segment starts
+    and ends at rest) move the tip by at most ``end_mm``. ``sample(t) -> (w, pos, axis)``
+    gives the trajectory and the intended path. Returns the refined arrays and each block's
+    chord deviation (of the interval ending at it; 0 for the first)."""
     while True:
         dev = chord_deviation(robot, w[:-1], w[1:], pos[:-1], pos[1:], WRITE_FRACTIONS)
         dt = np.diff(t)
         bad = ((dev > CHORD_SAFETY * tol) & (dt > 2 * MIN_BLOCK_S)) | (dt > MAX_BLOCK_S)
+        ends = tip_axis(robot, w[[0, 1, -2, -1]])[0]
+        travel = np.linalg.norm(ends[[1, 3]] - ends[[0, 2]], axis=1)
+        bad[[0, -1]] |= (travel > end_mm) & (dt[[0, -1]] > 2 * MIN_BLOCK_S)
+        # A corner the controller would cut too far: both blocks at it are split (halving
+        # them halves the turn at each junction, so the cut).
+        sharp = blend_cut(robot, t, w) > BLEND_CUT_SHARE * end_mm / REST_BLOCK_SHARE
+        bad[:-1] |= sharp & (dt[:-1] > 2 * MIN_BLOCK_S)
+        bad[1:] |= sharp & (dt[1:] > 2 * MIN_BLOCK_S)
         if not bad.any():
             return t, w, pos, axis, is_knot, np.concatenate([[0.0], dev])
         at = np.flatnonzero(bad)
@@ -190,7 +261,12 @@ _NAN2 = np.full((1, 2), np.nan)
 
 
 def _pass_rows(
-    rows: BlockRows, traj: Trajectory, seg: PassSegment, w_prev: np.ndarray, path_mm: float
+    rows: BlockRows,
+    traj: Trajectory,
+    seg: PassSegment,
+    w_prev: np.ndarray,
+    path_mm: float,
+    end_mm: float,
 ) -> None:
     """The blocks of a cutting pass after its first point (the block before is its start)."""
     robot = traj.robot
@@ -214,6 +290,7 @@ def _pass_rows(
         seg.axes,
         np.ones(len(seg.knot_times), bool),
         path_mm,
+        end_mm,
     )
     # Interpolated blocks get the looser of the two neighbouring knots' axis tolerances.
     knot_idx = np.cumsum(knot) - 1
@@ -246,6 +323,7 @@ def _move_rows(
     seg: MoveSegment,
     path_mm: float,
     axis_rad: float,
+    end_mm: float,
 ) -> None:
     """The blocks of a rest-to-rest move from the last block placed to ``seg``'s point."""
     robot = traj.robot
@@ -269,6 +347,7 @@ def _move_rows(
         np.stack([a_prev, op.axes[seg.point]]),
         np.ones(2, bool),
         path_mm,
+        end_mm,
     )
     n = len(t) - 1
     tip = pos[1:].copy()
@@ -299,14 +378,16 @@ def place_blocks(traj: Trajectory, path_mm: float, axis_rad: float) -> BlockRows
         path_mm: path tolerance, mm (chords are split to half of it). axis_rad: the axis
             tolerance of interpolated move blocks, rad.
     """
+    tightest = min([path_mm, *(float(o.position_tol_mm) for o in traj.operations)])
+    end_mm = REST_BLOCK_SHARE * tightest
     rows = BlockRows()
     op0 = traj.operations[0]
     _point_row(rows, traj, 0, 0, kin.to_bending_vector(op0.q[0]), 0.0)
     for seg in traj.segments:
         if isinstance(seg, PassSegment):
-            _pass_rows(rows, traj, seg, rows.w[-1][-1], path_mm)
+            _pass_rows(rows, traj, seg, rows.w[-1][-1], path_mm, end_mm)
         elif isinstance(seg, MoveSegment):
-            _move_rows(rows, traj, seg, path_mm, axis_rad)
+            _move_rows(rows, traj, seg, path_mm, axis_rad, end_mm)
         elif isinstance(seg, DwellSegment):
             _point_row(rows, traj, seg.op, seg.point, seg.w, seg.t_start + seg.duration, DWELL)
     return rows

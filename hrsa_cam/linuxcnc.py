@@ -25,14 +25,20 @@ connect real tendon drives). What the axis words carry is the *axis space*:
 Path control: the start-up code is ``G21 G90 G61`` (exact path); a format-2 program then sets
 its own blending, ``G64 P<p>`` with ``p`` a quarter of its tightest tolerance in word units
 (``hrsa_cam.program.blend_tolerance``): in exact-path mode LinuxCNC stops at every block end
-that is not collinear with the next (+11 % on fig8_line). LinuxCNC ramps between blocks with
-the axis acceleration (trapezoids, not jerk-limited, half the acceleration inside a parabolic
-blend): where a program's blocks change velocity by close to ``acceleration x block
-duration`` (the first and last blocks of a rest-to-rest move), the controller with the robot's
-own limits takes longer than the block durations say (bore_inspect: +17 % at ``acc_factor``
-1, +1.2 % at 4, +0.67 % at 8). ``acc_factor`` raises the controller's limits
-(:data:`DEFAULT_ACC_FACTOR` for ``hrsa linuxcnc``); the program's time law, which keeps the
-robot's limits and which ``hrsa verify`` checks, then stays the only bound on the real rates.
+that is not collinear with the next (+11 % on fig8_line). LinuxCNC 2.9 applies ``P`` to the
+X Y Z part of a parabolic blend only (``tp.c``: the blend velocity comes from the angle
+between the X Y Z unit vectors; tangency checks and arc blends are off when A B C U V W
+move), so with six or nine words ``P`` bounds little: the block placement bounds the blends
+instead (``hrsa_cam.blocks``: short blocks at rest points, split corners).
+
+LinuxCNC ramps between blocks with the axis acceleration (trapezoids, not jerk-limited, half
+the acceleration inside a parabolic blend): where a program's blocks change velocity by close
+to ``acceleration x block duration`` (the first and last blocks of a rest-to-rest move), the
+controller with the robot's own limits takes longer than the block durations say (bore_inspect:
++17 % at ``acc_factor`` 1, +1.2 % at 4, +0.67 % at 8). ``acc_factor`` raises the controller's
+limits (:data:`DEFAULT_ACC_FACTOR` for ``hrsa linuxcnc``); the program's time law, which keeps
+the robot's limits and which ``hrsa verify`` checks, then stays the only bound on the real
+rates.
 
 Units: the INI declares ``LINEAR_UNITS = mm`` and ``ANGULAR_UNITS = degree`` so that a word's
 number reaches the joint unchanged, whatever the letter (``X`` may carry degrees, ``A`` mm).
@@ -52,6 +58,7 @@ from typing import Literal
 import numpy as np
 
 from . import kinematics as kin
+from .blocks import CONTROLLER_ACC_FACTOR
 from .exceptions import InputError
 from .io import atomic_write_text
 from .robot import Robot
@@ -62,8 +69,9 @@ AxisSpaceName = Literal["bending", "tendons", "joints"]
 SPACES: tuple[str, ...] = ("bending", "tendons", "joints")
 
 #: ``hrsa linuxcnc``'s controller acceleration limits, x the robot's: enough headroom for
-#: LinuxCNC's planner to execute the blocks in their durations (see the module notes).
-DEFAULT_ACC_FACTOR = 8.0
+#: LinuxCNC's planner to execute the blocks in their durations (see the module notes); the
+#: block placement assumes this machine when it bounds the controller's blends.
+DEFAULT_ACC_FACTOR = CONTROLLER_ACC_FACTOR
 
 #: Servo period of the written machine, ns (the program's rounding of times is 1 us).
 SERVO_PERIOD_NS = 1_000_000

@@ -80,6 +80,8 @@ SETUP = "G21 G90 G93"
 #: path mode (``G61``) LinuxCNC stops at every block end that is not collinear with the next
 #: (+11 % on fig8_line, +13 to +26 % on bore_inspect); LinuxCNC's default ``G64`` without ``P``
 #: would cut corners by up to 0.0254 word units (~0.56 mm at the tip for degree words).
+#: LinuxCNC 2.9 applies ``P`` to the X Y Z part of a blend only; the block placement bounds
+#: the rest (:mod:`hrsa_cam.blocks`, ``docs/program-format.md`` *Blending*).
 BLEND_SHARE = 0.25
 
 

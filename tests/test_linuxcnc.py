@@ -14,7 +14,10 @@ next (measured +11 % on fig8_line, +13 % on bore_inspect); LinuxCNC's default ``
 robot's acceleration (``acc_factor``, the ``hrsa linuxcnc`` default): LinuxCNC's planner is not
 jerk-limited and uses half the acceleration inside a blend; with the robot's own limits
 bore_inspect took +17 %, at 8 x +0.67 %. The program's time law keeps the robot's limits
-(``hrsa verify`` checks them).
+(``hrsa verify`` checks them). ``P`` bounds only the X Y Z part of LinuxCNC's blends; the
+block placement bounds the rest (short blocks at rest points, split corners: see
+``docs/program-format.md``, *Blending*). Before it, dome_contour missed its link -> approach
+corner by 0.020 mm; the short dome here (26 s, in CI) missed a target by 0.013 mm.
 
 The programs' words are the bending vector (format 2), so the controller's word-linear motion
 is the planned one: the executed tip stays within ``path_mm`` of the chords between cut
@@ -223,21 +226,59 @@ def test_cli_refuses_an_unknown_axis_space_in_one_line(tmp_path):
 
 # --------------------------------------------------------------------------- the controller
 
-#: Short examples for CI (6 s and 7 s of motion; ~10 s more each for LinuxCNC to start and stop).
-CI_PROGRAMS = ("fig8_line", "bore_inspect")
+#: Short examples for CI (6 s and 7 s of motion; ~10 s more each for LinuxCNC to start and stop),
+#: and a short dome contour (see :func:`_dome_short_program`).
+CI_PROGRAMS = ("fig8_line", "bore_inspect", "dome_short")
 #: Executed time against the header's cycle time.
 TIME_TOL = 0.01
+#: The short dome job: the example's two waterlines at 5 x its feed on a robot with 4 x its
+#: rate limits (26 s of motion instead of 121 s). Like the example, section 1 stays straight,
+#: so the X and Y words never move and LinuxCNC, whose G64 P bounds only the X Y Z part of a
+#: blend, sees a straight line in X Y Z through every junction: the link -> approach corner
+#: where the example missed its target by 0.020 mm is blended unbounded, at higher speed.
+DOME_SHORT_FEED_MM_S = 25.0
+DOME_SHORT_LIMIT_SCALE = 4.0
+
+
+def _dome_short_program(folder: Path) -> Path:
+    """Plan the short dome job (``jobs/dome_contour.yaml`` at :data:`DOME_SHORT_FEED_MM_S`
+    and :data:`DOME_SHORT_LIMIT_SCALE` x the default limits) and write its program."""
+    import yaml
+
+    from hrsa_cam.job import load_job
+    from hrsa_cam.pipeline import run_job
+
+    doc = yaml.safe_load((ROOT / "jobs" / "dome_contour.yaml").read_text())
+    doc["part"]["mesh"] = str(ROOT / "jobs" / "dome.stl")
+    doc["operations"][0]["feed_mm_s"] = DOME_SHORT_FEED_MM_S
+    default = Robot()
+    doc["robot"]["limits"] = {
+        f"{k}_deg{u}": float(np.degrees(getattr(default, f"{k}_limit")[0])) * DOME_SHORT_LIMIT_SCALE
+        for k, u in (("vel", "_s"), ("acc", "_s2"), ("jerk", "_s3"))
+    }
+    job = folder / "dome_short.yaml"
+    job.write_text(yaml.safe_dump(doc))
+    result = run_job(load_job(job))
+    assert result.accepted and result.export is not None
+    out = folder / "dome_short.ngc"
+    out.write_text(result.export.text)
+    return out
+
 
 _REASON = lr.unavailable()
 needs_linuxcnc = pytest.mark.skipif(_REASON is not None, reason=f"LinuxCNC: {_REASON}")
 
 
 @pytest.fixture(scope="module", params=CI_PROGRAMS)
-def executed(request):
-    """(name, program, run, figures) of one golden program run in LinuxCNC."""
+def executed(request, tmp_path_factory):
+    """(name, program, run, figures) of one golden program (or the short dome) run in
+    LinuxCNC."""
     if _REASON is not None:
         pytest.skip(f"LinuxCNC: {_REASON}")
-    path = GOLDEN / f"{request.param}.ngc"
+    if request.param == "dome_short":
+        path = _dome_short_program(tmp_path_factory.mktemp("dome_short"))
+    else:
+        path = GOLDEN / f"{request.param}.ngc"
     prog = lr.read_blocks(path.read_text())
     try:
         run = lr.run_program(path, prog.robot(), space=prog.space, program_time_s=prog.cycle_time_s)
