@@ -670,8 +670,7 @@ def _vertices(prog: ProgramBlocks, block_tips: np.ndarray) -> np.ndarray:
 def analyse(run: Run, prog: ProgramBlocks) -> Execution:
     """The execution figures of ``run`` of ``prog``."""
     m = len(prog.line)
-    index_of = {int(line): j for j, line in enumerate(prog.line)}
-    block = np.array([index_of.get(int(x), -1) for x in run.line])
+    block = _block_of_samples(run, prog)
     seen = set(block[block >= 0].tolist())
     motion = [j for j in range(m) if prog.code[j] in (0, 1)]
     missing = tuple(j + 1 for j in motion if j not in seen)
@@ -770,19 +769,41 @@ def _junction(block: np.ndarray, j: int, pad: int = 5) -> slice:
     return slice(max(int(idx[0]) - pad, 0), min(stop, len(block)))
 
 
-def _target_misses(prog, tips, block, verts) -> tuple[float, float, int]:
-    """Largest distance of a tool-path target from the executed tip's path (the polyline
-    through the samples of the two blocks that meet there), that minus its tolerance, and the
-    number of targets."""
-    tol = prog.position_tol() + ROUND_MM
-    miss, excess, count = 0.0, -np.inf, 0
+def _target_distances(prog, tips, block, verts) -> np.ndarray:
+    """``(M,)`` distance of each tool-path target (kinds C A R L, after the first block) from
+    the executed tip's path: the polyline through the samples of the two blocks that meet
+    there. NaN for other blocks and for a block never executed."""
+    out = np.full(len(prog.line), np.nan)
     for j in np.flatnonzero(np.isin(prog.kind, list(TIP_POINT_KINDS))):
         win = _junction(block, int(j))
         if j == 0 or win.stop <= win.start:  # the G0's end: see _start_excess
             continue
-        d = _point_to_polyline(verts[j], tips[win])
-        miss, excess, count = max(miss, d), max(excess, d - tol[j]), count + 1
-    return miss, float(excess), count
+        out[j] = _point_to_polyline(verts[j], tips[win])
+    return out
+
+
+def target_distances(run: Run, prog: ProgramBlocks) -> np.ndarray:
+    """``(M,)`` each tool-path target's distance from the executed path, mm (NaN off them)."""
+    tips = tool_poses(prog, run.positions)[:, :3, 3]
+    verts = _vertices(prog, tool_poses(prog, prog.words)[:, :3, 3])
+    return _target_distances(prog, tips, _block_of_samples(run, prog), verts)
+
+
+def _block_of_samples(run: Run, prog: ProgramBlocks) -> np.ndarray:
+    """``(S,)`` the block index of each sample's ``motion.program-line`` (-1: none)."""
+    index_of = {int(line): j for j, line in enumerate(prog.line)}
+    return np.array([index_of.get(int(x), -1) for x in run.line])
+
+
+def _target_misses(prog, tips, block, verts) -> tuple[float, float, int]:
+    """Largest distance of a tool-path target from the executed path, that minus its
+    tolerance, and the number of targets."""
+    d = _target_distances(prog, tips, block, verts)
+    seen = ~np.isnan(d)
+    if not seen.any():
+        return 0.0, float("-inf"), 0
+    tol = prog.position_tol() + ROUND_MM
+    return float(d[seen].max()), float((d - tol)[seen].max()), int(seen.sum())
 
 
 def _start_excess(prog, tips, block) -> float:

@@ -332,6 +332,29 @@ def test_executed_time_is_the_cycle_time(executed):
 
 
 @needs_linuxcnc
+def test_the_block_placements_blend_model_bounds_the_cuts_measured(executed):
+    """On the short dome, where X Y Z run straight through the junctions and LinuxCNC's blends
+    are uncapped, every cut target's measured miss is within 1.5 x the corner cut that
+    :func:`hrsa_cam.blocks.blend_cut` estimates, plus 1 um (measured: up to 1.26 x, and 0.6
+    um where the estimate is ~0): the model the block placement splits corners by holds."""
+    from hrsa_cam.blocks import blend_cut
+
+    name, prog, run, ex = executed  # noqa: RUF059
+    if name != "dome_short":
+        pytest.skip("checked where the blends are uncapped (dome_short)")
+    m = len(prog.line)
+    est = np.zeros(m)
+    t, w = np.cumsum(prog.duration), np.radians(prog.words)
+    est[2 : m - 1] = blend_cut(prog.robot(), t[1:], w[1:])  # junctions after the G0's
+    measured = lr.target_distances(run, prog)
+    inner = np.flatnonzero(~np.isnan(measured))
+    inner = inner[(inner >= 2) & (inner < m - 1)]
+    assert len(inner) > 200
+    worst = measured[inner] - (1.5 * est[inner] + 1e-3)
+    assert worst.max() <= 0.0, f"N{inner[np.argmax(worst)] + 1}: {worst.max():.5f} mm beyond"
+
+
+@needs_linuxcnc
 def test_executed_tip_stays_near_the_chords(executed):
     name, prog, run, ex = executed  # noqa: RUF059
     assert ex.chord_dev_mm <= ex.path_mm, f"{name}: {ex.chord_dev_mm:.4f} mm off the chords"
