@@ -1,22 +1,34 @@
-"""Benchmark: plan a raster of about 10,000 points on the blade example, stage by stage.
+"""Benchmark: plan a raster of about 10,000 (up to 1,000,000) points on the blade, end to end.
 
-Prints the time of each stage (job load, tool path, IK, clearance, whole plan) and the point
-count, then, end to end, the time law, the program export (block placement, formatting and an
-atomic write), and ``hrsa verify`` of the written program (without and with the job's
-clearance check), with the feed-limited / cycle time ratio. The job is jobs/blade_raster.yaml
-with the raster made finer to reach ``--points``.
+Stage by stage, the time and the memory: job load, tool path, the plan (split into IK + FK
+judging and body clearance), then the time law, the export (block placement, formatting and
+the strict parse, streamed into each other), ``verify`` with the job (in memory, as ``hrsa
+plan`` does), and the write of the output set (program, report CSV, summary JSON: streamed,
+staged, renamed as one), and with ``--verify-file`` ``hrsa verify --job`` of the written
+program (read back streamed). The job is jobs/blade_raster.yaml with the raster made finer to
+reach ``--points`` (bench/scale.py uses the same job).
 
-    python bench/plan.py                 # ~10,000 points, 6 DoF forced
-    python bench/plan.py --points 2000 --strategy auto
+Memory per stage: ``peak RSS`` is the process's resident-set high-water mark so far
+(``getrusage(RUSAGE_SELF).ru_maxrss``, what the 4 GB bound is on), ``RSS`` the resident set at
+the stage's end (``/proc/self/statm``); with ``--tracemalloc`` also the Python heap's peak within
+the stage (numpy arrays included; it slows the run about 2x, so times are then not figures).
+
+    python bench/plan.py                              # ~10,000 points, 6 DoF forced
+    python bench/plan.py --points 100000 --verify-file
+    python bench/plan.py --points 1000000 --anyway    # even if some points stay unserved
+    python bench/plan.py --points 2000 --strategy auto --out /tmp/blade --tracemalloc
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import resource
 import tempfile
 import time
+import tracemalloc
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -40,93 +52,138 @@ def job_text(points: int, strategy: str) -> str:
     return yaml.safe_dump(spec, sort_keys=False)
 
 
+class Stages:
+    """Prints one line per stage: its time, the peak and current resident set, and (traced)
+    the Python heap's peak within it."""
+
+    def __init__(self, traced: bool) -> None:
+        self.traced = traced
+        self.times: dict[str, float] = {}
+        self.last = time.perf_counter()
+        if traced:
+            tracemalloc.start()
+
+    @staticmethod
+    def peak_rss_mb() -> float:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+    @staticmethod
+    def rss_mb() -> float:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * resource.getpagesize() / 2**20
+
+    def done(self, name: str, note: str = "") -> None:
+        now = time.perf_counter()
+        self.times[name] = now - self.last
+        line = (
+            f"{name:18s} {now - self.last:9.2f} s   peak RSS {self.peak_rss_mb():7.0f} MB"
+            f"   RSS {self.rss_mb():7.0f} MB"
+        )
+        if self.traced:
+            _, peak = tracemalloc.get_traced_memory()
+            line += f"   heap peak {peak / 2**20:7.0f} MB"
+            tracemalloc.reset_peak()
+        print(line + (f"   {note}" if note else ""), flush=True)
+        self.last = time.perf_counter()
+
+
+def _plan(job: Any, op: Any, tp: Any) -> tuple[Any, dict[str, float]]:
+    """Plan ``op`` with the body-clearance calls timed."""
+    from hrsa_cam import planner
+
+    stages: dict[str, float] = {}
+    conf_cls = type(job.confinement)
+    real_clearance = conf_cls.body_clearance
+
+    def timed_clearance(self: Any, *a: Any, **k: Any) -> Any:
+        s = time.perf_counter()
+        try:
+            return real_clearance(self, *a, **k)
+        finally:
+            stages["clearance"] = stages.get("clearance", 0.0) + time.perf_counter() - s
+
+    conf_cls.body_clearance = timed_clearance  # type: ignore[method-assign]
+    try:
+        plan = planner.plan_operation(job, op, toolpath=tp)
+    finally:
+        conf_cls.body_clearance = real_clearance  # type: ignore[method-assign]
+    return plan, stages
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--points", type=int, default=10_000)
+    ap.add_argument("--points", type=int, default=10_000, help="about this many (<= 1e6)")
     ap.add_argument("--strategy", default="6", choices=["auto", "2", "4", "6"])
+    ap.add_argument("--tracemalloc", action="store_true", help="Python heap peak per stage")
+    ap.add_argument("--verify-file", action="store_true", help="also verify the written file")
+    ap.add_argument(
+        "--anyway",
+        action="store_true",
+        help="go on end to end even if points stay unserved (figures only: hrsa plan would "
+        "write no program)",
+    )
+    ap.add_argument("--out", type=Path, default=None, help="keep the output set here")
     args = ap.parse_args()
+    if not 1 <= args.points <= 1_000_000:
+        ap.error("--points: 1 .. 1,000,000")
 
-    from hrsa_cam import planner, toolpath
+    from hrsa_cam import toolpath
     from hrsa_cam.job import load_job
 
+    st = Stages(args.tracemalloc)
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "bench.yaml"
+        path = Path(tmp) / "blade_raster.yaml"
         path.write_text(job_text(args.points, args.strategy))
-        t0 = time.perf_counter()
         job = load_job(path)
-        t1 = time.perf_counter()
+        st.done("load job + mesh")
         op = job.operations[0]
         tp = toolpath.build(op, job)
-        t2 = time.perf_counter()
-        stages: dict[str, float] = {}
-        real_clearance = job.confinement.body_clearance.__func__
-        conf_cls = type(job.confinement)
+        st.done("tool path", f"{len(tp)} points ({int((tp.kinds == 0).sum())} cut)")
+        t0 = time.perf_counter()
+        plan, parts = _plan(job, op, tp)
+        clearance = parts.get("clearance", 0.0)
+        ik = time.perf_counter() - t0 - clearance
+        served = int(plan.ok.sum())
+        st.done(
+            "plan",
+            f"IK + FK judging {ik:.2f} s, clearance {clearance:.2f} s; "
+            f"{args.strategy} -> {plan.strategy_dof}, served {served} / {len(tp)}",
+        )
+        if served < len(tp) and not args.anyway:
+            print("not every point served: no program, no end-to-end figures (see --anyway)")
+            return
+        _end_to_end(job, plan, st, args, Path(tmp))
+    total = sum(st.times.values())
+    print(f"{'total':18s} {total:9.2f} s   peak RSS {st.peak_rss_mb():7.0f} MB (ru_maxrss)")
 
-        def timed_clearance(self, *a, **k):
-            s = time.perf_counter()
-            try:
-                return real_clearance(self, *a, **k)
-            finally:
-                stages["clearance"] = stages.get("clearance", 0.0) + time.perf_counter() - s
 
-        real_moves = planner._move_clearance
-
-        def timed_moves(*a, **k):
-            s = time.perf_counter()
-            try:
-                return real_moves(*a, **k)
-            finally:
-                stages["moves"] = stages.get("moves", 0.0) + time.perf_counter() - s
-
-        conf_cls.body_clearance = timed_clearance
-        planner._move_clearance = timed_moves
-        try:
-            t3 = time.perf_counter()
-            plan = planner.plan_operation(job, op, toolpath=tp)
-            t4 = time.perf_counter()
-        finally:
-            conf_cls.body_clearance = real_clearance
-            planner._move_clearance = real_moves
-
-    clearance = stages.get("clearance", 0.0)
-    print(f"points            {len(tp)} ({int((tp.kinds == 0).sum())} cut)")
-    print(f"strategy          {args.strategy} -> {plan.strategy_dof}, tried {plan.dof_tried}")
-    print(f"served            {int(plan.ok.sum())} / {len(tp)}")
-    print(f"load job + mesh   {t1 - t0:8.3f} s")
-    print(f"tool path         {t2 - t1:8.3f} s")
-    print(f"IK + FK judging   {t4 - t3 - clearance:8.3f} s")
-    moves = stages.get("moves", 0.0)
-    print(f"clearance         {clearance:8.3f} s (of which along moves {moves:.3f} s)")
-    print(f"total             {t4 - t0:8.3f} s")
-    if not plan.ok.all():
-        print("not every point served: no program, no end-to-end figures")
-        return
-
-    from hrsa_cam.pipeline import trajectory_from_plan
+def _end_to_end(job: Any, plan: Any, st: Stages, args: Any, tmp: Path) -> None:
+    """Time law, export, verify, write (and verify of the file) of an operation's plan."""
+    from hrsa_cam.pipeline import JobResult, trajectory_from_plan, write_outputs
     from hrsa_cam.planner import Plan
     from hrsa_cam.program import export_trajectory, read_program
     from hrsa_cam.verify import verify_program
 
-    with tempfile.TemporaryDirectory() as tmp:
-        t5 = time.perf_counter()
-        traj = trajectory_from_plan(Plan(job, [plan], True))
-        t6 = time.perf_counter()
-        result = export_trajectory(traj)
-        out = Path(tmp) / "bench.ngc"
-        from hrsa_cam.io import atomic_write_text
-
-        atomic_write_text(out, result.text)
-        t7 = time.perf_counter()
-        report = verify_program(read_program(out))
-        t8 = time.perf_counter()
-        report_job = verify_program(read_program(out), job)
-        t9 = time.perf_counter()
-    summ = result.summary
-    print(f"time law          {t6 - t5:8.3f} s")
-    print(f"export + write    {t7 - t6:8.3f} s ({summ['blocks']} blocks)")
-    print(f"end to end        {t7 - t0:8.3f} s (job file to program on disk)")
-    print(f"verify            {t8 - t7:8.3f} s ({'clean' if report.ok else 'VIOLATIONS'})")
-    print(f"verify --job      {t9 - t8:8.3f} s ({'clean' if report_job.ok else 'VIOLATIONS'})")
+    whole = Plan(job, [plan], bool(plan.ok.all()))
+    traj = trajectory_from_plan(whole)
+    st.done("time law")
+    export = export_trajectory(traj)
+    summ = export.summary
+    st.done("export", f"{summ['blocks']} blocks, placed, formatted and parsed")
+    report = verify_program(export.program, job, toolpaths=[plan.toolpath])
+    st.done("verify --job", "clean" if report.ok else f"{len(report.violations)} VIOLATIONS")
+    result = JobResult(whole, export, report)
+    out = args.out or tmp / "out"
+    written = write_outputs(result, out)
+    ngc = out / f"{job.name}.ngc"
+    if not result.accepted:  # figures only: hrsa plan would write no program
+        export.write(ngc)
+        written.append(ngc)
+    sizes = ", ".join(f"{p.name} {p.stat().st_size / 2**20:.1f} MB" for p in written)
+    st.done("write (streamed)", sizes)
+    if args.verify_file:
+        again = verify_program(read_program(ngc), job, toolpaths=[plan.toolpath])
+        st.done("read + verify file", "clean" if again.ok else "VIOLATIONS")
     print(
         f"cycle {summ['cycle_time_s']:.3f} s, feed-limited {summ['feed_limited_time_s']:.3f} s,"
         f" ratio {summ['feed_ratio']:.4f}"

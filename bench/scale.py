@@ -273,7 +273,6 @@ def _improve(job: Any, plan: Any, below_mm: float) -> dict[str, Any]:
 
 
 def _end_to_end(job: Any, plan: Any, fig: dict) -> None:
-    from hrsa_cam.io import atomic_write_text
     from hrsa_cam.pipeline import trajectory_from_plan
     from hrsa_cam.planner import Plan
     from hrsa_cam.program import export_trajectory, read_program
@@ -285,7 +284,7 @@ def _end_to_end(job: Any, plan: Any, fig: dict) -> None:
         t1 = time.perf_counter()
         result = export_trajectory(traj)
         out = Path(tmp) / "bench.ngc"
-        atomic_write_text(out, result.text)
+        result.write(out)  # streamed
         t2 = time.perf_counter()
         report = verify_program(read_program(out), job)
         t3 = time.perf_counter()

@@ -104,6 +104,9 @@ _SPLIT = 3
 _CHORD_MIN_MM = 3.0
 _CHORD_MAX_CANDIDATES = 512
 _MAX_ROUNDS = 60
+#: Configurations per search of :meth:`Confinement.body_clearance`: bounds its memory (about
+#: 5 KB a configuration, 170 MB a piece) whatever the number of configurations.
+CLEARANCE_CHUNK = 32_768
 
 
 # --------------------------------------------------------------------------- validation helpers
@@ -797,7 +800,23 @@ class Confinement:
         best = np.full(n_cfg, np.inf)
         if not self.keep_outs or n_cfg == 0:
             return ClearanceResult(best, np.full(n_cfg, -1), np.full((n_cfg, 3), np.nan))
-        return _ClearanceSearch(self, robot, q, touch).run(n)
+        # In pieces: the search holds about 5 KB per configuration while it runs (a million
+        # at once would be 5 GB); each configuration's search is its own, so the pieces give
+        # the same numbers as one call.
+        parts = [
+            _ClearanceSearch(
+                self, robot, q[i : i + CLEARANCE_CHUNK], touch[i : i + CLEARANCE_CHUNK]
+            ).run(n)
+            for i in range(0, n_cfg, CLEARANCE_CHUNK)
+        ]
+        if len(parts) == 1:
+            return parts[0]
+        return ClearanceResult(
+            np.concatenate([r.clearance for r in parts]),
+            np.concatenate([r.section for r in parts]),
+            np.concatenate([r.point for r in parts]),
+            max(r.tolerance_mm for r in parts),
+        )
 
 
 # --------------------------------------------------------------------------- clearance search

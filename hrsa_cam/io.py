@@ -12,7 +12,7 @@ import os
 import shutil
 import stat
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
@@ -63,21 +63,23 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
 #: Size caps of the files hrsa-cam reads whole, bytes. A job file is text a person writes
 #: (the largest example is 3 kB; the schema's 100,000 explicit spots are about 4 MB, which the
 #: YAML parser reads in about 20 s); a mesh of five million triangles is about 250 MB of binary
-#: STL; a program of a million blocks is about 150 MB.
+#: STL; a program of a million blocks is about 200 MB (it is read streamed, never whole: the
+#: cap bounds the time, about five million blocks).
 MAX_JOB_BYTES: int = 4 * 2**20
 MAX_MESH_BYTES: int = 256 * 2**20
-MAX_PROGRAM_BYTES: int = 256 * 2**20
+MAX_PROGRAM_BYTES: int = 1024 * 2**20
 
 
-def read_limited(path: str | os.PathLike[str], max_bytes: int, what: str) -> bytes:
-    """The bytes of a regular file of at most ``max_bytes``, read without blocking on what is
-    no file (a FIFO, ``/dev/zero``, a terminal).
+def open_limited(path: str | os.PathLike[str], max_bytes: int, what: str) -> IO[bytes]:
+    """A regular file of at most ``max_bytes``, opened for reading (binary) without blocking on
+    what is no file (a FIFO, ``/dev/zero``, a terminal). The caller closes it; a reader that
+    streams it checks that it does not grow past ``max_bytes`` while read.
 
     ``what`` names the file in messages ("job file", "mesh file", "program").
 
     Raises:
         InputError: the file is missing, is no regular file, is larger than ``max_bytes``, or
-            cannot be read; the message names the path and ``what``.
+            cannot be opened; the message names the path and ``what``.
     """
     where = short_path(path)
     try:
@@ -87,7 +89,8 @@ def read_limited(path: str | os.PathLike[str], max_bytes: int, what: str) -> byt
         raise InputError(f"no such {what}", where=where) from None
     except OSError as exc:
         raise InputError(f"cannot read the {what} ({exc.strerror})", where=where) from None
-    with os.fdopen(fd, "rb") as fh:
+    fh = os.fdopen(fd, "rb")
+    try:
         st = os.fstat(fd)
         if not stat.S_ISREG(st.st_mode):
             raise InputError(f"the {what} is not a regular file", where=where)
@@ -95,6 +98,21 @@ def read_limited(path: str | os.PathLike[str], max_bytes: int, what: str) -> byt
             raise InputError(
                 f"the {what} is {st.st_size} bytes, more than the cap of {max_bytes}", where=where
             )
+    except BaseException:
+        fh.close()
+        raise
+    return fh
+
+
+def read_limited(path: str | os.PathLike[str], max_bytes: int, what: str) -> bytes:
+    """The bytes of a regular file of at most ``max_bytes`` (see :func:`open_limited`).
+
+    Raises:
+        InputError: the file is missing, is no regular file, is larger than ``max_bytes``, or
+            cannot be read; the message names the path and ``what``.
+    """
+    where = short_path(path)
+    with open_limited(path, max_bytes, what) as fh:
         try:
             data = fh.read(max_bytes + 1)
         except OSError as exc:
@@ -141,23 +159,31 @@ def output_folder(folder: str | os.PathLike[str], label: str | None = None) -> P
     return out
 
 
+#: What a file of a set is made of: its bytes; its pieces, written as they come (a streamed
+#: export is never held whole); or a function of the SHA-256 (hex) of the files written before
+#: it in the set, ``name -> hex`` (a summary that carries their manifest, written last).
+FileData = bytes | Iterable[bytes] | Callable[[dict[str, str]], bytes]
+
+
 def write_file_set(
     folder: str | os.PathLike[str],
-    files: dict[str, bytes],
+    files: dict[str, FileData],
     *,
     tag: str,
     retire: tuple[str, ...] = (),
     label: str | None = None,
 ) -> list[Path]:
-    """Write ``files`` (name -> bytes) into ``folder`` as one set: old or new as a whole.
+    """Write ``files`` (name -> :data:`FileData`) into ``folder`` as one set: old or new as a
+    whole.
 
     Every file is first written (and fsynced) into the hidden staging folder
-    ``folder/.<tag>.staging``, then a journal naming them; only then are the files renamed
-    into place, in ``files``' order (put the file that vouches for the others last), after
-    renaming each name of ``retire`` that exists to ``<name>.stale``. A run killed before the
-    journal leaves the old set and a staging folder that the next run removes; one killed while
-    renaming leaves a journal with which the next run (:func:`recover_file_set`) finishes the
-    renames. Also removes ``.<name>.*.tmp`` leftovers of :func:`atomic_open`.
+    ``folder/.<tag>.staging``, in ``files``' order, then a journal naming them; only then are
+    the files renamed into place, in the same order (put the file that vouches for the others
+    last), after renaming each name of ``retire`` that exists to ``<name>.stale``. A run killed
+    before the journal leaves the old set and a staging folder that the next run removes (an
+    exception while staging removes it at once); one killed while renaming leaves a journal with
+    which the next run (:func:`recover_file_set`) finishes the renames. Also removes
+    ``.<name>.*.tmp`` leftovers of :func:`atomic_open`.
 
     Returns the paths written. Raises :class:`InputError` naming ``label`` (or the folder).
     """
@@ -167,8 +193,14 @@ def write_file_set(
         recover_file_set(out, tag, (*files, *retire))
         stage = out / f".{tag}.staging"
         stage.mkdir()
-        for name, data in files.items():
-            _write_synced(stage / name, data)
+        try:
+            digests: dict[str, str] = {}
+            for name, data in files.items():
+                made = data(dict(digests)) if callable(data) else data
+                digests[name] = _write_synced(stage / name, made)
+        except BaseException:
+            shutil.rmtree(stage, ignore_errors=True)
+            raise
         journal = {"files": list(files), "retire": list(retire)}
         _write_synced(stage / _JOURNAL, json.dumps(journal).encode())
         _fsync_dir(stage)
@@ -220,14 +252,20 @@ def _commit(out: Path, stage: Path, journal: dict[str, list[str]]) -> None:
     shutil.rmtree(stage)
 
 
-def _write_synced(path: Path, data: bytes) -> None:
+def _write_synced(path: Path, data: bytes | Iterable[bytes]) -> str:
+    """Write ``data`` (bytes, or pieces of them) to ``path`` and fsync it; returns the SHA-256
+    (hex) of what was written."""
+    digest = hashlib.sha256()
     with open(path, "wb") as fh:
-        fh.write(data)
+        for piece in (data,) if isinstance(data, bytes) else data:
+            digest.update(piece)
+            fh.write(piece)
         fh.flush()
         os.fsync(fh.fileno())
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(path, 0o666 & ~umask)
+    return digest.hexdigest()
 
 
 def _fsync_dir(path: Path) -> None:

@@ -11,21 +11,20 @@ controller should run (and an earlier program beside them becomes ``<job>.ngc.st
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import tempfile
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .io import MANIFEST_KEY, write_file_set
+from .io import MANIFEST_KEY, FileData, write_file_set
 from .job import Job
 from .planner import Plan, plan_job
-from .program import ExportResult, export_trajectory, job_meta, write_tendons
+from .program import ExportResult, export_trajectory, job_meta, tendon_chunks
 from .progress import ProgressFn
-from .report import csv_text, summary
+from .report import csv_chunks, csv_text, summary
 from .timing import OperationPath, Trajectory, time_operations
 from .verify import VerifyReport, verify_program
 
@@ -71,6 +70,10 @@ class JobResult:
     def report_csv(self) -> str:
         """The per-point CSV text, with time, deviation and velocity use per point."""
         return csv_text(self.plan, self.export)
+
+    def report_chunks(self) -> Iterator[str]:
+        """:meth:`report_csv` in pieces (:func:`hrsa_cam.report.csv_chunks`), for streaming."""
+        return csv_chunks(self.plan, self.export)
 
 
 def trajectory_from_plan(plan: Plan, *, progress: ProgressFn | None = None) -> Trajectory:
@@ -136,31 +139,35 @@ def write_outputs(
     ``<job>.ngc`` (and ``<job>.tendons.csv`` with ``tendons``) into ``outdir``, as one set.
 
     The set is old or new as a whole (:func:`hrsa_cam.io.write_file_set`: staged, journaled,
-    renamed with the summary last). The written summary carries ``outputs``, the manifest:
-    every file's name with its SHA-256, and null for a file this plan stands behind none of
-    (:func:`hrsa_cam.io.manifest_problems` checks a folder against it). A program or tendon
-    file of an earlier plan that this one does not replace (an unserved re-plan) is renamed to
-    ``<name>.stale``. ``label`` names the folder in errors (the CLI passes ``-o <dir>``).
-    Returns the paths written.
+    renamed with the summary last). The program, tendon and report files are streamed, formatted
+    piece by piece as they are written (never held whole), their SHA-256 taken as they go. The
+    written summary carries ``outputs``, the manifest: every file's name with its SHA-256, and
+    null for a file this plan stands behind none of (:func:`hrsa_cam.io.manifest_problems`
+    checks a folder against it). A program or tendon file of an earlier plan that this one does
+    not replace (an unserved re-plan) is renamed to ``<name>.stale``. ``label`` names the folder
+    in errors (the CLI passes ``-o <dir>``). Returns the paths written.
     """
     name = result.plan.job.name
     names = {k: f"{name}.{k}" for k in ("ngc", "tendons.csv", "report.csv", "summary.json")}
-    files: dict[str, bytes] = {}
+    files: dict[str, FileData] = {}
     if result.export is not None and result.accepted:
-        files[names["ngc"]] = result.export.text.encode()
+        files[names["ngc"]] = _encoded(result.export.chunks())
         if tendons:
-            with tempfile.TemporaryDirectory() as tmp:
-                path = Path(tmp) / names["tendons.csv"]
-                write_tendons(path, result.export.program)
-                files[names["tendons.csv"]] = path.read_bytes()
-    files[names["report.csv"]] = result.report_csv().encode()
-    manifest: dict[str, str | None] = {
-        n: hashlib.sha256(files[n]).hexdigest() if n in files else None
-        for n in (names["ngc"], names["tendons.csv"], names["report.csv"])
-    }
-    summary = json.loads(result.summary_json())
-    summary[MANIFEST_KEY] = manifest
-    text = json.dumps(summary, sort_keys=True, indent=2, allow_nan=False) + "\n"
-    files[names["summary.json"]] = text.encode()
+            files[names["tendons.csv"]] = _encoded(tendon_chunks(result.export.program))
+    files[names["report.csv"]] = _encoded(result.report_chunks())
+
+    def summary_bytes(digests: dict[str, str]) -> bytes:
+        manifest = {n: digests.get(n) for n in (names[k] for k in ("ngc", "tendons.csv"))}
+        manifest[names["report.csv"]] = digests[names["report.csv"]]
+        summary = json.loads(result.summary_json())
+        summary[MANIFEST_KEY] = manifest
+        return (json.dumps(summary, sort_keys=True, indent=2, allow_nan=False) + "\n").encode()
+
+    files[names["summary.json"]] = summary_bytes
     retire = tuple(n for n in (names["ngc"], names["tendons.csv"]) if n not in files)
     return write_file_set(outdir, files, tag=name, retire=retire, label=label)
+
+
+def _encoded(chunks: Iterable[str]) -> Iterator[bytes]:
+    """UTF-8 pieces of text pieces (a streamed file)."""
+    return (c.encode() for c in chunks)

@@ -16,14 +16,16 @@ This module formats them, writes the file and reads it back.
 
 from __future__ import annotations
 
+import codecs
 import hashlib
 import importlib.metadata
 import math
 import os
 import re
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -31,7 +33,7 @@ from . import kinematics as kin
 from .axes import AxisSpace
 from .blocks import CHORD_FRACTIONS, BlockRows, chord_deviation, place_blocks
 from .exceptions import InputError, ProgramError
-from .io import MAX_PROGRAM_BYTES, atomic_write_text, read_limited
+from .io import MAX_PROGRAM_BYTES, atomic_open, open_limited
 from .kinds import DWELL
 from .progress import ProgressFn
 from .robot import Robot
@@ -43,7 +45,9 @@ if TYPE_CHECKING:
 __all__ = [
     "CALIBRATION_KEYS",
     "CHORD_FRACTIONS",
+    "CHUNK_BLOCKS",
     "FORMAT_VERSION",
+    "BlockTable",
     "Blocks",
     "ExportResult",
     "Issue",
@@ -55,10 +59,13 @@ __all__ = [
     "export_trajectory",
     "format_program",
     "job_meta",
+    "parse_chunks",
     "parse_program",
+    "program_chunks",
     "read_program",
     "robot_header",
     "safe_name",
+    "tendon_chunks",
     "write_program",
     "write_tendons",
 ]
@@ -250,65 +257,134 @@ def _header_lines(
     return [f"(hrsa {k} = {v})" for k, v in h.items()]
 
 
-def _block_lines(rows: BlockRows, words: np.ndarray, space: AxisSpace) -> list[str]:
-    """One ``N.. G0/G1/G4`` line per placed block, with its axis ``words (M, n)`` and its target
-    comment."""
-    t = rows.cat("t")
-    op, point, kind = rows.cat("op"), rows.cat("point"), rows.cat("kind")
-    pos, axis, ax_tol = rows.cat("pos"), rows.cat("axis"), rows.cat("axis_tol")
-    axis = axis / np.linalg.norm(axis, axis=1, keepdims=True)
-    sr = rows.cat("sr")
-    sr_text = ["" if np.isnan(r[0]) else f" sr={_nums(r, POS_DECIMALS, ',')}" for r in sr]
-    dur = np.diff(t, prepend=0.0)
+@dataclass(frozen=True, eq=False)
+class BlockTable:
+    """The placed blocks as arrays, what the program text is formatted from (``M`` blocks).
+
+    Attributes:
+        t: ``(M,)`` block end times, s. w: ``(M, 6)`` bending vectors, rad. op, point:
+            ``(M,)`` operation and tool-path point (-1: interpolated). kind: ``(M,)`` letters.
+        pos: ``(M, 3)`` recorded targets, mm. axis: ``(M, 3)`` unit target axes. axis_tol:
+            ``(M,)`` rad. sr: ``(M, 2)`` standoff ranges, mm (NaN off aim blocks). dev: ``(M,)``
+            chord deviation of the interval ending at each block, mm.
+    """
+
+    t: np.ndarray
+    w: np.ndarray
+    op: np.ndarray
+    point: np.ndarray
+    kind: np.ndarray
+    pos: np.ndarray
+    axis: np.ndarray
+    axis_tol: np.ndarray
+    sr: np.ndarray
+    dev: np.ndarray
+
+    @classmethod
+    def from_rows(cls, rows: BlockRows) -> BlockTable:
+        """The concatenated rows of :func:`hrsa_cam.blocks.place_blocks` (the per-segment lists
+        are not kept)."""
+        axis = rows.cat("axis")
+        return cls(
+            t=rows.cat("t"),
+            w=rows.cat("w"),
+            op=rows.cat("op"),
+            point=rows.cat("point"),
+            kind=rows.cat("kind"),
+            pos=rows.cat("pos"),
+            axis=axis / np.linalg.norm(axis, axis=1, keepdims=True),
+            axis_tol=rows.cat("axis_tol"),
+            sr=rows.cat("sr"),
+            dev=rows.cat("dev"),
+        )
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+#: Blocks formatted per piece of a streamed program (:func:`program_chunks`): bounds the
+#: strings held at once (about 200 bytes a block) whatever the program's length.
+CHUNK_BLOCKS = 20_000
+
+
+def _block_lines(
+    b: BlockTable, words: np.ndarray, dur: np.ndarray, space: AxisSpace, lo: int, hi: int
+) -> list[str]:
+    """One ``N.. G0/G1/G4`` line per placed block ``lo <= k < hi``, with its axis ``words (M,
+    n)``, its duration ``dur (M,)`` s and its target comment."""
     lines = []
-    for k in range(len(t)):
+    for k in range(lo, hi):
+        r = b.sr[k]
+        sr_text = "" if np.isnan(r[0]) else f" sr={_nums(r, POS_DECIMALS, ',')}"
         target = (
-            f"(t={_num(t[k], TIME_DECIMALS)} o={op[k]} i={point[k]} k={kind[k]} "
-            f"p={_nums(pos[k], POS_DECIMALS, ',')} a={_nums(axis[k], DIR_DECIMALS, ',')} "
-            f"ta={_num(np.rad2deg(ax_tol[k]), 6)}{sr_text[k]})"
+            f"(t={_num(b.t[k], TIME_DECIMALS)} o={b.op[k]} i={b.point[k]} k={b.kind[k]} "
+            f"p={_nums(b.pos[k], POS_DECIMALS, ',')} a={_nums(b.axis[k], DIR_DECIMALS, ',')} "
+            f"ta={_num(np.rad2deg(b.axis_tol[k]), 6)}{sr_text})"
         )
         text = " ".join(
             f"{a}{_num(v, space.decimals)}" for a, v in zip(space.letters, words[k], strict=True)
         )
         if k == 0:
             lines.append(f"N{k + 1} G0 {text} {target}")
-        elif kind[k] == DWELL:
+        elif b.kind[k] == DWELL:
             lines.append(f"N{k + 1} G4 P{_num(dur[k], TIME_DECIMALS)} {target}")
         else:
             lines.append(f"N{k + 1} G1 {text} F{_num(60.0 / dur[k], F_DECIMALS)} {target}")
     return lines
 
 
-def format_program(
-    traj: Trajectory, rows: BlockRows, meta: dict[str, Any], space: AxisSpace | None = None
-) -> str:
-    """The program text for placed blocks (:func:`hrsa_cam.blocks.place_blocks`), with axis
-    words in ``space`` (default: the bending vector in degrees).
+def program_chunks(
+    traj: Trajectory, blocks: BlockTable, meta: dict[str, Any], space: AxisSpace | None = None
+) -> Iterator[str]:
+    """The program text in pieces of at most :data:`CHUNK_BLOCKS` blocks, the footer's SHA-256
+    computed as they go: ``"".join(program_chunks(...))`` is :func:`format_program`'s text.
 
-    Raises:
+    Raises (when the piece is reached, so a writer that streams them leaves no file):
         InputError: a line would be longer than ``MAX_LINE`` characters, or a number is not
             finite.
     """
     space = space or AxisSpace.bending()
-    w = rows.cat("w")
-    t = rows.cat("t")
+    w, t = blocks.w, blocks.t
     if not (np.all(np.isfinite(w)) and np.all(np.isfinite(t))):
         raise InputError("the timed trajectory has non-finite values", where="program")
     # A dwell repeats the block before it: the words of a G4 are those of the previous block.
     tightest = min([float(meta["path_mm"]), *(float(o.position_tol_mm) for o in traj.operations)])
     p_blend = blend_tolerance(space, traj.robot, tightest)
-    lines = ["%", *_header_lines(traj, len(w), meta, space), SETUP, f"G64 P{p_blend:.6f}"]
-    lines += _block_lines(rows, space.words(w), space)
-    lines.append("M2")
-    body = "\n".join(lines) + "\n"
-    digest = hashlib.sha256(body.encode()).hexdigest()
-    text = body + f"(hrsa body.sha256 = {digest})\n%\n"
-    too_long = [i + 1 for i, ln in enumerate(lines) if len(ln) > MAX_LINE]
-    if too_long:
-        raise InputError(
-            f"line {too_long[0]} would be longer than {MAX_LINE} characters", where="program"
-        )
-    return text
+    digest = hashlib.sha256()
+    done = 0  # lines emitted so far
+
+    def piece(lines: list[str]) -> str:
+        nonlocal done
+        too_long = [done + i + 1 for i, ln in enumerate(lines) if len(ln) > MAX_LINE]
+        if too_long:
+            raise InputError(
+                f"line {too_long[0]} would be longer than {MAX_LINE} characters", where="program"
+            )
+        done += len(lines)
+        text = "\n".join(lines) + "\n"
+        digest.update(text.encode())
+        return text
+
+    yield piece(["%", *_header_lines(traj, len(w), meta, space), SETUP, f"G64 P{p_blend:.6f}"])
+    # The words of every block at once (one product: the same numbers whatever the pieces).
+    words, dur = space.words(w), np.diff(t, prepend=0.0)
+    for lo in range(0, len(t), CHUNK_BLOCKS):
+        yield piece(_block_lines(blocks, words, dur, space, lo, min(lo + CHUNK_BLOCKS, len(t))))
+    yield piece(["M2"])
+    yield f"(hrsa body.sha256 = {digest.hexdigest()})\n%\n"
+
+
+def format_program(
+    traj: Trajectory, rows: BlockRows, meta: dict[str, Any], space: AxisSpace | None = None
+) -> str:
+    """The program text for placed blocks (:func:`hrsa_cam.blocks.place_blocks`), with axis
+    words in ``space`` (default: the bending vector in degrees); see :func:`program_chunks`.
+
+    Raises:
+        InputError: a line would be longer than ``MAX_LINE`` characters, or a number is not
+            finite.
+    """
+    return "".join(program_chunks(traj, BlockTable.from_rows(rows), meta, space))
 
 
 # --------------------------------------------------------------------------- export
@@ -332,14 +408,40 @@ class PointTiming:
 
 @dataclass(frozen=True, eq=False)
 class ExportResult:
-    """What :func:`write_program` made: the program text, the parsed program, the trajectory,
-    per-point timing and summary figures (``cycle_time_s``, ``feed_limited_time_s``, ...)."""
+    """What :func:`export_trajectory` made: the placed blocks, the header values, the axis
+    words, the parsed program, the trajectory, per-point timing and summary figures
+    (``cycle_time_s``, ``feed_limited_time_s``, ...).
 
-    text: str
+    The text is not held: :meth:`chunks` formats it again in pieces (a writer streams them,
+    :meth:`write`); :attr:`text` joins them, for a small program.
+    """
+
+    blocks: BlockTable
+    meta: dict
+    space: AxisSpace
     program: Program
     trajectory: Trajectory
     points: tuple[PointTiming, ...]
     summary: dict
+
+    def chunks(self) -> Iterator[str]:
+        """The program text in pieces (:func:`program_chunks`)."""
+        return program_chunks(self.trajectory, self.blocks, self.meta, self.space)
+
+    @property
+    def text(self) -> str:
+        """The whole program text (formatted on each access)."""
+        return "".join(self.chunks())
+
+    def write(self, path: str | os.PathLike) -> str:
+        """Write the program to ``path`` atomically, streamed; returns its SHA-256 (hex)."""
+        digest = hashlib.sha256()
+        with atomic_open(path, "wb") as fh:
+            for chunk in self.chunks():
+                data = chunk.encode()
+                digest.update(data)
+                fh.write(data)
+        return digest.hexdigest()
 
 
 def export_trajectory(
@@ -349,7 +451,8 @@ def export_trajectory(
     axes: str = "bending",
     progress: ProgressFn | None = None,
 ) -> ExportResult:
-    """Place blocks on a timed trajectory and format the program (nothing is written).
+    """Place blocks on a timed trajectory, format the program and parse it back (nothing is
+    written; the text is streamed into the parser, never held whole).
 
     ``meta`` (default ``traj.meta``): ``job_name``, ``job_sha256``, ``position_mm``,
     ``axis_rad``, ``path_mm`` (required), ``tool_type``, ``tool_radius_mm``. ``axes``: the axis
@@ -362,12 +465,12 @@ def export_trajectory(
     axis_rad = float(meta.get("axis_rad", DEFAULT_AXIS_RAD))
     if progress:
         progress(0, 2, "placing blocks")
-    rows = place_blocks(traj, path_mm, axis_rad)
-    text = format_program(traj, rows, meta, AxisSpace.named(axes))
+    blocks = BlockTable.from_rows(place_blocks(traj, path_mm, axis_rad))
+    space = AxisSpace.named(axes)
     if progress:
         progress(1, 2, "checking the text")
-    program = parse_program(text)
-    t, dev, op = rows.cat("t"), rows.cat("dev"), rows.cat("op")
+    program = parse_chunks(program_chunks(traj, blocks, meta, space))
+    t, dev, op = blocks.t, blocks.dev, blocks.op
     use = traj.velocity_use()
     points = []
     for k, pt in enumerate(traj.point_times):
@@ -391,7 +494,7 @@ def export_trajectory(
     }
     if progress:
         progress(2, 2, "done")
-    return ExportResult(text, program, traj, tuple(points), summary)
+    return ExportResult(blocks, meta, space, program, traj, tuple(points), summary)
 
 
 def write_program(
@@ -411,27 +514,35 @@ def write_program(
         meta: header values overriding the trajectory's (see :func:`export_trajectory`).
     """
     result = export_trajectory(traj, meta=meta, axes=axes, progress=progress)
-    atomic_write_text(path, result.text)
+    result.write(path)
     return result
+
+
+def tendon_chunks(program: Program, layout: kin.TendonLayout | None = None) -> Iterator[str]:
+    """The program's timed trajectory in actuator space, as CSV text in pieces of at most
+    :data:`CHUNK_BLOCKS` rows: one row per block.
+
+    Columns ``t_s`` and ``s<k>_t<i>_mm`` (tendon ``i`` of section ``k``, length change from the
+    straight pose, mm), fixed 6 decimals.
+    """
+    w = program.blocks.w
+    d = kin.tendon_displacements(w, layout)  # (M, 3, m)
+    m = d.shape[-1]
+    yield ",".join(["t_s"] + [f"s{k + 1}_t{i + 1}_mm" for k in range(3) for i in range(m)]) + "\n"
+    t = program.blocks.times
+    flat = d.reshape(len(w), -1)
+    for lo in range(0, len(w), CHUNK_BLOCKS):
+        rows = range(lo, min(lo + CHUNK_BLOCKS, len(w)))
+        yield "".join(_num(t[j], TIME_DECIMALS) + "," + _nums(flat[j], 6, ",") + "\n" for j in rows)
 
 
 def write_tendons(
     path: str | os.PathLike, program: Program, layout: kin.TendonLayout | None = None
 ) -> None:
-    """The program's timed trajectory in actuator space, as CSV: one row per block.
-
-    Columns ``t_s`` and ``s<k>_t<i>_mm`` (tendon ``i`` of section ``k``, length change from the
-    straight pose, mm). Written atomically, fixed 6 decimals.
-    """
-    w = program.blocks.w
-    d = kin.tendon_displacements(w, layout)  # (M, 3, m)
-    m = d.shape[-1]
-    head = ["t_s"] + [f"s{k + 1}_t{i + 1}_mm" for k in range(3) for i in range(m)]
-    t = program.blocks.times
-    flat = d.reshape(len(w), -1)
-    out = [",".join(head)]
-    out += [_num(t[j], TIME_DECIMALS) + "," + _nums(flat[j], 6, ",") for j in range(len(w))]
-    atomic_write_text(path, "\n".join(out) + "\n")
+    """Write :func:`tendon_chunks` to ``path`` atomically, streamed."""
+    with atomic_open(path, "w") as fh:
+        for chunk in tendon_chunks(program, layout):
+            fh.write(chunk)
 
 
 # --------------------------------------------------------------------------- parsing
@@ -594,25 +705,39 @@ def parse_program(text: str, file: str | None = None) -> Program:
         ProgramError: not a program of this format (first line not ``%``, no ``hrsa format``
             header, a required header key missing or malformed).
     """
-    raw_lines = text.split("\n")
-    if raw_lines and raw_lines[-1] == "":
-        raw_lines.pop()
+    step = 1 << 20
+    return parse_chunks((text[i : i + step] for i in range(0, len(text), step)), file)
+
+
+def parse_chunks(chunks: Iterable[str], file: str | None = None) -> Program:
+    """:func:`parse_program` of the text that ``chunks`` make when joined, parsed as the pieces
+    come: the memory it needs is the parsed arrays', not the text's (no line is kept).
+
+    Raises:
+        ProgramError: as :func:`parse_program`.
+    """
+    src = _LineSource(_split_lines(chunks))
     issues: list[Issue] = []
-    crlf = [j + 1 for j, ln in enumerate(raw_lines) if ln.endswith("\r")]
-    if crlf:
-        msg = f"{len(crlf)} lines end in CR LF; the format's line ends are LF"
-        issues.append(Issue(crlf[0], "structure", msg))
-    lines = [ln.removesuffix("\r") for ln in raw_lines]
-    if not lines or lines[0].strip() != "%":
+    first = next(src, None)
+    if first is None or first.strip() != "%":
         raise ProgramError("not an hrsa program: the first line is not '%'", file=file, line=1)
-    header = _parse_header(lines, file, issues)
+    head = [first]
+    for ln in src:
+        if not ln.startswith("(hrsa ") or _RE_FOOTER.fullmatch(ln):
+            src.again()  # the first line of the body
+            break
+        head.append(ln)
+    header = _parse_header(head, file, issues)
     space = _parse_space(header, file)
     robot, tolerances = _parse_robot(header, file)
     operations = _parse_operations(header, file)
-    body = _parse_body(raw_lines, lines, header.end, space, issues)
+    body = _parse_body(src, header.end, space, issues)
+    if src.crlf:
+        msg = f"{src.crlf} lines end in CR LF; the format's line ends are LF"
+        issues.insert(0, Issue(src.first_crlf, "structure", msg))
     return Program(
         file=file,
-        n_lines=len(lines),
+        n_lines=src.count,
         header=header.values,
         header_lines=header.lines,
         space=space,
@@ -625,6 +750,64 @@ def parse_program(text: str, file: str | None = None) -> Program:
         checksum_computed=body.computed,
         issues=tuple(sorted(issues, key=lambda x: x.line)),
     )
+
+
+def _split_lines(chunks: Iterable[str]) -> Iterator[str]:
+    """The lines of the joined ``chunks``, split at LF only (as ``str.split("\\n")``), without
+    the empty piece after a final LF."""
+    rest = ""
+    for chunk in chunks:
+        parts = (rest + chunk).split("\n")
+        rest = parts.pop()
+        yield from parts
+    if rest:
+        yield rest
+
+
+class _LineSource:
+    """The lines of a program as they are read, without a trailing CR (an iterator).
+
+    Keeps their ``count``, how many ended in CR (``crlf``, the first at line ``first_crlf``),
+    and the SHA-256 of the raw lines, each with its LF, up to the line :meth:`seal` is called
+    at (the checksum footer's: the body it vouches for is everything before it).
+    :meth:`again` hands the current line out once more.
+    """
+
+    def __init__(self, raw: Iterator[str]) -> None:
+        self._raw = raw
+        self.count = 0
+        self.crlf = 0
+        self.first_crlf = 0
+        self._digest: Any = hashlib.sha256()
+        self._pending: str | None = None  # the current raw line, hashed when passed
+        self._repeat = False
+        self._line = ""
+
+    def __iter__(self) -> _LineSource:
+        return self
+
+    def __next__(self) -> str:
+        if self._repeat:
+            self._repeat = False
+            return self._line
+        raw = next(self._raw)  # StopIteration ends the lines
+        if self._pending is not None and self._digest is not None:
+            self._digest.update((self._pending + "\n").encode())
+        self._pending = raw
+        self.count += 1
+        if raw.endswith("\r"):
+            self.crlf += 1
+            self.first_crlf = self.first_crlf or self.count
+        self._line = raw.removesuffix("\r")
+        return self._line
+
+    def again(self) -> None:
+        self._repeat = True
+
+    def seal(self) -> str:
+        """The SHA-256 (hex) of the raw lines before the current one; hashing stops."""
+        digest, self._digest = self._digest, None
+        return str(digest.hexdigest())
 
 
 @dataclass(frozen=True)
@@ -775,7 +958,7 @@ class _Block:
 
     number: int
     code: int
-    words: np.ndarray
+    words: tuple[float, ...]
     duration: float
     target: tuple[str | None, ...]
 
@@ -798,7 +981,7 @@ class _Grammar:
 
 
 def _parse_block(
-    ln: str, lno: int, prev: np.ndarray, grammar: _Grammar, issues: list[Issue]
+    ln: str, lno: int, prev: tuple[float, ...], grammar: _Grammar, issues: list[Issue]
 ) -> _Block | None:
     """A ``G0``/``G1``/``G4`` block line, or None (with an issue) if it is not one."""
     if len(ln) > MAX_LINE:
@@ -812,7 +995,7 @@ def _parse_block(
         if (code == 1) != (f_word is not None):
             issues.append(Issue(lno, "syntax", "G1 needs an F word and G0 has none"))
             return None
-        words = np.array([float(x) for x in g[2 : 2 + n]])
+        words = tuple(float(x) for x in g[2 : 2 + n])
         f = float(f_word) if f_word is not None else 0.0
         if code == 1 and not f > 0:
             issues.append(Issue(lno, "syntax", f"F must be > 0, got {f_word}"))
@@ -838,21 +1021,19 @@ class _Body:
     blend: float | None
 
 
-def _parse_body(
-    raw_lines: list[str], lines: list[str], start: int, space: AxisSpace, issues: list[Issue]
-) -> _Body:
-    """The lines from ``start`` (0-based) on: setup, blocks, ``M2``, footer, closing ``%``;
-    what is out of place or missing is an issue. ``raw_lines`` are the lines as given (the
-    checksum covers them), ``lines`` the same without a trailing CR."""
-    blocks: list[tuple[int, _Block]] = []
+def _parse_body(src: _LineSource, start: int, space: AxisSpace, issues: list[Issue]) -> _Body:
+    """The lines from ``start`` (0-based) on, as ``src`` hands them out: setup, blocks,
+    ``M2``, footer, closing ``%``; what is out of place or missing is an issue. The checksum
+    covers the raw lines before the footer (``src`` hashes them as they pass)."""
+    blocks = _BlockColumns(len(space.letters))
     setup_seen = end_seen = closed = False
     footer: str | None = None
-    footer_line: int | None = None
+    computed: str | None = None
     blend: float | None = None
-    prev = np.zeros(len(space.letters))
+    prev = (0.0,) * len(space.letters)
     grammar = _Grammar.of(space)
-    for j in range(start, len(lines)):
-        ln, lno = lines[j], j + 1
+    for ln in src:
+        lno = src.count
         if closed:
             issues.append(Issue(lno, "structure", "text after the closing '%'"))
             break
@@ -863,13 +1044,13 @@ def _parse_body(
                 issues.append(Issue(lno, "structure", "expected the closing '%' after the footer"))
             continue
         if ln == SETUP:
-            if setup_seen or blocks:
+            if setup_seen or len(blocks):
                 issues.append(Issue(lno, "structure", f"{SETUP} again"))
             setup_seen = True
             continue
         m = _RE_BLEND.fullmatch(ln)
         if m:
-            if blend is not None or blocks or not setup_seen:
+            if blend is not None or len(blocks) or not setup_seen:
                 issues.append(Issue(lno, "structure", "G64 out of place (once, after the setup)"))
             blend = float(m.group(1))
             continue
@@ -878,7 +1059,7 @@ def _parse_body(
             continue
         m = _RE_FOOTER.fullmatch(ln)
         if m:
-            footer, footer_line = m.group(1), lno
+            footer, computed = m.group(1), src.seal()
             if not end_seen:
                 issues.append(Issue(lno, "structure", "footer before M2"))
             continue
@@ -892,15 +1073,13 @@ def _parse_body(
             issues.append(Issue(lno, "structure", f"block before {SETUP}"))
             setup_seen = True
         prev = block.words
-        blocks.append((lno, block))
-    _check_ending(len(lines), end_seen, footer is not None, closed, issues)
+        blocks.add(lno, block)
+    for _ in src:  # what follows text after the closing '%' still counts as lines
+        pass
+    _check_ending(src.count, end_seen, footer is not None, closed, issues)
     if blend is None:
         issues.append(Issue(start + 1, "structure", "no G64 P.. blending tolerance"))
-    computed = None
-    if footer_line is not None:
-        body = "\n".join(raw_lines[: footer_line - 1]) + "\n"
-        computed = hashlib.sha256(body.encode()).hexdigest()
-    return _Body(_blocks_from(blocks, space), footer, computed, blend)
+    return _Body(blocks.finish(space), footer, computed, blend)
 
 
 def _check_ending(
@@ -915,45 +1094,103 @@ def _check_ending(
         issues.append(Issue(last, "truncated", "the file ends without the closing '%'"))
 
 
-def _blocks_from(parsed: list[tuple[int, _Block]], space: AxisSpace) -> Blocks:
-    """:class:`Blocks` of ``(line, block)`` pairs, their target fields parsed."""
-    n = len(parsed)
-    tg = [b.target for _, b in parsed]
-    dur = np.array([b.duration for _, b in parsed], float)
-    words = np.array([b.words for _, b in parsed], float).reshape(n, len(space.letters))
-    w, resid = space.to_bending(words)
+class _BlockColumns:
+    """Parsed blocks, gathered into arrays every :data:`CHUNK_BLOCKS` blocks: the memory a
+    block takes is its arrays' (about 300 bytes), not its Python objects'."""
 
-    def num(x: str | None) -> float:
-        return float(x) if x is not None else math.nan
+    def __init__(self, n_words: int) -> None:
+        self.n_words = n_words
+        self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.done = 0
+        self._ints: list[tuple[int, int, int, int, int]] = []
+        self._floats: list[tuple[float, ...]] = []
+        self._kinds: list[str | None] = []
 
-    def whole(x: str | None) -> int:
-        return int(x) if x is not None else -1
+    def __len__(self) -> int:
+        return self.done + len(self._ints)
 
-    return Blocks(
-        line=np.array([lno for lno, _ in parsed], int),
-        number=np.array([b.number for _, b in parsed], int),
-        code=np.array([b.code for _, b in parsed], np.int8),
-        words=words,
-        w=w,
-        word_residual=resid,
-        q=kin.from_bending_vector(w) if n else np.zeros((0, 6)),
-        duration=dur,
-        times=np.cumsum(dur),
-        recorded_t=np.array([num(x[0]) for x in tg]),
-        op=np.array([whole(x[1]) for x in tg], int),
-        point=np.array([whole(x[2]) for x in tg], int),
-        kind=np.array([x[3] for x in tg], dtype="<U1"),
-        target_pos=np.array([[num(v) for v in x[4:7]] for x in tg]).reshape(n, 3),
-        target_axis=np.array([[num(v) for v in x[7:10]] for x in tg]).reshape(n, 3),
-        axis_tol=np.deg2rad(np.array([num(x[10]) for x in tg])),
-        standoff_range=np.array(
-            [[np.nan, np.nan] if x[11] is None else [num(x[11]), num(x[12])] for x in tg]
-        ).reshape(n, 2),
-    )
+    def add(self, lno: int, b: _Block) -> None:
+        """Block ``b`` of line ``lno``, its target fields parsed (NaN where absent)."""
+        x = b.target
+
+        def num(v: str | None) -> float:
+            return float(v) if v is not None else math.nan
+
+        def whole(v: str | None) -> int:
+            return int(v) if v is not None else -1
+
+        self._ints.append((lno, b.number, b.code, whole(x[1]), whole(x[2])))
+        self._kinds.append(x[3])
+        sr = (math.nan, math.nan) if x[11] is None else (num(x[11]), num(x[12]))
+        self._floats.append((b.duration, *b.words, num(x[0]), *map(num, x[4:11]), *sr))
+        if len(self._ints) >= CHUNK_BLOCKS:
+            self._flush()
+
+    def _flush(self) -> None:
+        n = len(self._ints)
+        ints = np.array(self._ints, int).reshape(n, 5)
+        floats = np.array(self._floats, float).reshape(n, 1 + self.n_words + 10)
+        self.parts.append((ints, floats, np.array(self._kinds, dtype="<U1")))
+        self.done += n
+        self._ints, self._floats, self._kinds = [], [], []
+
+    def finish(self, space: AxisSpace) -> Blocks:
+        """:class:`Blocks` of every block added."""
+        self._flush()
+        ints = np.concatenate([p[0] for p in self.parts])
+        f = np.concatenate([p[1] for p in self.parts])
+        kind = np.concatenate([p[2] for p in self.parts])
+        self.parts = []
+        n, nw = len(ints), self.n_words
+        dur = f[:, 0].copy()
+        words = f[:, 1 : 1 + nw].copy()
+        w, resid = space.to_bending(words)
+        t = f[:, 1 + nw :]  # t, p p p, a a a, ta, sr sr
+        return Blocks(
+            line=ints[:, 0].copy(),
+            number=ints[:, 1].copy(),
+            code=ints[:, 2].astype(np.int8),
+            words=words,
+            w=w,
+            word_residual=resid,
+            q=kin.from_bending_vector(w) if n else np.zeros((0, 6)),
+            duration=dur,
+            times=np.cumsum(dur),
+            recorded_t=t[:, 0].copy(),
+            op=ints[:, 3].copy(),
+            point=ints[:, 4].copy(),
+            kind=kind,
+            target_pos=t[:, 1:4].copy(),
+            target_axis=t[:, 4:7].copy(),
+            axis_tol=np.deg2rad(t[:, 7]),
+            standoff_range=t[:, 8:10].copy(),
+        )
+
+
+def _decoded(fh: IO[bytes], max_bytes: int, file: str) -> Iterator[str]:
+    """The UTF-8 text of an open file, 1 MiB at a time (at most ``max_bytes`` of it)."""
+    decoder = codecs.getincrementaldecoder("utf-8")()
+    total = 0
+    while True:
+        try:
+            data = fh.read(1 << 20)
+        except OSError as exc:
+            raise ProgramError(f"cannot read the program ({exc.strerror})", file=file) from None
+        total += len(data)
+        if total > max_bytes:  # grew while being read
+            msg = f"the program is larger than the cap of {max_bytes} bytes"
+            raise ProgramError(msg, file=file)
+        try:
+            yield decoder.decode(data, final=not data)
+        except UnicodeDecodeError:
+            raise ProgramError("not a text file (not UTF-8)", file=file) from None
+        if not data:
+            return
 
 
 def read_program(path: str | os.PathLike) -> Program:
-    """Read and parse a program file (see :func:`parse_program`).
+    """Read and parse a program file (see :func:`parse_program`), streamed: the text is never
+    held whole.
 
     Raises:
         ProgramError: missing, unreadable, not UTF-8 text, or not a program of this format.
@@ -961,12 +1198,9 @@ def read_program(path: str | os.PathLike) -> Program:
     p = Path(path)
     try:
         # Bounded, and refusing what is no regular file (a FIFO or /dev/zero would never end).
-        raw = read_limited(p, MAX_PROGRAM_BYTES, "program")
+        fh = open_limited(p, MAX_PROGRAM_BYTES, "program")
     except InputError as exc:
         message = str(exc).removeprefix(f"{exc.where}: ") if exc.where else str(exc)
         raise ProgramError(message, file=str(p)) from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise ProgramError("not a text file (not UTF-8)", file=str(p)) from None
-    return parse_program(text, file=str(p))
+    with fh:
+        return parse_chunks(_decoded(fh, MAX_PROGRAM_BYTES, str(p)), file=str(p))

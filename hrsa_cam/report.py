@@ -42,9 +42,9 @@ the motions that could not be mended in ``violations``.
 
 from __future__ import annotations
 
-import io
 import json
 import math
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -57,6 +57,7 @@ from .robot import Robot
 
 __all__ = [
     "CSV_COLUMNS",
+    "csv_chunks",
     "csv_text",
     "summary",
     "summary_json",
@@ -151,7 +152,13 @@ def _clear(x: float) -> str:
     return _fmt("{:.3f}", x) if math.isfinite(x) else ""
 
 
-def _rows(op: OperationPlan, timing: PointTiming | None, robot: Robot) -> list[list[str]]:
+#: Rows formatted per piece of the streamed CSV (:func:`csv_chunks`): bounds the strings held
+#: at once (about 400 bytes a row) whatever the plan's length.
+CHUNK_ROWS = 10_000
+
+
+def _rows(op: OperationPlan, timing: PointTiming | None, robot: Robot) -> Iterator[list[list[str]]]:
+    """The operation's rows as cells, :data:`CHUNK_ROWS` at a time."""
     tp = op.toolpath
     n = len(tp)
     standoff = op.standoff if op.standoff is not None else np.full(n, np.nan)
@@ -162,33 +169,34 @@ def _rows(op: OperationPlan, timing: PointTiming | None, robot: Robot) -> list[l
     move = op.move_clearance if op.move_clearance is not None else np.full(n, np.inf)
     moves = arriving_moves(op)
     gouge, chord, flags = _motion_columns(op)
-    rows = []
-    for i in range(n):
-        p, a = tp.positions[i], tp.axes[i]
-        F = op.achieved[i]
-        row = [op.name, str(i), _KIND[int(tp.kinds[i])], str(int(tp.passes[i]))]
-        row += [_fmt(_MM, v) for v in p] + [_fmt(_UNIT, v) for v in a]
-        row += [_fmt(_MM, v) for v in F[:3, 3]] + [_fmt(_UNIT, v) for v in F[:3, 2]]
-        row += [
-            _fmt(_MM, op.position_error[i]),
-            _fmt(_DEG, math.degrees(op.axis_error[i])),
-            _clear(op.clearance[i]),
-            _fmt(_MM, standoff[i]),
-            strategy,
-            "1" if op.ok[i] else "0",
-            "" if reason[i] < 0 else REASONS[int(reason[i])],
-        ]
-        row += [_fmt(_UNIT, v) for v in q_deg[i]]
-        if timing is None:
-            row += [""] * (2 + len(BENDING_NAMES))
-        else:
-            row += [_fmt("{:.6f}", timing.time_s[i]), _fmt("{:.6f}", timing.deviation_mm[i])]
-            row += [_fmt("{:.4f}", v) for v in timing.velocity_use[i]]
-        row += [_clear(pose[i]), _clear(move[i]), moves[i] if np.isfinite(move[i]) else ""]
-        row += [_fmt(_MM, gouge[i]), _fmt(_MM, chord[i])]
-        row += ["1" if flags[k][i] else "0" for k in range(3)]
-        rows.append(row)
-    return rows
+    for lo in range(0, n, CHUNK_ROWS):
+        rows = []
+        for i in range(lo, min(lo + CHUNK_ROWS, n)):
+            p, a = tp.positions[i], tp.axes[i]
+            F = op.achieved[i]
+            row = [op.name, str(i), _KIND[int(tp.kinds[i])], str(int(tp.passes[i]))]
+            row += [_fmt(_MM, v) for v in p] + [_fmt(_UNIT, v) for v in a]
+            row += [_fmt(_MM, v) for v in F[:3, 3]] + [_fmt(_UNIT, v) for v in F[:3, 2]]
+            row += [
+                _fmt(_MM, op.position_error[i]),
+                _fmt(_DEG, math.degrees(op.axis_error[i])),
+                _clear(op.clearance[i]),
+                _fmt(_MM, standoff[i]),
+                strategy,
+                "1" if op.ok[i] else "0",
+                "" if reason[i] < 0 else REASONS[int(reason[i])],
+            ]
+            row += [_fmt(_UNIT, v) for v in q_deg[i]]
+            if timing is None:
+                row += [""] * (2 + len(BENDING_NAMES))
+            else:
+                row += [_fmt("{:.6f}", timing.time_s[i]), _fmt("{:.6f}", timing.deviation_mm[i])]
+                row += [_fmt("{:.4f}", v) for v in timing.velocity_use[i]]
+            row += [_clear(pose[i]), _clear(move[i]), moves[i] if np.isfinite(move[i]) else ""]
+            row += [_fmt(_MM, gouge[i]), _fmt(_MM, chord[i])]
+            row += ["1" if flags[k][i] else "0" for k in range(3)]
+            rows.append(row)
+        yield rows
 
 
 def _motion_columns(op: OperationPlan) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
@@ -206,8 +214,10 @@ def _motion_columns(op: OperationPlan) -> tuple[np.ndarray, np.ndarray, list[np.
     return gouge, chord, flags
 
 
-def csv_text(plan: Plan, export: ExportResult | None = None) -> str:
-    """The per-point report as CSV text (LF line ends), one row per tool-path point.
+def csv_chunks(plan: Plan, export: ExportResult | None = None) -> Iterator[str]:
+    """The per-point report as CSV text (LF line ends), one row per tool-path point, in pieces
+    of at most :data:`CHUNK_ROWS` rows (the header first): ``"".join`` of them is
+    :func:`csv_text`.
 
     With the program's ``export``, each row also has the time the point is reached, the largest
     tip deviation between blocks from it to the next point (linear-in-bending-vector
@@ -215,13 +225,16 @@ def csv_text(plan: Plan, export: ExportResult | None = None) -> str:
     bending-vector component there. Without it those cells are empty. The joint columns are
     the commanded joints (the program's; the planner's actual ones on a calibrated arm differ).
     """
-    buf = io.StringIO()
-    buf.write(",".join(CSV_COLUMNS) + "\n")
+    yield ",".join(CSV_COLUMNS) + "\n"
     timings = export.points if export is not None else (None,) * len(plan.operations)
     for op, timing in zip(plan.operations, timings, strict=True):
-        for row in _rows(op, timing, plan.job.robot):
-            buf.write(",".join(_csv_cell(c) for c in row) + "\n")
-    return buf.getvalue()
+        for rows in _rows(op, timing, plan.job.robot):
+            yield "".join(",".join(_csv_cell(c) for c in row) + "\n" for row in rows)
+
+
+def csv_text(plan: Plan, export: ExportResult | None = None) -> str:
+    """The per-point report as CSV text, whole (see :func:`csv_chunks`)."""
+    return "".join(csv_chunks(plan, export))
 
 
 def _csv_cell(c: str) -> str:

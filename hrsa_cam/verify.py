@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -92,6 +92,10 @@ RATE_REL_TOL = 1e-6
 LIMIT_TOL_RAD = math.radians(1e-5)
 #: Largest word residual of tendon words, in units of their rounding.
 WORD_RESIDUAL_QUANTS = 20.0
+#: Intervals between blocks per piece of the sampled checks (limits, chords, gouge,
+#: clearance): their samples, poses and the searches on them take a few tens of KB per
+#: interval, so a piece is a few hundred MB at most, whatever the program's length.
+CHUNK_INTERVALS = 8192
 
 CHECKS = (
     "syntax",
@@ -204,9 +208,10 @@ class _Run:
     the word-linear motion, and what earlier checks derived.
 
     ``found`` collects the violations in the order the checks run; ``worst`` the summary values;
-    ``notes`` the summary notes. ``w`` ``(M, 6)`` rad. ``ws`` ``(M-1, S, 6)``: the motion of
-    the interval ending at block ``j + 1`` at fractions ``frac`` ``(S,)`` (``S`` =
-    :data:`SAMPLES_PER_BLOCK` ``+ 1``, ends included). ``tip`` ``(M, 3)`` mm: FK of the blocks.
+    ``notes`` the summary notes. ``w`` ``(M, 6)`` rad. :meth:`ws_at` ``(J, S, 6)``: the motion
+    of the intervals ``j`` (ending at blocks ``j + 1``) at fractions ``frac`` ``(S,)`` (``S`` =
+    :data:`SAMPLES_PER_BLOCK` ``+ 1``, ends included), taken in :meth:`pieces` (never all at
+    once). ``tip`` ``(M, 3)`` mm: FK of the blocks.
     """
 
     program: Program
@@ -222,7 +227,6 @@ class _Run:
     deviation: np.ndarray = field(default_factory=lambda: np.zeros(0))
     tip: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     frac: np.ndarray = field(default_factory=lambda: np.linspace(0, 1, SAMPLES_PER_BLOCK + 1))
-    _ws: np.ndarray | None = None
 
     @classmethod
     def from_program(
@@ -243,13 +247,18 @@ class _Run:
     def m(self) -> int:
         return len(self.program.blocks)
 
-    @property
-    def ws(self) -> np.ndarray:
-        """``(M-1, S, 6)`` the word-linear motion between consecutive blocks (computed once)."""
-        if self._ws is None:
-            f = self.frac[None, :, None]
-            self._ws = (1 - f) * self.w[:-1, None, :] + f * self.w[1:, None, :]
-        return self._ws
+    def ws_at(self, j: np.ndarray) -> np.ndarray:
+        """``(len(j), S, 6)`` the word-linear motion of the intervals ``j`` (ending at blocks
+        ``j + 1``), sampled at :attr:`frac`."""
+        f = self.frac[None, :, None]
+        return (1 - f) * self.w[j, None, :] + f * self.w[j + 1, None, :]
+
+    def pieces(self, idx: np.ndarray | None = None) -> Iterator[np.ndarray]:
+        """Interval indices (all ``M - 1``, or ``idx``) in pieces of :data:`CHUNK_INTERVALS`:
+        the sampled checks go piece by piece, so their memory does not grow with the program."""
+        idx = np.arange(max(self.m - 1, 0)) if idx is None else idx
+        for lo in range(0, len(idx), CHUNK_INTERVALS):
+            yield idx[lo : lo + CHUNK_INTERVALS]
 
     @property
     def quant_mm(self) -> float:
@@ -528,7 +537,8 @@ def _check_limits(run: _Run) -> None:
     at_block = limit_excess(run.w, lim).max(axis=1)
     per = at_block.copy()
     if run.m > 1:
-        per[1:] = np.maximum(per[1:], limit_excess(run.ws, lim).max(axis=(1, 2)))
+        between = [limit_excess(run.ws_at(j), lim).max(axis=(1, 2)) for j in run.pieces()]
+        per[1:] = np.maximum(per[1:], np.concatenate(between))
     rows = np.flatnonzero(per > tol)
     msgs = []
     for k in rows:
@@ -775,17 +785,18 @@ def _check_chords(run: _Run) -> None:
     dev = np.zeros(run.m)
     over = np.full(run.m, -np.inf)
     spacing = 0.0
-    if len(j):
-        tip, ax = tip_axis(run.program.robot, run.ws[j])  # (J, S, 3)
-        pa, d = b.target_pos[a][:, None], (b.target_pos[c] - b.target_pos[a])[:, None]
+    for piece in run.pieces(np.arange(len(j))):
+        jj, aa, cc = j[piece], a[piece], c[piece]
+        tip, ax = tip_axis(run.program.robot, run.ws_at(jj))  # (J, S, 3)
+        pa, d = b.target_pos[aa][:, None], (b.target_pos[cc] - b.target_pos[aa])[:, None]
         den = np.maximum(np.einsum("jsi,jsi->js", d, d), 1e-300)
         tau = np.clip(np.einsum("jsi,jsi->js", tip - pa, d) / den, 0.0, 1.0)
-        dev[j + 1] = np.linalg.norm(tip - (pa + tau[..., None] * d), axis=-1).max(axis=1)
-        ua, uc = unit_rows(b.target_axis[a]), unit_rows(b.target_axis[c])
+        dev[jj + 1] = np.linalg.norm(tip - (pa + tau[..., None] * d), axis=-1).max(axis=1)
+        ua, uc = unit_rows(b.target_axis[aa]), unit_rows(b.target_axis[cc])
         ang = angle_between(ax, _slerp_rows(ua, uc, tau))
-        ta = np.minimum(b.axis_tol[a], b.axis_tol[c])
-        over[j + 1] = (ang - ta[:, None]).max(axis=1)
-        spacing = float(np.linalg.norm(np.diff(tip, axis=1), axis=-1).max())
+        ta = np.minimum(b.axis_tol[aa], b.axis_tol[cc])
+        over[jj + 1] = (ang - ta[:, None]).max(axis=1)
+        spacing = max(spacing, float(np.linalg.norm(np.diff(tip, axis=1), axis=-1).max()))
     run.deviation = dev
     lim = path_mm + run.quant_mm
     bad = np.flatnonzero(dev > lim)
@@ -1013,11 +1024,20 @@ def _check_gouge(run: _Run) -> None:
         return
     gouge_mm = float(getattr(job.tolerances, "gouge_mm", None) or job.tolerances.path_mm)
     solid = ToolSolid.from_job(job)
-    w = run.ws.reshape(-1, 6) if run.m > 1 else run.w
-    frames = run.program.robot.commanded_tool_pose(kin.from_bending_vector(w))
-    margin = np.asarray(solid.gouge_margin(frames, part), float)
-    per = margin.reshape(run.m - 1, -1).min(axis=1) if run.m > 1 else margin
-    per_block = np.concatenate([[np.inf], per]) if run.m > 1 else per
+    robot = run.program.robot
+
+    def margin(w: np.ndarray) -> np.ndarray:
+        frames = robot.commanded_tool_pose(kin.from_bending_vector(w))
+        return np.asarray(solid.gouge_margin(frames, part), float)
+
+    if run.m > 1:
+        per = [
+            margin(run.ws_at(j).reshape(-1, 6)).reshape(len(j), -1).min(axis=1)
+            for j in run.pieces()
+        ]
+        per_block = np.concatenate([[np.inf], *per])
+    else:
+        per_block = margin(run.w)
     bad = np.flatnonzero(per_block < -gouge_mm)
     run.flag(
         "gouge",
@@ -1101,17 +1121,8 @@ def _check_clearance(run: _Run) -> None:
         same = (touching[1:] == across) & (touching[:-1] == across)
         dense = np.flatnonzero(~(same & (c_end - at_blocks.tolerance_mm > reach)))
         n_dense = len(dense)
-        if n_dense:
-            ws = run.ws[dense][:, 1:-1].reshape(-1, 6)
-            touch = np.repeat(across[dense], SAMPLES_PER_BLOCK - 1)
-            q_actual = kin.from_bending_vector(pr.actual_bending(ws))
-            between = conf.body_clearance(pr, q_actual, touching=touch)
-            c = between.clearance.reshape(n_dense, -1)
-            j = np.argmin(c, axis=1)
-            better = c[np.arange(n_dense), j] < c_per[dense + 1]
-            c_per[dense + 1] = np.where(better, c[np.arange(n_dense), j], c_per[dense + 1])
-            sec = between.section.reshape(n_dense, -1)[np.arange(n_dense), j]
-            sec_per[dense + 1] = np.where(better, sec, sec_per[dense + 1])
+        for piece in run.pieces(dense):
+            _clearance_between(run, piece, across, c_per, sec_per)
     bad = np.flatnonzero(c_per < 0)
     run.flag(
         "clearance",
@@ -1128,6 +1139,25 @@ def _check_clearance(run: _Run) -> None:
         f"{run.m} blocks; {n_dense} of {max(run.m - 1, 0)} intervals sampled "
         f"{SAMPLES_PER_BLOCK} times (the others cleared by the motion bound)"
     )
+
+
+def _clearance_between(
+    run: _Run, j: np.ndarray, across: np.ndarray, c_per: np.ndarray, sec_per: np.ndarray
+) -> None:
+    """The body's clearance at the interior samples of intervals ``j``; lowers ``c_per`` and
+    ``sec_per`` ``(M,)`` of the blocks ``j + 1`` that end them where a sample is closer."""
+    conf, pr = run.job.confinement, run.program.robot  # type: ignore[union-attr]
+    ws = run.ws_at(j)[:, 1:-1].reshape(-1, 6)
+    touch = np.repeat(across[j], SAMPLES_PER_BLOCK - 1)
+    q_actual = kin.from_bending_vector(pr.actual_bending(ws))
+    between = conf.body_clearance(pr, q_actual, touching=touch)
+    n = len(j)
+    c = between.clearance.reshape(n, -1)
+    k = np.argmin(c, axis=1)
+    better = c[np.arange(n), k] < c_per[j + 1]
+    c_per[j + 1] = np.where(better, c[np.arange(n), k], c_per[j + 1])
+    sec = between.section.reshape(n, -1)[np.arange(n), k]
+    sec_per[j + 1] = np.where(better, sec, sec_per[j + 1])
 
 
 #: The checks in the order they run: ``(progress label, check)``. Each check appends its

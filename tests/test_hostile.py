@@ -391,12 +391,13 @@ class _FakeResult:
 
     def __init__(self, version: str, served: bool) -> None:
         self.plan = type("P", (), {"job": type("J", (), {"name": "j"})()})()
-        self.export = type("E", (), {"text": f"program {version}\n"})() if served else None
+        text = f"program {version}\n"
+        self.export = type("E", (), {"chunks": lambda _: iter([text])})() if served else None
         self.accepted = served  # verify accepted the program in memory
         self._v = version
 
-    def report_csv(self) -> str:
-        return f"report {self._v}\n"
+    def report_chunks(self):
+        return iter([f"report {self._v}\n"])
 
     def summary_json(self) -> str:
         return json.dumps({"version": self._v, "within_tolerance": self.export is not None})
