@@ -45,6 +45,8 @@ def job_text(points: int, strategy: str) -> str:
     ratio = op["stepover_mm"] / op["sample_interval_mm"]
     n_lines = max(2, round(math.sqrt(points * width / (length * ratio))))
     n_along = max(2, round(points / n_lines))
+    if n_lines * n_along > 1_000_000:  # the tool path's cap (toolpath.MAX_POINTS)
+        n_along = 1_000_000 // n_lines
     op["stepover_mm"] = width / (n_lines - 1)
     op["sample_interval_mm"] = length / (n_along - 1)
     op["strategy"] = strategy if strategy == "auto" else int(strategy)
@@ -143,13 +145,14 @@ def main() -> None:
         plan, parts = _plan(job, op, tp)
         clearance = parts.get("clearance", 0.0)
         ik = time.perf_counter() - t0 - clearance
-        served = int(plan.ok.sum())
+        # The plan's tool path has the planner's inserted points too.
+        served, n_plan = int(plan.ok.sum()), len(plan.toolpath)
         st.done(
             "plan",
             f"IK + FK judging {ik:.2f} s, clearance {clearance:.2f} s; "
-            f"{args.strategy} -> {plan.strategy_dof}, served {served} / {len(tp)}",
+            f"{args.strategy} -> {plan.strategy_dof}, served {served} / {n_plan}",
         )
-        if served < len(tp) and not args.anyway:
+        if served < n_plan and not args.anyway:
             print("not every point served: no program, no end-to-end figures (see --anyway)")
             return
         _end_to_end(job, plan, st, args, Path(tmp))
