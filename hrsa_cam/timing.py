@@ -529,11 +529,14 @@ class Trajectory:
         """``(w, wdot, wddot)`` at times ``t`` ``(M,)``: ``(M, 6)`` each, rad, rad/s, rad/s^2."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
         w, wd, wdd = (np.zeros((len(t), 6)) for _ in range(3))
-        if not self.segments:
+        if not self.segments or not len(t):
             return w, wd, wdd
         idx = np.clip(np.searchsorted(self.segment_starts, t, side="right") - 1, 0, None)
-        for k in np.unique(idx):
-            sel = idx == k
+        # The times of each segment, in their order, found by one stable sort (a mask per
+        # segment would cost times x segments).
+        order = np.argsort(idx, kind="stable")
+        ks, first = np.unique(idx[order], return_index=True)
+        for k, sel in zip(ks, np.split(order, first[1:]), strict=True):
             w[sel], wd[sel], wdd[sel] = self.segments[k].evaluate(t[sel])
         return w, wd, wdd
 
