@@ -153,8 +153,9 @@ def _clear(x: float) -> str:
 
 
 #: Rows formatted per piece of the streamed CSV (:func:`csv_chunks`): bounds the strings held
-#: at once (about 400 bytes a row) whatever the plan's length.
-CHUNK_ROWS = 10_000
+#: at once (a row's 60 cells take about 3.5 KB as Python strings, its text about 400 bytes;
+#: 10,000 rows a piece measured 59 MB of heap at the write) whatever the plan's length.
+CHUNK_ROWS = 2_000
 
 
 def _rows(op: OperationPlan, timing: PointTiming | None, robot: Robot) -> Iterator[list[list[str]]]:
