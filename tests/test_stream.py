@@ -299,3 +299,45 @@ def test_body_clearance_in_pieces_is_the_clearance_at_once(blade, monkeypatch):
     for name in ("clearance", "section", "point"):
         assert getattr(once, name).tobytes() == getattr(pieces, name).tobytes(), name
     assert once.tolerance_mm == pieces.tolerance_mm
+
+
+# --------------------------------------------------------------------------- the bound
+
+
+def _peak(fn) -> int:
+    """Bytes of Python heap (numpy included) ``fn()`` allocates at its peak (tracemalloc
+    counts allocations, so this is deterministic, not a timing)."""
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        fn()  # once untraced-cold: caches (compiled regexes) are not the figure
+        tracemalloc.reset_peak()
+        base = tracemalloc.get_traced_memory()[0]
+        fn()
+        return tracemalloc.get_traced_memory()[1] - base
+    finally:
+        tracemalloc.stop()
+
+
+def test_streaming_holds_a_piece_not_the_file(blade, tmp_path, monkeypatch):
+    """With pieces of 20 blocks (rows), writing the program holds well under its text, and
+    writing it, the report, or parsing it takes a fraction of what one piece for all does:
+    the memory follows the piece, not the length (the 1e6-point bound of issue 11)."""
+    export = blade.export
+    assert export is not None
+    text_len = len(export.text)
+
+    def figures(piece: int) -> tuple[int, int, int]:
+        monkeypatch.setattr(program, "CHUNK_BLOCKS", piece)
+        monkeypatch.setattr(report, "CHUNK_ROWS", piece)
+        write = _peak(lambda: export.write(tmp_path / "p.ngc"))
+        rows = _peak(lambda: list(map(len, report.csv_chunks(blade.plan, export))))
+        parse = _peak(lambda: parse_chunks(export.chunks()))
+        return write, rows, parse
+
+    whole, small = figures(10**9), figures(20)
+    assert len(export.blocks) > 20 * 20
+    assert small[0] < 0.75 * text_len and small[0] < 0.3 * whole[0], (small, whole, text_len)
+    assert small[1] < 0.5 * whole[1], (small, whole)
+    assert small[2] < 0.75 * whole[2], (small, whole)
