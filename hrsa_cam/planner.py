@@ -20,18 +20,23 @@ which **every** point
   ``(1 - CHORD_SAFETY) path_mm`` of the chord (the blocks use the rest), the axis within the
   points' tolerance of the slerped axis, the joints in their limits, the tool's solid out of
   the part (``gouge_mm``, less the blocks' share) and the body clear (a bound from the points,
-  sampled where it does not clear); the moves are checked for gouge. Branch changes are
-  re-solved from a neighbour, failing intervals refined with points on the chord (moves with
-  waypoints on the straight line); what cannot be mended fails with the reason ``motion``
-  and a line in :attr:`Plan.violations`. Passes are not split (a branch change that no
-  re-solve removes is reported).
+  sampled where it does not clear); the moves are checked for gouge (and for the joint
+  limits where these are not discs in ``w``). Branch changes are re-solved from a neighbour,
+  else the pass is split there (:func:`_split_branch`: it ends at a point of the chord on one
+  branch, retracts, links, approaches and starts again at the same point on the other, so no
+  piece of the tool path is left uncut; :attr:`Plan.splits` lists them); failing intervals
+  are refined with points on the chord, and so are moves that gouge or whose body collides
+  between clear ends (waypoints on the straight line); what cannot be mended fails with the
+  reason ``motion`` (a move's collision keeps ``collision``) and a line in
+  :attr:`Plan.violations`.
 
 Points that collide are mended where they fail (:func:`_repair_collisions`, issue 11): the
 redundant strategies re-choose the joints in a window of the pass around each colliding point
 (:func:`redundancy.repair_window`, windows of 4, 16 and 64 points each side), each window judged
 again with the moves at its ends and kept only if it serves no fewer points and leaves no
 branch change in its pass; a pass that still collides is served whole by
-:func:`redundancy.serve_path` (kept where it needs no branch switch inside the pass). The cost
+:func:`redundancy.serve_path` (kept where it serves more points, a branch switch inside the
+pass then split by the motion judge). The cost
 grows with the failures, not with the path. Inspection, 2 DoF and paths of at most
 :data:`SCREEN_POINTS` that still collide then re-solve the whole path from fixed starts.
 
@@ -48,7 +53,7 @@ failing points are the ones :attr:`Plan.unserved` lists.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -152,9 +157,11 @@ class OperationPlan:
         chord_deviation: ``(N,)`` mm, the largest tip distance from the chord to the next
             point of the pass along the commanded curve; NaN off passes.
         branch_switch, split, inserted: ``(N,)`` bool: the step to the next point changes
-            branch (unmended); the pass is split there (not done: reported instead); the
-            point was inserted on the chord by refinement (not in the job's tool path).
+            branch (unmended); the pass ends at the point and starts again at the same
+            position on another branch three points later (a retract, link and approach
+            between); the point was inserted by the planner (not in the job's tool path).
         violations: one line per motion between points that could not be mended.
+        splits: one line per split.
     """
 
     name: str
@@ -180,6 +187,7 @@ class OperationPlan:
     split: np.ndarray | None = None
     inserted: np.ndarray | None = None
     violations: tuple[str, ...] = ()
+    splits: tuple[str, ...] = ()
 
     @property
     def unserved(self) -> np.ndarray:
@@ -204,6 +212,11 @@ class Plan:
     def violations(self) -> list[str]:
         """One line per motion between points that could not be mended, every operation."""
         return [v for op in self.operations for v in op.violations]
+
+    @property
+    def splits(self) -> list[str]:
+        """One line per pass split at a branch change, every operation."""
+        return [v for op in self.operations for v in op.splits]
 
 
 @dataclass(frozen=True, eq=False)
@@ -426,10 +439,41 @@ def _finish(
     # move's +inf, and an unserved point would report an infinite clearance.
     clearance = np.where(np.isnan(pose), np.nan, np.fmin(pose, move))
     reason[(reason < 0) & (move < 0)] = REASONS.index("collision")
+    reason[(reason < 0) & _move_limits(tp, q, reason, job)] = REASONS.index("limit")
     return _Attempt(dof, q, F, pos, ax, standoff, clearance, reason, pose, move)
 
 
-def _move_clearance(tp: ToolPath, q: np.ndarray, reason: np.ndarray, job: Job) -> np.ndarray:
+#: Samples of a point-to-point move checked against joint limits that are not discs.
+MOVE_LIMIT_SAMPLES: int = 64
+
+
+def _move_limits(
+    tp: ToolPath, q: np.ndarray, reason: np.ndarray, job: Job, only: np.ndarray | None = None
+) -> np.ndarray:
+    """``(N,)`` bool: the point-to-point move arriving at the point (a straight line in the
+    commanded bending vector) leaves the joint limits, sampled at :data:`MOVE_LIMIT_SAMPLES`
+    points. Only where the limits are not discs in ``w`` (:func:`motion.disc_only_limits`:
+    a disc is convex, so the line stays in it between two ends in it); only moves whose two
+    ends are not failed (``reason < 0``) and, with ``only (N,)``, that have an end there."""
+    out = np.zeros(len(q), dtype=bool)
+    if len(q) < 2 or motion.disc_only_limits(job.robot):
+        return out
+    moves = np.flatnonzero(~_within_pass(tp)[1:] & (reason[:-1] < 0) & (reason[1:] < 0))
+    if only is not None:
+        moves = moves[only[moves] | only[moves + 1]]
+    if len(moves) == 0:
+        return out
+    w = kin.to_bending_vector(job.robot.commanded_joints(q))
+    t = np.linspace(0.0, 1.0, MOVE_LIMIT_SAMPLES)
+    ws = w[moves, None] + t[None, :, None] * (w[moves + 1] - w[moves])[:, None]
+    inside = motion.within_limits_w(job.robot, ws.reshape(-1, 6)).reshape(len(moves), -1)
+    out[moves + 1] = ~np.all(inside, axis=1)
+    return out
+
+
+def _move_clearance(
+    tp: ToolPath, q: np.ndarray, reason: np.ndarray, job: Job, only: np.ndarray | None = None
+) -> np.ndarray:
     """Body clearance along the point-to-point moves, charged to the point each move reaches.
 
     Approach, retract, link and inspection moves run on straight lines in bending-vector
@@ -437,8 +481,8 @@ def _move_clearance(tp: ToolPath, q: np.ndarray, reason: np.ndarray, job: Job) -
     about every ``MOVE_SAMPLE_MM / 2`` of body travel between the ends. This is a sampled check,
     not a certified one like the clearance at the points. Moves within a cutting pass follow the
     cut points and are not moves in this sense. Only moves whose two ends passed every other
-    check are sampled. Returns ``(N,)`` mm, ``+inf`` where no move arrives or nothing was
-    sampled.
+    check are sampled (with ``only (N,)``: only the moves with an end there). Returns ``(N,)``
+    mm, ``+inf`` where no move arrives or nothing was sampled.
     """
     out = np.full(len(q), np.inf)
     if len(q) < 2 or not job.confinement.keep_outs:
@@ -447,6 +491,8 @@ def _move_clearance(tp: ToolPath, q: np.ndarray, reason: np.ndarray, job: Job) -
     cut = kinds == PointKind.CUT
     within_pass = cut[:-1] & cut[1:] & (passes[:-1] == passes[1:])
     ends_ok = (reason[:-1] < 0) & (reason[1:] < 0)
+    if only is not None:
+        ends_ok &= only[:-1] | only[1:]
     moves = np.flatnonzero(~within_pass & ends_ok)
     if len(moves) == 0:
         return out
@@ -577,8 +623,10 @@ class _MotionFacts:
 
     chord: mm (NaN off passes); gouge: mm margin of the tool at the point and along that
     motion (inf: not judged); branch_switch: the step to the next point changes branch;
-    inserted: the point was inserted on the chord by refinement; split: unused (no split);
-    violations: one line per interval that could not be mended.
+    inserted: the point was inserted by the planner (on a chord, or a split's retract,
+    approach and restart); split: the pass ends at the point and starts again, after a retract,
+    link and approach, at the same position on another branch; violations: one line per
+    interval that could not be mended; splits: one line per split.
     """
 
     chord: np.ndarray
@@ -587,6 +635,7 @@ class _MotionFacts:
     inserted: np.ndarray
     split: np.ndarray
     violations: tuple[str, ...]
+    splits: tuple[str, ...] = ()
 
 
 def _motion_spec(job: Job, tol: Tolerances) -> motion.MotionSpec:
@@ -757,6 +806,236 @@ def _resolve_branch(
     return None
 
 
+#: Points on the chord between the two points of a branch change at which the pass may be
+#: split (each solved on both branches).
+SPLIT_POINTS: int = 8
+#: Most rounds of mending added by splits (each split is judged, then mended, again).
+SPLIT_ROUNDS: int = 3
+
+
+@dataclass(frozen=True, eq=False)
+class _Mended:
+    """A mended path: the attempt, its tool path, the old indices before which points were
+    inserted (``np.insert``), and the per-point masks of the new path (see :class:`_Mending`)."""
+
+    att: _Attempt
+    tp: ToolPath
+    at: np.ndarray
+    masks: dict[str, np.ndarray]
+
+
+def _grown_masks(masks: dict[str, np.ndarray], at: np.ndarray) -> dict[str, np.ndarray]:
+    """The masks with points inserted before the old indices ``at``: ``inserted`` there."""
+    return {k: np.insert(v, at, k == "inserted") for k, v in masks.items()}
+
+
+def _chain(
+    att: _Attempt,
+    chain: ToolPath,
+    job: Job,
+    tol: Tolerances,
+    hold: np.ndarray,
+    q_end: np.ndarray,
+    forward: bool,
+) -> tuple[np.ndarray, int]:
+    """The points of ``chain`` (``K + 2``: a pass's point, ``K`` on the chord, the next point)
+    solved along the chord on one branch from ``q_end`` (the first point's joints, forward;
+    the last's, backward). Returns the joints ``(K + 2, 6)`` and the index of the farthest
+    point reached from that end with every point on the way within tolerance, in limits,
+    clear and without a branch change (the end itself when none is)."""
+    n = len(chain)
+    order = np.arange(1, n) if forward else np.arange(n - 2, -1, -1)
+    targets = job.robot.to_stage_frame(chain.poses()[order])
+    angle_tol = float(chain.axis_tol.min())
+    q = np.empty((n, 6))
+    q[0 if forward else n - 1] = q_end
+    q[order] = _solve_cuts(targets, att.dof, job, hold, tol, angle_tol, start=q_end)
+    ok = np.ones(n, dtype=bool)
+    ok[order] = _judge_cut(_subpath(chain, order), q[order], job, tol, att.dof, False).ok
+    jump = _branch_jumps(chain, q, [np.arange(n)])[:-1]  # step k -> k + 1
+    if forward:
+        good = ok & ~np.r_[False, jump]
+        return q, (n - 1 if np.all(good) else int(np.argmin(good)) - 1)
+    good = ok & ~np.r_[jump, False]
+    return q, (0 if np.all(good) else n - int(np.argmin(good[::-1])))
+
+
+def _split_branch(
+    att: _Attempt, tp: ToolPath, op: OperationSpec, job: Job, tol: Tolerances, i: int
+) -> tuple[_Attempt, ToolPath, int] | None:
+    """Split the pass at the branch change between its points ``i`` and ``i + 1``, with no
+    piece of tool path left uncut: :data:`SPLIT_POINTS` points on the chord are solved on the
+    branch of each end (:func:`_chain`); where the two reach over each other, at one of the
+    points ``p`` both reach (the ends included), the first pass ends at ``p`` on its branch,
+    retracts to the standoff along the axis, links, approaches and starts again at ``p`` on
+    the other branch (:func:`hrsa_cam.toolpath.split_pass`). The new points are judged at the
+    points and along the new moves. Returns the attempt, the path and the index of ``p``'s
+    first copy (the split point), or None where no such point is."""
+    hold = job.hold(op)
+    j, K = i + 1, SPLIT_POINTS
+    t = np.arange(1, K + 1) / (K + 1)
+    ends = _subpath(tp, np.array([i, j]))
+    mid = _chord_points(tp, np.full(K, i), np.full(K, j), t)
+    joined: dict[str, Any] = {
+        f: np.concatenate([getattr(ends, f)[:1], getattr(mid, f), getattr(ends, f)[1:]])
+        for f in _FIELDS
+    }
+    chain = ToolPath(**joined)
+    qa, reach_a = _chain(att, chain, job, tol, hold, att.q[i], forward=True)
+    qb, reach_b = _chain(att, chain, job, tol, hold, att.q[j], forward=False)
+    if reach_b > reach_a:
+        return None
+    lo, hi = max(reach_b, 1), min(reach_a, K)  # a point inside the chord if there is one
+    at = (lo + hi) // 2 if lo <= hi else (reach_a + reach_b) // 2
+    cut_idx = np.r_[np.arange(1, at + 1), np.arange(at, K + 1)]
+    cut_q = np.concatenate([qa[1 : at + 1], qb[at : K + 1]])
+    standoff = float(op.standoff_mm or job.safe_standoff_mm)
+    grown = tp_mod.split_pass(tp, j, _subpath(chain, cut_idx), at, standoff)
+    new = np.arange(j, j + len(cut_idx) + 2)
+    up = new[at : at + 2]  # the retract and the approach
+    seeds = np.stack([qa[at], qb[at]])
+    targets = job.robot.to_stage_frame(grown.poses()[up])
+    # From the joints of the cut point they leave or reach: locally (on its branch) first,
+    # then, where that fails, with restarts as the path's own retracts (_solve_cut_path).
+    angle_tol = float(tp.axis_tol.min())
+    q_up = _solve_cuts(targets, att.dof, job, hold, tol, angle_tol, seed=seeds, restarts=0)
+    far = ~_judge_cut(_subpath(grown, up), q_up, job, tol, att.dof, moves=False).ok
+    if np.any(far):
+        q_up[far] = _solve_cuts(targets[far], att.dof, job, hold, tol, angle_tol, seed=seeds[far])
+    q_new = np.concatenate([cut_q[:at], q_up, cut_q[at:]])
+    sub = _judge_cut(_subpath(grown, new), q_new, job, tol, att.dof, moves=False)
+    trial = _inserted(att, np.full(len(new), j), sub, grown)
+    only = np.zeros(len(grown), dtype=bool)
+    only[up] = True
+    return _with_moves(trial, grown, job, only), grown, (int(new[at - 1]) if at else i)
+
+
+def _with_moves(att: _Attempt, tp: ToolPath, job: Job, only: np.ndarray) -> _Attempt:
+    """``att`` with the body clearance of the point-to-point moves that have an end in
+    ``only (N,)`` judged again (:func:`_move_clearance`): the moves' arriving points get the
+    new move clearance and lose or gain the reason ``collision`` by it (a point whose own pose
+    is clear collided only in its arriving move)."""
+    collision = np.int8(REASONS.index("collision"))
+    pose = att.pose_clearance if att.pose_clearance is not None else att.clearance
+    move_only = (att.reason == collision) & (pose >= 0.0)
+    ends = np.where(move_only, -1, att.reason)
+    move = _move_clearance(tp, att.q, ends, job, only)
+    arrive = np.r_[False, only[1:] | only[:-1]]
+    # sampled: a move (not a step inside a pass) whose two ends pass at their poses
+    sampled = arrive & ~_within_pass(tp) & (ends < 0) & np.r_[False, ends[:-1] < 0]
+    old = att.move_clearance if att.move_clearance is not None else np.full(len(tp), np.inf)
+    move = np.where(arrive, move, old)
+    reason = att.reason.copy()
+    reason[sampled & move_only & (move >= 0.0)] = -1
+    reason[arrive & (reason < 0) & (move < 0.0)] = collision
+    limit = _move_limits(tp, att.q, reason, job, only)
+    reason[arrive & (reason < 0) & limit] = np.int8(REASONS.index("limit"))
+    clearance = np.where(np.isnan(pose), np.nan, np.fmin(pose, move))
+    return replace(att, reason=reason, clearance=clearance, move_clearance=move)
+
+
+def _split_jumps(
+    att: _Attempt,
+    tp: ToolPath,
+    op: OperationSpec,
+    job: Job,
+    tol: Tolerances,
+    jumps: list[int],
+    masks: dict[str, np.ndarray],
+) -> _Mended:
+    """Each branch change ``jumps`` (the first point of its step) split where it can be
+    (:func:`_split_branch`, from the last so that the earlier indices hold); the ones that
+    cannot are marked ``unsplit`` (not tried again)."""
+    at: list[np.ndarray] = []
+    for i in sorted(jumps, reverse=True):
+        done = _split_branch(att, tp, op, job, tol, i)
+        if done is None:
+            masks = {**masks, "unsplit": masks["unsplit"].copy()}
+            masks["unsplit"][i] = True
+            continue
+        att, grown, end = done
+        where = np.full(len(grown) - len(tp), i + 1)
+        at.append(where)
+        masks = _grown_masks(masks, where)
+        masks["split"][end] = True
+        tp = grown
+    at_all = np.concatenate(at) if at else np.zeros(0, dtype=np.intp)
+    return _Mended(att, tp, at_all, masks)
+
+
+def _mend_jumps(
+    st: _Mending, op: OperationSpec, job: Job, tol: Tolerances, todo: np.ndarray
+) -> _Mended | None:
+    """The first branch change ``todo`` of each pass re-solved (:func:`_resolve_branch`) or,
+    where that fails, split (:func:`_split_jumps`); None where nothing changed."""
+    hold = job.hold(op)
+    att, tp = st.att, st.tp
+    left = []
+    for run in st.runs:
+        at = np.flatnonzero(todo[run[:-1]])
+        if len(at):
+            trial = _resolve_branch(att, tp, job, tol, hold, run, int(run[at[0]]))
+            if trial is not None:
+                att = trial
+            else:
+                left.append(int(run[at[0]]))
+    done = _split_jumps(att, tp, op, job, tol, left, st.masks)
+    if att is st.att and not len(done.at):
+        st.masks = done.masks  # the unsplit ones, not tried again
+        return None
+    return done
+
+
+def _colliding_moves(att: _Attempt) -> np.ndarray:
+    """``(N,)`` bool: the point fails only by its arriving move's body clearance (its pose is
+    clear) and the point before it is clear at its pose too."""
+    collision = REASONS.index("collision")
+    pose = att.pose_clearance if att.pose_clearance is not None else att.clearance
+    move = att.move_clearance if att.move_clearance is not None else np.full(len(pose), np.inf)
+    pose_ok = att.ok | ((att.reason == collision) & (pose >= 0.0))
+    out = (att.reason == collision) & (pose >= 0.0) & (move < 0.0) & np.roll(pose_ok, 1)
+    out[0] = False
+    return out
+
+
+def _refined(
+    st: _Mending,
+    job: Job,
+    tol: Tolerances,
+    hold: np.ndarray,
+    intervals: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> _Mended:
+    """:func:`_refine` on the intervals ``(a, b, k)`` (sorted by ``b``), the moves at the new
+    points judged again (:func:`_with_moves`)."""
+    at = np.repeat(intervals[1], intervals[2])
+    att, tp, _ = _refine(st.att, st.tp, job, tol, hold, intervals, st.masks["inserted"])
+    masks = _grown_masks(st.masks, at)
+    new = np.insert(np.zeros(len(st.tp), bool), at, True)
+    return _Mended(_with_moves(att, tp, job, new), tp, at, masks)
+
+
+def _mend_moves(
+    st: _Mending, job: Job, tol: Tolerances, hold: np.ndarray, b: np.ndarray
+) -> _Mended | None:
+    """The moves arriving at the points ``b`` (their bodies collide between clear ends) with
+    :data:`MOVE_INSERT` waypoints on their chords (:func:`_refined`), kept for the moves
+    whose waypoints and arriving point then pass every check; the others are marked
+    ``unmended`` (not tried again). None where none is mended."""
+    k = np.full(len(b), MOVE_INSERT)
+    trial = _refined(st, job, tol, hold, (b - 1, b, k))
+    pos = _new_positions(trial.at, len(st.tp))[b]  # b in the new path
+    ok = trial.att.ok
+    mended = np.array([bool(np.all(ok[p - MOVE_INSERT : p + 1])) for p in pos.tolist()])
+    if np.all(mended):
+        return trial
+    st.masks = {**st.masks, "unmended": st.masks["unmended"].copy()}
+    st.masks["unmended"][b[~mended]] = True
+    if not np.any(mended):
+        return None
+    keep = b[mended]
+    return _refined(st, job, tol, hold, (keep - 1, keep, k[mended]))
+
+
 def _refine_counts(
     m: motion.MotionJudgement, bad: np.ndarray, spec: motion.MotionSpec
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -788,10 +1067,32 @@ def _refine(
     owner = np.repeat(np.arange(len(ia)), k)
     t = (np.arange(len(owner)) - np.repeat(np.cumsum(k) - k, k) + 1) / (k[owner] + 1)
     a, b = ia[owner], ib[owner]
+    new = _chord_points(tp, a, b, t)
+    w = kin.to_bending_vector(att.q)
+    seed = kin.from_bending_vector(w[a] + t[:, None] * (w[b] - w[a]), reference=att.q[a])
+    targets = job.robot.to_stage_frame(new.poses())
+    angle_tol = float(tp.axis_tol.min())
+    q = _solve_cuts(targets, att.dof, job, hold, tol, angle_tol, seed=seed, restarts=0)
+    sub = _judge_cut(new, q, job, tol, att.dof, moves=False)
+    fields: dict[str, Any] = {
+        f: np.insert(getattr(tp, f), b, getattr(new, f), axis=0) for f in _FIELDS
+    }
+    grown = replace(tp, **fields)
+    return _inserted(att, b, sub, grown), grown, np.insert(inserted, b, True)
+
+
+#: The per-point fields of a cut tool path.
+_FIELDS = ("positions", "axes", "kinds", "passes", "normals", "touching", "axis_tol")
+
+
+def _chord_points(tp: ToolPath, a: np.ndarray, b: np.ndarray, t: np.ndarray) -> ToolPath:
+    """Points at the fractions ``t (K,)`` of the chords from points ``a (K,)`` to ``b (K,)``
+    of ``tp``: positions linear, axes slerped, normals blended; the kind and pass of the
+    chord's non-cut end (CUT inside a pass, see :func:`_waypoint_kinds`)."""
     end = np.where(tp.kinds[b] != PointKind.CUT, b, a)
     nrm = tp.normals[a] + t[:, None] * (tp.normals[b] - tp.normals[a])
     norm = np.linalg.norm(nrm, axis=1, keepdims=True)
-    new = ToolPath(
+    return ToolPath(
         positions=tp.positions[a] + t[:, None] * (tp.positions[b] - tp.positions[a]),
         axes=motion.slerp(tp.axes[a], tp.axes[b], t),
         kinds=_waypoint_kinds(tp, a, b),
@@ -801,15 +1102,6 @@ def _refine(
         touching=tp.touching[a] | tp.touching[b],
         axis_tol=np.minimum(tp.axis_tol[a], tp.axis_tol[b]),
     )
-    w = kin.to_bending_vector(att.q)
-    seed = kin.from_bending_vector(w[a] + t[:, None] * (w[b] - w[a]), reference=att.q[a])
-    targets = job.robot.to_stage_frame(new.poses())
-    angle_tol = float(tp.axis_tol.min())
-    q = _solve_cuts(targets, att.dof, job, hold, tol, angle_tol, seed=seed, restarts=0)
-    sub = _judge_cut(new, q, job, tol, att.dof, moves=False)
-    fields = ("positions", "axes", "kinds", "passes", "normals", "touching", "axis_tol")
-    grown = ToolPath(**{f: np.insert(getattr(tp, f), b, getattr(new, f), axis=0) for f in fields})
-    return _inserted(att, b, sub, grown), grown, np.insert(inserted, b, True)
 
 
 def _waypoint_kinds(tp: ToolPath, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -821,6 +1113,8 @@ def _waypoint_kinds(tp: ToolPath, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ka, kb = tp.kinds[a], tp.kinds[b]
     cut = np.int8(PointKind.CUT)
     link = (ka != kb) & (ka != cut) & (kb != cut)
+    # a move between two cut points of different passes (a path without approach points)
+    link |= (ka == cut) & (kb == cut) & (tp.passes[a] != tp.passes[b])
     return np.where(link, np.int8(PointKind.LINK), np.where(kb != cut, kb, ka)).astype(np.int8)
 
 
@@ -944,42 +1238,39 @@ def _judge_motion(
     """Judge the motion the program will command between the points of ``att`` (its pass
     curves and moves, :mod:`hrsa_cam.motion`), mend what fails, and mark the rest.
 
-    A branch change inside a pass is re-solved from a neighbour (:func:`_resolve_branch`);
-    an interval whose curve leaves the limits, the chord, the axis, or gouges or collides is
-    refined (:func:`_refine`), in at most :data:`MEND_ROUNDS` rounds. Whatever is left fails
-    its interval's first point with the reason ``motion`` and a line in the violations.
+    A branch change inside a pass is re-solved from a neighbour (:func:`_resolve_branch`),
+    else the pass is split there (:func:`_split_branch`); a move whose body collides between
+    clear ends gets waypoints on its chord, kept if they clear it (:func:`_mend_moves`); an
+    interval whose curve leaves the limits, the chord, the axis, or gouges or collides is
+    refined (:func:`_refine`), and so is a move that gouges, in at most :data:`MEND_ROUNDS`
+    rounds (a split adds one, up to :data:`SPLIT_ROUNDS`). Whatever is left fails its
+    interval's first point with the reason ``motion`` (a move's arriving point keeps
+    ``collision``) and a line in the violations.
     """
     hold = job.hold(op)
-    inserted = np.zeros(len(tp), dtype=bool)
-    dirty = np.ones(len(tp), dtype=bool)  # points whose motion is to be judged (again)
-    m: motion.MotionJudgement | None = None
-    move_g = np.full(len(tp), np.inf)
-    for rnd in range(MEND_ROUNDS + 1):
-        runs = motion.pass_runs(tp.kinds, tp.passes)
-        m = _rejudge(m, att, tp, runs, dirty, job, spec)
-        move_g = np.where(
-            dirty | np.roll(dirty, 1), _move_gouge(tp, att.q, job, spec, dirty), move_g
-        )
-        jumps = _branch_jumps(tp, att.q, runs)
+    st = _Mending(att, tp)
+    rnd, last = 0, MEND_ROUNDS
+    while True:
+        st.judge(job, spec)
+        m, att, tp = st.judgement, st.att, st.tp
+        jumps = _branch_jumps(tp, att.q, st.runs)
         ends_ok = (m.end >= 0) & att.ok & att.ok[np.maximum(m.end, 0)]
         jumps &= ends_ok
         bad = ends_ok & (m.fail >= 0) & ~jumps
         mendable = bad & ~(m.chord_gouge < -spec.curve_gouge_mm)
-        move_bad = np.flatnonzero(
-            (move_g < -spec.gouge_mm) & att.ok & np.roll(att.ok, 1) & (np.arange(len(tp)) > 0)
-        )
-        if rnd == MEND_ROUNDS or not (np.any(jumps) or np.any(mendable) or len(move_bad)):
+        move_bad = _moves_to_mend(att, st.move_g, spec)
+        collide = _colliding_moves(att) & ~st.masks["unmended"]
+        todo = jumps & ~st.masks["unsplit"]
+        if rnd >= last or not (
+            np.any(todo) or np.any(mendable) or len(move_bad) or np.any(collide)
+        ):
             break
-        before = att.q
-        for run in runs:
-            at = np.flatnonzero(jumps[run[:-1]])
-            if len(at):
-                trial = _resolve_branch(att, tp, job, tol, hold, run, int(run[at[0]]))
-                if trial is not None:
-                    att = trial
-        if att.q is not before:
-            dirty = np.any(att.q != before, axis=1)
-            continue  # judge the re-solved passes before refining anything
+        rnd += 1
+        if np.any(todo) and st.take(_mend_jumps(st, op, job, tol, todo)):
+            last = min(last + 1, MEND_ROUNDS + SPLIT_ROUNDS)
+            continue  # judge the re-solved and split passes before refining anything
+        if np.any(collide) and st.take(_mend_moves(st, job, tol, hold, np.flatnonzero(collide))):
+            continue
         a, b, k = _refine_counts(m, mendable, spec)
         a = np.concatenate([a, move_bad - 1])
         b = np.concatenate([b, move_bad])
@@ -987,14 +1278,77 @@ def _judge_motion(
         if len(a) == 0:
             break
         order = np.argsort(b, kind="stable")
-        at_b = np.repeat(b[order], k[order])
-        att, tp, inserted = _refine(
-            att, tp, job, tol, hold, (a[order], b[order], k[order]), inserted
-        )
-        m, move_g = _remap(m, at_b, len(tp)), _remap_values(move_g, at_b, len(tp), np.inf)
-        dirty = np.insert(np.zeros(len(tp) - len(at_b), bool), at_b, True)
-    assert m is not None  # the loop runs at least once
-    return _mark_motion(att, tp, op, job, m, jumps, bad, move_g, inserted, spec)
+        st.take(_refined(st, job, tol, hold, (a[order], b[order], k[order])))
+    flags = _Flags(jumps, bad, st.masks["inserted"], st.masks["split"], st.masks["unsplit"])
+    return _mark_motion(st.att, st.tp, op, job, st.judgement, flags, st.move_g, spec)
+
+
+class _Mending:
+    """The path :func:`_judge_motion` mends: its attempt, tool path, pass runs, judgement,
+    move gouge and per-point masks (``inserted``, ``split``, ``unsplit``: a branch change
+    that could not be split, ``unmended``: a colliding move whose waypoints did not clear
+    it), kept in step as points are inserted, and which points are to be judged again."""
+
+    def __init__(self, att: _Attempt, tp: ToolPath) -> None:
+        n = len(tp)
+        self.att, self.tp = att, tp
+        self.m: motion.MotionJudgement | None = None
+        self.runs: list[np.ndarray] = []
+        self.move_g = np.full(n, np.inf)
+        names = ("inserted", "split", "unsplit", "unmended")
+        self.masks = {k: np.zeros(n, dtype=bool) for k in names}
+        self.dirty = np.ones(n, dtype=bool)
+
+    @property
+    def judgement(self) -> motion.MotionJudgement:
+        assert self.m is not None  # judged before it is read
+        return self.m
+
+    def judge(self, job: Job, spec: motion.MotionSpec) -> None:
+        """Judge the passes and moves at the dirty points again."""
+        self.runs = motion.pass_runs(self.tp.kinds, self.tp.passes)
+        self.m = _rejudge(self.m, self.att, self.tp, self.runs, self.dirty, job, spec)
+        d = self.dirty
+        g = _move_gouge(self.tp, self.att.q, job, spec, d)
+        self.move_g = np.where(d | np.roll(d, 1), g, self.move_g)
+
+    def take(self, done: _Mended | None) -> bool:
+        """Take a mended path (points inserted before the old indices ``done.at``); False
+        (nothing taken) for None."""
+        if done is None:
+            return False
+        n_old, n = len(self.tp), len(done.tp)
+        if self.m is not None:
+            self.m = _remap(self.m, done.at, n)
+        self.move_g = _remap_values(self.move_g, done.at, n, np.inf)
+        old = self.att
+        changed = np.any(done.att.q[_new_positions(done.at, n_old)] != old.q, axis=1)
+        # the points changed or inserted, and the ones that pass now (their runs unjudged)
+        was_ok = _remap_values(old.ok, done.at, n, True)
+        self.dirty = _remap_values(changed, done.at, n, True) | (done.att.ok & ~was_ok)
+        self.masks = done.masks
+        self.att, self.tp = done.att, done.tp
+        return True
+
+
+def _moves_to_mend(att: _Attempt, move_g: np.ndarray, spec: motion.MotionSpec) -> np.ndarray:
+    """Points (indices) whose arriving move gouges between two points that pass: it gets
+    :data:`MOVE_INSERT` waypoints on its chord."""
+    gouges = (move_g < -spec.gouge_mm) & att.ok & np.roll(att.ok, 1)
+    return np.flatnonzero(gouges & (np.arange(len(move_g)) > 0))
+
+
+@dataclass(frozen=True, eq=False)
+class _Flags:
+    """Per point of a judged path: the step to the next point is a branch change (``jumps``),
+    its interval fails a motion check (``bad``); the point was inserted, the pass is split
+    after it, a branch change after it could not be split."""
+
+    jumps: np.ndarray
+    bad: np.ndarray
+    inserted: np.ndarray
+    split: np.ndarray
+    unsplit: np.ndarray
 
 
 def _mark_motion(
@@ -1003,23 +1357,23 @@ def _mark_motion(
     op: OperationSpec,
     job: Job,
     m: motion.MotionJudgement,
-    jumps: np.ndarray,
-    bad: np.ndarray,
+    flags: _Flags,
     move_g: np.ndarray,
-    inserted: np.ndarray,
     spec: motion.MotionSpec,
 ) -> _Attempt:
     """The attempt with the unmended intervals' first points failed (reason ``motion``, one
     line each in the violations), the gouge at the points and along the moves judged too,
-    and the facts for the report."""
+    and the facts for the report (the splits listed)."""
     point_g = _point_gouge(att, job, spec, m)
     reason = att.reason.copy()
     lines = []
     motion_reason = np.int8(REASONS.index("motion"))
+    jumps, bad = flags.jumps, flags.bad
     for i in np.flatnonzero(jumps | bad):
         j = int(m.end[i])
         if jumps[i]:
-            lines.append(f"{op.name}: between points {i} and {j}: the solutions change branch")
+            why = " and no split point was found" if flags.unsplit[i] else ""
+            lines.append(f"{op.name}: between points {i} and {j}: the solutions change branch{why}")
         else:
             lines.append(_describe(op.name, int(i), j, int(m.fail[i]), m, spec, tp.axis_tol))
         reason[i] = motion_reason
@@ -1032,9 +1386,10 @@ def _mark_motion(
         chord=m.chord,
         gouge=np.fmin(np.fmin(point_g, m.gouge), move_g),
         branch_switch=jumps,
-        inserted=inserted,
-        split=np.zeros(len(tp), dtype=bool),
+        inserted=flags.inserted,
+        split=flags.split,
         violations=tuple(lines),
+        splits=_split_lines(op.name, tp, flags.split, reason),
     )
     return _Attempt(
         att.dof,
@@ -1050,6 +1405,21 @@ def _mark_motion(
         tp=tp,
         extra=facts,
     )
+
+
+def _split_lines(name: str, tp: ToolPath, split: np.ndarray, reason: np.ndarray) -> tuple[str, ...]:
+    """One line per split (``split (N,)``: the pass ends at the point): its pass, the point
+    where it ends and the one where it starts again (the same position, another branch)."""
+    out = []
+    for k in np.flatnonzero(split).tolist():
+        line = (
+            f"{name}: pass {int(tp.passes[k])} split between points {k} and {k + 3} (one "
+            f"position, two branches; retract, link, approach at {k + 1}-{k + 2}): branch change"
+        )
+        if np.any(reason[k : k + 4] >= 0):
+            line += "; the split's points or moves fail (see the unserved points)"
+        out.append(line)
+    return tuple(out)
 
 
 def _alternative_starts(hold: np.ndarray, dof: int) -> list[np.ndarray]:
@@ -1107,11 +1477,19 @@ def _within_pass(tp: ToolPath) -> np.ndarray:
 
 
 def _rejudge_windows(
-    att: _Attempt, tp: ToolPath, q: np.ndarray, win: np.ndarray, job: Job, tol: Tolerances
+    att: _Attempt,
+    tp: ToolPath,
+    q: np.ndarray,
+    win: np.ndarray,
+    job: Job,
+    tol: Tolerances,
+    switches: bool = False,
 ) -> _Attempt:
     """``att`` with the joints ``q`` taken in the windows ``win (W, 2)`` ``[start, stop)`` where
     that serves no fewer points there: each window is judged with the point before it (so the
-    moves at both ends are checked) and the point after it (whose arriving move changed)."""
+    moves at both ends are checked) and the point after it (whose arriving move changed).
+    With ``switches``, a window that leaves a branch change inside its pass is taken too (and
+    then split by the motion judge) if it serves more points there."""
     n = len(tp)
     lo = np.maximum(win[:, 0] - 1, 0)
     hi = np.minimum(win[:, 1] + 1, n)
@@ -1139,7 +1517,7 @@ def _rejudge_windows(
     jumped = np.bincount(
         wid, weights=(jumps[idx] | jumps[np.maximum(idx - 1, 0)]), minlength=len(win)
     )
-    take &= (jumped == 0)[wid]
+    take &= ((jumped == 0) | (switches & (new_ok > old_ok)))[wid]
     if not np.any(take):
         return att
     sel = np.flatnonzero(take)
@@ -1174,8 +1552,8 @@ def _repair_collisions(
     Cut operations: :func:`redundancy.repair_window` re-chooses the joints within
     ``+-window`` points of each colliding point (widened through :data:`REPAIR_WINDOWS`), the
     windows re-judged here with the moves at their ends; a pass that still collides is served
-    whole by :func:`redundancy.serve_path`, taken where it switches branch only where a checked
-    move arrives anyway (a switch inside a pass would need a split, not done). Inspection and
+    whole by :func:`redundancy.serve_path`, taken (if it serves more points) even where it
+    switches branch inside a pass: :func:`_judge_motion` splits the pass there. Inspection and
     short paths that still collide then try the old whole-path re-solves from
     :func:`_alternative_starts` (cheap there)."""
     collision = REASONS.index("collision")
@@ -1241,12 +1619,12 @@ def _serve_passes(
             touching=how["touching"][idx],
             extra_seeds=att.q[idx][:, None],
         )
-        if np.any(served.switch & within[idx]):
-            continue
+        # A branch switch inside the pass is kept: the motion judge splits the pass there
+        # (_judge_motion) or reports it.
         win = np.array([[idx[0], idx[-1] + 1]])
         q = att.q.copy()
         q[idx] = served.q
-        att = _rejudge_windows(att, tp, q, win, job, tol)
+        att = _rejudge_windows(att, tp, q, win, job, tol, switches=bool(np.any(served.switch)))
     return att
 
 
@@ -1360,6 +1738,7 @@ def plan_operation(
         split=None if facts is None else facts.split,
         inserted=None if facts is None else facts.inserted,
         violations=() if facts is None else facts.violations,
+        splits=() if facts is None else facts.splits,
     )
 
 

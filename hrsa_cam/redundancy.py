@@ -1200,7 +1200,33 @@ def serve_path(
         sel = bad[better]
         q[sel], clear[sel], gained[sel], fk_ok[sel] = qr[better], cr[better], gr[better], True
         ok = fk_ok & (clear >= 0.0)
-    return ServedPath(q, ok, clear, choice.switch, gained, solved)
+        switch = _rescued_switches(q, sel, passes, choice.switch, c.switch_rad)
+    else:
+        switch = choice.switch
+    return ServedPath(q, ok, clear, switch, gained, solved)
+
+
+def _rescued_switches(
+    q: np.ndarray,
+    rescued: np.ndarray,
+    passes: np.ndarray | None,
+    switch: np.ndarray,
+    switch_rad: float,
+) -> np.ndarray:
+    """``switch (N,)`` with the steps to and from the ``rescued`` points (taken from
+    pseudo-random starts, after the choice along the pass) that are branch switches (a step in
+    the bending vector over ``switch_rad``, within a pass) marked too."""
+    out = switch.copy()
+    if len(q) < 2 or not len(rescued):
+        return out
+    w = kin.to_bending_vector(q)
+    jump = np.linalg.norm(np.diff(w, axis=0), axis=1) > switch_rad
+    if passes is not None:
+        jump &= np.asarray(passes)[1:] == np.asarray(passes)[:-1]
+    near = np.zeros(len(q), dtype=bool)
+    near[rescued] = True
+    out[1:] |= jump & (near[1:] | near[:-1])
+    return out
 
 
 def _rescue(

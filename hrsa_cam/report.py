@@ -33,11 +33,13 @@ The motion between points (:mod:`hrsa_cam.motion`): ``gouge_mm`` is the tool's s
 margin from the part at the point, along the curve to the next point and on the move arriving
 at it (negative: inside by that much; empty where not judged), ``chord_mm`` the largest
 distance of the commanded tip from the chord to the next point of the pass, ``branch_switch``
-whether the joints change branch on that step (left unmended), ``split`` whether the pass is
-split there, ``inserted`` whether the point was inserted on a chord by the planner's
-refinement (not a point of the job's own tool path). The summary counts them per operation
-(``min_gouge_mm``, ``max_chord_mm``, ``branch_switches``, ``splits``, ``inserted``) and lists
-the motions that could not be mended in ``violations``.
+whether the joints change branch on that step (left unmended), ``split`` whether the pass
+ends at the point and starts again three points later at the same position on another branch
+(a retract, link and approach between), ``inserted`` whether the point was inserted by the
+planner (on a chord, or a split's points; not a point of the job's own tool path). The summary
+counts them per operation (``min_gouge_mm``, ``max_chord_mm``, ``branch_switches``,
+``splits``, ``inserted``), lists the motions that could not be mended in ``violations`` and
+the splits in ``splits``.
 """
 
 from __future__ import annotations
@@ -288,6 +290,7 @@ def summary(plan: Plan, export: ExportResult | None = None) -> dict[str, Any]:
         "operations": ops,
         "unserved": [{"operation": name, "index": i} for name, i in plan.unserved],
         "violations": list(plan.violations),
+        "splits": list(plan.splits),
         "warnings": list(job.warnings)
         + [w for op in plan.operations for w in op.toolpath.warnings],
         "cycle_time_s": None if export is None else export.summary["cycle_time_s"],

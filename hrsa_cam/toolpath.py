@@ -62,6 +62,7 @@ __all__ = [
     "orient",
     "pose_frames",
     "resample_polyline",
+    "split_pass",
 ]
 
 
@@ -963,6 +964,38 @@ def inspect(op: InspectSpec, job: Job) -> ToolPath:
         standoff_range=np.tile([float(lo), float(hi)], (n, 1)),
         warnings=_projection_warnings(ctx, surface, normals, "targets") if op.project else (),
     )
+
+
+def split_pass(tp: ToolPath, before: int, cuts: ToolPath, first: int, standoff: float) -> ToolPath:
+    """``tp`` with the cut points ``cuts`` inserted before point ``before`` (inside a pass,
+    between ``before - 1`` and ``before``) and the pass split after the inserted point
+    ``first - 1`` (``first = 0``: after point ``before - 1``): a retract and an approach
+    inserted there, both at ``standoff`` mm along ``-axis`` from that last point of the first
+    pass, as :func:`build` makes them (not touching, no normal). The points after the
+    retract (``cuts[first:]`` and ``tp[before:]``) belong to a new pass: their pass indices
+    and every later one go up by one. Returns a path with ``len(cuts) + 2`` more points.
+    """
+    k = len(cuts)
+    if tp.standoff_range is not None or not 0 < before < len(tp) or not 0 <= first <= k:
+        raise ShapeError(f"cannot split before point {before} after {first} of {k} new points")
+    end = cuts.positions[first - 1] if first else tp.positions[before - 1]
+    axis = cuts.axes[first - 1] if first else tp.axes[before - 1]
+    tol = cuts.axis_tol[first - 1] if first else tp.axis_tol[before - 1]
+    p = int(tp.passes[before - 1])
+    up = end - standoff * axis
+    kinds = np.r_[cuts.kinds[:first], PointKind.RETRACT, PointKind.APPROACH, cuts.kinds[first:]]
+    new = {
+        "positions": np.concatenate([cuts.positions[:first], [up, up], cuts.positions[first:]]),
+        "axes": np.concatenate([cuts.axes[:first], [axis, axis], cuts.axes[first:]]),
+        "kinds": kinds.astype(np.int8),
+        "passes": np.r_[np.full(first + 1, p), np.full(k - first + 1, p + 1)].astype(np.int32),
+        "normals": np.concatenate([cuts.normals[:first], np.zeros((2, 3)), cuts.normals[first:]]),
+        "touching": np.r_[cuts.touching[:first], False, False, cuts.touching[first:]],
+        "axis_tol": np.r_[cuts.axis_tol[:first], tol, tol, cuts.axis_tol[first:]],
+    }
+    out = {f: np.insert(getattr(tp, f), before, v, axis=0) for f, v in new.items()}
+    out["passes"][before + k + 2 :] += 1
+    return replace(tp, **out)
 
 
 def _dispatch(op: OperationSpec, job: Job) -> ToolPath:

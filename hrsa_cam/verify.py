@@ -949,6 +949,12 @@ def _align_points(b: Any, idx: np.ndarray, tp: ToolPath) -> np.ndarray:
         i += stop
         if i == len(idx):
             break
+        split = _split_points(b, idx, i, ax)
+        if 0 < split <= extra - off:
+            job_of[i : i + split] = -2  # a pass split: off the job's path, back on it
+            off += split
+            i += split
+            continue
         ja = i - off - 1
         if (
             off < extra
@@ -959,6 +965,28 @@ def _align_points(b: Any, idx: np.ndarray, tp: ToolPath) -> np.ndarray:
             job_of[i] = -2
         i += 1
     return job_of
+
+
+def _split_points(b: Any, idx: np.ndarray, i: int, ax: np.ndarray) -> int:
+    """How many program points from ``i`` are a planner's pass split (0 if none): after a cut
+    point, a retract, links and an approach (``R``, ``L``, ``A`` blocks, waypoints included)
+    whose targets all lie on its tool axis behind it, with its axis, then a cut point with its
+    target again: the pass ends there and starts again at the same position (another branch).
+    """
+    if i == 0 or b.kind[idx[i]] != "R" or b.kind[idx[i - 1]] != "C":
+        return 0
+    p0, a0 = b.target_pos[idx[i - 1]], ax[i - 1]
+    k = i
+    while k < len(idx) and b.kind[idx[k]] in ("R", "L", "A"):
+        d = b.target_pos[idx[k]] - p0
+        back = -float(d @ a0)
+        if back < 0.0 or np.linalg.norm(d + back * a0) > 1e-5 or angle_between(ax[k], a0) > 1e-7:
+            return 0
+        k += 1
+    if k == len(idx) or b.kind[idx[k - 1]] != "A" or b.kind[idx[k]] != "C":
+        return 0
+    same = np.linalg.norm(b.target_pos[idx[k]] - p0) <= 1e-5 and angle_between(ax[k], a0) <= 1e-7
+    return k - i + 1 if same else 0
 
 
 def _same_targets(b: Any, rows: np.ndarray, tp: ToolPath, i: np.ndarray) -> np.ndarray:

@@ -18,6 +18,11 @@ at z = 300 mm, so the parts hang overhead between z = 270 and 305 and are worked
   turns up to 70 deg across 3 mm, and neighbouring points are solved on different branches.
 - :func:`wall_behind`: a ceiling worked with a tilted axis, and a thin rib that the
   backbone crosses 7 mm behind the ball centre, inside the legacy 15 mm tip exemption.
+- :func:`branch_limit`: a straight line in free space (the paper's Fig. 8 line, longer) with
+  joint limits that cut the solutions into branches: the one the pass starts on ends
+  (``qb2`` reaches its -88 deg limit) before the line does, and the one that goes on to the end
+  does not reach back to the start (``qd2 <= 45``, ``qd3 <= 36`` deg): two neighbouring points
+  have solutions only on different branches, and the pass must be split.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ import trimesh
 __all__ = [
     "ALL",
     "SceneJob",
+    "branch_limit",
     "groove",
     "heightfield_slab",
     "qb_limit",
@@ -242,4 +248,33 @@ operations:
     return SceneJob("wall_behind", mesh, _job("wall_behind", body))
 
 
-ALL = {f.__name__: f for f in (groove, roof, qb_limit, sphere_cap, wall_behind)}
+def branch_limit(end_x_mm: float = 140.8399) -> SceneJob:
+    """A 25 mm line along -x from the tip of ``q = (0.3, 68.6, -1.2, -61.3, 23.8, 61.0)`` deg
+    (a point of the Fig. 8 line, its tool axis fixed), started on that branch (``hold_deg``),
+    1 mm apart, no approach (the line is the motion), in joint limits ``qd2 <= 45``,
+    ``qb2 >= -88``, ``qd3 <= 36`` deg. Measured: the starting branch (``qb2`` from -61 deg
+    down) reaches ``x ~ 148.4`` mm; the branch that reaches the end (``qd2 ~ -32``) does not
+    reach back past it; the path solve jumps between them there."""
+    body = f"""robot:
+  lengths_mm: [100, 100, 100]
+  tool: {{type: flat}}
+  body_radius_mm: 6
+  joint_limits_deg: [[-90, 90], [-90, 90], [-90, 45], [-88, 90], [-90, 36], [-90, 90]]
+tolerances: {{position_mm: 0.01, axis_deg: 0.05, path_mm: 0.05}}
+operations:
+  - name: line
+    type: path
+    strategy: 6
+    hold_deg: [0.3, 68.6, -1.2, -61.3, 23.8, 61.0]
+    points_mm:
+      - [165.8399, 23.8075, 228.2040]
+      - [{end_x_mm}, 23.8075, 228.2040]
+    sample_interval_mm: 1
+    project: false
+    approach: false
+    axis: {{mode: fixed, direction: [0.8500, 0.3741, 0.3708]}}
+"""
+    return SceneJob("branch_limit", None, _job("branch_limit", body, part=False))
+
+
+ALL = {f.__name__: f for f in (groove, roof, qb_limit, sphere_cap, wall_behind, branch_limit)}

@@ -158,6 +158,8 @@ def plan_cmd(
     for op in plan.operations:
         for line in _unserved_lines(op, job_file):
             err(line)
+    for v in plan.splits:
+        err(v)
     for v in plan.violations[:20]:
         err(v)
     if len(plan.violations) > 20:
