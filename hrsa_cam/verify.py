@@ -27,10 +27,12 @@ Checks (each violation names its line; ``docs/program-format.md`` has the table 
   the axis slerped between the two planned axes.
 - with a job: ``job`` (every header value the job determines, and the point targets against
   the job's tool path; a point the job does not have must be a planner's waypoint on the chord
-  between two of the job's), ``gouge`` (the tool's solid at most ``gouge_mm`` into the part,
-  everywhere: passes and moves alike) and ``clearance`` (the body; its contact exemption only
-  at touching cut points and on the retracts and approaches that leave or reach them, waypoints
-  included, never on a link: the planner's rule, :func:`_touching`).
+  between two of the job's, or a pass split: a retract, link and approach on the tool axis
+  behind a cut point, then that point again), ``gouge`` (the tool's solid at most
+  ``gouge_mm`` into the part, everywhere: passes and moves alike) and ``clearance`` (the
+  body; its contact exemption only at touching cut points and on the retracts and approaches
+  that leave or reach them, waypoints included, never on a link: the planner's rule,
+  :func:`_touching`).
 """
 
 from __future__ import annotations
@@ -895,10 +897,11 @@ def _compare_targets(run: _Run, k: int, tp: ToolPath) -> None:
 
     The program may hold more points than the job's tool path: the waypoints the planner
     inserts to mend the motion (hrsa_cam.planner: a pass refined, a retract kept off the
-    part). A point that is not the job's next one is taken for a waypoint only if its target
-    lies on the chord between the job's two points around it (position within 1e-5 mm of the
-    segment, axis on the arc between the two axes within 1e-7 rad, ``ta`` their smaller);
-    every job point must still appear, in order.
+    part, a pass split at a branch change). A point that is not the job's next one is taken
+    for a waypoint only if its target lies on the chord between the job's two points around
+    it (position within 1e-5 mm of the segment, axis on the arc between the two axes within
+    1e-7 rad, ``ta`` their smaller), or for a split's (:func:`_split_points`); every job point
+    must still appear, in order.
     """
     b = run.blocks
     blk = np.flatnonzero((b.op == k) & (b.point >= 0))
