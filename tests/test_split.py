@@ -26,6 +26,7 @@ from test_planner import _free_space_job
 
 from hrsa_cam import kinematics as kin
 from hrsa_cam import planner, toolpath
+from hrsa_cam.exceptions import ShapeError
 from hrsa_cam.job import load_job
 from hrsa_cam.kinds import PointKind
 from hrsa_cam.program import read_program
@@ -166,3 +167,38 @@ def test_a_colliding_link_gets_waypoints_that_clear_it(job_folder):
     d = np.linalg.norm(np.maximum(np.abs(pts - center) - half, 0.0), axis=1)
     margin = d.min() - float(job.robot.body_radius.max()) - 2.0
     assert margin >= -0.05, f"a move's body {-margin:.3f} mm into the box"  # 200 samples
+
+
+def test_split_pass_inserts_a_retract_and_an_approach_and_renumbers_the_passes():
+    # two passes of three cut points each, split inside the first after an inserted point
+    n = 6
+    x = np.arange(n, dtype=float)
+    tp = ToolPath(
+        positions=np.stack([x, np.zeros(n), np.full(n, 10.0)], 1),
+        axes=np.tile([0.0, 0.0, 1.0], (n, 1)),
+        kinds=np.zeros(n, np.int8),
+        passes=np.array([0, 0, 0, 1, 1, 1], np.int32),
+        normals=np.tile([0.0, 0.0, -1.0], (n, 1)),
+        touching=np.ones(n, bool),
+        axis_tol=np.full(n, 0.01),
+        warnings=("kept",),
+    )
+    cuts = ToolPath(
+        positions=np.array([[1.5, 0, 10], [1.5, 0, 10]]),
+        axes=np.tile([0.0, 0.0, 1.0], (2, 1)),
+        kinds=np.zeros(2, np.int8),
+        passes=np.zeros(2, np.int32),
+        normals=np.tile([0.0, 0.0, -1.0], (2, 1)),
+        touching=np.ones(2, bool),
+        axis_tol=np.full(2, 0.01),
+    )
+    out = toolpath.split_pass(tp, 2, cuts, 1, 5.0)
+    assert len(out) == n + 4 and out.warnings == ("kept",)
+    assert out.kinds.tolist() == [0, 0, 0, 2, 1, 0, 0, 0, 0, 0]
+    assert out.passes.tolist() == [0, 0, 0, 0, 1, 1, 1, 2, 2, 2]
+    # the retract and the approach stand off 5 mm along -axis from the split point (1.5, 0, 10)
+    assert np.allclose(out.positions[3:5], [[1.5, 0, 5], [1.5, 0, 5]])
+    assert not np.any(out.touching[3:5]) and np.all(out.normals[3:5] == 0)
+    assert np.array_equal(out.positions[5], out.positions[2])
+    with pytest.raises(ShapeError, match="cannot split"):
+        toolpath.split_pass(tp, 0, cuts, 1, 5.0)
