@@ -502,11 +502,11 @@ def _move_clearance(
     # a factor for the bulge of the straight line in w between them. A bound from |dw| alone
     # is 10-20 times larger on real moves, where the sections trade bends.
     ends = np.unique(np.r_[moves, moves + 1])
-    pts = np.zeros((len(q), 3 * MOVE_BODY_POINTS, 3))
-    pts[ends] = kin.backbone(q[ends], job.robot.lengths, MOVE_BODY_POINTS).points.reshape(
+    pts = kin.backbone(q[ends], job.robot.lengths, MOVE_BODY_POINTS).points.reshape(
         len(ends), -1, 3
-    )
-    travel = np.linalg.norm(pts[moves + 1] - pts[moves], axis=2).max(axis=1)
+    )  # only the moves' ends: a few of a long path's points
+    a, b = np.searchsorted(ends, moves), np.searchsorted(ends, moves + 1)
+    travel = np.linalg.norm(pts[b] - pts[a], axis=2).max(axis=1)
     n = np.clip(np.ceil(2.0 * travel / MOVE_SAMPLE_MM), 1, MOVE_SAMPLES_MAX).astype(int)
     which = np.repeat(np.arange(len(moves)), n)
     k = np.arange(len(which)) - np.repeat(np.cumsum(n) - n, n)
