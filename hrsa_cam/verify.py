@@ -27,10 +27,12 @@ Checks (each violation names its line; ``docs/program-format.md`` has the table 
   the axis slerped between the two planned axes.
 - with a job: ``job`` (every header value the job determines, and the point targets against
   the job's tool path; a point the job does not have must be a planner's waypoint on the chord
-  between two of the job's), ``gouge`` (the tool's solid at most ``gouge_mm`` into the part,
-  everywhere: passes and moves alike) and ``clearance`` (the body; its contact exemption only
-  at touching cut points and on the retracts and approaches that leave or reach them, waypoints
-  included, never on a link: the planner's rule, :func:`_touching`).
+  between two of the job's, or a pass split: a retract, link and approach on the tool axis
+  behind a cut point, then that point again), ``gouge`` (the tool's solid at most
+  ``gouge_mm`` into the part, everywhere: passes and moves alike) and ``clearance`` (the
+  body; its contact exemption only at touching cut points and on the retracts and approaches
+  that leave or reach them, waypoints included, never on a link: the planner's rule,
+  :func:`_touching`).
 """
 
 from __future__ import annotations
@@ -906,10 +908,11 @@ def _compare_targets(run: _Run, k: int, tp: ToolPath) -> None:
 
     The program may hold more points than the job's tool path: the waypoints the planner
     inserts to mend the motion (hrsa_cam.planner: a pass refined, a retract kept off the
-    part). A point that is not the job's next one is taken for a waypoint only if its target
-    lies on the chord between the job's two points around it (position within 1e-5 mm of the
-    segment, axis on the arc between the two axes within 1e-7 rad, ``ta`` their smaller);
-    every job point must still appear, in order.
+    part, a pass split at a branch change). A point that is not the job's next one is taken
+    for a waypoint only if its target lies on the chord between the job's two points around
+    it (position within 1e-5 mm of the segment, axis on the arc between the two axes within
+    1e-7 rad, ``ta`` their smaller), or for a split's (:func:`_split_points`); every job point
+    must still appear, in order.
     """
     b = run.blocks
     blk = np.flatnonzero((b.op == k) & (b.point >= 0))
@@ -960,6 +963,12 @@ def _align_points(b: Any, idx: np.ndarray, tp: ToolPath) -> np.ndarray:
         i += stop
         if i == len(idx):
             break
+        split = _split_points(b, idx, i, ax)
+        if 0 < split <= extra - off:
+            job_of[i : i + split] = -2  # a pass split: off the job's path, back on it
+            off += split
+            i += split
+            continue
         ja = i - off - 1
         if (
             off < extra
@@ -970,6 +979,28 @@ def _align_points(b: Any, idx: np.ndarray, tp: ToolPath) -> np.ndarray:
             job_of[i] = -2
         i += 1
     return job_of
+
+
+def _split_points(b: Any, idx: np.ndarray, i: int, ax: np.ndarray) -> int:
+    """How many program points from ``i`` are a planner's pass split (0 if none): after a cut
+    point, a retract, links and an approach (``R``, ``L``, ``A`` blocks, waypoints included)
+    whose targets all lie on its tool axis behind it, with its axis, then a cut point with its
+    target again: the pass ends there and starts again at the same position (another branch).
+    """
+    if i == 0 or b.kind[idx[i]] != "R" or b.kind[idx[i - 1]] != "C":
+        return 0
+    p0, a0 = b.target_pos[idx[i - 1]], ax[i - 1]
+    k = i
+    while k < len(idx) and b.kind[idx[k]] in ("R", "L", "A"):
+        d = b.target_pos[idx[k]] - p0
+        back = -float(d @ a0)
+        if back < 0.0 or np.linalg.norm(d + back * a0) > 1e-5 or angle_between(ax[k], a0) > 1e-7:
+            return 0
+        k += 1
+    if k == len(idx) or b.kind[idx[k - 1]] != "A" or b.kind[idx[k]] != "C":
+        return 0
+    same = np.linalg.norm(b.target_pos[idx[k]] - p0) <= 1e-5 and angle_between(ax[k], a0) <= 1e-7
+    return k - i + 1 if same else 0
 
 
 def _same_targets(b: Any, rows: np.ndarray, tp: ToolPath, i: np.ndarray) -> np.ndarray:
