@@ -420,6 +420,7 @@ class _Tree(NamedTuple):
     V: np.ndarray  # (V, 3) float64 vertices, mm
     F: np.ndarray  # (F, 3) int64 faces
     by_winding: bool  # faces consistently wound: sign by winding number
+    box: tuple[np.ndarray, np.ndarray]  # (3,) corners of the vertices' box, grown, mm
 
 
 @dataclass(frozen=True, eq=False)
@@ -474,7 +475,9 @@ class MeshKeepOut(_Exact):
             tree.init(V, F)
             # The winding number signs a closed mesh whatever the orientation of its faces, as
             # long as they agree; a mesh whose faces disagree is signed by ray parity instead.
-            self._aabb.append(_Tree(tree, V, F, bool(self.mesh.is_winding_consistent)))
+            self._aabb.append(
+                _Tree(tree, V, F, bool(self.mesh.is_winding_consistent), _grown_box(V))
+            )
         return self._aabb[0]
 
     def closest_points(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
@@ -528,6 +531,15 @@ class MeshKeepOut(_Exact):
         d2, face, near = t.tree.squared_distance(t.V, t.F, np.ascontiguousarray(flat, float))
         return np.sqrt(d2), face, near
 
+    def distance_floor(self, points: np.ndarray) -> np.ndarray:
+        """A lower bound ``(M,)`` of the distance of points ``(M, 3)`` from the mesh, mm: their
+        distance from its box (grown by a rounding margin, so below the exact distance by
+        more than rounding); ``-inf`` inside the box, where a point may be inside the mesh."""
+        lo, hi = self._tree().box
+        gap = np.maximum(np.maximum(lo - points, points - hi), 0.0)
+        d = np.sqrt(np.einsum("ij,ij->i", gap, gap))
+        return np.where(np.all(gap == 0.0, axis=1), -np.inf, d)
+
     def _unsigned(self, flat: np.ndarray) -> np.ndarray:
         """Exact unsigned distance of ``(M, 3)`` points to the triangles, mm."""
         return self._closest(flat)[0]
@@ -562,13 +574,22 @@ class MeshKeepOut(_Exact):
         is 1 inside and 0 outside a closed mesh, for either orientation; else trimesh's ray
         parity.
         """
-        if len(points) == 0:
-            return np.zeros(0, dtype=bool)
+        out = np.zeros(len(points), dtype=bool)
+        # Outside the bounding box (grown by a rounding margin) a closed mesh has no inside:
+        # those points need no query. It matters: each winding-number call first builds a
+        # hierarchy over the whole mesh (8 ms for 3,280 faces, 0.5 s for 20,000), and most
+        # backbone samples lie beyond the part's box.
         t = self._tree()
+        lo, hi = t.box
+        maybe = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))
+        if len(maybe) == 0:
+            return out
         if t.by_winding:
-            w = igl.winding_number(t.V, t.F, np.ascontiguousarray(points, float))
-            return np.abs(w) > 0.5
-        return np.asarray(self.mesh.contains(points), dtype=bool)
+            w = igl.winding_number(t.V, t.F, np.ascontiguousarray(points[maybe], float))
+            out[maybe] = np.abs(w) > 0.5
+        else:
+            out[maybe] = np.asarray(self.mesh.contains(points[maybe]), dtype=bool)
+        return out
 
     def _segment_distance(self, a: np.ndarray, b: np.ndarray, reach: np.ndarray) -> np.ndarray:
         """Lower bound ``(M,)`` of the distance from segments ``[a, b]`` ``(M, 3)`` to the
@@ -618,6 +639,14 @@ class MeshKeepOut(_Exact):
         np.minimum.at(best, owner, d)
         out[small] = np.minimum(reach[small], best[small])
         return out
+
+
+def _grown_box(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Corners ``(3,)`` of the box of vertices ``V (n, 3)``, grown by ``1e-9`` of its size
+    (and 1e-9 mm): a point outside it is farther than rounding from every triangle."""
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    pad = 1e-9 * (float(np.max(hi - lo)) + 1.0)
+    return lo - pad, hi + pad
 
 
 KeepOut = Union[Box, Cylinder, Bore, MeshKeepOut]  # noqa: UP007 (runtime isinstance on 3.10)
@@ -990,9 +1019,10 @@ class _ClearanceSearch:
         local[:, 3] = 1.0
         return np.einsum("mij,mj->mi", self.frames34[row], local)
 
-    def values(self, pts: np.ndarray, sec: np.ndarray) -> _Samples:
-        """The exact :class:`_Samples` at points ``(M, 3)`` of sections ``sec`` ``(M,)``."""
-        kos = self.kos
+    def values(self, pts: np.ndarray, sec: np.ndarray, only: int | None = None) -> _Samples:
+        """The exact :class:`_Samples` at points ``(M, 3)`` of sections ``sec`` ``(M,)`` (of
+        the keep-out ``only`` alone: one column)."""
+        kos = self.kos if only is None else (self.kos[only],)
         f = np.empty((len(pts), len(kos)))
         g = np.full((len(pts), len(kos)), -np.inf)
         nrm = np.zeros((len(pts), len(kos), 3))
@@ -1038,60 +1068,115 @@ class _ClearanceSearch:
         return 3, 0.0
 
     def grid(self, n: int) -> _Intervals:
-        """Evaluate the coarse grid of ``n`` samples per section (absorbing the non-exempt
-        ones) and return the intervals between consecutive non-exempt samples."""
-        q, n_cfg, touch = self.q, self.n_cfg, self.touch
-        bb = kin.backbone(q, self.lengths, n)  # the kinematics module's own sampler
-        grid_pts = (bb.points @ self.robot.base[:3, :3].T + self.robot.base[:3, 3]).reshape(-1, 3)
+        """Absorb the coarse grid of ``n`` samples per section (its non-exempt samples) and
+        return the intervals between consecutive non-exempt samples, clipped at the exemption
+        boundary, that a Lipschitz bound does not already prove within tolerance of the best,
+        with exact values at both ends.
+
+        Exact values are taken only where they can matter (:meth:`_grid_values`): a sample
+        outside every mesh's box has its box distance as a cheap lower bound, and is queried
+        only if that bound does not exceed the best value so far, or if an interval at it is
+        not proved by the Lipschitz bound of its ends' bounds. Both drop only what the
+        exhaustive grid drops anyway (a sample above the best is not the minimum; an interval
+        proved by its Lipschitz bound is not refined: :meth:`live` only adds bounds to it), so
+        the search is the same, value for value; the stretch of an arm held away from the part
+        is never queried.
+        """
+        n_cfg, touch = self.n_cfg, self.touch
+        bb = kin.backbone(self.q, self.lengths, n)  # the kinematics module's own sampler
+        pts = (bb.points @ self.robot.base[:3, :3].T + self.robot.base[:3, 3]).reshape(-1, 3)
         shape = (n_cfg, 3, n)
         sec_g = np.broadcast_to(np.arange(3)[None, :, None], shape)
-        v_g = self.values(grid_pts, sec_g.ravel()).map(lambda v: v.reshape(*shape, *v.shape[1:]))
-        cfg_g = np.broadcast_to(np.arange(n_cfg)[:, None, None], shape)
         s_g = np.broadcast_to(bb.s[None], shape)
-        pts_g = grid_pts.reshape(*shape, 3)
         k_b, s_b = self._boundary()
         t_row = touch[:, None, None]
         if float(self.lengths.sum()) <= self.exempt:  # the whole arm is exempt
             ok = ~np.broadcast_to(t_row, shape)
         else:
             ok = ~(t_row & ((sec_g > k_b) | ((sec_g == k_b) & (s_g > s_b))))
-        self.absorb(cfg_g[ok], sec_g[ok], v_g.f[ok].min(axis=-1), pts_g[ok])
-        keep = ok[..., :-1]
-        iv = _Intervals(
-            cfg_g[..., :-1][keep],
-            sec_g[..., :-1][keep],
-            s_g[..., :-1][keep],
-            s_g[..., 1:][keep],
-            v_g.map(lambda v: v[:, :, :-1][keep]),
-            v_g.map(lambda v: v[:, :, 1:][keep]),
-        )
-        if k_b < 3 and touch.any():
-            iv = self._clip_at_boundary(iv, k_b, s_b)
-        return iv
+        cfg = np.repeat(np.arange(n_cfg), 3 * n)
+        sec, s, ok = sec_g.ravel(), s_g.ravel(), ok.ravel()
+        bnd = self._boundary_samples(k_b, s_b) if k_b < 3 and touch.any() else None
+        vals, known = self._grid_values(pts, sec, cfg, ok, bnd)
+        use = ok & known  # the others are exempt, or above the best: absorbing them is a no-op
+        self.absorb(cfg[use], sec[use], vals.f[use].min(axis=-1), pts[use])
+        idx = np.arange(len(pts)).reshape(shape)
+        keep = ok.reshape(shape)[..., :-1]
+        ia, ib = idx[..., :-1][keep], idx[..., 1:][keep]
+        sb = s[ib]
+        b_f = vals.f[ib]
+        cross = np.zeros(len(ia), dtype=bool)
+        jb = np.zeros(0, dtype=np.intp)
+        if bnd is not None:
+            tc, sec_b, v_b = bnd
+            self.absorb(tc, sec_b, v_b.f.min(axis=-1), v_b.p)
+            # Intervals of touching configurations that straddle the boundary end at it.
+            cross = (sec[ia] == k_b) & (sb > s_b) & touch[cfg[ia]]
+            row = np.full(n_cfg, -1)
+            row[tc] = np.arange(len(tc))
+            jb = row[cfg[ia][cross]]
+            sb[cross] = s_b
+            b_f[cross] = v_b.f[jb]
+        sa = s[ia]
+        u = self.best[cfg[ia]]
+        proved = ((vals.f[ia] + b_f - (sb - sa)[:, None]) / 2).min(axis=1) >= u - _tol_of(u)
+        live = (sb > sa) & ~proved
+        ends = np.concatenate([ia[live], ib[live & ~cross]])
+        self._fill(vals, known, sec, ends[~known[ends]])
+        a = vals.map(lambda v: v[ia])
+        b = vals.map(lambda v: v[ib])
+        if bnd is not None:
+            v_b = bnd[2]
+            for name in ("f", "g", "n", "p"):
+                getattr(b, name)[cross] = getattr(v_b, name)[jb]
+        return _Intervals(cfg[ia], sec[ia], sa, sb, a, b)[live]
 
-    def _clip_at_boundary(self, iv: _Intervals, k_b: int, s_b: float) -> _Intervals:
-        """Intervals of touching configurations that straddle the exemption boundary end at it
-        (its sample absorbed); empty intervals are dropped."""
+    def _boundary_samples(self, k_b: int, s_b: float) -> tuple[np.ndarray, np.ndarray, _Samples]:
+        """The exemption boundary's sample of every touching configuration: configuration
+        ``(T,)``, section ``(T,)`` and its exact :class:`_Samples`."""
         tc = np.nonzero(self.touch)[0]
         sec_b = np.full(len(tc), k_b)
         p_b = self.locate(tc, sec_b, np.full(len(tc), s_b))
-        v_b = self.values(p_b, sec_b)
-        self.absorb(tc, sec_b, v_b.f.min(axis=-1), p_b)
-        cross = (iv.sec == k_b) & (iv.sb > s_b) & self.touch[iv.cfg]
-        row = np.full(self.n_cfg, -1)
-        row[tc] = np.arange(len(tc))
-        jb = row[iv.cfg[cross]]
+        return tc, sec_b, self.values(p_b, sec_b)
 
-        def put(end: np.ndarray, at_b: np.ndarray) -> np.ndarray:
-            out = end.copy()
-            out[cross] = at_b[jb]
-            return out
+    def _grid_values(
+        self,
+        pts: np.ndarray,
+        sec: np.ndarray,
+        cfg: np.ndarray,
+        ok: np.ndarray,
+        bnd: tuple[np.ndarray, np.ndarray, _Samples] | None,
+    ) -> tuple[_Samples, np.ndarray]:
+        """The grid's :class:`_Samples` ``(M, ...)``, exact where ``known (M,)``, else a lower
+        bound in ``f`` (see :meth:`grid`): exact at the non-exempt (``ok``) samples inside a
+        mesh's box and at those whose bound is not above their configuration's best value so
+        far (of the exact grid samples and the boundary samples ``bnd``)."""
+        K = len(self.kos)
+        lb = np.empty((len(pts), K))
+        for j, k in enumerate(self.kos):
+            if isinstance(k, MeshKeepOut):
+                lb[:, j] = k.distance_floor(pts)
+            else:  # the primitives' exact values are cheap
+                lb[:, j] = self.values(pts, sec, only=j).f[:, 0]
+                continue
+            lb[:, j] -= self.offset[sec]
+        vals = _Samples(lb, np.full((len(pts), K), -np.inf), np.zeros((len(pts), K, 3)), pts)
+        known = np.zeros(len(pts), dtype=bool)
+        self._fill(vals, known, sec, np.flatnonzero(ok & np.any(np.isneginf(lb), axis=1)))
+        best = np.full(self.n_cfg, np.inf)
+        np.minimum.at(best, cfg[ok & known], vals.f[ok & known].min(axis=-1))
+        if bnd is not None:
+            np.minimum.at(best, bnd[0], bnd[2].f.min(axis=-1))
+        self._fill(vals, known, sec, np.flatnonzero(ok & ~known & (lb.min(axis=-1) <= best[cfg])))
+        return vals, known
 
-        sb = iv.sb.copy()
-        sb[cross] = s_b
-        b = _Samples(put(iv.b.f, v_b.f), put(iv.b.g, v_b.g), put(iv.b.n, v_b.n), put(iv.b.p, v_b.p))
-        clipped = _Intervals(iv.cfg, iv.sec, iv.sa, sb, iv.a, b)
-        return clipped[clipped.sb > clipped.sa]
+    def _fill(self, vals: _Samples, known: np.ndarray, sec: np.ndarray, idx: np.ndarray) -> None:
+        """Exact values at the samples ``idx`` of ``vals`` (in place), marked ``known``."""
+        if len(idx) == 0:
+            return
+        v = self.values(vals.p[idx], sec[idx])
+        vals.f[idx], vals.g[idx], vals.n[idx] = v.f, v.g, v.n
+        known[idx] = True
 
     def live(self, iv: _Intervals) -> np.ndarray:
         """``(m,)`` bool: intervals whose lower bound does not yet prove them within tol of the
@@ -1177,7 +1262,8 @@ class _ClearanceSearch:
         cfg = np.repeat(tc, k + 1)
         end = self.locate(tc, np.full(len(tc), 2), np.full(len(tc), L3))
         touched = [j for j in self.conf.touched or () if isinstance(self.kos[j], MeshKeepOut)]
-        contact = {j: self.kos[j].closest_points(end)[1] for j in touched}  # type: ignore[union-attr]
+        # The contact point only: no side needed.
+        contact = {j: self.kos[j].unsigned_closest(end)[1] for j in touched}  # type: ignore[union-attr]
         row = np.full(self.n_cfg, -1)
         row[tc] = np.arange(len(tc))
         first = np.zeros(len(s), dtype=bool)

@@ -362,6 +362,11 @@ class PartDistance:
         self._tree = igl.AABB()
         self._tree.init(self._V, self._F)
         self._signed = bool(mesh.is_watertight)
+        # Outside the vertices' box (grown by a rounding margin) nothing is inside: no
+        # winding-number call there (each one first builds a hierarchy over the whole mesh).
+        lo, hi = self._V.min(axis=0), self._V.max(axis=0)
+        pad = 1e-9 * (float(np.max(hi - lo)) + 1.0)
+        self._box = (lo - pad, hi + pad)
 
     def distance(self, points: np.ndarray, reach: float) -> np.ndarray:
         """Signed distance ``(M,)`` mm of ``points (M, 3)`` (negative inside), signed where the
@@ -373,7 +378,9 @@ class PartDistance:
             return np.zeros(0)
         d2, _, _ = self._tree.squared_distance(self._V, self._F, p)
         d = np.sqrt(d2)
-        near = np.flatnonzero((d < reach) & (d > 0))
+        lo, hi = self._box
+        boxed = np.all((p >= lo) & (p <= hi), axis=1)
+        near = np.flatnonzero((d < reach) & (d > 0) & boxed)
         if self._signed and len(near):
             wn = igl.winding_number(self._V, self._F, p[near])
             d[near[np.abs(wn) > 0.5]] *= -1.0

@@ -682,3 +682,84 @@ def test_other_keep_outs_are_never_exempt_at_the_contact():
             Robot(), np.zeros((1, 6)), touching=[True]
         )
         assert gap <= res.clearance[0] <= gap + TOL
+
+
+# --------------------------------------------------------------------------- lazy queries
+
+
+def _bumpy_part() -> trimesh.Trimesh:
+    """A closed, curved part below the arm's reach: an icosphere squashed into a dome."""
+    m = trimesh.creation.icosphere(subdivisions=3, radius=40.0)
+    m.apply_scale((1.0, 0.7, 0.3))
+    m.apply_translation((10.0, -5.0, 290.0))
+    return m
+
+
+def test_distance_floor_is_a_lower_bound_and_unbounded_in_the_box():
+    mesh = MeshKeepOut(_bumpy_part())
+    rng = np.random.default_rng(11)
+    p = rng.uniform(-120.0, 120.0, (4000, 3)) + np.array([10.0, -5.0, 290.0])
+    floor = mesh.distance_floor(p)
+    exact = np.abs(mesh.signed_distance(p))
+    lo, hi = mesh.mesh.bounds
+    in_box = np.all((p >= lo) & (p <= hi), axis=1)
+    assert np.all(np.isneginf(floor[in_box]))
+    assert np.all(floor[~in_box] >= 0.0)
+    assert np.all(floor[~in_box] < exact[~in_box])  # strictly: the box is grown
+
+
+def test_sides_outside_the_box_need_no_winding_number(monkeypatch):
+    mesh = MeshKeepOut(_bumpy_part())
+    rng = np.random.default_rng(12)
+    lo, hi = mesh.mesh.bounds
+    p = rng.uniform(lo - 30.0, hi + 30.0, (3000, 3))
+    sides = mesh.sides(p)
+    in_box = np.all((p >= lo) & (p <= hi), axis=1)
+    # The side of every point agrees with trimesh's own containment test (ray parity) ...
+    np.testing.assert_array_equal(sides < 0, mesh.mesh.contains(p))
+    # ... and points beyond the box never reach the winding number.
+    import igl
+
+    def refuse(*_a, **_k):
+        raise AssertionError("winding number called for points outside the box")
+
+    monkeypatch.setattr(igl, "winding_number", refuse)
+    assert np.all(mesh.sides(p[~in_box]) == 1.0)
+
+
+@pytest.mark.parametrize("touching", [False, True])
+def test_lazy_grid_equals_the_exhaustive_search(monkeypatch, touching):
+    # body_clearance skips the exact queries a bound proves useless (MeshKeepOut.distance_floor);
+    # with the bound disabled every grid sample is queried. The two searches agree bit for bit:
+    # same clearance, section and worst point.
+    part = _bumpy_part()
+    fixture = Box(center=(-70.0, 40.0, 240.0), size=(20.0, 20.0, 80.0))
+    # A mesh block beside the straight arm's middle, between two grid samples (33 mm apart):
+    # the minimum lies between them, where only refinement finds it.
+    block = trimesh.creation.box(extents=(22.5, 20.0, 10.0))
+    block.apply_translation((18.75, 0.0, 150.0))
+    conf = Confinement(
+        (
+            MeshKeepOut(part),
+            fixture,
+            MeshKeepOut(_slab(330.0, 340.0, half=200.0)),
+            MeshKeepOut(block),
+        ),
+        clearance_mm=0.5,
+        tip_exempt_mm=15.0,
+        contact_reach_mm=4.0,
+        touched=(0,),
+    )
+    rng = np.random.default_rng(13)
+    q = rng.uniform(-np.pi / 2, np.pi / 2, (300, 6)) * np.tile([1, 0.5], 3)
+    q[:3] = 0.0
+    touch = np.full(len(q), touching) & (rng.random(len(q)) < 0.7)
+    robot = Robot()
+    lazy = conf.body_clearance(robot, q, touch)
+    monkeypatch.setattr(MeshKeepOut, "distance_floor", lambda self, p: np.full(len(p), -np.inf))
+    full = conf.body_clearance(robot, q, touch)
+    np.testing.assert_array_equal(lazy.clearance, full.clearance)
+    np.testing.assert_array_equal(lazy.section, full.section)
+    np.testing.assert_array_equal(lazy.point, full.point)
+    assert lazy.tolerance_mm == full.tolerance_mm
+    assert np.isfinite(lazy.clearance).all() and (lazy.clearance < 50).any()
