@@ -40,6 +40,7 @@ __all__ = [
     "bending_jacobian",
     "check_joints",
     "check_lengths",
+    "cross3",
     "forward",
     "forward_bending",
     "frames",
@@ -345,6 +346,16 @@ def _section_derivatives(w: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray
     return omega, dp
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` of 3-vectors along the last axis, broadcast: ``(..., 3)``. numpy's own formula
+    (each component a difference of two rounded products, so the same bits as ``np.cross``)
+    without its axis handling, which costs more than the products on the small batches of
+    the IK's iterations."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def bending_jacobian(w: ArrayLike, lengths: ArrayLike = DEFAULT_LENGTHS_MM) -> np.ndarray:
     """Exact Jacobian w.r.t. the bending vector: ``(..., 6) -> (..., 6, 6)``.
 
@@ -366,7 +377,7 @@ def bending_jacobian(w: ArrayLike, lengths: ArrayLike = DEFAULT_LENGTHS_MM) -> n
     for k in range(3):
         Rk = T[..., k, :3, :3]
         lever = np.einsum("...ij,...j->...i", Rk, tail[k])[..., None, :]  # (..., 1, 3)
-        v_loc = np.cross(omega[..., k, :, :], lever) + dp[..., k, :, :]  # (..., 2, 3)
+        v_loc = cross3(omega[..., k, :, :], lever) + dp[..., k, :, :]  # (..., 2, 3)
         AR = prefix[k][..., :3, :3]
         J[..., :3, 2 * k : 2 * k + 2] = AR @ np.swapaxes(v_loc, -1, -2)
         J[..., 3:, 2 * k : 2 * k + 2] = AR @ np.swapaxes(omega[..., k, :, :], -1, -2)

@@ -323,26 +323,9 @@ def _judge_and_pick(
     ok = _within(task, pos, ang, ptol, atol) & robot.commanded_within_limits(q_all, tol=1e-12)
     clear = np.full((N, S), np.inf if confinement is None else np.nan)
     if confinement is not None and np.any(ok):
-        rows, cols = np.nonzero(ok)
         touch = np.zeros(N, bool) if touching is None else np.asarray(touching, bool)
-        clear[rows, cols] = confinement.body_clearance(
-            robot, q_all[rows, cols], touch[rows]
-        ).clearance
-        ok = ok & (np.nan_to_num(clear, nan=-1.0) >= 0.0)
-    # Valid first, then start order: a stable sort on "not valid".
-    order = np.argsort(~ok, axis=1, kind="stable")
-    take = np.zeros((N, k), dtype=int)
-    count = np.zeros(N, dtype=int)
-    kept_w = np.full((N, k, 6), np.inf)
-    for j in range(S):
-        col = order[:, j]
-        wj = w_all[np.arange(N), col]
-        d = np.max(np.abs(kept_w - wj[:, None]), axis=2)  # (N, k), inf where empty
-        new = (count < k) & np.all(d > DISTINCT_RAD, axis=1)
-        rows = np.flatnonzero(new)
-        take[rows, count[rows]] = col[rows]
-        kept_w[rows, count[rows]] = wj[rows]
-        count[rows] += 1
+        ok = _clear_where_it_counts(q_all, w_all, ok, clear, k, confinement, robot, touch)
+    take, count = _pick(w_all, ok, k)
     filled = np.arange(k)[None, :] < count[:, None]
     take = np.where(filled, take, take[:, :1])
     r = np.arange(N)[:, None]
@@ -357,6 +340,75 @@ def _judge_and_pick(
         limit_margin=_limit_margin(robot, q, free),
         solved=solved,
     )
+
+
+def _pick(w_all: np.ndarray, ok: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Up to ``k`` distinct slots per target of ``(N, S)`` candidates, valid (``ok``) first,
+    start order within: the picked columns ``(N, k)`` and their count ``(N,)``."""
+    N, S = ok.shape
+    # Valid first, then start order: a stable sort on "not valid".
+    order = np.argsort(~ok, axis=1, kind="stable")
+    take = np.zeros((N, k), dtype=int)
+    count = np.zeros(N, dtype=int)
+    kept_w = np.full((N, k, 6), np.inf)
+    for j in range(S):
+        col = order[:, j]
+        wj = w_all[np.arange(N), col]
+        d = np.max(np.abs(kept_w - wj[:, None]), axis=2)  # (N, k), inf where empty
+        new = (count < k) & np.all(d > DISTINCT_RAD, axis=1)
+        rows = np.flatnonzero(new)
+        take[rows, count[rows]] = col[rows]
+        kept_w[rows, count[rows]] = wj[rows]
+        count[rows] += 1
+    return take, count
+
+
+def _shadowed(w_all: np.ndarray, by: np.ndarray) -> np.ndarray:
+    """``(N, S)`` bool: the candidate lies within :data:`DISTINCT_RAD` of an earlier one
+    (lower start index) of its target marked ``by (N, S)``."""
+    N, S = by.shape
+    out = np.zeros((N, S), dtype=bool)
+    for j in range(1, S):
+        d = np.max(np.abs(w_all[:, :j] - w_all[:, j : j + 1]), axis=2)  # (N, j)
+        out[:, j] = np.any(by[:, :j] & (d <= DISTINCT_RAD), axis=1)
+    return out
+
+
+def _clear_where_it_counts(
+    q_all: np.ndarray,
+    w_all: np.ndarray,
+    fk_ok: np.ndarray,
+    clear: np.ndarray,
+    k: int,
+    conf: Confinement,
+    robot: Robot,
+    touch: np.ndarray,
+) -> np.ndarray:
+    """The body clearance of the FK-valid candidates ``fk_ok (N, S)`` that can change the
+    pick (written into ``clear``), and the validity ``(N, S)`` with it.
+
+    A candidate within :data:`DISTINCT_RAD` of an earlier one that is valid and picked is
+    never picked, valid or not (as valid it comes after that one, as invalid after every
+    valid one; either way it is not distinct), and does not change what is picked before
+    it: its clearance is not needed. So the first round computes the candidates that lie
+    near no earlier FK-valid one, and each further round those that no earlier picked valid
+    candidate covers, until every uncomputed one is covered: the pick (and every clearance
+    it reports) is that of computing them all, at a fraction of the cost where many starts
+    land on one branch. The uncomputed ones count as invalid (never picked either way)."""
+    known = np.zeros_like(fk_ok)
+    todo = fk_ok & ~_shadowed(w_all, fk_ok)
+    while np.any(todo):
+        rows, cols = np.nonzero(todo)
+        clear[rows, cols] = conf.body_clearance(robot, q_all[rows, cols], touch[rows]).clearance
+        known |= todo
+        ok = fk_ok & known & (np.nan_to_num(clear, nan=-1.0) >= 0.0)
+        take, count = _pick(w_all, ok, k)
+        picked = np.zeros_like(ok)
+        for j in range(k):
+            rows = np.flatnonzero(count > j)
+            picked[rows, take[rows, j]] = True
+        todo = fk_ok & ~known & ~_shadowed(w_all, picked & ok)
+    return fk_ok & known & (np.nan_to_num(clear, nan=-1.0) >= 0.0)
 
 
 # --------------------------------------------------------------------------- the pass DP

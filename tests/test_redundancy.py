@@ -70,6 +70,35 @@ def test_candidates_judge_clearance() -> None:
     assert np.all(np.nan_to_num(c.clearance, nan=-1.0) < 0)
 
 
+@pytest.mark.parametrize("seed", [8, 9])
+def test_candidates_compute_only_the_clearances_that_change_the_pick(monkeypatch, seed) -> None:
+    # Starts that land on one branch need one clearance: the others, within DISTINCT_RAD of a
+    # valid picked one, are never picked. The pick, and every clearance it reports, equal those
+    # of computing the clearance of every FK-valid solution (the shadow test disabled).
+    T, q = _targets(60, seed=seed)
+    rng = np.random.default_rng(seed)
+    near = q[:, None] + rng.normal(scale=0.003, size=(60, 3, 6))  # one branch, three starts
+    wall = Box.from_bounds([-500, -500, 150], [500, 500, 151])  # some bends cross z = 150
+    conf = Confinement((wall,), clearance_mm=0.5)
+    counted = []
+    real = Confinement.body_clearance
+
+    def counting(self, robot, qq, *a, **k):
+        counted.append(len(qq))
+        return real(self, robot, qq, *a, **k)
+
+    monkeypatch.setattr(Confinement, "body_clearance", counting)
+    how = dict(extra_seeds=near, k=4, confinement=conf)
+    lazy = rd.candidates(T, 6, ROBOT, **how)
+    n_lazy, counted[:] = sum(counted), []
+    monkeypatch.setattr(rd, "_shadowed", lambda w, by: np.zeros(by.shape, dtype=bool))
+    full = rd.candidates(T, 6, ROBOT, **how)
+    assert sum(counted) > n_lazy  # the lazy pick skipped some
+    assert lazy.valid.any() and not lazy.valid.all()
+    for name in ("q", "w", "valid", "position_error", "angle_error", "clearance", "limit_margin"):
+        np.testing.assert_array_equal(getattr(lazy, name), getattr(full, name), err_msg=name)
+
+
 # --------------------------------------------------------------------------- the pass DP
 
 

@@ -16,6 +16,7 @@ from typing import ClassVar, Literal
 
 import numpy as np
 
+from .. import kinematics as kin
 from ..geometry import angle_between, rotation_angle, rotvec
 
 TaskName = Literal["pose", "axis", "position", "aim"]
@@ -263,7 +264,7 @@ def _turn(F: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndar
     ``v (k, 3)``: its angle (rad) and its tool-x and tool-y components, ``(k,)`` each.
     Antiparallel: any perpendicular axis will do (tool x)."""
     z = F[:, :3, 2]
-    cr = np.cross(z, v)
+    cr = kin.cross3(z, v)
     sn = np.linalg.norm(cr, axis=-1)
     ang = np.arctan2(sn, np.sum(z * v, axis=-1))
     axis = np.where(sn[:, None] > 0, cr / np.where(sn > 0, sn, 1.0)[:, None], F[:, :3, 0])
