@@ -22,7 +22,6 @@ evaluated in the stable forms ``r (1 - cos qb) = S qb h(qb)`` and ``r sin qb = S
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
@@ -48,6 +47,7 @@ __all__ = [
     "jacobian",
     "section_bending_transform",
     "section_transform",
+    "section_transforms",
     "tendon_displacements",
     "to_bending_vector",
 ]
@@ -107,13 +107,6 @@ _C_GP = -_sgn * 2 * _n1 / _fact[2 * _n1 + 1]
 _SERIES_BELOW = 1.0
 
 
-def _poly(coeffs: np.ndarray, x2: np.ndarray) -> np.ndarray:
-    out = np.zeros_like(x2)
-    for c in coeffs[::-1]:
-        out = out * x2 + c
-    return out
-
-
 def _g(x: np.ndarray) -> np.ndarray:
     """sin(x)/x, accurate to rounding everywhere (numpy's sinc is stable at 0)."""
     return np.sinc(x / np.pi)
@@ -124,31 +117,31 @@ def _h(x: np.ndarray) -> np.ndarray:
     return 0.5 * np.sinc(x / (2 * np.pi)) ** 2
 
 
-def _series_or(
-    closed: Callable[[np.ndarray], np.ndarray], coeffs: np.ndarray, x: np.ndarray
-) -> np.ndarray:
-    """``closed(|x|)``, or the even series ``coeffs`` in ``x^2`` where ``|x| < 1``."""
+_C_M_HP_GP = np.stack([_C_M, _C_HP, _C_GP])[:, ::-1]  # (3, terms), highest power first
+
+
+def _m_hp_gp(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``m(x) = (x - sin x)/x^3``, ``hp(x) = h'(x)/x = (x sin x - 2 (1 - cos x))/x^4`` and
+    ``gp(x) = g'(x)/x = (x cos x - sin x)/x^3``: the closed forms, or the even series in
+    ``x^2`` where ``|x| < 1`` (where they lose digits to cancellation). Together, with the
+    shared sine and the three series in one Horner pass: the Jacobian needs all three at every
+    iteration of the IK."""
     x = np.abs(x)
     small = x < _SERIES_BELOW
-    safe = np.where(small, 1.0, x)
+    t = np.where(small, 1.0, x)
     with np.errstate(all="ignore"):
-        big = closed(safe)
-    return np.where(small, _poly(coeffs, x * x), big)
-
-
-def _m(x: np.ndarray) -> np.ndarray:
-    """(x - sin x)/x^3."""
-    return _series_or(lambda t: (t - np.sin(t)) / t**3, _C_M, x)
-
-
-def _hp(x: np.ndarray) -> np.ndarray:
-    """h'(x)/x = (x sin x - 2 (1 - cos x))/x^4."""
-    return _series_or(lambda t: (t * np.sin(t) - 4 * np.sin(t / 2) ** 2) / t**4, _C_HP, x)
-
-
-def _gp(x: np.ndarray) -> np.ndarray:
-    """g'(x)/x = (x cos x - sin x)/x^3."""
-    return _series_or(lambda t: (t * np.cos(t) - np.sin(t)) / t**3, _C_GP, x)
+        sin = np.sin(t)
+        big = (
+            (t - sin) / t**3,
+            (t * sin - 4 * np.sin(t / 2) ** 2) / t**4,
+            (t * np.cos(t) - sin) / t**3,
+        )
+    x2 = x * x
+    series = np.zeros((3, *x2.shape))
+    for c in _C_M_HP_GP.T:
+        series = series * x2 + c.reshape(3, *([1] * x2.ndim))
+    m, hp, gp = (np.where(small, series[i], big[i]) for i in range(3))
+    return m, hp, gp
 
 
 # --------------------------------------------------------------------------- bending vector
@@ -327,7 +320,8 @@ def _section_derivatives(w: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray
     """
     u, v = w[..., 0::2], w[..., 1::2]
     theta = np.hypot(u, v)
-    h, m, hp, gp = _h(theta), _m(theta), _hp(theta), _gp(theta)
+    h = _h(theta)
+    m, hp, gp = _m_hp_gp(theta)
     omega = np.empty((*u.shape, 2, 3))
     omega[..., 0, 0] = -m * u * v
     omega[..., 0, 1] = 1.0 - m * v * v
@@ -356,16 +350,25 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
-def bending_jacobian(w: ArrayLike, lengths: ArrayLike = DEFAULT_LENGTHS_MM) -> np.ndarray:
+def section_transforms(w: ArrayLike, lengths: ArrayLike = DEFAULT_LENGTHS_MM) -> np.ndarray:
+    """The three section transforms of bending vectors: ``(..., 6) -> (..., 3, 4, 4)``; their
+    product is :func:`forward_bending`, and :func:`bending_jacobian` takes them to skip
+    computing them again."""
+    return _sections(check_joints(w, "w"), check_lengths(lengths))
+
+
+def bending_jacobian(
+    w: ArrayLike, lengths: ArrayLike = DEFAULT_LENGTHS_MM, sections: np.ndarray | None = None
+) -> np.ndarray:
     """Exact Jacobian w.r.t. the bending vector: ``(..., 6) -> (..., 6, 6)``.
 
     Rows ``(vx, vy, vz, wx, wy, wz)`` in the base frame: the velocity of the tip point (mm per
     rad) and the angular velocity. Columns ``(u1, v1, u2, v2, u3, v3)``. Smooth everywhere,
-    including straight sections.
+    including straight sections. ``sections``: :func:`section_transforms` of ``w``, if known.
     """
     w = check_joints(w, "w")
     lengths = check_lengths(lengths)
-    T = _sections(w, lengths)
+    T = _sections(w, lengths) if sections is None else sections
     omega, dp = _section_derivatives(w, lengths)
     batch = w.shape[:-1]
     eye = np.broadcast_to(np.eye(4), (*batch, 4, 4))

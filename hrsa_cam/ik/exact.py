@@ -257,7 +257,7 @@ def lm(
     k, n = w0.shape
     m = prob.m
     w = prob.project(np.array(w0, dtype=float)) if native else prob.from_w(w0)
-    F = prob.frame(w) if F0 is None else np.array(F0)
+    F, T = prob.frame_sections(w) if F0 is None else (np.array(F0), None)
     r, pos, ang = prob.residual(F, idx)
     cost = np.sum(r * r, axis=-1)
     conv = prob.converged(pos, ang)
@@ -270,7 +270,7 @@ def lm(
     else:
         J = np.empty((k, m, n))
         if act.size:
-            J[act] = prob.jacobian(w[act], F[act], idx[act])
+            J[act] = prob.jacobian(w[act], F[act], idx[act], None if T is None else T[act])
     radius = disc_radius(prob.limits, prob.free) if prob.coords == "w" else None
     # Relative cost decrease of an accepted step below which the fit counts as stationary. A
     # best fit with a residual converges only linearly, so an over-determined task stops
@@ -287,7 +287,7 @@ def lm(
         dw[~np.all(np.isfinite(dw), axis=-1)] = 0.0
         wa_before = w[act]
         wt = prob.project(wa_before + dw)
-        Ft = prob.frame(wt)
+        Ft, Tt = prob.frame_sections(wt)
         rt, post, angt = prob.residual(Ft, idx[act])
         ct = np.sum(rt * rt, axis=-1)
         iters[act] += 1
@@ -306,9 +306,12 @@ def lm(
             cost_before[better] - ct[better] <= flat * cost_before[better]
         )
         stat[acc[tiny & ~conv[acc]]] = True
-        need_j = acc[~conv[acc]]
+        more = ~conv[acc]
+        need_j = acc[more]
         if need_j.size:
-            J[need_j] = prob.jacobian(w[need_j], F[need_j], idx[need_j])
+            # The accepted points' section transforms, as their frames were built from.
+            Tj = None if Tt is None else Tt[better][more]
+            J[need_j] = prob.jacobian(w[need_j], F[need_j], idx[need_j], Tj)
         act = act[~(conv[act] | stat[act])]
     return w, cost, conv, stat, iters
 

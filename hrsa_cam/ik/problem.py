@@ -203,6 +203,15 @@ class Problem:
             F = kin.forward(self.full(xf), self.lengths)
         return F if self.identity_tool else F @ self.tool
 
+    def frame_sections(self, xf: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """:meth:`frame`, and (bending-vector coordinates) the section transforms it was built
+        from, for :meth:`jacobian` at the same points (the same values, computed once)."""
+        if self.coords != "w":
+            return self.frame(xf), None
+        T = kin.section_transforms(self.full(xf), self.lengths)
+        F = T[..., 0, :, :] @ T[..., 1, :, :] @ T[..., 2, :, :]
+        return (F if self.identity_tool else F @ self.tool), T
+
     def project(self, xf: np.ndarray) -> np.ndarray:
         if self.coords == "w":
             return project_limits(xf, self.limits, self.free)
@@ -225,10 +234,13 @@ class Problem:
         """Weighted residual ``r (k, m)`` and unweighted (pos, angle) errors for stopping."""
         return self.task.residual(F, self.targets[idx], self.weights)
 
-    def jacobian(self, wf: np.ndarray, F: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        """Weighted task Jacobian ``(k, m, n)`` of the residual's model (``r - J dw``)."""
+    def jacobian(
+        self, wf: np.ndarray, F: np.ndarray, idx: np.ndarray, sections: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Weighted task Jacobian ``(k, m, n)`` of the residual's model (``r - J dw``);
+        ``sections``: :meth:`frame_sections`'s transforms at ``wf``, if known."""
         if self.coords == "w":
-            J = kin.bending_jacobian(self.full(wf), self.lengths)
+            J = kin.bending_jacobian(self.full(wf), self.lengths, sections=sections)
         else:
             J = kin.jacobian(self.full(wf), self.lengths, method="exact")
         if self.n < 6:
