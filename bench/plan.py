@@ -98,6 +98,15 @@ def main() -> None:
     moves = stages.get("moves", 0.0)
     print(f"clearance         {clearance:8.3f} s (of which along moves {moves:.3f} s)")
     print(f"total             {t4 - t0:8.3f} s")
+    from hrsa_cam.report import clearance_gain, min_clearance
+
+    gain = clearance_gain(plan)
+    if gain is not None:
+        print(
+            f"clearance gained  least at the points {gain['min_pose_clearance_before_mm']:.3f}"
+            f" -> {gain['min_pose_clearance_after_mm']:.3f} mm ({gain['points']} points moved,"
+            f" most {gain['max_gained_mm']:+.3f}); least with the moves {min_clearance(plan)} mm"
+        )
     if not plan.ok.all():
         print("not every point served: no program, no end-to-end figures")
         return

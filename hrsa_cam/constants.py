@@ -44,6 +44,10 @@ AXIS_LETTERS: tuple[str, ...] = ("X", "Y", "Z", "A", "B", "C")
 
 #: Clearance kept between the arm's body and any keep-out, mm.
 JOB_CLEARANCE_MM: float = 2.0
+#: Body clearance (beyond ``clearance_mm``) below which the planner uses the arm's free motion
+#: (the roll about the tool axis at 6 DoF) to raise it, mm: about the tip error of an
+#: uncalibrated arm (4-6 mm, README "In situ"), the margin that an arm off its model needs.
+JOB_CLEARANCE_GOAL_MM: float = 5.0
 #: Length of arm at the tool, measured back along the backbone, exempt from clearance where
 #: the tool is meant to touch the part, mm.
 JOB_TIP_EXEMPT_MM: float = 15.0

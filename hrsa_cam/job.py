@@ -46,6 +46,7 @@ from .constants import (
     INCH_MM,
     JOB_AXIS_TOL_DEG,
     JOB_BODY_RADIUS_MM,
+    JOB_CLEARANCE_GOAL_MM,
     JOB_CLEARANCE_MM,
     JOB_FEED_MM_S,
     JOB_PATH_TOL_MM,
@@ -403,6 +404,11 @@ class ConfinementSpec(_Model):
     """What the arm's body must stay out of, and the cap it puts on the strategy."""
 
     clearance_mm: Margin = JOB_CLEARANCE_MM
+    clearance_goal_mm: Margin = Field(
+        JOB_CLEARANCE_GOAL_MM,
+        description="raise the body clearance (beyond clearance_mm) of points below this "
+        "with the arm's free motion (the roll about the tool axis at 6 DoF); 0: off",
+    )
     tip_exempt_mm: ArmLength = JOB_TIP_EXEMPT_MM
     include_part: Flag = Field(True, description="the part mesh is keep-out too")
     max_dof: Literal[2, 4, 6] = 6

@@ -35,6 +35,12 @@ branch change in its pass; a pass that still collides is served whole by
 grows with the failures, not with the path. Inspection, 2 DoF and paths of at most
 :data:`SCREEN_POINTS` that still collide then re-solve the whole path from fixed starts.
 
+Then the points whose body clearance is below ``confinement.clearance_goal_mm`` are moved
+along the arm's free motion (:func:`_gain_clearance`, issue 11: the roll about the tool axis at
+6 DoF, spread along the pass as a smooth ramp), judged like any joints and kept per stretch
+only where no check fails and no clearance drops, before the motion between points is judged:
+the program commands the moved joints. :attr:`OperationPlan.clearance_gained` says by how much.
+
 Fewer moving sections is stiffer; the held sections come from the operation's ``hold_deg``.
 
 Each rejected strategy records why, as counts of points by their first failing reason, in this
@@ -155,6 +161,11 @@ class OperationPlan:
             branch (unmended); the pass is split there (not done: reported instead); the
             point was inserted on the chord by refinement (not in the job's tool path).
         violations: one line per motion between points that could not be mended.
+        clearance_gained: ``(N,)`` mm, how much the arm's free motion raised the point's
+            ``pose_clearance`` (``confinement.clearance_goal_mm``; 0 where it did not move the
+            point; may be negative at a point of a window whose least clearance rose), so
+            ``pose_clearance - clearance_gained`` is the pose clearance before it; None where
+            it was not run (inspection, fewer than 6 DoF, goal 0, nothing kept out).
     """
 
     name: str
@@ -180,6 +191,7 @@ class OperationPlan:
     split: np.ndarray | None = None
     inserted: np.ndarray | None = None
     violations: tuple[str, ...] = ()
+    clearance_gained: np.ndarray | None = None
 
     @property
     def unserved(self) -> np.ndarray:
@@ -1107,11 +1119,18 @@ def _within_pass(tp: ToolPath) -> np.ndarray:
 
 
 def _rejudge_windows(
-    att: _Attempt, tp: ToolPath, q: np.ndarray, win: np.ndarray, job: Job, tol: Tolerances
+    att: _Attempt,
+    tp: ToolPath,
+    q: np.ndarray,
+    win: np.ndarray,
+    job: Job,
+    tol: Tolerances,
+    no_lower: bool = False,
 ) -> _Attempt:
     """``att`` with the joints ``q`` taken in the windows ``win (W, 2)`` ``[start, stop)`` where
-    that serves no fewer points there: each window is judged with the point before it (so the
-    moves at both ends are checked) and the point after it (whose arriving move changed)."""
+    that serves no fewer points there (and, with ``no_lower``, leaves the window's least
+    clearance no lower): each window is judged with the point before it (so the moves at both
+    ends are checked) and the point after it (whose arriving move changed)."""
     n = len(tp)
     lo = np.maximum(win[:, 0] - 1, 0)
     hi = np.minimum(win[:, 1] + 1, n)
@@ -1128,6 +1147,8 @@ def _rejudge_windows(
     old_ok = np.bincount(wid[keep], weights=att.ok[idx[keep]], minlength=len(win))
     moved = np.bincount(wid, weights=np.any(q[idx] != att.q[idx], axis=1), minlength=len(win))
     take = keep & ((new_ok >= old_ok) & (moved > 0))[wid]
+    if no_lower:
+        take &= _no_lower(att, sub, idx, wid, keep, len(win))[wid]
     if not np.any(take):
         return att
     sel = np.flatnonzero(take)
@@ -1144,6 +1165,24 @@ def _rejudge_windows(
         return att
     sel = np.flatnonzero(take)
     return _with_points(att, idx[sel], _take(sub, sel))
+
+
+def _no_lower(
+    att: _Attempt, sub: _Attempt, idx: np.ndarray, wid: np.ndarray, keep: np.ndarray, n: int
+) -> np.ndarray:
+    """``(n,)`` bool per window: ``sub`` (the window's points ``idx``, window ``wid``, those
+    ``keep`` counted) leaves the window's least clearance, and its least clearance at the
+    points' own joints, no lower than ``att`` has them (NaN: not computed, left out)."""
+    ok = np.ones(n, bool)
+    for name in ("clearance", "pose_clearance"):
+        new, old = getattr(sub, name), getattr(att, name)
+        if new is None or old is None:
+            continue
+        least = np.full((2, n), np.inf)
+        np.fmin.at(least[0], wid[keep], new[keep])
+        np.fmin.at(least[1], wid[keep], old[idx[keep]])
+        ok &= least[0] >= least[1]
+    return ok
 
 
 def _take(att: _Attempt, sel: np.ndarray) -> _Attempt:
@@ -1250,6 +1289,71 @@ def _serve_passes(
     return att
 
 
+#: The clearance gain's budget per operation: at most this many seeds, plus this share of the
+#: points, the least clear first (each moves its ramp of at most 2 x
+#: ``redundancy.GAIN_RAMP_MAX`` neighbours too). It keeps the gain's cost a few per cent of the
+#: plan (issue 11: the 10k blade raster's plan time grows by under 10 %).
+GAIN_SEEDS_MIN: int = 16
+GAIN_SEED_SHARE: float = 0.001
+
+
+def _gain_clearance(
+    att: _Attempt, tp: ToolPath, op: OperationSpec, job: Job, tol: Tolerances
+) -> tuple[_Attempt, np.ndarray | None]:
+    """Raise the body clearance of the points below ``confinement.clearance_goal_mm`` by the
+    arm's free motion (:func:`redundancy.improve_along_passes`: the roll about the tool axis of
+    a 6-DoF axis task; 4 DoF has no freedom left in that task and inspection aims, so they
+    are left as solved), judged here as any joints are (:func:`_rejudge_windows`: every check
+    at the points and the moves at the windows' ends, no fewer points served, no branch
+    change, and each window's least clearance no lower); the motion judge then judges the
+    passes. Returns the attempt and the clearance gained per point, mm (0 where unmoved; a
+    ramp point may lose some while its window's least rises), or None where it is not run."""
+    goal = float(job.spec.confinement.clearance_goal_mm)
+    n = len(tp)
+    none = np.zeros(n)
+    if op.type == "inspect" or att.dof < 6 or goal <= 0 or not job.confinement.keep_outs:
+        return att, None
+    pose = att.pose_clearance if att.pose_clearance is not None else att.clearance
+    low = np.flatnonzero(att.ok & (pose < goal))
+    if low.size == 0:
+        return att, none
+    budget = GAIN_SEEDS_MIN + int(np.ceil(GAIN_SEED_SHARE * n))
+    seeds = low[np.argsort(pose[low], kind="stable")[:budget]]
+    gain = redundancy.improve_along_passes(
+        att.q,
+        job.robot.to_stage_frame(tp.poses()),
+        job.robot,
+        job.confinement,
+        seeds=seeds,
+        runs=motion.pass_runs(tp.kinds, tp.passes),
+        position_tol=tol.position_mm,
+        angle_tol=float(tp.axis_tol.min()),
+        touching=tp.touching,
+        goal_mm=goal,
+    )
+    if len(gain.windows) == 0:
+        return att, none
+    new = _rejudge_windows(att, tp, gain.q, gain.windows, job, tol, no_lower=True)
+    if new is att:
+        return att, none
+    before = att.pose_clearance if att.pose_clearance is not None else att.clearance
+    after = new.pose_clearance if new.pose_clearance is not None else new.clearance
+    moved = np.any(new.q != att.q, axis=1)
+    return new, np.where(moved, np.nan_to_num(after - before), 0.0)
+
+
+def _carried_gain(gained: np.ndarray | None, q: np.ndarray, final: _Attempt) -> np.ndarray | None:
+    """The gain per point (on the path of ``q (N, 6)``) carried to the final attempt's path:
+    0 at points the motion judge inserted or solved again after the gain."""
+    if gained is None:
+        return None
+    inserted = final.extra.inserted if final.extra is not None else np.zeros(len(final.q), bool)
+    out = np.zeros(len(final.q))
+    old = np.flatnonzero(~inserted)
+    out[old] = np.where(np.all(final.q[old] == q, axis=1), gained, 0.0)
+    return out
+
+
 def _screen_indices(n: int) -> np.ndarray:
     """:data:`SCREEN_WINDOWS` evenly spread runs of consecutive points, :data:`SCREEN_POINTS`
     in all: dense enough that a path solve over them behaves as over the whole path."""
@@ -1301,6 +1405,7 @@ def plan_operation(
     chosen: _Attempt | None = None
     dofs = _strategies(op, job)
     full: list[_Attempt] = []
+    gains: dict[int, np.ndarray | None] = {}  # per full attempt: clearance gained, mm
     spec: motion.MotionSpec | None = None
     for k, dof in enumerate(dofs):
         if progress is not None:
@@ -1314,12 +1419,15 @@ def plan_operation(
                 continue
         att = _attempt(tp, op, job, tol, dof)
         att = _repair_collisions(att, tp, op, job, tol)
+        att, gained = _gain_clearance(att, tp, op, job, tol)
+        q_gained = att.q
         if op.type != "inspect":
             if spec is None:
                 spec = _motion_spec(job, tol)
             att = _judge_motion(att, tp, op, job, tol, spec)
         tried.append(att)
         full.append(att)
+        gains[id(att)] = _carried_gain(gained, q_gained, att)
         if np.all(att.ok):
             chosen = att
             break
@@ -1360,6 +1468,7 @@ def plan_operation(
         split=None if facts is None else facts.split,
         inserted=None if facts is None else facts.inserted,
         violations=() if facts is None else facts.violations,
+        clearance_gained=gains[id(best)],
     )
 
 

@@ -40,7 +40,7 @@ by a checked link move.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -56,6 +56,8 @@ from .robot import Robot
 __all__ = [
     "DISTINCT_RAD",
     "FD_STEP_RAD",
+    "GAIN_RAMP_MAX",
+    "GAIN_RAMP_RAD",
     "RESCUE_SEED",
     "RESCUE_STARTS",
     "RESCUE_TRIES",
@@ -63,10 +65,12 @@ __all__ = [
     "ClearanceGain",
     "PassChoice",
     "PassCost",
+    "PassGain",
     "RepairResult",
     "ServedPath",
     "candidates",
     "choose_along_pass",
+    "improve_along_passes",
     "improve_clearance",
     "repair_window",
     "serve_path",
@@ -582,6 +586,7 @@ class _Soft:
     samples: int
     tau_mm: float
     limit_mm_per_rad: float
+    limit_soft_rad: float | None = None
 
     def body(self, w: np.ndarray) -> np.ndarray:
         """Backbone samples ``(M, 3 n, 3)`` in part coordinates of ``w (M, 6)``."""
@@ -608,7 +613,12 @@ class _Soft:
         lim = self.robot.actual_joint_limits[1::2]
         bend = np.minimum(-lim[:, 0], lim[:, 1])[self.free[1::2] // 2]
         theta = np.hypot(w[:, self.free[0::2]], w[:, self.free[1::2]])
-        return c, self.limit_mm_per_rad * (bend - theta)
+        margin = bend - theta
+        if self.limit_soft_rad is not None:
+            # A barrier only within limit_soft_rad of the limit: elsewhere flat, so the
+            # ascent moves the arm for clearance alone.
+            margin = np.minimum(margin - self.limit_soft_rad, 0.0)
+        return c, self.limit_mm_per_rad * margin
 
     def value(self, w: np.ndarray, rows: np.ndarray) -> np.ndarray:
         c, lim = self.terms(w, rows)
@@ -639,6 +649,8 @@ class _Soft:
         u, v = w[:, self.free[0::2]], w[:, self.free[1::2]]
         th = np.hypot(u, v)
         safe = np.where(th > 0, th, 1.0)
+        if self.limit_soft_rad is not None:
+            pl = np.where(lim < 0.0, pl, 0.0)  # the barrier's flat part has no gradient
         g_lim[:, 0::2] = -self.limit_mm_per_rad * pl * np.where(th > 0, u / safe, 0.0)
         g_lim[:, 1::2] = -self.limit_mm_per_rad * pl * np.where(th > 0, v / safe, 0.0)
         out = np.zeros((len(w), len(self.free)))
@@ -735,6 +747,8 @@ def improve_clearance(
     tau_mm: float = 0.25,
     limit_mm_per_rad: float = 20.0,
     samples: int = 11,
+    limit_soft_rad: float | None = None,
+    goal_mm: float = np.inf,
 ) -> ClearanceGain:
     """Move each configuration along the task's null space to raise its clearance.
 
@@ -758,6 +772,12 @@ def improve_clearance(
         q: ``(N, 6)`` solutions of ``targets (N, 4, 4)`` (stage-4 base frame), rad.
         task, dof: the task solved and the moving joints (held ones never move).
         position_tol, angle_tol: the task tolerances every kept configuration meets (FK).
+        limit_soft_rad: None: the bend-margin term always pulls away from the limits (as
+            above); a value: it is a barrier only within this of a limit (flat beyond), so
+            the arm moves for clearance alone where the limits are far (the planner's use:
+            less motion, smoother passes).
+        goal_mm: a configuration stops ascending once its smooth clearance reaches this, mm
+            (enough is enough: no motion for clearance nobody asked for).
 
     Returns:
         :class:`ClearanceGain`.
@@ -770,9 +790,11 @@ def improve_clearance(
     N = len(q0)
     touch = np.zeros(N, bool) if touching is None else np.asarray(touching, bool)
     soft = _Soft(robot, confinement, free, touch, int(samples), float(tau_mm), limit_mm_per_rad)
+    soft = replace(soft, limit_soft_rad=limit_soft_rad)
     w = kin.to_bending_vector(q0)
     if N and len(free) > _TASK_RANK[task]:
-        w = _ascend(soft, w, T, free, task, position_tol, angle_tol, steps, step_rad)
+        tols = (position_tol, angle_tol, float(goal_mm))
+        w = _ascend(soft, w, T, free, task, tols, steps, step_rad)
     return _keep_better(q0, w, T, robot, confinement, touch, free, task, position_tol, angle_tol)
 
 
@@ -782,18 +804,25 @@ def _ascend(
     T: np.ndarray,
     free: np.ndarray,
     task: str,
-    ptol: float,
-    atol: float,
+    tols: tuple[float, float, float],
     steps: int,
     step_rad: float,
 ) -> np.ndarray:
-    """Projected gradient ascent of ``soft.value`` on the task's solution set (per row)."""
+    """Projected gradient ascent of ``soft.value`` on the task's solution set (per row);
+    ``tols``: position (mm) and angle (rad) tolerances, and the clearance goal (mm)."""
+    ptol, atol, goal = tols
     rows = np.arange(len(w))
     w = w.copy()
-    val = soft.value(w, rows)
+    c0, l0 = soft.terms(w, rows)
+    soft_c = _softmin(c0, soft.tau_mm)[0]
+    val = soft_c + _softmin(l0, soft.tau_mm)[0]
     alpha = np.full(len(w), step_rad)
-    direction, probe = _null_direction(soft, w, rows, free, task)
-    act = rows[np.linalg.norm(direction, axis=1) > 0]
+    act = rows[soft_c < goal]
+    direction = np.zeros((len(w), len(free)))
+    probe = np.zeros(len(w), bool)
+    if act.size:
+        direction[act], probe[act] = _null_direction(soft, w[act], act, free, task)
+    act = act[np.linalg.norm(direction[act], axis=1) > 0]
     for _ in range(steps):
         if act.size == 0:
             break
@@ -822,7 +851,9 @@ def _ascend(
                 soft, w[acc], acc, free, task, (tc[better], tl[better])
             )
         flat = np.zeros(len(w), bool)
-        flat[acc] = (vt[better] - old[better]) < _ASCENT_FLAT_MM
+        flat[acc] = ((vt[better] - old[better]) < _ASCENT_FLAT_MM) | (
+            _softmin(tc[better], soft.tau_mm)[0] >= goal
+        )
         act = act[(alpha[act] > 1e-3) & ~flat[act] & (np.linalg.norm(direction[act], axis=1) > 0)]
     return w
 
@@ -907,6 +938,146 @@ def _keep_better(
         moved=moved,
         task_error=np.stack([p_f, a_f], axis=1),
     )
+
+
+# --------------------------------------------------------------------------- along passes
+
+#: Most change that the clearance gain adds to the bending vector between neighbouring points
+#: of a pass, rad (max norm): a seed's gain is spread over its neighbours as a ramp at most
+#: this steep, so the pass's curve stays as smooth as the solve left it (a step of 0.01 rad
+#: bows the tip off the chord by ~1e-4 mm on a 100 mm section, far below ``path_mm``).
+GAIN_RAMP_RAD: float = 0.01
+#: Longest ramp each side of a seed, points; a gain that would need a longer one is scaled
+#: down to fit (less gain, the same smoothness).
+GAIN_RAMP_MAX: int = 12
+
+
+@dataclass(frozen=True, eq=False)
+class PassGain:
+    """What :func:`improve_along_passes` proposes (the caller judges and takes or leaves it).
+
+    Attributes:
+        q: ``(N, 6)`` joints, rad: moved inside ``windows``, as given elsewhere.
+        windows: ``(W, 2)`` ``[start, stop)`` ranges of moved points, each within one pass
+            (or one point off the passes); every moved point meets the task tolerances by an
+            independent FK and is within the joint limits.
+        seeds: :class:`ClearanceGain` of the seeds' own ascent (certified before and after).
+    """
+
+    q: np.ndarray
+    windows: np.ndarray
+    seeds: ClearanceGain
+
+
+def improve_along_passes(
+    q: np.ndarray,
+    targets: np.ndarray,
+    robot: Robot,
+    confinement: Confinement,
+    *,
+    seeds: np.ndarray,
+    runs: list[np.ndarray],
+    task: RedundantTask = "axis",
+    dof: int = 6,
+    position_tol: float = IK_POSITION_TOL_MM,
+    angle_tol: float = IK_ANGLE_TOL_RAD,
+    touching: np.ndarray | None = None,
+    goal_mm: float = np.inf,
+    steps: int = 4,
+    samples: int = 7,
+    ramp_rad: float = GAIN_RAMP_RAD,
+    ramp_max: int = GAIN_RAMP_MAX,
+) -> PassGain:
+    """:func:`improve_clearance` at the ``seeds`` (point indices), its change in the bending
+    vector spread along each seed's pass as a ramp, the whole re-projected onto the task.
+
+    A seed's change ``dw`` goes to its pass neighbours ``j`` with the tent weight
+    ``1 - |j - s| / (R + 1)``, ``R = ceil(max|dw| / ramp_rad)`` (at most ``ramp_max``, the
+    change scaled down to fit), overlapping ramps averaged (weights summing over 1 are
+    normalised); each moved point then takes three Newton steps back onto its target. The
+    limit term is a barrier within :attr:`PassCost.limit_soft_rad` of a bend limit only, and a
+    seed stops ascending at ``goal_mm``. A window (a run of moved points) is proposed only if
+    all its points meet the task tolerances and the limits; it is not judged for clearance or
+    motion here: the planner judges it as it judges any joints. Work: ``steps`` ascent steps
+    per seed and one projection per ramp point, independent of the path's length.
+
+    Args:
+        q: ``(N, 6)`` joints of ``targets (N, 4, 4)`` (stage-4 base frame). seeds: ``(S,)``.
+        runs: index runs ``(K,)`` of consecutive points on one pass (a seed outside them moves
+            alone). Other arguments as :func:`improve_clearance`.
+    """
+    q0 = kin.check_joints(q)
+    T = np.asarray(targets, dtype=float)
+    N = len(q0)
+    touch = np.zeros(N, bool) if touching is None else np.asarray(touching, bool)
+    at = np.unique(np.asarray(seeds, dtype=int))
+    free = _free_cols(dof)
+    g = improve_clearance(
+        q0[at],
+        T[at],
+        robot,
+        confinement,
+        task=task,
+        dof=dof,
+        position_tol=position_tol,
+        angle_tol=angle_tol,
+        touching=touch[at],
+        steps=steps,
+        samples=samples,
+        goal_mm=goal_mm,
+        limit_soft_rad=PassCost().limit_soft_rad,
+    )
+    w0 = kin.to_bending_vector(q0)
+    moved = at[g.moved]
+    dw = kin.to_bending_vector(g.q[g.moved]) - w0[moved]
+    lo = np.arange(N)
+    hi = lo + 1
+    for r in runs:
+        lo[r], hi[r] = r[0], r[-1] + 1
+    D, reach = _ramp_field(dw, moved, lo, hi, ramp_rad, ramp_max)
+    aff = np.flatnonzero(reach)
+    q_out = q0.copy()
+    if aff.size == 0:
+        return PassGain(q_out, np.zeros((0, 2), int), g)
+    w1 = _reproject(robot, w0[aff] + D[aff], T[aff], free, task)
+    q1 = kin.from_bending_vector(w1, reference=q0[aff])
+    q1[:, : 6 - dof] = q0[aff, : 6 - dof]
+    pos, ang = _task_errors(task, robot.tool_pose(q1), robot.base @ T[aff])
+    ok = _within(task, pos, ang, position_tol, angle_tol)
+    ok &= robot.commanded_within_limits(q1, tol=1e-12)
+    # Windows: runs of consecutive moved points of one pass (lo names the pass).
+    brk = np.r_[True, (np.diff(aff) != 1) | (lo[aff][1:] != lo[aff][:-1])]
+    comp = np.cumsum(brk) - 1
+    good = np.bincount(comp, weights=~ok, minlength=int(comp[-1]) + 1) == 0
+    take = good[comp]
+    q_out[aff[take]] = q1[take]
+    ends = np.r_[aff[np.flatnonzero(brk)[1:] - 1], aff[-1]] + 1
+    windows = np.stack([aff[brk], ends], axis=1)[good]
+    return PassGain(q_out, windows, g)
+
+
+def _ramp_field(
+    dw: np.ndarray, at: np.ndarray, lo: np.ndarray, hi: np.ndarray, rate: float, most: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The seeds' changes ``dw (S, 6)`` at points ``at (S,)`` spread as tents within each
+    point's pass ``[lo, hi)`` (see :func:`improve_along_passes`): ``(N, 6)`` change per point
+    and ``(N,)`` bool, the point is reached."""
+    N = len(lo)
+    size = np.max(np.abs(dw), axis=1) if len(dw) else np.zeros(0)
+    R = np.ceil(size / rate).astype(int)
+    dw = dw * np.minimum(1.0, most * rate / np.maximum(size, 1e-300))[:, None]
+    R = np.minimum(R, most)
+    a = np.maximum(at - R, lo[at])
+    b = np.minimum(at + R + 1, hi[at])
+    cnt = b - a
+    owner = np.repeat(np.arange(len(at)), cnt)
+    j = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt) + a[owner]
+    phi = 1.0 - np.abs(j - at[owner]) / (R[owner] + 1.0)
+    num = np.zeros((N, 6))
+    den = np.zeros(N)
+    np.add.at(num, j, phi[:, None] * dw[owner])
+    np.add.at(den, j, phi)
+    return num / np.maximum(den, 1.0)[:, None], den > 0
 
 
 # --------------------------------------------------------------------------- local repair

@@ -38,6 +38,12 @@ split there, ``inserted`` whether the point was inserted on a chord by the plann
 refinement (not a point of the job's own tool path). The summary counts them per operation
 (``min_gouge_mm``, ``max_chord_mm``, ``branch_switches``, ``splits``, ``inserted``) and lists
 the motions that could not be mended in ``violations``.
+
+``clearance_gained_mm`` is how much the arm's free motion (``confinement.clearance_goal_mm``:
+the roll about the tool axis at 6 DoF) raised the point's ``pose_clearance_mm`` (0 where it
+did not move the point; negative at a point of a window whose least clearance rose; empty
+where it was not run); the summary's ``clearance_gain`` gives per operation the least pose
+clearance before and after it (``min_clearance_mm`` is never lower for it either).
 """
 
 from __future__ import annotations
@@ -57,6 +63,7 @@ from .robot import Robot
 
 __all__ = [
     "CSV_COLUMNS",
+    "clearance_gain",
     "csv_text",
     "summary",
     "summary_json",
@@ -102,6 +109,7 @@ CSV_COLUMNS: tuple[str, ...] = (
     "branch_switch",
     "split",
     "inserted",
+    "clearance_gained_mm",
 )
 
 #: Names of the point-to-point move that arrives at a point, by the kinds of its two ends
@@ -162,6 +170,7 @@ def _rows(op: OperationPlan, timing: PointTiming | None, robot: Robot) -> list[l
     move = op.move_clearance if op.move_clearance is not None else np.full(n, np.inf)
     moves = arriving_moves(op)
     gouge, chord, flags = _motion_columns(op)
+    gained = op.clearance_gained if op.clearance_gained is not None else np.full(n, np.nan)
     rows = []
     for i in range(n):
         p, a = tp.positions[i], tp.axes[i]
@@ -187,6 +196,7 @@ def _rows(op: OperationPlan, timing: PointTiming | None, robot: Robot) -> list[l
         row += [_clear(pose[i]), _clear(move[i]), moves[i] if np.isfinite(move[i]) else ""]
         row += [_fmt(_MM, gouge[i]), _fmt(_MM, chord[i])]
         row += ["1" if flags[k][i] else "0" for k in range(3)]
+        row.append(_fmt("{:.3f}", gained[i]))
         rows.append(row)
     return rows
 
@@ -244,6 +254,23 @@ def min_clearance(op: OperationPlan) -> float | None:
     return _num(float(c.min()), 3) if len(c) else None
 
 
+def clearance_gain(op: OperationPlan) -> dict[str, Any] | None:
+    """What the arm's free motion gained (``confinement.clearance_goal_mm``): the least
+    clearance at the points' joints before and after it, mm (3 decimals), the points it
+    changed and the most any gained; None when nothing is kept out or it was not run."""
+    g = op.clearance_gained
+    pose = op.pose_clearance if op.pose_clearance is not None else op.clearance
+    fin = np.isfinite(pose)
+    if g is None or not np.any(fin):
+        return None
+    return {
+        "min_pose_clearance_before_mm": _num(float(np.min(pose[fin] - g[fin])), 3),
+        "min_pose_clearance_after_mm": _num(float(np.min(pose[fin])), 3),
+        "points": int(np.count_nonzero(g)),
+        "max_gained_mm": _num(float(np.max(g)), 3) if len(g) else 0.0,
+    }
+
+
 def summary(plan: Plan, export: ExportResult | None = None) -> dict[str, Any]:
     """The summary as a JSON-ready dict (see the module docstring for its fixed keys).
 
@@ -277,6 +304,7 @@ def summary(plan: Plan, export: ExportResult | None = None) -> dict[str, Any]:
                 "dof_tried": list(op.dof_tried),
                 **({"toolpath": op.toolpath.notes} if op.toolpath.notes else {}),
                 **_motion_summary(op),
+                "clearance_gain": clearance_gain(op),
             }
         )
     job = plan.job

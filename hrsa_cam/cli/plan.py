@@ -155,6 +155,13 @@ def plan_cmd(
                 f"program: {summ['program']['blocks']} blocks, cycle {summ['cycle_time_s']:.3f} s"
                 f" (feed-limited {summ['feed_limited_time_s']:.3f} s)"
             )
+        for o in (o for o in summ["operations"] if (o["clearance_gain"] or {}).get("points")):
+            g = o["clearance_gain"]
+            err(
+                f"clearance gained: {o['name']}: least at the points "
+                f"{g['min_pose_clearance_before_mm']:.3f} -> {g['min_pose_clearance_after_mm']:.3f}"
+                f" mm ({g['points']} points moved by the free roll, most {g['max_gained_mm']:+.3f})"
+            )
     for op in plan.operations:
         for line in _unserved_lines(op, job_file):
             err(line)
