@@ -1405,7 +1405,7 @@ def plan_operation(
     chosen: _Attempt | None = None
     dofs = _strategies(op, job)
     full: list[_Attempt] = []
-    gains: dict[int, np.ndarray | None] = {}  # per full attempt: clearance gained, mm
+    gains: dict[int, np.ndarray | None] = {}  # per DoF tried in full: clearance gained, mm
     spec: motion.MotionSpec | None = None
     for k, dof in enumerate(dofs):
         if progress is not None:
@@ -1427,7 +1427,7 @@ def plan_operation(
             att = _judge_motion(att, tp, op, job, tol, spec)
         tried.append(att)
         full.append(att)
-        gains[id(att)] = _carried_gain(gained, q_gained, att)
+        gains[dof] = _carried_gain(gained, q_gained, att)
         if np.all(att.ok):
             chosen = att
             break
@@ -1468,7 +1468,7 @@ def plan_operation(
         split=None if facts is None else facts.split,
         inserted=None if facts is None else facts.inserted,
         violations=() if facts is None else facts.violations,
-        clearance_gained=gains[id(best)],
+        clearance_gained=gains[best.dof],
     )
 
 

@@ -13,6 +13,7 @@ swings section 2 away from it).
 
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -21,12 +22,14 @@ import oracle
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from typer.testing import CliRunner
 
 from hrsa_cam import planner
+from hrsa_cam.cli import app, load_commands
 from hrsa_cam.job import load_job
-from hrsa_cam.pipeline import run_job, write_outputs
 
 ROOT = Path(__file__).resolve().parents[1]
+load_commands()
 
 #: The Fig. 8 line of jobs/fig8_line.yaml, forced to 6 DoF, with keep-outs and a goal.
 WALL_JOB = """version: 1
@@ -112,19 +115,27 @@ def test_the_roll_moves_section_2_away_from_a_wall(tmp_path: Path) -> None:
 
 
 def test_the_written_program_passes_the_oracle(tmp_path: Path) -> None:
+    # `hrsa plan` as a user runs it: the program it writes passes the independent oracle
+    # (chord, axis, limits, the body's clearance along the interpolated motion), and the
+    # report, the summary and the printed line agree on what was gained.
     path = tmp_path / "wall.yaml"
     path.write_text(WALL_JOB.format(goal=5.0, keep=_wall(0.5)))
-    result = run_job(load_job(path))
-    assert result.accepted
-    write_outputs(result, tmp_path / "out")
+    res = CliRunner().invoke(app, ["plan", str(path), "-o", str(tmp_path / "out")])
+    assert res.exit_code == 0, res.stderr
     report = oracle.check_program(tmp_path / "out" / "wall.ngc", path, n=16)
     assert report.ok, report.failing()
     summary = json.loads((tmp_path / "out" / "wall.summary.json").read_text())
     gain = summary["operations"][0]["clearance_gain"]
-    assert gain["min_pose_clearance_after_mm"] > gain["min_pose_clearance_before_mm"] + 2.0
-    assert gain["points"] > 0 and gain["max_gained_mm"] > 2.0
-    # The program's clearance (the oracle's, along the motion) is the gained one.
-    assert report.checks["clearance"].ok
+    before, after = gain["min_pose_clearance_before_mm"], gain["min_pose_clearance_after_mm"]
+    assert after > before + 2.0 and gain["points"] > 0 and gain["max_gained_mm"] > 2.0
+    line = f"clearance gained: line: least at the points {before:.3f} -> {after:.3f} mm"
+    assert line in res.stderr
+    with (tmp_path / "out" / "wall.report.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    pose = np.array([float(r["pose_clearance_mm"]) for r in rows])
+    gained = np.array([float(r["clearance_gained_mm"]) for r in rows])
+    assert np.count_nonzero(gained) == gain["points"]
+    assert np.min(pose - gained) == pytest.approx(before, abs=2e-3)  # 3-decimal cells
 
 
 @settings(max_examples=6, deadline=None, derandomize=True)
