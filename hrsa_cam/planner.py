@@ -1389,6 +1389,35 @@ def _strategies(op: OperationSpec, job: Job) -> tuple[int, ...]:
     return (int(op.strategy),)
 
 
+def _full_attempt(
+    tp: ToolPath,
+    op: OperationSpec,
+    job: Job,
+    tol: Tolerances,
+    dof: int,
+    spec: motion.MotionSpec | None,
+) -> tuple[_Attempt, np.ndarray | None]:
+    """Solve every point with ``dof``, repair the collisions, gain clearance, and judge the
+    motion between the points (``spec``; None for inspection). Should the gained joints leave
+    more points unserved than the joints before the gain, those are judged and kept instead (a
+    gain that breaks the motion is worse than none). Returns the attempt and its clearance
+    gained per point (:func:`_gain_clearance`, on the attempt's final path)."""
+    att = _attempt(tp, op, job, tol, dof)
+    pre = _repair_collisions(att, tp, op, job, tol)
+    att, gained = _gain_clearance(pre, tp, op, job, tol)
+    q_gained = att.q
+    if spec is not None:
+        judged = _judge_motion(att, tp, op, job, tol, spec)
+        if att is not pre and not np.all(judged.ok):
+            plain = _judge_motion(pre, tp, op, job, tol, spec)
+            # Fewer unserved points (the judge may insert points: counts of served differ).
+            if np.count_nonzero(~plain.ok) < np.count_nonzero(~judged.ok):
+                judged, q_gained = plain, pre.q
+                gained = None if gained is None else np.zeros(len(pre.q))
+        att = judged
+    return att, _carried_gain(gained, q_gained, att)
+
+
 def plan_operation(
     job: Job,
     op: OperationSpec,
@@ -1417,17 +1446,11 @@ def plan_operation(
             if np.any((screen.reason >= 0) & (screen.reason != REASONS.index("collision"))):
                 tried.append(screen)
                 continue
-        att = _attempt(tp, op, job, tol, dof)
-        att = _repair_collisions(att, tp, op, job, tol)
-        att, gained = _gain_clearance(att, tp, op, job, tol)
-        q_gained = att.q
-        if op.type != "inspect":
-            if spec is None:
-                spec = _motion_spec(job, tol)
-            att = _judge_motion(att, tp, op, job, tol, spec)
+        if op.type != "inspect" and spec is None:
+            spec = _motion_spec(job, tol)
+        att, gains[dof] = _full_attempt(tp, op, job, tol, dof, spec)
         tried.append(att)
         full.append(att)
-        gains[dof] = _carried_gain(gained, q_gained, att)
         if np.all(att.ok):
             chosen = att
             break

@@ -187,3 +187,22 @@ def test_the_blade_example_gains_and_keeps_its_tolerances(tmp_path: Path) -> Non
     pos = np.linalg.norm(F[:, :3, 3] - tp.positions, axis=1)
     ax = np.arccos(np.clip(np.einsum("ni,ni->n", F[:, :3, 2], tp.axes), -1.0, 1.0))
     assert pos.max() <= 0.01 and np.all(ax <= tp.axis_tol + 1e-12)
+
+
+def test_a_gain_that_serves_fewer_points_is_dropped(tmp_path: Path, monkeypatch) -> None:
+    # A planted fault: the gained joints of one point pushed off its target. The plan must
+    # fall back to the joints before the gain (all served), and report no gain.
+    keep = _wall(0.5)
+    _, off = _plan(tmp_path, 0.0, keep)
+    real = planner._gain_clearance
+
+    def spoiled(att, tp, op, job, tol):
+        new, gained = real(att, tp, op, job, tol)
+        q = new.q.copy()
+        q[len(q) // 2] += 0.05
+        return planner._judge_cut(tp, q, job, tol, new.dof), gained
+
+    monkeypatch.setattr(planner, "_gain_clearance", spoiled)
+    _, on = _plan(tmp_path, 5.0, keep)
+    assert on.ok.all() and np.array_equal(on.q, off.q)
+    assert on.clearance_gained is not None and not np.any(on.clearance_gained)
