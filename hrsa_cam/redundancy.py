@@ -944,12 +944,13 @@ def _keep_better(
 
 #: Most change that the clearance gain adds to the bending vector between neighbouring points
 #: of a pass, rad (max norm): a seed's gain is spread over its neighbours as a ramp at most
-#: this steep, so the pass's curve stays as smooth as the solve left it (a step of 0.01 rad
-#: bows the tip off the chord by ~1e-4 mm on a 100 mm section, far below ``path_mm``).
-GAIN_RAMP_RAD: float = 0.01
+#: this steep, so the pass's curve stays about as smooth as the solve left it (measured: the
+#: blade example's largest chord deviation 0.0035 mm with the gain, 0.0031 mm without, of the
+#: 0.025 mm the motion judge allows; the planner's motion judge has the last word).
+GAIN_RAMP_RAD: float = 0.015
 #: Longest ramp each side of a seed, points; a gain that would need a longer one is scaled
 #: down to fit (less gain, the same smoothness).
-GAIN_RAMP_MAX: int = 12
+GAIN_RAMP_MAX: int = 8
 
 
 @dataclass(frozen=True, eq=False)
@@ -992,9 +993,10 @@ def improve_along_passes(
     vector spread along each seed's pass as a ramp, the whole re-projected onto the task.
 
     A seed's change ``dw`` goes to its pass neighbours ``j`` with the tent weight
-    ``1 - |j - s| / (R + 1)``, ``R = ceil(max|dw| / ramp_rad)`` (at most ``ramp_max``, the
-    change scaled down to fit), overlapping ramps averaged (weights summing over 1 are
-    normalised); each moved point then takes three Newton steps back onto its target. The
+    ``1 - |j - s| / (R + 1)``, ``R = ceil(max|dw| / ramp_rad)`` over the pass's seeds (at most
+    ``ramp_max``, the changes scaled down to fit), overlapping tents averaged under their
+    envelope (:func:`_ramp_field`: the change grows by at most ``ramp_rad`` per point); each
+    moved point then takes three Newton steps back onto its target. The
     limit term is a barrier within :attr:`PassCost.limit_soft_rad` of a bend limit only, and a
     seed stops ascending at ``goal_mm``. A window (a run of moved points) is proposed only if
     all its points meet the task tolerances and the limits; it is not judged for clearance or
@@ -1059,14 +1061,24 @@ def improve_along_passes(
 def _ramp_field(
     dw: np.ndarray, at: np.ndarray, lo: np.ndarray, hi: np.ndarray, rate: float, most: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The seeds' changes ``dw (S, 6)`` at points ``at (S,)`` spread as tents within each
-    point's pass ``[lo, hi)`` (see :func:`improve_along_passes`): ``(N, 6)`` change per point
-    and ``(N,)`` bool, the point is reached."""
+    """The seeds' changes ``dw (S, 6)`` at points ``at (S,)`` spread within each point's pass
+    ``[lo, hi)`` (see :func:`improve_along_passes`): ``(N, 6)`` change per point and ``(N,)``
+    bool, the point is reached.
+
+    The seeds of one pass get the same tent of half-width ``R = ceil(max |dw| / rate)`` (the
+    largest change in the pass; at most ``most``, the pass's changes scaled down to fit); a
+    point takes the tents' weighted average of the changes times the largest tent over it.
+    That envelope rises at most ``1 / (R + 1)`` per point, so the change grows by at most
+    ``rate`` per point at the edge of a cluster of seeds (a sum of tents would grow by
+    ``rate`` per overlapping seed), and it is ``dw`` at an isolated seed.
+    """
     N = len(lo)
     size = np.max(np.abs(dw), axis=1) if len(dw) else np.zeros(0)
-    R = np.ceil(size / rate).astype(int)
-    dw = dw * np.minimum(1.0, most * rate / np.maximum(size, 1e-300))[:, None]
-    R = np.minimum(R, most)
+    top = np.zeros(N)
+    np.maximum.at(top, lo[at], size)  # the largest change in each seed's pass
+    top = top[lo[at]]
+    R = np.minimum(np.ceil(top / rate), most).astype(int)
+    dw = dw * np.minimum(1.0, most * rate / np.maximum(top, 1e-300))[:, None]
     a = np.maximum(at - R, lo[at])
     b = np.minimum(at + R + 1, hi[at])
     cnt = b - a
@@ -1075,9 +1087,14 @@ def _ramp_field(
     phi = 1.0 - np.abs(j - at[owner]) / (R[owner] + 1.0)
     num = np.zeros((N, 6))
     den = np.zeros(N)
+    env = np.zeros(N)
     np.add.at(num, j, phi[:, None] * dw[owner])
     np.add.at(den, j, phi)
-    return num / np.maximum(den, 1.0)[:, None], den > 0
+    np.maximum.at(env, j, phi)
+    reach = den > 0
+    out = np.zeros((N, 6))
+    out[reach] = num[reach] / den[reach, None] * env[reach, None]
+    return out, reach
 
 
 # --------------------------------------------------------------------------- local repair

@@ -24,7 +24,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from hrsa_cam import planner
+from hrsa_cam import kinematics as kin
+from hrsa_cam import planner, redundancy
 from hrsa_cam.cli import app, load_commands
 from hrsa_cam.job import load_job
 
@@ -100,7 +101,7 @@ def test_the_roll_moves_section_2_away_from_a_wall(tmp_path: Path) -> None:
     assert off.strategy_dof == on.strategy_dof == 6 and off.ok.all() and on.ok.all()
     before, after = _least(off), _least(on)
     assert before[1] == pytest.approx(0.5, abs=0.1)  # the wall was placed so
-    # Strictly more, by a margin: the roll gains several mm here (4.5 when written).
+    # Strictly more, by a margin: the roll gains several mm here (4.7 when written).
     assert after[0] > before[0] + 2.0 and after[1] > before[1] + 2.0
     # The per-point gains say what happened: before = after - gained, where it moved.
     g = on.clearance_gained
@@ -112,6 +113,11 @@ def test_the_roll_moves_section_2_away_from_a_wall(tmp_path: Path) -> None:
     assert pos.max() <= 0.001 and ax.max() <= np.deg2rad(0.001)
     assert np.all(job.robot.within_limits(on.q))
     assert not on.violations and not on.inserted.any()
+    # Smooth along the pass: the change in the bending vector grows by at most the ramp's
+    # rate per point (up to the projection back onto the task), not in a step.
+    dw = kin.to_bending_vector(on.q) - kin.to_bending_vector(off.q)
+    assert np.abs(dw).max() > 0.05
+    assert np.abs(np.diff(dw, axis=0)).max() <= 1.5 * redundancy.GAIN_RAMP_RAD
 
 
 def test_the_written_program_passes_the_oracle(tmp_path: Path) -> None:
