@@ -152,6 +152,19 @@ def main() -> None:
             f"IK + FK judging {ik:.2f} s, clearance {clearance:.2f} s; "
             f"{args.strategy} -> {plan.strategy_dof}, served {served} / {n_plan}",
         )
+        from hrsa_cam.report import clearance_gain, min_clearance
+
+        gain = clearance_gain(plan)
+        if gain is not None:
+            before, after = (
+                gain["min_pose_clearance_before_mm"],
+                gain["min_pose_clearance_after_mm"],
+            )
+            print(
+                f"clearance gained   least at the points {before:.3f} -> {after:.3f} mm"
+                f" ({gain['points']} points moved, most {gain['max_gained_mm']:+.3f});"
+                f" least with the moves {min_clearance(plan)} mm"
+            )
         if served < n_plan and not args.anyway:
             print("not every point served: no program, no end-to-end figures (see --anyway)")
             return
