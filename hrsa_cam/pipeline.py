@@ -73,12 +73,15 @@ class JobResult:
         return csv_text(self.plan, self.export)
 
 
-def trajectory_from_plan(plan: Plan, *, progress: ProgressFn | None = None) -> Trajectory:
+def trajectory_from_plan(
+    plan: Plan, *, progress: ProgressFn | None = None, jobs: int = 1
+) -> Trajectory:
     """Time a plan: the one place that knows both the planner's and the time law's types.
 
     Uses ``plan.job`` (robot, name, sha256, tolerances, feed) and, per operation, its tool path
     (positions, axes, kinds, passes, axis_tol, standoff range), ``q`` and ``strategy_dof``.
     The planner's ``q`` are the arm's actual joints; the time law gets the commanded ones.
+    ``jobs``: processes for the passes (:func:`~hrsa_cam.timing.time_operations`).
     """
     job = plan.job
     ops = []
@@ -104,21 +107,25 @@ def trajectory_from_plan(plan: Plan, *, progress: ProgressFn | None = None) -> T
             )
         )
     meta = job_meta(job)
-    return time_operations(job.robot, ops, meta=meta, progress=progress)
+    return time_operations(job.robot, ops, meta=meta, progress=progress, jobs=jobs)
 
 
-def run_job(job: Job, *, axes: str = "bending", progress: ProgressFn | None = None) -> JobResult:
+def run_job(
+    job: Job, *, axes: str = "bending", progress: ProgressFn | None = None, jobs: int = 1
+) -> JobResult:
     """Plan ``job``; if every point is served, time it, format its program with axis words
     ``axes`` (``bending`` or ``tendons``) and verify it with the job (nothing written).
 
-    ``progress(done, total, label)`` is called as the stages advance. A calibrated robot
+    ``progress(done, total, label)`` is called as the stages advance. ``jobs`` processes
+    (``0``: every core) share the planner's clearance and the time law's passes; the result
+    is the same for any ``jobs`` (:mod:`hrsa_cam.parallel`). A calibrated robot
     (``robot.calibration``) is planned in its actual joints and the program carries the
     commanded ones (see :class:`~hrsa_cam.robot.Robot`).
     """
-    plan = plan_job(job, progress=progress)
+    plan = plan_job(job, progress=progress, jobs=jobs)
     if not plan.within_tolerance:
         return JobResult(plan, None)
-    traj = trajectory_from_plan(plan, progress=progress)
+    traj = trajectory_from_plan(plan, progress=progress, jobs=jobs)
     export = export_trajectory(traj, axes=axes, progress=progress)
     toolpaths = [op.toolpath for op in plan.operations]
     report = verify_program(export.program, job, toolpaths=toolpaths, progress=progress)

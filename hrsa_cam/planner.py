@@ -48,21 +48,24 @@ failing points are the ones :attr:`Plan.unserved` lists.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
+import trimesh
 
-from . import ik, motion, redundancy
+from . import ik, motion, parallel, redundancy
 from . import kinematics as kin
 from . import toolpath as tp_mod
-from .confinement import MeshKeepOut
+from .confinement import Confinement, MeshKeepOut
 from .constants import CHORD_SAFETY
 from .exceptions import InputError
 from .geometry import angle_between
 from .job import Job, OperationSpec, Tolerances
 from .kinds import PointKind
 from .progress import ProgressFn
+from .robot import Robot
 from .tool import ToolSolid
 from .toolpath import ToolPath
 
@@ -413,9 +416,7 @@ def _finish(
     clearance = np.full(len(q), np.nan)
     need = reason < 0
     if np.any(need):
-        clearance[need] = job.confinement.body_clearance(
-            robot, q[need], tp.touching[need]
-        ).clearance
+        clearance[need] = _body_clearance(job, q[need], tp.touching[need])
     collide = need & ~(clearance >= 0.0)
     reason[collide] = REASONS.index("collision")
     if not moves:
@@ -469,7 +470,7 @@ def _move_clearance(tp: ToolPath, q: np.ndarray, reason: np.ndarray, job: Job) -
     qs = kin.from_bending_vector(ws, reference=q[moves][which])
     # The tool may touch where the move starts or ends on the surface.
     touch = tp.touching[moves][which] | tp.touching[moves + 1][which]
-    c = job.confinement.body_clearance(job.robot, qs, touch).clearance
+    c = _body_clearance(job, qs, touch)
     worst = np.full(len(moves), np.inf)
     np.minimum.at(worst, which, c)
     out[moves + 1] = worst
@@ -481,10 +482,52 @@ def _fill_clearance(att: _Attempt, tp: ToolPath, job: Job) -> np.ndarray:
     out = att.clearance.copy()
     todo = np.isnan(out)
     if np.any(todo):
-        out[todo] = job.confinement.body_clearance(
-            job.robot, att.q[todo], tp.touching[todo]
-        ).clearance
+        out[todo] = _body_clearance(job, att.q[todo], tp.touching[todo])
     return out
+
+
+#: Configurations per piece of the planner's body-clearance evaluations (the pieces that
+#: ``plan_job(jobs=N)`` spreads over its processes). The search is per configuration, so the
+#: size changes nothing but the overhead: a piece takes about 0.5 s on the blade.
+CLEARANCE_PIECE: int = 2048
+
+#: What a worker needs for a clearance piece: the robot and the keep-outs.
+ClearanceContext = tuple[Robot, Confinement]
+
+
+def _body_clearance(job: Job, q: np.ndarray, touching: np.ndarray) -> np.ndarray:
+    """``(N,)`` mm: ``job.confinement.body_clearance`` of ``q (N, 6)`` with ``touching (N,)``,
+    in pieces of :data:`CLEARANCE_PIECE` configurations, in :func:`plan_job`'s pool when one is
+    open for ``job`` (here otherwise)."""
+    pool = parallel.active(job) or parallel.Pool(1, (job.robot, job.confinement))
+    cuts = parallel.slices(len(q), CLEARANCE_PIECE)
+    parts = pool.map(_clearance_piece, [(q[c], touching[c]) for c in cuts])
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def _clearance_piece(context: ClearanceContext, piece: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """One piece of :func:`_body_clearance`: ``(q (M, 6), touching (M,))`` -> ``(M,)`` mm."""
+    robot, confinement = context
+    q, touching = piece
+    return confinement.body_clearance(robot, q, touching).clearance
+
+
+def _portable(context: ClearanceContext) -> ClearanceContext:
+    """The clearance context as the workers get it: every mesh keep-out rebuilt from its
+    vertices and faces alone. A mesh pickled with the caches trimesh filled while planning
+    comes back giving other clearances (measured on the blade: up to 0.016 mm apart, within
+    the search's tolerance, but not the same bytes); a fresh one gives the parent's."""
+    robot, confinement = context
+    keep_outs = tuple(
+        dataclasses.replace(
+            k,
+            mesh=trimesh.Trimesh(vertices=k.mesh.vertices, faces=k.mesh.faces, process=False),
+        )
+        if isinstance(k, MeshKeepOut)
+        else k
+        for k in confinement.keep_outs
+    )
+    return robot, dataclasses.replace(confinement, keep_outs=keep_outs)
 
 
 def _attempt(
@@ -1363,12 +1406,15 @@ def plan_operation(
     )
 
 
-def plan_job(job: Job, progress: ProgressFn | None = None) -> Plan:
+def plan_job(job: Job, progress: ProgressFn | None = None, jobs: int = 1) -> Plan:
     """Plan every operation of ``job`` in order (see the module docstring).
 
     Args:
         job: a loaded :class:`~hrsa_cam.job.Job`.
         progress: optional ``progress(done, total, label)``, counted in strategies tried.
+        jobs: processes for the body-clearance evaluations (``0``: every core), in pieces of
+            :data:`CLEARANCE_PIECE` configurations whatever ``jobs`` is, so the plan is the
+            same for any ``jobs`` (:mod:`hrsa_cam.parallel`); 1 runs here.
 
     Returns:
         A :class:`Plan`; ``within_tolerance`` is True when every operation found a strategy
@@ -1377,9 +1423,11 @@ def plan_job(job: Job, progress: ProgressFn | None = None) -> Plan:
     total = sum(len(_strategies(op, job)) for op in job.operations)
     done = 0
     ops: list[OperationPlan] = []
-    for op in job.operations:
-        n = len(_strategies(op, job))
-        ops.append(plan_operation(job, op, progress=progress, done=done, total=total))
-        done += n
+    context = (job.robot, job.confinement)
+    with parallel.Pool(jobs, context, portable=_portable, owner=job, preload=(__name__,)):
+        for op in job.operations:
+            n = len(_strategies(op, job))
+            ops.append(plan_operation(job, op, progress=progress, done=done, total=total))
+            done += n
     within = all(op.strategy_dof is not None for op in ops)
     return Plan(job=job, operations=ops, within_tolerance=within)

@@ -37,7 +37,7 @@ import ruckig
 from scipy.interpolate import CubicSpline
 
 from . import kinematics as kin
-from . import motion
+from . import motion, parallel
 from .exceptions import InputError, ShapeError, TimingError
 from .kinds import PointKind
 from .progress import ProgressFn
@@ -637,16 +637,30 @@ def _relax(
     return profile
 
 
-def _pass_segment(
-    robot: Robot, op_index: int, op: OperationPath, idx: np.ndarray, t_start: float
-) -> PassSegment:
-    curve = motion.pass_curve(robot, op.positions[idx], op.q[idx])
-    idx, pos, s, spline = idx[curve.points], op.positions[idx[curve.points]], curve.s, curve.spline
+@dataclass(frozen=True, eq=False)
+class _PassShape:
+    """A pass's timing apart from where it starts: ``keep (K,)`` the run's points that are
+    knots (duplicates dropped), ``s (K,)`` mm, the spline ``w(s)``, the profile ``s(t)``, and
+    ``knot_rel (K,)`` the knots' times from the pass's start, s."""
+
+    keep: np.ndarray
+    s: np.ndarray
+    spline: CubicSpline
+    profile: Profile
+    knot_rel: np.ndarray
+
+
+def _pass_shape(robot: Robot, positions: np.ndarray, q: np.ndarray, feed_mm_s: float) -> _PassShape:
+    """The timing of a pass through ``positions (K, 3)`` with joints ``q (K, 6)`` at the
+    feed: a pure function of its arguments (a pass starts and ends at rest, so it does not
+    depend on what comes before it)."""
+    curve = motion.pass_curve(robot, positions, q)
+    s, spline = curve.s, curve.spline
     frac = np.arange(CEILING_GRID) / CEILING_GRID + 0.5 / CEILING_GRID
     s_grid = np.concatenate([(s[:-1, None] + np.diff(s)[:, None] * frac).ravel(), s[-1:]])
     s_grid = np.concatenate([[0.0], s_grid])
     d1, d2, d3 = (np.abs(spline(s_grid, k)) for k in (1, 2, 3))
-    feed = op.feed_mm_s / max(1.0, float(motion.tip_rate(robot, spline, s_grid).max()))
+    feed = feed_mm_s / max(1.0, float(motion.tip_rate(robot, spline, s_grid).max()))
     vel, acc, jerk = (
         CEILING_SAFETY * lim for lim in (robot.vel_limit, robot.acc_limit, robot.jerk_limit)
     )
@@ -672,9 +686,78 @@ def _pass_segment(
     else:
         assert profile is not None  # BUDGET_SHARES is not empty
         profile = _relax(robot, spline, profile, s_grid, feed, *best)
-    knot_t = t_start + profile.time_at(s)
-    knot_t[0], knot_t[-1] = t_start, t_start + profile.duration
-    return PassSegment(op_index, idx, s, spline, profile, t_start, knot_t, pos, op.axes[idx])
+    return _PassShape(curve.points, s, spline, profile, profile.time_at(s))
+
+
+def _pass_segment(
+    op_index: int, op: OperationPath, idx: np.ndarray, t_start: float, shape: _PassShape
+) -> PassSegment:
+    """The pass of the points ``idx`` of ``op``, timed as ``shape``, placed at ``t_start``."""
+    idx = idx[shape.keep]
+    knot_t = t_start + shape.knot_rel
+    knot_t[0], knot_t[-1] = t_start, t_start + shape.profile.duration
+    return PassSegment(
+        op_index,
+        idx,
+        shape.s,
+        shape.spline,
+        shape.profile,
+        t_start,
+        knot_t,
+        op.positions[idx],
+        op.axes[idx],
+    )
+
+
+#: Points per piece of the time law's passes (``time_operations(jobs=N)`` spreads the pieces
+#: over its processes): whole passes, grouped in order up to this many points.
+TIMING_PIECE_POINTS: int = 4000
+
+#: One pass to time: ``(positions (K, 3), q (K, 6), feed mm/s)``.
+PassWork = tuple[np.ndarray, np.ndarray, float]
+
+
+def _pass_runs(op: OperationPath) -> list[tuple[int, int]]:
+    """``[start, stop)`` of the runs of >= 2 CUT points of one pass (the time law's passes)."""
+    cut = op.kinds == PointKind.CUT
+    n = len(cut)
+    new = np.ones(n, dtype=bool)
+    new[1:] = ~cut[1:] | ~cut[:-1] | (op.passes[1:] != op.passes[:-1])
+    starts = np.flatnonzero(new)
+    stops = np.append(starts[1:], n)
+    keep = cut[starts] & (stops - starts >= 2)
+    return list(zip(starts[keep].tolist(), stops[keep].tolist(), strict=True))
+
+
+def _pass_shapes_piece(robot: Robot, piece: list[PassWork]) -> list[_PassShape]:
+    """One piece of the time law: the shapes of its passes, in order."""
+    return [_pass_shape(robot, pos, q, feed) for pos, q, feed in piece]
+
+
+def _pass_shapes(
+    robot: Robot, operations: Sequence[OperationPath], jobs: int
+) -> list[dict[int, _PassShape]]:
+    """Per operation, the shape of each pass by its first point (:func:`_pass_runs`), the
+    passes timed in pieces of whole passes up to :data:`TIMING_PIECE_POINTS` points, in
+    ``jobs`` processes."""
+    work: list[tuple[int, int, PassWork]] = []
+    for k, op in enumerate(operations):
+        for i, j in _pass_runs(op):
+            work.append((k, i, (op.positions[i:j], op.q[i:j], op.feed_mm_s)))
+    pieces: list[list[PassWork]] = []
+    size = TIMING_PIECE_POINTS + 1  # a new piece at the first pass
+    for _k, _i, item in work:
+        if size + len(item[0]) > TIMING_PIECE_POINTS:
+            pieces.append([])
+            size = 0
+        pieces[-1].append(item)
+        size += len(item[0])
+    shapes = parallel.map_pieces(_pass_shapes_piece, pieces, jobs, robot, preload=(__name__,))
+    out: list[dict[int, _PassShape]] = [{} for _ in operations]
+    flat = [shape for part in shapes for shape in part]
+    for (k, i, _item), shape in zip(work, flat, strict=True):
+        out[k][i] = shape
+    return out
 
 
 def _move(
@@ -720,8 +803,11 @@ class _Timeline:
             self.add(seg, seg.duration)
 
 
-def _time_operation(line: _Timeline, k: int, op: OperationPath) -> np.ndarray:
-    """Append operation ``k``'s segments to ``line``; returns ``(N,)`` its points' times, s."""
+def _time_operation(
+    line: _Timeline, k: int, op: OperationPath, shapes: dict[int, _PassShape]
+) -> np.ndarray:
+    """Append operation ``k``'s segments to ``line`` (its passes timed already: ``shapes`` by
+    first point); returns ``(N,)`` its points' times, s."""
     n = len(op.q)
     times = np.zeros(n)
     w_all = kin.to_bending_vector(op.q)
@@ -734,7 +820,7 @@ def _time_operation(line: _Timeline, k: int, op: OperationPath) -> np.ndarray:
                 j += 1
         line.move_to(w_all[i], k, i, int(op.kinds[i]))
         if j - i >= 2:
-            seg = _pass_segment(line.robot, k, op, np.arange(i, j), line.t)
+            seg = _pass_segment(k, op, np.arange(i, j), line.t, shapes[i])
             line.add(seg, seg.length_mm / op.feed_mm_s)
             # Points dropped as duplicates take the time of the knot before them.
             times[i:j] = seg.knot_times[np.searchsorted(seg.points, np.arange(i, j), "right") - 1]
@@ -754,6 +840,7 @@ def time_operations(
     *,
     meta: dict | None = None,
     progress: ProgressFn | None = None,
+    jobs: int = 1,
 ) -> Trajectory:
     """Time a job's operations in order, from rest at the first point to rest at the last.
 
@@ -762,6 +849,10 @@ def time_operations(
         operations: the operations, each with its points, kinds, passes and joints.
         meta: what the program header records about the job (name, sha256, tolerances).
         progress: optional ``progress(done, total, label)``.
+        jobs: processes for the passes (``0``: every core). Each pass starts and ends at
+            rest, so it is timed on its own; the passes go in pieces of whole passes up to
+            :data:`TIMING_PIECE_POINTS` points whatever ``jobs`` is, and the moves between
+            them are placed here in order: the trajectory is the same for any ``jobs``.
 
     Returns:
         The :class:`Trajectory`. Each run of >= 2 CUT points of one pass is a
@@ -774,8 +865,9 @@ def time_operations(
     point_times: list[np.ndarray] = []
     total = sum(len(op.q) for op in operations)
     done = 0
+    shapes = _pass_shapes(robot, operations, jobs)
     for k, op in enumerate(operations):
-        point_times.append(_time_operation(line, k, op))
+        point_times.append(_time_operation(line, k, op, shapes[k]))
         done += len(op.q)
         if progress is not None:
             progress(done, total, f"timing {op.name}")

@@ -34,7 +34,8 @@ program is written); 2: unusable input.
 
 Without `-o` the files go to `./out/` (made if missing); the folder is printed.
 
-Examples: `hrsa plan jobs/blade_raster.yaml -o out/`, `hrsa plan JOB -o out/ --axes tendons`
+Examples: `hrsa plan jobs/blade_raster.yaml -o out/`, `hrsa plan JOB -o out/ --axes tendons`,
+`hrsa plan JOB -o out/ --jobs 0` (every core; the same files as `--jobs 1`)
 """
 
 
@@ -116,16 +117,25 @@ def plan_cmd(
     max_points: int = typer.Option(
         50_000, "--max-points", min=1, help="Refuse a job estimated to have more tool-path points."
     ),
+    jobs: int = typer.Option(
+        1,
+        "--jobs",
+        "-j",
+        help="Processes for the body clearance and the time law: 1 plans in this process, "
+        "0 uses every core. The files are the same for any value.",
+    ),
 ) -> None:
     from ..axes import AXIS_SPACES
     from ..exceptions import InputError
     from ..io import output_folder, short_path
     from ..job import check_budget, load_job
+    from ..parallel import resolve_jobs
     from ..pipeline import run_job, write_outputs
     from ..report import summary
 
     if axes not in AXIS_SPACES:
         raise InputError(f"--axes {axes!r}: expected one of {', '.join(AXIS_SPACES)}")
+    processes = resolve_jobs(jobs)  # a bad --jobs fails before the work
     job = load_job(job_file)
     check_budget(job, max_points)
     out_arg = DEFAULT_OUTDIR if outdir is None else outdir
@@ -138,7 +148,7 @@ def plan_cmd(
     for w in job.warnings:
         err(w)
     with progress_bar("planning", quiet=quiet) as update:
-        result = run_job(job, axes=axes, progress=update)
+        result = run_job(job, axes=axes, progress=update, jobs=processes)
     plan = result.plan
     for w in (w for op in plan.operations for w in op.toolpath.warnings):
         err(w)

@@ -1,0 +1,203 @@
+"""`hrsa plan --jobs N` and hrsa_cam.parallel: the same bytes for any N, errors as without a pool.
+
+The outputs of every example job planned in this process (``--jobs 1``, the default piece
+sizes) and with two worker processes and pieces made small (so that the pool starts and the
+piece boundaries fall inside passes) are compared byte for byte: program, report and summary.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from hrsa_cam import parallel, planner, timing
+from hrsa_cam.cli import EXIT_INPUT, app, guarded, load_commands
+from hrsa_cam.exceptions import InputError, NonFiniteError
+from hrsa_cam.job import load_job
+from hrsa_cam.kinds import PointKind
+from hrsa_cam.toolpath import build
+
+ROOT = Path(__file__).resolve().parents[1]
+JOBS = sorted((ROOT / "jobs").glob("*.yaml"))
+BLADE = ROOT / "jobs" / "blade_raster.yaml"
+
+load_commands()
+runner = CliRunner()
+
+#: Small pieces: many of them on every example, boundaries inside passes.
+SMALL_CLEARANCE_PIECE = 12
+SMALL_TIMING_PIECE_POINTS = 40
+
+
+class CountingExecutor(parallel.ProcessPoolExecutor):
+    """The pool's executor, counting the pieces sent to worker processes."""
+
+    submitted = 0
+
+    def submit(self, *args, **kwargs):  # type: ignore[override]
+        CountingExecutor.submitted += 1
+        return super().submit(*args, **kwargs)
+
+
+def plan_files(job: Path, out: Path, *extra: str) -> dict[str, bytes]:
+    result = runner.invoke(app, ["plan", str(job), "-o", str(out), "--quiet", *extra])
+    assert result.exit_code == 0, (result.exit_code, result.stderr)
+    return {p.name: p.read_bytes() for p in sorted(out.iterdir())}
+
+
+@pytest.mark.parametrize("job", JOBS, ids=[p.stem for p in JOBS])
+def test_two_processes_write_the_same_bytes(job: Path, tmp_path: Path, monkeypatch):
+    one = plan_files(job, tmp_path / "one")
+    monkeypatch.setattr(planner, "CLEARANCE_PIECE", SMALL_CLEARANCE_PIECE)
+    monkeypatch.setattr(timing, "TIMING_PIECE_POINTS", SMALL_TIMING_PIECE_POINTS)
+    monkeypatch.setattr(parallel, "ProcessPoolExecutor", CountingExecutor)
+    CountingExecutor.submitted = 0
+    two = plan_files(job, tmp_path / "two", "--jobs", "2")
+    assert CountingExecutor.submitted >= 2  # the pool ran (else the comparison is vacuous)
+    assert sorted(one) == sorted(two)
+    assert {n.rsplit(".", 2)[-2] for n in one} >= {"report", "summary"}
+    for name in one:
+        assert one[name] == two[name], name
+
+
+def test_blade_pieces_cross_pass_boundaries():
+    # What the comparison above exercises on the multi-pass blade raster: clearance pieces and
+    # time-law pieces whose boundaries fall inside passes and between them.
+    job = load_job(BLADE)
+    tp = build(job.operations[0], job)
+    cut = tp.kinds == PointKind.CUT
+    same = np.r_[False, cut[1:] & cut[:-1] & (tp.passes[1:] == tp.passes[:-1])]
+    starts = np.flatnonzero(cut & ~same)
+    stops = np.flatnonzero(cut & ~np.r_[same[1:], False]) + 1
+    assert len(starts) >= 5
+    cuts = parallel.slices(len(tp), SMALL_CLEARANCE_PIECE)
+    bounds = np.array([c.start for c in cuts[1:]])
+    assert len(cuts) >= 4 and np.any(same[bounds])  # a piece boundary inside a pass
+    runs = stops - starts
+    assert 2 * runs.max() <= SMALL_TIMING_PIECE_POINTS < runs.sum()  # passes grouped in pieces
+
+
+def test_pieces_come_back_in_order_and_the_pool_stops():
+    job = load_job(BLADE)
+    rng = np.random.default_rng(0)
+    q = rng.uniform(-1.0, 1.0, (90, 6))
+    touching = rng.random(90) < 0.5
+    context = (job.robot, job.confinement)
+    pieces = [(q[c], touching[c]) for c in parallel.slices(90, 7)]
+    here = parallel.map_pieces(planner._clearance_piece, pieces, 1, context)
+    with parallel.Pool(2, context, portable=PORTABLE) as pool:
+        there = pool.map(planner._clearance_piece, pieces)
+        assert pool.started
+    assert not pool.started
+    whole = job.confinement.body_clearance(job.robot, q, touching).clearance
+    assert np.array_equal(np.concatenate(here), whole)
+    assert np.array_equal(np.concatenate(there), whole)
+
+
+#: What the workers get of a clearance context (the planner's own).
+PORTABLE = planner._portable
+
+
+def bad_piece_context():
+    job = load_job(BLADE)
+    q = np.zeros((12, 6))
+    q[5, 1] = np.nan
+    q[9, 3] = np.inf
+    pieces = [(q[c], np.zeros(4, bool)) for c in parallel.slices(12, 4)]
+    return (job.robot, job.confinement), pieces
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_a_worker_input_error_is_the_same_error(jobs: int):
+    context, pieces = bad_piece_context()
+    with pytest.raises(NonFiniteError) as here:
+        planner._clearance_piece(context, pieces[1])
+    with pytest.raises(NonFiniteError) as got:  # the first failing piece in order
+        parallel.map_pieces(planner._clearance_piece, pieces, jobs, context, portable=PORTABLE)
+    assert str(got.value) == str(here.value) and got.value.where == here.value.where
+
+
+def test_a_worker_input_error_reaches_the_cli_as_one_line_and_exit_2(capsys):
+    context, pieces = bad_piece_context()
+    messages = []
+    for jobs in (1, 2):
+
+        def work(jobs: int = jobs) -> None:
+            parallel.map_pieces(planner._clearance_piece, pieces, jobs, context, portable=PORTABLE)
+
+        with pytest.raises(Exception) as exc:
+            guarded(work)()
+        assert getattr(exc.value, "exit_code", None) == EXIT_INPUT
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: "), lines
+        messages.append(lines[0])
+    assert messages[0] == messages[1]
+
+
+@pytest.mark.parametrize("value", ["-1", "257", "100000", "two"])
+def test_bad_jobs_value_exits_2(value: str, tmp_path: Path):
+    result = runner.invoke(app, ["plan", str(JOBS[0]), "-o", str(tmp_path), "--jobs", value])
+    assert result.exit_code == 2, (result.exit_code, result.stderr)
+    assert len(result.stderr.strip().splitlines()) <= 8  # typer's usage box for "two"
+    assert "jobs" in result.stderr
+    assert not any(tmp_path.iterdir())  # refused before any work
+
+
+def test_resolve_jobs():
+    assert parallel.resolve_jobs(1) == 1
+    assert parallel.resolve_jobs(0) == len(os.sched_getaffinity(0))
+    for bad in (-1, parallel.JOBS_MAX + 1, True, 1.5):
+        with pytest.raises(InputError, match="--jobs"):
+            parallel.resolve_jobs(bad)  # type: ignore[arg-type]
+
+
+def sleepy(context: object, piece: tuple[str, float]) -> int:
+    """A piece that records its process and sleeps (for the interrupt test)."""
+    folder, seconds = piece
+    Path(folder, str(os.getpid())).touch()
+    time.sleep(seconds)
+    return os.getpid()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def _interrupt_when_started(folder: Path, stop: threading.Event) -> None:
+    """Ctrl-C (SIGINT to this process) once a piece has started in a worker."""
+    while not stop.is_set():
+        if any(folder.iterdir()):
+            os.kill(os.getpid(), signal.SIGINT)
+            return
+        time.sleep(0.05)
+
+
+def test_keyboard_interrupt_stops_the_workers(tmp_path: Path):
+    pool = parallel.Pool(2)
+    stop = threading.Event()
+    watcher = threading.Thread(target=_interrupt_when_started, args=(tmp_path, stop))
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt), pool:
+        watcher.start()
+        pool.map(sleepy, [(str(tmp_path), 60.0)] * 4)
+    stop.set()
+    watcher.join()
+    assert time.monotonic() - t0 < 50.0  # not the 120 s the pieces would take
+    pids = [int(p.name) for p in tmp_path.iterdir()]
+    assert pids  # the pieces had started
+    deadline = time.monotonic() + 10.0
+    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(p) for p in pids)
+    assert not pool.started
