@@ -499,10 +499,14 @@ def _body_clearance(job: Job, q: np.ndarray, touching: np.ndarray) -> np.ndarray
     """``(N,)`` mm: ``job.confinement.body_clearance`` of ``q (N, 6)`` with ``touching (N,)``,
     in pieces of :data:`CLEARANCE_PIECE` configurations, in :func:`plan_job`'s pool when one is
     open for ``job`` (here otherwise)."""
-    pool = parallel.active(job) or parallel.Pool(1, (job.robot, job.confinement))
     cuts = parallel.slices(len(q), CLEARANCE_PIECE)
-    parts = pool.map(_clearance_piece, [(q[c], touching[c]) for c in cuts])
+    parts = _pool(job).map(_clearance_piece, [(q[c], touching[c]) for c in cuts])
     return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def _pool(job: Job) -> parallel.Pool:
+    """:func:`plan_job`'s pool for ``job`` (its ``jobs`` processes), or one that runs here."""
+    return parallel.active(job) or parallel.Pool(1, (job.robot, job.confinement))
 
 
 def _clearance_piece(context: ClearanceContext, piece: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
@@ -1270,20 +1274,23 @@ def _serve_passes(
     with their current joints), each kept as :func:`_rejudge_windows` keeps a window, and only
     if it switches branch where a checked move arrives."""
     collision = REASONS.index("collision")
-    for p in np.unique(tp.passes[att.reason == collision]).tolist():
-        idx = np.flatnonzero(tp.passes == p)
-        served = redundancy.serve_path(
+    rows = [np.flatnonzero(tp.passes == p) for p in np.unique(tp.passes[att.reason == collision])]
+    # Each pass is served from its own points and joints (taking one changes no other pass's
+    # joints), so the passes are served in the job's pool, then taken in order.
+    work = [
+        _ServeWork(
             targets[idx],
             att.dof,
-            job.robot,
-            how["confinement"],
-            link_allowed=~within[idx],
-            hold=how["hold"],
-            position_tol=how["position_tol"],
-            angle_tol=how["angle_tol"],
-            touching=how["touching"][idx],
-            extra_seeds=att.q[idx][:, None],
+            ~within[idx],
+            how["hold"],
+            how["position_tol"],
+            how["angle_tol"],
+            how["touching"][idx],
+            att.q[idx][:, None],
         )
+        for idx in rows
+    ]
+    for idx, served in zip(rows, _pool(job).map(_serve_piece, work), strict=True):
         if np.any(served.switch & within[idx]):
             continue
         win = np.array([[idx[0], idx[-1] + 1]])
@@ -1291,6 +1298,37 @@ def _serve_passes(
         q[idx] = served.q
         att = _rejudge_windows(att, tp, q, win, job, tol)
     return att
+
+
+@dataclass(frozen=True, eq=False)
+class _ServeWork:
+    """One pass for :func:`redundancy.serve_path` (its arguments, see there)."""
+
+    targets: np.ndarray
+    dof: int
+    link_allowed: np.ndarray
+    hold: np.ndarray
+    position_tol: float
+    angle_tol: float
+    touching: np.ndarray
+    extra_seeds: np.ndarray
+
+
+def _serve_piece(context: ClearanceContext, work: _ServeWork) -> redundancy.ServedPath:
+    """:func:`redundancy.serve_path` of one pass, with the context's robot and keep-outs."""
+    robot, confinement = context
+    return redundancy.serve_path(
+        work.targets,
+        work.dof,
+        robot,
+        confinement,
+        link_allowed=work.link_allowed,
+        hold=work.hold,
+        position_tol=work.position_tol,
+        angle_tol=work.angle_tol,
+        touching=work.touching,
+        extra_seeds=work.extra_seeds,
+    )
 
 
 def _screen_indices(n: int) -> np.ndarray:
@@ -1412,8 +1450,9 @@ def plan_job(job: Job, progress: ProgressFn | None = None, jobs: int = 1) -> Pla
     Args:
         job: a loaded :class:`~hrsa_cam.job.Job`.
         progress: optional ``progress(done, total, label)``, counted in strategies tried.
-        jobs: processes for the body-clearance evaluations (``0``: every core), in pieces of
-            :data:`CLEARANCE_PIECE` configurations whatever ``jobs`` is, so the plan is the
+        jobs: processes (``0``: every core) for the body-clearance evaluations, in pieces of
+            :data:`CLEARANCE_PIECE` configurations, and the passes served whole in the repair
+            (one piece each). The pieces are the same whatever ``jobs`` is, so the plan is the
             same for any ``jobs`` (:mod:`hrsa_cam.parallel`); 1 runs here.
 
     Returns:

@@ -7,6 +7,7 @@ piece boundaries fall inside passes) are compared byte for byte: program, report
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import threading
@@ -34,6 +35,10 @@ runner = CliRunner()
 #: Small pieces: many of them on every example, boundaries inside passes.
 SMALL_CLEARANCE_PIECE = 12
 SMALL_TIMING_PIECE_POINTS = 40
+
+
+#: What the workers get of a clearance context (the planner's own).
+PORTABLE = planner._portable
 
 
 class CountingExecutor(parallel.ProcessPoolExecutor):
@@ -101,8 +106,34 @@ def test_pieces_come_back_in_order_and_the_pool_stops():
     assert np.array_equal(np.concatenate(there), whole)
 
 
-#: What the workers get of a clearance context (the planner's own).
-PORTABLE = planner._portable
+def test_passes_served_whole_are_the_same_in_the_pool():
+    # The repair's whole-pass serving (redundancy.serve_path per pass, in the pool, then taken
+    # in order): two passes of the blade marked colliding, served here and in two workers.
+    job = load_job(BLADE)
+    op = job.operations[0]
+    tp = build(op, job)
+    tol = job.tolerances_for(op)
+    att = planner._attempt(tp, op, job, tol, 6)
+    reason = att.reason.copy()
+    reason[[25, 80]] = planner.REASONS.index("collision")
+    assert len(np.unique(tp.passes[[25, 80]])) == 2
+    att = dataclasses.replace(att, reason=reason)
+    how = dict(
+        hold=job.hold(op),
+        position_tol=tol.position_mm,
+        angle_tol=float(tp.axis_tol.min()),
+        confinement=job.confinement,
+        touching=tp.touching,
+    )
+    args = (tp, job.robot.to_stage_frame(tp.poses()), planner._within_pass(tp), job, tol, how)
+    here = planner._serve_passes(att, *args)
+    context = (job.robot, job.confinement)
+    with parallel.Pool(2, context, portable=PORTABLE, owner=job) as pool:
+        there = planner._serve_passes(att, *args)
+        assert pool.started
+    assert np.any(here.q != att.q)  # something was served (else the comparison is vacuous)
+    for name in ("q", "reason", "clearance", "position_error", "axis_error", "move_clearance"):
+        assert np.array_equal(getattr(here, name), getattr(there, name)), name
 
 
 def bad_piece_context():
