@@ -7,6 +7,7 @@ stage with the load average before the run. At the end: the median per N and whe
 program, report and summary are byte-identical across every run (they must be).
 
     python bench/jobs.py --points 100000 --jobs 1 2 --repeat 2
+    python bench/jobs.py --points 30000 --time-law-only --repeat 3   # plan once, time N ways
 """
 
 from __future__ import annotations
@@ -55,13 +56,48 @@ def one_run(path: Path, jobs: int) -> tuple[dict[str, float], str]:
     return out, digest.hexdigest()
 
 
+def time_law_only(path: Path, jobs: list[int], repeat: int) -> None:
+    """Plan once (here), then the time law alone for each N in turn: the stage whose pieces
+    (whole passes) are independent, without the planner's sequential parts around it."""
+    from hrsa_cam.job import load_job
+    from hrsa_cam.pipeline import trajectory_from_plan
+    from hrsa_cam.planner import plan_job
+
+    plan = plan_job(load_job(path))
+    if not plan.within_tolerance:
+        print("not every point served: no time law")
+        return
+    runs: dict[int, list[float]] = {n: [] for n in jobs}
+    durations = set()
+    for r in range(repeat):
+        for n in jobs:
+            load = os.getloadavg()[0]
+            t0 = time.perf_counter()
+            traj = trajectory_from_plan(plan, jobs=n)
+            runs[n].append(time.perf_counter() - t0)
+            durations.add(traj.duration)
+            print(
+                f"round {r} --jobs {n}: load {load:4.1f}  time law {runs[n][-1]:7.2f} s", flush=True
+            )
+    for n, ts in runs.items():
+        print(f"  --jobs {n}: median {statistics.median(ts):7.2f} s")
+    print(f"the same cycle time in every run: {len(durations) == 1}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=100_000)
     ap.add_argument("--strategy", default="6", choices=["auto", "2", "4", "6"])
     ap.add_argument("--jobs", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--time-law-only", action="store_true")
     args = ap.parse_args()
+    if args.time_law_only:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "bench.yaml"
+            path.write_text(job_text(args.points, args.strategy))
+            time_law_only(path, args.jobs, args.repeat)
+        return
     runs: dict[int, list[dict[str, float]]] = {n: [] for n in args.jobs}
     digests = set()
     with tempfile.TemporaryDirectory() as tmp:
