@@ -59,21 +59,24 @@ failing points are the ones :attr:`Plan.unserved` lists.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
+import trimesh
 
-from . import ik, motion, redundancy
+from . import ik, motion, parallel, redundancy
 from . import kinematics as kin
 from . import toolpath as tp_mod
-from .confinement import MeshKeepOut
+from .confinement import Confinement, MeshKeepOut
 from .constants import CHORD_SAFETY
 from .exceptions import InputError
 from .geometry import angle_between
 from .job import Job, OperationSpec, Tolerances
 from .kinds import PointKind
 from .progress import ProgressFn
+from .robot import Robot
 from .tool import ToolSolid
 from .toolpath import ToolPath
 
@@ -438,9 +441,7 @@ def _finish(
     clearance = np.full(len(q), np.nan)
     need = reason < 0
     if np.any(need):
-        clearance[need] = job.confinement.body_clearance(
-            robot, q[need], tp.touching[need]
-        ).clearance
+        clearance[need] = _body_clearance(job, q[need], tp.touching[need])
     collide = need & ~(clearance >= 0.0)
     reason[collide] = REASONS.index("collision")
     if not moves:
@@ -527,7 +528,7 @@ def _move_clearance(
     qs = kin.from_bending_vector(ws, reference=q[moves][which])
     # The tool may touch where the move starts or ends on the surface.
     touch = tp.touching[moves][which] | tp.touching[moves + 1][which]
-    c = job.confinement.body_clearance(job.robot, qs, touch).clearance
+    c = _body_clearance(job, qs, touch)
     worst = np.full(len(moves), np.inf)
     np.minimum.at(worst, which, c)
     out[moves + 1] = worst
@@ -539,10 +540,56 @@ def _fill_clearance(att: _Attempt, tp: ToolPath, job: Job) -> np.ndarray:
     out = att.clearance.copy()
     todo = np.isnan(out)
     if np.any(todo):
-        out[todo] = job.confinement.body_clearance(
-            job.robot, att.q[todo], tp.touching[todo]
-        ).clearance
+        out[todo] = _body_clearance(job, att.q[todo], tp.touching[todo])
     return out
+
+
+#: Configurations per piece of the planner's body-clearance evaluations (the pieces that
+#: ``plan_job(jobs=N)`` spreads over its processes). The search is per configuration, so the
+#: size changes nothing but the overhead: a piece takes about 0.5 s on the blade.
+CLEARANCE_PIECE: int = 2048
+
+#: What a worker needs for a clearance piece: the robot and the keep-outs.
+ClearanceContext = tuple[Robot, Confinement]
+
+
+def _body_clearance(job: Job, q: np.ndarray, touching: np.ndarray) -> np.ndarray:
+    """``(N,)`` mm: ``job.confinement.body_clearance`` of ``q (N, 6)`` with ``touching (N,)``,
+    in pieces of :data:`CLEARANCE_PIECE` configurations, in :func:`plan_job`'s pool when one is
+    open for ``job`` (here otherwise)."""
+    cuts = parallel.slices(len(q), CLEARANCE_PIECE)
+    parts = _pool(job).map(_clearance_piece, [(q[c], touching[c]) for c in cuts])
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def _pool(job: Job) -> parallel.Pool:
+    """:func:`plan_job`'s pool for ``job`` (its ``jobs`` processes), or one that runs here."""
+    return parallel.active(job) or parallel.Pool(1, (job.robot, job.confinement))
+
+
+def _clearance_piece(context: ClearanceContext, piece: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """One piece of :func:`_body_clearance`: ``(q (M, 6), touching (M,))`` -> ``(M,)`` mm."""
+    robot, confinement = context
+    q, touching = piece
+    return confinement.body_clearance(robot, q, touching).clearance
+
+
+def _portable(context: ClearanceContext) -> ClearanceContext:
+    """The clearance context as the workers get it: every mesh keep-out rebuilt from its
+    vertices and faces alone. A mesh pickled with the caches trimesh filled while planning
+    comes back giving other clearances (measured on the blade: up to 0.016 mm apart, within
+    the search's tolerance, but not the same bytes); a fresh one gives the parent's."""
+    robot, confinement = context
+    keep_outs = tuple(
+        dataclasses.replace(
+            k,
+            mesh=trimesh.Trimesh(vertices=k.mesh.vertices, faces=k.mesh.faces, process=False),
+        )
+        if isinstance(k, MeshKeepOut)
+        else k
+        for k in confinement.keep_outs
+    )
+    return robot, dataclasses.replace(confinement, keep_outs=keep_outs)
 
 
 def _attempt(
@@ -1639,20 +1686,23 @@ def _serve_passes(
     with their current joints), each kept as :func:`_rejudge_windows` keeps a window, and only
     if it switches branch where a checked move arrives."""
     collision = REASONS.index("collision")
-    for p in np.unique(tp.passes[att.reason == collision]).tolist():
-        idx = np.flatnonzero(tp.passes == p)
-        served = redundancy.serve_path(
+    rows = [np.flatnonzero(tp.passes == p) for p in np.unique(tp.passes[att.reason == collision])]
+    # Each pass is served from its own points and joints (taking one changes no other pass's
+    # joints), so the passes are served in the job's pool, then taken in order.
+    work = [
+        _ServeWork(
             targets[idx],
             att.dof,
-            job.robot,
-            how["confinement"],
-            link_allowed=~within[idx],
-            hold=how["hold"],
-            position_tol=how["position_tol"],
-            angle_tol=how["angle_tol"],
-            touching=how["touching"][idx],
-            extra_seeds=att.q[idx][:, None],
+            ~within[idx],
+            how["hold"],
+            how["position_tol"],
+            how["angle_tol"],
+            how["touching"][idx],
+            att.q[idx][:, None],
         )
+        for idx in rows
+    ]
+    for idx, served in zip(rows, _pool(job).map(_serve_piece, work), strict=True):
         # A branch switch inside the pass is kept: the motion judge splits the pass there
         # (_judge_motion) or reports it.
         win = np.array([[idx[0], idx[-1] + 1]])
@@ -1725,6 +1775,37 @@ def _carried_gain(gained: np.ndarray | None, q: np.ndarray, final: _Attempt) -> 
     old = np.flatnonzero(~inserted)
     out[old] = np.where(np.all(final.q[old] == q, axis=1), gained, 0.0)
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class _ServeWork:
+    """One pass for :func:`redundancy.serve_path` (its arguments, see there)."""
+
+    targets: np.ndarray
+    dof: int
+    link_allowed: np.ndarray
+    hold: np.ndarray
+    position_tol: float
+    angle_tol: float
+    touching: np.ndarray
+    extra_seeds: np.ndarray
+
+
+def _serve_piece(context: ClearanceContext, work: _ServeWork) -> redundancy.ServedPath:
+    """:func:`redundancy.serve_path` of one pass, with the context's robot and keep-outs."""
+    robot, confinement = context
+    return redundancy.serve_path(
+        work.targets,
+        work.dof,
+        robot,
+        confinement,
+        link_allowed=work.link_allowed,
+        hold=work.hold,
+        position_tol=work.position_tol,
+        angle_tol=work.angle_tol,
+        touching=work.touching,
+        extra_seeds=work.extra_seeds,
+    )
 
 
 def _screen_indices(n: int) -> np.ndarray:
@@ -1869,12 +1950,16 @@ def plan_operation(
     )
 
 
-def plan_job(job: Job, progress: ProgressFn | None = None) -> Plan:
+def plan_job(job: Job, progress: ProgressFn | None = None, jobs: int = 1) -> Plan:
     """Plan every operation of ``job`` in order (see the module docstring).
 
     Args:
         job: a loaded :class:`~hrsa_cam.job.Job`.
         progress: optional ``progress(done, total, label)``, counted in strategies tried.
+        jobs: processes (``0``: every core) for the body-clearance evaluations, in pieces of
+            :data:`CLEARANCE_PIECE` configurations, and the passes served whole in the repair
+            (one piece each). The pieces are the same whatever ``jobs`` is, so the plan is the
+            same for any ``jobs`` (:mod:`hrsa_cam.parallel`); 1 runs here.
 
     Returns:
         A :class:`Plan`; ``within_tolerance`` is True when every operation found a strategy
@@ -1883,9 +1968,11 @@ def plan_job(job: Job, progress: ProgressFn | None = None) -> Plan:
     total = sum(len(_strategies(op, job)) for op in job.operations)
     done = 0
     ops: list[OperationPlan] = []
-    for op in job.operations:
-        n = len(_strategies(op, job))
-        ops.append(plan_operation(job, op, progress=progress, done=done, total=total))
-        done += n
+    context = (job.robot, job.confinement)
+    with parallel.Pool(jobs, context, portable=_portable, owner=job, preload=(__name__,)):
+        for op in job.operations:
+            n = len(_strategies(op, job))
+            ops.append(plan_operation(job, op, progress=progress, done=done, total=total))
+            done += n
     within = all(op.strategy_dof is not None for op in ops)
     return Plan(job=job, operations=ops, within_tolerance=within)
