@@ -783,7 +783,10 @@ def _toolpath_passes(prog: Program, job: Any) -> tuple[np.ndarray, float]:
     The program's point targets, in order, are matched to the job's tool-path points in order
     (a target within 1e-6 mm of the next point is that point; repeated points may be skipped);
     a target that is not is a point the planner inserted, and must lie on the chord between
-    the last matched point and the next one (its distance from that segment counts).
+    the last matched point and the next one (its distance from that segment counts). A pass
+    split (retract, link and approach targets, then the last cut point again) is no chord
+    point: its retract and approach must lie on the tool axis through that cut point (their
+    distance from that line counts), the link may lie anywhere (the body checks judge it).
     """
     from hrsa_cam import toolpath
 
@@ -793,8 +796,15 @@ def _toolpath_passes(prog: Program, job: Any) -> tuple[np.ndarray, float]:
         tp = toolpath.build(op, job)
         sel = np.flatnonzero((prog.op == o) & (prog.point >= 0) & np.isin(prog.kind, list("CARL")))
         pos, n, j = tp.positions, len(tp.positions), 0
+        split = _split_moves(prog, sel)
         for b in sel:
             p = prog.p[b]
+            if b in split:
+                c = split[b]
+                off = p - prog.p[c]
+                along = off - (off @ prog.a[c]) * prog.a[c]
+                err = max(err, 0.0 if prog.kind[b] == "L" else float(np.linalg.norm(along)))
+                continue
             while (
                 0 < j < n - 1
                 and np.linalg.norm(pos[j] - pos[j - 1]) < 1e-9
@@ -814,6 +824,23 @@ def _toolpath_passes(prog: Program, job: Any) -> tuple[np.ndarray, float]:
             err = max(err, float(np.linalg.norm(p - (a + t * d))))
             pass_of[b] = tp.passes[j if prog.kind[b] != "C" else j - 1] + 1_000_000 * o
     return pass_of, err
+
+
+def _split_moves(prog: Program, sel: np.ndarray) -> dict[int, int]:
+    """The blocks of ``sel`` (point targets in program order) that belong to a pass split:
+    a run of retract, link and approach targets (``R``, ``L``, ``A``) between a cut target and
+    a cut target at the same position (within 1e-6 mm). Maps each to that cut block."""
+    out: dict[int, int] = {}
+    kinds = prog.kind[sel]
+    for k in np.flatnonzero(kinds == "C")[:-1].tolist():
+        m = k + 1
+        while m < len(sel) and kinds[m] in ("R", "L", "A"):
+            m += 1
+        if m == k + 1 or m >= len(sel) or kinds[m] != "C" or kinds[k + 1] != "R":
+            continue
+        if np.linalg.norm(prog.p[sel[m]] - prog.p[sel[k]]) <= 1e-6:
+            out.update({int(b): int(sel[k]) for b in sel[k + 1 : m]})
+    return out
 
 
 def keep_out_distance(ko: Any, base_dir: Path) -> Any:

@@ -76,6 +76,14 @@ def test_the_split_program_passes_the_oracle(planned):
     assert res.returncode == 0, res.stderr
     rep = oracle.check_program(out / "branch_limit.ngc", job, n=16)
     assert rep.ok, rep.failing()
+    # Every point target lies on the job's tool path (or on a chord of it), and the split's
+    # retract and approach on the tool axis through the cut point it leaves and resumes.
+    prog = oracle.read_program(out / "branch_limit.ngc")
+    scene = oracle.Scene.from_job(job, prog)
+    assert scene.toolpath_error_mm <= 1e-6
+    sel = np.flatnonzero((prog.point >= 0) & np.isin(prog.kind, list("CARL")))
+    moves = oracle._split_moves(prog, sel)
+    assert {"R", "A"} <= set(prog.kind[list(moves)])
 
 
 def test_verify_with_the_job_accepts_the_split(planned):
