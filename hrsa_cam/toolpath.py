@@ -80,6 +80,11 @@ SPHERE_TIPS: tuple[str, ...] = ("ball", "probe")
 #: surface itself still sees it.
 CAST_BACKOFF_MM: float = 0.01
 
+#: Raster rays cast per call: trimesh's ray test holds every ray's candidate triangles at once
+#: (1,000,000 rays on the blade peaked at 2.4 GB); each ray's first hit is its own, so the
+#: pieces give the same hits.
+CAST_CHUNK_RAYS: int = 16_384
+
 #: Most grid lines of a raster listed one by one in its holes warning.
 MAX_LINES_LISTED: int = 8
 
@@ -553,13 +558,16 @@ def _cast_grid(op: RasterSpec, ctx: _Context) -> tuple[np.ndarray, np.ndarray, n
     # Rays start on the region's plane through center_mm: surface behind that plane (as the
     # ray runs) is not seen, so the centre chooses which skin is machined.
     origins = (center - CAST_BACKOFF_MM * d + S[..., None] * u + off[..., None] * v).reshape(-1, 3)
-    dirs = np.broadcast_to(d, origins.shape)
-    loc, ray, tri = mesh.ray.intersects_location(origins, dirs, multiple_hits=False)
     hit = np.zeros(len(origins), dtype=bool)
     point = np.zeros_like(origins)
     face = np.zeros(len(origins), dtype=np.int64)
-    if len(ray):
-        hit[ray], point[ray], face[ray] = True, loc, tri
+    for lo in range(0, len(origins), CAST_CHUNK_RAYS):
+        o = origins[lo : lo + CAST_CHUNK_RAYS]
+        loc, ray, tri = mesh.ray.intersects_location(
+            o, np.broadcast_to(d, o.shape), multiple_hits=False
+        )
+        if len(ray):
+            hit[lo + ray], point[lo + ray], face[lo + ray] = True, loc, tri
     normal = np.zeros_like(origins)
     normal[hit] = _normals(ctx, mesh, point[hit], face[hit])
     hit &= np.einsum("ni,i->n", normal, d) < -1e-6

@@ -496,3 +496,22 @@ def test_ball_in_a_channel_tighter_than_it_is_pushed_onto_the_offset_surface(job
     d = np.abs(trimesh.proximity.signed_distance(job.part, tp.positions[cut]))
     assert d.min() >= 3.0 - toolpath.LIFT_BELOW_MM
     assert d.max() <= 3.0 + 1e-6
+
+
+def test_raster_cast_in_pieces_gives_the_same_path(job_folder, meshes, monkeypatch):
+    """The rays are cast in pieces (memory); on a real mesh with holes, pieces of 7 rays (a
+    piece boundary inside every grid line) give the path one cast of all the rays gives."""
+    mesh = trimesh.load_mesh(meshes / "plate_holes.STL")
+    op = raster_op(
+        region={"center_mm": [101.6, 152.4, -50], "size_mm": [200, 300]},
+        stepover_mm=10,
+        sample_interval_mm=5,
+    )
+    part = {"mesh": "part.stl", "units": "mm"}
+    whole, _ = build(job_folder, mesh, op, part=part)
+    monkeypatch.setattr(toolpath, "CAST_CHUNK_RAYS", 7)
+    pieces, _ = build(job_folder, mesh, op, part=part)
+    assert len(whole) > 1000
+    for name in ("positions", "axes", "normals", "kinds", "passes", "touching"):
+        np.testing.assert_array_equal(getattr(pieces, name), getattr(whole, name), err_msg=name)
+    assert pieces.warnings == whole.warnings and pieces.notes == whole.notes
