@@ -490,10 +490,34 @@ class MotionSpec:
     part_keep_out: Any = None
 
 
-def _per_point(n: int, at: np.ndarray, values: np.ndarray, how: str, fill: float) -> np.ndarray:
-    out = np.full(n, fill)
-    if len(at):
-        (np.fmax if how == "max" else np.fmin).at(out, at, values)
+#: Points per piece of :func:`judge_passes`: the samples of a piece's pass curves and their
+#: frames are held a piece at a time (whole, the 1,000,000-point blade raster's judge peaked
+#: at about 6 GB). Whole runs go in a piece; a longer run is a piece of its own.
+JUDGE_PIECE_POINTS = 8192
+
+#: What :func:`judge_passes` keeps per point, with the value where nothing is judged and how
+#: a point's samples combine.
+_PER_POINT: dict[str, tuple[float, str]] = {
+    "chord": (np.nan, "max"),
+    "axis": (np.nan, "max"),
+    "axis_over": (np.nan, "max"),
+    "limit": (0.0, "max"),
+    "gouge": (np.inf, "min"),
+    "clearance": (np.inf, "min"),
+    "chord_gouge": (np.inf, "min"),
+}
+
+
+def _pieces(runs: list[np.ndarray], size: int) -> list[list[np.ndarray]]:
+    """Consecutive runs grouped into pieces of at most ``size`` points (a longer run alone)."""
+    out: list[list[np.ndarray]] = []
+    count = size
+    for r in runs:
+        if count + len(r) > size:
+            out.append([])
+            count = 0
+        out[-1].append(r)
+        count += len(r)
     return out
 
 
@@ -515,8 +539,36 @@ def judge_passes(
     :func:`body_travel_bound`, sampled with ``Confinement.body_clearance`` where the bound
     does not clear). Gouge and clearance are judged only on intervals whose two ends are
     ``judged (N,)`` (the points that passed every point check). Shapes: ``(N, 3)`` positions
-    and axes, ``(N,)`` axis_tol (rad) and touching, ``(N, 6)`` q."""
+    and axes, ``(N,)`` axis_tol (rad) and touching, ``(N, 6)`` q. The runs are judged in
+    pieces of :data:`JUDGE_PIECE_POINTS` points (memory); each interval is in one piece."""
     n = len(positions)
+    out = {k: np.full(n, fill) for k, (fill, _) in _PER_POINT.items()}
+    fail = np.full(n, -1, dtype=np.int8)
+    end = np.full(n, -1)
+    args = (robot, positions, axes, axis_tol, q, touching, spec, point_clearance, judged)
+    for piece in _pieces(runs, JUDGE_PIECE_POINTS):
+        _judge_piece(*args, piece, out, fail, end)
+    limit = out.pop("limit") > 0
+    return MotionJudgement(**out, limit=limit, fail=fail, end=end)
+
+
+def _judge_piece(
+    robot: Robot,
+    positions: np.ndarray,
+    axes: np.ndarray,
+    axis_tol: np.ndarray,
+    q: np.ndarray,
+    touching: np.ndarray,
+    spec: MotionSpec,
+    point_clearance: np.ndarray,
+    judged: np.ndarray,
+    runs: list[np.ndarray],
+    out: dict[str, np.ndarray],
+    fail: np.ndarray,
+    end: np.ndarray,
+) -> None:
+    """:func:`judge_passes` of one piece's ``runs``: writes the per-point values of its
+    intervals into ``out`` (keys :data:`_PER_POINT`), ``fail`` and ``end`` (in place)."""
     smp = sample_runs(robot, positions, q, runs, JUDGE_SAMPLES)
     tips, zs = tip_and_axis(robot, smp.w)
     a, b = positions[smp.start], positions[smp.end]
@@ -541,33 +593,37 @@ def judge_passes(
         spacing = GOUGE_STRIDE * float(step.max(initial=0.0))
         gouge[on] = gouge_margin(spec, robot, smp.w[on], tips[on], spacing)
     clear = _curve_clearance(robot, smp, q, touching, spec, point_clearance, both)
-    end = np.full(n, -1)
     end[smp.start] = smp.end
-    out = {
-        "chord": _per_point(n, smp.start, dev, "max", np.nan),
-        "axis": _per_point(n, smp.start, ang, "max", np.nan),
-        "axis_over": _per_point(n, smp.start, over, "max", np.nan),
-        "limit": _per_point(n, smp.start, bad_limit.astype(float), "max", 0.0) > 0,
-        "gouge": _per_point(n, smp.start, gouge, "min", np.inf),
-        "clearance": _per_point(n, smp.start, clear, "min", np.inf),
+    per_sample = {
+        "chord": dev,
+        "axis": ang,
+        "axis_over": over,
+        "limit": bad_limit.astype(float),
+        "gouge": gouge,
+        "clearance": clear,
     }
+    for name, values in per_sample.items():
+        (np.fmax if _PER_POINT[name][1] == "max" else np.fmin).at(out[name], smp.start, values)
+    pts = np.unique(smp.start)
     failing = (
-        out["limit"],
-        out["chord"] > spec.chord_mm,
-        out["axis_over"] > 0,
-        out["gouge"] < -spec.curve_gouge_mm,
-        out["clearance"] < 0,
+        out["limit"][pts] > 0,
+        out["chord"][pts] > spec.chord_mm,
+        out["axis_over"][pts] > 0,
+        out["gouge"][pts] < -spec.curve_gouge_mm,
+        out["clearance"][pts] < 0,
     )
-    fail = np.full(n, -1, dtype=np.int8)
+    f = np.full(len(pts), -1, dtype=np.int8)
     for i, bad in enumerate(failing):
-        fail[(fail < 0) & bad] = i
-    chord_gouge = np.full(len(smp.w), np.inf)
+        f[(f < 0) & bad] = i
+    fail[pts] = f
     on = np.flatnonzero(np.isfinite(gouge) & (fail[smp.start] == MOTION_CHECKS.index("gouge")))
     if len(on) and spec.part is not None and spec.tool_radius is not None:
         at = a[on] + tau[on, None] * (b[on] - a[on])
-        chord_gouge[on] = ball_gouge_margin(spec.part, at, spec.tool_radius, spacing)
-    out["chord_gouge"] = _per_point(n, smp.start, chord_gouge, "min", np.inf)
-    return MotionJudgement(**out, fail=fail, end=end)
+        np.fmin.at(
+            out["chord_gouge"],
+            smp.start[on],
+            ball_gouge_margin(spec.part, at, spec.tool_radius, spacing),
+        )
 
 
 def _curve_clearance(

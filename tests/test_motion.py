@@ -150,3 +150,23 @@ def test_limits_in_w_are_the_disc_of_each_section():
         ]
     )
     assert within_limits_w(robot, w).tolist() == [True, True, False, False]
+
+
+def test_the_judge_in_pieces_is_the_judge_whole(monkeypatch):
+    """judge_passes holds one piece of runs at a time (memory): on the blade example (a raster
+    with its ball against the mesh, so gouge, chord and clearance are all judged), pieces of a
+    few points give the plan that one piece gives, value for value."""
+    from pathlib import Path
+
+    from hrsa_cam import motion, planner
+    from hrsa_cam.job import load_job
+
+    job = load_job(Path(__file__).parents[1] / "jobs" / "blade_raster.yaml")
+    op = job.operations[0]
+    whole = planner.plan_operation(job, op)
+    monkeypatch.setattr(motion, "JUDGE_PIECE_POINTS", 5)
+    pieces = planner.plan_operation(job, op)
+    assert whole.gouge_margin is not None and np.isfinite(whole.gouge_margin).sum() > 100
+    for name in ("q", "ok", "gouge_margin", "chord_deviation", "clearance", "move_clearance"):
+        np.testing.assert_array_equal(getattr(pieces, name), getattr(whole, name), err_msg=name)
+    assert pieces.violations == whole.violations
