@@ -173,13 +173,17 @@ def surface_normals(
     if not smooth or len(faces) == 0:
         return face_n.copy()
     bary = trimesh.triangles.points_to_barycentric(mesh.triangles[faces], points)
-    around = mesh.vertex_faces[mesh.faces[faces]]  # (N, 3, D) faces at each corner, -1 pad
+    # The corner normals depend on the face alone: computed once per face met (a raster of
+    # 10^6 points meets a few thousand faces; per point the (N, 3, D, 3) arrays took GBs).
+    uniq, of = np.unique(faces, return_inverse=True)
+    uface_n = mesh.face_normals[uniq]
+    around = mesh.vertex_faces[mesh.faces[uniq]]  # (U, 3, D) faces at each corner, -1 pad
     valid = around >= 0
     safe = np.where(valid, around, 0)
-    nbr_n = mesh.face_normals[safe]  # (N, 3, D, 3)
-    same_side = np.einsum("nvdi,ni->nvd", nbr_n, face_n) >= np.cos(crease_angle_rad)
+    nbr_n = mesh.face_normals[safe]  # (U, 3, D, 3)
+    same_side = np.einsum("nvdi,ni->nvd", nbr_n, uface_n) >= np.cos(crease_angle_rad)
     w = np.where(valid & same_side, mesh.area_faces[safe], 0.0)
-    corner = np.einsum("nvd,nvdi->nvi", w, nbr_n)
+    corner = np.einsum("nvd,nvdi->nvi", w, nbr_n)[of.reshape(-1)]
     n = np.einsum("nv,nvi->ni", bary, corner)
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     return np.divide(n, norm, out=face_n.copy(), where=norm > 1e-12)
