@@ -29,6 +29,7 @@ from .io import atomic_write_bytes, atomic_write_text
 from .preview import (
     ArmPose,
     ErrorMarkers,
+    GougeMarkers,
     PathLine,
     PreviewData,
     Step,
@@ -41,7 +42,9 @@ from .preview import (
 )
 
 __all__ = [
+    "GOUGE_LABEL",
     "STYLE",
+    "gouge_colours",
     "parse_size",
     "plot_program_errors",
     "plot_reach",
@@ -65,6 +68,10 @@ STYLE: dict[str, Any] = {
     "arm_alpha": 0.55,
     "strategy": {2: "#1f77b4", 4: "#ff7f0e", 6: "#9467bd", 0: "#d62728"},  # 0: none served
     "tolerance": "#d62728",
+    # diverging about 0: red into the part, yellow touching, blue clear; grey: not judged
+    "gouge_cmap": "RdYlBu",
+    "gouge_unjudged": "#a6a6a6",
+    "gouge_tolerance": "#000000",
     "light": (0.35, -0.45, 0.82),  # direction towards the light, part coordinates
 }
 
@@ -388,6 +395,52 @@ def _png_error_markers(cv: _Canvas, s: ErrorMarkers) -> None:
         cb.set_label("position error, mm (independent FK); red: tolerance")
 
 
+#: The gouge colour bar's label.
+GOUGE_LABEL = "gouge margin mm (< 0: into the part)"
+
+
+def gouge_colours(s: GougeMarkers) -> np.ndarray:
+    """RGBA ``(k, 4)`` of the markers of ``s``: the margin on :data:`STYLE` ``gouge_cmap``
+    over ``-vlim..vlim`` mm (0 in the middle), ``gouge_unjudged`` grey where NaN."""
+    from matplotlib import colormaps
+    from matplotlib.colors import Normalize, to_rgba
+
+    norm = Normalize(-s.vlim, s.vlim, clip=True)
+    out = np.asarray(colormaps[STYLE["gouge_cmap"]](norm(np.nan_to_num(s.margin))), float)
+    out[~s.judged] = to_rgba(STYLE["gouge_unjudged"])
+    return out
+
+
+def _png_gouge_markers(cv: _Canvas, s: GougeMarkers) -> None:
+    """Markers on the diverging gouge scale, with its colour bar (the tolerance on it) and the
+    unjudged ones grey in the legend."""
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+    from matplotlib.lines import Line2D
+
+    cv.ax.scatter(
+        *s.points.T,
+        c=gouge_colours(s),
+        s=14,
+        edgecolors="#404040",
+        linewidths=0.3,
+        depthshade=False,
+        zorder=6,
+    )
+    if s.judged.any():
+        sm = ScalarMappable(Normalize(-s.vlim, s.vlim), STYLE["gouge_cmap"])
+        cb = cv.fig.colorbar(sm, ax=cv.ax, shrink=0.55, pad=0.02, fraction=0.04)
+        cb.set_label(GOUGE_LABEL)
+        if math.isfinite(s.tol_mm) and 0 < s.tol_mm <= s.vlim:
+            cb.ax.axhline(-s.tol_mm, color=STYLE["gouge_tolerance"], lw=1.5, ls="--")
+            cb.set_label(f"{GOUGE_LABEL}; dashed: -tolerance")
+    n = int(np.count_nonzero(~s.judged))
+    if n:
+        col = STYLE["gouge_unjudged"]
+        label = f"gouge not judged ({s.unjudged}): {n} points"
+        cv.handles.append(Line2D([], [], marker="o", ls="", color=col, label=label))
+
+
 def _png_strategy_markers(cv: _Canvas, s: StrategyMarkers) -> None:
     from matplotlib.lines import Line2D
 
@@ -424,6 +477,7 @@ _PNG_DRAW: dict[type, Callable[[_Canvas, Any], None]] = {
     PathLine: _png_path,
     ErrorMarkers: _png_error_markers,
     StrategyMarkers: _png_strategy_markers,
+    GougeMarkers: _png_gouge_markers,
     ArmPose: _png_arm,
 }
 
@@ -441,7 +495,8 @@ def render_preview(
     Args:
         data: what to show (:meth:`PreviewData.from_plan` / :meth:`PreviewData.from_program`).
         path: the PNG to write. size_px: ``(width, height)``.
-        color: ``"error"`` (position error, colour bar in mm) or ``"strategy"`` (DoF, legend).
+        color: ``"error"`` (position error, colour bar in mm), ``"strategy"`` (DoF, legend) or
+            ``"gouge"`` (the tool's gouge margin, a diverging colour bar in mm about 0).
         at: path-point indices at which to draw the arm; None: first, worst and last.
         view: camera ``(elev, azim)`` deg (``preview.parse_view``); None: across the arm.
 
@@ -463,13 +518,23 @@ def render_preview(
         ax.view_init(*view)
         _png_legend(cv, data)
         fig.text(0.01, 0.01, "\n".join(cv.notes), fontsize="small", family="monospace", va="bottom")
-        what = "position error" if color == "error" else "strategy"
+        what = {"error": "position error", "gouge": "gouge margin"}.get(color, color)
         n_bad = int(np.count_nonzero(~data.passed))
         arms = [str(s.index) for s in steps if isinstance(s, ArmPose)]
-        sub = f"{len(data)} points, coloured by {what}; arm at {', '.join(arms)}"
+        sub = f"{len(data)} points, coloured by {what}{_least_margin(steps)}"
+        sub += f"; arm at {', '.join(arms)}"
         sub += f"; {n_bad} failing" if n_bad else "; all pass"
         fig.suptitle(f"{data.title}\n{sub}", fontsize=STYLE["font_size"] + 2)
     return _write_png(fig, path)
+
+
+def _least_margin(steps: Sequence[Step]) -> str:
+    """``" (least -0.500 mm, at point 14)"`` of the gouge markers drawn, or ``""``."""
+    for s in steps:
+        if isinstance(s, GougeMarkers) and s.judged.any():
+            k = int(np.nanargmin(s.margin))
+            return f" (least {s.margin[k]:.3f} mm, at point {int(s.index[k])})"
+    return ""
 
 
 def _png_legend(cv: _Canvas, data: PreviewData) -> None:
@@ -491,18 +556,22 @@ def _png_legend(cv: _Canvas, data: PreviewData) -> None:
 
 
 def _hover(data: PreviewData) -> np.ndarray:
-    """``(K,)`` hover text per path point: operation, point, errors, clearance, strategy."""
+    """``(K,)`` hover text per path point: operation, point, errors, clearance, gouge margin,
+    strategy."""
+    gouge = np.full(len(data), np.nan) if data.gouge is None else data.gouge
     hover = [
         f"{data.operation_names[o]} point {p}<br>position error {e:.6f} mm<br>"
         f"axis error {np.degrees(a):.4f} deg<br>"
         + (f"clearance {c:.3f} mm<br>" if np.isfinite(c) else "")
+        + (f"gouge margin {g:.4f} mm<br>" if np.isfinite(g) else "")
         + strategy_label(s)
-        for o, p, e, a, c, s in zip(
+        for o, p, e, a, c, g, s in zip(
             data.operation,
             data.point,
             data.position_error,
             data.axis_error,
             data.clearance,
+            gouge,
             data.strategy,
             strict=True,
         )
@@ -541,6 +610,8 @@ def _html_traces(go: Any, step: Step, hover: np.ndarray) -> list[Any]:
         ]
     if isinstance(step, (ErrorMarkers, StrategyMarkers)):
         return [_html_markers(go, step, hover)]
+    if isinstance(step, GougeMarkers):
+        return _html_gouge(go, step, hover)
     return [
         _mesh3d(
             go,
@@ -578,6 +649,42 @@ def _html_markers(go: Any, step: ErrorMarkers | StrategyMarkers, hover: np.ndarr
         hovertext=hover[step.index],
         hoverinfo="text",
     )
+
+
+def _html_gouge(go: Any, step: GougeMarkers, hover: np.ndarray) -> list[Any]:
+    """The judged markers on the diverging gouge scale (its colour bar), the others grey."""
+    out = []
+    for judged in (True, False):
+        sel = step.judged == judged
+        if not sel.any():
+            continue
+        x, y, z = step.points[sel].T
+        if judged:
+            name = "points"
+            marker: dict[str, Any] = {
+                "size": 3,
+                "color": step.margin[sel],
+                "colorscale": STYLE["gouge_cmap"],
+                "cmin": -step.vlim,
+                "cmax": step.vlim,
+                "colorbar": {"title": {"text": GOUGE_LABEL}},
+            }
+        else:
+            name = f"gouge not judged ({step.unjudged})"
+            marker = {"size": 3, "color": STYLE["gouge_unjudged"]}
+        out.append(
+            go.Scatter3d(
+                x=x,
+                y=y,
+                z=z,
+                mode="markers",
+                name=name,
+                marker=marker,
+                hovertext=hover[step.index[sel]],
+                hoverinfo="text",
+            )
+        )
+    return out
 
 
 def _eye(view: tuple[float, float], distance: float = 2.0) -> dict[str, float]:

@@ -1,11 +1,12 @@
 """What a preview shows: the data of a plan or a program, and the list of steps that draw it.
 
 :class:`PreviewData` gathers, in path order, everything a picture of a job or a program needs
-(the robot, the part, the keep-outs, the tool-path points with their errors, clearance and
-strategy, the joints). :func:`draw_steps` turns it into a list of primitives (:class:`Surface`,
-:class:`PathLine`, :class:`ErrorMarkers`, :class:`StrategyMarkers`, :class:`ArmPose`) in
-drawing order; ``hrsa_cam.plots`` renders that one list as a PNG and as HTML, so the two views
-show the same things.
+(the robot, the part, the keep-outs, the tool-path points with their errors, clearance,
+strategy and the tool's gouge margin, the joints). :func:`draw_steps` turns it into a list of
+primitives (:class:`Surface`, :class:`PathLine`, :class:`ErrorMarkers`,
+:class:`StrategyMarkers`, :class:`GougeMarkers`, :class:`ArmPose`) in drawing order;
+``hrsa_cam.plots`` renders that one list as a PNG and as HTML, so the two views show the same
+things.
 
 It sits at the end of the flow: it reads plans, programs and verify reports, and nothing below
 imports it. Units: mm and radians.
@@ -28,15 +29,17 @@ from .geometry import frame_from_axis, reference_x
 from .kinds import DWELL, INTERPOLATED_MOVE, KIND_LETTER, ON_PASS_LETTERS, PointKind
 from .program import Program
 from .robot import Robot
-from .verify import VerifyReport, verify_program
+from .verify import VerifyReport, block_gouge_margin, gouge_tolerance_mm, verify_program
 
 if TYPE_CHECKING:
     from .job import Job
-    from .planner import Plan
+    from .planner import OperationPlan, Plan
 
 __all__ = [
+    "COLORS",
     "ArmPose",
     "ErrorMarkers",
+    "GougeMarkers",
     "PathLine",
     "PreviewData",
     "Step",
@@ -47,6 +50,7 @@ __all__ = [
     "other_keep_outs",
     "parse_at",
     "parse_view",
+    "plan_gouge",
     "program_clearance",
     "program_series",
     "strategy_label",
@@ -57,6 +61,10 @@ __all__ = [
 #: (approach, retract, link and interpolated blocks are only part of the path line).
 _MARKED_LETTERS = (KIND_LETTER[PointKind.CUT], KIND_LETTER[PointKind.INSPECT], DWELL)
 _ON_PASS = sorted(ON_PASS_LETTERS)
+
+
+#: What ``--color`` may colour the path by (:func:`draw_steps`).
+COLORS: tuple[str, ...] = ("error", "strategy", "gouge")
 
 
 def strategy_label(dof: int) -> str:
@@ -90,6 +98,11 @@ class PreviewData:
         ok: ``(K,)`` bool: the point passed its judge (the planner's tolerance, limit and
             clearance tests; for a program, no violation of the independent check on its line).
             None: every point passed (see :attr:`passed`).
+        gouge: ``(K,)`` mm, the tool's gouge margin from the part (its solid against the part
+            mesh: 0 touching, negative = inside by that much), NaN where it was not judged;
+            None where it is not known at all (a program shown without its job).
+        gouge_tol_mm: how far the tool may enter the part, mm (``tolerances.gouge_mm``), NaN
+            unknown. gouge_unjudged: why the NaN points of :attr:`gouge` were not judged.
     """
 
     title: str
@@ -109,6 +122,9 @@ class PreviewData:
     marked: np.ndarray
     position_tol_mm: float = float("nan")
     ok: np.ndarray | None = None
+    gouge: np.ndarray | None = None
+    gouge_tol_mm: float = float("nan")
+    gouge_unjudged: str = "not judged"
 
     def __post_init__(self) -> None:
         if self.ok is None:
@@ -124,7 +140,8 @@ class PreviewData:
 
     @classmethod
     def from_plan(cls, plan: Plan) -> PreviewData:
-        """From a :class:`~hrsa_cam.planner.Plan` (errors and clearance as the planner judged)."""
+        """From a :class:`~hrsa_cam.planner.Plan` (errors, clearance and gouge margins as the
+        planner judged them; see :func:`plan_gouge`)."""
         job = plan.job
         ops = list(plan.operations)
         if not ops or sum(len(op.q) for op in ops) == 0:
@@ -134,6 +151,7 @@ class PreviewData:
             return np.concatenate([np.asarray(f(op)) for op in ops])
 
         kinds = cat(lambda op: op.toolpath.kinds)
+        gouge = np.concatenate([plan_gouge(op) for op in ops])
         return cls(
             title=str(job.name),
             robot=job.robot,
@@ -152,6 +170,9 @@ class PreviewData:
             marked=np.isin(kinds, [int(PointKind.CUT), int(PointKind.INSPECT)]),
             position_tol_mm=float(job.tolerances.position_mm),
             ok=cat(lambda op: op.ok).astype(bool),
+            gouge=gouge,
+            gouge_tol_mm=gouge_tolerance_mm(job),
+            gouge_unjudged=_unjudged_why(plan, kinds, gouge),
         )
 
     @classmethod
@@ -164,7 +185,9 @@ class PreviewData:
             program: the :class:`~hrsa_cam.program.Program`.
             report: its :class:`~hrsa_cam.verify.VerifyReport` (errors from an independent FK);
                 computed here if None.
-            job: optional job: adds the part, the keep-outs and the body clearance.
+            job: optional job: adds the part, the keep-outs, the body clearance and the tool's
+                gouge margin at each block (:func:`hrsa_cam.verify.block_gouge_margin`: FK of
+                the block's words, independent of the planner).
         """
         b = program.blocks
         if len(b) == 0:
@@ -178,10 +201,15 @@ class PreviewData:
         part: trimesh.Trimesh | None = None
         keep: tuple[KeepOut, ...] = ()
         clearance = np.full(len(b), np.nan)
+        gouge: np.ndarray | None = None
+        gouge_tol = float("nan")
         if job is not None:
             part = job.part
             keep = other_keep_outs(job.confinement.keep_outs, job.part)
             clearance = program_clearance(program, job)
+            g = block_gouge_margin(program, job)
+            gouge = np.full(len(b), np.nan) if g is None else np.asarray(g, dtype=float)
+            gouge_tol = gouge_tolerance_mm(job)
         name = program.header.get("job.name", "program")
         return cls(
             title=f"{name} ({os.path.basename(str(program.file))})" if program.file else name,
@@ -204,7 +232,45 @@ class PreviewData:
             marked=np.isin(b.kind, _MARKED_LETTERS),
             position_tol_mm=float(program.tolerances.get("position_mm", float("nan"))),
             ok=~np.isin(b.line, [v.line for v in report.violations]),
+            gouge=gouge,
+            gouge_tol_mm=gouge_tol,
+            gouge_unjudged="no part" if job is not None and job.part is None else "not judged",
         )
+
+
+def plan_gouge(op: OperationPlan) -> np.ndarray:
+    """The planner's gouge margin of an operation per point, mm ``(N,)``, NaN where it was not
+    judged (inspection, no part).
+
+    ``OperationPlan.gouge_margin`` charges each pass interval to its first point (the tool at
+    the point and along the motion to the next one), so the last point of a pass, judged as
+    that interval's end, carries ``inf``; it is given the interval's margin (which includes the
+    point: never above the point's own).
+    """
+    g0 = op.gouge_margin
+    if g0 is None:
+        return np.full(len(op.q), np.nan)
+    g = np.asarray(g0, dtype=float).copy()
+    tp = op.toolpath
+    cut = np.asarray(tp.kinds) == PointKind.CUT
+    passes = np.asarray(tp.passes)
+    after = np.r_[False, cut[1:] & cut[:-1] & (passes[1:] == passes[:-1])]
+    end = np.flatnonzero(after & ~np.isfinite(g) & np.isfinite(np.r_[np.nan, g[:-1]]))
+    g[end] = g[end - 1]
+    g[~np.isfinite(g)] = np.nan
+    return g
+
+
+def _unjudged_why(plan: Plan, kinds: np.ndarray, gouge: np.ndarray) -> str:
+    """Why the marked points without a gouge margin were not judged: ``"no part"``,
+    ``"inspection"`` or ``"not judged by the planner"``."""
+    if plan.job.part is None:
+        return "no part"
+    inspect = kinds == int(PointKind.INSPECT)
+    unjudged = np.isnan(gouge) & np.isin(kinds, [int(PointKind.CUT), int(PointKind.INSPECT)])
+    if unjudged.any() and not (unjudged & ~inspect).any():
+        return "inspection"
+    return "not judged by the planner"
 
 
 def _program_strategies(program: Program) -> list[int]:
@@ -484,6 +550,27 @@ class StrategyMarkers:
 
 
 @dataclass(frozen=True, eq=False)
+class GougeMarkers:
+    """Markers coloured by the tool's gouge margin: path points ``index`` ``(k,)`` at
+    ``points`` ``(k, 3)`` mm with ``margin`` ``(k,)`` mm (negative: into the part; NaN: not
+    judged, drawn grey, ``unjudged`` says why). The colour scale is diverging about 0 with
+    symmetric limits ``-vlim..vlim`` mm; ``tol_mm`` (NaN: none) is the gouge tolerance, marked
+    at ``-tol_mm``."""
+
+    index: np.ndarray
+    points: np.ndarray
+    margin: np.ndarray
+    vlim: float
+    tol_mm: float
+    unjudged: str
+
+    @property
+    def judged(self) -> np.ndarray:
+        """``(k,)`` bool: the markers with a margin."""
+        return np.isfinite(self.margin)
+
+
+@dataclass(frozen=True, eq=False)
 class ArmPose:
     """The arm's body at path point ``index``: ``backbone`` ``(3, n, 3)`` mm per section with
     body ``radius`` ``(3,)`` mm, a ``label`` placed at ``label_at`` ``(3,)`` and a one-line
@@ -497,17 +584,20 @@ class ArmPose:
     note: str
 
 
-Step = Union[Surface, PathLine, ErrorMarkers, StrategyMarkers, ArmPose]  # noqa: UP007
+Step = Union[Surface, PathLine, ErrorMarkers, StrategyMarkers, GougeMarkers, ArmPose]  # noqa: UP007
 
 
 def draw_steps(
     data: PreviewData, color: str = "error", at: Sequence[int] | None = None
 ) -> list[Step]:
     """What a preview draws, in order: the part, the keep-outs, the path line, its markers
-    (coloured by ``color``: ``"error"`` or ``"strategy"``) and the arm at the path points
-    ``at`` (None: first, worst and last)."""
-    if color not in ("error", "strategy"):
-        raise InputError(f"expected 'error' or 'strategy', got {color!r}", where="color")
+    (coloured by ``color``: ``"error"``, ``"strategy"`` or ``"gouge"``, which needs
+    :attr:`PreviewData.gouge`) and the arm at the path points ``at`` (None: first, worst and
+    last)."""
+    if color not in COLORS:
+        raise InputError(f"expected one of {', '.join(COLORS)}, got {color!r}", where="color")
+    if color == "gouge" and data.gouge is None:
+        raise InputError("no gouge margins: a program needs its job (the part)", where="color")
     idx = parse_at("first,worst,last", data) if at is None else [int(i) for i in at]
     for i in idx:
         if not 0 <= i < len(data):
@@ -527,6 +617,8 @@ def _markers(data: PreviewData, color: str) -> list[Step]:
     """The marked points (all points if none is marked), one group per strategy or one group
     coloured by error."""
     mk = data.marked if data.marked.any() else np.ones(len(data), bool)
+    if color == "gouge":
+        return [_gouge_markers(data, mk)]
     if color == "error":
         err_ = data.position_error[mk]
         vmax = float(np.nanmax(err_)) if np.isfinite(err_).any() else 1.0
@@ -541,6 +633,21 @@ def _markers(data: PreviewData, color: str) -> list[Step]:
             StrategyMarkers(np.flatnonzero(sel), data.positions[sel], int(dof), strategy_label(dof))
         )
     return out
+
+
+def _gouge_markers(data: PreviewData, mk: np.ndarray) -> GougeMarkers:
+    """The marked points on a diverging scale of the gouge margin, its limits symmetric: the
+    largest margin in size, at least the gouge tolerance (so that margins within it, the
+    rounding of a tool that touches, stay near the scale's middle)."""
+    assert data.gouge is not None
+    g = np.asarray(data.gouge, dtype=float)[mk]
+    fin = np.isfinite(g)
+    tol = float(data.gouge_tol_mm)
+    vlim = float(np.abs(g[fin]).max()) if fin.any() else 0.0
+    if np.isfinite(tol):
+        vlim = max(vlim, tol)
+    vlim = vlim if vlim > 0 else 1.0
+    return GougeMarkers(np.flatnonzero(mk), data.positions[mk], g, vlim, tol, data.gouge_unjudged)
 
 
 def _arm_poses(data: PreviewData, idx: Sequence[int]) -> list[Step]:

@@ -71,7 +71,9 @@ __all__ = [
     "SAMPLES_PER_BLOCK",
     "CheckSummary",
     "VerifyReport",
+    "block_gouge_margin",
     "cut_chords",
+    "gouge_tolerance_mm",
     "limit_excess",
     "slerp",
     "verify_program",
@@ -1041,6 +1043,41 @@ def _part_keep_out(job: Job) -> Any:
     return MeshKeepOut(job.part)
 
 
+def gouge_tolerance_mm(job: Job) -> float:
+    """How far the tool's solid may enter the part, mm: ``tolerances.gouge_mm``, by default
+    ``path_mm``."""
+    return float(getattr(job.tolerances, "gouge_mm", None) or job.tolerances.path_mm)
+
+
+def _tool_margin(program: Program, job: Job) -> Callable[[np.ndarray], np.ndarray] | None:
+    """``margin(w (K, 6)) -> (K,)`` mm: the job's tool solid
+    (:meth:`hrsa_cam.tool.ToolSolid.gouge_margin`) at the commanded poses of bending vectors
+    ``w`` against its part; None without a part."""
+    from .tool import ToolSolid
+
+    part = _part_keep_out(job)
+    if part is None:
+        return None
+    solid = ToolSolid.from_job(job)
+    robot = program.robot
+
+    def margin(w: np.ndarray) -> np.ndarray:
+        frames = robot.commanded_tool_pose(kin.from_bending_vector(w))
+        return np.asarray(solid.gouge_margin(frames, part), float)
+
+    return margin
+
+
+def block_gouge_margin(program: Program, job: Job) -> np.ndarray | None:
+    """The tool's gouge margin at each block of a program, mm ``(M,)``: its solid at the pose
+    that FK of the block's words commands, against the job's part (negative: into the part by
+    that much), as :func:`verify_program` samples it along the motion; None without a part."""
+    margin = _tool_margin(program, job)
+    if margin is None:
+        return None
+    return margin(np.asarray(program.blocks.w, dtype=float).reshape(-1, 6))
+
+
 def _check_gouge(run: _Run) -> None:
     """With a job: the tool's solid (:meth:`hrsa_cam.tool.ToolSolid.gouge_margin`: its end,
     sphere, disk or torus, and the shank) against the part at every sample of every block."""
@@ -1049,18 +1086,12 @@ def _check_gouge(run: _Run) -> None:
     from .tool import ToolSolid
 
     job = run.job
-    part = _part_keep_out(job)
-    if part is None:
+    margin = _tool_margin(run.program, job)
+    if margin is None:
         run.notes["gouge"] = "no part"
         return
-    gouge_mm = float(getattr(job.tolerances, "gouge_mm", None) or job.tolerances.path_mm)
+    gouge_mm = gouge_tolerance_mm(job)
     solid = ToolSolid.from_job(job)
-    robot = run.program.robot
-
-    def margin(w: np.ndarray) -> np.ndarray:
-        frames = robot.commanded_tool_pose(kin.from_bending_vector(w))
-        return np.asarray(solid.gouge_margin(frames, part), float)
-
     if run.m > 1:
         per = [
             margin(run.ws_at(j).reshape(-1, 6)).reshape(len(j), -1).min(axis=1)

@@ -19,14 +19,20 @@ if TYPE_CHECKING:
     from ..preview import PreviewData
 
 _SHOW_HELP = """Preview a job or a program before cutting: the part (shaded), the keep-outs
-(translucent), the tool path coloured by position error or by strategy, and the arm's body at
-chosen points.
+(translucent), the tool path coloured by position error, by strategy or by the tool's gouge
+margin, and the arm's body at chosen points.
 
 A job (`.yaml`) is planned first (seconds to a minute). A program (`.ngc`, such as the one
 `hrsa plan` wrote) is not planned again: it is checked by an independent FK, and `--job` adds
-its part, keep-outs and body clearance; so after `hrsa plan JOB -o out/`, preview with
-`hrsa show out/<job>.ngc --job JOB`. A plan with unserved points writes no program; show the
-job itself then.
+its part, keep-outs, body clearance and gouge margins; so after `hrsa plan JOB -o out/`,
+preview with `hrsa show out/<job>.ngc --job JOB`. A plan with unserved points writes no
+program; show the job itself then.
+
+`--color gouge` colours each point by the tool's gouge margin from the part, mm (its solid
+against the part mesh; negative: inside the part by that much) on a diverging scale about 0
+(red into the part, yellow touching, blue clear; grey: not judged, e.g. inspection or no
+part). For a job these are the planner's margins; for a program they are computed from FK of
+its words against the part of `--job`, which it therefore needs.
 
 `--view` sets the camera: `across-arm` (the default: at right angles to the line from the
 arm's base to the part, so depth and clearance can be judged), `along-arm`, `front`, `side`,
@@ -36,7 +42,8 @@ Exit 0: written and every point passes (the planner's tolerance, limit and clear
 for a program, the independent check); 1: written, but some points are unserved (a job) or fail
 the check (a program); 2: unusable input.
 
-Example: `hrsa show out/blade_raster.ngc --job jobs/blade_raster.yaml -o preview.png`
+Examples: `hrsa show out/blade_raster.ngc --job jobs/blade_raster.yaml -o preview.png`;
+`hrsa show out/blade_raster.ngc --job jobs/blade_raster.yaml -o gouge.png --color gouge`
 """
 
 _REPORT_HELP = """Plot a program's position error, axis error, body clearance, tip speed against
@@ -71,7 +78,12 @@ def show_cmd(
     html: Path | None = typer.Option(
         None, "--html", help="Also write a self-contained interactive view (needs plotly)."
     ),
-    color: str = typer.Option("error", "--color", help="Colour the path by `error` or `strategy`."),
+    color: str = typer.Option(
+        "error",
+        "--color",
+        help="Colour the path by `error`, `strategy` or `gouge` (the tool's gouge margin, mm; "
+        "a program needs --job).",
+    ),
     at: str = typer.Option(
         "first,worst,last",
         "--at",
@@ -85,7 +97,9 @@ def show_cmd(
         help="Camera: across-arm, along-arm, front, side, top, iso, or AZIMUTH,ELEVATION deg.",
     ),
     job_file: Path | None = typer.Option(
-        None, "--job", help="For a program: the job YAML, for its part, keep-outs, clearance."
+        None,
+        "--job",
+        help="For a program: the job YAML, for its part, keep-outs, clearance, gouge.",
     ),
     as_json: bool = typer.Option(False, "--json", help="Print what was written as JSON."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
@@ -94,8 +108,13 @@ def show_cmd(
 
     if output is None and html is None:
         raise InputError("nothing to write: give -o PREVIEW.png and/or --html PREVIEW.html")
-    if color not in ("error", "strategy"):
-        raise InputError(f"expected error or strategy, got {color!r}", where="--color")
+    if color not in preview.COLORS:
+        raise InputError(f"expected {', '.join(preview.COLORS)}, got {color!r}", where="--color")
+    if color == "gouge" and job_file is None and not _is_job(source):
+        raise InputError(
+            "needs --job for a program (the part the tool is measured against)",
+            where="--color gouge",
+        )
     size_px = plots.parse_size(size)
     with progress_bar("starting", quiet=quiet) as update:
         data = _preview_data(source, job_file, update)
@@ -139,6 +158,7 @@ def _say(
         "at": idx,
         "view": {"elev_deg": camera[0], "azim_deg": camera[1]},
         "max_position_error_mm": float(np.nanmax(data.position_error)),
+        "min_gouge_margin_mm": _least(data.gouge),
         "failing": failing,
         "unserved": unserved,
         **written,
@@ -158,6 +178,13 @@ def _say(
             err(f"{data.title}: {len(data)} points, arm at {','.join(map(str, idx))}; {what}")
     if failing or unserved:
         raise typer.Exit(1)
+
+
+def _least(a: np.ndarray | None) -> float | None:
+    """The least finite value of ``a``, or None (none, or no array)."""
+    if a is None or not np.isfinite(a).any():
+        return None
+    return round(float(np.nanmin(np.where(np.isfinite(a), a, np.nan))), 9)
 
 
 #: Lines at the head of a program searched for the job's digest.
