@@ -104,6 +104,9 @@ _SPLIT = 3
 _CHORD_MIN_MM = 3.0
 _CHORD_MAX_CANDIDATES = 512
 _MAX_ROUNDS = 60
+# Margin of the refinement's Lipschitz skip (``_ClearanceSearch.refine``), mm: far above the
+# rounding of the values it compares (~1e-13 mm), far below any figure reported.
+_SKIP_MARGIN_MM = 1e-9
 #: Configurations per search of :meth:`Confinement.body_clearance`: bounds its memory (about
 #: 5 KB a configuration, 170 MB a piece) whatever the number of configurations.
 CLEARANCE_CHUNK = 32_768
@@ -1250,15 +1253,56 @@ class _ClearanceSearch:
         return lower.min(axis=1) < need
 
     def refine(self, iv: _Intervals) -> _Intervals:
-        """Split every interval in :data:`_SPLIT`, evaluating (and absorbing) the new points."""
+        """Split every interval in :data:`_SPLIT`, evaluating (and absorbing) the new points
+        whose exact values can matter.
+
+        A bound proves where they cannot: every keep-out's signed distance is 1-Lipschitz and
+        the backbone has unit speed in arc length, so at arc length ``s`` of an interval
+        ``[sa, sb]`` each keep-out's clearance is at least ``max(fa - (s - sa), fb - (sb -
+        s))`` (:meth:`_needless`). A new point whose bound (less :data:`_SKIP_MARGIN_MM`) is
+        above its configuration's best value (absorbing it would change nothing) and proves
+        both sub-intervals at it by their Lipschitz bounds (:meth:`live` drops them, as it only
+        adds bounds to that) is never read: it keeps the bound in ``f`` (``g = -inf``,
+        ``n = 0``), the interval ends next to it are dropped, and the search is the same,
+        value for value (tests/test_confinement.py compares it with every point evaluated).
+        """
         frac = np.arange(1, _SPLIT) / _SPLIT
         new_s = iv.sa[:, None] + iv.h[:, None] * frac  # (m, SPLIT - 1)
         new_cfg = np.repeat(iv.cfg, _SPLIT - 1)
         new_sec = np.repeat(iv.sec, _SPLIT - 1)
         new_p = self.locate(new_cfg, new_sec, new_s.ravel())
-        v_n = self.values(new_p, new_sec)
-        self.absorb(new_cfg, new_sec, v_n.f.min(axis=-1), new_p)
+        lb = np.maximum(
+            iv.a.f[:, None, :] - (new_s - iv.sa[:, None])[..., None],
+            iv.b.f[:, None, :] - (iv.sb[:, None] - new_s)[..., None],
+        )  # (m, SPLIT - 1, K)
+        K = lb.shape[-1]
+        v_n = _Samples(
+            lb.reshape(-1, K),
+            np.full((len(new_p), K), -np.inf),
+            np.zeros((len(new_p), K, 3)),
+            new_p,
+        )
+        ev = np.flatnonzero(~self._needless(iv, new_s, lb).ravel())
+        if len(ev):
+            v = self.values(new_p[ev], new_sec[ev])
+            v_n.f[ev], v_n.g[ev], v_n.n[ev] = v.f, v.g, v.n
+            self.absorb(new_cfg[ev], new_sec[ev], v.f.min(axis=-1), new_p[ev])
         return iv.split(new_s, v_n)
+
+    def _needless(self, iv: _Intervals, new_s: np.ndarray, lb: np.ndarray) -> np.ndarray:
+        """``(m, SPLIT - 1)`` bool: the new points at arc lengths ``new_s (m, SPLIT - 1)`` of
+        the intervals ``iv`` whose exact values cannot matter, judged by their Lipschitz lower
+        bounds ``lb (m, SPLIT - 1, K)`` (see :meth:`refine`): each bound less the margin is
+        above the best value, and proves both sub-intervals at the point with the bounds (not
+        yet the exact values) at every new point, against the best value before the new
+        points are absorbed (which can only fall, so the proof holds after)."""
+        low = lb - _SKIP_MARGIN_MM
+        u = self.best[iv.cfg]
+        need = (u - _tol_of(u))[:, None]
+        nodes = np.concatenate([iv.a.f[:, None], low, iv.b.f[:, None]], axis=1)  # (m, J + 2, K)
+        h = np.diff(_nodes(iv.sa, new_s, iv.sb), axis=1)  # (m, J + 1), as the split's
+        proved = ((nodes[:, :-1] + nodes[:, 1:] - h[..., None]) / 2).min(axis=-1) >= need
+        return (low.min(axis=-1) > u[:, None]) & proved[:, :-1] & proved[:, 1:]
 
     def tail(self) -> None:
         """The contact model's exempt tail of each touching configuration (absorbed): every

@@ -763,3 +763,79 @@ def test_lazy_grid_equals_the_exhaustive_search(monkeypatch, touching):
     np.testing.assert_array_equal(lazy.point, full.point)
     assert lazy.tolerance_mm == full.tolerance_mm
     assert np.isfinite(lazy.clearance).all() and (lazy.clearance < 50).any()
+
+
+def _refine_scene() -> Confinement:
+    """Meshes (the dome, a block beside the arm's middle) and primitives (a box, a bore around
+    the base, a cylinder) for the refinement tests."""
+    block = trimesh.creation.box(extents=(22.5, 20.0, 10.0))
+    block.apply_translation((18.75, 0.0, 150.0))
+    return Confinement(
+        (
+            MeshKeepOut(_bumpy_part()),
+            Box(center=(-70.0, 40.0, 240.0), size=(20.0, 20.0, 80.0)),
+            MeshKeepOut(block),
+            Bore(np.array([0.0, 0, -20]), np.array([0.0, 0, 60]), 45.0),
+            Cylinder(np.array([-60.0, -100, 120]), np.array([-60.0, 100, 220]), 8.0),
+        ),
+        clearance_mm=0.5,
+        tip_exempt_mm=15.0,
+        contact_reach_mm=4.0,
+        touched=(0,),
+    )
+
+
+def test_refinement_lipschitz_floor_is_below_the_exact_values():
+    # The bound the refinement skips points by (confinement._ClearanceSearch.refine): at arc
+    # length s of an interval [sa, sb] of a section every keep-out's clearance is at least
+    # max(fa - (s - sa), fb - (sb - s)). Checked against the exact values at random points of
+    # random intervals, keep-out by keep-out; it is tight (equal) somewhere only by chance.
+    from hrsa_cam.confinement import _ClearanceSearch
+
+    conf, robot = _refine_scene(), Robot()
+    rng = np.random.default_rng(21)
+    q = rng.uniform(-np.pi / 2, np.pi / 2, (400, 6)) * np.tile([1, 0.5], 3)
+    search = _ClearanceSearch(conf, robot, q, np.zeros(len(q), bool))
+    m = 4000
+    cfg, sec = rng.integers(0, len(q), m), rng.integers(0, 3, m)
+    sa = rng.uniform(0.0, 100.0, m)
+    sb = np.minimum(sa + rng.uniform(0.0, 40.0, m), 100.0)
+    s = sa + rng.uniform(0.0, 1.0, m) * (sb - sa)
+    fa, fb, fs = (search.values(search.locate(cfg, sec, x), sec).f for x in (sa, sb, s))
+    lb = np.maximum(fa - (s - sa)[:, None], fb - (sb - s)[:, None])
+    assert np.all(lb <= fs + 1e-12)
+    assert np.min(fs - lb) < 1e-3  # the test sees where the bound is close
+
+
+@pytest.mark.parametrize("touching", [False, True])
+def test_refinement_skip_equals_evaluating_every_point(monkeypatch, touching):
+    # The refinement leaves out the exact values that its Lipschitz bound proves useless; with
+    # nothing left out the search is the same, bit for bit: clearance, section and point.
+    from hrsa_cam import confinement
+
+    conf, robot = _refine_scene(), Robot()
+    rng = np.random.default_rng(22)
+    q = rng.uniform(-np.pi / 2, np.pi / 2, (300, 6)) * np.tile([1, 0.5], 3)
+    q[:3] = 0.0
+    touch = np.full(len(q), touching) & (rng.random(len(q)) < 0.7)
+    real = confinement._ClearanceSearch._needless
+    skipped = []
+
+    def counted(self, iv, new_s, lb):
+        out = real(self, iv, new_s, lb)
+        skipped.append(int(out.sum()))
+        return out
+
+    monkeypatch.setattr(confinement._ClearanceSearch, "_needless", counted)
+    lazy = conf.body_clearance(robot, q, touch)
+    assert sum(skipped) > 100  # the skip is exercised
+    monkeypatch.setattr(
+        confinement._ClearanceSearch,
+        "_needless",
+        lambda self, iv, new_s, lb: np.zeros(new_s.shape, bool),
+    )
+    full = conf.body_clearance(robot, q, touch)
+    np.testing.assert_array_equal(lazy.clearance, full.clearance)
+    np.testing.assert_array_equal(lazy.section, full.section)
+    np.testing.assert_array_equal(lazy.point, full.point)
+    assert lazy.tolerance_mm == full.tolerance_mm
