@@ -562,16 +562,26 @@ class MeshKeepOut(_Exact):
         """Signed distance ``(M,)`` of ``(M, 3)`` points, mm, and the unit direction from the
         closest surface point to each point ``(M, 3)`` (the gradient of the unsigned
         distance; 0 on the surface)."""
+        return self._signed_near(flat)[:2]
+
+    def _signed_near(
+        self, flat: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_signed_and_direction` ``(M,), (M, 3)`` with what it is made of: the
+        unsigned distance ``(M,)`` and closest points ``(M, 3)`` of :meth:`unsigned_closest`
+        and the sides ``(M,)`` (+-1, as :meth:`sides`; +1 on the surface)."""
         d, _, near = self._closest(flat)
         with np.errstate(divide="ignore", invalid="ignore"):
             direction = np.where((d > 0)[:, None], (flat - near) / d[:, None], 0.0)
+        side = np.ones(len(flat))
         if not self.signed or len(flat) == 0:
-            return d, direction
+            return d, direction, d, near, side
         inside = np.zeros(len(flat), dtype=bool)
         off = d > 0
         if off.any():
             inside[off] = self._inside(flat[off])
-        return np.where(inside, -d, d), direction
+        side[inside] = -1.0
+        return np.where(inside, -d, d), direction, d, near, side
 
     def _inside(self, points: np.ndarray) -> np.ndarray:
         """``(M, 3) -> (M,)`` bool: inside the (watertight) mesh.
@@ -861,15 +871,20 @@ def _chain_sides(
     spacing: float | np.ndarray,
     first: np.ndarray | None,
     side_left: np.ndarray | None,
+    known: np.ndarray | None = None,
 ) -> np.ndarray:
     """Sides (+-1) of samples along curves whose unsigned distances ``d`` are known (see
     ``_ClearanceSearch._tail_values``): tested only within ``spacing`` of the surface and at
-    the starts of chains; the others inherit."""
+    the starts of chains; the others inherit. ``known (M,)``: sides already tested (NaN
+    where not), taken instead of testing again."""
     test = d <= np.asarray(spacing) * (1 + 1e-9)
     if first is not None:
         test |= first
     side = np.ones(len(d))
     idx = np.flatnonzero(test & (d > 0))
+    if known is not None:
+        side[idx] = known[idx]
+        idx = idx[np.isnan(known[idx])]
     if len(idx):
         side[idx] = mesh.sides(pts[idx])
     if side_left is not None:
@@ -1025,6 +1040,8 @@ class _ClearanceSearch:
         self.convex = np.array([isinstance(k, (Box, Cylinder)) for k in self.kos])
         self.exempt = conf.exempt_arc_mm(robot)
         self.meshes = [(j, k) for j, k in enumerate(self.kos) if isinstance(k, MeshKeepOut)]
+        # The meshes' raw queries at the exemption boundary (see ``tail``), by keep-out.
+        self.boundary_raw: dict[int, tuple[np.ndarray, ...]] = {}
 
     def locate(self, cfg: np.ndarray, sec: np.ndarray, s: np.ndarray) -> np.ndarray:
         """Part-coordinate backbone points at arc length ``s`` of section ``sec``, (M, 3)."""
@@ -1041,9 +1058,16 @@ class _ClearanceSearch:
         local[:, 3] = 1.0
         return np.einsum("mij,mj->mi", self.frames34[row], local)
 
-    def values(self, pts: np.ndarray, sec: np.ndarray, only: int | None = None) -> _Samples:
+    def values(
+        self,
+        pts: np.ndarray,
+        sec: np.ndarray,
+        only: int | None = None,
+        raw: dict[int, tuple[np.ndarray, ...]] | None = None,
+    ) -> _Samples:
         """The exact :class:`_Samples` at points ``(M, 3)`` of sections ``sec`` ``(M,)`` (of
-        the keep-out ``only`` alone: one column)."""
+        the keep-out ``only`` alone: one column). ``raw``: filled with each mesh keep-out's
+        points, unsigned distances, closest points and sides (``MeshKeepOut._signed_near``)."""
         kos = self.kos if only is None else (self.kos[only],)
         f = np.empty((len(pts), len(kos)))
         g = np.full((len(pts), len(kos)), -np.inf)
@@ -1053,6 +1077,9 @@ class _ClearanceSearch:
                 f[:, j], g[:, j] = k._with_minorant(pts)
             elif isinstance(k, (Box, Cylinder)):
                 f[:, j], nrm[:, j] = k._with_gradient(pts)
+            elif isinstance(k, MeshKeepOut) and raw is not None and only is None:
+                f[:, j], nrm[:, j], d, near, side = k._signed_near(pts)
+                raw[j] = (pts, d, near, side)
             elif isinstance(k, MeshKeepOut):
                 f[:, j], nrm[:, j] = k._signed_and_direction(pts)
             else:
@@ -1159,7 +1186,7 @@ class _ClearanceSearch:
         tc = np.nonzero(self.touch)[0]
         sec_b = np.full(len(tc), k_b)
         p_b = self.locate(tc, sec_b, np.full(len(tc), s_b))
-        return tc, sec_b, self.values(p_b, sec_b)
+        return tc, sec_b, self.values(p_b, sec_b, raw=self.boundary_raw)
 
     def _grid_values(
         self,
@@ -1326,12 +1353,15 @@ class _ClearanceSearch:
         end = self.locate(tc, np.full(len(tc), 2), np.full(len(tc), L3))
         touched = [j for j in self.conf.touched or () if isinstance(self.kos[j], MeshKeepOut)]
         # The contact point only: no side needed.
-        contact = {j: self.kos[j].unsigned_closest(end)[1] for j in touched}  # type: ignore[union-attr]
+        at_end = {j: self.kos[j].unsigned_closest(end) for j in touched}  # type: ignore[union-attr]
+        contact = {j: near for j, (_, near) in at_end.items()}
         row = np.full(self.n_cfg, -1)
         row[tc] = np.arange(len(tc))
         first = np.zeros(len(s), dtype=bool)
         first[:: k + 1] = True
-        grid = self._tail_values(cfg, s, contact, row, h0, first, None)
+        pts = self.locate(cfg, np.full(len(cfg), 2), s)
+        known = self._tail_known(pts, k, at_end, end)
+        grid = self._tail_values(cfg, s, contact, row, h0, first, None, (pts, known))
         per = [x.reshape(len(tc), k + 1) for x in (cfg, s, *grid)]
         ia = [x[:, :-1].ravel() for x in per]
         ib = [x[:, 1:].ravel() for x in per]
@@ -1358,6 +1388,34 @@ class _ClearanceSearch:
                 np.concatenate([m, y]) for m, y in zip(vm, b_, strict=True)
             ]
 
+    def _tail_known(
+        self,
+        pts: np.ndarray,
+        k: int,
+        at_end: dict[int, tuple[np.ndarray, np.ndarray]],
+        end: np.ndarray,
+    ) -> dict[int, tuple[np.ndarray, ...]]:
+        """What the tail's grid (points ``(M, 3)``, ``k + 1`` per touching configuration, the
+        exemption boundary to the arm's end) already has, per touched mesh: unsigned
+        distances ``(M,)``, closest points ``(M, 3)`` and sides ``(M,)``, NaN where not known.
+        Its first samples are the grid's boundary samples (queried, sides tested, in
+        :meth:`_boundary_samples`), its last ones the arm's ends ``end (T, 3)`` (queried for
+        the contact points ``at_end``): taken where the points are the same, bit for bit."""
+        out: dict[int, tuple[np.ndarray, ...]] = {}
+        n = len(pts)
+        for j, (d_end, near_end) in at_end.items():
+            d, near, side = np.full(n, np.nan), np.full((n, 3), np.nan), np.full(n, np.nan)
+            last = np.flatnonzero(np.all(pts[k :: k + 1] == end, axis=1))
+            d[last * (k + 1) + k], near[last * (k + 1) + k] = d_end[last], near_end[last]
+            raw = self.boundary_raw.get(j)
+            if raw is not None and len(raw[0]) == n // (k + 1):
+                p_b, d_b, near_b, side_b = raw
+                same = np.flatnonzero(np.all(pts[:: k + 1] == p_b, axis=1))
+                at = same * (k + 1)
+                d[at], near[at], side[at] = d_b[same], near_b[same], side_b[same]
+            out[j] = (d, near, side)
+        return out
+
     def _tail_values(
         self,
         cfg: np.ndarray,
@@ -1367,6 +1425,7 @@ class _ClearanceSearch:
         spacing: float | np.ndarray,
         first: np.ndarray | None,
         side_left: np.ndarray | None,
+        grid: tuple[np.ndarray, dict[int, tuple[np.ndarray, ...]]] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """At arc lengths ``s`` of section 3 of configurations ``cfg`` (absorbing the values
         the contact model counts): the clearance to the other keep-outs ``(M,)``, to the
@@ -1376,10 +1435,11 @@ class _ClearanceSearch:
         Sides: tested where the unsigned distance is within ``spacing`` (to the left
         neighbour), else inherited: ``side_left`` (the left neighbours' sides), or with
         ``first`` (the grid: chains of equal length, ``first`` marks their starts) along the
-        chain from its last tested sample.
+        chain from its last tested sample. ``grid``: the points ``locate`` gives (computed
+        already) and the queries made already at them (:meth:`_tail_known`).
         """
         sec = np.full(len(cfg), 2)
-        pts = self.locate(cfg, sec, s)
+        pts, known = (self.locate(cfg, sec, s), None) if grid is None else grid
         off = float(self.offset[2])
         other = np.full(len(pts), np.inf)
         touched = np.full(len(pts), np.inf)
@@ -1391,8 +1451,13 @@ class _ClearanceSearch:
                 other = np.minimum(other, ko.signed_distance(pts) - off)
                 continue
             assert isinstance(ko, MeshKeepOut)
-            d, near = ko.unsigned_closest(pts)
-            side = _chain_sides(ko, pts, d, spacing, first, side_left)
+            if known is not None and j in known:  # the queries made already (_tail_known)
+                d, near, known_side = (x.copy() for x in known[j])
+                todo = np.isnan(d)
+                d[todo], near[todo] = ko.unsigned_closest(pts[todo])
+            else:
+                (d, near), known_side = ko.unsigned_closest(pts), None
+            side = _chain_sides(ko, pts, d, spacing, first, side_left, known_side)
             if j == next(iter(contact)):
                 side0 = side
             d = d * side

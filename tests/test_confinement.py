@@ -839,3 +839,52 @@ def test_refinement_skip_equals_evaluating_every_point(monkeypatch, touching):
     np.testing.assert_array_equal(lazy.section, full.section)
     np.testing.assert_array_equal(lazy.point, full.point)
     assert lazy.tolerance_mm == full.tolerance_mm
+
+
+def test_tail_reuses_the_boundary_and_end_queries_bit_for_bit(monkeypatch):
+    # The contact tail's grid starts at the exemption boundary (queried, its side tested, by
+    # the grid) and ends at the arm's end (queried for the contact point): those queries are
+    # taken, not made again. The same search, bit for bit, as querying every tail sample;
+    # straight arms end inside the dome, so the reused sides include insides.
+    from hrsa_cam import confinement
+
+    conf, robot = _refine_scene(), Robot()
+    rng = np.random.default_rng(23)
+    q = rng.uniform(-np.pi / 2, np.pi / 2, (200, 6)) * np.tile([1, 0.3], 3)
+    q[:20] = 0.0
+    q[20:40] = rng.normal(0.0, 0.02, (20, 6))
+    touch = rng.random(len(q)) < 0.8
+    real = confinement._ClearanceSearch._tail_known
+    reused = []
+
+    def counted(self, pts, k, at_end, end):
+        out = real(self, pts, k, at_end, end)
+        reused.append(
+            {j: (int(np.isfinite(d).sum()), int((v == -1).sum())) for j, (d, _, v) in out.items()}
+        )
+        return out
+
+    real_values = confinement._ClearanceSearch._tail_values
+    grids: list[tuple[np.ndarray, ...]] = []
+
+    def spied(self, *a):
+        out = real_values(self, *a)
+        grids.append(out)
+        return out
+
+    monkeypatch.setattr(confinement._ClearanceSearch, "_tail_known", counted)
+    monkeypatch.setattr(confinement._ClearanceSearch, "_tail_values", spied)
+    taken = conf.body_clearance(robot, q, touch)
+    n_touch = int(touch.sum())
+    assert reused[0][0][0] == 2 * n_touch  # every boundary and end sample of the part
+    assert reused[0][0][1] > 0  # some boundary samples inside the part
+    monkeypatch.setattr(confinement._ClearanceSearch, "_tail_known", lambda self, *a: {})
+    n_calls = len(grids)
+    queried = conf.body_clearance(robot, q, touch)
+    assert len(grids) == 2 * n_calls
+    for mine, theirs in zip(grids[:n_calls], grids[n_calls:], strict=True):  # every sample's
+        for a, b in zip(mine, theirs, strict=True):
+            np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(taken.clearance, queried.clearance)
+    np.testing.assert_array_equal(taken.section, queried.section)
+    np.testing.assert_array_equal(taken.point, queried.point)
