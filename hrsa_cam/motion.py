@@ -401,6 +401,80 @@ def gouge_margin(
     return np.asarray(spec.tool.gouge_margin(frames, spec.part_keep_out), dtype=float)
 
 
+#: The least-margin search along runs (:func:`least_gouge_margin`) queries every
+#: LEAST_STRIDES[0]-th sample first, then at each finer stride only those that its bound does
+#: not rule out.
+LEAST_STRIDES = (16, 4, 1)
+#: Margin of that bound, mm: far above the rounding of the distances it compares (~1e-13
+#: mm), far below any figure reported.
+LEAST_MARGIN_MM = 1e-9
+
+
+def least_gouge_margin(
+    spec: MotionSpec,
+    robot: Robot,
+    w: np.ndarray,
+    tips: np.ndarray,
+    spacing: float,
+    count: np.ndarray,
+) -> np.ndarray:
+    """The least :func:`gouge_margin` ``(R,)`` mm of each of ``R`` runs of consecutive samples
+    (``count (R,)`` samples each, in order) at bending vectors ``w (M, 6)`` with tool tips
+    ``tips (M, 3)``: the minimum of :func:`gouge_margin` over each run, bit for bit, with the
+    ball's distance queries only where they can give it (:func:`_least_ball`)."""
+    if spec.part is None or spec.tool_radius is None or len(w) == 0:
+        g = gouge_margin(spec, robot, w, tips, spacing)
+        worst = np.full(len(count), np.inf)
+        np.minimum.at(worst, np.repeat(np.arange(len(count)), count), g)
+        return worst
+    return _least_ball(spec.part, tips, spec.tool_radius, spacing, count)
+
+
+def _least_ball(
+    part: PartDistance, centres: np.ndarray, radius: float, spacing: float, count: np.ndarray
+) -> np.ndarray:
+    """The least :func:`ball_gouge_margin` of each run of ``count (R,)`` consecutive centres
+    ``(M, 3)``, exactly: every ``LEAST_STRIDES[0]``-th centre and each run's last
+    queried, then at each finer stride only the centres a bound does not rule out.
+
+    The bound: a margin is the centre's distance from the part minus the radius, signed only
+    nearer than ``reach`` (:class:`PartDistance`), and the unsigned distance is 1-Lipschitz,
+    so a centre ``p`` is at least ``|d_j| - |p - p_j|`` (less :data:`LEAST_MARGIN_MM`) from
+    the part for each queried centre ``j`` (its queried neighbours in the run are taken).
+    Where that is at least ``reach``, the centre's value is its unsigned distance (no side),
+    at least the bound; where the bound is also above its run's least queried value (which
+    only falls as more are queried), the centre cannot be the least: it is never queried.
+    ``min(d) - radius`` is ``min(d - radius)`` (subtracting a constant keeps the order).
+    """
+    reach = (spacing if spacing > 0 else radius) + 1e-6  # as ball_gouge_margin
+    m = len(centres)
+    run = np.repeat(np.arange(len(count)), count)
+    k = np.arange(m) - np.repeat(np.cumsum(count) - count, count)
+    asked = (k % LEAST_STRIDES[0] == 0) | (k == count[run] - 1)
+    d = np.full(m, np.nan)
+    d[asked] = part.distance(centres[asked], reach)
+    idx = np.arange(m)
+    for stride in LEAST_STRIDES[1:]:
+        least = np.full(len(count), np.inf)
+        np.minimum.at(least, run[asked], d[asked])
+        # The queried neighbours of each centre within its run (a run's first and last are).
+        before = np.maximum.accumulate(np.where(asked, idx, 0))
+        after = np.minimum.accumulate(np.where(asked, idx, m - 1)[::-1])[::-1]
+        bound = (
+            np.maximum(
+                np.abs(d[before]) - np.linalg.norm(centres - centres[before], axis=1),
+                np.abs(d[after]) - np.linalg.norm(centres - centres[after], axis=1),
+            )
+            - LEAST_MARGIN_MM
+        )
+        ask = ~asked & (k % stride == 0) & ~((bound >= reach) & (bound > least[run]))
+        d[ask] = part.distance(centres[ask], reach)
+        asked |= ask
+    worst = np.full(len(count), np.inf)
+    np.minimum.at(worst, run[asked], d[asked] - radius)
+    return worst
+
+
 def ball_gouge_margin(
     part: PartDistance, centres: np.ndarray, radius: float, spacing: float
 ) -> np.ndarray:

@@ -1199,10 +1199,8 @@ def _move_gouge(
     t = (np.arange(len(which)) - np.repeat(np.cumsum(n) - n, n)) / (n[which] - 1)
     ws = w[moves][which] + t[:, None] * (w[moves + 1] - w[moves])[which]
     tips = motion.tip_and_axis(job.robot, ws)[0]
-    g = motion.gouge_margin(spec, job.robot, ws, tips, float((travel / (n - 1)).max()))
-    worst = np.full(len(moves), np.inf)
-    np.minimum.at(worst, which, g)
-    out[moves + 1] = worst
+    spacing = float((travel / (n - 1)).max())
+    out[moves + 1] = motion.least_gouge_margin(spec, job.robot, ws, tips, spacing, n)
     return out
 
 

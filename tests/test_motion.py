@@ -150,3 +150,43 @@ def test_limits_in_w_are_the_disc_of_each_section():
         ]
     )
     assert within_limits_w(robot, w).tolist() == [True, True, False, False]
+
+
+class _CountedPart(PartDistance):
+    """A PartDistance that counts the points it is asked about."""
+
+    asked = 0
+
+    def distance(self, points: np.ndarray, reach: float) -> np.ndarray:
+        self.asked += len(points)
+        return super().distance(points, reach)
+
+
+def test_least_ball_margin_per_run_is_the_minimum_of_every_sample_bit_for_bit():
+    # motion._least_ball skips the centres that a Lipschitz bound from their queried
+    # neighbours proves are not the least of their run; the result is the minimum of
+    # ball_gouge_margin over every centre of each run, bit for bit. Runs are straight lines
+    # towards, along, through and away from a sphere part (some end deep inside it, where the
+    # margin is signed only near the surface), with 17 to 129 samples.
+    from hrsa_cam.motion import _least_ball
+
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
+    part = PartDistance(mesh)
+    rng = np.random.default_rng(31)
+    count = rng.integers(17, 130, 300)
+    a = rng.normal(0.0, 1.0, (300, 3))
+    a *= (rng.uniform(5.0, 30.0, 300) / np.linalg.norm(a, axis=1))[:, None]
+    b = a + rng.normal(0.0, 10.0, (300, 3))
+    run = np.repeat(np.arange(300), count)
+    t = (np.arange(len(run)) - np.repeat(np.cumsum(count) - count, count)) / (count[run] - 1)
+    centres = a[run] + t[:, None] * (b - a)[run]
+    step = np.linalg.norm(np.diff(centres, axis=0), axis=1)[run[1:] == run[:-1]]
+    for radius, spacing in ((3.0, float(step.max())), (1.0, 0.0), (0.5, 0.2)):
+        every = ball_gouge_margin(part, centres, radius, spacing)
+        expect = np.full(300, np.inf)
+        np.minimum.at(expect, run, every)
+        counted = _CountedPart(mesh)
+        got = _least_ball(counted, centres, radius, spacing, count)
+        np.testing.assert_array_equal(got, expect)
+        assert counted.asked < 0.6 * len(centres)  # the skip is exercised
+        assert np.any(expect < -radius) and np.any(expect > 0.0)  # inside and clear runs
