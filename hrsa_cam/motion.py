@@ -368,6 +368,12 @@ class PartDistance:
         pad = 1e-9 * (float(np.max(hi - lo)) + 1.0)
         self._box = (lo - pad, hi + pad)
 
+    @property
+    def box(self) -> tuple[np.ndarray, np.ndarray]:
+        """Corners ``(3,)`` of the part's box, grown by a rounding margin: a point outside it
+        is at least its distance from it (less nothing) from every triangle, mm."""
+        return self._box
+
     def distance(self, points: np.ndarray, reach: float) -> np.ndarray:
         """Signed distance ``(M,)`` mm of ``points (M, 3)`` (negative inside), signed where the
         unsigned distance is below ``reach``."""
@@ -401,9 +407,8 @@ def gouge_margin(
     return np.asarray(spec.tool.gouge_margin(frames, spec.part_keep_out), dtype=float)
 
 
-#: The least-margin search along runs (:func:`least_gouge_margin`) queries every
-#: LEAST_STRIDES[0]-th sample first, then at each finer stride only those that its bound does
-#: not rule out.
+#: The least-margin search along runs (:func:`least_gouge_margin`) queries the runs' ends
+#: first, then at each of these strides only the samples that its bound does not rule out.
 LEAST_STRIDES = (16, 4, 1)
 #: Margin of that bound, mm: far above the rounding of the distances it compares (~1e-13
 #: mm), far below any figure reported.
@@ -434,27 +439,31 @@ def _least_ball(
     part: PartDistance, centres: np.ndarray, radius: float, spacing: float, count: np.ndarray
 ) -> np.ndarray:
     """The least :func:`ball_gouge_margin` of each run of ``count (R,)`` consecutive centres
-    ``(M, 3)``, exactly: every ``LEAST_STRIDES[0]``-th centre and each run's last
-    queried, then at each finer stride only the centres a bound does not rule out.
+    ``(M, 3)``, exactly: each run's two ends queried, then at each of :data:`LEAST_STRIDES`
+    only the centres a bound does not rule out.
 
     The bound: a margin is the centre's distance from the part minus the radius, signed only
-    nearer than ``reach`` (:class:`PartDistance`), and the unsigned distance is 1-Lipschitz,
-    so a centre ``p`` is at least ``|d_j| - |p - p_j|`` (less :data:`LEAST_MARGIN_MM`) from
-    the part for each queried centre ``j`` (its queried neighbours in the run are taken).
-    Where that is at least ``reach``, the centre's value is its unsigned distance (no side),
-    at least the bound; where the bound is also above its run's least queried value (which
-    only falls as more are queried), the centre cannot be the least: it is never queried.
+    nearer than ``reach`` (:class:`PartDistance`). The unsigned distance is 1-Lipschitz, so a
+    centre ``p`` is at least ``|d_j| - |p - p_j|`` from the part for each queried centre ``j``
+    (its queried neighbours in the run are taken), and at least its distance from the part's
+    box (grown by a rounding margin); the larger, less :data:`LEAST_MARGIN_MM`. Where that is
+    at least ``reach``, the centre's value is its unsigned distance (no side), at least the
+    bound; where the bound is also above its run's least queried value (which only falls as
+    more are queried), the centre cannot be the least: it is never queried.
     ``min(d) - radius`` is ``min(d - radius)`` (subtracting a constant keeps the order).
     """
     reach = (spacing if spacing > 0 else radius) + 1e-6  # as ball_gouge_margin
     m = len(centres)
     run = np.repeat(np.arange(len(count)), count)
     k = np.arange(m) - np.repeat(np.cumsum(count) - count, count)
-    asked = (k % LEAST_STRIDES[0] == 0) | (k == count[run] - 1)
+    asked = (k == 0) | (k == count[run] - 1)
     d = np.full(m, np.nan)
     d[asked] = part.distance(centres[asked], reach)
     idx = np.arange(m)
-    for stride in LEAST_STRIDES[1:]:
+    box = np.linalg.norm(
+        np.maximum(np.maximum(part.box[0] - centres, centres - part.box[1]), 0), axis=1
+    )
+    for stride in LEAST_STRIDES:
         least = np.full(len(count), np.inf)
         np.minimum.at(least, run[asked], d[asked])
         # The queried neighbours of each centre within its run (a run's first and last are).
@@ -462,8 +471,11 @@ def _least_ball(
         after = np.minimum.accumulate(np.where(asked, idx, m - 1)[::-1])[::-1]
         bound = (
             np.maximum(
-                np.abs(d[before]) - np.linalg.norm(centres - centres[before], axis=1),
-                np.abs(d[after]) - np.linalg.norm(centres - centres[after], axis=1),
+                np.maximum(
+                    np.abs(d[before]) - np.linalg.norm(centres - centres[before], axis=1),
+                    np.abs(d[after]) - np.linalg.norm(centres - centres[after], axis=1),
+                ),
+                box,
             )
             - LEAST_MARGIN_MM
         )

@@ -162,21 +162,27 @@ class _CountedPart(PartDistance):
         return super().distance(points, reach)
 
 
-def test_least_ball_margin_per_run_is_the_minimum_of_every_sample_bit_for_bit():
+@pytest.mark.parametrize("shape", ["sphere", "box"])
+def test_least_ball_margin_per_run_is_the_minimum_of_every_sample_bit_for_bit(shape):
     # motion._least_ball skips the centres that a Lipschitz bound from their queried
-    # neighbours proves are not the least of their run; the result is the minimum of
-    # ball_gouge_margin over every centre of each run, bit for bit. Runs are straight lines
-    # towards, along, through and away from a sphere part (some end deep inside it, where the
-    # margin is signed only near the surface), with 17 to 129 samples.
+    # neighbours, or their distance from the part's box, proves are not the least of their
+    # run; the result is the minimum of ball_gouge_margin over every centre of each run, bit
+    # for bit. Runs are straight lines towards, along, through and away from the part (some
+    # end deep inside it, where the margin is signed only near the surface), with 17 to 129
+    # samples; beside the box's faces its box distance is the exact distance.
     from hrsa_cam.motion import _least_ball
 
-    mesh = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
+    if shape == "sphere":
+        mesh = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
+    else:
+        mesh = trimesh.creation.box(extents=(20.0, 14.0, 8.0))
     part = PartDistance(mesh)
     rng = np.random.default_rng(31)
     count = rng.integers(17, 130, 300)
     a = rng.normal(0.0, 1.0, (300, 3))
     a *= (rng.uniform(5.0, 30.0, 300) / np.linalg.norm(a, axis=1))[:, None]
     b = a + rng.normal(0.0, 10.0, (300, 3))
+    b[:60] = a[:60] + rng.normal(0.0, 10.0, (60, 3)) * (1.0, 1.0, 0.0)  # level runs
     run = np.repeat(np.arange(300), count)
     t = (np.arange(len(run)) - np.repeat(np.cumsum(count) - count, count)) / (count[run] - 1)
     centres = a[run] + t[:, None] * (b - a)[run]
