@@ -48,9 +48,13 @@ def tip_rate(robot: Robot, spline: CubicSpline, s: np.ndarray) -> np.ndarray:
 def _tip_rate_w(robot: Robot, w: np.ndarray, dw: np.ndarray) -> np.ndarray:
     """``|d tip / ds|`` at bending vectors ``w (M, 6)`` moving at ``dw (M, 6)`` per mm."""
     J = robot.commanded_bending_jacobian(w)
+    v = np.einsum("mij,mj->mi", J[:, :3], dw)
+    if not np.any(robot.tool[:3, 3]) and np.all(np.isfinite(J)):
+        # A tip at the end effector's origin has no lever: om x 0 is a zero vector, and v
+        # plus it is v up to the sign of a zero, so the norm is the same, bit for bit.
+        return np.linalg.norm(v, axis=1)
     T = robot.commanded_forward_bending(w)
     lever = T[:, :3, :3] @ robot.tool[:3, 3]
-    v = np.einsum("mij,mj->mi", J[:, :3], dw)
     om = np.einsum("mij,mj->mi", J[:, 3:], dw)
     return np.linalg.norm(v + np.cross(om, lever), axis=1)
 

@@ -196,3 +196,22 @@ def test_least_ball_margin_per_run_is_the_minimum_of_every_sample_bit_for_bit(sh
         np.testing.assert_array_equal(got, expect)
         assert counted.asked < 0.6 * len(centres)  # the skip is exercised
         assert np.any(expect < -radius) and np.any(expect > 0.0)  # inside and clear runs
+
+
+def test_tip_rate_without_a_tool_offset_is_the_general_formula_bit_for_bit():
+    # motion._tip_rate_w skips the lever term when the tip is the end effector's origin; the
+    # general formula (v + om x lever, lever = R @ offset) gives the same norms, bit for bit.
+    from hrsa_cam.motion import _tip_rate_w
+
+    robot = Robot(tool=tool_frame(offset_mm=(0.0, 0.0, 0.0)))
+    assert not np.any(robot.tool[:3, 3])
+    rng = np.random.default_rng(41)
+    w = rng.uniform(-1.2, 1.2, (2000, 6))
+    w[:100] = 0.0  # straight sections
+    dw = rng.normal(0.0, 0.01, (2000, 6))
+    J = robot.commanded_bending_jacobian(w)
+    lever = robot.commanded_forward_bending(w)[:, :3, :3] @ robot.tool[:3, 3]
+    v = np.einsum("mij,mj->mi", J[:, :3], dw)
+    om = np.einsum("mij,mj->mi", J[:, 3:], dw)
+    expect = np.linalg.norm(v + np.cross(om, lever), axis=1)
+    np.testing.assert_array_equal(_tip_rate_w(robot, w, dw), expect)
