@@ -381,13 +381,26 @@ class PartDistance:
     def distance(self, points: np.ndarray, reach: float) -> np.ndarray:
         """Signed distance ``(M,)`` mm of ``points (M, 3)`` (negative inside), signed where the
         unsigned distance is below ``reach``."""
-        import igl
+        p = np.ascontiguousarray(points, dtype=np.float64)
+        return self.signed(p, self.unsigned(p), reach)
 
+    def unsigned(self, points: np.ndarray) -> np.ndarray:
+        """Unsigned distance ``(M,)`` mm of ``points (M, 3)`` from the triangles."""
         p = np.ascontiguousarray(points, dtype=np.float64)
         if len(p) == 0:
             return np.zeros(0)
         d2, _, _ = self._tree.squared_distance(self._V, self._F, p)
-        d = np.sqrt(d2)
+        return np.sqrt(d2)
+
+    def signed(self, points: np.ndarray, d: np.ndarray, reach: float) -> np.ndarray:
+        """:meth:`distance` of ``points (M, 3)`` from their unsigned distances ``d (M,)``: each
+        point's value is its own (one winding-number call for the batch, whatever it holds)."""
+        import igl
+
+        p = np.ascontiguousarray(points, dtype=np.float64)
+        d = np.array(d, dtype=float)
+        if len(p) == 0:
+            return d
         lo, hi = self._box
         boxed = np.all((p >= lo) & (p <= hi), axis=1)
         near = np.flatnonzero((d < reach) & (d > 0) & boxed)
@@ -452,8 +465,9 @@ def _least_ball(
     (its queried neighbours in the run are taken), and at least its distance from the part's
     box (grown by a rounding margin); the larger, less :data:`LEAST_MARGIN_MM`. Where that is
     at least ``reach``, the centre's value is its unsigned distance (no side), at least the
-    bound; where the bound is also above its run's least queried value (which only falls as
-    more are queried), the centre cannot be the least: it is never queried.
+    bound; where the bound is also above its run's least queried unsigned distance (no less
+    than its least value, and it only falls as more are queried), the centre cannot be the
+    least: it is never queried. The queried centres are signed last, in one batch.
     ``min(d) - radius`` is ``min(d - radius)`` (subtracting a constant keeps the order).
     """
     reach = (spacing if spacing > 0 else radius) + 1e-6  # as ball_gouge_margin
@@ -461,8 +475,8 @@ def _least_ball(
     run = np.repeat(np.arange(len(count)), count)
     k = np.arange(m) - np.repeat(np.cumsum(count) - count, count)
     asked = (k == 0) | (k == count[run] - 1)
-    d = np.full(m, np.nan)
-    d[asked] = part.distance(centres[asked], reach)
+    d = np.full(m, np.nan)  # unsigned while the search runs: its sides are tested once, last
+    d[asked] = part.unsigned(centres[asked])
     idx = np.arange(m)
     box = np.linalg.norm(
         np.maximum(np.maximum(part.box[0] - centres, centres - part.box[1]), 0), axis=1
@@ -484,8 +498,9 @@ def _least_ball(
             - LEAST_MARGIN_MM
         )
         ask = ~asked & (k % stride == 0) & ~((bound >= reach) & (bound > least[run]))
-        d[ask] = part.distance(centres[ask], reach)
+        d[ask] = part.unsigned(centres[ask])
         asked |= ask
+    d[asked] = part.signed(centres[asked], d[asked], reach)
     worst = np.full(len(count), np.inf)
     np.minimum.at(worst, run[asked], d[asked] - radius)
     return worst

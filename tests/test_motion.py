@@ -157,9 +157,9 @@ class _CountedPart(PartDistance):
 
     asked = 0
 
-    def distance(self, points: np.ndarray, reach: float) -> np.ndarray:
+    def unsigned(self, points: np.ndarray) -> np.ndarray:
         self.asked += len(points)
-        return super().distance(points, reach)
+        return super().unsigned(points)
 
 
 @pytest.mark.parametrize("shape", ["sphere", "box"])
