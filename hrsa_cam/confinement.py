@@ -470,6 +470,39 @@ class MeshKeepOut(_Exact):
         p = _points(points)
         return self._signed(p.reshape(-1, 3)).reshape(p.shape[:-1])
 
+    def chain_signed_distance(self, points: ArrayLike) -> np.ndarray:
+        """:meth:`signed_distance` ``(..., n)`` of chains of points ``(..., n, 3)`` (paths:
+        consecutive along the last but one axis), the same values with fewer side tests.
+
+        A point's side is known outside the mesh's box (outside), else taken from its
+        predecessor in the chain where the straight segment between them cannot meet the
+        surface: the distance is 1-Lipschitz, so it stays positive along a segment whose two
+        ends' distances add up to more than its length (less 1e-9 mm, both ends above 1e-6
+        mm: far from the surface, where the winding number's side is the topological one).
+        The rest are tested in one batch (the winding number, as :meth:`_inside`).
+        """
+        p = _points(points)
+        if p.ndim < 3:
+            return self.signed_distance(p)
+        shape = p.shape[:-1]
+        chains = p.reshape(-1, shape[-1], 3)
+        d = self._closest(chains.reshape(-1, 3))[0].reshape(chains.shape[:2])
+        if not self.signed or d.size == 0:
+            return d.reshape(shape)
+        lo, hi = self._tree().box
+        side = np.where(np.all((chains >= lo) & (chains <= hi), axis=-1), np.nan, 1.0)
+        step = np.linalg.norm(np.diff(chains, axis=1), axis=-1)
+        clear = (d[:, :-1] > 1e-6) & (d[:, 1:] > 1e-6)
+        link = clear & (d[:, :-1] + d[:, 1:] - 1e-9 > step)
+        for i in range(1, chains.shape[1]):
+            take = np.isnan(side[:, i]) & link[:, i - 1]
+            side[take, i] = side[take, i - 1]  # NaN stays NaN
+        test = np.isnan(side) & (d > 0)
+        side[np.isnan(side)] = 1.0
+        if test.any():
+            side[test] = np.where(self._inside(chains[test]), -1.0, 1.0)
+        return np.where(side < 0, -d, d).reshape(shape)
+
     def _tree(self) -> _Tree:
         """The mesh's libigl AABB tree and arrays, built on first use and kept."""
         if not self._aabb:
@@ -763,6 +796,18 @@ class Confinement:
         out = np.full(p.shape[:-1], np.inf)
         for k in self.keep_outs:
             out = np.minimum(out, k.signed_distance(p))
+        return out
+
+    def chain_signed_distance(self, points: ArrayLike) -> np.ndarray:
+        """:meth:`signed_distance` ``(..., n)`` of chains of points ``(..., n, 3)`` (paths along
+        the last but one axis, a backbone's samples): the same values, the meshes' sides
+        tested only where a chain may cross their surface
+        (:meth:`MeshKeepOut.chain_signed_distance`)."""
+        p = _points(points)
+        out = np.full(p.shape[:-1], np.inf)
+        for k in self.keep_outs:
+            d = k.chain_signed_distance(p) if isinstance(k, MeshKeepOut) else k.signed_distance(p)
+            out = np.minimum(out, d)
         return out
 
     def distance_bounds(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:

@@ -888,3 +888,31 @@ def test_tail_reuses_the_boundary_and_end_queries_bit_for_bit(monkeypatch):
     np.testing.assert_array_equal(taken.clearance, queried.clearance)
     np.testing.assert_array_equal(taken.section, queried.section)
     np.testing.assert_array_equal(taken.point, queried.point)
+
+
+@pytest.mark.parametrize("closed", [True, False])
+def test_chain_signed_distance_is_signed_distance_bit_for_bit(monkeypatch, closed):
+    # Confinement.chain_signed_distance takes a point's side from its predecessor in the
+    # chain where the Lipschitz bound proves the segment between them misses the surface,
+    # and tests the rest: the same values as signed_distance, bit for bit, on backbones that
+    # pass beside, into and through the dome (insides included), with fewer tested points.
+    part = _bumpy_part()
+    if not closed:
+        part = trimesh.Trimesh(part.vertices, part.faces[:-40], process=False)  # open: unsigned
+    conf = Confinement((MeshKeepOut(part), Box(center=(-70.0, 40.0, 240.0), size=(20, 20, 80))))
+    rng = np.random.default_rng(24)
+    q = rng.uniform(-np.pi / 2, np.pi / 2, (300, 6)) * np.tile([1, 0.4], 3)
+    q[:30] = rng.normal(0.0, 0.05, (30, 6))  # straight up into the dome
+    pts = kin.backbone(q, Robot().lengths, 11).points.reshape(len(q), -1, 3)
+    expect = conf.signed_distance(pts)
+    tested = []
+    real = MeshKeepOut._inside
+    monkeypatch.setattr(
+        MeshKeepOut, "_inside", lambda self, p: (tested.append(len(p)), real(self, p))[1]
+    )
+    got = conf.chain_signed_distance(pts)
+    np.testing.assert_array_equal(got, expect)
+    if closed:
+        assert np.any(expect < 0) and np.any(expect > 0)
+        in_box = np.all((pts >= part.bounds[0]) & (pts <= part.bounds[1]), axis=-1)
+        assert 0 < sum(tested) < int(in_box.sum()) - 10  # the inheritance is exercised
