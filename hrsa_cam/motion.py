@@ -48,9 +48,13 @@ def tip_rate(robot: Robot, spline: CubicSpline, s: np.ndarray) -> np.ndarray:
 def _tip_rate_w(robot: Robot, w: np.ndarray, dw: np.ndarray) -> np.ndarray:
     """``|d tip / ds|`` at bending vectors ``w (M, 6)`` moving at ``dw (M, 6)`` per mm."""
     J = robot.commanded_bending_jacobian(w)
+    v = np.einsum("mij,mj->mi", J[:, :3], dw)
+    if not np.any(robot.tool[:3, 3]) and np.all(np.isfinite(J)):
+        # A tip at the end effector's origin has no lever: om x 0 is a zero vector, and v
+        # plus it is v up to the sign of a zero, so the norm is the same, bit for bit.
+        return np.linalg.norm(v, axis=1)
     T = robot.commanded_forward_bending(w)
     lever = T[:, :3, :3] @ robot.tool[:3, 3]
-    v = np.einsum("mij,mj->mi", J[:, :3], dw)
     om = np.einsum("mij,mj->mi", J[:, 3:], dw)
     return np.linalg.norm(v + np.cross(om, lever), axis=1)
 
@@ -368,16 +372,35 @@ class PartDistance:
         pad = 1e-9 * (float(np.max(hi - lo)) + 1.0)
         self._box = (lo - pad, hi + pad)
 
+    @property
+    def box(self) -> tuple[np.ndarray, np.ndarray]:
+        """Corners ``(3,)`` of the part's box, grown by a rounding margin: a point outside it
+        is at least its distance from it (less nothing) from every triangle, mm."""
+        return self._box
+
     def distance(self, points: np.ndarray, reach: float) -> np.ndarray:
         """Signed distance ``(M,)`` mm of ``points (M, 3)`` (negative inside), signed where the
         unsigned distance is below ``reach``."""
-        import igl
+        p = np.ascontiguousarray(points, dtype=np.float64)
+        return self.signed(p, self.unsigned(p), reach)
 
+    def unsigned(self, points: np.ndarray) -> np.ndarray:
+        """Unsigned distance ``(M,)`` mm of ``points (M, 3)`` from the triangles."""
         p = np.ascontiguousarray(points, dtype=np.float64)
         if len(p) == 0:
             return np.zeros(0)
         d2, _, _ = self._tree.squared_distance(self._V, self._F, p)
-        d = np.sqrt(d2)
+        return np.sqrt(d2)
+
+    def signed(self, points: np.ndarray, d: np.ndarray, reach: float) -> np.ndarray:
+        """:meth:`distance` of ``points (M, 3)`` from their unsigned distances ``d (M,)``: each
+        point's value is its own (one winding-number call for the batch, whatever it holds)."""
+        import igl
+
+        p = np.ascontiguousarray(points, dtype=np.float64)
+        d = np.array(d, dtype=float)
+        if len(p) == 0:
+            return d
         lo, hi = self._box
         boxed = np.all((p >= lo) & (p <= hi), axis=1)
         near = np.flatnonzero((d < reach) & (d > 0) & boxed)
@@ -399,6 +422,88 @@ def gouge_margin(
         return np.full(len(w), np.inf)
     frames = robot.base @ robot.commanded_forward_bending(w) @ robot.tool
     return np.asarray(spec.tool.gouge_margin(frames, spec.part_keep_out), dtype=float)
+
+
+#: The least-margin search along runs (:func:`least_gouge_margin`) queries the runs' ends
+#: first, then at each of these strides only the samples that its bound does not rule out.
+LEAST_STRIDES = (16, 4, 1)
+#: Margin of that bound, mm: far above the rounding of the distances it compares (~1e-13
+#: mm), far below any figure reported.
+LEAST_MARGIN_MM = 1e-9
+
+
+def least_gouge_margin(
+    spec: MotionSpec,
+    robot: Robot,
+    w: np.ndarray,
+    tips: np.ndarray,
+    spacing: float,
+    count: np.ndarray,
+) -> np.ndarray:
+    """The least :func:`gouge_margin` ``(R,)`` mm of each of ``R`` runs of consecutive samples
+    (``count (R,)`` samples each, in order) at bending vectors ``w (M, 6)`` with tool tips
+    ``tips (M, 3)``: the minimum of :func:`gouge_margin` over each run, bit for bit, with the
+    ball's distance queries only where they can give it (:func:`_least_ball`)."""
+    if spec.part is None or spec.tool_radius is None or len(w) == 0:
+        g = gouge_margin(spec, robot, w, tips, spacing)
+        worst = np.full(len(count), np.inf)
+        np.minimum.at(worst, np.repeat(np.arange(len(count)), count), g)
+        return worst
+    return _least_ball(spec.part, tips, spec.tool_radius, spacing, count)
+
+
+def _least_ball(
+    part: PartDistance, centres: np.ndarray, radius: float, spacing: float, count: np.ndarray
+) -> np.ndarray:
+    """The least :func:`ball_gouge_margin` of each run of ``count (R,)`` consecutive centres
+    ``(M, 3)``, exactly: each run's two ends queried, then at each of :data:`LEAST_STRIDES`
+    only the centres a bound does not rule out.
+
+    The bound: a margin is the centre's distance from the part minus the radius, signed only
+    nearer than ``reach`` (:class:`PartDistance`). The unsigned distance is 1-Lipschitz, so a
+    centre ``p`` is at least ``|d_j| - |p - p_j|`` from the part for each queried centre ``j``
+    (its queried neighbours in the run are taken), and at least its distance from the part's
+    box (grown by a rounding margin); the larger, less :data:`LEAST_MARGIN_MM`. Where that is
+    at least ``reach``, the centre's value is its unsigned distance (no side), at least the
+    bound; where the bound is also above its run's least queried unsigned distance (no less
+    than its least value, and it only falls as more are queried), the centre cannot be the
+    least: it is never queried. The queried centres are signed last, in one batch.
+    ``min(d) - radius`` is ``min(d - radius)`` (subtracting a constant keeps the order).
+    """
+    reach = (spacing if spacing > 0 else radius) + 1e-6  # as ball_gouge_margin
+    m = len(centres)
+    run = np.repeat(np.arange(len(count)), count)
+    k = np.arange(m) - np.repeat(np.cumsum(count) - count, count)
+    asked = (k == 0) | (k == count[run] - 1)
+    d = np.full(m, np.nan)  # unsigned while the search runs: its sides are tested once, last
+    d[asked] = part.unsigned(centres[asked])
+    idx = np.arange(m)
+    box = np.linalg.norm(
+        np.maximum(np.maximum(part.box[0] - centres, centres - part.box[1]), 0), axis=1
+    )
+    for stride in LEAST_STRIDES:
+        least = np.full(len(count), np.inf)
+        np.minimum.at(least, run[asked], d[asked])
+        # The queried neighbours of each centre within its run (a run's first and last are).
+        before = np.maximum.accumulate(np.where(asked, idx, 0))
+        after = np.minimum.accumulate(np.where(asked, idx, m - 1)[::-1])[::-1]
+        bound = (
+            np.maximum(
+                np.maximum(
+                    np.abs(d[before]) - np.linalg.norm(centres - centres[before], axis=1),
+                    np.abs(d[after]) - np.linalg.norm(centres - centres[after], axis=1),
+                ),
+                box,
+            )
+            - LEAST_MARGIN_MM
+        )
+        ask = ~asked & (k % stride == 0) & ~((bound >= reach) & (bound > least[run]))
+        d[ask] = part.unsigned(centres[ask])
+        asked |= ask
+    d[asked] = part.signed(centres[asked], d[asked], reach)
+    worst = np.full(len(count), np.inf)
+    np.minimum.at(worst, run[asked], d[asked] - radius)
+    return worst
 
 
 def ball_gouge_margin(

@@ -763,3 +763,156 @@ def test_lazy_grid_equals_the_exhaustive_search(monkeypatch, touching):
     np.testing.assert_array_equal(lazy.point, full.point)
     assert lazy.tolerance_mm == full.tolerance_mm
     assert np.isfinite(lazy.clearance).all() and (lazy.clearance < 50).any()
+
+
+def _refine_scene() -> Confinement:
+    """Meshes (the dome, a block beside the arm's middle) and primitives (a box, a bore around
+    the base, a cylinder) for the refinement tests."""
+    block = trimesh.creation.box(extents=(22.5, 20.0, 10.0))
+    block.apply_translation((18.75, 0.0, 150.0))
+    return Confinement(
+        (
+            MeshKeepOut(_bumpy_part()),
+            Box(center=(-70.0, 40.0, 240.0), size=(20.0, 20.0, 80.0)),
+            MeshKeepOut(block),
+            Bore(np.array([0.0, 0, -20]), np.array([0.0, 0, 60]), 45.0),
+            Cylinder(np.array([-60.0, -100, 120]), np.array([-60.0, 100, 220]), 8.0),
+        ),
+        clearance_mm=0.5,
+        tip_exempt_mm=15.0,
+        contact_reach_mm=4.0,
+        touched=(0,),
+    )
+
+
+def test_refinement_lipschitz_floor_is_below_the_exact_values():
+    # The bound the refinement skips points by (confinement._ClearanceSearch.refine): at arc
+    # length s of an interval [sa, sb] of a section every keep-out's clearance is at least
+    # max(fa - (s - sa), fb - (sb - s)). Checked against the exact values at random points of
+    # random intervals, keep-out by keep-out; it is tight (equal) somewhere only by chance.
+    from hrsa_cam.confinement import _ClearanceSearch
+
+    conf, robot = _refine_scene(), Robot()
+    rng = np.random.default_rng(21)
+    q = rng.uniform(-np.pi / 2, np.pi / 2, (400, 6)) * np.tile([1, 0.5], 3)
+    search = _ClearanceSearch(conf, robot, q, np.zeros(len(q), bool))
+    m = 4000
+    cfg, sec = rng.integers(0, len(q), m), rng.integers(0, 3, m)
+    sa = rng.uniform(0.0, 100.0, m)
+    sb = np.minimum(sa + rng.uniform(0.0, 40.0, m), 100.0)
+    s = sa + rng.uniform(0.0, 1.0, m) * (sb - sa)
+    fa, fb, fs = (search.values(search.locate(cfg, sec, x), sec).f for x in (sa, sb, s))
+    lb = np.maximum(fa - (s - sa)[:, None], fb - (sb - s)[:, None])
+    assert np.all(lb <= fs + 1e-12)
+    assert np.min(fs - lb) < 1e-3  # the test sees where the bound is close
+
+
+@pytest.mark.parametrize("touching", [False, True])
+def test_refinement_skip_equals_evaluating_every_point(monkeypatch, touching):
+    # The refinement leaves out the exact values that its Lipschitz bound proves useless; with
+    # nothing left out the search is the same, bit for bit: clearance, section and point.
+    from hrsa_cam import confinement
+
+    conf, robot = _refine_scene(), Robot()
+    rng = np.random.default_rng(22)
+    q = rng.uniform(-np.pi / 2, np.pi / 2, (300, 6)) * np.tile([1, 0.5], 3)
+    q[:3] = 0.0
+    touch = np.full(len(q), touching) & (rng.random(len(q)) < 0.7)
+    real = confinement._ClearanceSearch._needless
+    skipped = []
+
+    def counted(self, iv, new_s, lb):
+        out = real(self, iv, new_s, lb)
+        skipped.append(int(out.sum()))
+        return out
+
+    monkeypatch.setattr(confinement._ClearanceSearch, "_needless", counted)
+    lazy = conf.body_clearance(robot, q, touch)
+    assert sum(skipped) > 100  # the skip is exercised
+    monkeypatch.setattr(
+        confinement._ClearanceSearch,
+        "_needless",
+        lambda self, iv, new_s, lb: np.zeros(new_s.shape, bool),
+    )
+    full = conf.body_clearance(robot, q, touch)
+    np.testing.assert_array_equal(lazy.clearance, full.clearance)
+    np.testing.assert_array_equal(lazy.section, full.section)
+    np.testing.assert_array_equal(lazy.point, full.point)
+    assert lazy.tolerance_mm == full.tolerance_mm
+
+
+def test_tail_reuses_the_boundary_and_end_queries_bit_for_bit(monkeypatch):
+    # The contact tail's grid starts at the exemption boundary (queried, its side tested, by
+    # the grid) and ends at the arm's end (queried for the contact point): those queries are
+    # taken, not made again. The same search, bit for bit, as querying every tail sample;
+    # straight arms end inside the dome, so the reused sides include insides.
+    from hrsa_cam import confinement
+
+    conf, robot = _refine_scene(), Robot()
+    rng = np.random.default_rng(23)
+    q = rng.uniform(-np.pi / 2, np.pi / 2, (200, 6)) * np.tile([1, 0.3], 3)
+    q[:20] = 0.0
+    q[20:40] = rng.normal(0.0, 0.02, (20, 6))
+    touch = rng.random(len(q)) < 0.8
+    real = confinement._ClearanceSearch._tail_known
+    reused = []
+
+    def counted(self, pts, k, at_end, end):
+        out = real(self, pts, k, at_end, end)
+        reused.append(
+            {j: (int(np.isfinite(d).sum()), int((v == -1).sum())) for j, (d, _, v) in out.items()}
+        )
+        return out
+
+    real_values = confinement._ClearanceSearch._tail_values
+    grids: list[tuple[np.ndarray, ...]] = []
+
+    def spied(self, *a):
+        out = real_values(self, *a)
+        grids.append(out)
+        return out
+
+    monkeypatch.setattr(confinement._ClearanceSearch, "_tail_known", counted)
+    monkeypatch.setattr(confinement._ClearanceSearch, "_tail_values", spied)
+    taken = conf.body_clearance(robot, q, touch)
+    n_touch = int(touch.sum())
+    assert reused[0][0][0] == 2 * n_touch  # every boundary and end sample of the part
+    assert reused[0][0][1] > 0  # some boundary samples inside the part
+    monkeypatch.setattr(confinement._ClearanceSearch, "_tail_known", lambda self, *a: {})
+    n_calls = len(grids)
+    queried = conf.body_clearance(robot, q, touch)
+    assert len(grids) == 2 * n_calls
+    for mine, theirs in zip(grids[:n_calls], grids[n_calls:], strict=True):  # every sample's
+        for a, b in zip(mine, theirs, strict=True):
+            np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(taken.clearance, queried.clearance)
+    np.testing.assert_array_equal(taken.section, queried.section)
+    np.testing.assert_array_equal(taken.point, queried.point)
+
+
+@pytest.mark.parametrize("closed", [True, False])
+def test_chain_signed_distance_is_signed_distance_bit_for_bit(monkeypatch, closed):
+    # Confinement.chain_signed_distance takes a point's side from its predecessor in the
+    # chain where the Lipschitz bound proves the segment between them misses the surface,
+    # and tests the rest: the same values as signed_distance, bit for bit, on backbones that
+    # pass beside, into and through the dome (insides included), with fewer tested points.
+    part = _bumpy_part()
+    if not closed:
+        part = trimesh.Trimesh(part.vertices, part.faces[:-40], process=False)  # open: unsigned
+    conf = Confinement((MeshKeepOut(part), Box(center=(-70.0, 40.0, 240.0), size=(20, 20, 80))))
+    rng = np.random.default_rng(24)
+    q = rng.uniform(-np.pi / 2, np.pi / 2, (300, 6)) * np.tile([1, 0.4], 3)
+    q[:30] = rng.normal(0.0, 0.05, (30, 6))  # straight up into the dome
+    pts = kin.backbone(q, Robot().lengths, 11).points.reshape(len(q), -1, 3)
+    expect = conf.signed_distance(pts)
+    tested = []
+    real = MeshKeepOut._inside
+    monkeypatch.setattr(
+        MeshKeepOut, "_inside", lambda self, p: (tested.append(len(p)), real(self, p))[1]
+    )
+    got = conf.chain_signed_distance(pts)
+    np.testing.assert_array_equal(got, expect)
+    if closed:
+        assert np.any(expect < 0) and np.any(expect > 0)
+        in_box = np.all((pts >= part.bounds[0]) & (pts <= part.bounds[1]), axis=-1)
+        assert 0 < sum(tested) < int(in_box.sum()) - 10  # the inheritance is exercised

@@ -170,3 +170,68 @@ def test_the_judge_in_pieces_is_the_judge_whole(monkeypatch):
     for name in ("q", "ok", "gouge_margin", "chord_deviation", "clearance", "move_clearance"):
         np.testing.assert_array_equal(getattr(pieces, name), getattr(whole, name), err_msg=name)
     assert pieces.violations == whole.violations
+
+
+class _CountedPart(PartDistance):
+    """A PartDistance that counts the points it is asked about."""
+
+    asked = 0
+
+    def unsigned(self, points: np.ndarray) -> np.ndarray:
+        self.asked += len(points)
+        return super().unsigned(points)
+
+
+@pytest.mark.parametrize("shape", ["sphere", "box"])
+def test_least_ball_margin_per_run_is_the_minimum_of_every_sample_bit_for_bit(shape):
+    # motion._least_ball skips the centres that a Lipschitz bound from their queried
+    # neighbours, or their distance from the part's box, proves are not the least of their
+    # run; the result is the minimum of ball_gouge_margin over every centre of each run, bit
+    # for bit. Runs are straight lines towards, along, through and away from the part (some
+    # end deep inside it, where the margin is signed only near the surface), with 17 to 129
+    # samples; beside the box's faces its box distance is the exact distance.
+    from hrsa_cam.motion import _least_ball
+
+    if shape == "sphere":
+        mesh = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
+    else:
+        mesh = trimesh.creation.box(extents=(20.0, 14.0, 8.0))
+    part = PartDistance(mesh)
+    rng = np.random.default_rng(31)
+    count = rng.integers(17, 130, 300)
+    a = rng.normal(0.0, 1.0, (300, 3))
+    a *= (rng.uniform(5.0, 30.0, 300) / np.linalg.norm(a, axis=1))[:, None]
+    b = a + rng.normal(0.0, 10.0, (300, 3))
+    b[:60] = a[:60] + rng.normal(0.0, 10.0, (60, 3)) * (1.0, 1.0, 0.0)  # level runs
+    run = np.repeat(np.arange(300), count)
+    t = (np.arange(len(run)) - np.repeat(np.cumsum(count) - count, count)) / (count[run] - 1)
+    centres = a[run] + t[:, None] * (b - a)[run]
+    step = np.linalg.norm(np.diff(centres, axis=0), axis=1)[run[1:] == run[:-1]]
+    for radius, spacing in ((3.0, float(step.max())), (1.0, 0.0), (0.5, 0.2)):
+        every = ball_gouge_margin(part, centres, radius, spacing)
+        expect = np.full(300, np.inf)
+        np.minimum.at(expect, run, every)
+        counted = _CountedPart(mesh)
+        got = _least_ball(counted, centres, radius, spacing, count)
+        np.testing.assert_array_equal(got, expect)
+        assert counted.asked < 0.6 * len(centres)  # the skip is exercised
+        assert np.any(expect < -radius) and np.any(expect > 0.0)  # inside and clear runs
+
+
+def test_tip_rate_without_a_tool_offset_is_the_general_formula_bit_for_bit():
+    # motion._tip_rate_w skips the lever term when the tip is the end effector's origin; the
+    # general formula (v + om x lever, lever = R @ offset) gives the same norms, bit for bit.
+    from hrsa_cam.motion import _tip_rate_w
+
+    robot = Robot(tool=tool_frame(offset_mm=(0.0, 0.0, 0.0)))
+    assert not np.any(robot.tool[:3, 3])
+    rng = np.random.default_rng(41)
+    w = rng.uniform(-1.2, 1.2, (2000, 6))
+    w[:100] = 0.0  # straight sections
+    dw = rng.normal(0.0, 0.01, (2000, 6))
+    J = robot.commanded_bending_jacobian(w)
+    lever = robot.commanded_forward_bending(w)[:, :3, :3] @ robot.tool[:3, 3]
+    v = np.einsum("mij,mj->mi", J[:, :3], dw)
+    om = np.einsum("mij,mj->mi", J[:, 3:], dw)
+    expect = np.linalg.norm(v + np.cross(om, lever), axis=1)
+    np.testing.assert_array_equal(_tip_rate_w(robot, w, dw), expect)
