@@ -661,7 +661,10 @@ class _Soft:
     def terms(self, w: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Clearance terms ``(M, 3 n)`` mm and limit terms ``(M, nsec)`` mm."""
         pts = self.body(w)  # (M, 3 n, 3): chains along the arm
-        c = self.conf.chain_signed_distance(pts) - self.offsets(rows)
+        off = self.offsets(rows)
+        # An exempt sample has nothing to keep clear of: +inf, left out of the soft minimum
+        # (distance - inf would be -inf, which the soft minimum reads as an empty row).
+        c = np.where(np.isfinite(off), self.conf.chain_signed_distance(pts) - off, np.inf)
         lim = self.robot.actual_joint_limits[1::2]
         bend = np.minimum(-lim[:, 0], lim[:, 1])[self.free[1::2] // 2]
         theta = np.hypot(w[:, self.free[0::2]], w[:, self.free[1::2]])

@@ -322,3 +322,36 @@ def test_improve_clearance_never_loses_clearance_or_the_task() -> None:
     assert np.all(ROBOT.within_limits(got.q))
     assert np.all(got.gained[got.moved] > 0) and np.all(got.gained[~got.moved] == 0)
     assert got.moved.sum() >= 10  # (21 of 30 when written, up to 25 mm gained)
+
+
+def test_the_gain_objective_keeps_the_body_clear_at_a_touching_point():
+    """At a point where the tool touches the part, only the exempt tip samples may touch: the
+    smooth objective's clearance part is the soft minimum of the other samples' terms (signed
+    distance from the part less body radius and margin), within tau log J below their true
+    minimum, not an empty row (it read every touching row as nothing to keep clear of)."""
+    from pathlib import Path
+
+    import trimesh
+
+    from hrsa_cam import planner
+    from hrsa_cam.job import load_job
+
+    job = load_job(Path(__file__).parents[1] / "jobs" / "blade_raster.yaml")
+    assert len(job.spec.confinement.keep_out) == 0  # the part is the only keep-out
+    plan = planner.plan_operation(job, job.operations[0])
+    i = int(np.flatnonzero(plan.toolpath.touching)[0])
+    robot, tau = job.robot, 0.5
+    w = kin.to_bending_vector(robot.actual_joints(plan.q[i : i + 1]))
+    rows = np.array([0])
+    soft = rd._Soft(robot, job.confinement, np.arange(6), np.array([True]), 16, tau, 10.0)
+    c, _ = soft.terms(w, rows)
+    off = soft.offsets(rows)[0]
+    exempt = ~np.isfinite(off)
+    assert exempt.any() and (~exempt).any()
+    assert np.all(c[0, exempt] == np.inf)
+    # Independent: the part's signed distance at the other backbone samples, from trimesh
+    # (positive inside there).
+    pts = soft.body(w)[0][~exempt]
+    true = float(np.min(-trimesh.proximity.signed_distance(job.part, pts) - off[~exempt]))
+    got = float(rd._softmin(c, tau)[0][0])
+    assert true - tau * np.log(len(pts)) - 1e-6 <= got <= true + 1e-6
