@@ -34,9 +34,12 @@ Points that collide are mended where they fail (:func:`_repair_collisions`, issu
 redundant strategies re-choose the joints in a window of the pass around each colliding point
 (:func:`redundancy.repair_window`, windows of 4, 16 and 64 points each side), each window judged
 again with the moves at its ends and kept only if it serves no fewer points and leaves no
-branch change in its pass; a pass that still collides is served whole by
-:func:`redundancy.serve_path` (kept where it serves more points, a branch switch inside the
-pass then split by the motion judge). The cost
+branch change in its pass; a pass that still collides is served by
+:func:`redundancy.serve_path` on a stretch around its colliding points first
+(:data:`SERVE_STAGES`: 64 points, its branch carried through the rest of the pass by a path
+solve where it does not join its neighbours; then 256 and 1,024 points joined to the joints at
+their ends), judged the same way, and only where those fail whole (kept where it serves more
+points, a branch switch inside the pass then split by the motion judge). The cost
 grows with the failures, not with the path. Inspection, 2 DoF and paths of at most
 :data:`SCREEN_POINTS` that still collide then re-solve the whole path from fixed starts.
 
@@ -1633,7 +1636,8 @@ def _repair_collisions(
     Cut operations: :func:`redundancy.repair_window` re-chooses the joints within
     ``+-window`` points of each colliding point (widened through :data:`REPAIR_WINDOWS`), the
     windows re-judged here with the moves at their ends; a pass that still collides is served
-    whole by :func:`redundancy.serve_path`, taken (if it serves more points) even where it
+    by :func:`redundancy.serve_path` on stretches around its failures, then whole
+    (:func:`_serve_passes`), the whole pass taken (if it serves more points) even where it
     switches branch inside a pass: :func:`_judge_motion` splits the pass there. Inspection and
     short paths that still collide then try the old whole-path re-solves from
     :func:`_alternative_starts` (cheap there)."""
@@ -1673,6 +1677,18 @@ def _repair_collisions(
     return att
 
 
+#: Stretches of a pass that still collides after :data:`REPAIR_WINDOWS`, tried in turn before
+#: the whole pass: ``(points, carried)``, ``+-points // 2`` around each colliding point (merged,
+#: clipped to the pass) served by :func:`redundancy.serve_path`. Carried: the stretch chooses
+#: its branch free of its ends and the branch is carried through the rest of its pass by a
+#: path solve (:func:`_carried`; the failures that reach here are those the joined windows of
+#: :data:`REPAIR_WINDOWS` could not mend: their pass's branch is wrong, as at the ends of the
+#: 100k blade raster's passes); joined: the stretch joins the joints just outside it. A joined
+#: stretch over :data:`SERVE_WHOLE_SHARE` of its pass is left to the whole pass.
+SERVE_STAGES: tuple[tuple[int, bool], ...] = ((64, True), (256, False), (1024, False))
+SERVE_WHOLE_SHARE: float = 0.75
+
+
 def _serve_passes(
     att: _Attempt,
     tp: ToolPath,
@@ -1682,34 +1698,130 @@ def _serve_passes(
     tol: Tolerances,
     how: dict[str, Any],
 ) -> _Attempt:
-    """The passes that still collide served whole by :func:`redundancy.serve_path` (seeded
-    with their current joints), each kept as :func:`_rejudge_windows` keeps a window, and only
-    if it switches branch where a checked move arrives."""
+    """Serve the points that still collide by :func:`redundancy.serve_path`, on the stretches
+    of :data:`SERVE_STAGES` around them, then the passes that still collide whole (seeded
+    with their current joints): the cost follows the failures. Each stretch is kept as
+    :func:`_rejudge_windows` keeps a window (every check at its points, the moves at its ends,
+    no fewer points served), and only if it switches branch where a checked move arrives
+    (a whole pass: or where the motion judge splits the pass)."""
     collision = REASONS.index("collision")
-    rows = [np.flatnonzero(tp.passes == p) for p in np.unique(tp.passes[att.reason == collision])]
-    # Each pass is served from its own points and joints (taking one changes no other pass's
-    # joints), so the passes are served in the job's pool, then taken in order.
-    work = [
-        _ServeWork(
-            targets[idx],
-            att.dof,
-            ~within[idx],
-            how["hold"],
-            how["position_tol"],
-            how["angle_tol"],
-            how["touching"][idx],
-            att.q[idx][:, None],
+    starts = np.flatnonzero(np.r_[True, tp.passes[1:] != tp.passes[:-1]])
+    stops = np.r_[starts[1:], len(tp)]
+    tried: set[tuple[int, int, bool]] = set()
+    for size, carry in (*SERVE_STAGES, (0, False)):
+        bad = np.flatnonzero(att.reason == collision)
+        if bad.size == 0:
+            return att
+        run = np.searchsorted(starts, bad, side="right") - 1
+        if size == 0:  # the whole passes
+            win = np.stack([starts[np.unique(run)], stops[np.unique(run)]], axis=1)
+        else:
+            win = redundancy.failure_windows(bad, tp.passes, size // 2)
+            of = np.searchsorted(starts, win[:, 0], side="right") - 1
+            if carry:  # the first stretch of each pass (its branch is carried through it)
+                win = win[np.r_[True, of[1:] != of[:-1]]]
+            else:
+                share = (win[:, 1] - win[:, 0]) / (stops[of] - starts[of])
+                win = win[share <= SERVE_WHOLE_SHARE]
+        key = [(a, b, carry) for a, b in win.tolist()]
+        win = win[[k not in tried for k in key]].reshape(-1, 2)
+        tried.update(key)
+        if len(win):
+            att = _serve_stretches(att, tp, targets, within, job, tol, how, win, carry)
+    return att
+
+
+def _serve_stretches(
+    att: _Attempt,
+    tp: ToolPath,
+    targets: np.ndarray,
+    within: np.ndarray,
+    job: Job,
+    tol: Tolerances,
+    how: dict[str, Any],
+    win: np.ndarray,
+    carry: bool = False,
+) -> _Attempt:
+    """The stretches ``win (W, 2)`` ``[start, stop)`` (each within one pass, two of a pass
+    apart) served by :func:`redundancy.serve_path`, joined to the joints of the points of
+    their pass just outside them, then judged and taken in order, one pass at a time (a
+    stretch's ends are its pass's points outside every stretch, so serving them from the
+    joints before any is taken is serving them from the joints at their turn).
+
+    With ``carry`` (one stretch per pass), a stretch is served free of its ends and its
+    branch carried through the rest of its pass (:func:`_carried`), the pass judged whole
+    with no branch change inside."""
+    n = len(tp)
+    work = []
+    for a, b in win.tolist():
+        idx = np.arange(a, b)
+        before = att.q[a - 1] if a > 0 and tp.passes[a - 1] == tp.passes[a] else None
+        inside = b < n and tp.passes[b] == tp.passes[a]
+        ends = redundancy.PathEnds(before, att.q[b] if inside else None, inside and not within[b])
+        joined = not carry and (before is not None or inside)
+        work.append(
+            _ServeWork(
+                targets[idx],
+                att.dof,
+                ~within[idx],
+                how["hold"],
+                how["position_tol"],
+                how["angle_tol"],
+                how["touching"][idx],
+                att.q[idx][:, None],
+                ends if joined else None,
+            )
         )
-        for idx in rows
-    ]
-    for idx, served in zip(rows, _pool(job).map(_serve_piece, work), strict=True):
+    served = _pool(job).map(_serve_piece, work)
+    of_pass = tp.passes[win[:, 0]]
+    for p in np.unique(of_pass):  # in pass order; the windows of a pass judged together
+        mine = np.flatnonzero(of_pass == p)
+        q = att.q.copy()
+        for i in mine.tolist():
+            q[win[i, 0] : win[i, 1]] = served[i].q
+        if carry:
+            i = int(mine[0])
+            span = _carried(q, tp, targets, att.dof, job, tol, how["hold"], win[i])
+            att = _rejudge_windows(att, tp, q, span[None], job, tol)
+            continue
         # A branch switch inside the pass is kept: the motion judge splits the pass there
         # (_judge_motion) or reports it.
-        win = np.array([[idx[0], idx[-1] + 1]])
-        q = att.q.copy()
-        q[idx] = served.q
-        att = _rejudge_windows(att, tp, q, win, job, tol, switches=bool(np.any(served.switch)))
+        switches = any(bool(np.any(served[i].switch)) for i in mine.tolist())
+        att = _rejudge_windows(att, tp, q, win[mine], job, tol, switches=switches)
     return att
+
+
+def _carried(
+    q: np.ndarray,
+    tp: ToolPath,
+    targets: np.ndarray,
+    dof: int,
+    job: Job,
+    tol: Tolerances,
+    hold: np.ndarray,
+    win: np.ndarray,
+) -> np.ndarray:
+    """Carry the branch of the served stretch ``win = [a, b)`` of ``q (N, 6)`` (rad, changed
+    in place) through the rest of its pass: the points before it solved along the path
+    backward from ``q[a]``, those after it forward from ``q[b - 1]`` (one IK start per point,
+    as the path solve), on each side where the stretch's end is not on the branch of its
+    neighbour already (a step in the bending vector of at most the pass choice's
+    ``switch_rad``: the stretch joins it there). Returns the ``[start, stop)`` changed: the
+    stretch and the sides carried."""
+    a, b = int(win[0]), int(win[1])
+    other = np.flatnonzero(tp.passes != tp.passes[a])  # the pass: the run of ``a``
+    k = int(np.searchsorted(other, a))
+    lo = int(other[k - 1]) + 1 if k > 0 else 0
+    hi = int(other[k]) if k < len(other) else len(tp)
+    angle_tol = float(tp.axis_tol.min())
+    w = kin.to_bending_vector(q)
+    joined = redundancy.PassCost().switch_rad
+    span = [a, b]
+    for side, idx, end in ((0, np.arange(a - 1, lo - 1, -1), a), (1, np.arange(b, hi), b - 1)):
+        if len(idx) and np.linalg.norm(w[idx[0]] - w[end]) > joined:
+            q[idx] = _solve_cuts(targets[idx], dof, job, hold, tol, angle_tol, start=q[end])
+            span[side] = (lo, hi)[side]
+    return np.array(span)
 
 
 #: The clearance gain's budget per operation: at most this many seeds, plus this share of the
@@ -1789,6 +1901,7 @@ class _ServeWork:
     angle_tol: float
     touching: np.ndarray
     extra_seeds: np.ndarray
+    ends: redundancy.PathEnds | None = None
 
 
 def _serve_piece(context: ClearanceContext, work: _ServeWork) -> redundancy.ServedPath:
@@ -1805,6 +1918,7 @@ def _serve_piece(context: ClearanceContext, work: _ServeWork) -> redundancy.Serv
         angle_tol=work.angle_tol,
         touching=work.touching,
         extra_seeds=work.extra_seeds,
+        ends=work.ends,
     )
 
 

@@ -23,7 +23,8 @@ Building blocks the planner calls (it owns the order of strategies and the judgi
   with the ends fixed), so the repair's cost grows with the failures, not with the path.
 
 - :func:`serve_path`: the three above together (plus a rescue from pseudo-random starts for
-  the points nothing else served), as a planner would call them on a pass.
+  the points nothing else served), as a planner would call them on a pass, or on a stretch of
+  a pass joined to the fixed joints at its ends (:class:`PathEnds`).
 
 Frames: targets ``(N, 4, 4)`` are tool frames in the stage-4 base frame (what :mod:`hrsa_cam.ik`
 takes; ``Robot.to_stage_frame`` converts part coordinates); joints ``(..., 6)`` rad; mm. Tasks:
@@ -34,7 +35,8 @@ strategy as now; then, instead of re-solving the whole operation from other star
 :func:`repair_window` on the points that failed (``link_allowed`` where a checked move arrives
 anyway: not between two cut points of one pass), re-judging only the windows (and the moves
 at their ends), widening a window that did not mend a bounded number of times; a pass whose
-repair fails goes to :func:`serve_path`, whose ``switch`` marks where the pass must be split
+repair fails goes to :func:`serve_path` on stretches around its failures
+(:func:`failure_windows`), then whole, whose ``switch`` marks where the pass must be split
 by a checked link move.
 """
 
@@ -66,10 +68,12 @@ __all__ = [
     "PassChoice",
     "PassCost",
     "PassGain",
+    "PathEnds",
     "RepairResult",
     "ServedPath",
     "candidates",
     "choose_along_pass",
+    "failure_windows",
     "improve_along_passes",
     "improve_clearance",
     "repair_window",
@@ -1170,9 +1174,11 @@ class RepairResult:
     solved: int
 
 
-def _windows(bad: np.ndarray, passes: np.ndarray, window: int) -> np.ndarray:
+def failure_windows(bad: np.ndarray, passes: np.ndarray, window: int) -> np.ndarray:
     """``(W, 2)`` merged ``[start, stop)`` ranges of ``+-window`` points around each bad
-    point, clipped to its pass (a run of equal ``passes``)."""
+    point ``bad (B,)`` (sorted indices), clipped to its pass (a run of equal ``passes``
+    ``(N,)``); ranges of one pass that overlap or touch are merged, so two windows of a pass
+    have a point between them."""
     starts, lens = _runs(passes)
     run = np.searchsorted(starts, bad, side="right") - 1
     lo = np.maximum(bad - window, starts[run])
@@ -1234,7 +1240,7 @@ def repair_window(
     bad = np.flatnonzero(~ok)
     if bad.size == 0:
         return RepairResult(q, ok, np.zeros((0, 2), int), 0)
-    win = _windows(bad, p, int(window))
+    win = failure_windows(bad, p, int(window))
     pts = np.concatenate([np.arange(a, b) for a, b in win])
     wid = np.repeat(np.arange(len(win)), win[:, 1] - win[:, 0])
     left = np.maximum(win[:, 0] - 1, 0)[wid]
@@ -1351,6 +1357,75 @@ class ServedPath:
     solved: int
 
 
+@dataclass(frozen=True, eq=False)
+class PathEnds:
+    """The fixed joints a stretch of a pass served by :func:`serve_path` must join.
+
+    Attributes:
+        before: ``(6,)`` joints of the point just before the stretch, rad (None: the stretch
+            starts its pass). A branch switch may arrive at the stretch's first point only
+            where its ``link_allowed`` says so.
+        after: ``(6,)`` joints of the point just after the stretch, rad (None: the stretch
+            ends its pass).
+        after_link: a branch switch may arrive at that point after (a checked move does).
+    """
+
+    before: np.ndarray | None = None
+    after: np.ndarray | None = None
+    after_link: bool = False
+
+
+def _choose_joined(
+    cand: Candidates,
+    passes: np.ndarray | None,
+    link_allowed: np.ndarray | None,
+    cost: PassCost,
+    ends: PathEnds | None,
+) -> PassChoice:
+    """:func:`choose_along_pass` over ``cand``; with ``ends``, chained to their fixed joints
+    (rows with one valid slot, no clearance or limit cost), and cut back to the targets."""
+    if ends is None:
+        return choose_along_pass(
+            cand.w,
+            cand.valid,
+            clearance=cand.clearance,
+            limit_margin=cand.limit_margin,
+            passes=passes,
+            link_allowed=link_allowed,
+            cost=cost,
+        )
+    if passes is not None:
+        raise InputError("serve_path: ends join a stretch of one pass; give no passes")
+    N, K = cand.valid.shape
+    allow = np.zeros(N, bool) if link_allowed is None else np.asarray(link_allowed, bool)
+    fixed = [q for q in (ends.before, ends.after) if q is not None]
+    n_lead = int(ends.before is not None)
+    fw = np.repeat(kin.to_bending_vector(np.array(fixed).reshape(-1, 6))[:, None], K, axis=1)
+    fv = np.zeros((len(fixed), K), bool)
+    fv[:, 0] = True
+    inf = np.full((len(fixed), K), np.inf)
+
+    def chained(f: np.ndarray, body: np.ndarray) -> np.ndarray:
+        return np.concatenate([f[:n_lead], body, f[n_lead:]])
+
+    choice = choose_along_pass(
+        chained(fw, cand.w),
+        chained(fv, cand.valid),
+        clearance=chained(inf, cand.clearance),
+        limit_margin=chained(inf, cand.limit_margin),
+        link_allowed=np.r_[
+            np.zeros(n_lead, bool), allow, np.full(len(fixed) - n_lead, ends.after_link)
+        ],
+        cost=cost,
+    )
+    # The rows of the stretch itself. A chain that restarted at the fixed point after (no
+    # allowed step) did not join it: the caller's judge sees the jump there.
+    inner = slice(n_lead, n_lead + N)
+    return PassChoice(
+        choice.index[inner], choice.switch[inner], choice.broken[inner], choice.cost[inner]
+    )
+
+
 def serve_path(
     targets: np.ndarray,
     dof: int,
@@ -1368,6 +1443,7 @@ def serve_path(
     extra_seeds: np.ndarray | None = None,
     cost: PassCost | None = None,
     rescue_starts: int = RESCUE_STARTS,
+    ends: PathEnds | None = None,
 ) -> ServedPath:
     """:func:`candidates`, then :func:`choose_along_pass`, then :func:`improve_clearance` on
     the points whose chosen clearance is below ``cost.clear_soft_mm`` or that have no clear
@@ -1376,6 +1452,11 @@ def serve_path(
     Points still not served get a rescue: :func:`candidates` again from ``rescue_starts``
     deterministic pseudo-random joints (:data:`RESCUE_SEED`), best clearance taken, then the
     ascent; its cost is proportional to those points only.
+
+    With ``ends``, the targets are a stretch of one pass (``passes`` must be None) and the
+    choice is chained to the fixed joints just outside it (:class:`PathEnds`), so the served
+    stretch joins the rest of its pass: a stretch of a pass is served at the cost of its own
+    points, not the pass's.
 
     Arguments as in those functions. The verdict ``ok`` is this module's own (FK, limits,
     certified clearance at the point); the planner still judges the moves.
@@ -1396,15 +1477,7 @@ def serve_path(
         confinement=confinement,
         touching=touching,
     )
-    choice = choose_along_pass(
-        cand.w,
-        cand.valid,
-        clearance=cand.clearance,
-        limit_margin=cand.limit_margin,
-        passes=passes,
-        link_allowed=link_allowed,
-        cost=c,
-    )
+    choice = _choose_joined(cand, passes, link_allowed, c, ends)
     # Where nothing is clear: the FK-valid candidate (clearance computed) with the most.
     fallback = np.argmax(np.nan_to_num(cand.clearance, nan=-np.inf), axis=1)
     idx = np.where(choice.index >= 0, choice.index, fallback)
