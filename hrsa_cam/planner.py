@@ -1725,7 +1725,8 @@ def _serve_passes(
         win = win[[k not in tried for k in key]].reshape(-1, 2)
         tried.update(key)
         if len(win):
-            att = _serve_stretches(att, tp, targets, within, job, tol, how, win, carry)
+            bounds = np.stack([starts, stops], axis=1)
+            att = _serve_stretches(att, tp, targets, within, job, tol, how, win, carry, bounds)
     return att
 
 
@@ -1739,6 +1740,7 @@ def _serve_stretches(
     how: dict[str, Any],
     win: np.ndarray,
     carry: bool = False,
+    bounds: np.ndarray | None = None,
 ) -> _Attempt:
     """The stretches ``win (W, 2)`` ``[start, stop)`` (each within one pass, two of a pass
     apart) served by :func:`redundancy.serve_path`, joined to the joints of the points of
@@ -1747,8 +1749,8 @@ def _serve_stretches(
     joints before any is taken is serving them from the joints at their turn).
 
     With ``carry`` (one stretch per pass), a stretch is served free of its ends and its
-    branch carried through the rest of its pass (:func:`_carried`), the pass judged whole
-    with no branch change inside."""
+    branch carried through the rest of its pass (:func:`_carried`; ``bounds (P, 2)``: each
+    pass's ``[start, stop)``), the pass judged whole with no branch change inside."""
     n = len(tp)
     work = []
     for a, b in win.tolist():
@@ -1779,7 +1781,9 @@ def _serve_stretches(
             q[win[i, 0] : win[i, 1]] = served[i].q
         if carry:
             i = int(mine[0])
-            span = _carried(q, tp, targets, att.dof, job, tol, how["hold"], win[i])
+            assert bounds is not None  # given with carry
+            run = bounds[np.searchsorted(bounds[:, 0], win[i, 0], side="right") - 1]
+            span = _carried(q, tp, targets, att.dof, job, tol, how["hold"], win[i], run)
             att = _rejudge_windows(att, tp, q, span[None], job, tol)
             continue
         # A branch switch inside the pass is kept: the motion judge splits the pass there
@@ -1798,19 +1802,17 @@ def _carried(
     tol: Tolerances,
     hold: np.ndarray,
     win: np.ndarray,
+    run: np.ndarray,
 ) -> np.ndarray:
     """Carry the branch of the served stretch ``win = [a, b)`` of ``q (N, 6)`` (rad, changed
-    in place) through the rest of its pass: the points before it solved along the path
-    backward from ``q[a]``, those after it forward from ``q[b - 1]`` (one IK start per point,
-    as the path solve), on each side where the stretch's end is not on the branch of its
-    neighbour already (a step in the bending vector of at most the pass choice's
-    ``switch_rad``: the stretch joins it there). Returns the ``[start, stop)`` changed: the
-    stretch and the sides carried."""
+    in place) through the rest of its pass ``run = [lo, hi)``: the points before it solved
+    along the path backward from ``q[a]``, those after it forward from ``q[b - 1]`` (one IK
+    start per point, as the path solve), on each side where the stretch's end is not on the
+    branch of its neighbour already (a step in the bending vector of at most the pass
+    choice's ``switch_rad``: the stretch joins it there). Returns the ``[start, stop)``
+    changed: the stretch and the sides carried."""
     a, b = int(win[0]), int(win[1])
-    other = np.flatnonzero(tp.passes != tp.passes[a])  # the pass: the run of ``a``
-    k = int(np.searchsorted(other, a))
-    lo = int(other[k - 1]) + 1 if k > 0 else 0
-    hi = int(other[k]) if k < len(other) else len(tp)
+    lo, hi = int(run[0]), int(run[1])
     angle_tol = float(tp.axis_tol.min())
     w = kin.to_bending_vector(q)
     joined = redundancy.PassCost().switch_rad

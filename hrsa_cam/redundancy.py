@@ -1398,7 +1398,8 @@ def _choose_joined(
             cost=cost,
         )
     if passes is not None:
-        raise InputError("serve_path: ends join a stretch of one pass; give no passes")
+        # A caller's bug, not the user's input: the CLI reports it as an internal error.
+        raise ValueError("serve_path: ends join a stretch of one pass; give no passes")
     N, K = cand.valid.shape
     allow = np.zeros(N, bool) if link_allowed is None else np.asarray(link_allowed, bool)
     fixed = [q for q in (ends.before, ends.after) if q is not None]
