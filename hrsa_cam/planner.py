@@ -164,8 +164,9 @@ class OperationPlan:
             ``+inf`` where no move arrives (within a pass) or it was not sampled (an end
             failed another check). ``clearance`` is the smaller of the two.
         gouge_margin: ``(N,)`` mm, the tool's smallest margin from the part at the point and
-            along the motion to the next point (and the move arriving at it); ``inf`` where
-            not judged (no part, a flat end), None for inspection.
+            along the motion to the next point (and the move arriving at it; a pass's last
+            point: the interval arriving at it); ``inf`` where not judged (no part), None for
+            inspection.
         chord_deviation: ``(N,)`` mm, the largest tip distance from the chord to the next
             point of the pass along the commanded curve; NaN off passes.
         branch_switch, split, inserted: ``(N,)`` bool: the step to the next point changes
@@ -1442,9 +1443,16 @@ def _mark_motion(
         where = "at point" if point_g[i] <= move_g[i] else "on the move to point"
         lines.append(f"{op.name}: {where} {i}: tool {-g:.3f} mm inside the part")
         reason[i] = motion_reason
+    gouge = np.fmin(np.fmin(point_g, m.gouge), move_g)
+    # A pass's last point is judged as the end of the interval before it, whose margin is
+    # charged to that interval's first point: it takes that margin (which includes it).
+    ends = np.flatnonzero((m.end >= 0) & np.isfinite(m.gouge))
+    last = m.end[ends]
+    unset = ~np.isfinite(gouge[last])
+    gouge[last[unset]] = m.gouge[ends[unset]]
     facts = _MotionFacts(
         chord=m.chord,
-        gouge=np.fmin(np.fmin(point_g, m.gouge), move_g),
+        gouge=gouge,
         branch_switch=jumps,
         inserted=flags.inserted,
         split=flags.split,

@@ -240,23 +240,10 @@ class PreviewData:
 
 def plan_gouge(op: OperationPlan) -> np.ndarray:
     """The planner's gouge margin of an operation per point, mm ``(N,)``, NaN where it was not
-    judged (inspection, no part).
-
-    ``OperationPlan.gouge_margin`` charges each pass interval to its first point (the tool at
-    the point and along the motion to the next one), so the last point of a pass, judged as
-    that interval's end, carries ``inf``; it is given the interval's margin (which includes the
-    point: never above the point's own).
-    """
-    g0 = op.gouge_margin
-    if g0 is None:
+    judged (inspection, no part)."""
+    if op.gouge_margin is None:
         return np.full(len(op.q), np.nan)
-    g = np.asarray(g0, dtype=float).copy()
-    tp = op.toolpath
-    cut = np.asarray(tp.kinds) == PointKind.CUT
-    passes = np.asarray(tp.passes)
-    after = np.r_[False, cut[1:] & cut[:-1] & (passes[1:] == passes[:-1])]
-    end = np.flatnonzero(after & ~np.isfinite(g) & np.isfinite(np.r_[np.nan, g[:-1]]))
-    g[end] = g[end - 1]
+    g = np.asarray(op.gouge_margin, dtype=float).copy()
     g[~np.isfinite(g)] = np.nan
     return g
 

@@ -235,3 +235,28 @@ def test_tip_rate_without_a_tool_offset_is_the_general_formula_bit_for_bit():
     om = np.einsum("mij,mj->mi", J[:, 3:], dw)
     expect = np.linalg.norm(v + np.cross(om, lever), axis=1)
     np.testing.assert_array_equal(_tip_rate_w(robot, w, dw), expect)
+
+
+def test_every_cut_point_of_the_blade_has_a_gouge_margin():
+    """A pass's last point is judged as the end of the interval before it: the report gives it
+    that interval's margin (it was ``inf``, an empty cell, on every pass end), which is never
+    above the ball's own margin there (trimesh's signed distance of the centre less the
+    radius, independent of our distance code)."""
+    from pathlib import Path
+
+    import trimesh
+
+    from hrsa_cam import planner
+    from hrsa_cam.job import load_job
+    from hrsa_cam.kinds import PointKind
+
+    job = load_job(Path(__file__).parents[1] / "jobs" / "blade_raster.yaml")
+    op = planner.plan_operation(job, job.operations[0])
+    cut = op.toolpath.kinds == PointKind.CUT
+    assert op.gouge_margin is not None and np.all(np.isfinite(op.gouge_margin[cut]))
+    nxt = np.r_[op.toolpath.passes[1:], -1]
+    last = np.flatnonzero(cut & ((nxt != op.toolpath.passes) | ~np.r_[cut[1:], False]))
+    assert len(last) >= 2
+    centre = op.achieved[last, :3, 3]
+    own = -trimesh.proximity.signed_distance(job.part, centre) - job.spec.robot.tool.radius_mm
+    assert np.all(op.gouge_margin[last] <= own + 1e-6)
