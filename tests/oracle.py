@@ -799,10 +799,15 @@ def _toolpath_passes(prog: Program, job: Any) -> tuple[np.ndarray, float]:
         split = _split_moves(prog, sel)
         for b in sel:
             p = prog.p[b]
-            if b in split:
-                c = split[b]
-                off = p - prog.p[c]
-                along = off - (off @ prog.a[c]) * prog.a[c]
+            if b in split and 0 < j < n:
+                # The tool axis at the split's cut point from the job's own axes (slerped along
+                # the chord the point was checked to lie on), not the program's written axis.
+                c, a0, a1 = prog.p[split[b]], pos[j - 1], pos[j]
+                d = a1 - a0
+                t = float(np.clip((c - a0) @ d / max(float(d @ d), 1e-300), 0.0, 1.0))
+                ax = _slerp(tp.axes[j - 1], tp.axes[j], np.array(t))
+                off = p - c
+                along = off - (off @ ax) * ax
                 err = max(err, 0.0 if prog.kind[b] == "L" else float(np.linalg.norm(along)))
                 continue
             while (
@@ -832,11 +837,11 @@ def _split_moves(prog: Program, sel: np.ndarray) -> dict[int, int]:
     a cut target at the same position (within 1e-6 mm). Maps each to that cut block."""
     out: dict[int, int] = {}
     kinds = prog.kind[sel]
-    for k in np.flatnonzero(kinds == "C")[:-1].tolist():
+    for k in np.flatnonzero((kinds[:-1] == "C") & (kinds[1:] == "R")).tolist():
         m = k + 1
         while m < len(sel) and kinds[m] in ("R", "L", "A"):
             m += 1
-        if m == k + 1 or m >= len(sel) or kinds[m] != "C" or kinds[k + 1] != "R":
+        if m >= len(sel) or kinds[m] != "C":
             continue
         if np.linalg.norm(prog.p[sel[m]] - prog.p[sel[k]]) <= 1e-6:
             out.update({int(b): int(sel[k]) for b in sel[k + 1 : m]})
