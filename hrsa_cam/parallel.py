@@ -33,10 +33,11 @@ import contextvars
 import multiprocessing
 import os
 import signal
+import warnings
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from types import TracebackType
-from typing import Any
+from typing import Any, cast
 
 from .exceptions import InputError
 
@@ -89,9 +90,12 @@ def slices(n: int, size: int) -> list[slice]:
     return [slice(a, min(a + size, n)) for a in range(0, n, size)]
 
 
-def _init_worker(context: Any) -> None:
-    """A worker's start: ignore SIGINT (the caller stops the pool) and keep the context."""
+def _init_worker(context: Any, filters: list[Any]) -> None:
+    """A worker's start: ignore SIGINT (the caller stops the pool), keep the context, and
+    take the starting process's warning filters (the CLI silences numpy's RuntimeWarnings
+    unless ``--debug``: a worker must print no more than the process would)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    cast(list[Any], warnings.filters)[:] = filters  # typeshed: a Sequence; it is a list
     _WORKER_CONTEXT[:] = [context]
 
 
@@ -193,7 +197,10 @@ class Pool:
                     ctx.set_forkserver_preload(["numpy", *self._preload])
                     _ensure_forkserver()
                 self._executor = ProcessPoolExecutor(
-                    self.jobs, mp_context=ctx, initializer=_init_worker, initargs=(context,)
+                    self.jobs,
+                    mp_context=ctx,
+                    initializer=_init_worker,
+                    initargs=(context, list(warnings.filters)),
                 )
             finally:
                 for k, v in saved.items():

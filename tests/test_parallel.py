@@ -10,6 +10,8 @@ from __future__ import annotations
 import dataclasses
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -232,3 +234,29 @@ def test_keyboard_interrupt_stops_the_workers(tmp_path: Path):
         time.sleep(0.1)
     assert not any(_alive(p) for p in pids)
     assert not pool.started
+
+
+_WARN_SCRIPT = """
+import sys, warnings
+import numpy as np
+from hrsa_cam import parallel
+if __name__ == "__main__":
+    if sys.argv[1] == "quiet":
+        warnings.simplefilter("ignore", RuntimeWarning)
+    with parallel.Pool(2, np.float64(0.0)) as pool:
+        print(len(pool.map(np.divide, [np.float64(0.0)] * 4)))
+"""
+
+
+@pytest.mark.parametrize("mode", ["quiet", "loud"])
+def test_workers_take_the_callers_warning_filters(tmp_path, mode):
+    """The CLI silences numpy's RuntimeWarnings unless --debug; a worker (0 / 0 in numpy) must
+    print no more than the calling process would, and does print where the caller would."""
+    script = tmp_path / "warn.py"
+    script.write_text(_WARN_SCRIPT)
+    res = subprocess.run(
+        [sys.executable, str(script), mode], capture_output=True, text=True, check=False
+    )
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "4"
+    assert ("RuntimeWarning" in res.stderr) == (mode == "loud"), res.stderr
