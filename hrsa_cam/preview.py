@@ -193,7 +193,7 @@ class PreviewData:
         if len(b) == 0:
             raise InputError("the program has no blocks", where=str(program.file))
         if report is None:
-            report = verify_program(program, None)
+            report = verify_program(program, job)
         op = np.asarray(b.op, dtype=int)
         strategies = _program_strategies(program)
         known = (op >= 0) & (op < len(strategies))
