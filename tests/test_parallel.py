@@ -15,6 +15,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -47,9 +48,11 @@ class CountingExecutor(parallel.ProcessPoolExecutor):
     """The pool's executor, counting the pieces sent to worker processes."""
 
     submitted = 0
+    functions: ClassVar[set[str]] = set()
 
     def submit(self, *args, **kwargs):  # type: ignore[override]
         CountingExecutor.submitted += 1
+        CountingExecutor.functions.add(args[1].__name__)  # submit(_run_piece, fn, piece)
         return super().submit(*args, **kwargs)
 
 
@@ -66,8 +69,14 @@ def test_two_processes_write_the_same_bytes(job: Path, tmp_path: Path, monkeypat
     monkeypatch.setattr(timing, "TIMING_PIECE_POINTS", SMALL_TIMING_PIECE_POINTS)
     monkeypatch.setattr(parallel, "ProcessPoolExecutor", CountingExecutor)
     CountingExecutor.submitted = 0
+    CountingExecutor.functions = set()
     two = plan_files(job, tmp_path / "two", "--jobs", "2")
     assert CountingExecutor.submitted >= 2  # the pool ran (else the comparison is vacuous)
+    # ... and, where the passes make several time-law pieces (the rasters of many passes; the
+    # line and the inspection are one piece each), ran those there too, not only the
+    # planner's clearance pieces.
+    if job.stem in ("blade_raster", "dome_contour"):
+        assert "_pass_shapes_piece" in CountingExecutor.functions, CountingExecutor.functions
     assert sorted(one) == sorted(two)
     assert {n.rsplit(".", 2)[-2] for n in one} >= {"report", "summary"}
     for name in one:
