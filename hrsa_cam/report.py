@@ -283,7 +283,7 @@ def clearance_gain(op: OperationPlan) -> dict[str, Any] | None:
         "min_pose_clearance_before_mm": _num(float(np.min(pose[fin] - g[fin])), 3),
         "min_pose_clearance_after_mm": _num(float(np.min(pose[fin])), 3),
         "points": int(np.count_nonzero(g)),
-        "max_gained_mm": _num(float(np.max(g)), 3) if len(g) else 0.0,
+        "max_gained_mm": _num(float(np.max(g)), 3),  # g is not empty: pose has a finite value
     }
 
 
