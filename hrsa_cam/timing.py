@@ -814,13 +814,10 @@ def _time_operation(
     n = len(op.q)
     times = np.zeros(n)
     w_all = kin.to_bending_vector(op.q)
-    cut = op.kinds == PointKind.CUT
+    runs = dict(_pass_runs(op))  # the passes, as shapes has them: start -> stop
     i = 0
-    while i < n:
-        j = i + 1
-        if cut[i]:
-            while j < n and cut[j] and op.passes[j] == op.passes[i]:
-                j += 1
+    while i < n:  # a step per pass or point off a pass
+        j = runs.get(i, i + 1)
         line.move_to(w_all[i], k, i, int(op.kinds[i]))
         if j - i >= 2:
             seg = _pass_segment(k, op, np.arange(i, j), line.t, shapes[i])
