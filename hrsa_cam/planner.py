@@ -712,7 +712,7 @@ def _motion_spec(job: Job, tol: Tolerances) -> motion.MotionSpec:
     )
     if part_keep_out is None and job.part is not None:
         part_keep_out = MeshKeepOut(job.part)
-    gouge = float(getattr(job.spec.tolerances, "gouge_mm", None) or tol.path_mm)
+    gouge = float(tol.gouge_mm)  # Tolerances.from_spec resolved the default (path_mm)
     return motion.MotionSpec(
         chord_mm=(1.0 - CHORD_SAFETY) * tol.path_mm,
         gouge_mm=gouge,

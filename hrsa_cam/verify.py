@@ -1046,7 +1046,7 @@ def _part_keep_out(job: Job) -> Any:
 def gouge_tolerance_mm(job: Job) -> float:
     """How far the tool's solid may enter the part, mm: ``tolerances.gouge_mm``, by default
     ``path_mm``."""
-    return float(getattr(job.tolerances, "gouge_mm", None) or job.tolerances.path_mm)
+    return float(job.tolerances.gouge_mm)  # Tolerances.from_spec resolved the default
 
 
 def _tool_margin(program: Program, job: Job) -> Callable[[np.ndarray], np.ndarray] | None:
