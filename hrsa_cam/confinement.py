@@ -427,6 +427,7 @@ class _Tree(NamedTuple):
     F: np.ndarray  # (F, 3) int64 faces
     by_winding: bool  # faces consistently wound: sign by winding number
     box: tuple[np.ndarray, np.ndarray]  # (3,) corners of the vertices' box, grown, mm
+    normals: np.ndarray | None  # (F, 3) unit outward face normals (NaN if degenerate), or None
 
 
 @dataclass(frozen=True, eq=False)
@@ -465,7 +466,8 @@ class MeshKeepOut(_Exact):
         """Distance to the mesh, mm: ``(..., 3) -> (...)``; negative inside if watertight.
 
         Exact closest-point distance over the triangles (libigl's AABB tree, built on the first
-        query and kept); the side from the winding number (see :meth:`_inside`).
+        query and kept); the side from the closest triangle or the winding number (see
+        :meth:`_inside_near`).
         """
         p = _points(points)
         return self._signed(p.reshape(-1, 3)).reshape(p.shape[:-1])
@@ -479,14 +481,16 @@ class MeshKeepOut(_Exact):
         surface: the distance is 1-Lipschitz, so it stays positive along a segment whose two
         ends' distances add up to more than its length (less 1e-9 mm, both ends above 1e-6
         mm: far from the surface, where the winding number's side is the topological one).
-        The rest are tested in one batch (the winding number, as :meth:`_inside`).
+        The rest are tested in one batch (as :meth:`_inside_near`).
         """
         p = _points(points)
         if p.ndim < 3:
             return self.signed_distance(p)
         shape = p.shape[:-1]
         chains = p.reshape(-1, shape[-1], 3)
-        d = self._closest(chains.reshape(-1, 3))[0].reshape(chains.shape[:2])
+        flat = chains.reshape(-1, 3)
+        d_flat, face, near = self._closest(flat)
+        d = d_flat.reshape(chains.shape[:2])
         if not self.signed or d.size == 0:
             return d.reshape(shape)
         lo, hi = self._tree().box
@@ -500,7 +504,9 @@ class MeshKeepOut(_Exact):
         test = np.isnan(side) & (d > 0)
         side[np.isnan(side)] = 1.0
         if test.any():
-            side[test] = np.where(self._inside(chains[test]), -1.0, 1.0)
+            k = np.flatnonzero(test.ravel())
+            inside = self._inside_near(flat[k], d_flat[k], face[k], near[k])
+            side[test] = np.where(inside, -1.0, 1.0)
         return np.where(side < 0, -d, d).reshape(shape)
 
     def _tree(self) -> _Tree:
@@ -514,22 +520,18 @@ class MeshKeepOut(_Exact):
             tree.init(V, F)
             # The winding number signs a closed mesh whatever the orientation of its faces, as
             # long as they agree; a mesh whose faces disagree is signed by ray parity instead.
-            self._aabb.append(
-                _Tree(tree, V, F, bool(self.mesh.is_winding_consistent), _grown_box(V))
-            )
+            wound = bool(self.mesh.is_winding_consistent)
+            normals = _outward_normals(V, F) if wound and self.signed else None
+            self._aabb.append(_Tree(tree, V, F, wound, _grown_box(V), normals))
         return self._aabb[0]
 
     def closest_points(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance ``(M,)`` of ``(M, 3)`` points, mm, and their closest points on the
         triangles ``(M, 3)`` (libigl's AABB tree; the sign as :meth:`signed_distance`)."""
         flat = _points(points).reshape(-1, 3)
-        d, _, near = self._closest(flat)
+        d, face, near = self._closest(flat)
         if self.signed and len(flat):
-            off = d > 0
-            inside = np.zeros(len(flat), dtype=bool)
-            if off.any():
-                inside[off] = self._inside(flat[off])
-            d = np.where(inside, -d, d)
+            d = np.where(self._inside_near(flat, d, face, near), -d, d)
         return d, near
 
     def unsigned_closest(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
@@ -603,18 +605,45 @@ class MeshKeepOut(_Exact):
         """:meth:`_signed_and_direction` ``(M,), (M, 3)`` with what it is made of: the
         unsigned distance ``(M,)`` and closest points ``(M, 3)`` of :meth:`unsigned_closest`
         and the sides ``(M,)`` (+-1, as :meth:`sides`; +1 on the surface)."""
-        d, _, near = self._closest(flat)
+        d, face, near = self._closest(flat)
         with np.errstate(divide="ignore", invalid="ignore"):
             direction = np.where((d > 0)[:, None], (flat - near) / d[:, None], 0.0)
         side = np.ones(len(flat))
         if not self.signed or len(flat) == 0:
             return d, direction, d, near, side
-        inside = np.zeros(len(flat), dtype=bool)
-        off = d > 0
-        if off.any():
-            inside[off] = self._inside(flat[off])
+        inside = self._inside_near(flat, d, face, near)
         side[inside] = -1.0
         return np.where(inside, -d, d), direction, d, near, side
+
+    def _inside_near(
+        self, flat: np.ndarray, d: np.ndarray, face: np.ndarray, near: np.ndarray
+    ) -> np.ndarray:
+        """``(M,)`` bool: points ``flat (M, 3)`` inside the (watertight) mesh, given their
+        exact distances ``d (M,)``, closest triangles ``face (M,)`` and points ``near (M, 3)``
+        (:meth:`_closest`); a point on the surface (``d == 0``) is outside.
+
+        Where the closest point lies inside its triangle (every barycentric coordinate above
+        :data:`_INTERIOR_BARY`) the side is that of the triangle's outward normal: the open
+        segment from the point to its closest surface point meets no surface (a surface point
+        on it would be closer), and near an interior point the surface is that triangle alone.
+        There ``flat - near`` is along the normal; where rounding leaves it less aligned than
+        :data:`_INTERIOR_COS` (or the triangle is degenerate), and where the closest point is on
+        an edge or a vertex, the winding number decides (:meth:`_inside`, the same answer at
+        several times the cost).
+        """
+        inside = np.zeros(len(flat), dtype=bool)
+        off = d > 0
+        normals = self._tree().normals
+        if normals is not None and off.any():
+            t = self._tree()
+            j = np.flatnonzero(off)
+            cos = _interior_side(t.V[t.F[face[j]]], normals[face[j]], flat[j], near[j], d[j])
+            sure = np.abs(cos) >= _INTERIOR_COS  # NaN (edge, vertex, degenerate): not sure
+            inside[j[sure]] = cos[sure] < 0
+            off[j[sure]] = False
+        if off.any():
+            inside[off] = self._inside(flat[off])
+        return inside
 
     def _inside(self, points: np.ndarray) -> np.ndarray:
         """``(M, 3) -> (M,)`` bool: inside the (watertight) mesh.
@@ -688,6 +717,51 @@ class MeshKeepOut(_Exact):
         np.minimum.at(best, owner, d)
         out[small] = np.minimum(reach[small], best[small])
         return out
+
+
+#: A closest point is taken as inside its triangle when every barycentric coordinate exceeds
+#: this (rounding moves them by ~1e-12 on part-sized meshes).
+_INTERIOR_BARY: float = 1e-6
+
+#: ... and when ``flat - near`` is within ~0.08 deg of the triangle's normal (it is parallel
+#: in exact arithmetic): anything less aligned goes to the winding number.
+_INTERIOR_COS: float = 1.0 - 1e-6
+
+
+def _outward_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray | None:
+    """Unit outward normals ``(F, 3)`` of a closed, consistently wound mesh (NaN rows for
+    degenerate triangles), or None if its signed volume is too small to tell outward."""
+    tri = V[F]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    volume = float(np.einsum("ij,ij->", tri[:, 0], n)) / 6.0
+    size = float(np.max(V.max(axis=0) - V.min(axis=0)))
+    if not abs(volume) > 1e-9 * size**3:
+        return None
+    norm = np.linalg.norm(n, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        unit = np.where((norm > 1e-12 * size**2)[:, None], n / norm[:, None], np.nan)
+    return unit if volume > 0 else -unit
+
+
+def _interior_side(
+    tri: np.ndarray, normal: np.ndarray, p: np.ndarray, near: np.ndarray, d: np.ndarray
+) -> np.ndarray:
+    """``(M,)`` the cosine between ``p - near`` and the triangle's outward ``normal`` where
+    ``near (M, 3)`` is inside triangle ``tri (M, 3, 3)`` by :data:`_INTERIOR_BARY`, else NaN.
+    ``p (M, 3)`` points, ``d (M,)`` their distance from ``near`` (> 0)."""
+    e0, e1, w = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0], near - tri[:, 0]
+    d00 = np.einsum("ij,ij->i", e0, e0)
+    d01 = np.einsum("ij,ij->i", e0, e1)
+    d11 = np.einsum("ij,ij->i", e1, e1)
+    d20 = np.einsum("ij,ij->i", w, e0)
+    d21 = np.einsum("ij,ij->i", w, e1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        den = d00 * d11 - d01 * d01
+        b1 = (d11 * d20 - d01 * d21) / den
+        b2 = (d00 * d21 - d01 * d20) / den
+        cos = np.einsum("ij,ij->i", p - near, normal) / d
+    interior = (b1 > _INTERIOR_BARY) & (b2 > _INTERIOR_BARY) & (1.0 - b1 - b2 > _INTERIOR_BARY)
+    return np.where(interior, cos, np.nan)
 
 
 def _grown_box(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -916,3 +916,69 @@ def test_chain_signed_distance_is_signed_distance_bit_for_bit(monkeypatch, close
         assert np.any(expect < 0) and np.any(expect > 0)
         in_box = np.all((pts >= part.bounds[0]) & (pts <= part.bounds[1]), axis=-1)
         assert 0 < sum(tested) < int(in_box.sum()) - 10  # the inheritance is exercised
+
+
+def _feature_probes(mesh: trimesh.Trimesh, rng: np.random.Generator) -> np.ndarray:
+    """Points around a mesh's face interiors, edge midpoints and vertices, at 1e-4 to 5 mm
+    in random directions (either side), and scattered through its box."""
+    tri = mesh.triangles
+    at = [
+        tri.mean(axis=1),  # face interiors
+        (tri[:, 0] + tri[:, 1]) / 2,  # edges
+        mesh.vertices,
+    ]
+    out = []
+    for base in at:
+        k = min(len(base), 400)
+        b = base[rng.choice(len(base), k, replace=False)]
+        u = rng.normal(size=(k, 3))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        out.append(b + u * 10.0 ** rng.uniform(-4, np.log10(5.0), (k, 1)))
+    lo, hi = mesh.bounds
+    out.append(rng.uniform(lo, hi, (1000, 3)))
+    return np.vstack(out)
+
+
+@pytest.mark.parametrize(
+    ("name", "scale"),
+    [*REAL_MESHES, ("jobs:blade.stl", 1.0), ("jobs:dome.stl", 1.0), ("jobs:bore.stl", 1.0)],
+)
+def test_sides_from_the_closest_triangle_agree_with_the_winding_number(monkeypatch, name, scale):
+    # The side comes from the closest triangle's normal where the closest point is inside it,
+    # else from the winding number: both ways must give libigl's winding number's side at
+    # every point off the surface, around interiors, edges and vertices, on meshes nobody here
+    # made and our own.
+    import igl
+
+    if name.startswith("jobs:"):
+        path = Path(__file__).resolve().parents[1] / "jobs" / name[5:]
+    else:
+        if not MESHES.is_dir():
+            pytest.skip("shared meshes absent")
+        path = MESHES / name
+    mesh = trimesh.load(path)
+    mesh.apply_scale(scale)
+    ko = MeshKeepOut(mesh)
+    assert ko.signed
+    p = _feature_probes(mesh, np.random.default_rng(21))
+    winding = igl.winding_number(
+        np.ascontiguousarray(mesh.vertices, float), np.ascontiguousarray(mesh.faces), p
+    )
+    truth = np.abs(winding) > 0.5
+    asked: list[int] = []
+    real = igl.winding_number
+
+    def counting(V, F, q):
+        asked.append(len(q))
+        return real(V, F, q)
+
+    monkeypatch.setattr(igl, "winding_number", counting)
+    d = ko.signed_distance(p)
+    off = np.abs(d) > 1e-6  # on the surface the side is immaterial (and reads outside)
+    assert np.array_equal((d < 0)[off], truth[off])
+    # Both ways were taken: most points by their triangle, some by the winding number.
+    assert 0 < sum(asked) < 0.5 * len(p)
+    # Inverted, the same mesh has the same sides (its normals point in, its volume < 0).
+    flipped = mesh.copy()
+    flipped.invert()
+    assert np.array_equal(MeshKeepOut(flipped).signed_distance(p) < 0, d < 0)
