@@ -144,14 +144,22 @@ def blend_cut(robot: Robot, t: np.ndarray, w: np.ndarray) -> np.ndarray:
     """
     if len(t) < 3:
         return np.zeros(0)
-    dt = np.diff(t)
-    v = np.diff(w, axis=0) / dt[:, None]
+    k = np.arange(len(t) - 2)[:, None] + np.arange(3)
+    return _blend_cut_at(robot, t[k], w[k])
+
+
+def _blend_cut_at(robot: Robot, t: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """:func:`blend_cut` of junctions given as block triples: times ``t (M, 3)`` s, bending
+    vectors ``w (M, 3, 6)`` rad (the junction is the middle block); ``(M,)`` mm."""
+    dt = np.diff(t, axis=1)  # (M, 2)
+    v = np.diff(w, axis=1) / dt[..., None]  # (M, 2, 6)
     acc = CONTROLLER_ACC_FACTOR * robot.acc_limit
-    ramp = 2.0 * np.max(np.abs(v) / acc, axis=1)  # (K-1,) each block's stop time
-    T = np.minimum.reduce([np.maximum(ramp[:-1], ramp[1:]), dt[:-1], dt[1:]])
-    cut = (T / 8.0)[:, None] * (v[1:] - v[:-1])
-    p = w[1:-1] + cut
-    qa, qb = _nearest_on_segment(p, w[:-2], w[1:-1]), _nearest_on_segment(p, w[1:-1], w[2:])
+    ramp = 2.0 * np.max(np.abs(v) / acc, axis=2)  # (M, 2) each block's stop time
+    T = np.minimum.reduce([np.maximum(ramp[:, 0], ramp[:, 1]), dt[:, 0], dt[:, 1]])
+    cut = (T / 8.0)[:, None] * (v[:, 1] - v[:, 0])
+    p = w[:, 1] + cut
+    qa = _nearest_on_segment(p, w[:, 0], w[:, 1])
+    qb = _nearest_on_segment(p, w[:, 1], w[:, 2])
     da, db = np.linalg.norm(p - qa, axis=1), np.linalg.norm(p - qb, axis=1)
     q = np.where((da <= db)[:, None], qa, qb)
     tips = tip_axis(robot, np.concatenate([p, q]))[0]
@@ -204,9 +212,15 @@ def _refine(
     no block is longer than ``MAX_BLOCK_S``, and the first and last block (the segment starts
     and ends at rest) move the tip by at most ``end_mm``. ``sample(t) -> (w, pos, axis)``
     gives the trajectory and the intended path. Returns the refined arrays and each block's
-    chord deviation (of the interval ending at it; 0 for the first)."""
+    chord deviation (of the interval ending at it; 0 for the first).
+
+    Each round judges only what the last round's splits changed: the two halves of a split
+    interval and the junctions next to them (an interval's chord and a junction's blend
+    depend on its own blocks alone)."""
+    dev = chord_deviation(robot, w[:-1], w[1:], pos[:-1], pos[1:], WRITE_FRACTIONS)
+    cut = blend_cut(robot, t, w)
+    sharp_mm = BLEND_CUT_SHARE * end_mm / REST_BLOCK_SHARE
     while True:
-        dev = chord_deviation(robot, w[:-1], w[1:], pos[:-1], pos[1:], WRITE_FRACTIONS)
         dt = np.diff(t)
         bad = ((dev > CHORD_SAFETY * tol) & (dt > 2 * MIN_BLOCK_S)) | (dt > MAX_BLOCK_S)
         ends = tip_axis(robot, w[[0, 1, -2, -1]])[0]
@@ -214,7 +228,7 @@ def _refine(
         bad[[0, -1]] |= (travel > end_mm) & (dt[[0, -1]] > 2 * MIN_BLOCK_S)
         # A corner the controller would cut too far: both blocks at it are split (halving
         # them halves the turn at each junction, so the cut).
-        sharp = blend_cut(robot, t, w) > BLEND_CUT_SHARE * end_mm / REST_BLOCK_SHARE
+        sharp = cut > sharp_mm
         bad[:-1] |= sharp & (dt[:-1] > 2 * MIN_BLOCK_S)
         bad[1:] |= sharp & (dt[1:] > 2 * MIN_BLOCK_S)
         if not bad.any():
@@ -227,6 +241,44 @@ def _refine(
         pos = np.insert(pos, at + 1, pm, axis=0)
         axis = np.insert(axis, at + 1, am, axis=0)
         is_knot = np.insert(is_knot, at + 1, False)
+        dev, cut = _rejudged(robot, t, w, pos, at, bad, dev, cut)
+
+
+def _rejudged(
+    robot: Robot,
+    t: np.ndarray,
+    w: np.ndarray,
+    pos: np.ndarray,
+    at: np.ndarray,
+    split: np.ndarray,
+    dev: np.ndarray,
+    cut: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The chord deviations ``(K - 1,)`` and blend cuts ``(K - 2,)`` of the blocks ``t (K,)``,
+    ``w``, ``pos`` after the intervals ``at`` (``split``: the old intervals' mask) were halved:
+    the old values where an interval or junction kept its blocks, the rest computed."""
+    first = at + np.arange(len(at))  # the first half of each split interval, in the new blocks
+    fresh = np.zeros(len(t) - 1, bool)
+    fresh[first] = fresh[first + 1] = True
+    new_dev = np.empty(len(t) - 1)
+    new_dev[~fresh] = dev[~split]
+    f = np.flatnonzero(fresh)
+    new_dev[f] = chord_deviation(robot, w[f], w[f + 1], pos[f], pos[f + 1], WRITE_FRACTIONS)
+    new_cut = np.empty(max(len(t) - 2, 0))
+    if len(new_cut) == 0:
+        return new_dev, new_cut
+    # Junction j (block j + 1) is between intervals j and j + 1; an old one keeps its cut if
+    # neither was split. Old block b is new block b + (splits before it).
+    keep = ~split[:-1] & ~split[1:]
+    old_j = np.flatnonzero(keep)
+    new_j = old_j + np.searchsorted(at, old_j + 1)
+    new_cut[new_j] = cut[old_j]
+    redo = np.ones(len(new_cut), bool)
+    redo[new_j] = False
+    j = np.flatnonzero(redo)
+    k = j[:, None] + np.arange(3)
+    new_cut[j] = _blend_cut_at(robot, t[k], w[k])
+    return new_dev, new_cut
 
 
 def _point_row(

@@ -340,3 +340,97 @@ def test_inspection_stations_with_dwell(robot, tmp_path):
     if shutil.which("rs274"):
         run = subprocess.run(["rs274", "-g", str(path)], capture_output=True, text=True, timeout=60)
         assert run.returncode == 0 and "DWELL(0.5000)" in run.stdout
+
+
+def _refine_from_scratch(robot, t, sample, w, pos, axis, is_knot, tol, end_mm):
+    """blocks._refine as its docstring defines it: every round judges every interval and
+    junction afresh and halves every one that fails (the code keeps what a round did not
+    change)."""
+    from hrsa_cam import blocks as bl
+
+    while True:
+        dev = bl.chord_deviation(robot, w[:-1], w[1:], pos[:-1], pos[1:], bl.WRITE_FRACTIONS)
+        dt = np.diff(t)
+        bad = ((dev > bl.CHORD_SAFETY * tol) & (dt > 2 * bl.MIN_BLOCK_S)) | (dt > bl.MAX_BLOCK_S)
+        ends = bl.tip_axis(robot, w[[0, 1, -2, -1]])[0]
+        travel = np.linalg.norm(ends[[1, 3]] - ends[[0, 2]], axis=1)
+        bad[[0, -1]] |= (travel > end_mm) & (dt[[0, -1]] > 2 * bl.MIN_BLOCK_S)
+        sharp = bl.blend_cut(robot, t, w) > bl.BLEND_CUT_SHARE * end_mm / bl.REST_BLOCK_SHARE
+        bad[:-1] |= sharp & (dt[:-1] > 2 * bl.MIN_BLOCK_S)
+        bad[1:] |= sharp & (dt[1:] > 2 * bl.MIN_BLOCK_S)
+        if not bad.any():
+            return t, w, pos, axis, is_knot, np.concatenate([[0.0], dev])
+        at = np.flatnonzero(bad)
+        tm = 0.5 * (t[at] + t[at + 1])
+        wm, pm, am = sample(tm)
+        t = np.insert(t, at + 1, tm)
+        w = np.insert(w, at + 1, wm, axis=0)
+        pos = np.insert(pos, at + 1, pm, axis=0)
+        axis = np.insert(axis, at + 1, am, axis=0)
+        is_knot = np.insert(is_knot, at + 1, False)
+
+
+def test_block_placement_equals_judging_every_block_every_round(example, monkeypatch):
+    # The placement re-judges only the intervals and junctions a round's splits changed; the
+    # blocks must be those of judging every one every round, bit for bit, on every example
+    # (passes, moves with corners, dwells).
+    from hrsa_cam import blocks as bl
+
+    *_, result = example
+    traj = result.trajectory
+    path_mm, axis_rad = float(traj.meta["path_mm"]), float(traj.meta["axis_rad"])
+    fast = bl.place_blocks(traj, path_mm, axis_rad)
+    rounds = []
+    real = bl._rejudged
+
+    def counting(*a, **k):
+        rounds.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(bl, "_rejudged", counting)
+    bl.place_blocks(traj, path_mm, axis_rad)
+    assert rounds  # the placement did split somewhere
+    monkeypatch.setattr(bl, "_refine", _refine_from_scratch)
+    slow = bl.place_blocks(traj, path_mm, axis_rad)
+    for name in ("t", "w", "pos", "axis", "tip", "dev", "kind", "point", "axis_tol"):
+        assert np.array_equal(fast.cat(name), slow.cat(name)), name
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    turn=st.floats(0.05, 1.5),
+    speed=st.floats(0.05, 0.6),
+    knots=st.integers(2, 9),
+    seed=st.integers(0, 2**16),
+)
+def test_block_refinement_at_corners_equals_judging_every_block(turn, speed, knots, seed):
+    # A segment whose bending vector turns a corner at random knots: the controller's blend
+    # there is cut down by splitting round after round (the new junctions stay sharp), and the
+    # chords around the corner too; the result must be that of judging everything every round.
+    from hrsa_cam import blocks as bl
+
+    robot = Robot()
+    rng = np.random.default_rng(seed)
+    corner = rng.uniform(0.2, 0.8)
+    d0 = rng.normal(size=6)
+    d1 = d0 + turn * rng.normal(size=6)
+    d0, d1 = speed * d0 / np.linalg.norm(d0), speed * d1 / np.linalg.norm(d1)
+    w0 = np.array([0.2, 0.3, -0.2, 0.4, 0.1, -0.3])
+
+    def w_at(t):
+        t = np.asarray(t, float)[:, None]
+        return w0 + np.minimum(t, corner) * d0 + np.maximum(t - corner, 0.0) * d1
+
+    def sample(tm):
+        wm = w_at(tm)
+        pm, am = bl.tip_axis(robot, wm)
+        return wm, pm, am
+
+    t = np.sort(np.r_[0.0, 1.0, rng.uniform(0.0, 1.0, knots - 2)])
+    w = w_at(t)
+    pos, axis = bl.tip_axis(robot, w)
+    args = (robot, t, sample, w, pos, axis, np.ones(len(t), bool), 0.05, 0.05 / 6)
+    fast, slow = bl._refine(*args), _refine_from_scratch(*args)
+    assert len(fast[0]) > len(t) + 2
+    for a, b in zip(fast, slow, strict=True):
+        assert np.array_equal(a, b)
