@@ -1534,7 +1534,11 @@ def _avoid_collisions(
 
 
 #: Repair windows tried in turn on the points that still collide, points each side of a failure.
-REPAIR_WINDOWS: tuple[int, ...] = (4, 16, 64)
+#: No wider: a failure that a window joined to the joints 16 points each side cannot mend is
+#: one whose pass is on the wrong branch there, which a wider joined window asks again at
+#: ~3 ms a point (on the 100k blade raster +-64 mended 1 of 21 in 4 s) and the carried
+#: stretches of :data:`SERVE_STAGES` answer.
+REPAIR_WINDOWS: tuple[int, ...] = (4, 16)
 
 
 def _within_pass(tp: ToolPath) -> np.ndarray:
