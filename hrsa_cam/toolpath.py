@@ -80,10 +80,9 @@ SPHERE_TIPS: tuple[str, ...] = ("ball", "probe")
 #: surface itself still sees it.
 CAST_BACKOFF_MM: float = 0.01
 
-#: Raster rays cast per call: trimesh's ray test holds every ray's candidate triangles at once
-#: (1,000,000 rays on the blade peaked at 2.4 GB); each ray's first hit is its own, so the
-#: pieces give the same hits.
-CAST_CHUNK_RAYS: int = 16_384
+#: Ray-triangle pairs tested per piece by the raster's caster (:func:`_grid_first_hits`): it
+#: holds one piece's pairs at once (a few hundred MB at this size).
+CAST_CHUNK_PAIRS: int = 2_000_000
 
 #: Most grid lines of a raster listed one by one in its holes warning.
 MAX_LINES_LISTED: int = 8
@@ -558,20 +557,87 @@ def _cast_grid(op: RasterSpec, ctx: _Context) -> tuple[np.ndarray, np.ndarray, n
     # Rays start on the region's plane through center_mm: surface behind that plane (as the
     # ray runs) is not seen, so the centre chooses which skin is machined.
     origins = (center - CAST_BACKOFF_MM * d + S[..., None] * u + off[..., None] * v).reshape(-1, 3)
-    hit = np.zeros(len(origins), dtype=bool)
-    point = np.zeros_like(origins)
-    face = np.zeros(len(origins), dtype=np.int64)
-    for lo in range(0, len(origins), CAST_CHUNK_RAYS):
-        o = origins[lo : lo + CAST_CHUNK_RAYS]
-        loc, ray, tri = mesh.ray.intersects_location(
-            o, np.broadcast_to(d, o.shape), multiple_hits=False
-        )
-        if len(ray):
-            hit[lo + ray], point[lo + ray], face[lo + ray] = True, loc, tri
+    ray_at = np.arange(S.size).reshape(S.shape)
+    if op.zigzag:
+        ray_at[1::2] = ray_at[1::2, ::-1]  # ray_at[line, k]: the ray at the k-th lowest s
+    frame = (center - CAST_BACKOFF_MM * d, d, u, v)
+    hit, point, face = _grid_first_hits(mesh, origins, frame, s, o, ray_at)
     normal = np.zeros_like(origins)
     normal[hit] = _normals(ctx, mesh, point[hit], face[hit])
     hit &= np.einsum("ni,i->n", normal, d) < -1e-6
     return hit.reshape(n_lines, n_along), point, normal
+
+
+def _grid_first_hits(
+    mesh: trimesh.Trimesh,
+    origins: np.ndarray,
+    frame: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    s: np.ndarray,
+    o: np.ndarray,
+    ray_at: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The first hit of each ray of a raster grid: ``(hit (R,) bool, point (R, 3), face (R,))``.
+
+    ``origins (R, 3)``: the rays' starts ``c + s_k u + o_l v`` on the plane of ``frame = (c,
+    d, u, v)`` (``d`` the rays' unit direction, ``u, v`` an orthonormal basis across it),
+    ``s (A,)`` and ``o (L,)`` ascending, ``ray_at (L, A)`` the ray index at line ``l`` and
+    ``s_k``. trimesh's ray test (the same plane intersection, barycentric and forward tests,
+    :func:`trimesh.ray.ray_triangle.ray_triangle_id`) on each ray's candidate triangles, but
+    the candidates found by the grid's arithmetic: the rays whose ``(s, o)`` fall in a
+    triangle's box across ``d`` (grown by 1e-6 of the grid's size, far beyond rounding), not a
+    per-ray R-tree query (a Python step per ray). The nearest forward hit wins, ties to the
+    lowest face index.
+    """
+    from trimesh.constants import tol as tm_tol
+
+    c, d, u, v = frame
+    tri = mesh.triangles.view(np.ndarray)
+    rel = tri - c
+    tu, tv = rel @ u, rel @ v  # (F, 3) the corners across the rays
+    size = 1.0 + float(max(np.ptp(tu), np.ptp(tv), np.ptp(s), np.ptp(o) if len(o) else 0.0))
+    eps = 1e-6 * size
+    l0 = np.searchsorted(o, tv.min(axis=1) - eps, "left")
+    l1 = np.searchsorted(o, tv.max(axis=1) + eps, "right")
+    k0 = np.searchsorted(s, tu.min(axis=1) - eps, "left")
+    k1 = np.searchsorted(s, tu.max(axis=1) + eps, "right")
+    nk = np.maximum(k1 - k0, 0)
+    count = np.maximum(l1 - l0, 0) * nk
+    faces = np.flatnonzero(count)
+    normals = mesh.face_normals.view(np.ndarray)
+    found: list[tuple[np.ndarray, ...]] = []
+    # Pieces of whole triangles holding up to CAST_CHUNK_PAIRS pairs (one big triangle alone
+    # may hold more).
+    ends = np.cumsum(count[faces])
+    cuts = np.searchsorted(
+        ends,
+        np.arange(CAST_CHUNK_PAIRS, int(ends[-1]) if len(ends) else 0, CAST_CHUNK_PAIRS),
+        "right",
+    )
+    for piece in np.split(faces, np.unique(cuts)):
+        if len(piece) == 0:
+            continue
+        n = count[piece]
+        f = np.repeat(piece, n)
+        j = np.arange(len(f)) - np.repeat(np.cumsum(n) - n, n)
+        ray = ray_at[l0[f] + j // nk[f], k0[f] + j % nk[f]]
+        dirs = np.broadcast_to(d, (len(f), 3))
+        loc, valid = trimesh.intersections.planes_lines(tri[f, 0], normals[f], origins[ray], dirs)
+        f, ray = f[valid], ray[valid]
+        bary = trimesh.triangles.points_to_barycentric(tri[f], loc)
+        inside = (bary > -tm_tol.zero).all(axis=1) & (bary < 1 + tm_tol.zero).all(axis=1)
+        f, ray, loc = f[inside], ray[inside], loc[inside]
+        dist = trimesh.util.diagonal_dot(loc - origins[ray], dirs[: len(ray)])
+        ahead = dist > -1e-6
+        found.append((ray[ahead], f[ahead], dist[ahead], loc[ahead]))
+    hit = np.zeros(len(origins), dtype=bool)
+    point = np.zeros_like(origins)
+    face = np.zeros(len(origins), dtype=np.int64)
+    if found:
+        ray, f, dist, loc = (np.concatenate(x) for x in zip(*found, strict=True))
+        order = np.lexsort((f, dist, ray))
+        first = order[np.r_[True, ray[order][1:] != ray[order][:-1]]] if len(order) else order
+        hit[ray[first]], point[ray[first]], face[ray[first]] = True, loc[first], f[first]
+    return hit, point, face
 
 
 def _holes(hit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -499,8 +499,8 @@ def test_ball_in_a_channel_tighter_than_it_is_pushed_onto_the_offset_surface(job
 
 
 def test_raster_cast_in_pieces_gives_the_same_path(job_folder, meshes, monkeypatch):
-    """The rays are cast in pieces (memory); on a real mesh with holes, pieces of 7 rays (a
-    piece boundary inside every grid line) give the path one cast of all the rays gives."""
+    """The ray-triangle pairs are tested in pieces (memory); on a real mesh with holes, pieces
+    of 7 pairs' worth of triangles give the path one piece gives."""
     mesh = trimesh.load_mesh(meshes / "plate_holes.STL")
     op = raster_op(
         region={"center_mm": [101.6, 152.4, -50], "size_mm": [200, 300]},
@@ -509,9 +509,53 @@ def test_raster_cast_in_pieces_gives_the_same_path(job_folder, meshes, monkeypat
     )
     part = {"mesh": "part.stl", "units": "mm"}
     whole, _ = build(job_folder, mesh, op, part=part)
-    monkeypatch.setattr(toolpath, "CAST_CHUNK_RAYS", 7)
+    monkeypatch.setattr(toolpath, "CAST_CHUNK_PAIRS", 7)
     pieces, _ = build(job_folder, mesh, op, part=part)
     assert len(whole) > 1000
     for name in ("positions", "axes", "normals", "kinds", "passes", "touching"):
         np.testing.assert_array_equal(getattr(pieces, name), getattr(whole, name), err_msg=name)
     assert pieces.warnings == whole.warnings and pieces.notes == whole.notes
+
+
+@pytest.mark.parametrize(
+    ("name", "scale"),
+    [("plate_holes.STL", 1.0), ("featuretype.STL", 25.4), ("idler_riser.STL", 25.4)],
+)
+def test_grid_caster_finds_trimesh_first_hits(meshes, name, scale):
+    """The raster's caster (candidates from the grid's arithmetic) against trimesh's own ray
+    test with its R-tree, on meshes nobody here made, at random directions and pattern angles:
+    the same rays hit, at the same points, on the same faces (where two faces tie at one
+    distance, an edge, either is the first hit: the point is then the same)."""
+    from hrsa_cam.geometry import perp_basis
+
+    mesh = trimesh.load_mesh(meshes / name)
+    mesh.apply_scale(scale)
+    rng = np.random.default_rng(31)
+    lo, hi = mesh.bounds
+    for _ in range(4):
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        u, v = perp_basis(d, rng.uniform(0, 2 * np.pi))
+        c = (lo + hi) / 2 - 0.6 * np.linalg.norm(hi - lo) * d
+        span = 0.6 * np.linalg.norm(hi - lo)
+        s = np.linspace(-span, span, 61)
+        o = (np.arange(47) - 23) * (2 * span / 46)
+        S = np.broadcast_to(s, (len(o), len(s))).copy()
+        S[1::2] = S[1::2, ::-1]
+        origins = (c + S[..., None] * u + o[:, None, None] * v).reshape(-1, 3)
+        ray_at = np.arange(S.size).reshape(S.shape)
+        ray_at[1::2] = ray_at[1::2, ::-1]
+        hit, point, face = toolpath._grid_first_hits(mesh, origins, (c, d, u, v), s, o, ray_at)
+        loc, ray, tri = mesh.ray.intersects_location(
+            origins, np.broadcast_to(d, origins.shape), multiple_hits=False
+        )
+        want = np.zeros(len(origins), bool)
+        want[ray] = True
+        assert 50 < hit.sum() < len(origins)
+        np.testing.assert_array_equal(hit, want)
+        np.testing.assert_allclose(point[ray], loc, rtol=0, atol=1e-9)
+        same = face[ray] == tri
+        assert same.mean() > 0.99
+        # Where the faces differ, both contain the point (a shared edge or vertex).
+        for r, f in zip(ray[~same], tri[~same], strict=True):
+            assert np.isin(face[r], mesh.face_adjacency[np.any(mesh.face_adjacency == f, 1)])
