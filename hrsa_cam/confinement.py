@@ -455,6 +455,21 @@ class MeshKeepOut(_Exact):
             raise MeshError("keep-out mesh has no faces")
         object.__setattr__(self, "signed", bool(self.mesh.is_watertight))
 
+    def __getstate__(self) -> dict[str, object]:
+        """Pickled (for a worker process) as its vertices and faces, without any search tree:
+        libigl's AABB tree does not pickle, and trimesh's cached R-tree of the triangles
+        unpickles empty (every box query then finds nothing: the chord bounds of the body
+        clearance would prove segments clear of a mesh they cross). The trees are rebuilt
+        from the mesh on first use, the same trees: the same values."""
+        state = dict(self.__dict__)
+        m = self.mesh
+        state["mesh"] = trimesh.Trimesh(vertices=m.vertices, faces=m.faces, process=False)
+        state["_aabb"], state["_kd"] = [], []
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+
     @classmethod
     def from_file(cls, path: str, *, scale: float = 1.0) -> MeshKeepOut:
         """A keep-out from a mesh file (STL/OBJ/PLY), scaled to mm (see ``mesh.load_mesh``)."""

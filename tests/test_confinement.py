@@ -982,3 +982,24 @@ def test_sides_from_the_closest_triangle_agree_with_the_winding_number(monkeypat
     flipped = mesh.copy()
     flipped.invert()
     assert np.array_equal(MeshKeepOut(flipped).signed_distance(p) < 0, d < 0)
+
+
+def test_a_used_mesh_keep_out_pickles_and_answers_the_same():
+    # A worker process gets the keep-outs pickled after the parent has queried them (its trees
+    # built, trimesh's caches filled): libigl's tree does not pickle, so it is left out and
+    # rebuilt, giving the parent's values bit for bit.
+    import pickle
+
+    mesh = MeshKeepOut(_bumpy_part())
+    robot = Robot()
+    rng = np.random.default_rng(5)
+    lo, hi = mesh.mesh.bounds
+    p = rng.uniform(lo - 5.0, hi + 5.0, (2000, 3))
+    conf = Confinement(keep_outs=(mesh,), clearance_mm=1.0)
+    q = rng.uniform(-0.6, 0.6, (300, 6))
+    before = (mesh.signed_distance(p), conf.body_clearance(robot, q).clearance)
+    mesh.vertices_near(p[:10], np.ones(10))  # the KD-tree too
+    again = pickle.loads(pickle.dumps(conf))
+    after = (again.keep_outs[0].signed_distance(p), again.body_clearance(robot, q).clearance)
+    for a, b in zip(before, after, strict=True):
+        assert np.array_equal(a, b)
