@@ -17,6 +17,7 @@ This module formats them, writes the file and reads it back.
 from __future__ import annotations
 
 import codecs
+import functools
 import hashlib
 import importlib.metadata
 import math
@@ -25,7 +26,7 @@ import re
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any
+from typing import IO, TYPE_CHECKING, Any, NamedTuple, cast
 
 import numpy as np
 
@@ -57,6 +58,7 @@ __all__ = [
     "blend_tolerance",
     "chord_deviation",
     "export_trajectory",
+    "fixed_strings",
     "format_program",
     "job_meta",
     "parse_chunks",
@@ -66,6 +68,7 @@ __all__ = [
     "robot_header",
     "safe_name",
     "tendon_chunks",
+    "unsigned_zeros",
     "write_program",
     "write_tendons",
 ]
@@ -113,8 +116,34 @@ def _num(x: float, decimals: int) -> str:
     return s[1:] if s.startswith("-") and float(s) == 0.0 else s
 
 
-def _nums(a: np.ndarray, decimals: int, sep: str = " ") -> str:
-    return sep.join(_num(float(x), decimals) for x in np.ravel(a))
+@functools.cache
+def _zero_bound(decimals: int) -> float:
+    """The largest float that prints as zero with ``decimals`` decimals (Python rounds the
+    exact binary value, ties to even; found with that formatting itself, so exact)."""
+    x = float(f"5e-{decimals + 1}")
+    while float(f"{x:.{decimals}f}") != 0.0:
+        x = math.nextafter(x, 0.0)
+    while float(f"{math.nextafter(x, 1.0):.{decimals}f}") == 0.0:
+        x = math.nextafter(x, 1.0)
+    return x
+
+
+def unsigned_zeros(a: np.ndarray, decimals: int) -> np.ndarray:
+    """``a`` as floats, with every value that would print as ``-0.000..`` at ``decimals``
+    decimals replaced by ``0.0``: ``"%.{decimals}f" % x`` of the result is :func:`_num` of
+    ``x`` for every float (NaN and inf included), so whole arrays can be formatted at once."""
+    a = np.asarray(a, dtype=float)
+    return np.where(np.signbit(a) & (np.abs(a) <= _zero_bound(decimals)), 0.0, a)
+
+
+def fixed_strings(a: np.ndarray, decimals: int) -> list[str]:
+    """The values of ``a`` (raveled) as fixed-point text, ``decimals`` decimals, negative
+    zero printed ``0.0..`` (as :func:`_num`; NaN ``nan``, inf ``inf``/``-inf``): one ``%``
+    over the whole array, not a call per value."""
+    v = unsigned_zeros(a, decimals).ravel()
+    if not len(v):
+        return []
+    return ((f"%.{decimals}f\n" * len(v)) % tuple(v.tolist())).split("\n")[:-1]
 
 
 def _exact(a: np.ndarray) -> str:
@@ -313,26 +342,58 @@ def _block_lines(
     b: BlockTable, words: np.ndarray, dur: np.ndarray, space: AxisSpace, lo: int, hi: int
 ) -> list[str]:
     """One ``N.. G0/G1/G4`` line per placed block ``lo <= k < hi``, with its axis ``words (M,
-    n)``, its duration ``dur (M,)`` s and its target comment."""
-    lines = []
-    for k in range(lo, hi):
-        r = b.sr[k]
-        sr_text = "" if np.isnan(r[0]) else f" sr={_nums(r, POS_DECIMALS, ',')}"
-        target = (
-            f"(t={_num(b.t[k], TIME_DECIMALS)} o={b.op[k]} i={b.point[k]} k={b.kind[k]} "
-            f"p={_nums(b.pos[k], POS_DECIMALS, ',')} a={_nums(b.axis[k], DIR_DECIMALS, ',')} "
-            f"ta={_num(np.rad2deg(b.axis_tol[k]), 6)}{sr_text})"
-        )
-        text = " ".join(
-            f"{a}{_num(v, space.decimals)}" for a, v in zip(space.letters, words[k], strict=True)
-        )
-        if k == 0:
-            lines.append(f"N{k + 1} G0 {text} {target}")
-        elif b.kind[k] == DWELL:
-            lines.append(f"N{k + 1} G4 P{_num(dur[k], TIME_DECIMALS)} {target}")
-        else:
-            lines.append(f"N{k + 1} G1 {text} F{_num(60.0 / dur[k], F_DECIMALS)} {target}")
-    return lines
+    n)``, its duration ``dur (M,)`` s and its target comment.
+
+    Formatted a column at a time (the axis words, F and durations: one ``%`` over a column;
+    negative zeros made unsigned first, :func:`unsigned_zeros`), then one ``%`` per line for
+    the rest: every number is the text :func:`_num` gives it (tests/test_format_identity.py
+    compares them, edge values included)."""
+    n = hi - lo
+    if n <= 0:
+        return []
+    sl = slice(lo, hi)
+    dec = space.decimals
+    word_fmt = " ".join(f"{a.replace('%', '%%')}%.{dec}f" for a in space.letters)
+    flat = unsigned_zeros(words[sl], dec).ravel().tolist()
+    word_text = ((word_fmt + "\n") * n % tuple(flat)).split("\n")[:-1]
+    first = np.arange(lo, hi) == 0  # the G0 to the start pose, even if it is a dwell
+    dwell = (b.kind[sl] == DWELL) & ~first
+    g1 = np.flatnonzero(~(dwell | first))
+    # G1 <words> F<1/min>; G4 P<duration>; G0 <words>. F only of G1 blocks (a dwell's or the
+    # G0's duration may be 0).
+    held = np.ones(n)
+    held[g1] = dur[sl][g1]
+    f_text = fixed_strings(60.0 / held, F_DECIMALS)
+    body = [f"1 {w} F{f}" for w, f in zip(word_text, f_text, strict=True)]
+    at = np.flatnonzero(dwell)
+    for k, d in zip(at.tolist(), fixed_strings(dur[sl][at], TIME_DECIMALS), strict=True):
+        body[k] = f"4 P{d}"
+    if first[0]:
+        body[0] = f"0 {word_text[0]}"
+    r = b.sr[sl]
+    sr_text = [""] * n
+    has = np.flatnonzero(~np.isnan(r[:, 0]))
+    pairs = fixed_strings(r[has], POS_DECIMALS)
+    for j, k in enumerate(has.tolist()):
+        sr_text[k] = f" sr={pairs[2 * j]},{pairs[2 * j + 1]}"
+    line = (
+        f"N%d G%s (t=%.{TIME_DECIMALS}f o=%s i=%s k=%s "
+        f"p=%.{POS_DECIMALS}f,%.{POS_DECIMALS}f,%.{POS_DECIMALS}f "
+        f"a=%.{DIR_DECIMALS}f,%.{DIR_DECIMALS}f,%.{DIR_DECIMALS}f ta=%.6f%s)"
+    )
+    cols = (
+        range(lo + 1, hi + 1),
+        body,
+        unsigned_zeros(b.t[sl], TIME_DECIMALS).tolist(),
+        b.op[sl].tolist(),
+        b.point[sl].tolist(),
+        b.kind[sl].tolist(),
+        *unsigned_zeros(b.pos[sl], POS_DECIMALS).T.tolist(),
+        *unsigned_zeros(b.axis[sl], DIR_DECIMALS).T.tolist(),
+        unsigned_zeros(np.rad2deg(b.axis_tol[sl]), 6).tolist(),
+        sr_text,
+    )
+    return [line % row for row in zip(*cols, strict=True)]
 
 
 def program_chunks(
@@ -533,9 +594,13 @@ def tendon_chunks(program: Program, layout: kin.TendonLayout | None = None) -> I
     yield ",".join(["t_s"] + [f"s{k + 1}_t{i + 1}_mm" for k in range(3) for i in range(m)]) + "\n"
     t = program.blocks.times
     flat = d.reshape(len(w), -1)
+    row = f"%.{TIME_DECIMALS}f" + ",%.6f" * flat.shape[1] + "\n"
     for lo in range(0, len(w), CHUNK_BLOCKS):
-        rows = range(lo, min(lo + CHUNK_BLOCKS, len(w)))
-        yield "".join(_num(t[j], TIME_DECIMALS) + "," + _nums(flat[j], 6, ",") + "\n" for j in rows)
+        hi = min(lo + CHUNK_BLOCKS, len(w))
+        cells = np.column_stack(
+            [unsigned_zeros(t[lo:hi], TIME_DECIMALS), unsigned_zeros(flat[lo:hi], 6)]
+        )
+        yield row * (hi - lo) % tuple(cells.ravel().tolist())
 
 
 def write_tendons(
@@ -953,10 +1018,10 @@ def _parse_operations(header: _Header, file: str | None) -> tuple[dict[str, Any]
     return tuple(operations)
 
 
-@dataclass(frozen=True)
-class _Block:
+class _Block(NamedTuple):
     """One parsed block line: N word, G code (0, 1, 4), axis words ``(n,)``, duration s, and
-    the target comment's fields as strings (``t o i k p p p a a a ta sr sr``, ``sr`` or None)."""
+    the target comment's fields as strings (``t o i k p p p a a a ta sr sr``, ``sr`` or None;
+    the others are always there: the grammar requires them). A tuple: made once a line."""
 
     number: int
     code: int
@@ -997,7 +1062,7 @@ def _parse_block(
         if (code == 1) != (f_word is not None):
             issues.append(Issue(lno, "syntax", "G1 needs an F word and G0 has none"))
             return None
-        words = tuple(float(x) for x in g[2 : 2 + n])
+        words = tuple(map(float, g[2 : 2 + n]))
         f = float(f_word) if f_word is not None else 0.0
         if code == 1 and not f > 0:
             issues.append(Issue(lno, "syntax", f"F must be > 0, got {f_word}"))
@@ -1045,12 +1110,13 @@ def _parse_body(src: _LineSource, start: int, space: AxisSpace, issues: list[Iss
             else:
                 issues.append(Issue(lno, "structure", "expected the closing '%' after the footer"))
             continue
+        is_block = ln[:1] == "N"  # the setup, G64, M2 and footer lines do not start with N
         if ln == SETUP:
             if setup_seen or len(blocks):
                 issues.append(Issue(lno, "structure", f"{SETUP} again"))
             setup_seen = True
             continue
-        m = _RE_BLEND.fullmatch(ln)
+        m = None if is_block else _RE_BLEND.fullmatch(ln)
         if m:
             if blend is not None or len(blocks) or not setup_seen:
                 issues.append(Issue(lno, "structure", "G64 out of place (once, after the setup)"))
@@ -1059,7 +1125,7 @@ def _parse_body(src: _LineSource, start: int, space: AxisSpace, issues: list[Iss
         if ln == "M2":
             end_seen = True
             continue
-        m = _RE_FOOTER.fullmatch(ln)
+        m = None if is_block else _RE_FOOTER.fullmatch(ln)
         if m:
             footer, computed = m.group(1), src.seal()
             if not end_seen:
@@ -1112,19 +1178,13 @@ class _BlockColumns:
         return self.done + len(self._ints)
 
     def add(self, lno: int, b: _Block) -> None:
-        """Block ``b`` of line ``lno``, its target fields parsed (NaN where absent)."""
-        x = b.target
-
-        def num(v: str | None) -> float:
-            return float(v) if v is not None else math.nan
-
-        def whole(v: str | None) -> int:
-            return int(v) if v is not None else -1
-
-        self._ints.append((lno, b.number, b.code, whole(x[1]), whole(x[2])))
+        """Block ``b`` of line ``lno``, its target fields parsed (``sr`` NaN where absent)."""
+        x = cast("tuple[str, ...]", b.target[:11])  # the grammar requires these fields
+        self._ints.append((lno, b.number, b.code, int(x[1]), int(x[2])))
         self._kinds.append(x[3])
-        sr = (math.nan, math.nan) if x[11] is None else (num(x[11]), num(x[12]))
-        self._floats.append((b.duration, *b.words, num(x[0]), *map(num, x[4:11]), *sr))
+        s0, s1 = b.target[11:13]  # the standoff range: both or neither (the grammar)
+        sr = (math.nan, math.nan) if s0 is None or s1 is None else (float(s0), float(s1))
+        self._floats.append((b.duration, *b.words, float(x[0]), *map(float, x[4:11]), *sr))
         if len(self._ints) >= CHUNK_BLOCKS:
             self._flush()
 

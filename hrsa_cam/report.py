@@ -60,7 +60,7 @@ import numpy as np
 from .constants import JOINT_NAMES
 from .kinds import PointKind
 from .planner import REASONS, OperationPlan, Plan
-from .program import ExportResult, PointTiming
+from .program import ExportResult, PointTiming, fixed_strings
 from .robot import Robot
 
 __all__ = [
@@ -124,20 +124,10 @@ MOVE_NAMES: dict[tuple[int, int], str] = {
     (PointKind.INSPECT, PointKind.INSPECT): "station",
 }
 
-_MM = "{:.6f}"  # 1 nm: far below any tolerance, stable across platforms
-_UNIT = "{:.9f}"
-_DEG = "{:.6f}"
+#: Decimals of the float cells: mm (1 nm: far below any tolerance, stable across platforms),
+#: unit-vector components and joints (deg), angles (deg), clearances (mm), velocity use, s.
+_MM, _UNIT, _DEG, _CLEAR, _USE, _TIME = 6, 9, 6, 3, 4, 6
 _KIND = {int(k): k.name.lower() for k in PointKind}
-
-
-def _fmt(fmt: str, x: float) -> str:
-    if math.isnan(x):
-        return ""
-    if math.isinf(x):
-        return "inf" if x > 0 else "-inf"
-    out = fmt.format(x)
-    # "-0.000000" and "0.000000" are the same number; print it one way.
-    return out[1:] if out.startswith("-") and float(out) == 0.0 else out
 
 
 def arriving_moves(op: OperationPlan) -> list[str]:
@@ -156,60 +146,86 @@ def arriving_moves(op: OperationPlan) -> list[str]:
     return out
 
 
-def _clear(x: float) -> str:
-    """A clearance cell: mm to 3 decimals; empty when not checked (nothing kept out, no move
-    arrives, or not sampled): the summary's ``null`` and the table's "not checked"."""
-    return _fmt("{:.3f}", x) if math.isfinite(x) else ""
-
-
 #: Rows formatted per piece of the streamed CSV (:func:`csv_chunks`): bounds the strings held
 #: at once (a row's 60 cells take about 3.5 KB as Python strings, its text about 400 bytes;
 #: 10,000 rows a piece measured 59 MB of heap at the write) whatever the plan's length.
 CHUNK_ROWS = 2_000
 
 
-def _rows(op: OperationPlan, timing: PointTiming | None, robot: Robot) -> Iterator[list[list[str]]]:
-    """The operation's rows as cells, :data:`CHUNK_ROWS` at a time."""
+def _cells(x: np.ndarray, decimals: int, finite: bool = False) -> list[str]:
+    """``(N,)`` floats as cells, a column at once (:func:`fixed_strings`): fixed ``decimals``,
+    ``-0.000`` printed ``0.000`` (one number, one text), inf ``inf``/``-inf``, NaN (not
+    judged) empty; with ``finite`` every non-finite value empty (a clearance not checked:
+    nothing kept out, no move arrives, or not sampled; the summary's ``null``)."""
+    x = np.asarray(x, dtype=float)
+    out = fixed_strings(x, decimals)
+    for i in np.flatnonzero(~np.isfinite(x) if finite else np.isnan(x)).tolist():
+        out[i] = ""
+    return out
+
+
+def _flags(x: np.ndarray) -> list[str]:
+    return ["1" if v else "0" for v in np.asarray(x).tolist()]
+
+
+def _rows(op: OperationPlan, timing: PointTiming | None, robot: Robot) -> Iterator[str]:
+    """The operation's rows as CSV text, :data:`CHUNK_ROWS` at a time: a column's cells are
+    formatted at once (:func:`_cells`) and joined row by row. Only text cells can need CSV
+    quoting (numbers have no comma, quote or LF): they are quoted once per distinct value."""
     tp = op.toolpath
     n = len(tp)
     standoff = op.standoff if op.standoff is not None else np.full(n, np.nan)
     reason = op.reason if op.reason is not None else np.where(op.ok, -1, 0)
     q_deg = np.degrees(robot.commanded_joints(op.q))
-    strategy = "" if op.strategy_dof is None else str(op.strategy_dof)
     pose = op.pose_clearance if op.pose_clearance is not None else op.clearance
     move = op.move_clearance if op.move_clearance is not None else np.full(n, np.inf)
     moves = arriving_moves(op)
     gouge, chord, flags = _motion_columns(op)
     gained = op.clearance_gained if op.clearance_gained is not None else np.full(n, np.nan)
+    name = _csv_cell(op.name)
+    strategy = _csv_cell("" if op.strategy_dof is None else str(op.strategy_dof))
+    kinds = {k: _csv_cell(v) for k, v in _KIND.items()}
+    reasons = [_csv_cell(r) for r in REASONS]
+    named = {v: _csv_cell(v) for v in set(moves)}
+    untimed = [""] * (2 + len(BENDING_NAMES))
     for lo in range(0, n, CHUNK_ROWS):
-        rows = []
-        for i in range(lo, min(lo + CHUNK_ROWS, n)):
-            p, a = tp.positions[i], tp.axes[i]
-            F = op.achieved[i]
-            row = [op.name, str(i), _KIND[int(tp.kinds[i])], str(int(tp.passes[i]))]
-            row += [_fmt(_MM, v) for v in p] + [_fmt(_UNIT, v) for v in a]
-            row += [_fmt(_MM, v) for v in F[:3, 3]] + [_fmt(_UNIT, v) for v in F[:3, 2]]
-            row += [
-                _fmt(_MM, op.position_error[i]),
-                _fmt(_DEG, math.degrees(op.axis_error[i])),
-                _clear(op.clearance[i]),
-                _fmt(_MM, standoff[i]),
-                strategy,
-                "1" if op.ok[i] else "0",
-                "" if reason[i] < 0 else REASONS[int(reason[i])],
-            ]
-            row += [_fmt(_UNIT, v) for v in q_deg[i]]
-            if timing is None:
-                row += [""] * (2 + len(BENDING_NAMES))
-            else:
-                row += [_fmt("{:.6f}", timing.time_s[i]), _fmt("{:.6f}", timing.deviation_mm[i])]
-                row += [_fmt("{:.4f}", v) for v in timing.velocity_use[i]]
-            row += [_clear(pose[i]), _clear(move[i]), moves[i] if np.isfinite(move[i]) else ""]
-            row += [_fmt(_MM, gouge[i]), _fmt(_MM, chord[i])]
-            row += ["1" if flags[k][i] else "0" for k in range(3)]
-            row.append(_fmt("{:.3f}", gained[i]))
-            rows.append(row)
-        yield rows
+        hi = min(lo + CHUNK_ROWS, n)
+        sl = slice(lo, hi)
+        m = hi - lo
+        fin = np.isfinite(move[sl]).tolist()
+        arrived = [named[v] if f else "" for v, f in zip(moves[lo:hi], fin, strict=True)]
+        if timing is None:
+            timed = [[c] * m for c in untimed]
+        else:
+            timed = [_cells(timing.time_s[sl], _TIME), _cells(timing.deviation_mm[sl], _MM)]
+            timed += [_cells(c, _USE) for c in timing.velocity_use[sl].T]
+        cols = [
+            [name] * m,
+            [str(i) for i in range(lo, hi)],
+            [kinds[k] for k in tp.kinds[sl].astype(int).tolist()],
+            [str(int(v)) for v in tp.passes[sl].tolist()],
+            *(_cells(c, _MM) for c in tp.positions[sl].T),
+            *(_cells(c, _UNIT) for c in tp.axes[sl].T),
+            *(_cells(c, _MM) for c in op.achieved[sl, :3, 3].T),
+            *(_cells(c, _UNIT) for c in op.achieved[sl, :3, 2].T),
+            _cells(op.position_error[sl], _MM),
+            _cells(np.degrees(op.axis_error[sl]), _DEG),
+            _cells(op.clearance[sl], _CLEAR, finite=True),
+            _cells(standoff[sl], _MM),
+            [strategy] * m,
+            _flags(op.ok[sl]),
+            ["" if r < 0 else reasons[int(r)] for r in reason[sl].tolist()],
+            *(_cells(c, _UNIT) for c in q_deg[sl].T),
+            *timed,
+            _cells(pose[sl], _CLEAR, finite=True),
+            _cells(move[sl], _CLEAR, finite=True),
+            arrived,
+            _cells(gouge[sl], _MM),
+            _cells(chord[sl], _MM),
+            *(_flags(f[sl]) for f in flags),
+            _cells(gained[sl], _CLEAR),
+        ]
+        yield "".join(",".join(row) + "\n" for row in zip(*cols, strict=True))
 
 
 def _motion_columns(op: OperationPlan) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
@@ -241,8 +257,7 @@ def csv_chunks(plan: Plan, export: ExportResult | None = None) -> Iterator[str]:
     yield ",".join(CSV_COLUMNS) + "\n"
     timings = export.points if export is not None else (None,) * len(plan.operations)
     for op, timing in zip(plan.operations, timings, strict=True):
-        for rows in _rows(op, timing, plan.job.robot):
-            yield "".join(",".join(_csv_cell(c) for c in row) + "\n" for row in rows)
+        yield from _rows(op, timing, plan.job.robot)
 
 
 def csv_text(plan: Plan, export: ExportResult | None = None) -> str:
