@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import NamedTuple, Union
+from typing import Any, NamedTuple, Union
 
 import igl
 import numpy as np
@@ -447,6 +447,8 @@ class MeshKeepOut(_Exact):
     signed: bool = field(init=False)
     _aabb: list[_Tree] = field(init=False, repr=False, default_factory=list)
     _kd: list[cKDTree] = field(init=False, repr=False, default_factory=list)
+    _boxes: list[Any] = field(init=False, repr=False, default_factory=list)
+    _parity: list[trimesh.Trimesh] = field(init=False, repr=False, default_factory=list)
 
     def __post_init__(self) -> None:
         if not isinstance(self.mesh, trimesh.Trimesh):
@@ -456,15 +458,15 @@ class MeshKeepOut(_Exact):
         object.__setattr__(self, "signed", bool(self.mesh.is_watertight))
 
     def __getstate__(self) -> dict[str, object]:
-        """Pickled (for a worker process) as its vertices and faces, without any search tree:
-        libigl's AABB tree does not pickle, and trimesh's cached R-tree of the triangles
-        unpickles empty (every box query then finds nothing: the chord bounds of the body
-        clearance would prove segments clear of a mesh they cross). The trees are rebuilt
-        from the mesh on first use, the same trees: the same values."""
+        """Pickled (for a worker process) without its search trees, rebuilt from the mesh on
+        first use (the same trees: the same values). libigl's AABB tree does not pickle, and
+        an R-tree pickles empty: trimesh's cached one of the triangles comes back finding
+        nothing, which is why the keep-out keeps its own (:meth:`_triangle_boxes`) and never
+        queries trimesh's. The mesh itself pickles as it is (one mesh shared by a job's part
+        and its keep-out stays one)."""
         state = dict(self.__dict__)
-        m = self.mesh
-        state["mesh"] = trimesh.Trimesh(vertices=m.vertices, faces=m.faces, process=False)
-        state["_aabb"], state["_kd"] = [], []
+        for name in ("_aabb", "_kd", "_boxes", "_parity"):
+            state[name] = []
         return state
 
     def __setstate__(self, state: dict[str, object]) -> None:
@@ -630,6 +632,21 @@ class MeshKeepOut(_Exact):
         side[inside] = -1.0
         return np.where(inside, -d, d), direction, d, near, side
 
+    def _triangle_boxes(self) -> Any:
+        """An R-tree of the triangles' boxes (``rtree.index.Index``), built on first use and
+        kept (not trimesh's cached one: see :meth:`__getstate__`)."""
+        if not self._boxes:
+            self._boxes.append(trimesh.triangles.bounds_tree(self.mesh.triangles))
+        return self._boxes[0]
+
+    def _parity_mesh(self) -> trimesh.Trimesh:
+        """A copy of the mesh for trimesh's ray-parity containment (its ray test queries
+        trimesh's R-tree), made on first use and kept, so its tree is never an unpickled one."""
+        if not self._parity:
+            m = self.mesh
+            self._parity.append(trimesh.Trimesh(vertices=m.vertices, faces=m.faces, process=False))
+        return self._parity[0]
+
     def _inside_near(
         self, flat: np.ndarray, d: np.ndarray, face: np.ndarray, near: np.ndarray
     ) -> np.ndarray:
@@ -681,7 +698,7 @@ class MeshKeepOut(_Exact):
             w = igl.winding_number(t.V, t.F, np.ascontiguousarray(points[maybe], float))
             out[maybe] = np.abs(w) > 0.5
         else:
-            out[maybe] = np.asarray(self.mesh.contains(points[maybe]), dtype=bool)
+            out[maybe] = np.asarray(self._parity_mesh().contains(points[maybe]), dtype=bool)
         return out
 
     def _segment_distance(self, a: np.ndarray, b: np.ndarray, reach: np.ndarray) -> np.ndarray:
@@ -700,7 +717,7 @@ class MeshKeepOut(_Exact):
         if len(a) == 0:
             return out
         pad = (reach + 1e-6)[:, None]
-        ids, counts = self.mesh.triangles_tree.intersection_v(
+        ids, counts = self._triangle_boxes().intersection_v(
             np.minimum(a, b) - pad, np.maximum(a, b) + pad
         )
         counts = counts.astype(np.intp)

@@ -999,7 +999,13 @@ def test_a_used_mesh_keep_out_pickles_and_answers_the_same():
     q = rng.uniform(-0.6, 0.6, (300, 6))
     before = (mesh.signed_distance(p), conf.body_clearance(robot, q).clearance)
     mesh.vertices_near(p[:10], np.ones(10))  # the KD-tree too
-    again = pickle.loads(pickle.dumps(conf))
+    again, part = pickle.loads(pickle.dumps((conf, mesh.mesh)))
+    assert again.keep_outs[0].mesh is part  # a mesh shared before is shared after
     after = (again.keep_outs[0].signed_distance(p), again.body_clearance(robot, q).clearance)
     for a, b in zip(before, after, strict=True):
         assert np.array_equal(a, b)
+    # The same for a mesh whose faces disagree (its side by trimesh's ray parity).
+    flipped = np.vstack([mesh.mesh.faces[:1, ::-1], mesh.mesh.faces[1:]])
+    mixed = MeshKeepOut(trimesh.Trimesh(mesh.mesh.vertices, flipped, process=False))
+    sides = mixed.sides(p)
+    assert np.array_equal(pickle.loads(pickle.dumps(mixed)).sides(p), sides)
