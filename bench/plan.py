@@ -8,6 +8,11 @@ staged, renamed as one), and with ``--verify-file`` ``hrsa verify --job`` of the
 program (read back streamed). The job is jobs/blade_raster.yaml with the raster made finer to
 reach ``--points`` (bench/scale.py uses the same job).
 
+``--jobs N`` runs the plan's body clearance, the time law's passes and verify's gouge and
+clearance checks in one pool of ``N`` processes (``0``: every core; default 1, in this process),
+as ``hrsa plan --jobs N`` does; the workers start in the plan stage. The plan's ``clearance``
+figure is then the time spent in this process only (the pieces in the workers are not in it).
+
 Memory per stage: ``peak RSS`` is the process's resident-set high-water mark so far
 (``getrusage(RUSAGE_SELF).ru_maxrss``, what the 4 GB bound is on), ``RSS`` the resident set at
 the stage's end (``/proc/self/statm``); with ``--tracemalloc`` also the Python heap's peak within
@@ -17,6 +22,7 @@ the stage (numpy arrays included; it slows the run about 2x, so times are then n
     python bench/plan.py --points 100000 --verify-file
     python bench/plan.py --points 1000000 --anyway    # even if some points stay unserved
     python bench/plan.py --points 2000 --strategy auto --out /tmp/blade --tracemalloc
+    python bench/plan.py --points 100000 --jobs 2
 """
 
 from __future__ import annotations
@@ -125,12 +131,23 @@ def main() -> None:
         "write no program)",
     )
     ap.add_argument("--out", type=Path, default=None, help="keep the output set here")
+    ap.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="processes for the plan's clearance, the time law and verify (0: every core)",
+    )
     args = ap.parse_args()
     if not 1 <= args.points <= 1_000_000:
         ap.error("--points: 1 .. 1,000,000")
 
-    from hrsa_cam import toolpath
+    from hrsa_cam import parallel
+    from hrsa_cam.confinement import portable
     from hrsa_cam.job import load_job
+    from hrsa_cam.pipeline import PIECE_MODULES
+
+    jobs = args.jobs = parallel.resolve_jobs(args.jobs)
+    print(f"jobs               {jobs} process{'es' if jobs > 1 else ''}", flush=True)
 
     st = Stages(args.tracemalloc)
     with tempfile.TemporaryDirectory() as tmp:
@@ -138,39 +155,49 @@ def main() -> None:
         path.write_text(job_text(args.points, args.strategy))
         job = load_job(path)
         st.done("load job + mesh")
-        op = job.operations[0]
-        tp = toolpath.build(op, job)
-        st.done("tool path", f"{len(tp)} points ({int((tp.kinds == 0).sum())} cut)")
-        t0 = time.perf_counter()
-        plan, parts = _plan(job, op, tp)
-        clearance = parts.get("clearance", 0.0)
-        ik = time.perf_counter() - t0 - clearance
-        # The plan's tool path has the planner's inserted points too.
-        served, n_plan = int(plan.ok.sum()), len(plan.toolpath)
-        st.done(
-            "plan",
-            f"IK + FK judging {ik:.2f} s, clearance {clearance:.2f} s; "
-            f"{args.strategy} -> {plan.strategy_dof}, served {served} / {n_plan}",
-        )
-        from hrsa_cam.report import clearance_gain, min_clearance
-
-        gain = clearance_gain(plan)
-        if gain is not None:
-            before, after = (
-                gain["min_pose_clearance_before_mm"],
-                gain["min_pose_clearance_after_mm"],
-            )
-            print(
-                f"clearance gained   least at the points {before:.3f} -> {after:.3f} mm"
-                f" ({gain['points']} points moved, most {gain['max_gained_mm']:+.3f});"
-                f" least with the moves {min_clearance(plan)} mm"
-            )
-        if served < n_plan and not args.anyway:
-            print("not every point served: no program, no end-to-end figures (see --anyway)")
-            return
-        _end_to_end(job, plan, st, args, Path(tmp))
+        # One pool for the plan, the time law and verify, as run_job opens (hrsa plan --jobs).
+        with parallel.Pool(jobs, job, portable=portable, owner=job, preload=PIECE_MODULES):
+            _stages(job, st, args, Path(tmp))
     total = sum(st.times.values())
     print(f"{'total':18s} {total:9.2f} s   peak RSS {st.peak_rss_mb():7.0f} MB (ru_maxrss)")
+
+
+def _stages(job: Any, st: Stages, args: Any, tmp: Path) -> None:
+    """Tool path, plan, and (if every point is served, or ``--anyway``) the rest."""
+    from hrsa_cam import toolpath
+
+    op = job.operations[0]
+    tp = toolpath.build(op, job)
+    st.done("tool path", f"{len(tp)} points ({int((tp.kinds == 0).sum())} cut)")
+    t0 = time.perf_counter()
+    plan, parts = _plan(job, op, tp)
+    clearance = parts.get("clearance", 0.0)
+    ik = time.perf_counter() - t0 - clearance
+    where = " in this process" if args.jobs > 1 else ""  # the workers' pieces are not timed
+    # The plan's tool path has the planner's inserted points too.
+    served, n_plan = int(plan.ok.sum()), len(plan.toolpath)
+    st.done(
+        "plan",
+        f"IK + FK judging {ik:.2f} s, clearance{where} {clearance:.2f} s; "
+        f"{args.strategy} -> {plan.strategy_dof}, served {served} / {n_plan}",
+    )
+    from hrsa_cam.report import clearance_gain, min_clearance
+
+    gain = clearance_gain(plan)
+    if gain is not None:
+        before, after = (
+            gain["min_pose_clearance_before_mm"],
+            gain["min_pose_clearance_after_mm"],
+        )
+        print(
+            f"clearance gained   least at the points {before:.3f} -> {after:.3f} mm"
+            f" ({gain['points']} points moved, most {gain['max_gained_mm']:+.3f});"
+            f" least with the moves {min_clearance(plan)} mm"
+        )
+    if served < n_plan and not args.anyway:
+        print("not every point served: no program, no end-to-end figures (see --anyway)")
+        return
+    _end_to_end(job, plan, st, args, tmp)
 
 
 def _end_to_end(job: Any, plan: Any, st: Stages, args: Any, tmp: Path) -> None:
@@ -181,12 +208,12 @@ def _end_to_end(job: Any, plan: Any, st: Stages, args: Any, tmp: Path) -> None:
     from hrsa_cam.verify import verify_program
 
     whole = Plan(job, [plan], bool(plan.ok.all()))
-    traj = trajectory_from_plan(whole)
+    traj = trajectory_from_plan(whole, jobs=args.jobs)
     st.done("time law")
     export = export_trajectory(traj)
     summ = export.summary
     st.done("export", f"{summ['blocks']} blocks, placed, formatted and parsed")
-    report = verify_program(export.program, job, toolpaths=[plan.toolpath])
+    report = verify_program(export.program, job, toolpaths=[plan.toolpath], jobs=args.jobs)
     st.done("verify --job", "clean" if report.ok else f"{len(report.violations)} VIOLATIONS")
     result = JobResult(whole, export, report)
     out = args.out or tmp / "out"
@@ -198,7 +225,7 @@ def _end_to_end(job: Any, plan: Any, st: Stages, args: Any, tmp: Path) -> None:
     sizes = ", ".join(f"{p.name} {p.stat().st_size / 2**20:.1f} MB" for p in written)
     st.done("write (streamed)", sizes)
     if args.verify_file:
-        again = verify_program(read_program(ngc), job, toolpaths=[plan.toolpath])
+        again = verify_program(read_program(ngc), job, toolpaths=[plan.toolpath], jobs=args.jobs)
         st.done("read + verify file", "clean" if again.ok else "VIOLATIONS")
     print(
         f"cycle {summ['cycle_time_s']:.3f} s, feed-limited {summ['feed_limited_time_s']:.3f} s,"

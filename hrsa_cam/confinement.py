@@ -1530,3 +1530,41 @@ class _ClearanceSearch:
         finite = np.isfinite(best)
         tol_max = float(_tol_of(best[finite]).max()) if finite.any() else CLEARANCE_TOL_MM
         return ClearanceResult(best, self.best_sec, self.best_pt, tol_max)
+
+
+def portable(obj: object) -> object:
+    """``obj`` as a worker process should get it (:mod:`hrsa_cam.parallel`): every
+    ``trimesh.Trimesh`` in it rebuilt from its vertices and faces alone, and every
+    :class:`MeshKeepOut` rebuilt on its rebuilt mesh (empty caches), found in tuples and in the
+    fields of frozen dataclasses (a :class:`Confinement`, a ``Job``: its part and keep-outs).
+    One rebuilt object per original, so a mesh that the part and a keep-out share stays
+    shared (``ko.mesh is job.part`` still holds). What holds no mesh is returned as it is.
+
+    Why: a mesh pickled with the caches trimesh filled while planning comes back giving other
+    clearances (measured on the blade: up to 0.016 mm apart, within the search's tolerance,
+    but not the same bytes); a fresh one gives the parent's.
+    """
+    import dataclasses
+
+    done: dict[int, object] = {}
+
+    def rebuilt(x: object) -> object:
+        if id(x) in done:
+            return done[id(x)]
+        new = x
+        if isinstance(x, trimesh.Trimesh):
+            new = trimesh.Trimesh(vertices=x.vertices, faces=x.faces, process=False)
+        elif type(x) is tuple:
+            items = tuple(rebuilt(v) for v in x)
+            new = items if any(a is not b for a, b in zip(items, x, strict=True)) else x
+        elif dataclasses.is_dataclass(x) and not isinstance(x, type):
+            changed = {}
+            for f in dataclasses.fields(x):
+                v = getattr(x, f.name)
+                if f.init and (r := rebuilt(v)) is not v:
+                    changed[f.name] = r
+            new = dataclasses.replace(x, **changed) if changed else x
+        done[id(x)] = new
+        return new
+
+    return rebuilt(obj)

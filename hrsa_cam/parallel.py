@@ -19,7 +19,10 @@ imported there once, not in every worker. As with any ``multiprocessing`` start 
 (a worker imports the main module; the ``hrsa`` command has it).
 
 The ``context`` (what every piece needs and is too big to send with each: the robot, the
-keep-out meshes) goes to each worker once, at its start; pieces should be arrays.
+keep-out meshes) goes to each worker once, at its start; pieces should be arrays. A pool opened
+for an ``owner`` (a job) is found by the stages that work for it (:func:`active`,
+:func:`pool_for`): :func:`hrsa_cam.pipeline.run_job` opens one with the job as context, and
+the plan, the time law and verify run their pieces in it, so the workers start once.
 
 Errors: the first failing piece, in piece order, raises the worker's exception itself in the
 caller (an :class:`~hrsa_cam.exceptions.InputError` keeps its class and message, so the CLI
@@ -29,19 +32,20 @@ SIGINT; a ``KeyboardInterrupt`` in the caller terminates them.
 
 from __future__ import annotations
 
+import contextlib
 import contextvars
 import multiprocessing
 import os
 import signal
 import warnings
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from types import TracebackType
 from typing import Any, cast
 
 from .exceptions import InputError
 
-__all__ = ["JOBS_MAX", "Pool", "active", "map_pieces", "resolve_jobs", "slices"]
+__all__ = ["JOBS_MAX", "Pool", "active", "map_pieces", "pool_for", "resolve_jobs", "slices"]
 
 #: More processes than this is a typo, not a machine.
 JOBS_MAX: int = 256
@@ -236,6 +240,32 @@ def active(owner: Any) -> Pool | None:
         if pool.owner is owner:
             return pool
     return None
+
+
+@contextlib.contextmanager
+def pool_for(
+    owner: Any,
+    jobs: int = 1,
+    context: Any = None,
+    *,
+    portable: Callable[[Any], Any] | None = None,
+    preload: Sequence[str] = (),
+) -> Iterator[Pool]:
+    """The pool open for ``owner`` (:func:`active`) if there is one, else a :class:`Pool` of
+    ``jobs`` with ``context`` opened for ``owner`` for the block.
+
+    A stage that may run alone or inside a larger one (the plan and verify inside
+    :func:`hrsa_cam.pipeline.run_job`) takes the pool the larger one opened, and with it its
+    processes and its context: one start of the workers for the whole job. The caller's
+    ``jobs`` and ``context`` are then not used, so an owner's pool must be opened with the
+    context every stage of that owner expects (for a job: the job itself).
+    """
+    pool = active(owner)
+    if pool is not None:
+        yield pool
+        return
+    with Pool(jobs, context, portable=portable, owner=owner, preload=preload) as pool:
+        yield pool
 
 
 def map_pieces(

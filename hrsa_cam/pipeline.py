@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import parallel
+from .confinement import portable
 from .io import MANIFEST_KEY, FileData, write_file_set
 from .job import Job
 from .planner import Plan, plan_job
@@ -29,6 +31,12 @@ from .timing import OperationPath, Trajectory, time_operations
 from .verify import VerifyReport, verify_program
 
 __all__ = ["JobResult", "run_job", "trajectory_from_plan", "write_outputs"]
+
+#: The modules of the pieces that :func:`run_job`'s pool runs (imported once by the fork
+#: server, not by every worker).
+PIECE_MODULES: tuple[str, ...] = tuple(
+    f.__module__ for f in (plan_job, time_operations, verify_program)
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,7 +92,8 @@ def trajectory_from_plan(
     Uses ``plan.job`` (robot, name, sha256, tolerances, feed) and, per operation, its tool path
     (positions, axes, kinds, passes, axis_tol, standoff range), ``q`` and ``strategy_dof``.
     The planner's ``q`` are the arm's actual joints; the time law gets the commanded ones.
-    ``jobs``: processes for the passes (:func:`~hrsa_cam.timing.time_operations`).
+    ``jobs``: processes for the passes (:func:`~hrsa_cam.timing.time_operations`); where a
+    pool is open for ``plan.job`` (:func:`run_job`'s), the passes run in it instead.
     """
     job = plan.job
     ops = []
@@ -110,7 +119,8 @@ def trajectory_from_plan(
             )
         )
     meta = job_meta(job)
-    return time_operations(job.robot, ops, meta=meta, progress=progress, jobs=jobs)
+    pool = parallel.active(job)
+    return time_operations(job.robot, ops, meta=meta, progress=progress, jobs=jobs, pool=pool)
 
 
 def run_job(
@@ -120,18 +130,23 @@ def run_job(
     ``axes`` (``bending`` or ``tendons``) and verify it with the job (nothing written).
 
     ``progress(done, total, label)`` is called as the stages advance. ``jobs`` processes
-    (``0``: every core) share the planner's clearance and the time law's passes; the result
-    is the same for any ``jobs`` (:mod:`hrsa_cam.parallel`). A calibrated robot
-    (``robot.calibration``) is planned in its actual joints and the program carries the
-    commanded ones (see :class:`~hrsa_cam.robot.Robot`).
+    (``0``: every core) share the planner's clearance, the time law's passes and verify's
+    gouge and clearance checks, in one pool opened for the job (the workers start once, with
+    the job as :func:`hrsa_cam.confinement.portable` makes it); the result is the same for any
+    ``jobs`` (:mod:`hrsa_cam.parallel`). A calibrated robot (``robot.calibration``) is
+    planned in its actual joints and the program carries the commanded ones (see
+    :class:`~hrsa_cam.robot.Robot`).
     """
-    plan = plan_job(job, progress=progress, jobs=jobs)
-    if not plan.within_tolerance:
-        return JobResult(plan, None)
-    traj = trajectory_from_plan(plan, progress=progress, jobs=jobs)
-    export = export_trajectory(traj, axes=axes, progress=progress)
-    toolpaths = [op.toolpath for op in plan.operations]
-    report = verify_program(export.program, job, toolpaths=toolpaths, progress=progress)
+    with parallel.pool_for(job, jobs, job, portable=portable, preload=PIECE_MODULES):
+        plan = plan_job(job, progress=progress, jobs=jobs)
+        if not plan.within_tolerance:
+            return JobResult(plan, None)
+        traj = trajectory_from_plan(plan, progress=progress, jobs=jobs)
+        export = export_trajectory(traj, axes=axes, progress=progress)
+        toolpaths = [op.toolpath for op in plan.operations]
+        report = verify_program(
+            export.program, job, toolpaths=toolpaths, progress=progress, jobs=jobs
+        )
     return JobResult(plan, export, report)
 
 

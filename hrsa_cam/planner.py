@@ -62,24 +62,21 @@ failing points are the ones :attr:`Plan.unserved` lists.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
-import trimesh
 
 from . import ik, motion, parallel, redundancy
 from . import kinematics as kin
 from . import toolpath as tp_mod
-from .confinement import Confinement, MeshKeepOut
+from .confinement import MeshKeepOut, portable
 from .constants import CHORD_SAFETY
 from .exceptions import InputError
 from .geometry import angle_between
 from .job import Job, OperationSpec, Tolerances
 from .kinds import PointKind
 from .progress import ProgressFn
-from .robot import Robot
 from .tool import ToolSolid
 from .toolpath import ToolPath
 
@@ -553,9 +550,6 @@ def _fill_clearance(att: _Attempt, tp: ToolPath, job: Job) -> np.ndarray:
 #: size changes nothing but the overhead: a piece takes about 0.5 s on the blade.
 CLEARANCE_PIECE: int = 2048
 
-#: What a worker needs for a clearance piece: the robot and the keep-outs.
-ClearanceContext = tuple[Robot, Confinement]
-
 
 def _body_clearance(job: Job, q: np.ndarray, touching: np.ndarray) -> np.ndarray:
     """``(N,)`` mm: ``job.confinement.body_clearance`` of ``q (N, 6)`` with ``touching (N,)``,
@@ -567,33 +561,15 @@ def _body_clearance(job: Job, q: np.ndarray, touching: np.ndarray) -> np.ndarray
 
 
 def _pool(job: Job) -> parallel.Pool:
-    """:func:`plan_job`'s pool for ``job`` (its ``jobs`` processes), or one that runs here."""
-    return parallel.active(job) or parallel.Pool(1, (job.robot, job.confinement))
+    """The pool open for ``job`` (:func:`plan_job`'s, or the whole job's:
+    :func:`hrsa_cam.pipeline.run_job`), or one that runs here. Its context is the job."""
+    return parallel.active(job) or parallel.Pool(1, job)
 
 
-def _clearance_piece(context: ClearanceContext, piece: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+def _clearance_piece(job: Job, piece: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     """One piece of :func:`_body_clearance`: ``(q (M, 6), touching (M,))`` -> ``(M,)`` mm."""
-    robot, confinement = context
     q, touching = piece
-    return confinement.body_clearance(robot, q, touching).clearance
-
-
-def _portable(context: ClearanceContext) -> ClearanceContext:
-    """The clearance context as the workers get it: every mesh keep-out rebuilt from its
-    vertices and faces alone. A mesh pickled with the caches trimesh filled while planning
-    comes back giving other clearances (measured on the blade: up to 0.016 mm apart, within
-    the search's tolerance, but not the same bytes); a fresh one gives the parent's."""
-    robot, confinement = context
-    keep_outs = tuple(
-        dataclasses.replace(
-            k,
-            mesh=trimesh.Trimesh(vertices=k.mesh.vertices, faces=k.mesh.faces, process=False),
-        )
-        if isinstance(k, MeshKeepOut)
-        else k
-        for k in confinement.keep_outs
-    )
-    return robot, dataclasses.replace(confinement, keep_outs=keep_outs)
+    return job.confinement.body_clearance(job.robot, q, touching).clearance
 
 
 def _attempt(
@@ -1912,9 +1888,9 @@ class _ServeWork:
     ends: redundancy.PathEnds | None = None
 
 
-def _serve_piece(context: ClearanceContext, work: _ServeWork) -> redundancy.ServedPath:
-    """:func:`redundancy.serve_path` of one pass, with the context's robot and keep-outs."""
-    robot, confinement = context
+def _serve_piece(job: Job, work: _ServeWork) -> redundancy.ServedPath:
+    """:func:`redundancy.serve_path` of one pass, with the job's robot and keep-outs."""
+    robot, confinement = job.robot, job.confinement
     return redundancy.serve_path(
         work.targets,
         work.dof,
@@ -2081,7 +2057,10 @@ def plan_job(job: Job, progress: ProgressFn | None = None, jobs: int = 1) -> Pla
         jobs: processes (``0``: every core) for the body-clearance evaluations, in pieces of
             :data:`CLEARANCE_PIECE` configurations, and the passes served whole in the repair
             (one piece each). The pieces are the same whatever ``jobs`` is, so the plan is the
-            same for any ``jobs`` (:mod:`hrsa_cam.parallel`); 1 runs here.
+            same for any ``jobs`` (:mod:`hrsa_cam.parallel`); 1 runs here. Where a pool is
+            already open for ``job`` (:func:`hrsa_cam.pipeline.run_job`'s), the plan runs in
+            it and ``jobs`` is not used. The workers get the job rebuilt by
+            :func:`hrsa_cam.confinement.portable`.
 
     Returns:
         A :class:`Plan`; ``within_tolerance`` is True when every operation found a strategy
@@ -2090,8 +2069,7 @@ def plan_job(job: Job, progress: ProgressFn | None = None, jobs: int = 1) -> Pla
     total = sum(len(_strategies(op, job)) for op in job.operations)
     done = 0
     ops: list[OperationPlan] = []
-    context = (job.robot, job.confinement)
-    with parallel.Pool(jobs, context, portable=_portable, owner=job, preload=(__name__,)):
+    with parallel.pool_for(job, jobs, job, portable=portable, preload=(__name__,)):
         for op in job.operations:
             n = len(_strategies(op, job))
             ops.append(plan_operation(job, op, progress=progress, done=done, total=total))

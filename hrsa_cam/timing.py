@@ -732,17 +732,22 @@ def _pass_runs(op: OperationPath) -> list[tuple[int, int]]:
     return list(zip(starts[keep].tolist(), stops[keep].tolist(), strict=True))
 
 
-def _pass_shapes_piece(robot: Robot, piece: list[PassWork]) -> list[_PassShape]:
-    """One piece of the time law: the shapes of its passes, in order."""
-    return [_pass_shape(robot, pos, q, feed) for pos, q, feed in piece]
+def _pass_shapes_piece(_context: object, piece: tuple[Robot, list[PassWork]]) -> list[_PassShape]:
+    """One piece of the time law: the shapes of its passes, in order. The piece carries its
+    robot (a few hundred bytes), so it runs in any pool, whatever the pool's context."""
+    robot, work = piece
+    return [_pass_shape(robot, pos, q, feed) for pos, q, feed in work]
 
 
 def _pass_shapes(
-    robot: Robot, operations: Sequence[OperationPath], jobs: int
+    robot: Robot,
+    operations: Sequence[OperationPath],
+    jobs: int,
+    pool: parallel.Pool | None = None,
 ) -> list[dict[int, _PassShape]]:
     """Per operation, the shape of each pass by its first point (:func:`_pass_runs`), the
     passes timed in pieces of whole passes up to :data:`TIMING_PIECE_POINTS` points, in
-    ``jobs`` processes."""
+    ``pool`` (else in ``jobs`` processes)."""
     work: list[tuple[int, int, PassWork]] = []
     for k, op in enumerate(operations):
         for i, j in _pass_runs(op):
@@ -755,7 +760,11 @@ def _pass_shapes(
             size = 0
         pieces[-1].append(item)
         size += len(item[0])
-    shapes = parallel.map_pieces(_pass_shapes_piece, pieces, jobs, robot, preload=(__name__,))
+    todo = [(robot, piece) for piece in pieces]
+    if pool is not None:
+        shapes = pool.map(_pass_shapes_piece, todo)
+    else:
+        shapes = parallel.map_pieces(_pass_shapes_piece, todo, jobs, preload=(__name__,))
     out: list[dict[int, _PassShape]] = [{} for _ in operations]
     flat = [shape for part in shapes for shape in part]
     for (k, i, _item), shape in zip(work, flat, strict=True):
@@ -841,6 +850,7 @@ def time_operations(
     meta: dict | None = None,
     progress: ProgressFn | None = None,
     jobs: int = 1,
+    pool: parallel.Pool | None = None,
 ) -> Trajectory:
     """Time a job's operations in order, from rest at the first point to rest at the last.
 
@@ -853,6 +863,9 @@ def time_operations(
             rest, so it is timed on its own; the passes go in pieces of whole passes up to
             :data:`TIMING_PIECE_POINTS` points whatever ``jobs`` is, and the moves between
             them are placed here in order: the trajectory is the same for any ``jobs``.
+        pool: an open :class:`~hrsa_cam.parallel.Pool` to run the passes in instead of one
+            of ``jobs`` opened for the call (:func:`hrsa_cam.pipeline.run_job`: one pool for
+            the whole job); its context is not used.
 
     Returns:
         The :class:`Trajectory`. Each run of >= 2 CUT points of one pass is a
@@ -865,7 +878,7 @@ def time_operations(
     point_times: list[np.ndarray] = []
     total = sum(len(op.q) for op in operations)
     done = 0
-    shapes = _pass_shapes(robot, operations, jobs)
+    shapes = _pass_shapes(robot, operations, jobs, pool)
     for k, op in enumerate(operations):
         point_times.append(_time_operation(line, k, op, shapes[k]))
         done += len(op.q)

@@ -33,6 +33,10 @@ Checks (each violation names its line; ``docs/program-format.md`` has the table 
   body; its contact exemption only at touching cut points and on the retracts and approaches
   that leave or reach them, waypoints included, never on a link: the planner's rule,
   :func:`_touching`).
+
+The gouge and clearance checks, the costly ones, run in pieces of :data:`CHUNK_INTERVALS`
+intervals (or blocks) that ``verify_program(jobs=N)`` spreads over ``N`` processes
+(:mod:`hrsa_cam.parallel`); the pieces do not depend on ``N``, nor the report.
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import kinematics as kin
+from . import parallel
 from .blocks import MAX_BLOCK_S, tip_axis
 from .geometry import angle_between, unit_rows
 from .kinds import AIM_LETTERS, ON_PASS_LETTERS, POINT_LETTERS
@@ -63,6 +68,7 @@ from .progress import ProgressFn
 
 if TYPE_CHECKING:
     from .job import Job
+    from .robot import Robot
     from .toolpath import ToolPath
 
 __all__ = [
@@ -202,6 +208,13 @@ def _fmt(x: float) -> str:
     return f"{x:.6g}"
 
 
+def _samples(w0: np.ndarray, w1: np.ndarray, frac: np.ndarray) -> np.ndarray:
+    """``(J, S, 6)``: the word-linear motion from ``w0`` to ``w1`` ``(J, 6)`` at ``frac``
+    ``(S,)`` (the one formula, here and in the pool's workers)."""
+    f = frac[None, :, None]
+    return (1 - f) * w0[:, None, :] + f * w1[:, None, :]
+
+
 #: ``worst[check] = (worst value, its limit, unit)`` of the summary rows.
 Worst = dict[str, tuple[float | None, float | None, str]]
 
@@ -215,7 +228,8 @@ class _Run:
     ``notes`` the summary notes. ``w`` ``(M, 6)`` rad. :meth:`ws_at` ``(J, S, 6)``: the motion
     of the intervals ``j`` (ending at blocks ``j + 1``) at fractions ``frac`` ``(S,)`` (``S`` =
     :data:`SAMPLES_PER_BLOCK` ``+ 1``, ends included), taken in :meth:`pieces` (never all at
-    once). ``tip`` ``(M, 3)`` mm: FK of the blocks.
+    once). ``tip`` ``(M, 3)`` mm: FK of the blocks. ``pool``: where the gouge and clearance
+    pieces run (its context is the job).
     """
 
     program: Program
@@ -231,6 +245,7 @@ class _Run:
     deviation: np.ndarray = field(default_factory=lambda: np.zeros(0))
     tip: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     frac: np.ndarray = field(default_factory=lambda: np.linspace(0, 1, SAMPLES_PER_BLOCK + 1))
+    pool: parallel.Pool = field(default_factory=parallel.Pool)
 
     @classmethod
     def from_program(
@@ -254,8 +269,7 @@ class _Run:
     def ws_at(self, j: np.ndarray) -> np.ndarray:
         """``(len(j), S, 6)`` the word-linear motion of the intervals ``j`` (ending at blocks
         ``j + 1``), sampled at :attr:`frac`."""
-        f = self.frac[None, :, None]
-        return (1 - f) * self.w[j, None, :] + f * self.w[j + 1, None, :]
+        return _samples(self.w[j], self.w[j + 1], self.frac)
 
     def pieces(self, idx: np.ndarray | None = None) -> Iterator[np.ndarray]:
         """Interval indices (all ``M - 1``, or ``idx``) in pieces of :data:`CHUNK_INTERVALS`:
@@ -263,6 +277,11 @@ class _Run:
         idx = np.arange(max(self.m - 1, 0)) if idx is None else idx
         for lo in range(0, len(idx), CHUNK_INTERVALS):
             yield idx[lo : lo + CHUNK_INTERVALS]
+
+    def piece_ends(self, j: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(w[j], w[j + 1], frac)``: what a worker needs to sample the intervals ``j``
+        (:func:`_samples`, as :meth:`ws_at` does here)."""
+        return self.w[j], self.w[j + 1], self.frac
 
     @property
     def quant_mm(self) -> float:
@@ -1049,17 +1068,17 @@ def gouge_tolerance_mm(job: Job) -> float:
     return float(job.tolerances.gouge_mm)  # Tolerances.from_spec resolved the default
 
 
-def _tool_margin(program: Program, job: Job) -> Callable[[np.ndarray], np.ndarray] | None:
+def _tool_margin(robot: Robot, job: Job) -> Callable[[np.ndarray], np.ndarray] | None:
     """``margin(w (K, 6)) -> (K,)`` mm: the job's tool solid
-    (:meth:`hrsa_cam.tool.ToolSolid.gouge_margin`) at the commanded poses of bending vectors
-    ``w`` against its part; None without a part."""
+    (:meth:`hrsa_cam.tool.ToolSolid.gouge_margin`) at the poses that ``robot`` (the
+    program's) commands for bending vectors ``w``, against the job's part; None without a
+    part."""
     from .tool import ToolSolid
 
     part = _part_keep_out(job)
     if part is None:
         return None
     solid = ToolSolid.from_job(job)
-    robot = program.robot
 
     def margin(w: np.ndarray) -> np.ndarray:
         frames = robot.commanded_tool_pose(kin.from_bending_vector(w))
@@ -1072,7 +1091,7 @@ def block_gouge_margin(program: Program, job: Job) -> np.ndarray | None:
     """The tool's gouge margin at each block of a program, mm ``(M,)``: its solid at the pose
     that FK of the block's words commands, against the job's part (negative: into the part by
     that much), as :func:`verify_program` samples it along the motion; None without a part."""
-    margin = _tool_margin(program, job)
+    margin = _tool_margin(program.robot, job)
     if margin is None:
         return None
     return margin(np.asarray(program.blocks.w, dtype=float).reshape(-1, 6))
@@ -1085,19 +1104,16 @@ def _check_gouge(run: _Run) -> None:
         return
     from .tool import ToolSolid
 
-    job = run.job
-    margin = _tool_margin(run.program, job)
+    job, robot = run.job, run.program.robot
+    margin = _tool_margin(robot, job)
     if margin is None:
         run.notes["gouge"] = "no part"
         return
     gouge_mm = gouge_tolerance_mm(job)
     solid = ToolSolid.from_job(job)
     if run.m > 1:
-        per = [
-            margin(run.ws_at(j).reshape(-1, 6)).reshape(len(j), -1).min(axis=1)
-            for j in run.pieces()
-        ]
-        per_block = np.concatenate([[np.inf], *per])
+        pieces = [(robot, *run.piece_ends(j)) for j in run.pieces()]
+        per_block = np.concatenate([[np.inf], *run.pool.map(_gouge_piece, pieces)])
     else:
         per_block = margin(run.w)
     bad = np.flatnonzero(per_block < -gouge_mm)
@@ -1115,6 +1131,17 @@ def _check_gouge(run: _Run) -> None:
         f"the {solid.kind} tool's solid at {SAMPLES_PER_BLOCK} samples per block; certified "
         f"per sample within {solid.bound_mm:.3g} mm"
     )
+
+
+def _gouge_piece(job: Job, piece: tuple[Robot, np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+    """One piece of :func:`_check_gouge` (here or in a worker, whose ``job`` is the portable
+    one): ``(robot, w0 (J, 6), w1 (J, 6), frac (S,))`` -> ``(J,)`` mm, the least margin of
+    the tool's solid over the samples of each interval."""
+    robot, w0, w1, frac = piece
+    margin = _tool_margin(robot, job)
+    if margin is None:  # pragma: no cover - the caller found a part
+        raise ValueError("a gouge piece of a job without a part")
+    return margin(_samples(w0, w1, frac).reshape(-1, 6)).reshape(len(w0), -1).min(axis=1)
 
 
 def _touching(program: Program) -> tuple[np.ndarray, np.ndarray]:
@@ -1166,11 +1193,9 @@ def _check_clearance(run: _Run) -> None:
     if run.job is None or not run.m:
         run.notes.setdefault("clearance", "no job given")
         return
-    conf, pr, w = run.job.confinement, run.program.robot, run.w
+    pr, w = run.program.robot, run.w
     touching, across = _touching(run.program)
-    at_blocks = conf.body_clearance(pr, pr.actual_joints(run.blocks.q), touching=touching)
-    c_per = at_blocks.clearance.copy()
-    sec_per = at_blocks.section.copy()
+    c_per, sec_per, tol_mm = _clearance_at_blocks(run, touching)
     n_dense = 0
     if run.m > 1:
         # Between two blocks no body point moves further than (arm length) x (sum over
@@ -1179,12 +1204,11 @@ def _check_clearance(run: _Run) -> None:
         # on). An interval whose ends clear the margin by more than that cannot enter it.
         dw = np.linalg.norm(np.diff(pr.actual_bending(w), axis=0).reshape(-1, 3, 2), axis=2).sum(1)
         reach = float(pr.lengths.sum()) * dw
-        c_end = np.minimum(at_blocks.clearance[1:], at_blocks.clearance[:-1])
+        c_end = np.minimum(c_per[1:], c_per[:-1])
         same = (touching[1:] == across) & (touching[:-1] == across)
-        dense = np.flatnonzero(~(same & (c_end - at_blocks.tolerance_mm > reach)))
+        dense = np.flatnonzero(~(same & (c_end - tol_mm > reach)))
         n_dense = len(dense)
-        for piece in run.pieces(dense):
-            _clearance_between(run, piece, across, c_per, sec_per)
+        _clearance_between(run, dense, across, c_per, sec_per)
     bad = np.flatnonzero(c_per < 0)
     run.flag(
         "clearance",
@@ -1203,23 +1227,59 @@ def _check_clearance(run: _Run) -> None:
     )
 
 
+def _clearance_at_blocks(run: _Run, touching: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """The body's clearance at the blocks ``(M,)`` mm, its sections ``(M,)`` and the largest
+    tolerance of the search, mm; in pieces of :data:`CHUNK_INTERVALS` blocks in the run's
+    pool (each configuration's search is its own, so the pieces give the whole's values)."""
+    pr = run.program.robot
+    q = pr.actual_joints(run.blocks.q)
+    cuts = parallel.slices(run.m, CHUNK_INTERVALS)
+    parts = run.pool.map(_block_clearance_piece, [(pr, q[c], touching[c]) for c in cuts])
+    clearance = np.concatenate([p[0] for p in parts])
+    section = np.concatenate([p[1] for p in parts])
+    return clearance, section, max(p[2] for p in parts)
+
+
+def _block_clearance_piece(
+    job: Job, piece: tuple[Robot, np.ndarray, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """One piece of :func:`_clearance_at_blocks`: ``(robot, q (N, 6) actual joints, touching
+    (N,))`` -> ``(clearance (N,) mm, section (N,), tolerance mm)``."""
+    robot, q, touching = piece
+    res = job.confinement.body_clearance(robot, q, touching=touching)
+    return res.clearance, res.section, res.tolerance_mm
+
+
 def _clearance_between(
-    run: _Run, j: np.ndarray, across: np.ndarray, c_per: np.ndarray, sec_per: np.ndarray
+    run: _Run, dense: np.ndarray, across: np.ndarray, c_per: np.ndarray, sec_per: np.ndarray
 ) -> None:
-    """The body's clearance at the interior samples of intervals ``j``; lowers ``c_per`` and
-    ``sec_per`` ``(M,)`` of the blocks ``j + 1`` that end them where a sample is closer."""
-    conf, pr = run.job.confinement, run.program.robot  # type: ignore[union-attr]
-    ws = run.ws_at(j)[:, 1:-1].reshape(-1, 6)
-    touch = np.repeat(across[j], SAMPLES_PER_BLOCK - 1)
-    q_actual = kin.from_bending_vector(pr.actual_bending(ws))
-    between = conf.body_clearance(pr, q_actual, touching=touch)
-    n = len(j)
+    """The body's clearance at the interior samples of the intervals ``dense``, in pieces of
+    :data:`CHUNK_INTERVALS` in the run's pool; lowers ``c_per`` and ``sec_per`` ``(M,)`` of
+    the blocks ``j + 1`` that end them where a sample is closer."""
+    pr = run.program.robot
+    pieces = list(run.pieces(dense))
+    work = [(pr, *run.piece_ends(j), across[j]) for j in pieces]
+    for j, (c, sec) in zip(pieces, run.pool.map(_interval_clearance_piece, work), strict=True):
+        better = c < c_per[j + 1]
+        c_per[j + 1] = np.where(better, c, c_per[j + 1])
+        sec_per[j + 1] = np.where(better, sec, sec_per[j + 1])
+
+
+def _interval_clearance_piece(
+    job: Job, piece: tuple[Robot, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
+    """One piece of :func:`_clearance_between`: ``(robot, w0 (J, 6), w1 (J, 6), frac (S,),
+    touching (J,))`` -> the least clearance over each interval's interior samples ``(J,)`` mm
+    and its section ``(J,)``."""
+    robot, w0, w1, frac, touching = piece
+    ws = _samples(w0, w1, frac)[:, 1:-1].reshape(-1, 6)
+    touch = np.repeat(touching, len(frac) - 2)
+    q_actual = kin.from_bending_vector(robot.actual_bending(ws))
+    between = job.confinement.body_clearance(robot, q_actual, touching=touch)
+    n = len(w0)
     c = between.clearance.reshape(n, -1)
     k = np.argmin(c, axis=1)
-    better = c[np.arange(n), k] < c_per[j + 1]
-    c_per[j + 1] = np.where(better, c[np.arange(n), k], c_per[j + 1])
-    sec = between.section.reshape(n, -1)[np.arange(n), k]
-    sec_per[j + 1] = np.where(better, sec, sec_per[j + 1])
+    return c[np.arange(n), k], between.section.reshape(n, -1)[np.arange(n), k]
 
 
 #: The checks in the order they run: ``(progress label, check)``. Each check appends its
@@ -1246,6 +1306,7 @@ def verify_program(
     *,
     toolpaths: Sequence[ToolPath] | None = None,
     progress: ProgressFn | None = None,
+    jobs: int = 1,
 ) -> VerifyReport:
     """Check a parsed program; see the module docstring for what is checked.
 
@@ -1255,12 +1316,27 @@ def verify_program(
             the gouge and the clearance checks.
         toolpaths: the job's tool paths, one per operation, if already built (else built).
         progress: optional ``progress(done, total, label)``.
+        jobs: processes (``0``: every core) for the gouge and clearance checks, in pieces of
+            :data:`CHUNK_INTERVALS` intervals (or blocks) whatever ``jobs`` is, so the report
+            is the same for any ``jobs`` (:mod:`hrsa_cam.parallel`); 1 runs here. Where a
+            pool is already open for ``job`` (:func:`hrsa_cam.pipeline.run_job`'s), the
+            checks run in it and ``jobs`` is not used. Without a job nothing runs in a pool.
     """
+    from .confinement import portable
+
+    jobs = parallel.resolve_jobs(jobs)  # a bad value fails even where a pool is open
     run = _Run.from_program(program, job, toolpaths)
-    for done, (label, check) in enumerate(CHECK_TABLE):
-        if progress:
-            progress(done, len(CHECK_TABLE), label)
-        check(run)
+    # The job's pool (its context is the job); without a job no check has pieces for one.
+    pool = (
+        parallel.pool_for(job, jobs, job, portable=portable, preload=(__name__,))
+        if job is not None
+        else parallel.Pool(1)
+    )
+    with pool as run.pool:
+        for done, (label, check) in enumerate(CHECK_TABLE):
+            if progress:
+                progress(done, len(CHECK_TABLE), label)
+            check(run)
     if progress:
         progress(len(CHECK_TABLE), len(CHECK_TABLE), "done")
     found = sorted(

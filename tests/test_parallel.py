@@ -1,8 +1,11 @@
-"""`hrsa plan --jobs N` and hrsa_cam.parallel: the same bytes for any N, errors as without a pool.
+"""`hrsa plan --jobs N`, `hrsa verify --jobs N` and hrsa_cam.parallel: the same bytes for any N,
+errors as without a pool.
 
 The outputs of every example job planned in this process (``--jobs 1``, the default piece
 sizes) and with two worker processes and pieces made small (so that the pool starts and the
 piece boundaries fall inside passes) are compared byte for byte: program, report and summary.
+Verify's report is compared the same way on the blade's program, made to violate the gouge and
+clearance margins.
 """
 
 from __future__ import annotations
@@ -21,8 +24,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from hrsa_cam import parallel, planner, timing
-from hrsa_cam.cli import EXIT_INPUT, app, guarded, load_commands
+from hrsa_cam import parallel, planner, timing, verify
+from hrsa_cam.cli import EXIT_INPUT, EXIT_INTERNAL, app, guarded, load_commands
+from hrsa_cam.confinement import portable
 from hrsa_cam.exceptions import InputError, NonFiniteError
 from hrsa_cam.job import load_job
 from hrsa_cam.kinds import PointKind
@@ -38,17 +42,23 @@ runner = CliRunner()
 #: Small pieces: many of them on every example, boundaries inside passes.
 SMALL_CLEARANCE_PIECE = 12
 SMALL_TIMING_PIECE_POINTS = 40
+SMALL_VERIFY_CHUNK = 50
 
 
-#: What the workers get of a clearance context (the planner's own).
-PORTABLE = planner._portable
+#: What the workers get of a job (the context of a job's pool).
+PORTABLE = portable
 
 
 class CountingExecutor(parallel.ProcessPoolExecutor):
     """The pool's executor, counting the pieces sent to worker processes."""
 
     submitted = 0
+    started = 0
     functions: ClassVar[set[str]] = set()
+
+    def __init__(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        CountingExecutor.started += 1
+        super().__init__(*args, **kwargs)
 
     def submit(self, *args, **kwargs):  # type: ignore[override]
         CountingExecutor.submitted += 1
@@ -67,11 +77,18 @@ def test_two_processes_write_the_same_bytes(job: Path, tmp_path: Path, monkeypat
     one = plan_files(job, tmp_path / "one")
     monkeypatch.setattr(planner, "CLEARANCE_PIECE", SMALL_CLEARANCE_PIECE)
     monkeypatch.setattr(timing, "TIMING_PIECE_POINTS", SMALL_TIMING_PIECE_POINTS)
+    monkeypatch.setattr(verify, "CHUNK_INTERVALS", SMALL_VERIFY_CHUNK)
     monkeypatch.setattr(parallel, "ProcessPoolExecutor", CountingExecutor)
-    CountingExecutor.submitted = 0
+    CountingExecutor.submitted = CountingExecutor.started = 0
     CountingExecutor.functions = set()
     two = plan_files(job, tmp_path / "two", "--jobs", "2")
     assert CountingExecutor.submitted >= 2  # the pool ran (else the comparison is vacuous)
+    assert CountingExecutor.started == 1  # one pool for plan, time law and verify
+    # ... and verify's gouge and clearance pieces too, where there is a part (the line in
+    # free space has 41 blocks: one piece).
+    if job.stem != "fig8_line":
+        for fn in ("_gouge_piece", "_block_clearance_piece"):
+            assert fn in CountingExecutor.functions, CountingExecutor.functions
     # ... and, where the passes make several time-law pieces (the rasters of many passes; the
     # line and the inspection are one piece each), ran those there too, not only the
     # planner's clearance pieces.
@@ -81,6 +98,135 @@ def test_two_processes_write_the_same_bytes(job: Path, tmp_path: Path, monkeypat
     assert {n.rsplit(".", 2)[-2] for n in one} >= {"report", "summary"}
     for name in one:
         assert one[name] == two[name], name
+
+
+@pytest.fixture(scope="module")
+def blade_program(tmp_path_factory):
+    """The blade job, its program (planned here) and the program's file."""
+    from hrsa_cam.pipeline import run_job
+
+    job = load_job(BLADE)
+    result = run_job(job)
+    assert result.export is not None and result.accepted
+    path = tmp_path_factory.mktemp("blade") / "blade_raster.ngc"
+    result.export.write(path)
+    return job, result, path
+
+
+def strict(job):
+    """The job with a wider clearance margin and no gouge allowance (less than none: the
+    tool must stay 0.2 mm off the part), so that the program has clearance and gouge
+    violations for verify to find."""
+    confinement = dataclasses.replace(
+        job.confinement, clearance_mm=job.confinement.clearance_mm + 5.5
+    )
+    tolerances = dataclasses.replace(job.tolerances, gouge_mm=-0.2)
+    return dataclasses.replace(job, confinement=confinement, tolerances=tolerances)
+
+
+def test_verify_is_the_same_in_two_processes(blade_program, monkeypatch):
+    # The same report, violations and summary whether verify's gouge and clearance pieces run
+    # here or in two workers, on a multi-block program with a part and violations of both.
+    job, result, _path = blade_program
+    job = strict(job)
+    program = result.export.program
+    toolpaths = [op.toolpath for op in result.plan.operations]
+    monkeypatch.setattr(verify, "CHUNK_INTERVALS", SMALL_VERIFY_CHUNK)
+    here = verify.verify_program(program, job, toolpaths=toolpaths)
+    monkeypatch.setattr(parallel, "ProcessPoolExecutor", CountingExecutor)
+    CountingExecutor.submitted = CountingExecutor.started = 0
+    CountingExecutor.functions = set()
+    there = verify.verify_program(program, job, toolpaths=toolpaths, jobs=2)
+    pieces = {"_gouge_piece", "_block_clearance_piece", "_interval_clearance_piece"}
+    assert pieces <= CountingExecutor.functions, CountingExecutor.functions
+    assert CountingExecutor.started == 1
+    checks = {v.check for v in here.violations}
+    assert {"gouge", "clearance"} <= checks, checks  # not a vacuous comparison of clean runs
+    assert here.to_dict() == there.to_dict()
+    assert here.violations == there.violations and here.checks == there.checks
+    for name in ("position_error", "axis_error", "deviation", "velocity_use"):
+        assert np.array_equal(getattr(here, name), getattr(there, name)), name
+
+
+def test_verify_pieces_give_the_whole(blade_program, monkeypatch):
+    # Small pieces (many boundaries) against one piece for the whole program: the clearance
+    # at the blocks and between them, and the gouge, do not depend on where the cuts fall.
+    job, result, _path = blade_program
+    job = strict(job)
+    program = result.export.program
+    toolpaths = [op.toolpath for op in result.plan.operations]
+    monkeypatch.setattr(verify, "CHUNK_INTERVALS", 10**9)
+    whole = verify.verify_program(program, job, toolpaths=toolpaths)
+    monkeypatch.setattr(verify, "CHUNK_INTERVALS", 7)
+    cut = verify.verify_program(program, job, toolpaths=toolpaths)
+    assert whole.blocks > 7 * 20
+    assert whole.to_dict() == cut.to_dict()
+
+
+@pytest.mark.parametrize("jobs", ["0", "2"])
+def test_verify_cli_jobs_report_the_same(blade_program, jobs: str, monkeypatch):
+    _job, _result, path = blade_program
+    monkeypatch.setattr(verify, "CHUNK_INTERVALS", SMALL_VERIFY_CHUNK)
+    args = ["verify", str(path), "--job", str(BLADE), "--json"]
+    one = runner.invoke(app, args)
+    many = runner.invoke(app, [*args, "--jobs", jobs])
+    assert one.exit_code == many.exit_code == 0, (one.stderr, many.stderr)
+    assert one.stdout == many.stdout
+    assert '"ok": true' in one.stdout
+
+
+@pytest.mark.parametrize("value", ["-1", "257", "two"])
+def test_verify_bad_jobs_value_exits_2(blade_program, value: str):
+    _job, _result, path = blade_program
+    result = runner.invoke(app, ["verify", str(path), "--job", str(BLADE), "--jobs", value])
+    assert result.exit_code == 2, (result.exit_code, result.stderr)
+    assert "jobs" in result.stderr
+
+
+def test_plan_jobs_0_writes_the_same_bytes(tmp_path: Path):
+    job = ROOT / "jobs" / "fig8_line.yaml"
+    one = plan_files(job, tmp_path / "one")
+    every = plan_files(job, tmp_path / "every", "--jobs", "0")
+    assert one == every
+
+
+def crash(context: object, piece: int) -> int:
+    """A piece whose worker dies (a segfault in a native library, the OOM killer)."""
+    if piece == 3:
+        os._exit(70)
+    return piece
+
+
+def test_a_worker_crash_is_an_internal_error(capsys):
+    # A dead worker is no fault of the input: one "internal error" line, exit 3, as for any
+    # bug, and the pool is not left hanging.
+    def work() -> None:
+        parallel.map_pieces(crash, list(range(6)), 2)
+
+    with pytest.raises(Exception) as exc:
+        guarded(work)()
+    assert getattr(exc.value, "exit_code", None) == EXIT_INTERNAL
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1, lines
+    assert lines[0].startswith("internal error: BrokenProcessPool: "), lines
+
+
+def test_portable_job_rebuilds_the_meshes_and_keeps_them_shared():
+    job = load_job(BLADE)
+    assert job.part.face_normals.shape[1] == 3  # a cache filled, as planning fills it
+    moved = portable(job)
+    assert moved is not job and moved.robot is job.robot and moved.spec is job.spec
+    meshes = [k for k in moved.confinement.keep_outs if hasattr(k, "mesh")]
+    assert len(meshes) == 1 and meshes[0].mesh is moved.part  # the part keep-out is the part
+    assert moved.part is not job.part  # a fresh mesh, built from the arrays alone
+    assert np.array_equal(moved.part.vertices, job.part.vertices)
+    assert np.array_equal(moved.part.faces, job.part.faces)
+    q = np.random.default_rng(1).uniform(-1.0, 1.0, (40, 6))
+    here = job.confinement.body_clearance(job.robot, q).clearance
+    there = moved.confinement.body_clearance(moved.robot, q).clearance
+    assert np.array_equal(here, there)
+    free = load_job(ROOT / "jobs" / "fig8_line.yaml")
+    assert portable(free) is free  # nothing to rebuild: the same object
 
 
 def test_blade_pieces_cross_pass_boundaries():
@@ -105,10 +251,9 @@ def test_pieces_come_back_in_order_and_the_pool_stops():
     rng = np.random.default_rng(0)
     q = rng.uniform(-1.0, 1.0, (90, 6))
     touching = rng.random(90) < 0.5
-    context = (job.robot, job.confinement)
     pieces = [(q[c], touching[c]) for c in parallel.slices(90, 7)]
-    here = parallel.map_pieces(planner._clearance_piece, pieces, 1, context)
-    with parallel.Pool(2, context, portable=PORTABLE) as pool:
+    here = parallel.map_pieces(planner._clearance_piece, pieces, 1, job)
+    with parallel.Pool(2, job, portable=PORTABLE) as pool:
         there = pool.map(planner._clearance_piece, pieces)
         assert pool.started
     assert not pool.started
@@ -138,8 +283,7 @@ def test_passes_served_whole_are_the_same_in_the_pool():
     )
     args = (tp, job.robot.to_stage_frame(tp.poses()), planner._within_pass(tp), job, tol, how)
     here = planner._serve_passes(att, *args)
-    context = (job.robot, job.confinement)
-    with parallel.Pool(2, context, portable=PORTABLE, owner=job) as pool:
+    with parallel.Pool(2, job, portable=PORTABLE, owner=job) as pool:
         there = planner._serve_passes(att, *args)
         assert pool.started
     assert np.any(here.q != att.q)  # something was served (else the comparison is vacuous)
@@ -153,7 +297,7 @@ def bad_piece_context():
     q[5, 1] = np.nan
     q[9, 3] = np.inf
     pieces = [(q[c], np.zeros(4, bool)) for c in parallel.slices(12, 4)]
-    return (job.robot, job.confinement), pieces
+    return job, pieces
 
 
 @pytest.mark.parametrize("jobs", [1, 2])

@@ -121,8 +121,9 @@ def plan_cmd(
         1,
         "--jobs",
         "-j",
-        help="Processes for the body clearance and the time law: 1 plans in this process, "
-        "0 uses every core. The files are the same for any value.",
+        help="Processes for the body clearance, the time law and verify's gouge and clearance "
+        "checks: 1 plans in this process, 0 uses every core. The files are the same for any "
+        "value.",
     ),
 ) -> None:
     from ..axes import AXIS_SPACES

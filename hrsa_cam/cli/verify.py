@@ -57,6 +57,13 @@ def verify_cmd(
         help="The job YAML: also compare the header and targets with it, gouge and clearance.",
     ),
     as_json: bool = typer.Option(False, "--json", help="Machine-readable report on stdout."),
+    jobs: int = typer.Option(
+        1,
+        "--jobs",
+        "-j",
+        help="Processes for the gouge and clearance checks (with --job): 1 checks in this "
+        "process, 0 uses every core. The report is the same for any value.",
+    ),
 ) -> None:
     """Check a program independently, from the program alone.
 
@@ -70,15 +77,18 @@ def verify_cmd(
 
     Exit codes: 0 clean, 1 violations, 2 unreadable.
 
-    Example: `hrsa verify out/blade.ngc --job jobs/blade.yaml`
+    Example: `hrsa verify out/blade.ngc --job jobs/blade.yaml`, `... --jobs 0` (every core;
+    the same report as `--jobs 1`)
     """
+    from ..parallel import resolve_jobs
     from ..program import read_program
     from ..verify import verify_program
 
+    processes = resolve_jobs(jobs)  # a bad --jobs fails before the work
     prog = read_program(program)
     job_obj = _load_job(job) if job is not None else None
     with progress_bar("verifying") as update:
-        report = verify_program(prog, job_obj, progress=update)
+        report = verify_program(prog, job_obj, progress=update, jobs=processes)
     if as_json:
         typer.echo(json.dumps(report.to_dict(), sort_keys=True, indent=2))
     else:
