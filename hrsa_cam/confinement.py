@@ -1646,9 +1646,11 @@ def portable(obj: object) -> object:
     One rebuilt object per original, so a mesh that the part and a keep-out share stays
     shared (``ko.mesh is job.part`` still holds). What holds no mesh is returned as it is.
 
-    Why: a mesh pickled with the caches trimesh filled while planning comes back giving other
-    clearances (measured on the blade: up to 0.016 mm apart, within the search's tolerance,
-    but not the same bytes); a fresh one gives the parent's.
+    Why: a mesh pickled with the caches trimesh filled while planning comes back with its
+    cached R-tree empty (every box query finds nothing), so any trimesh query a worker made on
+    it would be wrong. :class:`MeshKeepOut` no longer reads trimesh's tree (it keeps its own,
+    rebuilt after pickling), so its values are the parent's either way; this keeps every other
+    mesh a worker gets (the job's part) fresh too.
     """
     import dataclasses
 
