@@ -80,6 +80,7 @@ __all__ = [
     "block_gouge_margin",
     "cut_chords",
     "gouge_tolerance_mm",
+    "interval_body_travel",
     "limit_excess",
     "slerp",
     "verify_program",
@@ -1198,12 +1199,8 @@ def _check_clearance(run: _Run) -> None:
     c_per, sec_per, tol_mm = _clearance_at_blocks(run, touching)
     n_dense = 0
     if run.m > 1:
-        # Between two blocks no body point moves further than (arm length) x (sum over
-        # sections of |delta w_k|) from either end (a section's rotation changes by at most
-        # |delta w_k|, and every body point is within the arm length of the section it rides
-        # on). An interval whose ends clear the margin by more than that cannot enter it.
-        dw = np.linalg.norm(np.diff(pr.actual_bending(w), axis=0).reshape(-1, 3, 2), axis=2).sum(1)
-        reach = float(pr.lengths.sum()) * dw
+        # An interval whose ends clear the margin by more than the body can move cannot enter it.
+        reach = interval_body_travel(pr, w)
         c_end = np.minimum(c_per[1:], c_per[:-1])
         same = (touching[1:] == across) & (touching[:-1] == across)
         dense = np.flatnonzero(~(same & (c_end - tol_mm > reach)))
@@ -1225,6 +1222,20 @@ def _check_clearance(run: _Run) -> None:
         f"{run.m} blocks; {n_dense} of {max(run.m - 1, 0)} intervals sampled "
         f"{SAMPLES_PER_BLOCK} times (the others cleared by the motion bound)"
     )
+
+
+def interval_body_travel(robot: Robot, w: np.ndarray) -> np.ndarray:
+    """``(M - 1,)`` mm: how far any point of the arm's body can move from its place at either
+    end of each interval between commanded bending vectors ``w (M, 6)`` (moving on a line).
+
+    Per section ``k``: ``|delta w_k|`` (of the actual bending, a linear image of the words)
+    times the arm's length from section ``k``'s base on. A change of ``w_k`` turns everything
+    past the section's tip by at most ``|delta w_k|`` (at most the rest of the arm away) and
+    moves the tip by at most ``L_k / 2`` times it (the derivative of the arc's end), and the
+    bound holds along the line, so for the whole interval."""
+    dw = np.linalg.norm(np.diff(robot.actual_bending(w), axis=0).reshape(-1, 3, 2), axis=2)
+    beyond = np.cumsum(np.asarray(robot.lengths, float)[::-1])[::-1]  # (3,) base of k to end
+    return dw @ beyond
 
 
 def _clearance_at_blocks(run: _Run, touching: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:

@@ -550,3 +550,51 @@ def test_tendon_program_verifies_and_its_words_are_the_tendons(tmp_path):
     edited = lines[k].replace(m.group(0), f" W{float(m.group(1)) + 0.01:.6f}")
     report = verify_program(parse_program(reseal([*lines[:k], edited, *lines[k + 1 :]])))
     assert "words" in checks_at(report, k + 1)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**16),
+    step=st.floats(1e-4, 0.6),
+    calibrated=st.booleans(),
+)
+def test_interval_body_travel_bounds_the_backbone_along_the_block(seed, step, calibrated):
+    # verify skips an interval whose ends clear the margin by more than this bound: every
+    # backbone point, sampled densely along the word-linear motion, must stay within it of its
+    # place at either end (no slack: the bound is exact, not first order).
+    from hrsa_cam import kinematics as kin
+    from hrsa_cam.robot import Robot
+    from hrsa_cam.verify import interval_body_travel
+
+    rng = np.random.default_rng(seed)
+    robot = Robot()
+    if calibrated:
+        robot = Robot(  # a gain and an offset per section
+            bend_gain=rng.uniform(0.9, 1.1, 3), direction_offset=rng.uniform(-0.05, 0.05, 3)
+        )
+    w0 = rng.uniform(-0.9, 0.9, 6)
+    w1 = w0 + step * rng.normal(size=6) / np.sqrt(6)
+    bound = interval_body_travel(robot, np.stack([w0, w1]))[0]
+    f = np.linspace(0.0, 1.0, 257)[:, None]
+    wa = robot.actual_bending((1 - f) * w0 + f * w1)
+    pts = kin.backbone(kin.from_bending_vector(wa), robot.lengths, 41).points  # (257, 3, 41, 3)
+    moved = np.linalg.norm(pts - pts[:1], axis=-1).max()
+    moved_back = np.linalg.norm(pts - pts[-1:], axis=-1).max()
+    assert max(moved, moved_back) <= bound
+
+
+def test_interval_body_travel_is_nearly_reached_bending_a_straight_arm():
+    # Bending section 1 of a straight arm a little swings the arm's end by about
+    # |dw| (L1 / 2 + L2 + L3): the bound (|dw| times the whole length) is not loose there.
+    from hrsa_cam import kinematics as kin
+    from hrsa_cam.robot import Robot
+    from hrsa_cam.verify import interval_body_travel
+
+    robot = Robot()
+    w1 = np.array([1e-3, 0, 0, 0, 0, 0])
+    bound = interval_body_travel(robot, np.stack([np.zeros(6), w1]))[0]
+    end = kin.backbone(kin.from_bending_vector(np.stack([np.zeros(6), w1])), robot.lengths, 2)
+    moved = np.linalg.norm(end.points[1] - end.points[0], axis=-1).max()
+    L = robot.lengths
+    np.testing.assert_allclose(moved, 1e-3 * (L[0] / 2 + L[1] + L[2]), rtol=1e-3)
+    assert moved <= bound <= 1.25 * moved
