@@ -62,6 +62,7 @@ failing points are the ones :attr:`Plan.unserved` lists.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
@@ -1670,8 +1671,10 @@ def _repair_collisions(
 #: path solve (:func:`_carried`; the failures that reach here are those the joined windows of
 #: :data:`REPAIR_WINDOWS` could not mend: their pass's branch is wrong, as at the ends of the
 #: 100k blade raster's passes); joined: the stretch joins the joints just outside it. A joined
-#: stretch over :data:`SERVE_WHOLE_SHARE` of its pass is left to the whole pass.
-SERVE_STAGES: tuple[tuple[int, bool], ...] = ((64, True), (256, False), (1024, False))
+#: stretch over :data:`SERVE_WHOLE_SHARE` of its pass is left to the whole pass. The carried
+#: stretch is +-16 points: on the 100k blade raster it serves all 21 failures that reach it
+#: (+-32 left 2 for the joined stages, and cost twice the IK: 15.5 s of repair, now 10.7 s).
+SERVE_STAGES: tuple[tuple[int, bool], ...] = ((32, True), (256, False), (1024, False))
 SERVE_WHOLE_SHARE: float = 0.75
 
 
@@ -1739,28 +1742,7 @@ def _serve_stretches(
     With ``carry`` (one stretch per pass), a stretch is served free of its ends and its
     branch carried through the rest of its pass (:func:`_carried`; ``bounds (P, 2)``: each
     pass's ``[start, stop)``), the pass judged whole with no branch change inside."""
-    n = len(tp)
-    work = []
-    for a, b in win.tolist():
-        idx = np.arange(a, b)
-        before = att.q[a - 1] if a > 0 and tp.passes[a - 1] == tp.passes[a] else None
-        inside = b < n and tp.passes[b] == tp.passes[a]
-        ends = redundancy.PathEnds(before, att.q[b] if inside else None, inside and not within[b])
-        joined = not carry and (before is not None or inside)
-        work.append(
-            _ServeWork(
-                targets[idx],
-                att.dof,
-                ~within[idx],
-                how["hold"],
-                how["position_tol"],
-                how["angle_tol"],
-                how["touching"][idx],
-                att.q[idx][:, None],
-                ends if joined else None,
-            )
-        )
-    served = _pool(job).map(_serve_piece, work)
+    served = _served_stretches(att, tp, targets, within, job, how, win, carry)
     of_pass = tp.passes[win[:, 0]]
     for p in np.unique(of_pass):  # in pass order; the windows of a pass judged together
         mine = np.flatnonzero(of_pass == p)
@@ -1779,6 +1761,74 @@ def _serve_stretches(
         switches = any(bool(np.any(served[i].switch)) for i in mine.tolist())
         att = _rejudge_windows(att, tp, q, win[mine], job, tol, switches=switches)
     return att
+
+
+#: Stretches served free of their ends (carried) are served together, as the passes of one
+#: :func:`redundancy.serve_path` call of up to about this many points (whole stretches, in
+#: order; the same pieces for any ``--jobs``): the IK's cost per call is mostly per iteration,
+#: not per point, so 21 stretches of 33 points cost one call, not 21.
+SERVE_PIECE_POINTS: int = 512
+
+
+def _served_stretches(
+    att: _Attempt,
+    tp: ToolPath,
+    targets: np.ndarray,
+    within: np.ndarray,
+    job: Job,
+    how: dict[str, Any],
+    win: np.ndarray,
+    carry: bool,
+) -> list[redundancy.ServedPath]:
+    """:func:`redundancy.serve_path` of each stretch ``win (W, 2)``, in the job's pool: one
+    per stretch where it is joined to its ends, the carried ones grouped (see
+    :data:`SERVE_PIECE_POINTS`). Returns one :class:`redundancy.ServedPath` per stretch."""
+    n = len(tp)
+    size = win[:, 1] - win[:, 0]
+    if carry:  # whole stretches, a new group once a group reaches the size
+        group = np.r_[0, np.cumsum(size)[:-1]] // SERVE_PIECE_POINTS
+        groups = [np.flatnonzero(group == g) for g in np.unique(group)]
+    else:
+        groups = [np.array([i]) for i in range(len(win))]
+    work = []
+    for members in groups:
+        idx = np.concatenate([np.arange(*win[i]) for i in members.tolist()])
+        a, b = (int(v) for v in win[members[0]])
+        before = att.q[a - 1] if a > 0 and tp.passes[a - 1] == tp.passes[a] else None
+        inside = b < n and tp.passes[b] == tp.passes[a]
+        ends = redundancy.PathEnds(before, att.q[b] if inside else None, inside and not within[b])
+        joined = not carry and (before is not None or inside)
+        work.append(
+            _ServeWork(
+                targets[idx],
+                att.dof,
+                ~within[idx],
+                how["hold"],
+                how["position_tol"],
+                how["angle_tol"],
+                how["touching"][idx],
+                att.q[idx][:, None],
+                ends if joined else None,
+                np.repeat(np.arange(len(members)), size[members]) if carry else None,
+            )
+        )
+    out: list[redundancy.ServedPath] = []
+    for members, got in zip(groups, _pool(job).map(_serve_piece, work), strict=True):
+        cut = np.r_[0, np.cumsum(size[members])]
+        out += [_served_part(got, int(lo), int(hi)) for lo, hi in itertools.pairwise(cut.tolist())]
+    return out
+
+
+def _served_part(sp: redundancy.ServedPath, lo: int, hi: int) -> redundancy.ServedPath:
+    """The points ``[lo, hi)`` of a served path (``solved``: the whole call's count)."""
+    return redundancy.ServedPath(
+        sp.q[lo:hi],
+        sp.ok[lo:hi],
+        sp.clearance[lo:hi],
+        sp.switch[lo:hi],
+        sp.gained[lo:hi],
+        sp.solved,
+    )
 
 
 def _carried(
@@ -1879,7 +1929,8 @@ def _carried_gain(gained: np.ndarray | None, q: np.ndarray, final: _Attempt) -> 
 
 @dataclass(frozen=True, eq=False)
 class _ServeWork:
-    """One pass for :func:`redundancy.serve_path` (its arguments, see there)."""
+    """One call of :func:`redundancy.serve_path` (its arguments, see there): a pass, a stretch
+    joined to its ``ends``, or stretches served free of their ends as its ``passes``."""
 
     targets: np.ndarray
     dof: int
@@ -1890,6 +1941,7 @@ class _ServeWork:
     touching: np.ndarray
     extra_seeds: np.ndarray
     ends: redundancy.PathEnds | None = None
+    passes: np.ndarray | None = None
 
 
 def _serve_piece(job: Job, work: _ServeWork) -> redundancy.ServedPath:
@@ -1900,6 +1952,7 @@ def _serve_piece(job: Job, work: _ServeWork) -> redundancy.ServedPath:
         work.dof,
         robot,
         confinement,
+        passes=work.passes,
         link_allowed=work.link_allowed,
         hold=work.hold,
         position_tol=work.position_tol,

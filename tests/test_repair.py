@@ -7,6 +7,7 @@ own forward kinematics (``tests/oracle.py``) and the certified body clearance.""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -17,10 +18,12 @@ from hrsa_cam import ik, planner, redundancy
 from hrsa_cam import kinematics as kin
 from hrsa_cam.job import Job, load_job
 from hrsa_cam.kinds import PointKind
-from hrsa_cam.toolpath import ToolPath
+from hrsa_cam.toolpath import ToolPath, build
 
 if TYPE_CHECKING:
     from conftest import JobFolder
+
+BLADE = Path(__file__).resolve().parents[1] / "jobs" / "blade_raster.yaml"
 
 # The channel of issue 11 on boxes (as tests/test_planner.py): walls at x = +-10 mm around
 # section 1 (z < 95 mm); the body 6 mm in radius.
@@ -125,11 +128,12 @@ def test_a_colliding_cluster_is_served_at_the_cost_of_its_window(
     )
     got = planner._serve_passes(att, tp, T, planner._within_pass(tp), job, tol, how)
     monkeypatch.undo()
-    # The stretch of +-32 points around the cluster (planner.SERVE_STAGES[0]), whatever the
+    # The stretch of +-points // 2 around the cluster (planner.SERVE_STAGES[0]), whatever the
     # pass's length; the body clearance of its candidates and of the stretch's judgement.
-    assert handed == [5 + 64]
+    stretch = 5 + planner.SERVE_STAGES[0][0]
+    assert handed == [stretch]
     print(f"n = {n}: serve_path handed {handed}, body clearance of {sum(configurations)}")
-    assert sum(configurations) < 12 * (5 + 64 + 2)
+    assert sum(configurations) < 12 * (stretch + 2)
     assert got.ok.all()
     # The oracle's own FK: tip and axis within tolerance; the joints in their limits; the
     # certified body clearance at every point; no branch change along the pass.
@@ -143,3 +147,46 @@ def test_a_colliding_cluster_is_served_at_the_cost_of_its_window(
     assert conf.body_clearance(job.robot, got.q).clearance.min() >= 0.0
     steps = np.linalg.norm(np.diff(kin.to_bending_vector(got.q), axis=0), axis=1)
     assert steps.max() < 0.2
+
+
+def test_carried_stretches_served_together_are_each_served_as_alone(monkeypatch):
+    # planner._served_stretches serves the carried stretches of several passes as the passes of
+    # one serve_path call (planner.SERVE_PIECE_POINTS): the IK per target and the choice per
+    # pass must not couple them. Each stretch is compared with its own call (a piece size of 1
+    # point makes one call per stretch), and every chosen point is checked by the oracle's FK.
+    job = load_job(BLADE)
+    op = job.operations[0]
+    tp = build(op, job)
+    tol = job.tolerances_for(op)
+    att = planner._attempt(tp, op, job, tol, 6)
+    starts = np.flatnonzero(np.r_[True, tp.passes[1:] != tp.passes[:-1]])
+    assert len(starts) >= 6
+    win = np.array([[starts[i] + 2, starts[i] + 12] for i in (1, 3, 5)])
+    how = dict(
+        hold=job.hold(op),
+        position_tol=tol.position_mm,
+        angle_tol=float(tp.axis_tol.min()),
+        confinement=job.confinement,
+        touching=tp.touching,
+    )
+    T = job.robot.to_stage_frame(tp.poses())
+    args = (att, tp, T, planner._within_pass(tp), job, how, win, True)
+    handed: list[int] = []
+    real = redundancy.serve_path
+
+    def counting(targets: np.ndarray, *a: object, **k: object) -> redundancy.ServedPath:
+        handed.append(len(targets))
+        return real(targets, *a, **k)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(redundancy, "serve_path", counting)
+    together = planner._served_stretches(*args)
+    assert handed == [30]  # one call for the three stretches
+    monkeypatch.setattr(planner, "SERVE_PIECE_POINTS", 1)
+    alone = planner._served_stretches(*args)
+    assert handed == [30, 10, 10, 10]
+    for (a, b), t, s in zip(win.tolist(), together, alone, strict=True):
+        assert np.array_equal(t.q, s.q) and np.array_equal(t.switch, s.switch)
+        assert t.ok.all()
+        F = job.robot.base @ oracle.forward(oracle.joints_to_bending(t.q), job.robot.lengths)
+        F = F @ job.robot.tool
+        assert np.linalg.norm(F[:, :3, 3] - tp.positions[a:b], axis=1).max() <= tol.position_mm
