@@ -17,6 +17,7 @@ the commanded ones (the program's); the arm's geometry is the calibrated model's
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -626,6 +627,44 @@ def _pieces(runs: list[np.ndarray], size: int) -> list[list[np.ndarray]]:
     return out
 
 
+@dataclass(frozen=True, eq=False)
+class JudgePiece:
+    """One piece of :func:`judge_passes`: its points' values (shapes as there, over the
+    piece's ``P`` points only) and its ``runs`` in indices into them.
+
+    Attributes:
+        at: ``(P,)`` the points' indices in the operation's path (sorted).
+    """
+
+    robot: Robot
+    at: np.ndarray
+    positions: np.ndarray
+    axes: np.ndarray
+    axis_tol: np.ndarray
+    q: np.ndarray
+    touching: np.ndarray
+    point_clearance: np.ndarray
+    judged: np.ndarray
+    runs: list[np.ndarray]
+
+
+@dataclass(frozen=True, eq=False)
+class JudgedPiece:
+    """What :func:`judge_piece` found: per interval start ``starts (S,)`` (indices into the
+    piece's points) the values of :data:`_PER_POINT` (``values[name] (S,)``), the first
+    failing check ``fail (S,)`` and the interval's other point ``end (S,)`` (piece indices)."""
+
+    starts: np.ndarray
+    values: dict[str, np.ndarray]
+    fail: np.ndarray
+    end: np.ndarray
+
+
+#: ``mapper(pieces) -> judged``: runs :func:`judge_piece` on each piece, in order (a process
+#: pool's, say; the caller gives each worker the spec).
+PieceMapper = Callable[[list[JudgePiece]], list[JudgedPiece]]
+
+
 def judge_passes(
     robot: Robot,
     positions: np.ndarray,
@@ -637,6 +676,7 @@ def judge_passes(
     spec: MotionSpec,
     point_clearance: np.ndarray,
     judged: np.ndarray,
+    mapper: PieceMapper | None = None,
 ) -> MotionJudgement:
     """Judge the pass curves of ``runs`` (see :func:`pass_runs`) at :data:`JUDGE_SAMPLES`
     samples per interval: chord and axis deviation, joint limits, gouge (the ball stand-in)
@@ -645,35 +685,55 @@ def judge_passes(
     does not clear). Gouge and clearance are judged only on intervals whose two ends are
     ``judged (N,)`` (the points that passed every point check). Shapes: ``(N, 3)`` positions
     and axes, ``(N,)`` axis_tol (rad) and touching, ``(N, 6)`` q. The runs are judged in
-    pieces of :data:`JUDGE_PIECE_POINTS` points (memory); each interval is in one piece."""
+    pieces of :data:`JUDGE_PIECE_POINTS` points (memory; each interval is in one piece and
+    each piece is a pure function of its points), by ``mapper`` if given, else here."""
     n = len(positions)
     out = {k: np.full(n, fill) for k, (fill, _) in _PER_POINT.items()}
     fail = np.full(n, -1, dtype=np.int8)
     end = np.full(n, -1)
-    args = (robot, positions, axes, axis_tol, q, touching, spec, point_clearance, judged)
+    pieces = []
     for piece in _pieces(runs, JUDGE_PIECE_POINTS):
-        _judge_piece(*args, piece, out, fail, end)
+        at = np.unique(np.concatenate(piece))
+        local = [np.searchsorted(at, r) for r in piece]
+        pieces.append(
+            JudgePiece(
+                robot,
+                at,
+                positions[at],
+                axes[at],
+                axis_tol[at],
+                q[at],
+                touching[at],
+                point_clearance[at],
+                judged[at],
+                local,
+            )
+        )
+    results = mapper(pieces) if mapper is not None else [judge_piece(spec, p) for p in pieces]
+    for p, r in zip(pieces, results, strict=True):
+        g = p.at[r.starts]
+        for name, values in r.values.items():
+            out[name][g] = values
+        fail[g] = r.fail
+        end[g] = np.where(r.end >= 0, p.at[r.end], -1)
     limit = out.pop("limit") > 0
     return MotionJudgement(**out, limit=limit, fail=fail, end=end)
 
 
-def _judge_piece(
-    robot: Robot,
-    positions: np.ndarray,
-    axes: np.ndarray,
-    axis_tol: np.ndarray,
-    q: np.ndarray,
-    touching: np.ndarray,
-    spec: MotionSpec,
-    point_clearance: np.ndarray,
-    judged: np.ndarray,
-    runs: list[np.ndarray],
-    out: dict[str, np.ndarray],
-    fail: np.ndarray,
-    end: np.ndarray,
-) -> None:
-    """:func:`judge_passes` of one piece's ``runs``: writes the per-point values of its
-    intervals into ``out`` (keys :data:`_PER_POINT`), ``fail`` and ``end`` (in place)."""
+def judge_piece(spec: MotionSpec, piece: JudgePiece) -> JudgedPiece:
+    """:func:`judge_passes` of one piece (see :class:`JudgePiece`), against ``spec``."""
+    robot, positions, axes, axis_tol, q = (
+        piece.robot,
+        piece.positions,
+        piece.axes,
+        piece.axis_tol,
+        piece.q,
+    )
+    n = len(positions)
+    out = {k: np.full(n, fill) for k, (fill, _) in _PER_POINT.items()}
+    fail = np.full(n, -1, dtype=np.int8)
+    end = np.full(n, -1)
+    judged, runs = piece.judged, piece.runs
     smp = sample_runs(robot, positions, q, runs, JUDGE_SAMPLES)
     tips, zs = tip_and_axis(robot, smp.w)
     a, b = positions[smp.start], positions[smp.end]
@@ -697,7 +757,7 @@ def _judge_piece(
         step = np.linalg.norm(np.diff(tips, axis=0), axis=1)
         spacing = GOUGE_STRIDE * float(step.max(initial=0.0))
         gouge[on] = gouge_margin(spec, robot, smp.w[on], tips[on], spacing)
-    clear = _curve_clearance(robot, smp, q, touching, spec, point_clearance, both)
+    clear = _curve_clearance(robot, smp, q, piece.touching, spec, piece.point_clearance, both)
     end[smp.start] = smp.end
     per_sample = {
         "chord": dev,
@@ -729,6 +789,7 @@ def _judge_piece(
             smp.start[on],
             ball_gouge_margin(spec.part, at, spec.tool_radius, spacing),
         )
+    return JudgedPiece(pts, {k: v[pts] for k, v in out.items()}, f, end[pts])
 
 
 def _curve_clearance(

@@ -680,6 +680,21 @@ class _MotionFacts:
 
 def _motion_spec(job: Job, tol: Tolerances) -> motion.MotionSpec:
     """What the operation's passes are judged against (see :class:`motion.MotionSpec`)."""
+    gouge = float(tol.gouge_mm)  # Tolerances.from_spec resolved the default (path_mm)
+    return motion.MotionSpec(
+        chord_mm=(1.0 - CHORD_SAFETY) * tol.path_mm,
+        gouge_mm=gouge,
+        curve_gouge_mm=max(gouge - CHORD_SAFETY * tol.path_mm, 0.0),
+        # The blocks place themselves by the tip's deviation only (blocks.py): the curve gets
+        # the whole axis tolerance (a share would refuse 4 DoF on the dome waterlines).
+        axis_share=1.0,
+        **_motion_parts(job),
+    )
+
+
+def _motion_parts(job: Job) -> dict[str, Any]:
+    """The job's share of a :class:`motion.MotionSpec` (the same for every operation): the
+    tool's sphere radius or solid, the part's distances and keep-out, the keep-outs."""
     tool = ToolSolid.from_job(job)
     sphere_only = tool.sphere_tip and (tool.length_mm <= 0 or tool.shank_radius_mm <= 0)
     radius = float(tool.radius_mm) if sphere_only and job.part is not None else None
@@ -689,20 +704,47 @@ def _motion_spec(job: Job, tol: Tolerances) -> motion.MotionSpec:
     )
     if part_keep_out is None and job.part is not None:
         part_keep_out = MeshKeepOut(job.part)
-    gouge = float(tol.gouge_mm)  # Tolerances.from_spec resolved the default (path_mm)
-    return motion.MotionSpec(
-        chord_mm=(1.0 - CHORD_SAFETY) * tol.path_mm,
-        gouge_mm=gouge,
-        curve_gouge_mm=max(gouge - CHORD_SAFETY * tol.path_mm, 0.0),
-        # The blocks place themselves by the tip's deviation only (blocks.py): the curve gets
-        # the whole axis tolerance (a share would refuse 4 DoF on the dome waterlines).
-        axis_share=1.0,
+    return dict(
         tool_radius=radius,
         part=motion.PartDistance(job.part) if job.part is not None else None,
         confinement=job.confinement,
         tool=tool if job.part is not None else None,
         part_keep_out=part_keep_out,
     )
+
+
+#: The fields of a :class:`motion.MotionSpec` an operation's tolerances set (the rest:
+#: :func:`_motion_parts`); a motion piece sent to a worker carries these.
+_SPEC_SCALARS = ("chord_mm", "gouge_mm", "curve_gouge_mm", "axis_share")
+
+#: A worker's :func:`_motion_parts` of its job, built on its first motion piece: ``[(job,
+#: parts)]`` (the job by identity; a worker serves one job).
+_WORKER_PARTS: list[tuple[Job, dict[str, Any]]] = []
+
+
+def _motion_mapper(job: Job, spec: motion.MotionSpec) -> motion.PieceMapper | None:
+    """Runs :func:`motion.judge_passes`'s pieces in the job's pool when it has workers (the
+    pieces are the same for any ``--jobs``; None: here)."""
+    pool = _pool(job)
+    if pool.jobs == 1:
+        return None
+    scalars = {name: getattr(spec, name) for name in _SPEC_SCALARS}
+
+    def run(pieces: list[motion.JudgePiece]) -> list[motion.JudgedPiece]:
+        if len(pieces) < 2:
+            return [motion.judge_piece(spec, p) for p in pieces]
+        return pool.map(_motion_piece, [(scalars, p) for p in pieces])
+
+    return run
+
+
+def _motion_piece(job: Job, item: tuple[dict[str, Any], motion.JudgePiece]) -> motion.JudgedPiece:
+    """One piece of :func:`motion.judge_passes` in a worker (``job``: its portable job), the
+    spec made of the operation's ``scalars`` and the worker's job."""
+    scalars, piece = item
+    if not _WORKER_PARTS or _WORKER_PARTS[0][0] is not job:
+        _WORKER_PARTS[:] = [(job, _motion_parts(job))]
+    return motion.judge_piece(motion.MotionSpec(**scalars, **_WORKER_PARTS[0][1]), piece)
 
 
 def _branch_jumps(tp: ToolPath, q: np.ndarray, runs: list[np.ndarray]) -> np.ndarray:
@@ -1252,6 +1294,7 @@ def _rejudge(
         spec,
         att.clearance,
         att.ok,
+        mapper=_motion_mapper(job, spec),
     )
     if m is None:
         return new

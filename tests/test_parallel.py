@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from hrsa_cam import parallel, planner, timing, verify
+from hrsa_cam import motion, parallel, planner, timing, verify
 from hrsa_cam.cli import EXIT_INPUT, EXIT_INTERNAL, app, guarded, load_commands
 from hrsa_cam.confinement import portable
 from hrsa_cam.exceptions import InputError, NonFiniteError
@@ -43,6 +43,7 @@ runner = CliRunner()
 SMALL_CLEARANCE_PIECE = 12
 SMALL_TIMING_PIECE_POINTS = 40
 SMALL_VERIFY_CHUNK = 50
+SMALL_JUDGE_PIECE_POINTS = 40
 
 
 #: What the workers get of a job (the context of a job's pool).
@@ -78,6 +79,7 @@ def test_two_processes_write_the_same_bytes(job: Path, tmp_path: Path, monkeypat
     monkeypatch.setattr(planner, "CLEARANCE_PIECE", SMALL_CLEARANCE_PIECE)
     monkeypatch.setattr(timing, "TIMING_PIECE_POINTS", SMALL_TIMING_PIECE_POINTS)
     monkeypatch.setattr(verify, "CHUNK_INTERVALS", SMALL_VERIFY_CHUNK)
+    monkeypatch.setattr(motion, "JUDGE_PIECE_POINTS", SMALL_JUDGE_PIECE_POINTS)
     monkeypatch.setattr(parallel, "ProcessPoolExecutor", CountingExecutor)
     CountingExecutor.submitted = CountingExecutor.started = 0
     CountingExecutor.functions = set()
@@ -94,6 +96,8 @@ def test_two_processes_write_the_same_bytes(job: Path, tmp_path: Path, monkeypat
     # planner's clearance pieces.
     if job.stem in ("blade_raster", "dome_contour"):
         assert "_pass_shapes_piece" in CountingExecutor.functions, CountingExecutor.functions
+        # ... and the motion judge's pieces (the planner's judgement of the pass curves).
+        assert "_motion_piece" in CountingExecutor.functions, CountingExecutor.functions
     assert sorted(one) == sorted(two)
     assert {n.rsplit(".", 2)[-2] for n in one} >= {"report", "summary"}
     for name in one:
@@ -262,9 +266,11 @@ def test_pieces_come_back_in_order_and_the_pool_stops():
     assert np.array_equal(np.concatenate(there), whole)
 
 
-def test_passes_served_whole_are_the_same_in_the_pool():
+def test_passes_served_whole_are_the_same_in_the_pool(monkeypatch):
     # The repair's whole-pass serving (redundancy.serve_path per pass, in the pool, then taken
-    # in order): two passes of the blade marked colliding, served here and in two workers.
+    # in order): two passes of the blade marked colliding, served here and in two workers
+    # (the carried stretches one piece each: together they would be one piece, served here).
+    monkeypatch.setattr(planner, "SERVE_PIECE_POINTS", 1)
     job = load_job(BLADE)
     op = job.operations[0]
     tp = build(op, job)
