@@ -41,7 +41,6 @@ intervals (or blocks) that ``verify_program(jobs=N)`` spreads over ``N`` process
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -765,15 +764,16 @@ def _check_feed(run: _Run) -> None:
 # --------------------------------------------------------------------------- chords
 
 
-def cut_chords(kind: np.ndarray, op: np.ndarray) -> list[tuple[int, int]]:
-    """``(a, b)`` block indices of consecutive cut points of a pass: ``C`` blocks of one
-    operation with only ``I`` blocks between them."""
+def cut_chords(kind: np.ndarray, op: np.ndarray) -> np.ndarray:
+    """``(K, 2)`` block indices ``(a, b)`` of consecutive cut points of a pass: ``C`` blocks of
+    one operation with only ``I`` blocks between them."""
     cuts = np.flatnonzero(kind == "C")
-    out = []
-    for a, b in itertools.pairwise(cuts):
-        if op[a] == op[b] and np.all(kind[a + 1 : b] == "I"):
-            out.append((int(a), int(b)))
-    return out
+    a, b = cuts[:-1], cuts[1:]
+    # Between consecutive C blocks there is no other C: only I blocks iff no block that is
+    # not an I lies strictly between them.
+    not_i = np.concatenate([[0], np.cumsum(kind != "I")])
+    keep = (op[a] == op[b]) & (not_i[b] - not_i[a + 1] == 0)
+    return np.stack([a[keep], b[keep]], axis=1).astype(int)
 
 
 def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -784,43 +784,44 @@ def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
     return (np.sin((1 - t) * om)[..., None] * a + np.sin(t * om)[..., None] * b) / math.sin(om)
 
 
-def _chord_of_intervals(chords: list[tuple[int, int]], m: int) -> tuple[np.ndarray, ...]:
-    """For the intervals inside chords: ``(interval j (block j + 1 ends it), chord start a,
-    chord end c)`` index arrays."""
-    if not chords:
-        empty = np.zeros(0, int)
-        return empty, empty, empty
-    a = np.array([x for x, _ in chords])
-    c = np.array([y for _, y in chords])
+def _chord_of_intervals(chords: np.ndarray) -> tuple[np.ndarray, ...]:
+    """For the intervals inside chords ``(K, 2)``: ``(interval j (block j + 1 ends it), chord
+    start a, chord end c)`` index arrays."""
+    a, c = chords[:, 0], chords[:, 1]
     n = c - a
-    j = np.concatenate([np.arange(x, y) for x, y in chords])
-    return j, np.repeat(a, n), np.repeat(c, n)
+    # j runs a, a + 1, ..., c - 1 for each chord: the chord's start plus the rank within it.
+    rank = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+    return np.repeat(a, n) + rank, np.repeat(a, n), np.repeat(c, n)
 
 
 def _check_chords(run: _Run) -> None:
     """Between consecutive cut points, the sampled tip within ``path_mm`` of their chord and
-    the axis within the smaller ``ta`` of the slerp between their planned axes."""
+    the axis within the smaller ``ta`` of the slerp between their planned axes; in pieces of
+    :data:`CHUNK_INTERVALS` intervals in the run's pool."""
     b = run.blocks
     if run.m < 2:
         return
     path_mm = run.program.tolerances["path_mm"]
     chords = cut_chords(b.kind, b.op)
-    j, a, c = _chord_of_intervals(chords, run.m)
+    j, a, c = _chord_of_intervals(chords)
+    pieces = list(run.pieces(np.arange(len(j))))
+    work = [
+        (
+            run.program.robot,
+            *run.piece_ends(j[p]),
+            b.target_pos[a[p]],
+            b.target_pos[c[p]],
+            b.target_axis[a[p]],
+            b.target_axis[c[p]],
+            np.minimum(b.axis_tol[a[p]], b.axis_tol[c[p]]),
+        )
+        for p in pieces
+    ]
     dev = np.zeros(run.m)
     over = np.full(run.m, -np.inf)
     spacing = 0.0
-    for piece in run.pieces(np.arange(len(j))):
-        jj, aa, cc = j[piece], a[piece], c[piece]
-        tip, ax = tip_axis(run.program.robot, run.ws_at(jj))  # (J, S, 3)
-        pa, d = b.target_pos[aa][:, None], (b.target_pos[cc] - b.target_pos[aa])[:, None]
-        den = np.maximum(np.einsum("jsi,jsi->js", d, d), 1e-300)
-        tau = np.clip(np.einsum("jsi,jsi->js", tip - pa, d) / den, 0.0, 1.0)
-        dev[jj + 1] = np.linalg.norm(tip - (pa + tau[..., None] * d), axis=-1).max(axis=1)
-        ua, uc = unit_rows(b.target_axis[aa]), unit_rows(b.target_axis[cc])
-        ang = angle_between(ax, _slerp_rows(ua, uc, tau))
-        ta = np.minimum(b.axis_tol[aa], b.axis_tol[cc])
-        over[jj + 1] = (ang - ta[:, None]).max(axis=1)
-        spacing = max(spacing, float(np.linalg.norm(np.diff(tip, axis=1), axis=-1).max()))
+    for p, (d, o, sp) in zip(pieces, run.pool.map(_chord_piece, work), strict=True):
+        dev[j[p] + 1], over[j[p] + 1], spacing = d, o, max(spacing, sp)
     run.deviation = dev
     lim = path_mm + run.quant_mm
     bad = np.flatnonzero(dev > lim)
@@ -839,13 +840,29 @@ def _check_chords(run: _Run) -> None:
         bad,
         [f"tool axis {math.degrees(over[k]):.6g} deg beyond ta from the slerped axis" for k in bad],
     )
-    if chords:
+    if len(chords):
         run.worst["chord"] = (float(dev.max()), path_mm, "mm")
         run.worst["chord_axis"] = (math.degrees(float(over.max())), 0.0, "deg past ta")
         run.notes["chord"] = (
             f"{len(chords)} chords, {SAMPLES_PER_BLOCK} samples per block; the tip moves "
             f"<= {spacing:.3g} mm between samples"
         )
+
+
+def _chord_piece(_job: Any, piece: tuple[Any, ...]) -> tuple[np.ndarray, np.ndarray, float]:
+    """One piece of :func:`_check_chords` (any process): ``(robot, w0, w1 (J, 6), frac (S,),
+    chord start and end positions pa, pc (J, 3) mm and axes ua, uc (J, 3), ta (J,) rad)`` ->
+    the tip's largest distance from the chord ``(J,)`` mm, the axis's largest excess over
+    ``ta`` ``(J,)`` rad, and the largest tip step between samples, mm."""
+    robot, w0, w1, frac, pa, pc, ua, uc, ta = piece
+    tip, ax = tip_axis(robot, _samples(w0, w1, frac))  # (J, S, 3)
+    pa, d = pa[:, None], (pc - pa)[:, None]
+    den = np.maximum(np.einsum("jsi,jsi->js", d, d), 1e-300)
+    tau = np.clip(np.einsum("jsi,jsi->js", tip - pa, d) / den, 0.0, 1.0)
+    dev = np.linalg.norm(tip - (pa + tau[..., None] * d), axis=-1).max(axis=1)
+    ang = angle_between(ax, _slerp_rows(unit_rows(ua), unit_rows(uc), tau))
+    over = (ang - ta[:, None]).max(axis=1)
+    return dev, over, float(np.linalg.norm(np.diff(tip, axis=1), axis=-1).max())
 
 
 def _slerp_rows(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -98,6 +98,8 @@ def test_two_processes_write_the_same_bytes(job: Path, tmp_path: Path, monkeypat
         assert "_pass_shapes_piece" in CountingExecutor.functions, CountingExecutor.functions
         # ... and the motion judge's pieces (the planner's judgement of the pass curves).
         assert "_motion_piece" in CountingExecutor.functions, CountingExecutor.functions
+        # ... and verify's chord pieces (cut passes: the inspection has no chords).
+        assert "_chord_piece" in CountingExecutor.functions, CountingExecutor.functions
     assert sorted(one) == sorted(two)
     assert {n.rsplit(".", 2)[-2] for n in one} >= {"report", "summary"}
     for name in one:
@@ -141,7 +143,7 @@ def test_verify_is_the_same_in_two_processes(blade_program, monkeypatch):
     CountingExecutor.submitted = CountingExecutor.started = 0
     CountingExecutor.functions = set()
     there = verify.verify_program(program, job, toolpaths=toolpaths, jobs=2)
-    pieces = {"_gouge_piece", "_block_clearance_piece", "_interval_clearance_piece"}
+    pieces = {"_gouge_piece", "_block_clearance_piece", "_interval_clearance_piece", "_chord_piece"}
     assert pieces <= CountingExecutor.functions, CountingExecutor.functions
     assert CountingExecutor.started == 1
     checks = {v.check for v in here.violations}

@@ -8,6 +8,7 @@ physical checks can catch it.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import re
 import subprocess
@@ -24,7 +25,7 @@ from hrsa_cam.kinds import PointKind
 from hrsa_cam.program import parse_program, write_program
 from hrsa_cam.robot import Robot
 from hrsa_cam.timing import OperationPath, time_operations
-from hrsa_cam.verify import verify_program
+from hrsa_cam.verify import cut_chords, verify_program
 
 ROOT = Path(__file__).resolve().parents[1]
 META = {"job_name": "synthetic", "job_sha256": "cd" * 32, "path_mm": 0.05, "axis_rad": 0.01}
@@ -598,3 +599,27 @@ def test_interval_body_travel_is_nearly_reached_bending_a_straight_arm():
     L = robot.lengths
     np.testing.assert_allclose(moved, 1e-3 * (L[0] / 2 + L[1] + L[2]), rtol=1e-3)
     assert moved <= bound <= 1.25 * moved
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.sampled_from("CIAMRDS"), st.integers(0, 2)),
+        min_size=0,
+        max_size=40,
+    )
+)
+def test_cut_chords_are_the_cut_pairs_with_only_interpolated_blocks_between(rows):
+    # The definition, block by block: consecutive C blocks of one operation with only I
+    # blocks between them.
+    kind = np.array([k for k, _ in rows], dtype="<U1")
+    op = np.array([o for _, o in rows], dtype=int)
+    cuts = [i for i, k in enumerate(kind) if k == "C"]
+    expected = [
+        (a, b)
+        for a, b in itertools.pairwise(cuts)
+        if op[a] == op[b] and all(k == "I" for k in kind[a + 1 : b])
+    ]
+    got = cut_chords(kind, op)
+    assert got.shape == (len(expected), 2)
+    assert [tuple(map(int, r)) for r in got] == expected
