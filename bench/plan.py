@@ -8,7 +8,8 @@ staged, renamed as one), and with ``--verify-file`` ``hrsa verify --job`` of the
 program (read back streamed). The job is jobs/blade_raster.yaml with the raster made finer to
 reach ``--points`` (bench/scale.py uses the same job).
 
-``--jobs N`` runs the plan's body clearance, the time law's passes and verify's gouge and
+``--jobs N`` runs the plan's IK march (on paths of 262,144 cut points or more), body clearance
+and motion judgement, the time law's passes, the block placement and verify's chord, gouge and
 clearance checks in one pool of ``N`` processes (``0``: every core; default 1, in this process),
 as ``hrsa plan --jobs N`` does; the workers start in the plan stage. The plan's ``clearance``
 figure is then the time spent in this process only (the pieces in the workers are not in it).
@@ -135,7 +136,7 @@ def main() -> None:
         "--jobs",
         type=int,
         default=1,
-        help="processes for the plan's clearance, the time law and verify (0: every core)",
+        help="processes for the plan, the time law, the placement and verify (0: every core)",
     )
     args = ap.parse_args()
     if not 1 <= args.points <= 1_000_000:
@@ -202,6 +203,7 @@ def _stages(job: Any, st: Stages, args: Any, tmp: Path) -> None:
 
 def _end_to_end(job: Any, plan: Any, st: Stages, args: Any, tmp: Path) -> None:
     """Time law, export, verify, write (and verify of the file) of an operation's plan."""
+    from hrsa_cam import parallel
     from hrsa_cam.pipeline import JobResult, trajectory_from_plan, write_outputs
     from hrsa_cam.planner import Plan
     from hrsa_cam.program import export_trajectory, read_program
@@ -210,7 +212,7 @@ def _end_to_end(job: Any, plan: Any, st: Stages, args: Any, tmp: Path) -> None:
     whole = Plan(job, [plan], bool(plan.ok.all()))
     traj = trajectory_from_plan(whole, jobs=args.jobs)
     st.done("time law")
-    export = export_trajectory(traj)
+    export = export_trajectory(traj, pool=parallel.active(job))
     summ = export.summary
     st.done("export", f"{summ['blocks']} blocks, placed, formatted and parsed")
     report = verify_program(export.program, job, toolpaths=[plan.toolpath], jobs=args.jobs)

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from . import kinematics as kin
+from . import parallel
 from .constants import CHORD_SAFETY
 from .kinds import (
     AIM_LETTERS,
@@ -40,7 +41,7 @@ from .kinds import (
     KIND_LETTERS,
 )
 from .robot import Robot
-from .timing import DwellSegment, MoveSegment, PassSegment, Trajectory
+from .timing import DwellSegment, MoveSegment, OperationPath, PassSegment, Segment, Trajectory
 
 __all__ = [
     "BLEND_CUT_SHARE",
@@ -48,6 +49,7 @@ __all__ = [
     "CONTROLLER_ACC_FACTOR",
     "MAX_BLOCK_S",
     "MIN_BLOCK_S",
+    "PLACE_PIECE_POINTS",
     "REST_BLOCK_SHARE",
     "WRITE_FRACTIONS",
     "BlockRows",
@@ -196,6 +198,23 @@ class BlockRows:
     def cat(self, name: str) -> np.ndarray:
         return np.concatenate(getattr(self, name))
 
+    def extend(self, other: BlockRows) -> None:
+        """Append ``other``'s rows after these."""
+        for k in _ROW_FIELDS:
+            getattr(self, k).extend(getattr(other, k))
+
+
+_ROW_FIELDS = ("t", "w", "op", "point", "kind", "pos", "axis", "axis_tol", "tip", "sr", "dev")
+
+
+@dataclass(frozen=True, eq=False)
+class _Placing:
+    """What placing blocks needs of a trajectory besides its segments (a worker gets this,
+    not the whole trajectory): the robot and the operations' inputs."""
+
+    robot: Robot
+    operations: tuple[OperationPath, ...]
+
 
 def _refine(
     robot: Robot,
@@ -283,7 +302,7 @@ def _rejudged(
 
 def _point_row(
     rows: BlockRows,
-    traj: Trajectory,
+    traj: Trajectory | _Placing,
     op_k: int,
     i: int,
     w: np.ndarray,
@@ -314,7 +333,7 @@ _NAN2 = np.full((1, 2), np.nan)
 
 def _pass_rows(
     rows: BlockRows,
-    traj: Trajectory,
+    traj: Trajectory | _Placing,
     seg: PassSegment,
     w_prev: np.ndarray,
     path_mm: float,
@@ -371,7 +390,7 @@ def _pass_rows(
 
 def _move_rows(
     rows: BlockRows,
-    traj: Trajectory,
+    traj: Trajectory | _Placing,
     seg: MoveSegment,
     path_mm: float,
     axis_rad: float,
@@ -423,23 +442,81 @@ def _move_rows(
     )
 
 
-def place_blocks(traj: Trajectory, path_mm: float, axis_rad: float) -> BlockRows:
+#: Tool-path points per piece of the block placement (``place_blocks(pool=...)`` spreads the
+#: pieces over the pool's processes): a piece is a group of passes that each follow a move. Such
+#: a pass's first block is the move's end, known before the move is placed, so its blocks are
+#: its own; the moves, dwells and other passes are placed here, in order, as before (a ruckig
+#: move does not pickle). The pieces give the whole's blocks, bit for bit.
+PLACE_PIECE_POINTS: int = 65_536
+
+
+def place_blocks(
+    traj: Trajectory, path_mm: float, axis_rad: float, pool: parallel.Pool | None = None
+) -> BlockRows:
     """The blocks of every segment of ``traj``, in time order, from its first point.
 
     Args:
         path_mm: path tolerance, mm (chords are split to half of it). axis_rad: the axis
-            tolerance of interpolated move blocks, rad.
+            tolerance of interpolated move blocks, rad. pool: where the pieces of
+            :data:`PLACE_PIECE_POINTS` run (default: here); the blocks do not depend on it.
     """
     tightest = min([path_mm, *(float(o.position_tol_mm) for o in traj.operations)])
     end_mm = REST_BLOCK_SHARE * tightest
+    segs = traj.segments
+    placing = _Placing(traj.robot, tuple(traj.operations))
+    groups = _pass_groups(segs, PLACE_PIECE_POINTS)
+    work = [
+        (placing, [(segs[k], _move_end(segs[k - 1])) for k in g], path_mm, end_mm) for g in groups
+    ]
+    placed: dict[int, BlockRows] = {}
+    for g, parts in zip(groups, (pool or parallel.Pool()).map(_place_passes, work), strict=True):
+        placed.update(zip(g, parts, strict=True))
     rows = BlockRows()
     op0 = traj.operations[0]
     _point_row(rows, traj, 0, 0, kin.to_bending_vector(op0.q[0]), 0.0)
-    for seg in traj.segments:
-        if isinstance(seg, PassSegment):
+    for k, seg in enumerate(segs):
+        if k in placed:
+            if not np.array_equal(rows.w[-1][-1], _move_end(segs[k - 1])):
+                raise RuntimeError(f"a move's last block is not its end (segment {k - 1})")
+            rows.extend(placed.pop(k))
+        elif isinstance(seg, PassSegment):
             _pass_rows(rows, traj, seg, rows.w[-1][-1], path_mm, end_mm)
         elif isinstance(seg, MoveSegment):
             _move_rows(rows, traj, seg, path_mm, axis_rad, end_mm)
         elif isinstance(seg, DwellSegment):
             _point_row(rows, traj, seg.op, seg.point, seg.w, seg.t_start + seg.duration, DWELL)
     return rows
+
+
+def _move_end(seg: Segment) -> np.ndarray:
+    """``(6,)`` the bending vector of a move's last block (its end: placing inserts blocks
+    between a move's ends, never at them)."""
+    if not isinstance(seg, MoveSegment):
+        raise TypeError(f"expected a move, got {type(seg).__name__}")
+    return seg.w_end
+
+
+def _pass_groups(segs: tuple[Segment, ...], size: int) -> list[list[int]]:
+    """The passes that follow a move (segment indices), in groups of about ``size`` points."""
+    groups: list[list[int]] = []
+    count = size
+    for k, seg in enumerate(segs):
+        if isinstance(seg, PassSegment) and k > 0 and isinstance(segs[k - 1], MoveSegment):
+            if count >= size:
+                groups.append([])
+                count = 0
+            groups[-1].append(k)
+            count += len(seg.points)
+    return groups
+
+
+def _place_passes(_context: Any, piece: tuple[Any, ...]) -> list[BlockRows]:
+    """One piece of :func:`place_blocks` (any process): ``(placing, [(pass, the bending vector
+    (6,) of the block before it)], path_mm, end_mm)`` -> each pass's blocks."""
+    placing, items, path_mm, end_mm = piece
+    out = []
+    for seg, w_prev in items:
+        rows = BlockRows()
+        _pass_rows(rows, placing, seg, w_prev, path_mm, end_mm)
+        out.append(rows)
+    return out

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from . import parallel
+from .blocks import place_blocks
 from .confinement import portable
 from .io import MANIFEST_KEY, FileData, write_file_set
 from .job import Job
@@ -35,7 +36,7 @@ __all__ = ["JobResult", "run_job", "trajectory_from_plan", "write_outputs"]
 #: The modules of the pieces that :func:`run_job`'s pool runs (imported once by the fork
 #: server, not by every worker).
 PIECE_MODULES: tuple[str, ...] = tuple(
-    f.__module__ for f in (plan_job, time_operations, verify_program)
+    f.__module__ for f in (plan_job, time_operations, place_blocks, verify_program)
 )
 
 
@@ -142,7 +143,7 @@ def run_job(
         if not plan.within_tolerance:
             return JobResult(plan, None)
         traj = trajectory_from_plan(plan, progress=progress, jobs=jobs)
-        export = export_trajectory(traj, axes=axes, progress=progress)
+        export = export_trajectory(traj, axes=axes, progress=progress, pool=parallel.active(job))
         toolpaths = [op.toolpath for op in plan.operations]
         report = verify_program(
             export.program, job, toolpaths=toolpaths, progress=progress, jobs=jobs

@@ -31,6 +31,7 @@ from typing import IO, TYPE_CHECKING, Any, NamedTuple, cast
 import numpy as np
 
 from . import kinematics as kin
+from . import parallel
 from .axes import AxisSpace
 from .blocks import CHORD_FRACTIONS, BlockRows, chord_deviation, place_blocks
 from .exceptions import InputError, ProgramError
@@ -513,13 +514,15 @@ def export_trajectory(
     meta: dict | None = None,
     axes: str = "bending",
     progress: ProgressFn | None = None,
+    pool: parallel.Pool | None = None,
 ) -> ExportResult:
     """Place blocks on a timed trajectory, format the program and parse it back (nothing is
     written; the text is streamed into the parser, never held whole).
 
     ``meta`` (default ``traj.meta``): ``job_name``, ``job_sha256``, ``position_mm``,
     ``axis_rad``, ``path_mm`` (required), ``tool_type``, ``tool_radius_mm``. ``axes``: the axis
-    words, ``bending`` or ``tendons`` (:mod:`hrsa_cam.axes`).
+    words, ``bending`` or ``tendons`` (:mod:`hrsa_cam.axes`). ``pool``: where the placement's
+    pieces run (:func:`hrsa_cam.blocks.place_blocks`; default here): the result is the same.
     """
     meta = {**traj.meta, **(meta or {})}
     if "path_mm" not in meta or not float(meta["path_mm"]) > 0:
@@ -528,7 +531,7 @@ def export_trajectory(
     axis_rad = float(meta.get("axis_rad", DEFAULT_AXIS_RAD))
     if progress:
         progress(0, 2, "placing blocks")
-    blocks = BlockTable.from_rows(place_blocks(traj, path_mm, axis_rad))
+    blocks = BlockTable.from_rows(place_blocks(traj, path_mm, axis_rad, pool))
     space = AxisSpace.named(axes)
     if progress:
         progress(1, 2, "checking the text")

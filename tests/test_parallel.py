@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from hrsa_cam import motion, parallel, planner, timing, verify
+from hrsa_cam import blocks, motion, parallel, planner, timing, verify
 from hrsa_cam.cli import EXIT_INPUT, EXIT_INTERNAL, app, guarded, load_commands
 from hrsa_cam.confinement import portable
 from hrsa_cam.exceptions import InputError, NonFiniteError
@@ -44,6 +44,10 @@ SMALL_CLEARANCE_PIECE = 12
 SMALL_TIMING_PIECE_POINTS = 40
 SMALL_VERIFY_CHUNK = 50
 SMALL_JUDGE_PIECE_POINTS = 40
+SMALL_PLACE_PIECE_POINTS = 40
+#: The IK march's pieces change the joints (each starts from the hold pose), so both runs of
+#: a comparison use this size: the rasters' marches in several pieces of whole passes.
+SMALL_MARCH_PIECE_POINTS = 30
 
 
 #: What the workers get of a job (the context of a job's pool).
@@ -75,11 +79,13 @@ def plan_files(job: Path, out: Path, *extra: str) -> dict[str, bytes]:
 
 @pytest.mark.parametrize("job", JOBS, ids=[p.stem for p in JOBS])
 def test_two_processes_write_the_same_bytes(job: Path, tmp_path: Path, monkeypatch):
+    monkeypatch.setattr(planner, "MARCH_PIECE_POINTS", SMALL_MARCH_PIECE_POINTS)
     one = plan_files(job, tmp_path / "one")
     monkeypatch.setattr(planner, "CLEARANCE_PIECE", SMALL_CLEARANCE_PIECE)
     monkeypatch.setattr(timing, "TIMING_PIECE_POINTS", SMALL_TIMING_PIECE_POINTS)
     monkeypatch.setattr(verify, "CHUNK_INTERVALS", SMALL_VERIFY_CHUNK)
     monkeypatch.setattr(motion, "JUDGE_PIECE_POINTS", SMALL_JUDGE_PIECE_POINTS)
+    monkeypatch.setattr(blocks, "PLACE_PIECE_POINTS", SMALL_PLACE_PIECE_POINTS)
     monkeypatch.setattr(parallel, "ProcessPoolExecutor", CountingExecutor)
     CountingExecutor.submitted = CountingExecutor.started = 0
     CountingExecutor.functions = set()
@@ -98,6 +104,10 @@ def test_two_processes_write_the_same_bytes(job: Path, tmp_path: Path, monkeypat
         assert "_pass_shapes_piece" in CountingExecutor.functions, CountingExecutor.functions
         # ... and the motion judge's pieces (the planner's judgement of the pass curves).
         assert "_motion_piece" in CountingExecutor.functions, CountingExecutor.functions
+        # ... and the IK march's pieces (the cut passes; not the inspection's aims).
+        assert "_march_piece" in CountingExecutor.functions, CountingExecutor.functions
+        # ... and the block placement's pieces (runs of passes between link moves).
+        assert "_place_passes" in CountingExecutor.functions, CountingExecutor.functions
         # ... and verify's chord pieces (cut passes: the inspection has no chords).
         assert "_chord_piece" in CountingExecutor.functions, CountingExecutor.functions
     assert sorted(one) == sorted(two)
@@ -117,6 +127,23 @@ def blade_program(tmp_path_factory):
     path = tmp_path_factory.mktemp("blade") / "blade_raster.ngc"
     result.export.write(path)
     return job, result, path
+
+
+def test_placement_pieces_give_the_whole(blade_program, monkeypatch):
+    # The passes placed one per piece (each from the end of the move before it, not from the
+    # blocks placed before it) against all in one: the same blocks, bit for bit.
+    _job, result, _path = blade_program
+    traj, meta = result.export.trajectory, result.export.meta
+    path_mm, axis_rad = float(meta["path_mm"]), float(meta["axis_rad"])
+    whole = blocks.place_blocks(traj, path_mm, axis_rad)
+    monkeypatch.setattr(blocks, "PLACE_PIECE_POINTS", 1)
+    assert len(blocks._pass_groups(traj.segments, 1)) > 5  # many pieces: not a vacuous check
+    cut = blocks.place_blocks(traj, path_mm, axis_rad)
+    for name in blocks._ROW_FIELDS:
+        a, b = whole.cat(name), cut.cat(name)
+        assert a.shape == b.shape, name
+        same = np.array_equal(a, b, equal_nan=True) if a.dtype.kind == "f" else (a == b).all()
+        assert same, name
 
 
 def strict(job):
