@@ -41,7 +41,7 @@ from .kinds import (
     KIND_LETTERS,
 )
 from .robot import Robot
-from .timing import DwellSegment, MoveSegment, OperationPath, PassSegment, Segment, Trajectory
+from .timing import DwellSegment, MoveSegment, PassSegment, Segment, Trajectory
 
 __all__ = [
     "BLEND_CUT_SHARE",
@@ -208,12 +208,17 @@ _ROW_FIELDS = ("t", "w", "op", "point", "kind", "pos", "axis", "axis_tol", "tip"
 
 
 @dataclass(frozen=True, eq=False)
-class _Placing:
-    """What placing blocks needs of a trajectory besides its segments (a worker gets this,
-    not the whole trajectory): the robot and the operations' inputs."""
+class _Knots:
+    """What a pass's points carry for placing besides its segment (a worker gets this, not
+    the whole operation): ``axis_tol (K,)`` rad and ``kinds (K,)`` of its points."""
 
-    robot: Robot
-    operations: tuple[OperationPath, ...]
+    axis_tol: np.ndarray
+    kinds: np.ndarray
+
+    @classmethod
+    def of(cls, traj: Trajectory, seg: PassSegment) -> _Knots:
+        op = traj.operations[seg.op]
+        return cls(op.axis_tol[seg.points], op.kinds[seg.points])
 
 
 def _refine(
@@ -302,7 +307,7 @@ def _rejudged(
 
 def _point_row(
     rows: BlockRows,
-    traj: Trajectory | _Placing,
+    traj: Trajectory,
     op_k: int,
     i: int,
     w: np.ndarray,
@@ -333,15 +338,15 @@ _NAN2 = np.full((1, 2), np.nan)
 
 def _pass_rows(
     rows: BlockRows,
-    traj: Trajectory | _Placing,
+    robot: Robot,
     seg: PassSegment,
+    knots: _Knots,
     w_prev: np.ndarray,
     path_mm: float,
     end_mm: float,
 ) -> None:
-    """The blocks of a cutting pass after its first point (the block before is its start)."""
-    robot = traj.robot
-    op = traj.operations[seg.op]
+    """The blocks of a cutting pass after its first point (the block before is its start);
+    ``knots``: what the pass's points carry besides the segment."""
     w = seg.spline(seg.s)
     w[0] = w_prev
 
@@ -365,10 +370,10 @@ def _pass_rows(
     )
     # Interpolated blocks get the looser of the two neighbouring knots' axis tolerances.
     knot_idx = np.cumsum(knot) - 1
-    tol_k = op.axis_tol[seg.points]
+    tol_k = knots.axis_tol
     nxt = np.minimum(knot_idx + 1, len(tol_k) - 1)
     ax_tol = np.where(knot, tol_k[knot_idx], np.maximum(tol_k[knot_idx], tol_k[nxt]))
-    kinds = KIND_LETTERS[op.kinds[seg.points]]
+    kinds = KIND_LETTERS[knots.kinds]
     kind = np.where(knot, kinds[knot_idx], INTERPOLATED_PASS)
     point = np.where(knot, seg.points[knot_idx], -1)
     sl = slice(1, None)
@@ -390,7 +395,7 @@ def _pass_rows(
 
 def _move_rows(
     rows: BlockRows,
-    traj: Trajectory | _Placing,
+    traj: Trajectory,
     seg: MoveSegment,
     path_mm: float,
     axis_rad: float,
@@ -463,11 +468,8 @@ def place_blocks(
     tightest = min([path_mm, *(float(o.position_tol_mm) for o in traj.operations)])
     end_mm = REST_BLOCK_SHARE * tightest
     segs = traj.segments
-    placing = _Placing(traj.robot, tuple(traj.operations))
     groups = _pass_groups(segs, PLACE_PIECE_POINTS)
-    work = [
-        (placing, [(segs[k], _move_end(segs[k - 1])) for k in g], path_mm, end_mm) for g in groups
-    ]
+    work = [(traj.robot, [_pass_item(traj, segs, k) for k in g], path_mm, end_mm) for g in groups]
     placed: dict[int, BlockRows] = {}
     for g, parts in zip(groups, (pool or parallel.Pool()).map(_place_passes, work), strict=True):
         placed.update(zip(g, parts, strict=True))
@@ -480,7 +482,7 @@ def place_blocks(
                 raise RuntimeError(f"a move's last block is not its end (segment {k - 1})")
             rows.extend(placed.pop(k))
         elif isinstance(seg, PassSegment):
-            _pass_rows(rows, traj, seg, rows.w[-1][-1], path_mm, end_mm)
+            _pass_rows(rows, traj.robot, seg, _Knots.of(traj, seg), rows.w[-1][-1], path_mm, end_mm)
         elif isinstance(seg, MoveSegment):
             _move_rows(rows, traj, seg, path_mm, axis_rad, end_mm)
         elif isinstance(seg, DwellSegment):
@@ -510,13 +512,23 @@ def _pass_groups(segs: tuple[Segment, ...], size: int) -> list[list[int]]:
     return groups
 
 
+def _pass_item(
+    traj: Trajectory, segs: tuple[Segment, ...], k: int
+) -> tuple[PassSegment, _Knots, np.ndarray]:
+    """What placing pass ``segs[k]`` (after a move) needs: the pass, its knots' values and the
+    bending vector ``(6,)`` of the block before it (the move's end)."""
+    seg = segs[k]
+    assert isinstance(seg, PassSegment)  # _pass_groups takes passes only
+    return seg, _Knots.of(traj, seg), _move_end(segs[k - 1])
+
+
 def _place_passes(_context: Any, piece: tuple[Any, ...]) -> list[BlockRows]:
-    """One piece of :func:`place_blocks` (any process): ``(placing, [(pass, the bending vector
-    (6,) of the block before it)], path_mm, end_mm)`` -> each pass's blocks."""
-    placing, items, path_mm, end_mm = piece
+    """One piece of :func:`place_blocks` (any process): ``(robot, [(pass, its knots, the
+    bending vector (6,) of the block before it)], path_mm, end_mm)`` -> each pass's blocks."""
+    robot, items, path_mm, end_mm = piece
     out = []
-    for seg, w_prev in items:
+    for seg, knots, w_prev in items:
         rows = BlockRows()
-        _pass_rows(rows, placing, seg, w_prev, path_mm, end_mm)
+        _pass_rows(rows, robot, seg, knots, w_prev, path_mm, end_mm)
         out.append(rows)
     return out
