@@ -307,16 +307,17 @@ def _rejudged(
 
 def _point_row(
     rows: BlockRows,
-    traj: Trajectory,
+    robot: Robot,
     op_k: int,
     i: int,
+    target: _Target,
     w: np.ndarray,
     t: float,
     kind: str | None = None,
 ) -> None:
-    """One block at tool-path point ``i`` of operation ``op_k``, at bending vector ``w (6,)``."""
-    op = traj.operations[op_k]
-    letter = kind or KIND_LETTER.get(int(op.kinds[i]), "C")
+    """One block at tool-path point ``i`` (``target``) of operation ``op_k``, at bending
+    vector ``w (6,)``."""
+    letter = kind or KIND_LETTER.get(target.kind, "C")
     aim = letter in AIM_LETTERS
     rows.add(
         t=np.array([t]),
@@ -324,11 +325,11 @@ def _point_row(
         op=np.array([op_k]),
         point=np.array([i]),
         kind=np.array([letter]),
-        pos=op.positions[i][None],
-        tip=tip_axis(traj.robot, w)[0][None] if aim else op.positions[i][None],
-        axis=op.axes[i][None],
-        axis_tol=op.axis_tol[i : i + 1],
-        sr=op.standoff_range[i][None] if aim and op.standoff_range is not None else _NAN2,
+        pos=target.position[None],
+        tip=tip_axis(robot, w)[0][None] if aim else target.position[None],
+        axis=target.axis[None],
+        axis_tol=np.array([target.axis_tol]),
+        sr=target.standoff[None] if aim and target.standoff is not None else _NAN2,
         dev=np.zeros(1),
     )
 
@@ -395,19 +396,19 @@ def _pass_rows(
 
 def _move_rows(
     rows: BlockRows,
-    traj: Trajectory,
+    robot: Robot,
     seg: MoveSegment,
+    target: _Target,
     path_mm: float,
     axis_rad: float,
     end_mm: float,
 ) -> None:
-    """The blocks of a rest-to-rest move from the last block placed to ``seg``'s point."""
-    robot = traj.robot
-    op = traj.operations[seg.op]
+    """The blocks of a rest-to-rest move from the last block placed to ``seg``'s point
+    (``target``)."""
     w_prev, tip_prev, a_prev = rows.w[-1][-1], rows.tip[-1][-1], rows.axis[-1][-1]
     letter = KIND_LETTER.get(seg.kind, "L")
     aim = letter in AIM_LETTERS
-    end_tip = tip_axis(robot, seg.w_end)[0] if aim else op.positions[seg.point]
+    end_tip = tip_axis(robot, seg.w_end)[0] if aim else target.position
 
     def sample(tm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         wm = seg.evaluate(tm)[0]
@@ -420,7 +421,7 @@ def _move_rows(
         sample,
         np.stack([w_prev, seg.w_end]),
         np.stack([tip_prev, end_tip]),
-        np.stack([a_prev, op.axes[seg.point]]),
+        np.stack([a_prev, target.axis]),
         np.ones(2, bool),
         path_mm,
         end_mm,
@@ -428,10 +429,10 @@ def _move_rows(
     n = len(t) - 1
     tip = pos[1:].copy()
     pos = pos[1:].copy()
-    pos[-1] = op.positions[seg.point]
+    pos[-1] = target.position
     sr = np.full((n, 2), np.nan)
-    if aim and op.standoff_range is not None:
-        sr[-1] = op.standoff_range[seg.point]
+    if aim and target.standoff is not None:
+        sr[-1] = target.standoff
     rows.add(
         t=t[1:],
         w=w[1:],
@@ -441,17 +442,16 @@ def _move_rows(
         pos=pos,
         tip=tip,
         axis=axis[1:],
-        axis_tol=np.where(knot[1:], op.axis_tol[seg.point], axis_rad),
+        axis_tol=np.where(knot[1:], target.axis_tol, axis_rad),
         sr=sr,
         dev=dev[1:],
     )
 
 
 #: Tool-path points per piece of the block placement (``place_blocks(pool=...)`` spreads the
-#: pieces over the pool's processes): a piece is a group of passes that each follow a move. Such
-#: a pass's first block is the move's end, known before the move is placed, so its blocks are
-#: its own; the moves, dwells and other passes are placed here, in order, as before (a ruckig
-#: move does not pickle). The pieces give the whole's blocks, bit for bit.
+#: pieces over the pool's processes): a piece is a run of segments of about this many points
+#: that starts with a pass right after a move. Such a pass's first block is the move's end,
+#: known before the move is placed, so the pieces give the whole's blocks, bit for bit.
 PLACE_PIECE_POINTS: int = 65_536
 
 
@@ -467,27 +467,56 @@ def place_blocks(
     """
     tightest = min([path_mm, *(float(o.position_tol_mm) for o in traj.operations)])
     end_mm = REST_BLOCK_SHARE * tightest
-    segs = traj.segments
-    groups = _pass_groups(segs, PLACE_PIECE_POINTS)
-    work = [(traj.robot, [_pass_item(traj, segs, k) for k in g], path_mm, end_mm) for g in groups]
-    placed: dict[int, BlockRows] = {}
-    for g, parts in zip(groups, (pool or parallel.Pool()).map(_place_passes, work), strict=True):
-        placed.update(zip(g, parts, strict=True))
     rows = BlockRows()
-    op0 = traj.operations[0]
-    _point_row(rows, traj, 0, 0, kin.to_bending_vector(op0.q[0]), 0.0)
-    for k, seg in enumerate(segs):
-        if k in placed:
-            if not np.array_equal(rows.w[-1][-1], _move_end(segs[k - 1])):
-                raise RuntimeError(f"a move's last block is not its end (segment {k - 1})")
-            rows.extend(placed.pop(k))
-        elif isinstance(seg, PassSegment):
-            _pass_rows(rows, traj.robot, seg, _Knots.of(traj, seg), rows.w[-1][-1], path_mm, end_mm)
-        elif isinstance(seg, MoveSegment):
-            _move_rows(rows, traj, seg, path_mm, axis_rad, end_mm)
-        elif isinstance(seg, DwellSegment):
-            _point_row(rows, traj, seg.op, seg.point, seg.w, seg.t_start + seg.duration, DWELL)
+    w0 = kin.to_bending_vector(traj.operations[0].q[0])
+    _point_row(rows, traj.robot, 0, 0, _Target.of(traj, 0, 0), w0, 0.0)
+    segs = traj.segments
+    runs = _segment_runs(segs, PLACE_PIECE_POINTS)
+    # The row before each run: the first point's for the first; else the move's end before
+    # it (a pass reads only the bending vector of the row before it).
+    before = [(rows.w[0], rows.tip[0], rows.axis[0])]
+    before += [(_move_end(segs[lo - 1])[None], _NAN3, _NAN3) for lo, _ in runs[1:]]
+    work = [
+        (traj.robot, [_item(traj, seg) for seg in segs[lo:hi]], b, path_mm, axis_rad, end_mm)
+        for (lo, hi), b in zip(runs, before, strict=True)
+    ]
+    for b, part in zip(before, (pool or parallel.Pool()).map(_place_run, work), strict=True):
+        if not np.array_equal(rows.w[-1][-1], b[0][0]):
+            raise RuntimeError("a run of segments does not start where the last one ended")
+        rows.extend(part)
     return rows
+
+
+_NAN3 = np.full((1, 3), np.nan)
+
+
+@dataclass(frozen=True, eq=False)
+class _Target:
+    """What a tool-path point carries for placing (a worker gets this, not the operation):
+    ``position (3,)`` mm, ``axis (3,)``, ``axis_tol`` rad, ``standoff (2,)`` mm or None, its
+    point ``kind``."""
+
+    position: np.ndarray
+    axis: np.ndarray
+    axis_tol: float
+    standoff: np.ndarray | None
+    kind: int
+
+    @classmethod
+    def of(cls, traj: Trajectory, op_k: int, i: int) -> _Target:
+        op = traj.operations[op_k]
+        sr = None if op.standoff_range is None else op.standoff_range[i].copy()
+        return cls(
+            op.positions[i].copy(), op.axes[i].copy(), float(op.axis_tol[i]), sr, int(op.kinds[i])
+        )
+
+
+def _item(traj: Trajectory, seg: Segment) -> tuple[Segment, _Knots | _Target]:
+    """A segment with what its points carry (:class:`_Knots` of a pass, else the
+    :class:`_Target` of its point)."""
+    if isinstance(seg, PassSegment):
+        return seg, _Knots.of(traj, seg)
+    return seg, _Target.of(traj, seg.op, seg.point)
 
 
 def _move_end(seg: Segment) -> np.ndarray:
@@ -498,37 +527,38 @@ def _move_end(seg: Segment) -> np.ndarray:
     return seg.w_end
 
 
-def _pass_groups(segs: tuple[Segment, ...], size: int) -> list[list[int]]:
-    """The passes that follow a move (segment indices), in groups of about ``size`` points."""
-    groups: list[list[int]] = []
-    count = size
+def _segment_runs(segs: tuple[Segment, ...], size: int) -> list[tuple[int, int]]:
+    """``(lo, hi)`` runs of the segments of about ``size`` tool-path points each (a pass
+    counts its points, a move or dwell one); a run after the first starts with a pass that
+    follows a move."""
+    runs, lo, count = [], 0, 0
     for k, seg in enumerate(segs):
-        if isinstance(seg, PassSegment) and k > 0 and isinstance(segs[k - 1], MoveSegment):
-            if count >= size:
-                groups.append([])
-                count = 0
-            groups[-1].append(k)
-            count += len(seg.points)
-    return groups
+        starts = isinstance(seg, PassSegment) and k > 0 and isinstance(segs[k - 1], MoveSegment)
+        if starts and count >= size:
+            runs.append((lo, k))
+            lo, count = k, 0
+        count += len(seg.points) if isinstance(seg, PassSegment) else 1
+    runs.append((lo, len(segs)))
+    return runs
 
 
-def _pass_item(
-    traj: Trajectory, segs: tuple[Segment, ...], k: int
-) -> tuple[PassSegment, _Knots, np.ndarray]:
-    """What placing pass ``segs[k]`` (after a move) needs: the pass, its knots' values and the
-    bending vector ``(6,)`` of the block before it (the move's end)."""
-    seg = segs[k]
-    assert isinstance(seg, PassSegment)  # _pass_groups takes passes only
-    return seg, _Knots.of(traj, seg), _move_end(segs[k - 1])
-
-
-def _place_passes(_context: Any, piece: tuple[Any, ...]) -> list[BlockRows]:
-    """One piece of :func:`place_blocks` (any process): ``(robot, [(pass, its knots, the
-    bending vector (6,) of the block before it)], path_mm, end_mm)`` -> each pass's blocks."""
-    robot, items, path_mm, end_mm = piece
-    out = []
-    for seg, knots, w_prev in items:
-        rows = BlockRows()
-        _pass_rows(rows, robot, seg, knots, w_prev, path_mm, end_mm)
-        out.append(rows)
-    return out
+def _place_run(_context: Any, piece: tuple[Any, ...]) -> BlockRows:
+    """One piece of :func:`place_blocks` (any process): ``(robot, [(segment, its points'
+    values)], the row before them as (w, tip, axis) (1, n) arrays, path_mm, axis_rad,
+    end_mm)`` -> their blocks."""
+    robot, items, (w0, tip0, axis0), path_mm, axis_rad, end_mm = piece
+    rows = BlockRows(w=[w0], tip=[tip0], axis=[axis0])
+    for seg, extra in items:
+        if isinstance(seg, PassSegment):
+            assert isinstance(extra, _Knots)  # _item pairs them so
+            _pass_rows(rows, robot, seg, extra, rows.w[-1][-1], path_mm, end_mm)
+            continue
+        assert isinstance(extra, _Target)
+        if isinstance(seg, MoveSegment):
+            _move_rows(rows, robot, seg, extra, path_mm, axis_rad, end_mm)
+        elif isinstance(seg, DwellSegment):
+            t = seg.t_start + seg.duration
+            _point_row(rows, robot, seg.op, seg.point, extra, seg.w, t, DWELL)
+    for k in ("w", "tip", "axis"):  # the row before is the caller's
+        getattr(rows, k).pop(0)
+    return rows

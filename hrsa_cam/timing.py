@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import ruckig
@@ -454,6 +455,15 @@ class MoveSegment:
     t_start: float
     duration: float
     trajectory: ruckig.Trajectory
+    limits: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        # ruckig's Trajectory does not pickle: a process that gets a move times it again from
+        # the same input and limits (velocity, acceleration, jerk; ruckig is deterministic).
+        if self.limits is None:
+            raise TypeError("a move made without its limits cannot be sent to another process")
+        fields = (self.op, self.point, self.kind, self.w_start, self.w_end, self.t_start)
+        return _move_again, (*fields, self.duration, self.limits)
 
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         # ruckig evaluates one time per call; moves are short, so this loop is over few samples.
@@ -775,20 +785,56 @@ def _pass_shapes(
 def _move(
     robot: Robot, otg: ruckig.Ruckig, w0: np.ndarray, w1: np.ndarray, t_start: float, **kw
 ) -> MoveSegment:
+    limits = (robot.vel_limit, robot.acc_limit, robot.jerk_limit)
+    traj = _ruckig_move(otg, w0, w1, limits, kw)
+    return MoveSegment(
+        w_start=w0,
+        w_end=w1,
+        t_start=t_start,
+        duration=float(traj.duration),
+        trajectory=traj,
+        limits=limits,
+        **kw,
+    )
+
+
+def _ruckig_move(
+    otg: ruckig.Ruckig,
+    w0: np.ndarray,
+    w1: np.ndarray,
+    limits: tuple[np.ndarray, np.ndarray, np.ndarray],
+    where: dict[str, Any],
+) -> ruckig.Trajectory:
+    """ruckig's rest-to-rest, phase-synchronised move ``w0 -> w1`` ``(6,)`` rad under the
+    velocity, acceleration and jerk limits ``(6,)`` each."""
     inp = ruckig.InputParameter(6)
     inp.current_position = w0.tolist()
     inp.target_position = w1.tolist()
-    inp.max_velocity = robot.vel_limit.tolist()
-    inp.max_acceleration = robot.acc_limit.tolist()
-    inp.max_jerk = robot.jerk_limit.tolist()
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = (x.tolist() for x in limits)
     inp.synchronization = ruckig.Synchronization.Phase
     traj = ruckig.Trajectory(6)
     result = otg.calculate(inp, traj)
     if result not in (ruckig.Result.Working, ruckig.Result.Finished):
-        raise TimingError(f"ruckig could not time a move ({result}) into {kw}")
-    return MoveSegment(
-        w_start=w0, w_end=w1, t_start=t_start, duration=float(traj.duration), trajectory=traj, **kw
-    )
+        raise TimingError(f"ruckig could not time a move ({result}) into {where}")
+    return traj
+
+
+def _move_again(
+    op: int,
+    point: int,
+    kind: int,
+    w0: np.ndarray,
+    w1: np.ndarray,
+    t_start: float,
+    duration: float,
+    limits: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> MoveSegment:
+    """A :class:`MoveSegment` unpickled: timed again from its input, to the same duration."""
+    where = {"op": op, "point": point, "kind": kind}
+    traj = _ruckig_move(ruckig.Ruckig(6), w0, w1, limits, where)
+    if float(traj.duration) != duration:
+        raise TimingError(f"a move timed again took {traj.duration!r} s, not {duration!r} s")
+    return MoveSegment(op, point, kind, w0, w1, t_start, duration, traj, limits)
 
 
 @dataclass(eq=False)

@@ -107,7 +107,7 @@ def test_two_processes_write_the_same_bytes(job: Path, tmp_path: Path, monkeypat
         # ... and the IK march's pieces (the cut passes; not the inspection's aims).
         assert "_march_piece" in CountingExecutor.functions, CountingExecutor.functions
         # ... and the block placement's pieces (runs of passes between link moves).
-        assert "_place_passes" in CountingExecutor.functions, CountingExecutor.functions
+        assert "_place_run" in CountingExecutor.functions, CountingExecutor.functions
         # ... and verify's chord pieces (cut passes: the inspection has no chords).
         assert "_chord_piece" in CountingExecutor.functions, CountingExecutor.functions
     assert sorted(one) == sorted(two)
@@ -130,15 +130,20 @@ def blade_program(tmp_path_factory):
 
 
 def test_placement_pieces_give_the_whole(blade_program, monkeypatch):
-    # The passes placed one per piece (each from the end of the move before it, not from the
-    # blocks placed before it) against all in one: the same blocks, bit for bit.
+    # The segments placed in runs of a pass or so (each run from the end of the move before
+    # it, not from the blocks placed before it) in two processes (the moves pickled and timed
+    # again there) against all in one run here: the same blocks, bit for bit.
     _job, result, _path = blade_program
     traj, meta = result.export.trajectory, result.export.meta
     path_mm, axis_rad = float(meta["path_mm"]), float(meta["axis_rad"])
     whole = blocks.place_blocks(traj, path_mm, axis_rad)
     monkeypatch.setattr(blocks, "PLACE_PIECE_POINTS", 1)
-    assert len(blocks._pass_groups(traj.segments, 1)) > 5  # many pieces: not a vacuous check
-    cut = blocks.place_blocks(traj, path_mm, axis_rad)
+    assert len(blocks._segment_runs(traj.segments, 1)) > 5  # many pieces: not a vacuous check
+    monkeypatch.setattr(parallel, "ProcessPoolExecutor", CountingExecutor)
+    CountingExecutor.functions = set()
+    with parallel.Pool(2) as pool:
+        cut = blocks.place_blocks(traj, path_mm, axis_rad, pool)
+    assert "_place_run" in CountingExecutor.functions
     for name in blocks._ROW_FIELDS:
         a, b = whole.cat(name), cut.cat(name)
         assert a.shape == b.shape, name

@@ -4,6 +4,9 @@ k-th derivative), ruckig's own velocity interface, FK of the samples against the
 
 from __future__ import annotations
 
+import dataclasses
+import pickle
+
 import numpy as np
 import pytest
 import ruckig
@@ -169,6 +172,25 @@ def test_moves_are_straight_in_w_and_sampled():
         assert np.allclose(rel, frac[:, None] * d, atol=1e-9)
         tip = robot.tool_pose(samples.q[sel])[:, :3, 3]
         assert np.allclose(tip, samples.tip[sel], atol=1e-9)
+
+
+def test_a_move_sent_to_another_process_moves_the_same():
+    # ruckig's Trajectory does not pickle; a move is timed again from its input where it is
+    # unpickled, and must give the same motion, bit for bit, at any time (and a move whose
+    # input is unknown refuses to be sent rather than arrive different).
+    robot = Robot()
+    traj = time_operations(robot, [synthetic_op(robot, 60, name="a"), synthetic_op(robot, 60)])
+    moves = [s for s in traj.segments if isinstance(s, MoveSegment)]
+    assert len(moves) >= 2
+    for seg in moves:
+        back = pickle.loads(pickle.dumps(seg))
+        t = seg.t_start + np.linspace(-0.1, 1.1, 97) * seg.duration
+        assert back.duration == seg.duration and back.t_start == seg.t_start
+        for a, b in zip(seg.evaluate(t), back.evaluate(t), strict=True):
+            assert np.array_equal(a, b)
+    bare = dataclasses.replace(moves[0], limits=None)
+    with pytest.raises(TypeError, match="without its limits"):
+        pickle.dumps(bare)
 
 
 def test_edge_and_straight_crossings_are_smooth():
