@@ -2,9 +2,10 @@
 
 For each N in ``--jobs`` (in turn, ``--repeat`` rounds, so that a change of the machine's load
 hits every N alike) it plans the job (``plan_job(job, jobs=N)``), times it
-(``trajectory_from_plan(plan, jobs=N)``) and exports the program, and prints the seconds of each
-stage with the load average before the run. At the end: the median per N and whether the
-program, report and summary are byte-identical across every run (they must be).
+(``trajectory_from_plan(plan, jobs=N)``) and exports the program, in one pool of N processes
+as ``run_job`` opens, and prints the seconds of each stage with the load average before the
+run. At the end: the median per N and whether the program, report and summary are
+byte-identical across every run (they must be).
 
     python bench/jobs.py --points 100000 --jobs 1 2 --repeat 2
     python bench/jobs.py --points 30000 --time-law-only --repeat 3   # plan once, time N ways
@@ -28,23 +29,28 @@ from plan import job_text
 
 def one_run(path: Path, jobs: int) -> tuple[dict[str, float], str]:
     """Seconds per stage and a digest of the program, report and summary."""
+    from hrsa_cam import parallel
+    from hrsa_cam.confinement import portable
     from hrsa_cam.job import load_job
-    from hrsa_cam.pipeline import JobResult, trajectory_from_plan
+    from hrsa_cam.pipeline import PIECE_MODULES, JobResult, trajectory_from_plan
     from hrsa_cam.planner import plan_job
     from hrsa_cam.program import export_trajectory
 
     t0 = time.perf_counter()
     job = load_job(path)
-    plan = plan_job(job, jobs=jobs)
-    t1 = time.perf_counter()
-    out = {"plan": t1 - t0}
+    out: dict[str, float] = {}
     export = None
-    if plan.within_tolerance:
-        traj = trajectory_from_plan(plan, jobs=jobs)
-        t2 = time.perf_counter()
-        export = export_trajectory(traj)
-        t3 = time.perf_counter()
-        out.update({"time law": t2 - t1, "export": t3 - t2})
+    # One pool for the plan, the time law and the export, as run_job (hrsa plan --jobs) opens.
+    with parallel.pool_for(job, jobs, job, portable=portable, preload=PIECE_MODULES) as pool:
+        plan = plan_job(job, jobs=jobs)
+        t1 = time.perf_counter()
+        out["plan"] = t1 - t0
+        if plan.within_tolerance:
+            traj = trajectory_from_plan(plan, jobs=jobs)
+            t2 = time.perf_counter()
+            export = export_trajectory(traj, pool=pool)
+            t3 = time.perf_counter()
+            out.update({"time law": t2 - t1, "export": t3 - t2})
     result = JobResult(plan, export)
     digest = hashlib.sha256()
     for text in (export.text if export else "", result.report_csv(), result.summary_json()):

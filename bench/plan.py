@@ -8,11 +8,11 @@ staged, renamed as one), and with ``--verify-file`` ``hrsa verify --job`` of the
 program (read back streamed). The job is jobs/blade_raster.yaml with the raster made finer to
 reach ``--points`` (bench/scale.py uses the same job).
 
-``--jobs N`` runs the plan's IK march (on paths of 262,144 cut points or more), body clearance
-and motion judgement, the time law's passes, the block placement and verify's chord, gouge and
-clearance checks in one pool of ``N`` processes (``0``: every core; default 1, in this process),
-as ``hrsa plan --jobs N`` does; the workers start in the plan stage. The plan's ``clearance``
-figure is then the time spent in this process only (the pieces in the workers are not in it).
+``--jobs N`` runs the plan's body clearance and motion judgement, the time law's passes, the
+block placement and verify's chord, gouge and clearance checks in one pool of ``N`` processes
+(``0``: every core; default 1, in this process), as ``hrsa plan --jobs N`` does; the workers
+start in the plan stage. The plan's ``clearance`` figure is then the time spent in this
+process only (the pieces in the workers are not in it).
 
 Memory per stage: ``peak RSS`` is the process's resident-set high-water mark so far
 (``getrusage(RUSAGE_SELF).ru_maxrss``, what the 4 GB bound is on), ``RSS`` the resident set at

@@ -362,11 +362,9 @@ def _solve_cut_path(
             **how,
         )
 
-    if not np.any(cut):
+    if not np.any(cut) or np.all(cut):
         return solve(slice(None), start=start)
-    q[cut] = _march(tp, targets, np.flatnonzero(cut), dof, job, hold, tol, angle_tol, start)
-    if np.all(cut):
-        return q
+    q[cut] = solve(cut, start=start)
     idx = np.flatnonzero(~cut)
     cut_idx = np.flatnonzero(cut)
     # The neighbouring cut point in the same pass: the next for approach, the previous else.
@@ -379,63 +377,6 @@ def _solve_cut_path(
     seeds = np.where(same[:, None], q[nb], hold)
     q[idx] = solve(idx, seed=seeds)
     return q
-
-
-#: Cut points per piece of the IK march on a long path: a path of at least twice this many is
-#: marched in pieces of whole passes of about this many (from the pass boundary at or after
-#: each multiple), each from ``start`` (the first) or the hold pose, spread over
-#: ``plan_job(jobs=N)``'s processes. The cuts depend on the path alone, so the joints do not
-#: depend on N; below the size, the march runs through as one (a pass starts from the last).
-MARCH_PIECE_POINTS: int = 131_072
-
-
-def _march_pieces(passes: np.ndarray, size: int) -> list[np.ndarray]:
-    """Positions ``0..N-1`` of a path's points (``passes (N,)``: their pass numbers, in path
-    order) split into runs of whole passes of about ``size`` (one run below twice that)."""
-    idx = np.arange(len(passes))
-    if len(idx) < 2 * size:
-        return [idx]
-    starts = np.flatnonzero(np.diff(passes) != 0) + 1  # where a pass begins
-    at = np.searchsorted(starts, np.arange(size, len(idx), size))
-    return np.split(idx, np.unique(starts[at[at < len(starts)]]))
-
-
-def _march(
-    tp: ToolPath,
-    targets: np.ndarray,
-    idx: np.ndarray,
-    dof: int,
-    job: Job,
-    hold: np.ndarray,
-    tol: Tolerances,
-    angle_tol: float,
-    start: np.ndarray | None,
-) -> np.ndarray:
-    """Joints ``(len(idx), 6)`` of the path's points ``idx`` (stage-frame ``targets (N, 4,
-    4)``), marched in the pieces of :func:`_march_pieces` in the job's pool."""
-    pieces = [idx[p] for p in _march_pieces(tp.passes[idx], MARCH_PIECE_POINTS)]
-    work = [
-        (targets[p], dof, hold, tol.position_mm, angle_tol, start if k == 0 else None)
-        for k, p in enumerate(pieces)
-    ]
-    return np.concatenate(_pool(job).map(_march_piece, work))
-
-
-def _march_piece(job: Job, piece: tuple[Any, ...]) -> np.ndarray:
-    """One piece of :func:`_march` (any process): ``(targets (M, 4, 4), dof, hold (6,),
-    position_tol mm, angle_tol rad, start (6,) or None)`` -> joints ``(M, 6)``."""
-    targets, dof, hold, position_tol, angle_tol, start = piece
-    return _solve(
-        targets,
-        dof,
-        job,
-        hold,
-        task="axis",
-        position_tol=position_tol,
-        angle_tol=angle_tol,
-        continuation=dof < 6,
-        start=start,
-    )
 
 
 def _judge_cut(

@@ -45,9 +45,6 @@ SMALL_TIMING_PIECE_POINTS = 40
 SMALL_VERIFY_CHUNK = 50
 SMALL_JUDGE_PIECE_POINTS = 40
 SMALL_PLACE_PIECE_POINTS = 40
-#: The IK march's pieces change the joints (each starts from the hold pose), so both runs of
-#: a comparison use this size: the rasters' marches in several pieces of whole passes.
-SMALL_MARCH_PIECE_POINTS = 30
 
 
 #: What the workers get of a job (the context of a job's pool).
@@ -79,7 +76,6 @@ def plan_files(job: Path, out: Path, *extra: str) -> dict[str, bytes]:
 
 @pytest.mark.parametrize("job", JOBS, ids=[p.stem for p in JOBS])
 def test_two_processes_write_the_same_bytes(job: Path, tmp_path: Path, monkeypatch):
-    monkeypatch.setattr(planner, "MARCH_PIECE_POINTS", SMALL_MARCH_PIECE_POINTS)
     one = plan_files(job, tmp_path / "one")
     monkeypatch.setattr(planner, "CLEARANCE_PIECE", SMALL_CLEARANCE_PIECE)
     monkeypatch.setattr(timing, "TIMING_PIECE_POINTS", SMALL_TIMING_PIECE_POINTS)
@@ -104,8 +100,6 @@ def test_two_processes_write_the_same_bytes(job: Path, tmp_path: Path, monkeypat
         assert "_pass_shapes_piece" in CountingExecutor.functions, CountingExecutor.functions
         # ... and the motion judge's pieces (the planner's judgement of the pass curves).
         assert "_motion_piece" in CountingExecutor.functions, CountingExecutor.functions
-        # ... and the IK march's pieces (the cut passes; not the inspection's aims).
-        assert "_march_piece" in CountingExecutor.functions, CountingExecutor.functions
         # ... and the block placement's pieces (runs of passes between link moves).
         assert "_place_run" in CountingExecutor.functions, CountingExecutor.functions
         # ... and verify's chord pieces (cut passes: the inspection has no chords).

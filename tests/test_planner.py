@@ -9,8 +9,6 @@ import numpy as np
 import pytest
 import trimesh
 import yaml
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from hrsa_cam import kinematics as kin
 from hrsa_cam import planner
@@ -550,28 +548,3 @@ def test_channel_between_boxes_is_served_at_6_dof(job_folder):
     on_pass = plan.toolpath.kinds == PointKind.CUT
     steps = np.linalg.norm(np.diff(kin.to_bending_vector(plan.q)[on_pass], axis=0), axis=1)
     assert steps.max() < 0.2
-
-
-@settings(max_examples=200, deadline=None)
-@given(st.lists(st.integers(1, 40), min_size=1, max_size=30), st.integers(2, 60))
-def test_a_long_march_is_cut_at_pass_boundaries_only(pass_lengths, piece):
-    # The pieces of the IK march: the path's points in order, no pass split between two
-    # pieces, one piece below twice the size, each cut at the first pass start at or after a
-    # multiple of the size.
-    passes = np.repeat(np.arange(len(pass_lengths)), pass_lengths)
-    idx = np.arange(len(passes))
-    got = planner._march_pieces(passes, piece)
-    assert np.array_equal(np.concatenate(got), idx)
-    assert all(len(p) for p in got)
-    if len(idx) < 2 * piece:
-        assert len(got) == 1
-    starts = {int(p[0]) for p in got[1:]}
-    for s in starts:
-        assert passes[s] != passes[s - 1]  # a pass starts there
-    pass_starts = np.flatnonzero(np.diff(passes) != 0) + 1
-    expected = {
-        int(pass_starts[pass_starts >= m][0])
-        for m in range(piece, len(idx), piece)
-        if np.any(pass_starts >= m)
-    }
-    assert starts == (expected if len(idx) >= 2 * piece else set())
