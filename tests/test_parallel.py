@@ -17,6 +17,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import ClassVar
 
@@ -403,7 +404,17 @@ def _interrupt_when_started(folder: Path, stop: threading.Event) -> None:
         time.sleep(0.05)
 
 
-def test_keyboard_interrupt_stops_the_workers(tmp_path: Path):
+@pytest.fixture
+def ctrl_c_raises() -> Iterator[None]:
+    """Python's own Ctrl-C handler, as in a terminal: a shell starts a background job
+    (``cmd &``, nohup) with SIGINT ignored, and Python then leaves it ignored, so the test's
+    SIGINT would do nothing and the pieces would sleep their 120 s."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
+def test_keyboard_interrupt_stops_the_workers(tmp_path: Path, ctrl_c_raises: None):
     pool = parallel.Pool(2)
     stop = threading.Event()
     watcher = threading.Thread(target=_interrupt_when_started, args=(tmp_path, stop))
