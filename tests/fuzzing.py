@@ -328,18 +328,21 @@ def _alias(rng: random.Random, job: dict[str, Any]) -> Case:
     return Case("\n".join(lines) + "\n" + text, "alias", f"alias bomb 4^{n}", True)
 
 
+#: Stands for the nested lists in the dumped text of a deep-nesting case.
+_NESTED = "NESTED_HERE_0x5eed"
+
+
 def _deep_nesting(rng: random.Random, job: dict[str, Any]) -> Case:
     depth = rng.choice([65, 200, 499, 500, 1000, 5000])
     path = rng.choice(number_sites(job))
-    value: Any = 1
-    for _ in range(depth):
-        value = [value]
-    text = dump(job)
-    try:
-        put(job, path, value)
-        text = dump(job)
-    except RecursionError:
-        text = "[" * depth + "1" + "]" * depth + "\n"
+    nested = "[" * depth + "1" + "]" * depth
+    if depth >= 1000:  # the whole document one deep list
+        return Case(nested + "\n", "deep-nesting", f"the document nested {depth} deep", True)
+    # The nesting is written as text, not dumped: dumping it recursed to the interpreter's
+    # limit, and a finalizer that the collector ran there failed unraisably (pytest fails the
+    # test for that).
+    put(job, path, _NESTED)
+    text = dump(job).replace(_NESTED, nested, 1)
     return Case(text, "deep-nesting", f"{_dotted(path)} nested {depth} deep", True)
 
 
