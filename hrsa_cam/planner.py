@@ -1658,6 +1658,20 @@ def _take(att: _Attempt, sel: np.ndarray) -> _Attempt:
     )
 
 
+def _repair_how(tp: ToolPath, op: OperationSpec, job: Job, tol: Tolerances) -> dict[str, Any]:
+    """The keyword arguments every repair solve of an operation shares
+    (:func:`redundancy.repair_window`'s; the stretches' :func:`redundancy.serve_path` reads
+    them by name): the held joints, the position (mm) and axis (rad) tolerances, the
+    confinement and the touching points ``(N,)``."""
+    return dict(
+        hold=job.hold(op),
+        position_tol=tol.position_mm,
+        angle_tol=float(tp.axis_tol.min()),
+        confinement=job.confinement,
+        touching=tp.touching,
+    )
+
+
 def _repair_collisions(
     att: _Attempt, tp: ToolPath, op: OperationSpec, job: Job, tol: Tolerances
 ) -> _Attempt:
@@ -1678,13 +1692,7 @@ def _repair_collisions(
         return att
     targets = job.robot.to_stage_frame(tp.poses())
     within = _within_pass(tp)
-    how: dict[str, Any] = dict(
-        hold=job.hold(op),
-        position_tol=tol.position_mm,
-        angle_tol=float(tp.axis_tol.min()),
-        confinement=job.confinement,
-        touching=tp.touching,
-    )
+    how = _repair_how(tp, op, job, tol)
     for window in REPAIR_WINDOWS:
         bad = att.reason == collision
         if not np.any(bad):

@@ -309,13 +309,7 @@ def test_passes_served_whole_are_the_same_in_the_pool(monkeypatch):
     reason[[25, 80]] = planner.REASONS.index("collision")
     assert len(np.unique(tp.passes[[25, 80]])) == 2
     att = dataclasses.replace(att, reason=reason)
-    how = dict(
-        hold=job.hold(op),
-        position_tol=tol.position_mm,
-        angle_tol=float(tp.axis_tol.min()),
-        confinement=job.confinement,
-        touching=tp.touching,
-    )
+    how = planner._repair_how(tp, op, job, tol)
     args = (tp, job.robot.to_stage_frame(tp.poses()), planner._within_pass(tp), job, tol, how)
     here = planner._serve_passes(att, *args)
     with parallel.Pool(2, job, portable=PORTABLE, owner=job) as pool:

@@ -119,13 +119,7 @@ def test_a_colliding_cluster_is_served_at_the_cost_of_its_window(
 
     monkeypatch.setattr(redundancy, "serve_path", counting)
     monkeypatch.setattr(type(conf), "body_clearance", clearance)
-    how = dict(
-        hold=job.hold(op),
-        position_tol=tol.position_mm,
-        angle_tol=float(tp.axis_tol.min()),
-        confinement=conf,
-        touching=tp.touching,
-    )
+    how = planner._repair_how(tp, op, job, tol)  # its confinement is conf, counted
     got = planner._serve_passes(att, tp, T, planner._within_pass(tp), job, tol, how)
     monkeypatch.undo()
     # The stretch of +-points // 2 around the cluster (planner.SERVE_STAGES[0]), whatever the
@@ -162,13 +156,7 @@ def test_carried_stretches_served_together_are_each_served_as_alone(monkeypatch)
     starts = np.flatnonzero(np.r_[True, tp.passes[1:] != tp.passes[:-1]])
     assert len(starts) >= 6
     win = np.array([[starts[i] + 2, starts[i] + 12] for i in (1, 3, 5)])
-    how = dict(
-        hold=job.hold(op),
-        position_tol=tol.position_mm,
-        angle_tol=float(tp.axis_tol.min()),
-        confinement=job.confinement,
-        touching=tp.touching,
-    )
+    how = planner._repair_how(tp, op, job, tol)
     T = job.robot.to_stage_frame(tp.poses())
     args = (att, tp, T, planner._within_pass(tp), job, how, win, True)
     handed: list[int] = []
