@@ -342,7 +342,9 @@ def _deep_nesting(rng: random.Random, job: dict[str, Any]) -> Case:
     # limit, and a finalizer that the collector ran there failed unraisably (pytest fails the
     # test for that).
     put(job, path, _NESTED)
-    text = dump(job).replace(_NESTED, nested, 1)
+    text = dump(job)
+    assert text.count(_NESTED) == 1, "the stand-in must be written plain, once"
+    text = text.replace(_NESTED, nested)
     return Case(text, "deep-nesting", f"{_dotted(path)} nested {depth} deep", True)
 
 
